@@ -1,0 +1,212 @@
+"""The ``qgreedyucb`` command line.
+
+Every command prints a readable report by default and, with ``--json``, exactly one JSON
+object on stdout (progress goes to stderr). Bad input is refused with one line naming the
+parameter, its value and what is allowed, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import click
+import numpy as np
+
+from . import __version__
+from .system import OVERFLOW_RULES, QueueSystem
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return value
+
+
+def emit_json(obj: dict[str, Any]) -> None:
+    """Print one JSON object on stdout (non-finite numbers become null)."""
+    click.echo(json.dumps(_jsonable(obj), allow_nan=False))
+
+
+def _parse_power(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise click.BadParameter(
+            f"{text!r}: give the power cost of sending 0, 1, ..., C packets as numbers "
+            "separated by commas, e.g. 0,1,4,9", param_hint="--power") from None
+
+
+def system_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """The options that describe a :class:`QueueSystem` (same names as its fields)."""
+    options = [
+        click.option("-B", "--buffer", type=int, required=True, help="Buffer size B."),
+        click.option("-M", "--batch", type=int, required=True, help="Packets per arrival M."),
+        click.option("-C", "--max-tx", type=int, required=True,
+                     help="Most packets sent per slot C."),
+        click.option("--alpha", type=float, required=True,
+                     help="Arrival probability per slot, in (0, 1]."),
+        click.option("--lam", type=float, default=1.0, show_default=True,
+                     help="Weight of power against delay (Lagrange multiplier)."),
+        click.option("--power", "power", type=str, default=None,
+                     help="Power of sending 0..C packets, comma-separated [default: c**2]."),
+        click.option("--overflow", type=click.Choice(OVERFLOW_RULES), default="error",
+                     show_default=True, help="Rule where no action keeps 0 <= q-c <= B-M."),
+        click.option("--drop-penalty", type=float, default=0.0, show_default=True,
+                     help="Cost per lost packet (overflow drop or reject)."),
+    ]
+
+    @functools.wraps(func)
+    def wrapper(**kwargs: Any) -> Any:
+        kwargs["system"] = QueueSystem(
+            buffer=kwargs.pop("buffer"), batch=kwargs.pop("batch"),
+            max_tx=kwargs.pop("max_tx"), alpha=kwargs.pop("alpha"), lam=kwargs.pop("lam"),
+            power=_parse_power(kwargs.pop("power")), overflow=kwargs.pop("overflow"),
+            drop_penalty=kwargs.pop("drop_penalty"),
+        )
+        return func(**kwargs)
+
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
+def json_option(func: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option("--json", "as_json", is_flag=True,
+                        help="Print one JSON object on stdout.")(func)
+
+
+def policy_table(policy: np.ndarray, optimal: np.ndarray | None = None) -> str:
+    """A readable table: queue length, packets sent, probability (and the optimum)."""
+    lines = ["  q  send  prob" + ("  optimal" if optimal is not None else "")]
+    for q, row in enumerate(np.asarray(policy)):
+        acts = np.flatnonzero(row > 1e-12)
+        for i, a in enumerate(acts):
+            head = f"{q:>3}" if i == 0 else "   "
+            line = f"{head}  {a:>4}  {row[a]:.4f}"
+            if optimal is not None and i == 0:
+                line += f"  {int(optimal[q]):>7}"
+            lines.append(line)
+    return "\n".join(lines)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(__version__, prog_name="qgreedyucb")
+def cli() -> None:
+    """Exact and learned delay-optimal schedulers for a power-constrained queue.
+
+    The system (Zhao, Lee, Chen): a buffer of B packets, Bernoulli(alpha) arrivals of M
+    packets, a transmitter sending up to C packets a slot at power cost e(c) (default c**2).
+    Reward per slot: -(q/(alpha M) + lam e(c)).
+    """
+
+
+@cli.command()
+@system_options
+@click.option("--power-budget", type=float, default=None,
+              help="Solve P1: least delay with average power <= this budget.")
+@click.option("--method", type=click.Choice(["pi", "rvi", "lp"]), default="pi",
+              show_default=True, help="Solver for P2 (P1 always uses the LP).")
+@json_option
+def solve(system: QueueSystem, power_budget: float | None, method: str, as_json: bool) -> None:
+    """The exact optimal scheduler (problem P2, or P1 with --power-budget)."""
+    from .solve import solve as solve_mdp
+
+    mdp = system.mdp()
+    sol = solve_mdp(mdp, method=method, power_budget=power_budget)
+    method_used = "lp" if power_budget is not None else method
+    if as_json:
+        out: dict[str, Any] = {"system": system.as_dict(), "power_budget": power_budget}
+        out.update(sol.to_dict())
+        out["method"] = method_used
+        emit_json(out)
+        return
+    problem = f"P1 (least delay, power budget {power_budget:g})" if power_budget is not None \
+        else f"P2 (lam = {system.lam:g})"
+    click.echo(f"system {system.label()}: {problem}, method {method_used}")
+    click.echo(f"gain  {sol.gain:.6f}   delay {sol.delay:.6f}   power {sol.power:.6f}"
+               + (f"   drops {sol.drops:.6f}" if system.overflow != "error" else ""))
+    if sol.multiplier is not None:
+        click.echo(f"multiplier lambda* {sol.multiplier:.6f}")
+    if not sol.converged:
+        click.echo(f"warning: {sol.message}", err=True)
+    click.echo(policy_table(sol.policy))
+
+
+@cli.command()
+@system_options
+@click.option("--plot", "plot_file", type=click.Path(dir_okay=False), default=None,
+              help="Draw the delay-power plane (paper Fig. 2) to this PNG/SVG file.")
+@click.option("--limit", type=int, default=200_000, show_default=True,
+              help="Most threshold policies to enumerate for the points.")
+@json_option
+def tradeoff(system: QueueSystem, plot_file: str | None, limit: int, as_json: bool) -> None:
+    """The optimal delay-power trade-off curve and every threshold policy's point."""
+    from .solve import threshold_policies, tradeoff_curve
+
+    mdp = system.mdp()
+    vertices = tradeoff_curve(mdp)
+    points = threshold_policies(mdp, limit=limit)
+    if plot_file:
+        from .plots import save, tradeoff_plot
+
+        save(tradeoff_plot(vertices, points, system=system), plot_file)
+    if as_json:
+        emit_json({
+            "system": system.as_dict(),
+            "vertices": [v.to_dict() for v in vertices],
+            "points": [{"power": p.power, "delay": p.delay, "policy": list(p.policy)}
+                       for p in points],
+            "plot": plot_file,
+        })
+        return
+    click.echo(f"system {system.label()}: {len(vertices)} vertices on the optimal curve, "
+               f"{len(points)} threshold policies")
+    click.echo("   power      delay   lam range            policy")
+    for v in vertices:
+        hi = "inf" if math.isinf(v.lam_max) else f"{v.lam_max:.4f}"
+        click.echo(f"{v.power:8.4f}  {v.delay:9.4f}   [{v.lam_min:.4f}, {hi:>7}]   "
+                   + ",".join(str(a) for a in v.policy))
+    if plot_file:
+        click.echo(f"plot written to {plot_file}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: one-line errors with exit status 2 instead of tracebacks."""
+    try:
+        cli.main(args=argv, prog_name="qgreedyucb", standalone_mode=False)
+    except click.exceptions.NoArgsIsHelpError as exc:
+        click.echo(exc.ctx.get_help() if exc.ctx else str(exc))
+        return 0
+    except click.UsageError as exc:
+        hint = f" (see 'qgreedyucb {exc.ctx.info_name} --help')" if exc.ctx else ""
+        click.echo(f"error: {exc.format_message()}{hint}".replace("\n", " "), err=True)
+        return 2
+    except ValueError as exc:
+        click.echo(f"error: {exc}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        return 130
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

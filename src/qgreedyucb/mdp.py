@@ -1,0 +1,161 @@
+"""Finite average-reward MDPs in a compact sparse form, and policy helpers.
+
+Every consumer of a system (exact solvers, compiled learners, the Gymnasium environment) reads
+the same arrays of a :class:`TabularMDP`. A valid state-action pair has at most ``K`` successors,
+stored padded in ``(S, A, K)`` arrays (the queue has ``K = 2``: no arrival, arrival), so memory is
+linear in the number of pairs; a dense ``(S, S, A)`` array is never built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+
+@dataclass(frozen=True, eq=False)
+class TabularMDP:
+    """A finite MDP with per-transition rewards and a valid-action mask.
+
+    Attributes:
+        valid: (S, A) bool, ``valid[s, a]`` is True when action ``a`` may be taken in ``s``.
+        next_state: (S, A, K) int64, successor states of each pair (padding repeats ``s``).
+        next_prob: (S, A, K) float64, their probabilities (padding has 0; rows sum to 1 on
+            valid pairs).
+        next_reward: (S, A, K) float64, reward of each transition ``(s, a, s')``.
+        delay: (S,) float64, delay cost of being in state ``s`` for one slot.
+        power: (S, A) float64, power cost of action ``a`` in ``s``.
+        drops: (S, A, K) float64, packets lost on each transition (0 without overflow).
+        lam: weight of power in the reward.
+        drop_penalty: cost per lost packet in the reward.
+        start_state: the state every run and every evaluation starts from.
+        name: readable description.
+
+    The reward of a transition is ``-(delay[s] + lam * power[s, a] + drop_penalty * drops)``.
+    """
+
+    valid: np.ndarray
+    next_state: np.ndarray
+    next_prob: np.ndarray
+    delay: np.ndarray
+    power: np.ndarray
+    drops: np.ndarray
+    lam: float = 1.0
+    drop_penalty: float = 0.0
+    start_state: int = 0
+    name: str = "mdp"
+    next_reward: np.ndarray = field(init=False, repr=False)
+    reward: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        cost = (
+            self.delay[:, None, None]
+            + self.lam * self.power[:, :, None]
+            + self.drop_penalty * self.drops
+        )
+        next_reward = np.where(self.valid[:, :, None], -cost, 0.0)
+        object.__setattr__(self, "next_reward", next_reward)
+        object.__setattr__(self, "reward", np.einsum("sak,sak->sa", self.next_prob, next_reward))
+        for arr in (self.valid, self.next_state, self.next_prob, self.delay, self.power,
+                    self.drops, self.next_reward, self.reward):
+            arr.setflags(write=False)
+
+    @property
+    def n_states(self) -> int:
+        return int(self.valid.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.valid.shape[1])
+
+    @property
+    def n_pairs(self) -> int:
+        """Number of valid state-action pairs."""
+        return int(self.valid.sum())
+
+    def with_weights(self, lam: float, delay_weight: float = 1.0) -> TabularMDP:
+        """The same system with reward ``-(delay_weight * (delay + drop cost) + lam * power)``.
+
+        Used to move along the delay-power trade-off, including its ``lam = inf`` end
+        (``delay_weight = 0``, ``lam = 1``).
+        """
+        return TabularMDP(
+            valid=self.valid,
+            next_state=self.next_state,
+            next_prob=self.next_prob,
+            delay=self.delay * delay_weight,
+            power=self.power,
+            drops=self.drops,
+            lam=lam,
+            drop_penalty=self.drop_penalty * delay_weight,
+            start_state=self.start_state,
+            name=self.name,
+        )
+
+    def expected(self, values: np.ndarray) -> np.ndarray:
+        """Expected next-state value ``sum_k p[s,a,k] * values[next_state[s,a,k]]``: (S, A)."""
+        return np.einsum("sak,sak->sa", self.next_prob, values[self.next_state])
+
+    def expected_drops(self) -> np.ndarray:
+        """Expected packets lost per slot for each pair: (S, A)."""
+        return np.einsum("sak,sak->sa", self.next_prob, self.drops)
+
+    def valid_actions(self, s: int) -> np.ndarray:
+        """The valid actions of state ``s``, ascending."""
+        return np.flatnonzero(self.valid[s])
+
+    def policy_matrix(self, policy: np.ndarray) -> np.ndarray:
+        """Normalise a policy to (S, A) probabilities and check it against the mask.
+
+        Args:
+            policy: (S,) integer actions (deterministic) or (S, A) probabilities.
+
+        Raises:
+            ValueError: wrong shape, an invalid action, or probabilities that do not sum to 1.
+        """
+        S, A = self.valid.shape
+        arr = np.asarray(policy)
+        if arr.shape == (S,):
+            if not np.issubdtype(arr.dtype, np.integer):
+                if not np.all(np.equal(np.mod(arr, 1), 0)):
+                    raise ValueError(f"policy: deterministic policies hold integers, got {arr}")
+                arr = arr.astype(np.int64)
+            if arr.min() < 0 or arr.max() >= A:
+                raise ValueError(f"policy: actions must lie in 0..{A - 1}, got {arr.tolist()}")
+            bad = ~self.valid[np.arange(S), arr]
+            if bad.any():
+                s = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"policy: action {int(arr[s])} is not valid in state {s}; "
+                    f"valid actions there: {self.valid_actions(s).tolist()}"
+                )
+            mat = np.zeros((S, A))
+            mat[np.arange(S), arr] = 1.0
+            return mat
+        if arr.shape != (S, A):
+            raise ValueError(f"policy: expected shape ({S},) or ({S}, {A}), got {arr.shape}")
+        mat = np.asarray(arr, dtype=float)
+        if np.any(mat < -1e-12) or np.any(mat[~self.valid] > 1e-12):
+            raise ValueError("policy: probabilities must be >= 0 and 0 on invalid actions")
+        if not np.allclose(mat.sum(axis=1), 1.0, atol=1e-9):
+            raise ValueError("policy: each state's probabilities must sum to 1")
+        return np.where(self.valid, np.clip(mat, 0.0, None), 0.0)
+
+    def transition_matrix(self, policy: np.ndarray) -> sp.csr_matrix:
+        """Sparse (S, S) transition matrix of a stationary policy."""
+        pi = self.policy_matrix(policy)
+        S = self.n_states
+        weight = pi[:, :, None] * self.next_prob
+        keep = weight > 0
+        rows = np.broadcast_to(np.arange(S)[:, None, None], weight.shape)[keep]
+        return sp.csr_matrix((weight[keep], (rows, self.next_state[keep])), shape=(S, S))
+
+    def greedy(self, values: np.ndarray) -> np.ndarray:
+        """Greedy deterministic policy of an (S, A) table over valid actions (lowest on ties)."""
+        return np.where(self.valid, values, -np.inf).argmax(axis=1)
+
+
+def greedy_actions(policy: np.ndarray) -> np.ndarray:
+    """Most likely action per state of an (S, A) policy (lowest index on ties): (S,)."""
+    return np.asarray(policy).argmax(axis=1)

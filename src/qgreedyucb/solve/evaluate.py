@@ -1,0 +1,172 @@
+"""Exact evaluation of a stationary policy: long-run distribution, gain, delay, power, bias.
+
+A policy of the queue may have transient states and, for odd policies, several recurrent
+classes (for example B=6, M=3, C=3 and c = 0,0,0,0,3,3,3 keeps {1,4}, {2,5} and {3,6} apart).
+The long-run distribution is therefore the Cesaro limit from the start state: the stationary
+distribution of each closed class, weighted by the probability of being absorbed in it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+from ..mdp import TabularMDP
+from .result import Solution
+
+
+@dataclass(frozen=True)
+class ChainStructure:
+    """Recurrent classes of a Markov chain.
+
+    Attributes:
+        classes: list of int arrays, the states of each closed communicating class.
+        stationary: list of (len(class),) arrays, the stationary distribution on each class.
+    """
+
+    classes: list[np.ndarray]
+    stationary: list[np.ndarray]
+
+    @property
+    def unichain(self) -> bool:
+        return len(self.classes) == 1
+
+
+def _stationary(P: sp.csr_matrix) -> np.ndarray:
+    """Stationary distribution of an irreducible chain: solve pi (I - P) = 0, sum(pi) = 1."""
+    n = P.shape[0]
+    if n == 1:
+        return np.ones(1)
+    # (I - P)^T pi = 0 with the first equation replaced by sum(pi) = 1.
+    M = (sp.identity(n, format="csr") - P).T.tocsr()
+    M = sp.vstack([sp.csr_matrix(np.ones((1, n))), M[1:]]).tocsc()
+    b = np.zeros(n)
+    b[0] = 1.0
+    pi = spla.spsolve(M, b)
+    pi = np.clip(np.asarray(pi, dtype=float), 0.0, None)
+    return pi / pi.sum()
+
+
+def closed_classes(P: sp.csr_matrix) -> list[np.ndarray]:
+    """The closed communicating classes of a chain (strongly connected, nothing leaves)."""
+    n_comp, labels = connected_components(P, directed=True, connection="strong")
+    coo = P.tocoo()
+    leaving = labels[coo.row] != labels[coo.col]
+    open_comp = np.zeros(n_comp, dtype=bool)
+    open_comp[labels[coo.row[leaving]]] = True
+    return [np.flatnonzero(labels == comp) for comp in np.flatnonzero(~open_comp)]
+
+
+def chain_structure(P: sp.csr_matrix) -> ChainStructure:
+    """Find the closed classes of a chain and their stationary distributions."""
+    classes = closed_classes(P)
+    stationary = [_stationary(P[cls][:, cls].tocsr()) for cls in classes]
+    return ChainStructure(classes, stationary)
+
+
+def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, ChainStructure]:
+    """Cesaro-limit state distribution of the chain started in ``start``: (S,)."""
+    n = P.shape[0]
+    structure = chain_structure(P)
+    reach = np.zeros(n, dtype=bool)
+    reach[breadth_first_order(P, start, directed=True, return_predecessors=False)] = True
+    dist = np.zeros(n)
+    in_class = {int(s): k for k, cls in enumerate(structure.classes) for s in cls}
+    if start in in_class:
+        k = in_class[start]
+        dist[structure.classes[k]] = structure.stationary[k]
+        return dist, structure
+    closed = np.zeros(n, dtype=bool)
+    for cls in structure.classes:
+        closed[cls] = True
+    transient = np.flatnonzero(reach & ~closed)
+    pos = {int(s): i for i, s in enumerate(transient)}
+    P_tt = P[transient][:, transient]
+    system = (sp.identity(len(transient), format="csc") - P_tt).tocsc()
+    e = np.zeros(len(transient))
+    e[pos[start]] = 1.0
+    # Expected visits to transient states from `start`: x (I - P_tt) = e_start.
+    visits = np.atleast_1d(spla.spsolve(system.T.tocsc(), e))
+    for k, cls in enumerate(structure.classes):
+        if not reach[cls[0]]:
+            continue
+        into = np.asarray(P[transient][:, cls].sum(axis=1)).ravel()
+        weight = float(visits @ into)
+        dist[cls] += weight * structure.stationary[k]
+    return dist / dist.sum(), structure
+
+
+def poisson_bias(P: sp.csr_matrix, r: np.ndarray, reference: int) -> tuple[float, np.ndarray]:
+    """Gain and bias of a unichain policy: ``g + h = r + P h`` with ``h[reference] = 0``.
+
+    The column of ``h[reference]`` is replaced by the column of ``g``, which keeps the system
+    square and sparse.
+    """
+    n = P.shape[0]
+    coo = P.tocoo()
+    keep = coo.col != reference
+    rows = np.concatenate([np.arange(n), coo.row[keep], np.arange(n)])
+    cols = np.concatenate([np.arange(n), coo.col[keep], np.full(n, reference)])
+    vals = np.concatenate([np.where(np.arange(n) == reference, 0.0, 1.0), -coo.data[keep],
+                           np.ones(n)])
+    A = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
+    x = spla.spsolve(A, r)
+    x = np.atleast_1d(np.asarray(x, dtype=float))
+    gain = float(x[reference])
+    bias = x.copy()
+    bias[reference] = 0.0
+    return gain, bias
+
+
+def evaluate(
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    *,
+    reference: int = 0,
+    method: str = "evaluate",
+    **fields: object,
+) -> Solution:
+    """Exact long-run figures of a stationary policy started from ``mdp.start_state``.
+
+    Args:
+        mdp: the system.
+        policy: (S,) deterministic actions or (S, A) probabilities.
+        reference: state whose bias is pinned to 0.
+        method, fields: passed on to the :class:`Solution` (solvers use this).
+
+    Returns:
+        A :class:`Solution`; ``bias`` is None when the policy has several recurrent classes.
+
+    Example:
+        >>> from qgreedyucb import QueueSystem
+        >>> mdp = QueueSystem(buffer=6, batch=3, max_tx=3, alpha=0.4).mdp()
+        >>> round(evaluate(mdp, [0, 1, 2, 2, 2, 2, 3]).gain, 6)
+        -3.900885
+    """
+    pi = mdp.policy_matrix(policy)
+    P = mdp.transition_matrix(pi)
+    dist, structure = long_run_distribution(P, mdp.start_state)
+    reward = (pi * mdp.reward).sum(axis=1)
+    delay = float(dist @ mdp.delay)
+    power = float(dist @ (pi * mdp.power).sum(axis=1))
+    drops = float(dist @ (pi * mdp.expected_drops()).sum(axis=1))
+    gain = float(dist @ reward)
+    bias = None
+    if structure.unichain:
+        _, bias = poisson_bias(P, reward, reference)
+    values: dict[str, object] = {"bias": bias}
+    values.update(fields)
+    return Solution(
+        gain=gain,
+        delay=delay,
+        power=power,
+        drops=drops,
+        policy=pi,
+        distribution=dist,
+        method=method,
+        **values,  # type: ignore[arg-type]
+    )

@@ -1,0 +1,143 @@
+"""Occupation-measure linear programs (Puterman 1994, Sec. 8.8; Altman 1999) solved by HiGHS.
+
+Variables ``x(s, a) >= 0`` over the valid pairs are long-run state-action frequencies:
+``sum_a x(j, a) = sum_{s,a} x(s, a) P(j | s, a)`` for every ``j`` and ``sum x = 1``.
+P2 maximises ``sum x R``; P1 minimises the delay ``sum x d`` subject to the power
+``sum x e <= power_budget``, whose dual value is the Lagrange multiplier lambda*.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import OptimizeResult, linprog
+from scipy.sparse.csgraph import breadth_first_order
+
+from ..mdp import TabularMDP
+from .evaluate import evaluate
+from .pi import route_to
+from .result import Solution
+
+_METHODS = ("highs", "highs-ipm", "highs-ds")
+
+
+def reachable_states(mdp: TabularMDP) -> np.ndarray:
+    """Mask (S,) of the states some policy reaches from the start state."""
+    S = mdp.n_states
+    edges = mdp.valid[:, :, None] & (mdp.next_prob > 0)
+    rows = np.broadcast_to(np.arange(S)[:, None, None], edges.shape)[edges]
+    graph = sp.csr_matrix((np.ones(len(rows)), (rows, mdp.next_state[edges])), shape=(S, S))
+    mask = np.zeros(S, dtype=bool)
+    mask[breadth_first_order(graph, mdp.start_state, return_predecessors=False)] = True
+    return mask
+
+
+def _balance(mdp: TabularMDP) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
+    """Pairs (n, 2), equality matrix (S + 1, n) and right-hand side of the occupation LP.
+
+    Only states reachable from the start take part, so the optimum is the best gain from the
+    start state even when the MDP is not communicating.
+    """
+    S, _, K = mdp.next_state.shape
+    pairs = np.argwhere(mdp.valid & reachable_states(mdp)[:, None])
+    n = len(pairs)
+    s, a = pairs[:, 0], pairs[:, 1]
+    cols = np.arange(n)
+    out_rows = mdp.next_state[s, a].ravel()
+    out_vals = -mdp.next_prob[s, a].ravel()
+    rows = np.concatenate([s, out_rows, np.full(n, S)])
+    cols_all = np.concatenate([cols, np.repeat(cols, K), cols])
+    vals = np.concatenate([np.ones(n), out_vals, np.ones(n)])
+    A = sp.csr_matrix((vals, (rows, cols_all)), shape=(S + 1, n))
+    b = np.zeros(S + 1)
+    b[S] = 1.0
+    return pairs, A, b
+
+
+def _solve(c: np.ndarray, A_eq: sp.csr_matrix, b_eq: np.ndarray,
+           A_ub: np.ndarray | None = None, b_ub: np.ndarray | None = None) -> OptimizeResult:
+    """HiGHS, retrying other HiGHS methods on a solve error (seen near infeasibility)."""
+    res = None
+    for method in _METHODS:
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=(0, None),
+                      method=method)
+        if res.status in (0, 2):  # solved, or proven infeasible
+            return res
+    assert res is not None
+    return res
+
+
+def _policy_from_occupation(mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Policy (S, A) of an occupation measure; unvisited states are routed to the support."""
+    S, A = mdp.valid.shape
+    occ = np.zeros((S, A))
+    x = np.where(x > 1e-10 * x.max(), x, 0.0)
+    occ[pairs[:, 0], pairs[:, 1]] = x
+    mass = occ.sum(axis=1)
+    support = np.flatnonzero(mass > 0)
+    det = route_to(mdp, np.where(mdp.valid, occ, -1.0).argmax(axis=1), support, strict=False)
+    policy = np.zeros((S, A))
+    policy[np.arange(S), det] = 1.0
+    policy[support] = occ[support] / mass[support, None]
+    return policy
+
+
+def _delay_cost(mdp: TabularMDP) -> np.ndarray:
+    """Per-pair cost minimised by P1: delay plus the drop penalty, (S, A)."""
+    return mdp.delay[:, None] + mdp.drop_penalty * mdp.expected_drops()
+
+
+def least_power(mdp: TabularMDP) -> float:
+    """The least achievable average power of any policy (an LP)."""
+    pairs, A_eq, b_eq = _balance(mdp)
+    res = _solve(mdp.power[pairs[:, 0], pairs[:, 1]], A_eq, b_eq)
+    if res.status != 0:
+        raise RuntimeError(f"least_power: HiGHS failed: {res.message}")
+    return float(res.fun)
+
+
+def linear_program(
+    mdp: TabularMDP, *, power_budget: float | None = None, reference: int = 0
+) -> Solution:
+    """Solve P2 (``power_budget=None``) or P1 (least delay with power <= budget) as an LP.
+
+    Args:
+        mdp: the system (its ``lam`` is used by P2 only).
+        power_budget: E_th of problem P1; None solves P2.
+        reference: state whose bias is 0.
+
+    Returns:
+        A :class:`Solution` (method ``"lp"``). For P1 the policy randomises in at most one
+        state and ``multiplier`` is lambda*, read from the dual of the power constraint.
+
+    Raises:
+        ValueError: a negative budget, or one below the least achievable power (the message
+            gives that least power).
+    """
+    pairs, A_eq, b_eq = _balance(mdp)
+    s, a = pairs[:, 0], pairs[:, 1]
+    multiplier = None
+    if power_budget is None:
+        res = _solve(-mdp.reward[s, a], A_eq, b_eq)
+    else:
+        budget = float(power_budget)
+        if not np.isfinite(budget) or budget < 0:
+            raise ValueError(f"power_budget={power_budget!r}: must be a finite number >= 0")
+        floor = least_power(mdp)
+        if budget < floor - 1e-9 * max(1.0, floor):
+            raise ValueError(
+                f"power_budget={power_budget!r}: infeasible; the least achievable average "
+                f"power of this system is {floor:.6g}, allowed: power_budget >= {floor:.6g}"
+            )
+        budget = max(budget, floor)
+        res = _solve(_delay_cost(mdp)[s, a], A_eq, b_eq,
+                     A_ub=mdp.power[s, a][None, :], b_ub=np.array([budget]))
+        if res.status == 0:
+            multiplier = max(0.0, -float(res.ineqlin.marginals[0]))
+    if res.status != 0:
+        return evaluate(mdp, np.argmax(mdp.valid, axis=1), method="lp", converged=False,
+                        message=f"linear program failed: {res.message}")
+    policy = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
+    message = f"HiGHS: {res.message}"
+    return evaluate(mdp, policy, reference=reference, method="lp", multiplier=multiplier,
+                    iterations=int(getattr(res, "nit", 0)), message=message)

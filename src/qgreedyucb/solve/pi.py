@@ -1,0 +1,124 @@
+"""Policy iteration for the average-reward problem P2 (Howard; Puterman 1994, Sec. 8.6)."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+
+from ..mdp import TabularMDP
+from .evaluate import chain_structure, closed_classes, evaluate, poisson_bias
+from .result import Solution
+
+
+class NotCommunicating(ValueError):
+    """Some state cannot reach the target set under any policy."""
+
+
+def route_to(mdp: TabularMDP, policy: np.ndarray, target: np.ndarray, *, strict: bool = True
+             ) -> np.ndarray:
+    """Keep ``policy`` on ``target`` states and send every other state towards them.
+
+    States outside ``target`` get, layer by layer, an action with a successor already routed,
+    so the chain reaches ``target`` with probability 1 from anywhere. That needs every state to
+    reach ``target`` under some policy (true of every queue with alpha < 1: sending the most
+    possible empties it); with ``strict=False`` the states that cannot keep their actions.
+
+    Args:
+        policy: (S,) deterministic actions.
+        target: states to keep (a closed set of ``policy``).
+        strict: raise :class:`NotCommunicating` when some state cannot reach ``target``.
+    """
+    out = np.array(policy, dtype=np.int64)
+    done = np.zeros(mdp.n_states, dtype=bool)
+    done[target] = True
+    while not done.all():
+        reaches = (mdp.next_prob > 0) & done[mdp.next_state]
+        ok = mdp.valid & reaches.any(axis=2) & ~done[:, None]
+        states = np.flatnonzero(ok.any(axis=1))
+        if states.size == 0:
+            if strict:
+                raise NotCommunicating("route_to: some states cannot reach the target set")
+            break
+        # Lowest valid action that reaches: a fixed, documented choice.
+        out[states] = ok[states].argmax(axis=1)
+        done[states] = True
+    return out
+
+
+def initial_policy(mdp: TabularMDP) -> np.ndarray:
+    """Send as much as allowed in every state: a unichain start that empties the queue."""
+    return np.where(mdp.valid, np.arange(mdp.n_actions)[None, :], -1).max(axis=1)
+
+
+def policy_iteration(
+    mdp: TabularMDP,
+    *,
+    initial: np.ndarray | None = None,
+    reference: int = 0,
+    max_iter: int = 1000,
+    tol: float = 1e-10,
+) -> Solution:
+    """Solve P2 (maximise average reward) by policy iteration with sparse linear solves.
+
+    Each evaluation solves ``g + h = r_pi + P_pi h`` with ``h[reference] = 0`` (sparse LU);
+    each improvement takes ``argmax_a R(s,a) + sum P h`` and keeps the current action unless
+    another beats it by more than ``tol`` (relative), so the iteration cannot cycle on ties.
+    If an improvement yields a policy with several recurrent classes, the best class is kept
+    and every other state is routed to it (its gain is at least as good). An MDP in which
+    that is impossible (alpha = 1 with C = M: the queue can never shrink) is not
+    communicating; it is handed to the linear program over the states reachable from the
+    start, which is exact for the gain from the start state, and the message says so.
+
+    Args:
+        mdp: the system.
+        initial: (S,) starting policy; default sends as much as allowed.
+        reference: state whose bias is 0.
+        max_iter: iteration limit; reaching it gives ``converged=False`` and a warning.
+        tol: relative tolerance of the improvement test.
+
+    Returns:
+        A deterministic optimal :class:`Solution` (method ``"pi"``).
+    """
+    policy = initial_policy(mdp) if initial is None else np.asarray(initial, dtype=np.int64)
+    mdp.policy_matrix(policy)  # validates
+    rows = np.arange(mdp.n_states)
+    converged = False
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        P = mdp.transition_matrix(policy)
+        if len(closed_classes(P)) > 1:
+            structure = chain_structure(P)
+            gains = [float(pi_k @ mdp.reward[cls, policy[cls]])
+                     for cls, pi_k in zip(structure.classes, structure.stationary, strict=True)]
+            best = structure.classes[int(np.argmax(gains))]
+            try:
+                policy = route_to(mdp, policy, best)
+            except NotCommunicating:
+                from .lp import linear_program
+
+                sol = linear_program(mdp, reference=reference)
+                return replace(sol, method="pi", message="policy iteration: the MDP is not "
+                               "communicating; solved by the linear program instead. "
+                               + sol.message)
+            P = mdp.transition_matrix(policy)
+        r = mdp.reward[rows, policy]
+        _gain, bias = poisson_bias(P, r, reference)
+        q = np.where(mdp.valid, mdp.reward + mdp.expected(bias), -np.inf)
+        best_value = q.max(axis=1)
+        current = q[rows, policy]
+        slack = tol * (1.0 + np.abs(best_value))
+        improve = current < best_value - slack
+        if not improve.any():
+            converged = True
+            break
+        policy = np.where(improve, q.argmax(axis=1), policy)
+    message = f"policy iteration: {iterations} iterations"
+    if not converged:
+        message += f"; stopped at max_iter={max_iter} before the policy was stable"
+        warnings.warn(message, RuntimeWarning, stacklevel=2)
+    return evaluate(
+        mdp, policy, reference=reference, method="pi", converged=converged,
+        iterations=iterations, message=message,
+    )

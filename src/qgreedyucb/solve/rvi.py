@@ -1,0 +1,62 @@
+"""Relative value iteration for the average-reward problem P2 (Puterman 1994, Sec. 8.5.5)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..mdp import TabularMDP
+from .evaluate import evaluate
+from .result import Solution
+
+
+def relative_value_iteration(
+    mdp: TabularMDP,
+    *,
+    reference: int = 0,
+    tau: float = 0.5,
+    tol: float = 1e-11,
+    max_iter: int = 100_000,
+) -> Solution:
+    """Solve P2 by relative value iteration with the aperiodicity transform.
+
+    Iterates ``w = max_a [R(s,a) + tau * sum_s' P h(s') + (1 - tau) h(s)]``, ``h = w - w[ref]``
+    (the lazy chain ``tau P + (1 - tau) I`` has the same gain and optimal policies and is
+    aperiodic). Stops when the span of ``w - h`` is below ``tol * (1 + |gain|)``; the span
+    brackets the optimal gain: ``min(w - h) <= g* <= max(w - h)``.
+
+    Args:
+        mdp: the system.
+        reference: state pinned to 0.
+        tau: weight of the original chain, in (0, 1].
+        tol: relative span tolerance.
+        max_iter: iteration limit; reaching it gives ``converged=False`` and a warning.
+
+    Returns:
+        The greedy policy of the final values, exactly evaluated (method ``"rvi"``); the
+        message gives the bracket on g*.
+    """
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau={tau!r}: must lie in (0, 1]")
+    h = np.zeros(mdp.n_states)
+    lower, upper = -np.inf, np.inf
+    converged = False
+    iterations = 0
+    reward = np.where(mdp.valid, mdp.reward, -np.inf)
+    for iterations in range(1, max_iter + 1):
+        w = (reward + tau * mdp.expected(h)).max(axis=1) + (1.0 - tau) * h
+        diff = w - h
+        lower, upper = float(diff.min()), float(diff.max())
+        h = w - w[reference]
+        if upper - lower <= tol * (1.0 + abs(upper)):
+            converged = True
+            break
+    # h is the lazy chain's bias; the original chain's is tau * h, hence this greedy step.
+    policy = mdp.greedy(reward + tau * mdp.expected(h))
+    message = f"relative value iteration: {iterations} iterations, {lower!r} <= g* <= {upper!r}"
+    if not converged:
+        message += f"; stopped at max_iter={max_iter} before the span fell below tol"
+        warnings.warn(message, RuntimeWarning, stacklevel=2)
+    return evaluate(mdp, policy, reference=reference, method="rvi", converged=converged,
+                   iterations=iterations, message=message)

@@ -1,0 +1,189 @@
+"""The optimal delay-power trade-off (Chen, Chen, Lee, Shroff 2017) and threshold policies.
+
+The optimal curve ``D*(E)`` of problem P1 is decreasing, convex and piecewise linear; its
+vertices are deterministic policies, each optimal for P2 on an interval of lambda. We find
+them by parametric lambda (dichotomic search, Aneja and Nair 1979): between two known
+vertices, solve P2 at the lambda of the segment joining them; a strictly better policy is a
+new vertex between them, otherwise the segment lies on the curve. Collinear points are never
+added, so the vertices are exactly the corners.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mdp import TabularMDP
+from .evaluate import evaluate
+from .pi import policy_iteration
+from .result import Solution
+
+
+@dataclass(frozen=True)
+class Vertex:
+    """A corner of the optimal delay-power curve.
+
+    Attributes:
+        power, delay: its long-run averages (delay includes the drop penalty, if any).
+        policy: (S,) deterministic actions.
+        lam_min, lam_max: the lambda interval on which this policy is optimal for P2
+            (``lam_max = inf`` for the least-power corner).
+    """
+
+    power: float
+    delay: float
+    policy: tuple[int, ...]
+    lam_min: float
+    lam_max: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "power": self.power,
+            "delay": self.delay,
+            "policy": list(self.policy),
+            "lam_min": self.lam_min,
+            "lam_max": None if math.isinf(self.lam_max) else self.lam_max,
+        }
+
+
+@dataclass(frozen=True)
+class ThresholdPoint:
+    """A threshold (monotone deterministic) policy and its delay-power point."""
+
+    power: float
+    delay: float
+    policy: tuple[int, ...]
+
+
+def _delay_of(sol: Solution, mdp: TabularMDP) -> float:
+    return sol.delay + mdp.drop_penalty * sol.drops
+
+
+def _solve_at(mdp: TabularMDP, lam: float, delay_weight: float = 1.0) -> Solution:
+    return policy_iteration(mdp.with_weights(lam, delay_weight))
+
+
+def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10_000
+                   ) -> list[Vertex]:
+    """Vertices of the optimal delay-power curve, from least delay to least power.
+
+    Args:
+        mdp: the system (its own ``lam`` is ignored).
+        tol: relative tolerance below which a point counts as on a segment.
+        max_vertices: safety limit on the number of corners.
+
+    Returns:
+        Vertices sorted by decreasing power (increasing delay). Consecutive vertices' lambda
+        intervals meet at the slope of the segment between them.
+    """
+    def point(sol: Solution) -> tuple[float, float, tuple[int, ...]]:
+        exact = evaluate(mdp, sol.greedy)  # figures on the original weights
+        return exact.power, _delay_of(exact, mdp), tuple(int(a) for a in sol.greedy)
+
+    # Ends: least delay (lam = 0) and least power (lam = inf, i.e. delay weight 0). Each may
+    # be one of several tied policies; a spurious end is removed below.
+    first = point(_solve_at(mdp, 0.0))
+    last = point(_solve_at(mdp, 1.0, delay_weight=0.0))
+    if abs(first[0] - last[0]) <= tol * max(1.0, abs(first[0])):
+        corners = [first]
+    else:
+        result = [first]
+        segments = [(first, last)]
+        while segments:
+            left, right = segments.pop()
+            lam = _slope(left, right)
+            cand = point(_solve_at(mdp, lam))
+            line = left[1] + lam * left[0]
+            value = cand[1] + lam * cand[0]
+            if value < line - tol * max(1.0, abs(line)) and cand[0] not in (left[0], right[0]):
+                segments.append((cand, right))
+                segments.append((left, cand))  # popped first: corners come out in order
+            else:
+                result.append(right)
+            if len(result) > max_vertices:
+                raise RuntimeError(f"tradeoff_curve: more than max_vertices={max_vertices}")
+        corners = result
+    corners = _lower_hull(corners, tol)
+    vertices = []
+    for i, (power, delay, policy) in enumerate(corners):
+        lam_min = 0.0 if i == 0 else _slope(corners[i - 1], corners[i])
+        lam_max = math.inf if i == len(corners) - 1 else _slope(corners[i], corners[i + 1])
+        vertices.append(Vertex(power, delay, policy, lam_min, lam_max))
+    return vertices
+
+
+def _slope(a: tuple[float, float, tuple[int, ...]], b: tuple[float, float, tuple[int, ...]]
+           ) -> float:
+    """Lambda at which corners a (more power) and b (less power) tie: (D_b - D_a)/(E_a - E_b)."""
+    return (b[1] - a[1]) / (a[0] - b[0])
+
+
+def _lower_hull(points: list[tuple[float, float, tuple[int, ...]]], tol: float
+                ) -> list[tuple[float, float, tuple[int, ...]]]:
+    """Keep the corners of the lower-left convex hull (sorted by decreasing power).
+
+    Removes a tied end (same delay with more power, or same power with more delay) and any
+    point on or above the segment of its neighbours.
+    """
+    hull: list[tuple[float, float, tuple[int, ...]]] = []
+    for p in points:
+        while hull and p[1] <= hull[-1][1] + tol * max(1.0, abs(p[1])):
+            hull.pop()  # p has less power and no more delay: it dominates
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            # b is kept only if it lies strictly below the segment a-p.
+            t = (a[0] - b[0]) / (a[0] - p[0])
+            on_line = a[1] + t * (p[1] - a[1])
+            if b[1] < on_line - tol * max(1.0, abs(on_line)):
+                break
+            hull.pop()
+        hull.append(p)
+    return hull
+
+
+def count_threshold_policies(mdp: TabularMDP) -> int:
+    """How many monotone deterministic policies :func:`threshold_policies` would list."""
+    S, _A = mdp.valid.shape
+    ways = mdp.valid[0].astype(object) * 1
+    for s in range(1, S):
+        cum = np.cumsum(ways)
+        ways = np.where(mdp.valid[s], cum, 0)
+    return int(sum(ways))
+
+
+def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[ThresholdPoint]:
+    """Every deterministic policy with ``c(q)`` valid and nondecreasing in ``q``, evaluated.
+
+    Args:
+        mdp: the system.
+        limit: refuse (ValueError) when there are more policies than this.
+
+    Returns:
+        One :class:`ThresholdPoint` per policy, in lexicographic order of the policy.
+    """
+    count = count_threshold_policies(mdp)
+    if count > limit:
+        raise ValueError(
+            f"threshold_policies: this system has {count} monotone policies, more than "
+            f"limit={limit}; use a smaller system or raise the limit"
+        )
+    S = mdp.n_states
+    options = [mdp.valid_actions(s) for s in range(S)]
+    points: list[ThresholdPoint] = []
+    policy = np.zeros(S, dtype=np.int64)
+
+    def extend(s: int, floor: int) -> None:
+        if s == S:
+            sol = evaluate(mdp, policy)
+            points.append(ThresholdPoint(sol.power, _delay_of(sol, mdp),
+                                         tuple(int(a) for a in policy)))
+            return
+        for a in options[s]:
+            if a >= floor:
+                policy[s] = a
+                extend(s + 1, int(a))
+
+    extend(0, 0)
+    return points

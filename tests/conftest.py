@@ -1,0 +1,30 @@
+"""Shared fixtures: the paper's systems, and the --runslow switch for long experiments."""
+
+from __future__ import annotations
+
+import pytest
+
+from qgreedyucb import QueueSystem
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--runslow", action="store_true", help="also run tests marked slow")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--runslow"):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --runslow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture
+def paper_b12() -> QueueSystem:
+    return QueueSystem(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0)
+
+
+@pytest.fixture
+def paper_b6() -> QueueSystem:
+    return QueueSystem(buffer=6, batch=3, max_tx=3, alpha=0.4, lam=1.0)

@@ -1,0 +1,98 @@
+"""Command-line smoke tests: readable output, --json, one-line errors with exit status 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from qgreedyucb.cli import main
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+PAPER = ["-B", "12", "-M", "5", "-C", "5", "--alpha", "0.4", "--lam", "1"]
+
+
+@pytest.mark.parametrize("method", ["pi", "rvi", "lp"])
+def test_solve_json(capsys: pytest.CaptureFixture[str], method: str) -> None:
+    code, out, _ = run(capsys, "solve", *PAPER, "--method", method, "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert data["gain"] == pytest.approx(-7.645276, abs=1e-6)
+    assert data["greedy"] == [0, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 5]
+    assert len(data["policy"]) == 13 and len(data["policy"][0]) == 6
+    assert data["method"] == method and data["multiplier"] is None
+    assert {"delay", "power"} <= set(data)
+
+
+def test_solve_readable_table(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "solve", "--buffer", "6", "--batch", "3", "--max-tx", "3",
+                       "--alpha", "0.4")
+    assert code == 0
+    assert "gain  -3.900885" in out
+    assert "  q  send  prob" in out
+
+
+def test_solve_power_budget(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4",
+                       "--power-budget", "2.5", "--json")
+    data = json.loads(out)
+    assert code == 0 and data["method"] == "lp"
+    assert data["power"] == pytest.approx(2.5)
+    assert data["multiplier"] == pytest.approx(0.694444, abs=1e-6)
+
+
+def test_tradeoff_json_and_plot(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    png = tmp_path / "fig2.png"
+    code, out, _ = run(capsys, "tradeoff", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4",
+                       "--plot", str(png), "--json")
+    assert code == 0
+    data = json.loads(out)
+    assert len(data["points"]) == 40
+    assert data["vertices"][0]["lam_min"] == 0 and data["vertices"][-1]["lam_max"] is None
+    assert {"power", "delay", "policy", "lam_min", "lam_max"} <= set(data["vertices"][0])
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (["-B", "0", "-M", "3", "-C", "3", "--alpha", "0.4"], "buffer=0"),
+        (["-B", "6", "-M", "0", "-C", "3", "--alpha", "0.4"], "batch=0"),
+        (["-B", "6", "-M", "3", "-C", "0", "--alpha", "0.4"], "max_tx=0"),
+        (["-B", "3", "-M", "3", "-C", "3", "--alpha", "0.4"], "batch=3"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0"], "alpha=0.0"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "nan"], "alpha=nan"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--lam", "-2"], "lam=-2.0"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--lam", "inf"], "lam=inf"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--overflow", "x"], "overflow"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power", "0,3,4,5"], "convex"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power", "0,a"], "--power"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power-budget", "-1"],
+         "power_budget=-1.0"),
+        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power-budget", "1"],
+         "least achievable average power"),
+        (["-B", "10", "-M", "5", "-C", "4", "--alpha", "0.4"], "overflow='drop'"),
+        (["-B", "six", "-M", "3", "-C", "3", "--alpha", "0.4"], "'six' is not a valid integer"),
+    ],
+)
+def test_bad_input_one_line_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str],
+                                   text: str) -> None:
+    code, out, err = run(capsys, "solve", *argv)
+    assert code == 2
+    assert out == ""
+    assert text in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_help_and_version(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "--help")
+    assert code == 0 and "solve" in out and "tradeoff" in out
+    code, out, _ = run(capsys, "--version")
+    assert code == 0 and "qgreedyucb" in out

@@ -1,0 +1,217 @@
+"""Exact solvers: known answers, cross-checks between methods, P1, the trade-off curve."""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from qgreedyucb import (
+    QueueSystem,
+    evaluate,
+    least_power,
+    linear_program,
+    policy_iteration,
+    relative_value_iteration,
+    threshold_policies,
+    tradeoff_curve,
+)
+from qgreedyucb.solve import count_threshold_policies
+
+
+@pytest.mark.parametrize(
+    ("params", "gain", "policy"),
+    [
+        ((12, 5, 5), -7.645276, [0, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 5]),
+        ((6, 3, 3), -3.900885, [0, 1, 2, 2, 2, 2, 3]),
+        ((10, 4, 4), -5.627036, [0, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4]),
+    ],
+)
+def test_known_answers(params: tuple[int, int, int], gain: float, policy: list[int]) -> None:
+    mdp = QueueSystem(*params, alpha=0.4, lam=1.0).mdp()
+    for solver in (policy_iteration, relative_value_iteration, linear_program):
+        sol = solver(mdp)
+        assert sol.gain == pytest.approx(gain, abs=1e-6)
+        assert sol.greedy.tolist() == policy
+        assert sol.converged
+        assert sol.gain == pytest.approx(-(sol.delay + sol.power), abs=1e-12)
+
+
+def test_paper_b10_m5_c4_refused_under_error_and_solvable_under_drop() -> None:
+    with pytest.raises(ValueError, match="overflow='drop'"):
+        QueueSystem(10, 5, 4, 0.4)
+    for rule in ("drop", "reject"):
+        mdp = QueueSystem(10, 5, 4, 0.4, overflow=rule).mdp()
+        a, b = policy_iteration(mdp), linear_program(mdp)
+        assert a.gain == pytest.approx(b.gain, abs=1e-8)
+
+
+def test_evaluate_handles_several_recurrent_classes(paper_b6: QueueSystem) -> None:
+    mdp = paper_b6.mdp()
+    sol = evaluate(mdp, [0, 0, 0, 0, 3, 3, 3])
+    # From q=0 the chain enters {3, 6}: q=3 sends 0, q=6 sends 3; stays at 3 w.p. 0.6.
+    assert sol.bias is None
+    assert sol.distribution[[3, 6]].sum() == pytest.approx(1.0)
+    assert sol.distribution[3] == pytest.approx(0.6)
+    assert sol.gain == pytest.approx(-(0.6 * 2.5 + 0.4 * (5 + 9)))
+
+
+def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:
+    mdp = paper_b12.mdp()
+    policy = policy_iteration(mdp).greedy
+    rng = np.random.default_rng(7)
+    n = 200_000
+    arrivals = rng.random(n) < 0.4
+    s, total = 0, 0.0
+    rewards = np.empty(n)
+    for t in range(n):
+        a = policy[s]
+        rewards[t] = mdp.reward[s, a]
+        s = mdp.next_state[s, a, int(arrivals[t])]
+    total = rewards.mean()
+    # Batch means give a standard error that accounts for correlation.
+    se = rewards.reshape(100, -1).mean(axis=1).std(ddof=1) / 10
+    assert abs(total - evaluate(mdp, policy).gain) < 4 * se
+
+
+system_strategy = st.builds(
+    lambda room, m, extra, alpha, lam: QueueSystem(m + 1 + room, m, m + extra, alpha, lam),
+    st.integers(0, 10), st.integers(1, 4), st.integers(0, 3),
+    st.floats(0.05, 0.99), st.floats(0.0, 5.0),
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(system=system_strategy)
+def test_pi_rvi_lp_and_best_threshold_agree(system: QueueSystem) -> None:
+    mdp = system.mdp()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pi, rvi, lp = policy_iteration(mdp), relative_value_iteration(mdp), linear_program(mdp)
+    assert rvi.gain == pytest.approx(pi.gain, abs=1e-8)
+    assert lp.gain == pytest.approx(pi.gain, abs=1e-8)
+    if count_threshold_policies(mdp) <= 3000:
+        best = max(-(p.delay + system.lam * p.power) for p in threshold_policies(mdp))
+        assert best == pytest.approx(pi.gain, abs=1e-8)
+    assert np.all(np.diff(pi.greedy) >= 0), "optimal policy is monotone when C >= M"
+
+
+@pytest.mark.parametrize(("batch", "max_tx"), [(2, 2), (2, 4), (1, 3)])
+def test_deterministic_arrivals_alpha_one(batch: int, max_tx: int) -> None:
+    # alpha = 1 with C = M: the queue never shrinks, so the MDP is not communicating.
+    mdp = QueueSystem(7, batch, max_tx, 1.0, 0.5).mdp()
+    pi, lp = policy_iteration(mdp), linear_program(mdp)
+    assert pi.gain == pytest.approx(lp.gain, abs=1e-9)
+    options = [mdp.valid_actions(s) for s in range(mdp.n_states)]
+    best = max(evaluate(mdp, np.array(p)).gain for p in itertools.product(*options))
+    assert pi.gain == pytest.approx(best, abs=1e-9)
+
+
+def test_pi_equals_brute_force_over_all_deterministic_policies() -> None:
+    for params in [(4, 2, 2, 0.5, 1.0), (5, 2, 3, 0.3, 0.4), (4, 1, 2, 0.7, 2.0)]:
+        mdp = QueueSystem(*params).mdp()
+        options = [mdp.valid_actions(s) for s in range(mdp.n_states)]
+        best = max(evaluate(mdp, np.array(p)).gain for p in itertools.product(*options))
+        assert policy_iteration(mdp).gain == pytest.approx(best, abs=1e-10)
+
+
+def test_pymdptoolbox_relative_value_iteration_agrees() -> None:
+    mdptoolbox = pytest.importorskip("mdptoolbox.mdp")
+    for params in [(12, 5, 5, 0.4, 1.0), (6, 3, 3, 0.4, 1.0), (9, 2, 4, 0.6, 0.3)]:
+        mdp = QueueSystem(*params).mdp()
+        S, A = mdp.valid.shape
+        P = np.zeros((A, S, S))
+        R = np.zeros((S, A))
+        for s, a in itertools.product(range(S), range(A)):
+            if mdp.valid[s, a]:
+                for k in range(2):
+                    P[a, s, mdp.next_state[s, a, k]] += mdp.next_prob[s, a, k]
+                R[s, a] = mdp.reward[s, a]
+            else:  # an invalid action: stay, at a cost no valid action has
+                P[a, s, s] = 1.0
+                R[s, a] = -1e6
+        solver = mdptoolbox.RelativeValueIteration(P, R, epsilon=1e-10, max_iter=100_000)
+        solver.run()
+        ours = policy_iteration(mdp)
+        assert list(solver.policy) == ours.greedy.tolist()
+        assert evaluate(mdp, np.array(solver.policy)).gain == pytest.approx(ours.gain, abs=1e-9)
+
+
+def test_p1_meets_budget_lies_on_curve_and_randomises_once(paper_b6: QueueSystem) -> None:
+    mdp = paper_b6.mdp()
+    vertices = tradeoff_curve(mdp)
+    for budget in np.linspace(vertices[-1].power, vertices[0].power, 9)[1:-1]:
+        sol = linear_program(mdp, power_budget=budget)
+        assert sol.power <= budget + 1e-9
+        assert len(sol.randomized_states) <= 1
+        # On the curve: linear interpolation between the neighbouring vertices.
+        pw = [v.power for v in vertices][::-1]
+        dl = [v.delay for v in vertices][::-1]
+        assert sol.delay == pytest.approx(np.interp(budget, pw, dl), abs=1e-8)
+        # Duality: D*(E) = max over lam of min_pi D + lam (P - E), attained at lam*.
+        lam = sol.multiplier
+        assert lam is not None and lam >= 0
+        p2 = policy_iteration(mdp.with_weights(lam))
+        assert -p2.gain - lam * budget == pytest.approx(sol.delay, abs=1e-8)
+
+
+def test_p1_bad_and_infeasible_budgets(paper_b6: QueueSystem) -> None:
+    mdp = paper_b6.mdp()
+    floor = least_power(mdp)
+    with pytest.raises(ValueError, match=r"infeasible; the least achievable average power"):
+        linear_program(mdp, power_budget=floor * 0.9)
+    with pytest.raises(ValueError, match=r"power_budget=-1.0: must be a finite number >= 0"):
+        linear_program(mdp, power_budget=-1.0)
+    loose = linear_program(mdp, power_budget=100.0)
+    assert loose.multiplier == pytest.approx(0.0, abs=1e-9)
+
+
+def test_tradeoff_curve_shape_and_lambda_ranges(paper_b6: QueueSystem) -> None:
+    mdp = paper_b6.mdp()
+    vertices = tradeoff_curve(mdp)
+    assert [v.policy for v in vertices][3] == (0, 1, 2, 2, 2, 2, 3)
+    powers = np.array([v.power for v in vertices])
+    delays = np.array([v.delay for v in vertices])
+    assert np.all(np.diff(powers) < 0) and np.all(np.diff(delays) > 0)
+    slopes = np.diff(delays) / -np.diff(powers)
+    assert np.all(np.diff(slopes) > 0), "convex: slopes grow towards low power"
+    assert vertices[0].lam_min == 0 and np.isinf(vertices[-1].lam_max)
+    for a, b in itertools.pairwise(vertices):
+        assert a.lam_max == pytest.approx(b.lam_min)
+        assert sum(x != y for x, y in zip(a.policy, b.policy, strict=True)) == 1
+    # Each vertex is P2-optimal inside its lambda range, and lam = 1 picks the paper's policy.
+    for v in vertices:
+        lam = v.lam_min + 0.5 * (min(v.lam_max, v.lam_min + 2.0) - v.lam_min)
+        assert policy_iteration(mdp.with_weights(lam)).greedy.tolist() == list(v.policy)
+
+
+@settings(max_examples=15, deadline=None)
+@given(system=system_strategy.filter(lambda s: s.buffer <= 8))
+def test_tradeoff_curve_is_the_lower_hull_of_all_threshold_points(system: QueueSystem) -> None:
+    mdp = system.mdp()
+    vertices = tradeoff_curve(mdp)
+    pw = np.array([v.power for v in vertices])[::-1]
+    dl = np.array([v.delay for v in vertices])[::-1]
+    for p in threshold_policies(mdp):
+        if pw[0] - 1e-9 <= p.power <= pw[-1] + 1e-9:
+            assert p.delay >= np.interp(p.power, pw, dl) - 1e-8
+        else:
+            assert p.power >= pw[0] - 1e-9
+    for v in vertices:
+        lp = linear_program(mdp, power_budget=v.power)
+        assert lp.delay == pytest.approx(v.delay, abs=1e-7)
+
+
+def test_threshold_policies_are_monotone_and_counted(paper_b6: QueueSystem) -> None:
+    mdp = paper_b6.mdp()
+    points = threshold_policies(mdp)
+    assert len(points) == count_threshold_policies(mdp) == 40
+    for p in points:
+        assert all(b >= a for a, b in itertools.pairwise(p.policy))
+        assert all(mdp.valid[s, a] for s, a in enumerate(p.policy))
+    with pytest.raises(ValueError, match="more than limit=10"):
+        threshold_policies(mdp, limit=10)

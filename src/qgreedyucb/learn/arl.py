@@ -1,0 +1,75 @@
+"""Average-payoff RL, Singh (1994) Algorithm 3 (the paper's "ARL" baseline).
+
+Singh, "Reinforcement learning algorithms for average-payoff Markovian decision processes",
+AAAI 1994; the reward-rate update with the TD error as in Wan, Naik, Sutton (2021):
+
+    d = r - rho + max_a' Q(s',a') - Q(s,a);  Q(s,a) += g_k d;  rho += beta d,
+
+with one reference pair pinned to Q = 0 (it is never updated), which fixes the free constant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from numba import njit
+
+from .common import (
+    TIES,
+    Settings,
+    check_choice,
+    check_positive,
+    check_state,
+    check_unit,
+    epsilon_greedy,
+    max_valid,
+    step_size,
+)
+
+CITATION = ("Singh (1994), Reinforcement learning algorithms for average-payoff Markovian "
+            "decision processes, AAAI, Algorithm 3")
+
+EPSILON, PHI, THETA, BETA, REF_STATE, REF_ACTION, TIE = range(7)
+RHO = 0
+
+
+@dataclass(frozen=True)
+class ARLSettings(Settings):
+    """Args:
+        epsilon: exploration probability (paper: 0.01).
+        phi, theta: Q step size phi / (k + theta).
+        beta: reward-rate step size, in (0, 1].
+        ref_state, ref_action: the pair pinned to Q = 0 (must be valid).
+        ties: "random" or "lowest".
+    """
+
+    epsilon: float = 0.01
+    phi: float = 1.0
+    theta: float = 1.0
+    beta: float = 0.01
+    ref_state: int = 0
+    ref_action: int = 0
+    ties: str = "random"
+
+    def validate(self) -> None:
+        check_unit("epsilon", self.epsilon)
+        check_positive("phi", self.phi)
+        check_positive("theta", self.theta)
+        check_unit("beta", self.beta, open_low=True)
+        check_state("ref_state", self.ref_state)
+        check_state("ref_action", self.ref_action)
+        check_choice("ties", self.ties, TIES)
+
+
+@njit(inline="always")
+def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    return epsilon_greedy(q, s, valid, n_valid, params[EPSILON], params[TIE] == 0.0, rng)
+
+
+@njit(inline="always")
+def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    counts[s, a] += 1
+    td = r - scalars[RHO] + max_valid(q, s_next, valid, n_valid) - q[s, a]
+    if not (s == int(params[REF_STATE]) and a == int(params[REF_ACTION])):
+        q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
+    scalars[RHO] += params[BETA] * td

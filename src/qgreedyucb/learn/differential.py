@@ -1,0 +1,64 @@
+"""Differential Q-learning (Wan, Naik, Sutton 2021), no reference state.
+
+    d = r - Rbar + max_a' Q(s',a') - Q(s,a);  Q(s,a) += g_k d;  Rbar += eta g_k d.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from numba import njit
+
+from .common import (
+    TIES,
+    Settings,
+    check_choice,
+    check_positive,
+    check_unit,
+    epsilon_greedy,
+    max_valid,
+    step_size,
+)
+
+CITATION = ("Wan, Naik, Sutton (2021), Learning and planning in average-reward Markov "
+            "decision processes, ICML")
+
+EPSILON, PHI, THETA, ETA, TIE = range(5)
+RBAR = 0
+
+
+@dataclass(frozen=True)
+class DifferentialSettings(Settings):
+    """Args:
+        epsilon: exploration probability (0.01 as for the paper's baselines).
+        phi, theta: step size phi / (k + theta).
+        eta: reward-rate step relative to the Q step, > 0.
+        ties: "random" or "lowest".
+    """
+
+    epsilon: float = 0.01
+    phi: float = 1.0
+    theta: float = 1.0
+    eta: float = 0.1
+    ties: str = "random"
+
+    def validate(self) -> None:
+        check_unit("epsilon", self.epsilon)
+        check_positive("phi", self.phi)
+        check_positive("theta", self.theta)
+        check_positive("eta", self.eta)
+        check_choice("ties", self.ties, TIES)
+
+
+@njit(inline="always")
+def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    return epsilon_greedy(q, s, valid, n_valid, params[EPSILON], params[TIE] == 0.0, rng)
+
+
+@njit(inline="always")
+def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    counts[s, a] += 1
+    gamma = step_size(counts[s, a], params[PHI], params[THETA])
+    td = r - scalars[RBAR] + max_valid(q, s_next, valid, n_valid) - q[s, a]
+    q[s, a] += gamma * td
+    scalars[RBAR] += params[ETA] * gamma * td

@@ -1,0 +1,111 @@
+"""Q-greedyUCB (paper Algorithm 1 with Eq. 3): RVI Q-learning with a UCB bonus.
+
+Zhao, Lee, Chen, "Q-greedyUCB: a New Exploration Policy for Adaptive and Resource-efficient
+Scheduling". Acts greedily on Q-hat, the running minimum of Q (line 9), which starts at 0:
+with negative rewards an untried pair looks best, so every action is tried. Update (Eq. 3):
+
+    Q(s,a) <- (1 - g_k) Q(s,a) + g_k (r + max_a' Q(s',a') - max_v Q(i,v) + b_k),
+    b_k = sigma sqrt(ln(S A k t / delta) / k),   g_k = phi / (k + theta),  k = N(s,a).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .common import (
+    TIES,
+    Settings,
+    argmax_valid,
+    check_choice,
+    check_positive,
+    check_state,
+    check_unit,
+    max_valid,
+    step_size,
+)
+from .rng import randint, uniform
+
+CITATION = "Zhao, Lee, Chen: Q-greedyUCB, Algorithm 1 and Eq. (3)"
+
+# params indices, in the field order of QGreedyUCBSettings
+SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES, N_ACTIONS = range(10)
+
+
+@dataclass(frozen=True)
+class QGreedyUCBSettings(Settings):
+    """Settings of Q-greedyUCB; each of the paper's ambiguities is one of them.
+
+    Args:
+        sigma: exploration weight of the bonus, > 0 (paper: 1).
+        delta: confidence parameter in ln(SAkt/delta), in (0, 1) (paper: 0.01).
+        phi, theta: step size phi / (k + theta) (paper: 1/(k+1)).
+        reference: reference state i of max_v Q(i, v) (0: keeps the Q-hat = 0 start
+            optimistic).
+        ties: "random" (uniform among maximisers) or "lowest".
+        epsilon: probability of a uniform valid action instead (the journal variant's mix;
+            0 as in Algorithm 1, where the listed epsilon is unused).
+        target: next-state value from "q" (Eq. 3 as printed) or "qhat".
+        n_states, n_actions: S and A inside the log factor; 0 means the MDP's own.
+    """
+
+    sigma: float = 1.0
+    delta: float = 0.01
+    phi: float = 1.0
+    theta: float = 1.0
+    reference: int = 0
+    ties: str = "random"
+    epsilon: float = 0.0
+    target: str = "q"
+    n_states: int = 0
+    n_actions: int = 0
+
+    def validate(self) -> None:
+        check_positive("sigma", self.sigma)
+        check_unit("delta", self.delta, open_low=True, open_high=True)
+        check_positive("phi", self.phi)
+        check_positive("theta", self.theta)
+        check_state("reference", self.reference)
+        check_choice("ties", self.ties, TIES)
+        check_unit("epsilon", self.epsilon)
+        check_choice("target", self.target, ("q", "qhat"))
+        check_state("n_states", self.n_states)
+        check_state("n_actions", self.n_actions)
+
+
+@njit(inline="always")
+def act(s, t, q, qhat, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    """Algorithm 1, line 4: ``argmax_a Q-hat(s, a)`` (optionally epsilon-mixed)."""
+    if params[EPSILON] > 0.0 and uniform(rng) < params[EPSILON]:
+        a = valid[s, randint(rng, n_valid[s])]
+    else:
+        a = argmax_valid(qhat, s, valid, n_valid, params[TIE] == 0.0, rng)
+    return a
+
+
+@njit(inline="always")
+def update(s, a, r, s_next, t, q, qhat, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    """Algorithm 1, lines 6-9."""
+    counts[s, a] += 1
+    k = counts[s, a]
+    iota = math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA])
+    bonus = params[SIGMA] * math.sqrt(iota / k)
+    gamma = step_size(k, params[PHI], params[THETA])
+    table = qhat if params[TARGET] == 1.0 else q
+    future = max_valid(table, s_next, valid, n_valid)
+    i = int(params[REFERENCE])
+    offset = max_valid(q, i, valid, n_valid)
+    q[s, a] = (1.0 - gamma) * q[s, a] + gamma * (r + future - offset + bonus)
+    if q[s, a] < qhat[s, a]:
+        qhat[s, a] = q[s, a]
+
+
+def prepare(settings: QGreedyUCBSettings, n_states: int, n_actions: int) -> np.ndarray:
+    """Kernel parameters, with S and A filled in from the MDP unless set."""
+    params = settings.to_params()
+    params[N_STATES] = settings.n_states or n_states
+    params[N_ACTIONS] = settings.n_actions or n_actions
+    return params

@@ -1,0 +1,365 @@
+"""Runs of a learner on an MDP: chunked, resumable, with log-spaced exact learning curves."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..mdp import TabularMDP
+from ..solve import evaluate, policy_iteration
+from .common import Settings
+from .kernel import advance, valid_lists
+from .registry import Algorithm, get_algorithm, make_settings
+from .rng import seed_streams
+
+CHUNK = 1 << 20  # most steps between two looks at the run (progress, checkpoints)
+
+
+def checkpoint_grid(steps: int, per_decade: int = 20) -> np.ndarray:
+    """Log-spaced steps ``round(10**(j/per_decade))`` up to ``steps``, every power of ten
+    included, and ``steps`` itself: (n,) int64, increasing."""
+    if per_decade < 1:
+        raise ValueError(f"checkpoints_per_decade={per_decade!r}: must be an integer >= 1")
+    top = math.log10(steps)
+    grid = np.round(10.0 ** (np.arange(0, math.floor(top * per_decade) + 1) / per_decade))
+    powers = 10 ** np.arange(0, math.floor(top) + 1)
+    grid = np.unique(np.concatenate([grid, powers, [steps]]).astype(np.int64))
+    return grid[(grid >= 1) & (grid <= steps)]
+
+
+@dataclass
+class Trace:
+    """The learning curve of one run.
+
+    Attributes:
+        t: (n,) checkpoint steps.
+        average_reward: (n,) running average reward ``sum of rewards / t``.
+        regret: (n,) cumulative regret ``t g* - sum of rewards``.
+        greedy: (n, S) the greedy policy (argmax of Q, lowest on ties) at each checkpoint.
+        greedy_gain: (n,) exact gain of each greedy policy (``g* - greedy_gain`` is the
+            policy regret).
+        optimal_gain: g*; optimal_policy: (S,) the exact optimum (policy iteration).
+        converged_at: first checkpoint after which every greedy policy is optimal, or None.
+        steps_per_second: simulation throughput of this run.
+    """
+
+    algorithm: str
+    settings: dict[str, Any]
+    seed: int
+    steps: int
+    t: np.ndarray
+    average_reward: np.ndarray
+    regret: np.ndarray
+    greedy: np.ndarray
+    greedy_gain: np.ndarray
+    optimal_gain: float
+    optimal_policy: np.ndarray
+    converged_at: int | None
+    steps_per_second: float
+    q: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+
+    @property
+    def final_average_reward(self) -> float:
+        return float(self.average_reward[-1])
+
+    @property
+    def final_regret(self) -> float:
+        return float(self.regret[-1])
+
+    @property
+    def policy_regret(self) -> np.ndarray:
+        return self.optimal_gain - self.greedy_gain
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready summary with the checkpoint lists."""
+        return {
+            "seed": self.seed,
+            "final_average_reward": self.final_average_reward,
+            "regret": self.final_regret,
+            "greedy": self.greedy[-1].tolist(),
+            "greedy_gain": float(self.greedy_gain[-1]),
+            "converged_at": self.converged_at,
+            "steps_per_second": self.steps_per_second,
+            "checkpoints": {
+                "t": self.t.tolist(),
+                "average_reward": self.average_reward.tolist(),
+                "regret": self.regret.tolist(),
+                "greedy_gain": self.greedy_gain.tolist(),
+            },
+        }
+
+
+class Run:
+    """One learner on one MDP from one seed, advanced in chunks.
+
+    The whole state (tables, counts, scalars, both random streams, the step, the state, the
+    reward sum and the checkpoints so far) is in :meth:`snapshot`, so a run can be saved,
+    resumed and continued with results identical to an uninterrupted one.
+
+    Args:
+        mdp: the system.
+        algorithm: learner name (see :data:`ALGORITHMS`).
+        settings: its settings (defaults when None).
+        steps: total steps, >= 1.
+        seed: the run's seed; arrivals and the agent draw from streams spawned from it.
+        checkpoints_per_decade: density of the log-spaced checkpoints.
+        optimal: the exact optimum, if already known (saves a solve).
+    """
+
+    def __init__(self, mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
+                 steps: int, seed: int = 0, checkpoints_per_decade: int = 20,
+                 optimal: tuple[float, np.ndarray] | None = None) -> None:
+        self.algo: Algorithm = get_algorithm(algorithm)
+        self.settings = settings if settings is not None else self.algo.settings()
+        if not isinstance(self.settings, self.algo.settings):
+            raise ValueError(f"settings: expected {self.algo.settings.__name__} for "
+                             f"{algorithm!r}, got {type(self.settings).__name__}")
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+            raise ValueError(f"steps={steps!r}: must be an integer >= 1")
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed={seed!r}: must be an integer >= 0")
+        self.mdp = mdp
+        self.steps = int(steps)
+        self.seed = int(seed)
+        self._check_settings()
+        self.grid = checkpoint_grid(self.steps, checkpoints_per_decade)
+        if optimal is None:
+            sol = policy_iteration(mdp)
+            optimal = (sol.gain, sol.greedy)
+        self.optimal_gain, self.optimal_policy = float(optimal[0]), np.asarray(optimal[1])
+        S, A = mdp.valid.shape
+        self.params = self.algo.params(self.settings, S, A)
+        self.valid, self.n_valid = valid_lists(mdp.valid)
+        env_rng, agent_rng = seed_streams(self.seed)
+        self.state: dict[str, Any] = {
+            "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
+            "q": np.zeros((S, A)), "table": np.zeros((S, A)),
+            "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
+            "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
+        }
+        self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "greedy": []}
+
+    def _check_settings(self) -> None:
+        S = self.mdp.n_states
+        for name in ("reference", "ref_state"):
+            ref = getattr(self.settings, name, None)
+            if ref is not None and ref >= S:
+                raise ValueError(f"{name}={ref!r}: must be a state of the MDP, 0..{S - 1}")
+        if self.algo.name == "arl":
+            s, a = self.settings.ref_state, self.settings.ref_action  # type: ignore[attr-defined]
+            if a >= self.mdp.n_actions or not self.mdp.valid[s, a]:
+                raise ValueError(f"ref_action={a!r}: must be a valid action of state {s}; "
+                                 f"allowed: {self.mdp.valid_actions(s).tolist()}")
+
+    @property
+    def t(self) -> int:
+        return int(self.state["t"])
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.steps
+
+    def _advance(self, n: int) -> None:
+        st = self.state
+        mdp = self.mdp
+        start = time.perf_counter()
+        t, s, total = advance(
+            self.algo.act, self.algo.update, n, st["t"], st["s"], mdp.next_state,
+            mdp.next_prob, mdp.next_reward, self.valid, self.n_valid, st["q"], st["table"],
+            st["counts"], st["scalars"], self.params, st["agent_rng"], st["env_rng"])
+        st["elapsed"] += time.perf_counter() - start
+        st["t"], st["s"] = int(t), int(s)
+        st["reward_sum"] += float(total)
+
+    def step(self, max_steps: int = CHUNK) -> int:
+        """Advance to the next checkpoint, or by ``max_steps``, whichever is first.
+
+        Returns:
+            Steps taken (0 when the run is done).
+        """
+        if self.done:
+            return 0
+        nxt = int(self.grid[np.searchsorted(self.grid, self.t, side="right")])
+        n = min(nxt - self.t, max_steps)
+        self._advance(n)
+        if self.t == nxt:
+            self.records["t"].append(self.t)
+            self.records["reward_sum"].append(self.state["reward_sum"])
+            self.records["greedy"].append(self.mdp.greedy(self.state["q"]))
+        return n
+
+    def run(self, progress: Callable[[int], None] | None = None,
+            until: int | None = None) -> Run:
+        """Advance to the end (or to step ``until``), calling ``progress(steps)`` per chunk."""
+        stop = self.steps if until is None else min(until, self.steps)
+        while self.t < stop:
+            n = self.step(max_steps=min(CHUNK, stop - self.t))
+            if progress is not None:
+                progress(n)
+        return self
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything needed to resume: plain values and copies of arrays."""
+        return {
+            "algorithm": self.algo.name, "settings": self.settings.as_dict(),
+            "steps": self.steps, "seed": self.seed, "grid": self.grid.copy(),
+            "optimal_gain": self.optimal_gain, "optimal_policy": self.optimal_policy.copy(),
+            "state": {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                      for k, v in self.state.items()},
+            "records": {k: list(v) for k, v in self.records.items()},
+        }
+
+    @classmethod
+    def restore(cls, mdp: TabularMDP, snap: dict[str, Any]) -> Run:
+        """Rebuild a run from :meth:`snapshot` (on the same MDP)."""
+        settings = make_settings(snap["algorithm"], **snap["settings"])
+        run = cls(mdp, snap["algorithm"], settings, steps=snap["steps"], seed=snap["seed"],
+                  optimal=(snap["optimal_gain"], snap["optimal_policy"]))
+        run.grid = np.asarray(snap["grid"])
+        run.state = {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                     for k, v in snap["state"].items()}
+        run.records = {k: list(v) for k, v in snap["records"].items()}
+        return run
+
+    def trace(self, tol: float = 1e-9) -> Trace:
+        """The learning curve so far, with the exact gain of every recorded greedy policy."""
+        t = np.asarray(self.records["t"], dtype=np.int64)
+        sums = np.asarray(self.records["reward_sum"], dtype=float)
+        greedy = np.asarray(self.records["greedy"], dtype=np.int64).reshape(len(t), -1)
+        cache: dict[bytes, float] = {}
+        gains = np.empty(len(t))
+        for i, pol in enumerate(greedy):
+            key = pol.tobytes()
+            if key not in cache:
+                cache[key] = evaluate(self.mdp, pol).gain
+            gains[i] = cache[key]
+        optimal = gains >= self.optimal_gain - tol * (1.0 + abs(self.optimal_gain))
+        converged_at = None
+        if len(t) and optimal[-1]:
+            bad = np.flatnonzero(~optimal)
+            converged_at = int(t[bad[-1] + 1]) if bad.size else int(t[0])
+        elapsed = self.state["elapsed"]
+        return Trace(
+            algorithm=self.algo.name, settings=self.settings.as_dict(), seed=self.seed,
+            steps=self.steps, t=t, average_reward=sums / np.maximum(t, 1),
+            regret=t * self.optimal_gain - sums, greedy=greedy, greedy_gain=gains,
+            optimal_gain=self.optimal_gain, optimal_policy=self.optimal_policy,
+            converged_at=converged_at,
+            steps_per_second=self.t / elapsed if elapsed > 0 else float("nan"),
+            q=self.state["q"].copy(),
+        )
+
+
+def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | None = None, *,
+        steps: int, seed: int = 0, checkpoints_per_decade: int = 20,
+        progress: Callable[[int], None] | None = None) -> Trace:
+    """Run one learner for ``steps`` slots and return its :class:`Trace`.
+
+    Example:
+        >>> from qgreedyucb import QueueSystem
+        >>> trace = run(QueueSystem(6, 3, 3, 0.4).mdp(), "qlearning", steps=10_000, seed=1)
+        >>> int(trace.t[-1])
+        10000
+    """
+    r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
+            checkpoints_per_decade=checkpoints_per_decade)
+    return r.run(progress).trace()
+
+
+# --- many seeds on many cores -------------------------------------------------------------
+
+_COUNTER: Any = None
+
+
+def _init_worker(counter: Any) -> None:
+    global _COUNTER
+    _COUNTER = counter
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:  # pragma: no cover - threadpoolctl ships with scipy's stack
+        pass
+
+
+def _tick(n: int) -> None:
+    if _COUNTER is not None:
+        with _COUNTER.get_lock():
+            _COUNTER.value += n
+
+
+def _one(args: tuple[TabularMDP, str, Settings, int, int, int, tuple[float, np.ndarray]]
+         ) -> Trace:
+    mdp, algorithm, settings, steps, seed, per_decade, optimal = args
+    r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
+            checkpoints_per_decade=per_decade, optimal=optimal)
+    return r.run(_tick).trace()
+
+
+def default_workers() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)
+
+
+def warm_up(algorithm: str) -> None:
+    """Compile the loop for ``algorithm`` (before forking workers, so they inherit it)."""
+    from ..system import QueueSystem
+
+    mdp = QueueSystem(3, 1, 1, 0.5).mdp()
+    Run(mdp, algorithm, steps=2, optimal=(0.0, np.zeros(4, dtype=np.int64))).run()
+
+
+def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
+              steps: int, seeds: Sequence[int], workers: int | None = None,
+              checkpoints_per_decade: int = 20,
+              progress: Callable[[int], None] | None = None) -> list[Trace]:
+    """Run one learner from several seeds, in parallel over ``workers`` processes.
+
+    Results do not depend on ``workers``: each seed's run is self-contained. ``progress`` is
+    called with the number of steps done since its last call.
+    """
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    algo = get_algorithm(algorithm)
+    settings = settings if settings is not None else algo.settings()
+    Run(mdp, algorithm, settings, steps=steps, optimal=(0.0, np.zeros(mdp.n_states)))
+    sol = policy_iteration(mdp)
+    optimal = (sol.gain, sol.greedy)
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers={workers!r}: must be an integer >= 1")
+    tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal)
+             for s in seeds]
+    if workers == 1 or len(tasks) == 1:
+        out = []
+        for task in tasks:
+            mdp_, name, sett, n, seed, per, opt = task
+            r = Run(mdp_, name, sett, steps=n, seed=seed, checkpoints_per_decade=per,
+                    optimal=opt)
+            out.append(r.run(progress).trace())
+        return out
+    warm_up(algorithm)
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    counter = ctx.Value("q", 0)
+    results: dict[int, Trace] = {}
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx,
+                             initializer=_init_worker, initargs=(counter,)) as pool:
+        futures = {pool.submit(_one, task): i for i, task in enumerate(tasks)}
+        pending = set(futures)
+        reported = 0
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            for fut in done:
+                results[futures[fut]] = fut.result()
+            if progress is not None:
+                now = counter.value
+                progress(now - reported)
+                reported = now
+    return [results[i] for i in range(len(tasks))]

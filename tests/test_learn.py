@@ -1,0 +1,271 @@
+"""Learners: compiled = interpreted, known single updates, determinism, the environment half."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numba import njit
+
+from qgreedyucb import QueueSystem
+from qgreedyucb.learn import (
+    ALGORITHMS,
+    Run,
+    checkpoint_grid,
+    make_settings,
+    run,
+    run_seeds,
+)
+from qgreedyucb.learn.kernel import advance, valid_lists
+from qgreedyucb.learn.rng import randint, seed_streams, uniform
+from qgreedyucb.mdp import TabularMDP
+
+SYSTEM = dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0)
+CASES = [
+    ("qgreedyucb", {}), ("qgreedyucb", {"sigma": 0.3, "delta": 0.2, "phi": 0.7, "theta": 2.0}),
+    ("qgreedyucb", {"ties": "lowest", "epsilon": 0.05, "target": "qhat", "reference": 2}),
+    ("qgreedyucb", {"n_states": 50, "n_actions": 7}),
+    ("qlearning", {}), ("qlearning", {"epsilon": 0.2, "phi": 0.5, "theta": 3.0,
+                                      "reference": 1, "ties": "lowest"}),
+    ("arl", {}), ("arl", {"epsilon": 0.1, "beta": 0.2, "ref_state": 5, "ref_action": 2,
+                          "ties": "lowest", "phi": 2.0, "theta": 4.0}),
+    ("rlearning", {}), ("rlearning", {"epsilon": 0.3, "beta": 0.05, "ties": "lowest",
+                                      "phi": 0.5, "theta": 0.5}),
+    ("differential", {}), ("differential", {"eta": 0.5, "epsilon": 0.2, "ties": "lowest",
+                                            "phi": 0.9, "theta": 1.5}),
+]
+
+
+def test_every_learner_has_a_compiled_equals_interpreted_case() -> None:
+    assert {name for name, _ in CASES} == set(ALGORITHMS)
+
+
+def test_compiled_equals_interpreted_step_for_step() -> None:
+    steps, seed = 4000, 11
+    cases = [[name, settings, SYSTEM, steps, seed] for name, settings in CASES]
+    script = Path(__file__).with_name("_interpreted.py")
+    proc = subprocess.run([sys.executable, str(script), json.dumps(cases)], capture_output=True,
+                          text=True, check=True)
+    interpreted = json.loads(proc.stdout)
+    mdp = QueueSystem(**SYSTEM).mdp()
+    for (name, settings), ref in zip(CASES, interpreted, strict=True):
+        r = Run(mdp, name, make_settings(name, **settings), steps=steps, seed=seed).run()
+        for key in ("q", "table", "counts", "scalars"):
+            np.testing.assert_array_equal(r.state[key], np.array(ref[key]), err_msg=f"{name} "
+                                          f"{settings} {key}")
+        assert r.state["reward_sum"] == ref["reward_sum"] and r.state["s"] == ref["s"]
+
+
+def tiny_mdp() -> TabularMDP:
+    """Two states, two actions; action 1 in state 0 moves to state 1 w.p. 0.5."""
+    valid = np.array([[True, True], [True, False]])
+    next_state = np.array([[[0, 0], [0, 1]], [[0, 1], [1, 1]]])
+    next_prob = np.array([[[1.0, 0.0], [0.5, 0.5]], [[0.5, 0.5], [1.0, 0.0]]])
+    return TabularMDP(valid=valid, next_state=next_state, next_prob=next_prob,
+                      delay=np.array([0.0, 2.0]), power=np.array([[0.0, 1.0], [0.0, 0.0]]),
+                      drops=np.zeros((2, 2, 2)), lam=1.0)
+
+
+def one_update(name: str, settings: dict[str, object], s: int, a: int, r: float, s_next: int,
+               t: int, q: np.ndarray, table: np.ndarray | None = None,
+               scalars: np.ndarray | None = None, counts: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    algo = ALGORITHMS[name]
+    mdp = tiny_mdp()
+    valid, n_valid = valid_lists(mdp.valid)
+    q = q.copy()
+    table = np.zeros((2, 2)) if table is None else table.copy()
+    counts = np.zeros((2, 2), dtype=np.int64) if counts is None else counts.copy()
+    scalars = np.zeros(4) if scalars is None else scalars.copy()
+    params = algo.params(make_settings(name, **settings), 2, 2)
+    algo.update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params,
+                seed_streams(0)[1])
+    return q, table, scalars
+
+
+def test_known_answer_qgreedyucb_eq3() -> None:
+    q = np.array([[-1.0, -2.0], [-3.0, 0.0]])
+    qhat = np.array([[-1.5, -0.5], [-3.0, 0.0]])
+    counts = np.array([[0, 2], [0, 0]])
+    # Visit 3 of (0, 1) at step t = 7; S = A = 2; sigma = 1, delta = 0.01, gamma = 1/(3+1).
+    new_q, new_hat, _ = one_update("qgreedyucb", {}, 0, 1, -4.0, 1, 7, q, qhat, counts=counts)
+    bonus = math.sqrt(math.log(2 * 2 * 3 * 7 / 0.01) / 3)
+    future, offset = -3.0, -1.0  # max over valid actions of Q(1, .) and of Q(0, .)
+    expected = 0.75 * -2.0 + 0.25 * (-4.0 + future - offset + bonus)
+    assert new_q[0, 1] == pytest.approx(expected, rel=1e-15)
+    assert new_hat[0, 1] == pytest.approx(min(-0.5, expected), rel=1e-15)
+    assert new_q[[0, 1, 1], [0, 0, 1]].tolist() == [-1.0, -3.0, 0.0]
+    # target = "qhat" takes the next state's value from Q-hat.
+    new_q, _, _ = one_update("qgreedyucb", {"target": "qhat"}, 0, 1, -4.0, 0, 7, q, qhat,
+                             counts=counts)
+    assert new_q[0, 1] == pytest.approx(0.75 * -2.0 + 0.25 * (-4.0 - 0.5 + 1.0 + bonus))
+
+
+def test_known_answer_baselines() -> None:
+    q = np.array([[-1.0, -2.0], [-3.0, 0.0]])
+    new, _, _ = one_update("qlearning", {}, 0, 1, -4.0, 1, 1, q)
+    assert new[0, 1] == pytest.approx(-2.0 + 0.5 * (-4.0 - 3.0 + 1.0 + 2.0))
+    rho = np.array([-2.5, 0, 0, 0])
+    new, _, sc = one_update("differential", {"eta": 0.2}, 0, 1, -4.0, 1, 1, q, scalars=rho)
+    td = -4.0 + 2.5 - 3.0 + 2.0
+    assert new[0, 1] == pytest.approx(-2.0 + 0.5 * td)
+    assert sc[0] == pytest.approx(-2.5 + 0.2 * 0.5 * td)
+    new, _, sc = one_update("arl", {"beta": 0.1}, 0, 1, -4.0, 1, 1, q, scalars=rho)
+    assert new[0, 1] == pytest.approx(-2.0 + 0.5 * td) and sc[0] == pytest.approx(-2.5 + 0.1 * td)
+    new, _, sc = one_update("arl", {"beta": 0.1}, 0, 0, -4.0, 1, 1, q, scalars=rho)
+    assert new[0, 0] == -1.0, "the reference pair stays pinned"
+    # R-learning: (0, 0) is greedy (Q = -1 > -2), so rho moves; (0, 1) is not.
+    new, _, sc = one_update("rlearning", {"beta": 0.1}, 0, 0, -4.0, 1, 1, q, scalars=rho)
+    assert new[0, 0] == pytest.approx(-1.0 + 0.5 * (-4.0 + 2.5 - 3.0 + 1.0))
+    assert sc[0] == pytest.approx(-2.5 + 0.1 * (-4.0 + 2.5 - 3.0 + 1.0))
+    _, _, sc = one_update("rlearning", {"beta": 0.1}, 0, 1, -4.0, 1, 1, q, scalars=rho)
+    assert sc[0] == -2.5
+
+
+def test_learners_only_take_valid_actions() -> None:
+    mdp = QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp()
+    for name in ALGORITHMS:
+        r = Run(mdp, name, make_settings(name, **({} if name == "qgreedyucb" else
+                                                  {"epsilon": 0.5})), steps=20_000).run()
+        assert not r.state["counts"][~mdp.valid].any()
+
+
+def test_same_seed_same_trace_and_worker_counts_agree() -> None:
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    a = run(mdp, "qgreedyucb", steps=30_000, seed=5)
+    b = run(mdp, "qgreedyucb", steps=30_000, seed=5)
+    np.testing.assert_array_equal(a.average_reward, b.average_reward)
+    np.testing.assert_array_equal(a.greedy, b.greedy)
+    c = run(mdp, "qgreedyucb", steps=30_000, seed=6)
+    assert not np.array_equal(a.average_reward, c.average_reward)
+    one = run_seeds(mdp, "qlearning", steps=50_000, seeds=[1, 2, 3], workers=1)
+    two = run_seeds(mdp, "qlearning", steps=50_000, seeds=[1, 2, 3], workers=2)
+    for x, y in zip(one, two, strict=True):
+        np.testing.assert_array_equal(x.regret, y.regret)
+        np.testing.assert_array_equal(x.q, y.q)
+
+
+def test_checkpoint_and_resume_equals_uninterrupted() -> None:
+    mdp = QueueSystem(12, 5, 5, 0.4).mdp()
+    full = Run(mdp, "qgreedyucb", steps=200_000, seed=9).run()
+    part = Run(mdp, "qgreedyucb", steps=200_000, seed=9).run(until=77_777)
+    snap = part.snapshot()
+    del part
+    resumed = Run.restore(mdp, snap).run()
+    a, b = full.trace(), resumed.trace()
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.average_reward, b.average_reward)
+    np.testing.assert_array_equal(a.q, b.q)
+
+
+def test_same_seed_same_arrivals_for_every_algorithm() -> None:
+    # All learners consume exactly one environment draw per step.
+    mdp = QueueSystem(12, 5, 5, 0.4).mdp()
+    streams = {name: Run(mdp, name, steps=5000, seed=4).run().state["env_rng"]
+               for name in ALGORITHMS}
+    first = next(iter(streams.values()))
+    for s in streams.values():
+        np.testing.assert_array_equal(s, first)
+
+
+@njit
+def _uniform_act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    return valid[s, randint(rng, n_valid[s])]
+
+
+@njit
+def _record(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    counts[s, a] += 1
+    q[s, a] += r  # reward sum of the pair
+    if s_next != s - a:  # an arrival
+        table[s, a] += 1.0
+    _ = uniform
+
+
+def test_environment_half_matches_transition_law() -> None:
+    system = QueueSystem(12, 5, 5, 0.3)
+    mdp = system.mdp()
+    valid, n_valid = valid_lists(mdp.valid)
+    q, table = np.zeros(mdp.valid.shape), np.zeros(mdp.valid.shape)
+    counts = np.zeros(mdp.valid.shape, dtype=np.int64)
+    env, agent = seed_streams(123)
+    advance(_uniform_act, _record, 400_000, 0, 0, mdp.next_state, mdp.next_prob,
+            mdp.next_reward, valid, n_valid, q, table, counts, np.zeros(4), np.zeros(1),
+            agent, env)
+    seen = counts > 0
+    n = counts[seen]
+    freq = table[seen] / n
+    bound = 4.5 * np.sqrt(0.3 * 0.7 / n)  # ~ a 4.5-sigma band per pair
+    assert np.all(np.abs(freq - 0.3) <= bound)
+    np.testing.assert_allclose(q[seen] / n, mdp.reward[seen])
+    assert seen.sum() == mdp.valid.sum()
+
+
+def test_checkpoint_grid() -> None:
+    grid = checkpoint_grid(10**7, 20)
+    assert grid[0] == 1 and grid[-1] == 10**7
+    assert set(10 ** np.arange(8)) <= set(grid.tolist())
+    per_decade = np.histogram(np.log10(grid[grid >= 10]), bins=np.arange(1, 8))[0]
+    assert np.all(per_decade >= 20)
+    assert checkpoint_grid(12345, 20)[-1] == 12345
+
+
+@pytest.mark.parametrize(
+    ("name", "settings", "text"),
+    [
+        ("qgreedyucb", {"sigma": 0}, "sigma=0: must be a finite number > 0"),
+        ("qgreedyucb", {"sigma": -1.0}, "sigma=-1.0"),
+        ("qgreedyucb", {"delta": 1.0}, "delta=1.0: must lie in (0, 1)"),
+        ("qgreedyucb", {"delta": 0.0}, "delta=0.0"),
+        ("qlearning", {"epsilon": 1.5}, "epsilon=1.5: must lie in [0, 1]"),
+        ("qlearning", {"epsilon": -0.1}, "epsilon=-0.1"),
+        ("qgreedyucb", {"ties": "first"}, "ties='first': allowed: 'random', 'lowest'"),
+        ("qgreedyucb", {"bogus": 1}, "unknown setting 'bogus'"),
+        ("nope", {}, "algorithm='nope': unknown; allowed: qgreedyucb"),
+    ],
+)
+def test_bad_settings(name: str, settings: dict[str, object], text: str) -> None:
+    with pytest.raises(ValueError) as info:
+        make_settings(name, **settings)
+    assert text in str(info.value) and "\n" not in str(info.value)
+
+
+def test_bad_steps_and_reference() -> None:
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    with pytest.raises(ValueError, match="steps=0: must be an integer >= 1"):
+        Run(mdp, "qlearning", steps=0)
+    with pytest.raises(ValueError, match=r"reference=9: must be a state of the MDP, 0..6"):
+        Run(mdp, "qlearning", make_settings("qlearning", reference=9), steps=10)
+    with pytest.raises(ValueError, match="ref_action=3: must be a valid action of state 0"):
+        Run(mdp, "arl", make_settings("arl", ref_action=3), steps=10)
+
+
+def _within(trace_gain: float, g: float) -> bool:
+    return abs(trace_gain - g) <= 0.01 * abs(g)
+
+
+def test_convergence_reduced() -> None:
+    """Reduced version of the slow test: B=6, M=3, C=3, 10^6 steps, 4 seeds."""
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    ucb = run_seeds(mdp, "qgreedyucb", steps=10**6, seeds=range(4), workers=2)
+    ql = run_seeds(mdp, "qlearning", steps=10**6, seeds=range(4), workers=2)
+    g = ucb[0].optimal_gain
+    assert sum(_within(t.greedy_gain[-1], g) for t in ucb) >= 3
+    assert sum(_within(t.greedy_gain[-1], g) for t in ql) >= 3
+    assert np.mean([t.final_regret for t in ucb]) < np.mean([t.final_regret for t in ql])
+
+
+@pytest.mark.slow
+def test_convergence_paper_system_1e7_steps() -> None:
+    mdp = QueueSystem(12, 5, 5, 0.4).mdp()
+    ucb = run_seeds(mdp, "qgreedyucb", steps=10**7, seeds=range(10))
+    ql = run_seeds(mdp, "qlearning", steps=10**7, seeds=range(10))
+    g = ucb[0].optimal_gain
+    assert sum(_within(t.greedy_gain[-1], g) for t in ucb) >= 8
+    assert sum(_within(t.greedy_gain[-1], g) for t in ql) >= 8
+    assert np.mean([t.final_regret for t in ucb]) < np.mean([t.final_regret for t in ql])

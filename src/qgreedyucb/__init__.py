@@ -6,6 +6,8 @@ system of Zhao, Lee and Chen, "Q-greedyUCB: a New Exploration Policy for Adaptiv
 Resource-efficient Scheduling".
 """
 
+from . import env as _env
+from .env import ENV_ID, QueueSchedulingEnv, QueueSchedulingVectorEnv
 from .mdp import TabularMDP
 from .solve import (
     Solution,
@@ -24,8 +26,13 @@ from .system import OVERFLOW_RULES, QueueSystem
 
 __version__ = "0.1.0"
 
+_env.register()
+
 __all__ = [
+    "ENV_ID",
     "OVERFLOW_RULES",
+    "QueueSchedulingEnv",
+    "QueueSchedulingVectorEnv",
     "QueueSystem",
     "Solution",
     "TabularMDP",

@@ -186,6 +186,134 @@ def tradeoff(system: QueueSystem, plot_file: str | None, limit: int, as_json: bo
         click.echo(f"plot written to {plot_file}")
 
 
+def _parse_count(name: str, text: str) -> int:
+    """An integer that may be written 1e7 or 10_000_000."""
+    try:
+        value = float(text.replace("_", ""))
+    except ValueError:
+        raise ValueError(f"{name}={text!r}: must be a whole number >= 1 (1e7 is fine)") from None
+    if not value.is_integer() or value < 1:
+        raise ValueError(f"{name}={text!r}: must be a whole number >= 1 (1e7 is fine)")
+    return int(value)
+
+
+SETTING_OPTIONS = ["sigma", "delta", "epsilon", "phi", "theta", "reference", "ties", "target",
+                   "beta", "eta", "ref_state", "ref_action"]
+
+
+class _Progress:
+    """A tqdm bar on stderr over a known number of steps."""
+
+    def __init__(self, total: int, desc: str, enabled: bool = True) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, file=sys.stderr,
+                        disable=not enabled, dynamic_ncols=True)
+
+    def __call__(self, n: int) -> None:
+        self.bar.update(n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+@cli.command()
+@system_options
+@click.option("--algo", "algorithm", default="qgreedyucb", show_default=True,
+              help="Learner: qgreedyucb, qlearning, arl, rlearning, differential.")
+@click.option("--steps", default="1e6", show_default=True, help="Steps per run (1e7 is fine).")
+@click.option("--seeds", default=1, show_default=True, type=int, help="Number of seeds.")
+@click.option("--seed", "seed0", default=0, show_default=True, type=int, help="First seed.")
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--checkpoints-per-decade", default=20, show_default=True, type=int)
+@click.option("--sigma", type=float, help="qgreedyucb: bonus weight.")
+@click.option("--delta", type=float, help="qgreedyucb: confidence parameter.")
+@click.option("--epsilon", type=float, help="Exploration probability (qgreedyucb: epsilon-mix).")
+@click.option("--phi", type=float, help="Step size phi/(k+theta): phi.")
+@click.option("--theta", type=float, help="Step size phi/(k+theta): theta.")
+@click.option("--reference", type=int, help="qgreedyucb, qlearning: reference state.")
+@click.option("--ties", type=str, help="Tie-breaking: random or lowest.")
+@click.option("--target", type=str, help="qgreedyucb: next-state value from q or qhat.")
+@click.option("--beta", type=float, help="arl, rlearning: reward-rate step size.")
+@click.option("--eta", type=float, help="differential: reward-rate step ratio.")
+@click.option("--ref-state", type=int, help="arl: state of the pinned pair.")
+@click.option("--ref-action", type=int, help="arl: action of the pinned pair.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: int,
+          workers: int | None, checkpoints_per_decade: int, no_progress: bool, as_json: bool,
+          **setting_values: Any) -> None:
+    """Run a learner over several seeds and compare it with the exact optimum."""
+    from .learn import make_settings, run_seeds
+
+    n_steps = _parse_count("steps", steps)
+    if seeds < 1:
+        raise ValueError(f"seeds={seeds!r}: must be an integer >= 1")
+    if seed0 < 0:
+        raise ValueError(f"seed={seed0!r}: must be an integer >= 0")
+    given = {k: v for k, v in setting_values.items() if v is not None}
+    settings = make_settings(algorithm, **given)
+    mdp = system.mdp()
+    bar = _Progress(n_steps * seeds, algorithm, enabled=not no_progress)
+    traces = run_seeds(mdp, algorithm, settings, steps=n_steps,
+                       seeds=range(seed0, seed0 + seeds), workers=workers,
+                       checkpoints_per_decade=checkpoints_per_decade, progress=bar)
+    bar.close()
+    first = traces[0]
+    if as_json:
+        emit_json({
+            "algorithm": algorithm, "settings": settings.as_dict(), "system": system.as_dict(),
+            "steps": n_steps, "optimal_gain": first.optimal_gain,
+            "optimal_policy": first.optimal_policy.tolist(),
+            "runs": [t.summary() for t in traces],
+        })
+        return
+    g = first.optimal_gain
+    click.echo(f"{algorithm} on {system.label()}: {n_steps:,} steps x {seeds} seeds; "
+               f"optimal gain {g:.6f}")
+    click.echo(" seed  avg reward     regret   greedy gain  converged at  steps/s")
+    for t in traces:
+        conv = "-" if t.converged_at is None else f"{t.converged_at:,}"
+        click.echo(f"{t.seed:>5}  {t.final_average_reward:10.5f}  {t.final_regret:9.4g}  "
+                   f"{t.greedy_gain[-1]:12.6f}  {conv:>12}  {t.steps_per_second:8.3g}")
+    optimal = sum(t.converged_at is not None for t in traces)
+    click.echo(f"final greedy policy optimal in {optimal}/{seeds} seeds; mean regret "
+               f"{np.mean([t.final_regret for t in traces]):.6g}")
+    click.echo("  q  optimal  learned (one column per seed)")
+    for q in range(mdp.n_states):
+        learned = " ".join(str(int(t.greedy[-1][q])) for t in traces)
+        click.echo(f"{q:>3}  {int(first.optimal_policy[q]):>7}  {learned}")
+
+
+@cli.command()
+@click.option("--steps", default="1e7", show_default=True, help="Compiled steps per run.")
+@click.option("--python-steps", default="2e4", show_default=True,
+              help="Steps of the plain-Python loop.")
+@click.option("--repeats", default=3, show_default=True, type=int)
+@json_option
+def bench(steps: str, python_steps: str, repeats: int, as_json: bool) -> None:
+    """Steps per second of every learner, compiled and as plain Python (same run)."""
+    from .learn.bench import bench as run_bench
+
+    if repeats < 1:
+        raise ValueError(f"repeats={repeats!r}: must be an integer >= 1")
+    result = run_bench(_parse_count("steps", steps), _parse_count("python_steps", python_steps),
+                       repeats, progress=lambda name: click.echo(f"  measured {name}", err=True))
+    if as_json:
+        emit_json(result)
+        return
+    click.echo("B=12, M=5, C=5, alpha=0.4, lam=1; one core; median of "
+               f"{repeats} runs")
+    click.echo("| learner | compiled (M steps/s) | plain Python (k steps/s) | speed-up |")
+    click.echo("|---|---|---|---|")
+    for row in result["algorithms"]:
+        click.echo(f"| {row['algorithm']} | {row['steps_per_second'] / 1e6:.1f} | "
+                   f"{row['python_steps_per_second'] / 1e3:.1f} | {row['speedup']:.0f}x |")
+    par = result["parallel"]
+    click.echo(f"qgreedyucb, 2 seeds: {par['workers_1'] / 1e6:.1f} M steps/s on 1 worker, "
+               f"{par['workers_2'] / 1e6:.1f} M on 2 ({par['speedup']:.2f}x)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: one-line errors with exit status 2 instead of tracebacks."""
     try:

@@ -62,12 +62,12 @@ class ARLSettings(Settings):
 
 
 @njit(inline="always")
-def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
     return epsilon_greedy(q, s, valid, n_valid, params[EPSILON], params[TIE] == 0.0, rng)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
     td = r - scalars[RHO] + max_valid(q, s_next, valid, n_valid) - q[s, a]
     if not (s == int(params[REF_STATE]) and a == int(params[REF_ACTION])):

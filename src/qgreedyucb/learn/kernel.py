@@ -16,7 +16,7 @@ from .rng import uniform
 
 
 @njit
-def advance(act, update, steps, t, s, next_state, next_prob, next_reward, valid, n_valid,  # type: ignore[no-untyped-def]
+def advance(act, update, steps, t, s, next_state, next_prob, next_reward, valid, n_valid,
             q, table, counts, scalars, params, agent_rng, env_rng):
     """Run ``steps`` slots from global step ``t`` in state ``s``.
 

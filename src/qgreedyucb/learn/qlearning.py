@@ -53,12 +53,12 @@ class QLearningSettings(Settings):
 
 
 @njit(inline="always")
-def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
     return epsilon_greedy(q, s, valid, n_valid, params[EPSILON], params[TIE] == 0.0, rng)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
     gamma = step_size(counts[s, a], params[PHI], params[THETA])
     i = int(params[REFERENCE])

@@ -54,12 +54,12 @@ class RLearningSettings(Settings):
 
 
 @njit(inline="always")
-def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
     return epsilon_greedy(q, s, valid, n_valid, params[EPSILON], params[TIE] == 0.0, rng)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
     best_here = max_valid(q, s, valid, n_valid)
     greedy = q[s, a] == best_here

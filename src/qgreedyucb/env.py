@@ -1,0 +1,256 @@
+"""Gymnasium environments over the same :class:`TabularMDP` the solvers and learners use.
+
+Registered on import of :mod:`qgreedyucb` as ``qgreedyucb/QueueScheduling-v0``::
+
+    env = gymnasium.make("qgreedyucb/QueueScheduling-v0", buffer=12, batch=5, max_tx=5,
+                         alpha=0.4, lam=1.0)
+    envs = gymnasium.make_vec("qgreedyucb/QueueScheduling-v0", num_envs=1024,
+                              vectorization_mode="vector_entry_point", buffer=12, batch=5,
+                              max_tx=5, alpha=0.4)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .system import QueueSystem
+
+ENV_ID = "qgreedyucb/QueueScheduling-v0"
+DEFAULT_MAX_EPISODE_STEPS = 10_000
+INVALID_ACTION_MODES = ("clip", "raise", "penalty")
+
+
+def _nearest_valid(valid: np.ndarray) -> np.ndarray:
+    """(S, A) table: the valid action nearest to each action (lower on a tie)."""
+    S, A = valid.shape
+    out = np.zeros((S, A), dtype=np.int64)
+    acts = np.arange(A)
+    for s in range(S):
+        ok = np.flatnonzero(valid[s])
+        out[s] = ok[np.abs(acts[:, None] - ok[None, :]).argmin(axis=1)]
+    return out
+
+
+class _QueueModel:
+    """What both environments share: the validated system and its arrays."""
+
+    def _build(self, buffer: int, batch: int, max_tx: int, alpha: float, lam: float,
+               power: Any, overflow: str, drop_penalty: float, invalid_action: str,
+               invalid_penalty: float, max_episode_steps: int | None) -> None:
+        self.system = QueueSystem(buffer=buffer, batch=batch, max_tx=max_tx, alpha=alpha,
+                                  lam=lam, power=power, overflow=overflow,
+                                  drop_penalty=drop_penalty)
+        if invalid_action not in INVALID_ACTION_MODES:
+            raise ValueError(f"invalid_action={invalid_action!r}: allowed: "
+                             + ", ".join(repr(m) for m in INVALID_ACTION_MODES))
+        if not (isinstance(invalid_penalty, int | float) and np.isfinite(invalid_penalty)
+                and invalid_penalty >= 0):
+            raise ValueError(f"invalid_penalty={invalid_penalty!r}: must be a finite "
+                             "number >= 0")
+        if max_episode_steps is not None and (
+                isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int)
+                or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps={max_episode_steps!r}: must be an integer "
+                             ">= 1 or None")
+        self.mdp = self.system.mdp()
+        self.invalid_action = invalid_action
+        self.invalid_penalty = float(invalid_penalty)
+        self.max_episode_steps = max_episode_steps
+        self._mask = self.mdp.valid.astype(np.int8)
+        self._nearest = _nearest_valid(self.mdp.valid)
+        # Successor 0 is "no arrival": the arrival is one uniform draw against 1 - alpha.
+        self._p_none = self.mdp.next_prob[:, :, 0]
+
+    def _check_actions(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The action actually sent and whether it differed from the one asked for."""
+        changed = self.mdp.valid[s, a] == 0
+        if changed.any() and self.invalid_action == "raise":
+            i = int(np.flatnonzero(changed)[0])
+            q = int(s[i])
+            raise ValueError(
+                f"action={int(a[i])}: not valid at queue length {q}; valid actions: "
+                f"{self.mdp.valid_actions(q).tolist()} (invalid_action='raise')")
+        return self._nearest[s, a], changed
+
+
+class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
+    """The paper's single queue as a continuing Gymnasium task.
+
+    ## Description
+    A buffer of ``buffer`` (B) packets; each slot the agent chooses how many packets to send
+    (at most ``max_tx``, C), then a batch of ``batch`` (M) packets arrives with probability
+    ``alpha``. Zhao, Lee, Chen, "Q-greedyUCB", Section 2.
+
+    ## Action Space
+    ``Discrete(C + 1)``: packets to send. Valid at queue length q:
+    ``max(0, q - B + M) <= c <= min(q, C)`` (``info["action_mask"]``, :meth:`action_masks`).
+    Any action in the space is accepted: ``invalid_action="clip"`` (default) sends the
+    nearest valid action, ``"penalty"`` does so and subtracts ``invalid_penalty`` from the
+    reward, ``"raise"`` raises ``ValueError``.
+
+    ## Observation Space
+    ``Discrete(B + 1)``: the queue length.
+
+    ## Starting State
+    An empty queue.
+
+    ## Reward
+    ``-(q / (alpha M) + lam * e(c))`` per slot (plus ``drop_penalty`` per lost packet under
+    overflow ``"drop"`` or ``"reject"``), the same numbers as the exact solvers use.
+
+    ## Episode End
+    Never terminated (the task is continuing); truncated after ``max_episode_steps`` slots
+    when given (the registration default is 10,000 through Gymnasium's ``TimeLimit``).
+
+    ## Information
+    ``action_mask`` (int8, valid actions of the new state), ``action_taken``,
+    ``invalid_action`` (the asked action was changed), ``delay``, ``power``, ``arrival``,
+    ``drops`` of the slot just played.
+
+    ## Arguments
+    ``buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty`` as in
+    :class:`qgreedyucb.QueueSystem`; ``invalid_action``, ``invalid_penalty``,
+    ``max_episode_steps``.
+
+    ## References
+    Zhao, Lee, Chen, "Q-greedyUCB: a New Exploration Policy for Adaptive and
+    Resource-efficient Scheduling".
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, buffer: int = 12, batch: int = 5, max_tx: int = 5, alpha: float = 0.4,
+                 lam: float = 1.0, power: Any = None, overflow: str = "error",
+                 drop_penalty: float = 0.0, invalid_action: str = "clip",
+                 invalid_penalty: float = 10.0, max_episode_steps: int | None = None) -> None:
+        self._build(buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty,
+                    invalid_action, invalid_penalty, max_episode_steps)
+        self.observation_space = spaces.Discrete(self.mdp.n_states)
+        self.action_space = spaces.Discrete(self.mdp.n_actions)
+        self._s = 0
+        self._t = 0
+
+    def action_masks(self) -> np.ndarray:
+        """Valid actions of the current state, as sb3-contrib's MaskablePPO reads them."""
+        return self._mask[self._s].astype(bool)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.int64, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._s = int(self.mdp.start_state)
+        self._t = 0
+        return np.int64(self._s), {"action_mask": self._mask[self._s].copy()}
+
+    def step(self, action: Any) -> tuple[np.int64, float, bool, bool, dict[str, Any]]:
+        if not self.action_space.contains(action):
+            raise ValueError(f"action={action!r}: must be an integer in 0..{self.mdp.n_actions - 1}")
+        s = self._s
+        sent, changed = self._check_actions(np.array([s]), np.array([int(action)]))
+        a = int(sent[0])
+        arrival = bool(self.np_random.random() >= self._p_none[s, a])
+        k = int(arrival)
+        s_next = int(self.mdp.next_state[s, a, k])
+        reward = float(self.mdp.next_reward[s, a, k])
+        if changed[0] and self.invalid_action == "penalty":
+            reward -= self.invalid_penalty
+        self._s = s_next
+        self._t += 1
+        truncated = self.max_episode_steps is not None and self._t >= self.max_episode_steps
+        info = {"action_mask": self._mask[s_next].copy(), "action_taken": a,
+                "invalid_action": bool(changed[0]), "delay": float(self.mdp.delay[s]),
+                "power": float(self.mdp.power[s, a]), "arrival": arrival,
+                "drops": float(self.mdp.drops[s, a, k])}
+        return np.int64(s_next), reward, False, truncated, info
+
+
+class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
+    """``num_envs`` independent queues stepped together with NumPy (same model as above).
+
+    Sub-environments truncated at ``max_episode_steps`` are reset on the next call to
+    :meth:`step` (Gymnasium's next-step autoreset), which then reports reward 0 for them.
+    ``infos`` holds arrays: ``action_mask`` (N, C+1), ``action_taken``, ``invalid_action``,
+    ``delay``, ``power``, ``arrival``, ``drops``.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, buffer: int = 12, batch: int = 5, max_tx: int = 5,
+                 alpha: float = 0.4, lam: float = 1.0, power: Any = None,
+                 overflow: str = "error", drop_penalty: float = 0.0,
+                 invalid_action: str = "clip", invalid_penalty: float = 10.0,
+                 max_episode_steps: int | None = None) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r}: must be an integer >= 1")
+        self._build(buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty,
+                    invalid_action, invalid_penalty, max_episode_steps)
+        self.num_envs = num_envs
+        self.single_observation_space = spaces.Discrete(self.mdp.n_states)
+        self.single_action_space = spaces.Discrete(self.mdp.n_actions)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._s = np.zeros(num_envs, dtype=np.int64)
+        self._t = np.zeros(num_envs, dtype=np.int64)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._flat_state = self.mdp.next_state.reshape(-1)
+        self._flat_reward = self.mdp.next_reward.reshape(-1)
+        self._A = self.mdp.n_actions
+
+    def action_masks(self) -> np.ndarray:
+        """(N, C+1) bool valid actions of every queue's current state."""
+        return self._mask[self._s].astype(bool)
+
+    def reset(self, *, seed: int | list[int] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._s[:] = self.mdp.start_state
+        self._t[:] = 0
+        self._needs_reset[:] = False
+        return self._s.copy(), {"action_mask": self._mask[self._s]}
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                          dict[str, Any]]:
+        acts = np.asarray(actions)
+        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer) \
+                or acts.min() < 0 or acts.max() >= self._A:
+            raise ValueError(f"actions: need {self.num_envs} integers in 0..{self._A - 1}, "
+                             f"got shape {acts.shape} dtype {acts.dtype}")
+        s = self._s
+        sent, changed = self._check_actions(s, acts.astype(np.int64))
+        arrival = self.np_random.random(self.num_envs) >= self._p_none[s, sent]
+        flat = (s * self._A + sent) * 2 + arrival
+        s_next = self._flat_state[flat]
+        reward = self._flat_reward[flat]
+        if self.invalid_action == "penalty":
+            reward = reward - self.invalid_penalty * changed
+        info = {"action_taken": sent, "invalid_action": changed, "delay": self.mdp.delay[s],
+                "power": self.mdp.power[s, sent], "arrival": arrival,
+                "drops": self.mdp.drops.reshape(-1)[flat]}
+        if self._needs_reset.any():
+            r = self._needs_reset
+            s_next = np.where(r, self.mdp.start_state, s_next)
+            reward = np.where(r, 0.0, reward)
+        self._s = s_next
+        self._t += 1
+        self._t[self._needs_reset] = 0  # an autoreset step is not a slot of the new episode
+        if self.max_episode_steps is not None:
+            truncated = self._t >= self.max_episode_steps
+        else:
+            truncated = np.zeros(self.num_envs, dtype=bool)
+        self._needs_reset = truncated.copy()
+        info["action_mask"] = self._mask[s_next]
+        return (s_next.copy(), reward, np.zeros(self.num_envs, dtype=bool), truncated, info)
+
+
+def register() -> None:
+    """Register the environment id with Gymnasium (done on import of the package)."""
+    if ENV_ID in gym.registry:
+        return
+    gym.register(id=ENV_ID, entry_point="qgreedyucb.env:QueueSchedulingEnv",
+                 vector_entry_point="qgreedyucb.env:QueueSchedulingVectorEnv",
+                 max_episode_steps=DEFAULT_MAX_EPISODE_STEPS)

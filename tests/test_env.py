@@ -1,0 +1,181 @@
+"""The Gymnasium environments: checker, masks, invalid actions, exact gain, determinism."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from qgreedyucb import (
+    ENV_ID,
+    QueueSchedulingEnv,
+    QueueSchedulingVectorEnv,
+    QueueSystem,
+    policy_iteration,
+)
+
+SYSTEMS = [dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0),
+           dict(buffer=6, batch=3, max_tx=3, alpha=0.4, lam=1.0),
+           dict(buffer=10, batch=5, max_tx=4, alpha=0.4, overflow="drop"),
+           dict(buffer=9, batch=2, max_tx=4, alpha=0.8, lam=0.3)]
+
+
+@pytest.mark.parametrize("params", SYSTEMS)
+def test_check_env_passes_without_warnings(params: dict[str, object]) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gym.make(ENV_ID, **params)
+        check_env(env.unwrapped)
+    assert env.spec is not None and env.spec.max_episode_steps == 10_000
+
+
+def test_masks_and_observations_in_every_state() -> None:
+    params = SYSTEMS[2]
+    env = QueueSchedulingEnv(**params)  # type: ignore[arg-type]
+    mdp = QueueSystem(**params).mdp()  # type: ignore[arg-type]
+    obs, info = env.reset(seed=0)
+    seen = set()
+    for _ in range(20_000):
+        assert 0 <= obs <= 10
+        np.testing.assert_array_equal(info["action_mask"], mdp.valid[obs].astype(np.int8))
+        np.testing.assert_array_equal(env.action_masks(), mdp.valid[obs])
+        seen.add(int(obs))
+        obs, _, terminated, truncated, info = env.step(env.action_space.sample())
+        assert not terminated and not truncated
+    assert seen == set(range(11))
+
+
+def test_invalid_action_modes_in_every_state() -> None:
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    for mode in ("clip", "penalty", "raise"):
+        env = QueueSchedulingEnv(6, 3, 3, 0.4, invalid_action=mode, invalid_penalty=7.0)
+        for q in range(7):
+            for a in range(4):
+                env.reset(seed=1)
+                env._s = q  # put the queue in state q
+                ok = mdp.valid_actions(q)
+                if a in ok:
+                    _, r, *_, info = env.step(a)
+                    assert info["action_taken"] == a and not info["invalid_action"]
+                    continue
+                if mode == "raise":
+                    with pytest.raises(ValueError, match=f"action={a}: not valid at queue "
+                                                         f"length {q}"):
+                        env.step(a)
+                    continue
+                _, r, *_, info = env.step(a)
+                nearest = ok[np.abs(ok - a).argmin()]
+                assert info["action_taken"] == nearest and info["invalid_action"]
+                k = int(info["arrival"])
+                expect = mdp.next_reward[q, nearest, k] - (7.0 if mode == "penalty" else 0.0)
+                assert r == pytest.approx(expect)
+
+
+def _optimal_play(params: dict[str, object], steps: int, vector: bool) -> tuple[float, float]:
+    mdp = QueueSystem(**params).mdp()  # type: ignore[arg-type]
+    sol = policy_iteration(mdp)
+    policy = sol.greedy
+    if vector:
+        env = QueueSchedulingVectorEnv(64, **params)  # type: ignore[arg-type]
+        obs, _ = env.reset(seed=3)
+        rewards = np.empty((steps // 64, 64))
+        for t in range(steps // 64):
+            obs, r, *_ = env.step(policy[obs])
+            rewards[t] = r
+        per_env = rewards[rewards.shape[0] // 10:].mean(axis=0)  # drop the start-up
+        return float(per_env.mean()), float(per_env.std(ddof=1) / np.sqrt(64))
+    env1 = QueueSchedulingEnv(**params)  # type: ignore[arg-type]
+    obs, _ = env1.reset(seed=3)
+    rewards1 = np.empty(steps)
+    for t in range(steps):
+        obs, rew, *_ = env1.step(int(policy[obs]))
+        rewards1[t] = rew
+    batches = rewards1.reshape(100, -1).mean(axis=1)
+    return float(rewards1.mean()), float(batches.std(ddof=1) / 10)
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_optimal_policy_through_env_matches_exact_gain(vector: bool) -> None:
+    params = SYSTEMS[0]
+    gain = policy_iteration(QueueSystem(**params).mdp()).gain  # type: ignore[arg-type]
+    mean, se = _optimal_play(params, 200_000, vector)
+    # Bound: 4 standard errors (batch means for the single env, across queues for the vector).
+    assert abs(mean - gain) < 4 * se
+    assert se < 0.05
+
+
+def test_determinism_under_reset_seed() -> None:
+    def rollout(env: gym.Env, seed: int) -> list[int]:
+        obs, _ = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        out = [int(obs)]
+        for _ in range(500):
+            obs, *_ = env.step(env.action_space.sample())
+            out.append(int(obs))
+        return out
+
+    env = QueueSchedulingEnv(12, 5, 5, 0.4)
+    assert rollout(env, 4) == rollout(env, 4)
+    assert rollout(env, 4) != rollout(env, 5)
+    venv = QueueSchedulingVectorEnv(8, 12, 5, 5, 0.4)
+
+    def vroll(seed: int) -> np.ndarray:
+        obs, _ = venv.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        out = [obs]
+        for _ in range(200):
+            obs, *_ = venv.step(rng.integers(0, 6, size=8))
+            out.append(obs)
+        return np.array(out)
+
+    np.testing.assert_array_equal(vroll(2), vroll(2))
+    assert not np.array_equal(vroll(2), vroll(3))
+
+
+def test_vector_env_by_id_and_truncation_autoreset() -> None:
+    envs = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
+                        buffer=6, batch=3, max_tx=3, alpha=0.9, max_episode_steps=5)
+    obs, info = envs.reset(seed=0)
+    assert obs.shape == (3,) and info["action_mask"].shape == (3, 4)
+    for t in range(5):
+        obs, r, term, trunc, _ = envs.step(np.full(3, 3))
+        assert not term.any()
+        assert trunc.all() == (t == 4)
+    obs, r, term, trunc, _ = envs.step(np.full(3, 3))
+    assert (obs == 0).all() and (r == 0).all() and not trunc.any()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "text"),
+    [
+        (dict(buffer=0), "buffer=0: must be an integer >= 2"),
+        (dict(alpha=2.0), "alpha=2.0: must lie in (0, 1]"),
+        (dict(max_tx=4, batch=5, buffer=10), "overflow='drop'"),
+        (dict(invalid_action="ignore"), "invalid_action='ignore': allowed"),
+        (dict(max_episode_steps=0), "max_episode_steps=0"),
+    ],
+)
+def test_bad_constructor_arguments(kwargs: dict[str, object], text: str) -> None:
+    params: dict[str, object] = dict(buffer=6, batch=3, max_tx=3, alpha=0.4)
+    params.update(kwargs)
+    for cls in (QueueSchedulingEnv, QueueSchedulingVectorEnv):
+        with pytest.raises(ValueError) as info:
+            cls(**params)  # type: ignore[arg-type]
+        assert text in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("sb3_contrib") is None,
+                    reason="the sb3 extra is not installed (pip install 'qgreedyucb[sb3]')")
+def test_maskable_ppo_example_runs() -> None:
+    script = Path(__file__).parents[1] / "examples" / "maskable_ppo.py"
+    proc = subprocess.run([sys.executable, str(script), "--timesteps", "2048"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "exact optimum" in proc.stdout

@@ -23,7 +23,8 @@ def main() -> None:
     try:
         from sb3_contrib import MaskablePPO
     except ImportError:
-        raise SystemExit("this example needs the sb3 extra: pip install 'qgreedyucb[sb3]'")
+        raise SystemExit("this example needs the sb3 extra: pip install 'qgreedyucb[sb3]'"
+                         ) from None
 
     params = dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0)
     env = gym.make(qgreedyucb.ENV_ID, max_episode_steps=1000, **params)

@@ -11,7 +11,7 @@ Registered on import of :mod:`qgreedyucb` as ``qgreedyucb/QueueScheduling-v0``::
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -123,7 +123,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     Resource-efficient Scheduling".
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, buffer: int = 12, batch: int = 5, max_tx: int = 5, alpha: float = 0.4,
                  lam: float = 1.0, power: Any = None, overflow: str = "error",
@@ -149,7 +149,8 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
 
     def step(self, action: Any) -> tuple[np.int64, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
-            raise ValueError(f"action={action!r}: must be an integer in 0..{self.mdp.n_actions - 1}")
+            top = self.mdp.n_actions - 1
+            raise ValueError(f"action={action!r}: must be an integer in 0..{top}")
         s = self._s
         sent, changed = self._check_actions(np.array([s]), np.array([int(action)]))
         a = int(sent[0])
@@ -178,7 +179,8 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     ``delay``, ``power``, ``arrival``, ``drops``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": [],
+                                          "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, buffer: int = 12, batch: int = 5, max_tx: int = 5,
                  alpha: float = 0.4, lam: float = 1.0, power: Any = None,
@@ -205,7 +207,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         """(N, C+1) bool valid actions of every queue's current state."""
         return self._mask[self._s].astype(bool)
 
-    def reset(self, *, seed: int | list[int] | None = None,
+    def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._s[:] = self.mdp.start_state

@@ -11,7 +11,7 @@ Registered on import of :mod:`qgreedyucb` as ``qgreedyucb/QueueScheduling-v0``::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -123,7 +123,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     Resource-efficient Scheduling".
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium convention
 
     def __init__(self, buffer: int = 12, batch: int = 5, max_tx: int = 5, alpha: float = 0.4,
                  lam: float = 1.0, power: Any = None, overflow: str = "error",
@@ -179,8 +179,8 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     ``delay``, ``power``, ``arrival``, ``drops``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": [],
-                                          "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: dict[str, Any] = {"render_modes": [],  # noqa: RUF012 - Gymnasium convention
+                                "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, buffer: int = 12, batch: int = 5, max_tx: int = 5,
                  alpha: float = 0.4, lam: float = 1.0, power: Any = None,

@@ -215,3 +215,17 @@ def test_threshold_policies_are_monotone_and_counted(paper_b6: QueueSystem) -> N
         assert all(mdp.valid[s, a] for s, a in enumerate(p.policy))
     with pytest.raises(ValueError, match="more than limit=10"):
         threshold_policies(mdp, limit=10)
+
+
+def test_tradeoff_curve_against_every_deterministic_policy() -> None:
+    for params in [(4, 2, 2, 0.5), (5, 2, 3, 0.3), (5, 1, 2, 0.6)]:
+        mdp = QueueSystem(*params).mdp()
+        vertices = tradeoff_curve(mdp)
+        pw = np.array([v.power for v in vertices])[::-1]
+        dl = np.array([v.delay for v in vertices])[::-1]
+        options = [mdp.valid_actions(s) for s in range(mdp.n_states)]
+        for p in itertools.product(*options):
+            sol = evaluate(mdp, np.array(p))
+            assert sol.power >= pw[0] - 1e-9
+            if sol.power <= pw[-1]:
+                assert sol.delay >= np.interp(sol.power, pw, dl) - 1e-9

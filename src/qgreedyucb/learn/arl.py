@@ -69,7 +69,8 @@ def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
 @njit(inline="always")
 def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
-    td = r - scalars[RHO] + max_valid(q, s_next, valid, n_valid) - q[s, a]
+    future = max_valid(q, s_next, valid, n_valid)
+    td = r - scalars[RHO] + future - q[s, a]
     if not (s == int(params[REF_STATE]) and a == int(params[REF_ACTION])):
         q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
     scalars[RHO] += params[BETA] * td

@@ -58,7 +58,8 @@ def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
 @njit(inline="always")
 def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
+    future = max_valid(q, s_next, valid, n_valid)
+    td = r - scalars[RBAR] + future - q[s, a]
     gamma = step_size(counts[s, a], params[PHI], params[THETA])
-    td = r - scalars[RBAR] + max_valid(q, s_next, valid, n_valid) - q[s, a]
     q[s, a] += gamma * td
     scalars[RBAR] += params[ETA] * gamma * td

@@ -91,13 +91,15 @@ def update(s, a, r, s_next, t, q, qhat, counts, scalars, valid, n_valid, params,
     """Algorithm 1, lines 6-9."""
     counts[s, a] += 1
     k = counts[s, a]
-    iota = math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA])
-    bonus = params[SIGMA] * math.sqrt(iota / k)
-    gamma = step_size(k, params[PHI], params[THETA])
-    table = qhat if params[TARGET] == 1.0 else q
-    future = max_valid(table, s_next, valid, n_valid)
     i = int(params[REFERENCE])
     offset = max_valid(q, i, valid, n_valid)
+    if params[TARGET] == 1.0:
+        future = max_valid(qhat, s_next, valid, n_valid)
+    else:
+        future = max_valid(q, s_next, valid, n_valid)
+    bonus = params[SIGMA] * math.sqrt(
+        math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k)
+    gamma = step_size(k, params[PHI], params[THETA])
     q[s, a] = (1.0 - gamma) * q[s, a] + gamma * (r + future - offset + bonus)
     if q[s, a] < qhat[s, a]:
         qhat[s, a] = q[s, a]

@@ -60,8 +60,7 @@ def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
 @njit(inline="always")
 def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
-    gamma = step_size(counts[s, a], params[PHI], params[THETA])
-    i = int(params[REFERENCE])
-    target = r + max_valid(q, s_next, valid, n_valid) \
-        - max_valid(q, i, valid, n_valid)
-    q[s, a] += gamma * (target - q[s, a])
+    offset = max_valid(q, int(params[REFERENCE]), valid, n_valid)
+    future = max_valid(q, s_next, valid, n_valid)
+    q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
+        r + future - offset - q[s, a])

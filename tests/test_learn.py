@@ -269,3 +269,14 @@ def test_convergence_paper_system_1e7_steps() -> None:
     assert sum(_within(t.greedy_gain[-1], g) for t in ucb) >= 8
     assert sum(_within(t.greedy_gain[-1], g) for t in ql) >= 8
     assert np.mean([t.final_regret for t in ucb]) < np.mean([t.final_regret for t in ql])
+
+
+def test_epsilon_greedy_learners_keep_the_shared_act_layout() -> None:
+    from dataclasses import fields
+
+    from qgreedyucb.learn.common import epsilon_greedy_act
+
+    for name, algo in ALGORITHMS.items():
+        if algo.act is epsilon_greedy_act:
+            names = [f.name for f in fields(algo.settings)]
+            assert names[0] == "epsilon" and names[-1] == "ties", name

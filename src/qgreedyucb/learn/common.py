@@ -69,6 +69,14 @@ def epsilon_greedy(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.nda
 
 
 @njit(inline="always")
+def epsilon_greedy_act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
+    """The ``act`` of every epsilon-greedy learner: ``params[0]`` is epsilon and the last
+    entry the tie rule (0 = random)."""
+    return epsilon_greedy(q, s, valid, n_valid, params[0], params[params.shape[0] - 1] == 0.0,
+                          rng)
+
+
+@njit(inline="always")
 def step_size(k: int, phi: float, theta: float) -> float:
     """Visit-count step size ``gamma_k = phi / (k + theta)`` (paper Section 3.2)."""
     return phi / (k + theta)

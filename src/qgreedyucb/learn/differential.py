@@ -15,7 +15,7 @@ from .common import (
     check_choice,
     check_positive,
     check_unit,
-    epsilon_greedy,
+    epsilon_greedy_act,
     max_valid,
     step_size,
 )
@@ -50,9 +50,7 @@ class DifferentialSettings(Settings):
         check_choice("ties", self.ties, TIES)
 
 
-@njit(inline="always")
-def act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
-    return epsilon_greedy(q, s, valid, n_valid, params[EPSILON], params[TIE] == 0.0, rng)
+act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]
 
 
 @njit(inline="always")

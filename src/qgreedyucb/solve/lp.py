@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import OptimizeResult, linprog
+from scipy.optimize import OptimizeResult, brentq, linprog
 from scipy.sparse.csgraph import breadth_first_order
 
 from ..mdp import TabularMDP
@@ -19,6 +19,9 @@ from .pi import route_to
 from .result import Solution
 
 _METHODS = ("highs", "highs-ipm", "highs-ds")
+# Rare states have occupation measures near HiGHS's default 1e-7 feasibility tolerance (for
+# example alpha = 0.05), which is enough to land 1e-6 off the optimum; tighten it.
+_TOLERANCES = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
 
 def reachable_states(mdp: TabularMDP) -> np.ndarray:
@@ -60,7 +63,7 @@ def _solve(c: np.ndarray, A_eq: sp.csr_matrix, b_eq: np.ndarray,
     res = None
     for method in _METHODS:
         res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=(0, None),
-                      method=method)
+                      method=method, options=_TOLERANCES)
         if res.status in (0, 2):  # solved, or proven infeasible
             return res
     assert res is not None
@@ -80,6 +83,36 @@ def _policy_from_occupation(mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray) -
     policy[np.arange(S), det] = 1.0
     policy[support] = occ[support] / mass[support, None]
     return policy
+
+
+def _meet_budget(mdp: TabularMDP, policy: np.ndarray, budget: float) -> np.ndarray:
+    """Set the one mixing probability of a P1 policy so its exact power equals the budget.
+
+    The LP gives the structure of the optimum (which state mixes which two actions) to the
+    solver's tolerance; the probability itself is then found by root finding on the exact
+    evaluation, so the returned policy meets the budget to machine precision.
+    """
+    mixed = np.flatnonzero((policy > 0).sum(axis=1) > 1)
+    if len(mixed) != 1:
+        return policy
+    s = int(mixed[0])
+    low, high = np.flatnonzero(policy[s] > 0)[[0, -1]]
+
+    def mix(p: float) -> np.ndarray:
+        out = policy.copy()
+        out[s] = 0.0
+        out[s, low], out[s, high] = 1.0 - p, p
+        return out
+
+    def excess(p: float) -> float:
+        return evaluate(mdp, mix(p)).power - budget
+
+    at_low, at_high = excess(0.0), excess(1.0)
+    if at_low * at_high > 0:
+        return policy
+    if at_low == 0 or at_high == 0:
+        return mix(0.0 if at_low == 0 else 1.0)
+    return mix(brentq(excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps))
 
 
 def _delay_cost(mdp: TabularMDP) -> np.ndarray:
@@ -138,6 +171,8 @@ def linear_program(
         return evaluate(mdp, np.argmax(mdp.valid, axis=1), method="lp", converged=False,
                         message=f"linear program failed: {res.message}")
     policy = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
+    if power_budget is not None and multiplier:
+        policy = _meet_budget(mdp, policy, budget)
     message = f"HiGHS: {res.message}"
     return evaluate(mdp, policy, reference=reference, method="lp", multiplier=multiplier,
                     iterations=int(getattr(res, "nit", 0)), message=message)

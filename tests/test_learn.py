@@ -22,7 +22,7 @@ from qgreedyucb.learn import (
     run_seeds,
 )
 from qgreedyucb.learn.kernel import advance, valid_lists
-from qgreedyucb.learn.rng import randint, seed_streams, uniform
+from qgreedyucb.learn.rng import randint, seed_streams
 from qgreedyucb.mdp import TabularMDP
 
 SYSTEM = dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0)
@@ -184,7 +184,6 @@ def _record(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, param
     q[s, a] += r  # reward sum of the pair
     if s_next != s - a:  # an arrival
         table[s, a] += 1.0
-    _ = uniform
 
 
 def test_environment_half_matches_transition_law() -> None:

@@ -197,10 +197,6 @@ def _parse_count(name: str, text: str) -> int:
     return int(value)
 
 
-SETTING_OPTIONS = ["sigma", "delta", "epsilon", "phi", "theta", "reference", "ties", "target",
-                   "beta", "eta", "ref_state", "ref_action"]
-
-
 class _Progress:
     """A tqdm bar on stderr over a known number of steps."""
 

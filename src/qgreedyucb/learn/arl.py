@@ -15,10 +15,8 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Settings,
-    check_choice,
-    check_positive,
+    check_exploration,
     check_state,
     check_unit,
     epsilon_greedy_act,
@@ -52,13 +50,10 @@ class ARLSettings(Settings):
     ties: str = "random"
 
     def validate(self) -> None:
-        check_unit("epsilon", self.epsilon)
-        check_positive("phi", self.phi)
-        check_positive("theta", self.theta)
+        check_exploration(self)
         check_unit("beta", self.beta, open_low=True)
         check_state("ref_state", self.ref_state)
         check_state("ref_action", self.ref_action)
-        check_choice("ties", self.ties, TIES)
 
 
 act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]

@@ -114,6 +114,14 @@ class Settings:
 _CHOICES: dict[str, tuple[str, ...]] = {"target": ("q", "qhat")}
 
 
+def check_exploration(settings: Settings) -> None:
+    """The checks every learner shares: epsilon in [0, 1], phi, theta > 0, a known tie rule."""
+    check_unit("epsilon", settings.epsilon)  # type: ignore[attr-defined]
+    check_positive("phi", settings.phi)  # type: ignore[attr-defined]
+    check_positive("theta", settings.theta)  # type: ignore[attr-defined]
+    check_choice("ties", settings.ties, TIES)  # type: ignore[attr-defined]
+
+
 def check_positive(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and not isinstance(value, bool)) or not value > 0 \
             or value != value or value == float("inf"):

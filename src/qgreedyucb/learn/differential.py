@@ -10,11 +10,9 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Settings,
-    check_choice,
+    check_exploration,
     check_positive,
-    check_unit,
     epsilon_greedy_act,
     max_valid,
     step_size,
@@ -43,11 +41,8 @@ class DifferentialSettings(Settings):
     ties: str = "random"
 
     def validate(self) -> None:
-        check_unit("epsilon", self.epsilon)
-        check_positive("phi", self.phi)
-        check_positive("theta", self.theta)
+        check_exploration(self)
         check_positive("eta", self.eta)
-        check_choice("ties", self.ties, TIES)
 
 
 act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]

@@ -17,10 +17,10 @@ import numpy as np
 from numba import njit
 
 from .common import (
-    TIES,
     Settings,
     argmax_valid,
     check_choice,
+    check_exploration,
     check_positive,
     check_state,
     check_unit,
@@ -64,13 +64,10 @@ class QGreedyUCBSettings(Settings):
     n_actions: int = 0
 
     def validate(self) -> None:
+        check_exploration(self)
         check_positive("sigma", self.sigma)
         check_unit("delta", self.delta, open_low=True, open_high=True)
-        check_positive("phi", self.phi)
-        check_positive("theta", self.theta)
         check_state("reference", self.reference)
-        check_choice("ties", self.ties, TIES)
-        check_unit("epsilon", self.epsilon)
         check_choice("target", self.target, ("q", "qhat"))
         check_state("n_states", self.n_states)
         check_state("n_actions", self.n_actions)

@@ -12,12 +12,9 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Settings,
-    check_choice,
-    check_positive,
+    check_exploration,
     check_state,
-    check_unit,
     epsilon_greedy_act,
     max_valid,
     step_size,
@@ -45,11 +42,8 @@ class QLearningSettings(Settings):
     ties: str = "random"
 
     def validate(self) -> None:
-        check_unit("epsilon", self.epsilon)
-        check_positive("phi", self.phi)
-        check_positive("theta", self.theta)
+        check_exploration(self)
         check_state("reference", self.reference)
-        check_choice("ties", self.ties, TIES)
 
 
 act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]

@@ -13,10 +13,8 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Settings,
-    check_choice,
-    check_positive,
+    check_exploration,
     check_unit,
     epsilon_greedy_act,
     max_valid,
@@ -46,11 +44,8 @@ class RLearningSettings(Settings):
     ties: str = "random"
 
     def validate(self) -> None:
-        check_unit("epsilon", self.epsilon)
-        check_positive("phi", self.phi)
-        check_positive("theta", self.theta)
+        check_exploration(self)
         check_unit("beta", self.beta, open_low=True)
-        check_choice("ties", self.ties, TIES)
 
 
 act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]

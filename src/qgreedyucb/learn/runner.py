@@ -294,12 +294,12 @@ def _tick(n: int) -> None:
             _COUNTER.value += n
 
 
-def _one(args: tuple[TabularMDP, str, Settings, int, int, int, tuple[float, np.ndarray]]
-         ) -> Trace:
+def _one(args: tuple[TabularMDP, str, Settings, int, int, int, tuple[float, np.ndarray]],
+         progress: Callable[[int], None] | None = _tick) -> Trace:
     mdp, algorithm, settings, steps, seed, per_decade, optimal = args
     r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
             checkpoints_per_decade=per_decade, optimal=optimal)
-    return r.run(_tick).trace()
+    return r.run(progress).trace()
 
 
 def default_workers() -> int:
@@ -329,22 +329,16 @@ def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None,
 
     algo = get_algorithm(algorithm)
     settings = settings if settings is not None else algo.settings()
-    Run(mdp, algorithm, settings, steps=steps, optimal=(0.0, np.zeros(mdp.n_states)))
     sol = policy_iteration(mdp)
     optimal = (sol.gain, sol.greedy)
+    Run(mdp, algorithm, settings, steps=steps, optimal=optimal)  # refuse bad input up front
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers={workers!r}: must be an integer >= 1")
     tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal)
              for s in seeds]
     if workers == 1 or len(tasks) == 1:
-        out = []
-        for task in tasks:
-            mdp_, name, sett, n, seed, per, opt = task
-            r = Run(mdp_, name, sett, steps=n, seed=seed, checkpoints_per_decade=per,
-                    optimal=opt)
-            out.append(r.run(progress).trace())
-        return out
+        return [_one(task, progress) for task in tasks]
     warm_up(algorithm)
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
     counter = ctx.Value("q", 0)

@@ -21,7 +21,7 @@ from qgreedyucb.learn import (
     run,
     run_seeds,
 )
-from qgreedyucb.learn.kernel import advance, valid_lists
+from qgreedyucb.learn.kernel import make_advance, valid_lists
 from qgreedyucb.learn.rng import randint, seed_streams
 from qgreedyucb.mdp import TabularMDP
 
@@ -193,7 +193,7 @@ def test_environment_half_matches_transition_law() -> None:
     q, table = np.zeros(mdp.valid.shape), np.zeros(mdp.valid.shape)
     counts = np.zeros(mdp.valid.shape, dtype=np.int64)
     env, agent = seed_streams(123)
-    advance(_uniform_act, _record, 400_000, 0, 0, mdp.next_state, mdp.next_prob,
+    make_advance(_uniform_act, _record)(400_000, 0, 0, mdp.next_state, mdp.next_prob,
             mdp.next_reward, valid, n_valid, q, table, counts, np.zeros(4), np.zeros(1),
             agent, env)
     seen = counts > 0

@@ -1,7 +1,8 @@
 """The one compiled simulation loop every learner shares.
 
-The loop takes the algorithm's own compiled ``act`` and ``update`` functions as arguments;
-Numba compiles one specialised loop per algorithm, so there is no per-step dispatch. The
+:func:`make_advance` builds the loop around an algorithm's own ``act`` and ``update``;
+Numba compiles one specialised loop per algorithm, so there is no per-step dispatch and the
+loop itself is written once. The
 environment half samples the successor from the MDP's rows with its own random stream (one
 uniform per step, whatever the agent does: the same seed gives every algorithm the same
 arrivals); the agent half only sees ``(s, a, r, s')``.
@@ -9,36 +10,53 @@ arrivals); the agent half only sees ``(s, a, r, s')``.
 
 from __future__ import annotations
 
+import functools
+from typing import Any
+
 import numpy as np
 from numba import njit
 
 from .rng import uniform
 
 
-@njit
-def advance(act, update, steps, t, s, next_state, next_prob, next_reward, valid, n_valid,
-            q, table, counts, scalars, params, agent_rng, env_rng):
-    """Run ``steps`` slots from global step ``t`` in state ``s``.
+@functools.cache
+def make_advance(act: Any, update: Any) -> Any:
+    """The compiled loop specialised to one algorithm's ``act`` and ``update`` (cached).
 
-    Arrays are updated in place. Returns the new ``(t, s, sum of rewards)``.
+    ``act(s, t, q, table, counts, scalars, valid, n_valid, params, rng) -> a`` and
+    ``update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng)``
+    are captured by the loop rather than passed in, so Numba inlines them into it; and the
+    loop runs without reference counting (it allocates nothing), so the arrays handed to the
+    inlined helpers cost no atomic operations. Each choice is worth 2-3x (measured).
     """
-    total = 0.0
-    last = next_state.shape[2] - 1
-    for _ in range(steps):
-        t += 1
-        a = act(s, t, q, table, counts, scalars, valid, n_valid, params, agent_rng)
-        u = uniform(env_rng)
-        k = 0
-        acc = next_prob[s, a, 0]
-        while u >= acc and k < last and next_prob[s, a, k + 1] > 0.0:
-            k += 1
-            acc += next_prob[s, a, k]
-        s_next = next_state[s, a, k]
-        r = next_reward[s, a, k]
-        update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, agent_rng)
-        total += r
-        s = s_next
-    return t, s, total
+
+    @njit(_nrt=False)  # type: ignore[call-overload]
+    def advance(steps, t, s, next_state, next_prob, next_reward, valid, n_valid,
+                q, table, counts, scalars, params, agent_rng, env_rng):
+        """Run ``steps`` slots from global step ``t`` in state ``s``.
+
+        Arrays are updated in place. Returns the new ``(t, s, sum of rewards)``.
+        """
+        total = 0.0
+        last = next_state.shape[2] - 1
+        for _ in range(steps):
+            t += 1
+            a = act(s, t, q, table, counts, scalars, valid, n_valid, params, agent_rng)
+            u = uniform(env_rng)
+            k = 0
+            acc = next_prob[s, a, 0]
+            while u >= acc and k < last and next_prob[s, a, k + 1] > 0.0:
+                k += 1
+                acc += next_prob[s, a, k]
+            s_next = next_state[s, a, k]
+            r = next_reward[s, a, k]
+            update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params,
+                   agent_rng)
+            total += r
+            s = s_next
+        return t, s, total
+
+    return advance
 
 
 def valid_lists(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ import numpy as np
 from ..mdp import TabularMDP
 from ..solve import evaluate, policy_iteration
 from .common import Settings
-from .kernel import advance, valid_lists
+from .kernel import make_advance, valid_lists
 from .registry import Algorithm, get_algorithm, make_settings
 from .rng import seed_streams
 
@@ -169,8 +169,8 @@ class Run:
         st = self.state
         mdp = self.mdp
         start = time.perf_counter()
-        t, s, total = advance(
-            self.algo.act, self.algo.update, n, st["t"], st["s"], mdp.next_state,
+        t, s, total = make_advance(self.algo.act, self.algo.update)(
+            n, st["t"], st["s"], mdp.next_state,
             mdp.next_prob, mdp.next_reward, self.valid, self.n_valid, st["q"], st["table"],
             st["counts"], st["scalars"], self.params, st["agent_rng"], st["env_rng"])
         st["elapsed"] += time.perf_counter() - start

@@ -57,9 +57,18 @@ class TabularMDP:
         next_reward = np.where(self.valid[:, :, None], -cost, 0.0)
         object.__setattr__(self, "next_reward", next_reward)
         object.__setattr__(self, "reward", np.einsum("sak,sak->sa", self.next_prob, next_reward))
+        self._freeze()
+
+    def _freeze(self) -> None:
         for arr in (self.valid, self.next_state, self.next_prob, self.delay, self.power,
                     self.drops, self.next_reward, self.reward):
             arr.setflags(write=False)
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        # Unpickled arrays come back writeable; keep them read-only, as built, so a worker
+        # process reuses the loop compiled for read-only arrays instead of compiling another.
+        self.__dict__.update(state)
+        self._freeze()
 
     @property
     def n_states(self) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -310,6 +311,132 @@ def bench(steps: str, python_steps: str, repeats: int, as_json: bool) -> None:
                f"{par['workers_2'] / 1e6:.1f} M on 2 ({par['speedup']:.2f}x)")
 
 
+def _summary_table(summary: Any) -> str:
+    """Readable per-group table from :func:`summarize` output."""
+    lines = [f"{'system':<24} {'algorithm':<24} {'seeds':>5}  {'final avg reward [95% CI]':<32}"
+             f" {'policy regret':>13} {'optimal':>8}"]
+    for (system, algorithm, _), g in summary.groupby(["system", "variant", "settings"],
+                                                      sort=False):
+        m = g.set_index("metric")
+        far = m.loc["final_average_reward"]
+        pr = m.loc["policy_regret"]
+        fo = m.loc["fraction_optimal"]
+        lines.append(f"{system:<24} {algorithm:<24} {int(far['n']):>5}  "
+                     f"{far['mean']:9.4f} [{far['low']:.4f}, {far['high']:.4f}]".ljust(78)
+                     + f" {pr['mean']:13.3g} {fo['mean']:8.0%}")
+    return "\n".join(lines)
+
+
+def _write_tables(out: str, runs: Any, checkpoints: Any) -> tuple[Any, Any]:
+    from pathlib import Path
+
+    from .experiments import paired_regret, summarize
+    from .experiments.store import write_json_atomic
+
+    summary = summarize(runs, checkpoints)
+    paired = paired_regret(runs, checkpoints)
+    root = Path(out)
+    for name, frame in (("summary", summary), ("paired_regret", paired)):
+        tmp = root / f".{name}.csv.tmp"
+        frame.to_csv(tmp, index=False)
+        tmp.replace(root / f"{name}.csv")
+    write_json_atomic(root / "summary.json", {"summary": summary.to_dict("records"),
+                                              "paired_regret": paired.to_dict("records")})
+    return summary, paired
+
+
+@cli.command("run")
+@click.argument("experiment_file", type=click.Path(dir_okay=False))
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local",
+              show_default=True, help="Local processes, or Ray (pip install 'qgreedyucb[ray]').")
+@click.option("--address", default=None, help="Ray cluster address to join.")
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--out", default="results", show_default=True, type=click.Path(file_okay=False),
+              help="Results folder (one folder per run inside).")
+@click.option("--force", is_flag=True, help="Recompute runs that are already complete.")
+@click.option("--no-plots", is_flag=True, help="Skip the figures.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def run_cmd(experiment_file: str, backend: str, address: str | None, workers: int | None,
+            out: str, force: bool, no_plots: bool, no_progress: bool, as_json: bool) -> None:
+    """Run an experiment file; complete runs are skipped, killed ones resume."""
+    from .experiments import load_experiment, load_results, plot_results, run_experiment
+
+    experiment = load_experiment(experiment_file)
+    report = run_experiment(experiment, out, backend=backend, workers=workers,
+                            address=address, force=force, progress=not no_progress)
+    runs, checkpoints = load_results(out)
+    summary, _ = _write_tables(out, runs, checkpoints)
+    figures = [] if no_plots else plot_results(out, runs=runs, checkpoints=checkpoints)
+    if as_json:
+        emit_json({**report.to_dict(), "experiment": experiment.name,
+                   "runs": len(experiment.runs),
+                   "figures": [str(p) for p in figures]})
+        return
+    click.echo(f"{experiment.name}: {len(experiment.runs)} runs; computed "
+               f"{len(report.computed)}, already complete {len(report.skipped)}, "
+               f"corrupt and redone {len(report.corrupt)}; results in {out}")
+    click.echo(_summary_table(summary))
+    if figures:
+        click.echo(f"{len(figures)} figure files in {figures[0].parent}")
+
+
+@cli.command()
+@click.argument("results_dir", type=click.Path(file_okay=False, exists=True))
+@json_option
+def results(results_dir: str, as_json: bool) -> None:
+    """What a results folder holds: runs, statistics, and any corrupt folders."""
+    import warnings
+
+    from .experiments import ResultStore, load_results, paired_regret, summarize
+
+    _, problems = ResultStore(results_dir).scan()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        runs, checkpoints = load_results(results_dir)
+    if runs.empty:
+        summary = paired = None
+    else:
+        summary, paired = summarize(runs, checkpoints), paired_regret(runs, checkpoints)
+    if as_json:
+        emit_json({
+            "runs": [] if runs.empty else runs.to_dict("records"),
+            "summary": [] if summary is None else summary.to_dict("records"),
+            "paired_regret": [] if paired is None else paired.to_dict("records"),
+            "problems": [{"id": p.run_id, "reason": p.reason} for p in problems],
+        })
+        return
+    click.echo(f"{results_dir}: {len(runs)} complete runs, {len(problems)} unusable folders")
+    for p in problems:
+        click.echo(f"  unusable {p.run_id}: {p.reason}")
+    if summary is not None:
+        click.echo(_summary_table(summary))
+        if paired is not None and not paired.empty:
+            click.echo("regret reduction of qgreedyucb, 1 - R_qgreedyucb / R_baseline "
+                       "[95% CI]:")
+            for _, row in paired.iterrows():
+                click.echo(f"  {row['system']:<24} vs {row['baseline']:<24} t={row['t']:<9.0e}"
+                           f" {row['reduction']:+7.1%} [{row['reduction_low']:+.1%}, "
+                           f"{row['reduction_high']:+.1%}]")
+
+
+@cli.command()
+@click.argument("results_dir", type=click.Path(file_okay=False, exists=True))
+@click.option("--out", default=None, type=click.Path(file_okay=False),
+              help="Folder for the figures [default: RESULTS_DIR/figures].")
+@json_option
+def plot(results_dir: str, out: str | None, as_json: bool) -> None:
+    """Draw every figure of a results folder (PNG and SVG)."""
+    from .experiments import plot_results
+
+    files = plot_results(results_dir, out)
+    if as_json:
+        emit_json({"figures": [str(p) for p in files]})
+        return
+    for f in files:
+        click.echo(str(f))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: one-line errors with exit status 2 instead of tracebacks."""
     try:
@@ -322,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
         click.echo(f"error: {exc.format_message()}{hint}".replace("\n", " "), err=True)
         return 2
     except ValueError as exc:
+        if os.environ.get("QGREEDYUCB_DEBUG"):
+            raise
         click.echo(f"error: {exc}", err=True)
         return 2
     except click.exceptions.Abort:

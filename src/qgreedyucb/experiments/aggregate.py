@@ -1,0 +1,180 @@
+"""Statistics across seeds: means with bootstrap intervals, and paired comparisons.
+
+Data contract: ``runs`` and ``checkpoints`` as returned by :func:`load_results` (one row per
+run; one row per run and checkpoint). A *group* is one (system, algorithm, settings); its
+seeds are its samples. Algorithms compared on the same system share seeds, and with them the
+arrival streams, so their differences are paired.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+GROUP = ["system", "algorithm", "settings"]  # a group's seeds are its samples
+
+
+def bootstrap_ci(values: Any, confidence: float = 0.95, n_resamples: int = 4999,
+                 seed: int = 0) -> tuple[float, float, float]:
+    """Mean and a bootstrap confidence interval (BCa, percentile if BCa is undefined).
+
+    A single value or identical values give a zero-width interval at the mean.
+
+    Example:
+        >>> bootstrap_ci([1.0, 1.0, 1.0])
+        (1.0, 1.0, 1.0)
+    """
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    if x.size == 1 or np.all(x == x[0]):
+        return mean, mean, mean
+    for method in ("BCa", "percentile"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = stats.bootstrap((x,), np.mean, confidence_level=confidence,
+                                  n_resamples=n_resamples, method=method,
+                                  rng=np.random.default_rng(seed))
+        low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
+        if math.isfinite(low) and math.isfinite(high):
+            return mean, low, high
+    return mean, math.nan, math.nan
+
+
+def bootstrap_band(matrix: Any, confidence: float = 0.95, n_resamples: int = 999,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Column means of a (seeds, T) matrix with percentile bootstrap bands, vectorised."""
+    m = np.asarray(matrix, dtype=float)
+    mean = m.mean(axis=0)
+    if m.shape[0] < 2:
+        return mean, mean.copy(), mean.copy()
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, m.shape[0], size=(n_resamples, m.shape[0]))
+    boots = m[idx].mean(axis=1)
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(boots, [alpha, 1 - alpha], axis=0)
+    return mean, low, high
+
+
+def decades(steps: int) -> list[int]:
+    """Powers of ten up to ``steps``, from 10**2."""
+    return [10 ** k for k in range(2, int(math.log10(steps)) + 1)]
+
+
+def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
+    """Per group: mean and interval of the final average reward, the policy regret, the
+    fraction of seeds whose final greedy policy is optimal, the step of convergence (over the
+    seeds that converged), and the cumulative regret at every decade.
+
+    Returns:
+        A long DataFrame: ``system, algorithm, variant, settings, metric, t, n, mean, low,
+        high``.
+    """
+    import pandas as pd
+
+    rows = []
+    for (system, algorithm, settings), g in runs.groupby(GROUP, sort=False):
+        steps = int(g["steps"].max())
+        variant = str(g["variant"].iloc[0]) if "variant" in g else str(algorithm)
+
+        def add(metric: str, t: int, values: Any, system: str = system,
+                algorithm: str = algorithm, settings: str = settings,
+                variant: str = variant) -> None:
+            mean, low, high = bootstrap_ci(values, confidence)
+            rows.append({"system": system, "algorithm": algorithm, "variant": variant,
+                         "settings": settings,
+                         "metric": metric, "t": t, "n": int(np.isfinite(
+                             np.asarray(values, dtype=float)).sum()),
+                         "mean": mean, "low": low, "high": high})
+
+        add("final_average_reward", steps, g["final_average_reward"])
+        add("policy_regret", steps, g["policy_regret"])
+        add("fraction_optimal", steps, g["optimal"].astype(float))
+        conv = g["converged_at"].dropna().astype(float)
+        add("converged_at", steps, conv)
+        cp = checkpoints[checkpoints["id"].isin(g["id"])]
+        for t in decades(steps):
+            add("regret", t, cp.loc[cp["t"] == t, "regret"])
+        add("optimal_gain", steps, g["optimal_gain"])
+    return pd.DataFrame(rows)
+
+
+def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
+                  confidence: float = 0.95) -> Any:
+    """Regret of ``target`` against each other algorithm on the same systems and seeds.
+
+    For every decade t: ``reduction = 1 - mean(R_target) / mean(R_baseline)`` (the relative
+    regret reduction; 0.12 is "12% less regret"), with a paired bootstrap interval over seeds,
+    and the mean paired difference ``R_baseline - R_target`` with its interval.
+
+    Algorithms with several settings are compared variant by variant (``variant`` column of
+    :func:`load_results`).
+
+    Returns:
+        DataFrame: ``system, target, baseline, t, n, reduction, reduction_low, reduction_high,
+        difference, difference_low, difference_high``.
+    """
+    import pandas as pd
+
+    if "variant" not in runs:
+        runs = runs.assign(variant=runs["algorithm"])
+    rows = []
+    for system, g in runs.groupby("system", sort=False):
+        for target_variant, mine in g[g["algorithm"] == target].groupby("variant", sort=False):
+            others = g[g["algorithm"] != target]
+            for baseline, other in others.groupby("variant", sort=False):
+                rows += _paired_rows(system, str(target_variant), str(baseline), mine, other,
+                                     checkpoints, confidence)
+    return pd.DataFrame(rows)
+
+
+def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,
+                 checkpoints: Any, confidence: float) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    seeds = sorted(set(mine["seed"]) & set(other["seed"]))
+    if not seeds:
+        return rows
+    steps = int(min(mine["steps"].max(), other["steps"].max()))
+    id_t = mine.set_index("seed").loc[seeds, "id"]
+    id_b = other.set_index("seed").loc[seeds, "id"]
+    for t in decades(steps):
+        at_t = checkpoints[checkpoints["t"] == t].set_index("id")["regret"]
+        r_t = at_t.reindex(id_t.values).to_numpy(float)
+        r_b = at_t.reindex(id_b.values).to_numpy(float)
+        ok = np.isfinite(r_t) & np.isfinite(r_b)
+        r_t, r_b = r_t[ok], r_b[ok]
+        if r_t.size == 0:
+            continue
+        red, red_lo, red_hi = paired_ratio_ci(r_t, r_b, confidence)
+        diff, diff_lo, diff_hi = bootstrap_ci(r_b - r_t, confidence)
+        rows.append({"system": system, "target": target, "baseline": baseline, "t": t,
+                     "n": int(r_t.size), "reduction": red, "reduction_low": red_lo,
+                     "reduction_high": red_hi, "difference": diff,
+                     "difference_low": diff_lo, "difference_high": diff_hi})
+    return rows
+
+
+def paired_ratio_ci(a: Any, b: Any, confidence: float = 0.95, n_resamples: int = 4999,
+                    seed: int = 0) -> tuple[float, float, float]:
+    """``1 - mean(a) / mean(b)`` and a paired percentile bootstrap interval over samples."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    value = float(1.0 - a.mean() / b.mean()) if b.mean() != 0 else math.nan
+    if a.size < 2:
+        return value, value, value
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, a.size, size=(n_resamples, a.size))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        boots = 1.0 - a[idx].mean(axis=1) / b[idx].mean(axis=1)
+    boots = boots[np.isfinite(boots)]
+    if boots.size == 0:
+        return value, math.nan, math.nan
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(boots, [alpha, 1 - alpha])
+    return value, float(low), float(high)

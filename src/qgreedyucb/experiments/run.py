@@ -1,0 +1,85 @@
+"""Run an experiment into a results store: skip what is done, redo what is corrupt."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..solve import policy_iteration
+from .backends import Optimal, make_backend
+from .spec import Experiment, RunSpec
+from .store import Problem, ResultStore
+
+
+@dataclass
+class ExperimentReport:
+    """What :func:`run_experiment` did."""
+
+    out: Path
+    computed: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    corrupt: list[Problem] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"out": str(self.out), "computed": len(self.computed),
+                "skipped": len(self.skipped),
+                "corrupt": [{"id": p.run_id, "reason": p.reason} for p in self.corrupt]}
+
+
+def optimal_for(specs: list[RunSpec]) -> dict[str, Optimal]:
+    """The exact optimum (gain, policy) of every distinct system, by canonical system key."""
+    out: dict[str, Optimal] = {}
+    for spec in specs:
+        key = json.dumps(spec.system, sort_keys=True)
+        if key not in out:
+            sol = policy_iteration(spec.queue().mdp())
+            out[key] = (sol.gain, sol.greedy.tolist())
+    return out
+
+
+def run_experiment(experiment: Experiment, out: str | Path, *, backend: str = "local",
+                   workers: int | None = None, address: str | None = None,
+                   force: bool = False, progress: bool = True,
+                   temp_dir: str | None = None) -> ExperimentReport:
+    """Run every run of ``experiment`` not already complete in ``out``.
+
+    Complete runs are skipped (``force`` recomputes them); a corrupt or truncated run folder
+    is reported on stderr, set aside and recomputed. Each finished run is written atomically
+    as soon as it arrives, so a killed experiment loses only the runs in flight.
+    """
+    store = ResultStore(out)
+    store.clean_temporary()
+    report = ExperimentReport(Path(out))
+    todo: list[RunSpec] = []
+    for spec in experiment.runs:
+        reason = store.check(spec.id)
+        if reason is None and not force:
+            report.skipped.append(spec.id)
+            continue
+        if reason not in (None, "missing"):
+            report.corrupt.append(Problem(spec.id, reason))
+            print(f"warning: {store.path(spec.id)}: {reason}; set aside and recomputed",
+                  file=sys.stderr)
+            store.discard(spec.id)
+        todo.append(spec)
+    optimal = optimal_for(todo)
+    tasks = [(spec, optimal[json.dumps(spec.system, sort_keys=True)]) for spec in todo]
+    by_id = {spec.id: spec for spec in todo}
+    runner = make_backend(backend, workers=workers, address=address, temp_dir=temp_dir)
+    from tqdm import tqdm
+
+    bar = tqdm(total=sum(s.steps for s in todo), unit="step", unit_scale=True,
+               desc=experiment.name, file=sys.stderr, disable=not progress or not todo,
+               dynamic_ncols=True)
+    try:
+        for run_id, trace, wall in runner.map(tasks, progress=bar.update):
+            store.write(by_id[run_id], trace, wall)
+            report.computed.append(run_id)
+            bar.set_postfix_str(f"{len(report.computed)}/{len(todo)} runs")
+    finally:
+        bar.close()
+    store.write_manifest(experiment.name, experiment.source, len(experiment.runs))
+    return report

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -241,7 +241,7 @@ class QueueSystem:
             text += f"-{self.overflow}"
         return text
 
-    def as_dict(self) -> dict[str, object]:
+    def as_dict(self) -> dict[str, Any]:
         """Plain parameters (JSON-ready), with the power costs spelled out."""
         return {
             "buffer": self.buffer,

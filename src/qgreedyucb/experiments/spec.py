@@ -236,7 +236,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
 
     runs = []
     for sys_dict in systems:
-        n_states = int(str(sys_dict["buffer"])) + 1
+        n_states = int(sys_dict["buffer"]) + 1
         for i, algo, chosen in algorithm_runs:
             for key in ("reference", "ref_state"):
                 if key in chosen and chosen[key] >= n_states:

@@ -1,0 +1,78 @@
+"""Overhead of the experiment machinery against calling the learners directly.
+
+    python benchmarks/experiments.py [--seeds 8] [--steps 1e7] [--json]
+
+The experiment is ``experiments/paper_b12.toml`` cut to ``--seeds`` seeds (5 learners x 8 seeds
+= 40 runs of 10^7 steps by default). "direct" calls the learner for every run, one after the
+other in this process (``qgreedyucb.learn.Run``), and divides the total by the workers: the
+wall time of a perfect split with no machinery at all. "local" and "ray" run the experiment
+into a fresh results folder (figures off), including solving each system, writing every run
+and, for Ray, starting the local cluster. Wall times, one repeat each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+from qgreedyucb.experiments import parse_experiment, run_experiment
+from qgreedyucb.learn import Run, make_settings
+from qgreedyucb.solve import policy_iteration
+
+ROOT = Path(__file__).parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--steps", type=float, default=1e7)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--no-ray", action="store_true")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    data = tomllib.loads((ROOT / "experiments" / "paper_b12.toml").read_text())
+    data["run"].update(steps=int(args.steps), seeds=args.seeds)
+    exp = parse_experiment(data, "paper_b12.toml")
+    mdp = exp.runs[0].queue().mdp()
+    sol = policy_iteration(mdp)
+    for spec in exp.runs:  # compile every learner before timing
+        Run(mdp, spec.algorithm, steps=10, optimal=(sol.gain, sol.greedy)).run()
+    start = time.perf_counter()
+    for spec in exp.runs:
+        Run(mdp, spec.algorithm, make_settings(spec.algorithm, **spec.settings),
+            steps=spec.steps, seed=spec.seed, optimal=(sol.gain, sol.greedy)).run().trace()
+    times = {"direct": (time.perf_counter() - start) / args.workers}
+    for backend in ("local", "ray"):
+        if backend == "ray" and args.no_ray:
+            continue
+        out = Path(tempfile.mkdtemp(prefix="qbench"))
+        try:
+            start = time.perf_counter()
+            run_experiment(exp, out, backend=backend, workers=args.workers, progress=False,
+                           temp_dir=tempfile.mkdtemp(prefix="qr", dir="/tmp")
+                           if backend == "ray" else None)
+            times[backend] = time.perf_counter() - start
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+    result = {"runs": len(exp.runs), "steps": int(args.steps), "workers": args.workers,
+              "seconds": times,
+              "overhead": {k: v / times["direct"] - 1 for k, v in times.items()
+                           if k != "direct"}}
+    if args.json:
+        print(json.dumps(result))
+        return
+    print(f"{len(exp.runs)} runs of {int(args.steps):,} steps, {args.workers} workers")
+    print("| how | wall (s) | overhead vs direct |")
+    print("|---|---|---|")
+    for k, v in times.items():
+        over = "—" if k == "direct" else f"{result['overhead'][k]:+.1%}"
+        print(f"| {k} | {v:.1f} | {over} |")
+
+
+if __name__ == "__main__":
+    main()

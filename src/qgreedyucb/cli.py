@@ -437,6 +437,40 @@ def plot(results_dir: str, out: str | None, as_json: bool) -> None:
         click.echo(str(f))
 
 
+@cli.command()
+@click.option("--quick", "mode", flag_value="quick", default=True,
+              help="10^7 steps, 5 seeds (about a minute on 2 cores) [default].")
+@click.option("--full", "mode", flag_value="full", help="10^7 steps, 20 seeds, as the paper.")
+@click.option("--out", default="reproduction", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for results, figures, report.")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local",
+              show_default=True)
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
+@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def reproduce(mode: str, out: str, backend: str, workers: int | None, steps: str | None,
+              seeds: int | None, no_progress: bool, as_json: bool) -> None:
+    """Run the paper's Section 5 and write a report of where its claims hold."""
+    from .report import claims_rows
+    from .report import reproduce as run_reproduction
+
+    if seeds is not None and seeds < 1:
+        raise ValueError(f"seeds={seeds!r}: must be an integer >= 1")
+    rep = run_reproduction(out, mode=mode, backend=backend, workers=workers,
+                           steps=None if steps is None else _parse_count("steps", steps),
+                           seeds=seeds, progress=not no_progress)
+    if as_json:
+        emit_json({"report": str(rep.report_md), "html": str(rep.report_html),
+                   "seconds": rep.seconds, "claims": [c.__dict__ for c in rep.claims],
+                   "figures": {k: str(v) for k, v in rep.figures.items()}})
+        return
+    for row in claims_rows(rep.claims):
+        click.echo(f"- {row[0]}\n    paper: {row[1]}\n    here:  {row[2]}\n    {row[3]}")
+    click.echo(f"report: {rep.report_md} and {rep.report_html} ({rep.seconds:.0f} s)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: one-line errors with exit status 2 instead of tracebacks."""
     try:

@@ -79,13 +79,24 @@ def tradeoff_plot(
 
 # --- learning curves and policies (results of experiments) -----------------------------------
 
+def _groups(runs: Any) -> list[tuple[str, Any]]:
+    """Runs per learner variant, the paper's learners first, in the registry's order."""
+    from .learn.registry import ALGORITHMS
+
+    order = list(ALGORITHMS)
+    key = "variant" if "variant" in runs else "algorithm"
+    groups = [(str(k), g) for k, g in runs.groupby(key, sort=False)]
+    return sorted(groups, key=lambda kg: (order.index(kg[0].split("(")[0])
+                                          if kg[0].split("(")[0] in order else len(order),
+                                          kg[0]))
+
+
 def _curves(checkpoints: Any, runs: Any, column: str) -> dict[str, tuple[Any, Any]]:
     """Per algorithm: checkpoint steps and a (seeds, T) matrix of ``column``."""
     import numpy as np
 
     out = {}
-    key = "variant" if "variant" in runs else "algorithm"
-    for algorithm, g in runs.groupby(key, sort=False):
+    for algorithm, g in _groups(runs):
         cp = checkpoints[checkpoints["id"].isin(g["id"])]
         wide = cp.pivot_table(index="id", columns="t", values=column)
         wide = wide.dropna(axis=1)
@@ -162,8 +173,7 @@ def policy_plot(runs: Any, *, optimal_policy: Sequence[int] | None = None,
         q = np.arange(len(optimal_policy))
         ax.step(q, optimal_policy, where="mid", color="k", lw=4, alpha=0.35,
                 label="policy iteration (exact)")
-    key = "variant" if "variant" in runs else "algorithm"
-    for i, (algorithm, g) in enumerate(runs.groupby(key, sort=False)):
+    for i, (algorithm, g) in enumerate(_groups(runs)):
         counts = Counter(tuple(p) for p in g["greedy"])
         policy, n = counts.most_common(1)[0]
         q = np.arange(len(policy))

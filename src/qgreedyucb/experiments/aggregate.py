@@ -63,14 +63,15 @@ def bootstrap_band(matrix: Any, confidence: float = 0.95, n_resamples: int = 999
 
 
 def decades(steps: int) -> list[int]:
-    """Powers of ten up to ``steps``, from 10**2."""
-    return [10 ** k for k in range(2, int(math.log10(steps)) + 1)]
+    """Powers of ten up to ``steps``, from 10**2, and ``steps`` itself."""
+    out = [10 ** k for k in range(2, int(math.log10(steps)) + 1)]
+    return out if out and out[-1] == steps else [*out, steps]
 
 
 def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
     """Per group: mean and interval of the final average reward, the policy regret, the
     fraction of seeds whose final greedy policy is optimal, the step of convergence (over the
-    seeds that converged), and the cumulative regret at every decade.
+    seeds that converged), and the cumulative regret at every decade and at the last step.
 
     Returns:
         A long DataFrame: ``system, algorithm, variant, settings, metric, t, n, mean, low,

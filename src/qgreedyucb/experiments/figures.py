@@ -104,6 +104,8 @@ def _alpha_sweeps(store: ResultStore, runs: Any, checkpoints: Any, out: Path) ->
                 wide = wide.dropna(axis=1)
                 curves[float(a)] = (np.asarray(wide.columns, float), wide.to_numpy(float),
                                     float(sub["optimal_gain"].iloc[0]))
+            if len(curves) < 2:
+                continue
             written += plots.save_figure(
                 plots.sweep_reward_plot(curves, algorithm=str(algorithm)),
                 out / f"sweep_alpha_reward_{_slug(str(algorithm))}_{slug}")

@@ -1,0 +1,85 @@
+"""The reproduction: a tiny one end to end, and claims built from data, not literals."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from qgreedyucb.cli import main
+from qgreedyucb.experiments import load_results, paired_regret
+from qgreedyucb.report import PAPER_FILES, build_claims, exact_answers, paper_experiment
+
+CLAIMS = [
+    "Optimal average reward, B=12, M=5, C=5",
+    "Optimal average reward, B=10, M=5, C=4",
+    "Learned policies overlap policy iteration's (Fig. 3)",
+    "Q-greedyUCB's regret is almost flat after about 10^6 steps",
+    "Q-greedyUCB's regret is lower than Q-learning's and ARL's",
+    'Regret reduced "by up to 12%"',
+    "Optimal rate and average cost rise with alpha (Fig. 6)",
+]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("repro")
+    code = main(["reproduce", "--out", str(out), "--steps", "2e6", "--seeds", "2",
+                 "--no-progress", "--json"])
+    assert code == 0
+    return out, {}
+
+
+def test_tiny_reproduction_writes_every_figure_and_claim(
+        tiny: tuple[Path, dict], capsys: pytest.CaptureFixture[str]) -> None:
+    out, _ = tiny
+    report = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    for claim in CLAIMS:
+        assert claim in report, claim
+    for fig in ["fig2_tradeoff", "average_reward_B12-M5-C5-a0.4-lam1",
+                "regret_B12-M5-C5-a0.4-lam1", "policy_B12-M5-C5-a0.4-lam1",
+                "average_reward_B10-M5-C4-a0.4-lam1-drop", "sweep_alpha_policy_B10-M5-C4-lam1",
+                "sweep_alpha_reward_qgreedyucb_B10-M5-C4-lam1"]:
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 5000, fig
+        assert f"figures/{fig}.png" in report
+    assert html.count("data:image/png;base64,") >= 10, "figures embedded"
+    assert "<table>" in html
+
+
+def test_report_numbers_are_the_results_store_numbers(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    claims = json.loads((out / "claims.json").read_text())
+    runs, checkpoints = load_results(out / "results")
+    paired = paired_regret(runs, checkpoints)
+    row = next(c for c in claims if c["claim"].startswith("Q-greedyUCB's regret is lower")
+               and "B12" in c["claim"])
+    p = paired[(paired["system"] == "B12-M5-C5-a0.4-lam1") & (paired["baseline"] == "qlearning")]
+    end = p[p["t"] == p["t"].max()].iloc[0]
+    assert f"{100 * end['reduction']:+.1f}%" in row["measured"]
+    overlap = next(c for c in claims if c["claim"].startswith("Learned policies overlap"))
+    b12 = runs[(runs["system"] == "B12-M5-C5-a0.4-lam1") & (runs["algorithm"] == "qgreedyucb")]
+    assert f"qgreedyucb: {b12['optimal'].mean():.0%} optimal" in overlap["measured"]
+    assert "-7.645276" in (out / "report.md").read_text()
+
+
+def test_claims_take_exact_numbers_from_the_solvers(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    runs, checkpoints = load_results(out / "results")
+    exact = exact_answers()
+    exact["b12"] = dict(exact["b12"], gain=-1.234567)  # what if the solver said otherwise?
+    claims = build_claims(exact, runs, checkpoints)
+    first = claims[0]
+    assert "-1.234567" in first.measured and first.verdict == "not reproduced"
+    source = Path(__file__).parents[1] / "src" / "qgreedyucb" / "report.py"
+    assert not re.search(r"7\.645|5\.627|7\.370|6\.803", source.read_text()), \
+        "no solver output is written into the report code"
+
+
+def test_paper_files_ship_with_the_package() -> None:
+    for name in PAPER_FILES:
+        exp = paper_experiment(name)
+        assert exp.runs[0].steps == 10_000_000 and len({r.seed for r in exp.runs}) == 20
+    assert (Path(__file__).parents[1] / "experiments" / "paper_b12.toml").exists()

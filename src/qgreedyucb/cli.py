@@ -327,24 +327,6 @@ def _summary_table(summary: Any) -> str:
     return "\n".join(lines)
 
 
-def _write_tables(out: str, runs: Any, checkpoints: Any) -> tuple[Any, Any]:
-    from pathlib import Path
-
-    from .experiments import paired_regret, summarize
-    from .experiments.store import write_json_atomic
-
-    summary = summarize(runs, checkpoints)
-    paired = paired_regret(runs, checkpoints)
-    root = Path(out)
-    for name, frame in (("summary", summary), ("paired_regret", paired)):
-        tmp = root / f".{name}.csv.tmp"
-        frame.to_csv(tmp, index=False)
-        tmp.replace(root / f"{name}.csv")
-    write_json_atomic(root / "summary.json", {"summary": summary.to_dict("records"),
-                                              "paired_regret": paired.to_dict("records")})
-    return summary, paired
-
-
 @cli.command("run")
 @click.argument("experiment_file", type=click.Path(dir_okay=False))
 @click.option("--backend", type=click.Choice(["local", "ray"]), default="local",
@@ -361,12 +343,13 @@ def run_cmd(experiment_file: str, backend: str, address: str | None, workers: in
             out: str, force: bool, no_plots: bool, no_progress: bool, as_json: bool) -> None:
     """Run an experiment file; complete runs are skipped, killed ones resume."""
     from .experiments import load_experiment, load_results, plot_results, run_experiment
+    from .experiments.run import write_tables
 
     experiment = load_experiment(experiment_file)
     report = run_experiment(experiment, out, backend=backend, workers=workers,
                             address=address, force=force, progress=not no_progress)
     runs, checkpoints = load_results(out)
-    summary, _ = _write_tables(out, runs, checkpoints)
+    summary, _ = write_tables(out, runs, checkpoints)
     figures = [] if no_plots else plot_results(out, runs=runs, checkpoints=checkpoints)
     if as_json:
         emit_json({**report.to_dict(), "experiment": experiment.name,

@@ -13,7 +13,7 @@ import base64
 import html
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from .experiments import (
     run_experiment,
     summarize,
 )
+from .experiments.run import write_tables
 from .experiments.store import versions, write_json_atomic
 from .solve import evaluate, policy_iteration, threshold_policies, tradeoff_curve
 from .system import QueueSystem
@@ -94,7 +95,6 @@ class Claim:
     measured: str
     verdict: str  # "reproduced", "not reproduced" or "ambiguous"
     why: str
-    data: dict[str, Any] = field(default_factory=dict)
 
 
 def _ci(mean: float, low: float, high: float, fmt: str = "{:.3g}") -> str:
@@ -347,10 +347,7 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
     for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
         if path.suffix == ".png":
             figures[path.stem] = path
-    summary = summarize(runs, checkpoints)
-    paired = paired_regret(runs, checkpoints)
-    summary.to_csv(out / "summary.csv", index=False)
-    paired.to_csv(out / "paired_regret.csv", index=False)
+    summary, _ = write_tables(out, runs, checkpoints)
     seconds = time.perf_counter() - start
     rep = Reproduction(out, claims, figures, seconds)
     _write_reports(rep, exact, experiments, mode, n_steps, n_seeds, summary)

@@ -29,6 +29,24 @@ class ExperimentReport:
                 "corrupt": [{"id": p.run_id, "reason": p.reason} for p in self.corrupt]}
 
 
+def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any]:
+    """Write ``summary.csv``, ``paired_regret.csv`` and ``summary.json`` into ``out``
+    (atomically) and return the two tables."""
+    from .aggregate import paired_regret, summarize
+    from .store import write_json_atomic
+
+    summary = summarize(runs, checkpoints)
+    paired = paired_regret(runs, checkpoints)
+    root = Path(out)
+    for name, frame in (("summary", summary), ("paired_regret", paired)):
+        tmp = root / f".{name}.csv.tmp"
+        frame.to_csv(tmp, index=False)
+        tmp.replace(root / f"{name}.csv")
+    write_json_atomic(root / "summary.json", {"summary": summary.to_dict("records"),
+                                              "paired_regret": paired.to_dict("records")})
+    return summary, paired
+
+
 def optimal_for(specs: list[RunSpec]) -> dict[str, Optimal]:
     """The exact optimum (gain, policy) of every distinct system, by canonical system key."""
     out: dict[str, Optimal] = {}

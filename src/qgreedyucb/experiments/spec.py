@@ -124,7 +124,8 @@ class Experiment:
         return list(seen.values())
 
 
-def _cross(table: dict[str, Any], list_valued: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+def _cross(table: dict[str, Any], where: str, list_valued: tuple[str, ...] = ()
+           ) -> list[dict[str, Any]]:
     """All combinations of a table whose values may be lists (keys in ``list_valued`` take a
     list as a single value unless it is a list of lists)."""
     keys, choices = [], []
@@ -135,7 +136,7 @@ def _cross(table: dict[str, Any], list_valued: tuple[str, ...] = ()) -> list[dic
         else:
             options = value if isinstance(value, list) else [value]
         if isinstance(options, list) and not options:
-            raise ExperimentError(f"{key}: an empty list sweeps nothing")
+            raise ExperimentError(f"{where}.{key}: an empty list sweeps nothing")
         keys.append(key)
         choices.append(options)
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*choices)]
@@ -189,7 +190,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         if key not in SYSTEM_KEYS:
             raise ExperimentError(f"system.{key}: unknown key; allowed: {', '.join(SYSTEM_KEYS)}")
     systems = []
-    for combo in _cross(system, list_valued=("power",)):
+    for combo in _cross(system, "system", list_valued=("power",)):
         try:
             q = QueueSystem(**combo)
         except (TypeError, ValueError) as exc:
@@ -214,7 +215,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             if key not in known:
                 raise ExperimentError(f"{where}.{key}: unknown setting of {algo}; allowed: "
                                       + ", ".join(sorted(known)))
-        for combo in _cross(values):
+        for combo in _cross(values, where):
             try:
                 settings = make_settings(algo, **combo)
             except (TypeError, ValueError) as exc:

@@ -22,7 +22,7 @@ for algorithm, settings, system, steps, seed in json.loads(sys.argv[1]):
     with np.errstate(over="ignore"):  # uint64 arithmetic of the generator wraps by design
         run.run()
     st = run.state
-    out.append({"q": st["q"].tolist(), "table": st["table"].tolist(),
+    out.append({"Q": st["Q"].tolist(), "table": st["table"].tolist(),
                 "counts": st["counts"].tolist(), "scalars": st["scalars"].tolist(),
                 "reward_sum": st["reward_sum"], "s": st["s"]})
 print(json.dumps(out))

@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 
 from qgreedyucb.cli import main
+from qgreedyucb.errors import QGreedyUCBWarning
 from qgreedyucb.experiments import (
     ExperimentError,
     ResultStore,
@@ -90,7 +91,7 @@ BAD = [
      "algorithms[0].sigmaa: unknown setting of qgreedyucb"),
     (BASE.replace('name = "qlearning"', 'name = "qlurning"'),
      "algorithms[1].name: unknown algorithm 'qlurning'"),
-    (BASE.replace("steps = 20_000", "steps = 0"), "run.steps: must be a whole number >= 1"),
+    (BASE.replace("steps = 20_000", "steps = 0"), "run.steps: must be a whole number from 1 to 1e+12, got 0"),
     (BASE.replace("steps = 20_000", 'steps = "many"'), "run.steps: must be a whole number"),
     (BASE.replace("seeds = 2", "seeds = 2\nworkers = 4"), "run.workers: unknown key"),
     (BASE.replace("alpha = [0.3, 0.4]", "alpha = []"),
@@ -151,7 +152,7 @@ def test_corrupt_or_truncated_folders_are_detected_and_recomputed(tmp_path: Path
     (store.path(ids[3]) / "summary.json").write_text(json.dumps(summary))
     _good, bad = store.scan()
     assert {p.run_id for p in bad} == set(ids[:4])
-    with pytest.warns(RuntimeWarning, match="skipped"):
+    with pytest.warns(QGreedyUCBWarning, match="skipped"):
         runs, _ = load_results(tmp_path / "r")
     assert len(runs) == len(ids) - 4, "corrupt runs are never used"
     report = run_experiment(exp, tmp_path / "r", workers=2, progress=False)
@@ -240,6 +241,8 @@ def test_summarize_and_paired_on_hand_made_results() -> None:
     runs = pd.DataFrame({
         "id": ["a0", "a1", "b0", "b1"], "system": "S", "settings": "{}",
         "algorithm": ["qgreedyucb", "qgreedyucb", "qlearning", "qlearning"],
+        "variant": ["qgreedyucb", "qgreedyucb", "qlearning", "qlearning"],
+        "group": ["ga", "ga", "gb", "gb"], "pairing": "p",
         "seed": [0, 1, 0, 1], "steps": 1000,
         "final_average_reward": [-1.0, -3.0, -2.0, -2.0],
         "policy_regret": [0.0, 0.5, 0.0, 0.0], "optimal": [True, False, True, True],

@@ -32,7 +32,7 @@ CASES = [
     ("qgreedyucb", {"n_states": 50, "n_actions": 7}),
     ("qlearning", {}), ("qlearning", {"epsilon": 0.2, "phi": 0.5, "theta": 3.0,
                                       "reference": 1, "ties": "lowest"}),
-    ("arl", {}), ("arl", {"epsilon": 0.1, "beta": 0.2, "ref_state": 5, "ref_action": 2,
+    ("arl", {}), ("arl", {"epsilon": 0.1, "beta": 0.2, "reference": 5, "ref_action": 2,
                           "ties": "lowest", "phi": 2.0, "theta": 4.0}),
     ("rlearning", {}), ("rlearning", {"epsilon": 0.3, "beta": 0.05, "ties": "lowest",
                                       "phi": 0.5, "theta": 0.5}),
@@ -55,7 +55,7 @@ def test_compiled_equals_interpreted_step_for_step() -> None:
     mdp = QueueSystem(**SYSTEM).mdp()
     for (name, settings), ref in zip(CASES, interpreted, strict=True):
         r = Run(mdp, name, make_settings(name, **settings), steps=steps, seed=seed).run()
-        for key in ("q", "table", "counts", "scalars"):
+        for key in ("Q", "table", "counts", "scalars"):
             np.testing.assert_array_equal(r.state[key], np.array(ref[key]), err_msg=f"{name} "
                                           f"{settings} {key}")
         assert r.state["reward_sum"] == ref["reward_sum"] and r.state["s"] == ref["s"]
@@ -147,7 +147,7 @@ def test_same_seed_same_trace_and_worker_counts_agree() -> None:
     two = run_seeds(mdp, "qlearning", steps=50_000, seeds=[1, 2, 3], workers=2)
     for x, y in zip(one, two, strict=True):
         np.testing.assert_array_equal(x.regret, y.regret)
-        np.testing.assert_array_equal(x.q, y.q)
+        np.testing.assert_array_equal(x.Q, y.Q)
 
 
 def test_checkpoint_and_resume_equals_uninterrupted() -> None:
@@ -160,7 +160,7 @@ def test_checkpoint_and_resume_equals_uninterrupted() -> None:
     a, b = full.trace(), resumed.trace()
     np.testing.assert_array_equal(a.t, b.t)
     np.testing.assert_array_equal(a.average_reward, b.average_reward)
-    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.Q, b.Q)
 
 
 def test_same_seed_same_arrivals_for_every_algorithm() -> None:
@@ -236,9 +236,9 @@ def test_bad_settings(name: str, settings: dict[str, object], text: str) -> None
 
 def test_bad_steps_and_reference() -> None:
     mdp = QueueSystem(6, 3, 3, 0.4).mdp()
-    with pytest.raises(ValueError, match="steps=0: must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"steps=0: must be an integer from 1 to 1e\+12"):
         Run(mdp, "qlearning", steps=0)
-    with pytest.raises(ValueError, match=r"reference=9: must be a state of the MDP, 0..6"):
+    with pytest.raises(ValueError, match=r"reference=9: must be a state of the system, 0..6"):
         Run(mdp, "qlearning", make_settings("qlearning", reference=9), steps=10)
     with pytest.raises(ValueError, match="ref_action=3: must be a valid action of state 0"):
         Run(mdp, "arl", make_settings("arl", ref_action=3), steps=10)

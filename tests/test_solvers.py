@@ -213,7 +213,7 @@ def test_threshold_policies_are_monotone_and_counted(paper_b6: QueueSystem) -> N
     for p in points:
         assert all(b >= a for a, b in itertools.pairwise(p.policy))
         assert all(mdp.valid[s, a] for s, a in enumerate(p.policy))
-    with pytest.raises(ValueError, match="more than limit=10"):
+    with pytest.raises(ValueError, match="limit=10: this system has 40 threshold"):
         threshold_policies(mdp, limit=10)
 
 

@@ -7,6 +7,7 @@ parameter, its value and what is allowed, and exit status 2.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -19,7 +20,11 @@ import click
 import numpy as np
 
 from . import __version__
-from .system import OVERFLOW_RULES, QueueSystem
+from .errors import QGreedyUCBError
+from .experiments.backends import BACKENDS
+from .learn import ALGORITHMS
+from .solve import METHODS
+from .system import QueueSystem
 
 
 def _jsonable(value: Any) -> Any:
@@ -53,33 +58,66 @@ def _parse_power(text: str | None) -> list[float] | None:
             "separated by commas, e.g. 0,1,4,9", param_hint="--power") from None
 
 
+_TYPES: dict[str, Any] = {"int": int, "float": float, "str": str}
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
 def system_options(func: Callable[..., Any]) -> Callable[..., Any]:
-    """The options that describe a :class:`QueueSystem` (same names as its fields)."""
-    options = [
-        click.option("-B", "--buffer", type=int, required=True, help="Buffer size B."),
-        click.option("-M", "--batch", type=int, required=True, help="Packets per arrival M."),
-        click.option("-C", "--max-tx", type=int, required=True,
-                     help="Most packets sent per slot C."),
-        click.option("--alpha", type=float, required=True,
-                     help="Arrival probability per slot, in (0, 1]."),
-        click.option("--lam", type=float, default=1.0, show_default=True,
-                     help="Weight of power against delay (Lagrange multiplier)."),
-        click.option("--power", "power", type=str, default=None,
-                     help="Power of sending 0..C packets, comma-separated [default: c**2]."),
-        click.option("--overflow", type=click.Choice(OVERFLOW_RULES), default="error",
-                     show_default=True, help="Rule where no action keeps 0 <= q-c <= B-M."),
-        click.option("--drop-penalty", type=float, default=0.0, show_default=True,
-                     help="Cost per lost packet (overflow drop or reject)."),
-    ]
+    """The options that describe a :class:`QueueSystem`, generated from its fields (same
+    names, help from the field declarations)."""
+    options = []
+    for f in dataclasses.fields(QueueSystem):
+        if not f.init:
+            continue
+        decls = [f.metadata["short"]] if "short" in f.metadata else []
+        decls.append(_flag(f.name))
+        required = f.default is dataclasses.MISSING
+        choices = f.metadata.get("choices")
+        kind = click.Choice(choices) if choices else _TYPES.get(str(f.type), str)
+        kwargs: dict[str, Any] = {"type": kind, "required": required, "help": f.metadata["help"]}
+        if not required:
+            kwargs["default"] = f.default
+            kwargs["show_default"] = f.default is not None
+        options.append(click.option(*decls, f.name, **kwargs))
 
     @functools.wraps(func)
     def wrapper(**kwargs: Any) -> Any:
-        kwargs["system"] = QueueSystem(
-            buffer=kwargs.pop("buffer"), batch=kwargs.pop("batch"),
-            max_tx=kwargs.pop("max_tx"), alpha=kwargs.pop("alpha"), lam=kwargs.pop("lam"),
-            power=_parse_power(kwargs.pop("power")), overflow=kwargs.pop("overflow"),
-            drop_penalty=kwargs.pop("drop_penalty"),
-        )
+        values = {k: kwargs.pop(k) for k in QueueSystem.keys()}
+        values["power"] = _parse_power(values["power"])
+        kwargs["system"] = QueueSystem(**values)
+        return func(**kwargs)
+
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
+def learner_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """One option per learner setting, generated from the registered settings classes: a new
+    learner's settings appear here without touching this file."""
+    from .learn import ALGORITHMS
+
+    found: dict[str, dict[str, Any]] = {}
+    for algo in ALGORITHMS.values():
+        for f in dataclasses.fields(algo.settings):
+            entry = found.setdefault(f.name, {"type": str(f.type), "helps": {},
+                                              "choices": f.metadata.get("choices")})
+            entry["helps"].setdefault(f.metadata.get("help", ""), []).append(algo.name)
+    options = []
+    for name, entry in found.items():
+        helps = "; ".join(f"{', '.join(names)}: {text}" for text, names in entry["helps"].items())
+        kind = click.Choice(entry["choices"]) if entry["choices"] else \
+            _TYPES.get(entry["type"], str)
+        options.append(click.option(_flag(name), name, type=kind, default=None, help=helps))
+
+    @functools.wraps(func)
+    def wrapper(**kwargs: Any) -> Any:
+        kwargs["setting_values"] = {k: kwargs.pop(k) for k in found if kwargs.get(k) is not None}
+        for k in found:
+            kwargs.pop(k, None)
         return func(**kwargs)
 
     for option in reversed(options):
@@ -121,8 +159,8 @@ def cli() -> None:
 @system_options
 @click.option("--power-budget", type=float, default=None,
               help="Solve P1: least delay with average power <= this budget.")
-@click.option("--method", type=click.Choice(["pi", "rvi", "lp"]), default="pi",
-              show_default=True, help="Solver for P2 (P1 always uses the LP).")
+@click.option("--method", type=click.Choice(METHODS), default="pi", show_default=True,
+              help="Solver for P2 (P1 always uses the LP).")
 @json_option
 def solve(system: QueueSystem, power_budget: float | None, method: str, as_json: bool) -> None:
     """The exact optimal scheduler (problem P2, or P1 with --power-budget)."""
@@ -144,58 +182,87 @@ def solve(system: QueueSystem, power_budget: float | None, method: str, as_json:
                + (f"   drops {sol.drops:.6f}" if system.overflow != "error" else ""))
     if sol.multiplier is not None:
         click.echo(f"multiplier lambda* {sol.multiplier:.6f}")
-    if not sol.converged:
-        click.echo(f"warning: {sol.message}", err=True)
     click.echo(policy_table(sol.policy))
 
 
 @cli.command()
 @system_options
 @click.option("--plot", "plot_file", type=click.Path(dir_okay=False), default=None,
-              help="Draw the delay-power plane (paper Fig. 2) to this PNG/SVG file.")
-@click.option("--limit", type=int, default=200_000, show_default=True,
+              help="Draw the delay-power plane (paper Fig. 2) to this file (.png, .svg, .pdf).")
+@click.option("--points/--no-points", default=None,
+              help="List every threshold policy's point [default: when there are at most "
+                   "--limit of them].")
+@click.option("--limit", type=click.IntRange(min=0), default=2000, show_default=True,
               help="Most threshold policies to enumerate for the points.")
 @json_option
-def tradeoff(system: QueueSystem, plot_file: str | None, limit: int, as_json: bool) -> None:
-    """The optimal delay-power trade-off curve and every threshold policy's point."""
-    from .solve import threshold_policies, tradeoff_curve
+def tradeoff(system: QueueSystem, plot_file: str | None, points: bool | None, limit: int,
+             as_json: bool) -> None:
+    """The optimal delay-power trade-off curve (and the threshold policies' points)."""
+    from .solve import count_threshold_policies, threshold_policies, tradeoff_curve
 
+    if plot_file:
+        check_figure_path(plot_file)
     mdp = system.mdp()
+    count = count_threshold_policies(mdp)
+    if points and count > limit:
+        raise QGreedyUCBError(f"--points: this system has {count} threshold policies, more "
+                              f"than --limit={limit}; raise --limit or drop --points")
     vertices = tradeoff_curve(mdp)
-    points = threshold_policies(mdp, limit=limit)
+    listed = threshold_policies(mdp, limit=limit) if (points or (points is None
+                                                                  and count <= limit)) else []
     if plot_file:
         from .plots import save, tradeoff_plot
 
-        save(tradeoff_plot(vertices, points, system=system), plot_file)
+        save(tradeoff_plot(vertices, listed, title=system.title()), plot_file)
     if as_json:
         emit_json({
             "system": system.as_dict(),
             "vertices": [v.to_dict() for v in vertices],
-            "points": [{"power": p.power, "delay": p.delay, "policy": list(p.policy)}
-                       for p in points],
+            "threshold_policies": count,
+            "points": [p.to_dict() for p in listed],
             "plot": plot_file,
         })
         return
     click.echo(f"system {system.label()}: {len(vertices)} vertices on the optimal curve, "
-               f"{len(points)} threshold policies")
+               f"{count} threshold policies" + ("" if listed or not count else
+                                                " (not listed: use --points)"))
     click.echo("   power      delay   lam range            policy")
     for v in vertices:
         hi = "inf" if math.isinf(v.lam_max) else f"{v.lam_max:.4f}"
-        click.echo(f"{v.power:8.4f}  {v.delay:9.4f}   [{v.lam_min:.4f}, {hi:>7}]   "
-                   + ",".join(str(a) for a in v.policy))
+        click.echo(f"{v.power:8.4f}  {v.cost:9.4f}   [{v.lam_min:.4f}, {hi:>7}]   "
+                   + ",".join(map(str, v.policy)))
     if plot_file:
         click.echo(f"plot written to {plot_file}")
 
 
-def _parse_count(name: str, text: str) -> int:
-    """An integer that may be written 1e7 or 10_000_000."""
+def _parse_count(name: str, text: str, maximum: int) -> int:
+    """A whole number in 1..maximum that may be written 1e7 or 10_000_000."""
+    allowed = f"allowed: a whole number from 1 to {maximum:.0e} (1e7 is fine)"
     try:
         value = float(text.replace("_", ""))
     except ValueError:
-        raise ValueError(f"{name}={text!r}: must be a whole number >= 1 (1e7 is fine)") from None
-    if not value.is_integer() or value < 1:
-        raise ValueError(f"{name}={text!r}: must be a whole number >= 1 (1e7 is fine)")
+        raise QGreedyUCBError(f"{name}={text!r}: {allowed}") from None
+    if not math.isfinite(value) or not value.is_integer() or not 1 <= value <= maximum:
+        raise QGreedyUCBError(f"{name}={text!r}: {allowed}")
     return int(value)
+
+
+def _check_range(name: str, value: int, low: int, high: int) -> int:
+    if not low <= value <= high:
+        raise QGreedyUCBError(f"{name}={value!r}: must be an integer from {low} to {high}")
+    return value
+
+
+def check_figure_path(path: str) -> None:
+    """Refuse, before any computing, a figure file whose format or folder will not do."""
+    from .io import FIGURE_FORMATS, check_writable
+
+    suffix = os.path.splitext(path)[1].lower().lstrip(".")
+    if suffix not in FIGURE_FORMATS:
+        raise QGreedyUCBError(f"--plot={path!r}: " + (
+            f"unknown figure format {suffix!r}" if suffix else "the file name has no extension")
+            + f"; allowed: {', '.join('.' + f for f in FIGURE_FORMATS)}")
+    check_writable(os.path.dirname(path) or ".")
 
 
 class _Progress:
@@ -216,40 +283,33 @@ class _Progress:
 
 @cli.command()
 @system_options
-@click.option("--algo", "algorithm", default="qgreedyucb", show_default=True,
-              help="Learner: qgreedyucb, qlearning, arl, rlearning, differential.")
+@click.option("--algo", "algorithm", type=click.Choice(list(ALGORITHMS)), default="qgreedyucb",
+              show_default=True, help="Learner.")
 @click.option("--steps", default="1e6", show_default=True, help="Steps per run (1e7 is fine).")
 @click.option("--seeds", default=1, show_default=True, type=int, help="Number of seeds.")
 @click.option("--seed", "seed0", default=0, show_default=True, type=int, help="First seed.")
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--checkpoints-per-decade", default=20, show_default=True, type=int)
-@click.option("--sigma", type=float, help="qgreedyucb: bonus weight.")
-@click.option("--delta", type=float, help="qgreedyucb: confidence parameter.")
-@click.option("--epsilon", type=float, help="Exploration probability (qgreedyucb: epsilon-mix).")
-@click.option("--phi", type=float, help="Step size phi/(k+theta): phi.")
-@click.option("--theta", type=float, help="Step size phi/(k+theta): theta.")
-@click.option("--reference", type=int, help="qgreedyucb, qlearning: reference state.")
-@click.option("--ties", type=str, help="Tie-breaking: random or lowest.")
-@click.option("--target", type=str, help="qgreedyucb: next-state value from q or qhat.")
-@click.option("--beta", type=float, help="arl, rlearning: reward-rate step size.")
-@click.option("--eta", type=float, help="differential: reward-rate step ratio.")
-@click.option("--ref-state", type=int, help="arl: state of the pinned pair.")
-@click.option("--ref-action", type=int, help="arl: action of the pinned pair.")
+@learner_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @json_option
 def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: int,
           workers: int | None, checkpoints_per_decade: int, no_progress: bool, as_json: bool,
-          **setting_values: Any) -> None:
-    """Run a learner over several seeds and compare it with the exact optimum."""
-    from .learn import make_settings, run_seeds
+          setting_values: dict[str, Any]) -> None:
+    """Run a learner over several seeds and compare it with the exact optimum.
 
-    n_steps = _parse_count("steps", steps)
-    if seeds < 1:
-        raise ValueError(f"seeds={seeds!r}: must be an integer >= 1")
-    if seed0 < 0:
-        raise ValueError(f"seed={seed0!r}: must be an integer >= 0")
-    given = {k: v for k, v in setting_values.items() if v is not None}
-    settings = make_settings(algorithm, **given)
+    Learner settings (the options below --checkpoints-per-decade) belong to the learners
+    named in their help; giving one the chosen learner does not have is refused.
+    """
+    from .learn import make_settings, run_seeds
+    from .learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
+
+    n_steps = _parse_count("steps", steps, MAX_STEPS)
+    _check_range("seeds", seeds, 1, MAX_SEEDS)
+    _check_range("seed", seed0, 0, 2**63 - 1 - seeds)
+    _check_range("checkpoints_per_decade", checkpoints_per_decade, 1,
+                 MAX_CHECKPOINTS_PER_DECADE)
+    settings = make_settings(algorithm, **setting_values)
     mdp = system.mdp()
     bar = _Progress(n_steps * seeds, algorithm, enabled=not no_progress)
     traces = run_seeds(mdp, algorithm, settings, steps=n_steps,
@@ -286,15 +346,14 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
 @click.option("--steps", default="1e7", show_default=True, help="Compiled steps per run.")
 @click.option("--python-steps", default="2e4", show_default=True,
               help="Steps of the plain-Python loop.")
-@click.option("--repeats", default=3, show_default=True, type=int)
+@click.option("--repeats", default=3, show_default=True, type=click.IntRange(1, 100))
 @json_option
 def bench(steps: str, python_steps: str, repeats: int, as_json: bool) -> None:
     """Steps per second of every learner, compiled and as plain Python (same run)."""
     from .learn.bench import bench as run_bench
 
-    if repeats < 1:
-        raise ValueError(f"repeats={repeats!r}: must be an integer >= 1")
-    result = run_bench(_parse_count("steps", steps), _parse_count("python_steps", python_steps),
+    result = run_bench(_parse_count("steps", steps, 10**10),
+                       _parse_count("python_steps", python_steps, 10**8),
                        repeats, progress=lambda name: click.echo(f"  measured {name}", err=True))
     if as_json:
         emit_json(result)
@@ -313,29 +372,36 @@ def bench(steps: str, python_steps: str, repeats: int, as_json: bool) -> None:
 
 def _summary_table(summary: Any) -> str:
     """Readable per-group table from :func:`summarize` output."""
-    lines = [f"{'system':<24} {'algorithm':<24} {'seeds':>5}  {'final avg reward [95% CI]':<32}"
-             f" {'policy regret':>13} {'optimal':>8}"]
-    for (system, algorithm, _), g in summary.groupby(["system", "variant", "settings"],
-                                                      sort=False):
+    lines = [f"{'system':<24} {'learner':<24} {'steps':>8} {'seeds':>5}  "
+             f"{'final avg reward [95% CI]':<32} {'policy regret':>13} {'optimal':>8}"]
+    for _, g in summary.groupby("group", sort=False):
         m = g.set_index("metric")
         far = m.loc["final_average_reward"]
         pr = m.loc["policy_regret"]
         fo = m.loc["fraction_optimal"]
-        lines.append(f"{system:<24} {algorithm:<24} {int(far['n']):>5}  "
-                     f"{far['mean']:9.4f} [{far['low']:.4f}, {far['high']:.4f}]".ljust(78)
+        lines.append(f"{far['system']:<24} {far['variant']:<24} {int(far['t']):>8.0e} "
+                     f"{int(far['n']):>5}  "
+                     + _interval(far['mean'], far['low'], far['high']).ljust(32)
                      + f" {pr['mean']:13.3g} {fo['mean']:8.0%}")
     return "\n".join(lines)
 
 
+def _interval(mean: float, low: float, high: float) -> str:
+    if not (math.isfinite(low) and math.isfinite(high)) or low == high:
+        return f"{mean:9.4f}"
+    return f"{mean:9.4f} [{low:.4f}, {high:.4f}]"
+
+
 @cli.command("run")
 @click.argument("experiment_file", type=click.Path(dir_okay=False))
-@click.option("--backend", type=click.Choice(["local", "ray"]), default="local",
+@click.option("--backend", type=click.Choice(BACKENDS), default="local",
               show_default=True, help="Local processes, or Ray (pip install 'qgreedyucb[ray]').")
 @click.option("--address", default=None, help="Ray cluster address to join.")
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--out", default="results", show_default=True, type=click.Path(file_okay=False),
               help="Results folder (one folder per run inside).")
-@click.option("--force", is_flag=True, help="Recompute runs that are already complete.")
+@click.option("--force", is_flag=True, help="Recompute runs that are already complete, and "
+              "write into a folder the toolkit did not create.")
 @click.option("--no-plots", is_flag=True, help="Skip the figures.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @json_option
@@ -344,13 +410,15 @@ def run_cmd(experiment_file: str, backend: str, address: str | None, workers: in
     """Run an experiment file; complete runs are skipped, killed ones resume."""
     from .experiments import load_experiment, load_results, plot_results, run_experiment
     from .experiments.run import write_tables
+    from .experiments.store import claim_output
 
     experiment = load_experiment(experiment_file)
-    report = run_experiment(experiment, out, backend=backend, workers=workers,
-                            address=address, force=force, progress=not no_progress)
-    runs, checkpoints = load_results(out)
-    summary, _ = write_tables(out, runs, checkpoints)
-    figures = [] if no_plots else plot_results(out, runs=runs, checkpoints=checkpoints)
+    with claim_output(out, force=force):
+        report = run_experiment(experiment, out, backend=backend, workers=workers,
+                                address=address, force=force, progress=not no_progress)
+        runs, checkpoints = load_results(out, ids=[r.id for r in experiment.runs])
+        summary, _ = write_tables(out, runs, checkpoints)
+        figures = [] if no_plots else plot_results(out, runs=runs, checkpoints=checkpoints)
     if as_json:
         emit_json({**report.to_dict(), "experiment": experiment.name,
                    "runs": len(experiment.runs),
@@ -358,7 +426,9 @@ def run_cmd(experiment_file: str, backend: str, address: str | None, workers: in
         return
     click.echo(f"{experiment.name}: {len(experiment.runs)} runs; computed "
                f"{len(report.computed)}, already complete {len(report.skipped)}, "
-               f"corrupt and redone {len(report.corrupt)}; results in {out}")
+               f"corrupt and redone {len(report.corrupt)}"
+               + (f", asked for twice and computed once {experiment.duplicates}"
+                  if experiment.duplicates else "") + f"; results in {out}")
     click.echo(_summary_table(summary))
     if figures:
         click.echo(f"{len(figures)} figure files in {figures[0].parent}")
@@ -369,14 +439,10 @@ def run_cmd(experiment_file: str, backend: str, address: str | None, workers: in
 @json_option
 def results(results_dir: str, as_json: bool) -> None:
     """What a results folder holds: runs, statistics, and any corrupt folders."""
-    import warnings
-
     from .experiments import ResultStore, load_results, paired_regret, summarize
 
     _, problems = ResultStore(results_dir).scan()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        runs, checkpoints = load_results(results_dir)
+    runs, checkpoints = load_results(results_dir, warn=False)
     if runs.empty:
         summary = paired = None
     else:
@@ -410,9 +476,15 @@ def results(results_dir: str, as_json: bool) -> None:
 @json_option
 def plot(results_dir: str, out: str | None, as_json: bool) -> None:
     """Draw every figure of a results folder (PNG and SVG)."""
-    from .experiments import plot_results
+    from .experiments import load_results, plot_results
+    from .io import check_writable
 
-    files = plot_results(results_dir, out)
+    runs, checkpoints = load_results(results_dir)
+    if runs.empty:
+        raise QGreedyUCBError(f"{results_dir}: no complete runs, nothing to plot")
+    target = out if out is not None else os.path.join(results_dir, "figures")
+    check_writable(target)
+    files = plot_results(results_dir, out, runs=runs, checkpoints=checkpoints)
     if as_json:
         emit_json({"figures": [str(p) for p in files]})
         return
@@ -426,24 +498,27 @@ def plot(results_dir: str, out: str | None, as_json: bool) -> None:
 @click.option("--full", "mode", flag_value="full", help="10^7 steps, 20 seeds, as the paper.")
 @click.option("--out", default="reproduction", show_default=True,
               type=click.Path(file_okay=False), help="Folder for results, figures, report.")
-@click.option("--backend", type=click.Choice(["local", "ray"]), default="local",
-              show_default=True)
+@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
+@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
 @click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @json_option
-def reproduce(mode: str, out: str, backend: str, workers: int | None, steps: str | None,
-              seeds: int | None, no_progress: bool, as_json: bool) -> None:
+def reproduce(mode: str, out: str, force: bool, backend: str, workers: int | None,
+              steps: str | None, seeds: int | None, no_progress: bool, as_json: bool) -> None:
     """Run the paper's Section 5 and write a report of where its claims hold."""
+    from .experiments.store import claim_output
+    from .learn.runner import MAX_SEEDS, MAX_STEPS
     from .report import claims_rows
     from .report import reproduce as run_reproduction
 
-    if seeds is not None and seeds < 1:
-        raise ValueError(f"seeds={seeds!r}: must be an integer >= 1")
-    rep = run_reproduction(out, mode=mode, backend=backend, workers=workers,
-                           steps=None if steps is None else _parse_count("steps", steps),
-                           seeds=seeds, progress=not no_progress)
+    if seeds is not None:
+        _check_range("seeds", seeds, 1, MAX_SEEDS)
+    n_steps = None if steps is None else _parse_count("steps", steps, MAX_STEPS)
+    with claim_output(out, force=force):
+        rep = run_reproduction(out, mode=mode, backend=backend, workers=workers,
+                               steps=n_steps, seeds=seeds, progress=not no_progress)
     if as_json:
         emit_json({"report": str(rep.report_md), "html": str(rep.report_html),
                    "seconds": rep.seconds, "claims": [c.__dict__ for c in rep.claims],
@@ -454,27 +529,58 @@ def reproduce(mode: str, out: str, backend: str, workers: int | None, steps: str
     click.echo(f"report: {rep.report_md} and {rep.report_html} ({rep.seconds:.0f} s)")
 
 
+BUG_HINT = ("this is a bug in qgreedyucb, not a problem with your input: please report it "
+            "with the command you ran and the traceback above")
+
+
+def _one_line_warnings() -> Callable[..., None]:
+    """``warnings.showwarning`` for the command line: ``warning: message``, each once."""
+    seen: set[str] = set()
+
+    def show(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any
+             ) -> None:
+        text = str(message).replace("\n", " ")
+        if text not in seen:
+            seen.add(text)
+            click.echo(f"warning: {text}", err=True)
+
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: one-line errors with exit status 2 instead of tracebacks."""
-    try:
-        cli.main(args=argv, prog_name="qgreedyucb", standalone_mode=False)
-    except click.exceptions.NoArgsIsHelpError as exc:
-        click.echo(exc.ctx.get_help() if exc.ctx else str(exc))
-        return 0
-    except click.UsageError as exc:
-        hint = f" (see 'qgreedyucb {exc.ctx.info_name} --help')" if exc.ctx else ""
-        click.echo(f"error: {exc.format_message()}{hint}".replace("\n", " "), err=True)
-        return 2
-    except ValueError as exc:
-        if os.environ.get("QGREEDYUCB_DEBUG"):
-            raise
-        click.echo(f"error: {exc}", err=True)
-        return 2
-    except click.exceptions.Abort:
-        click.echo("aborted", err=True)
-        return 130
-    except click.exceptions.Exit as exc:
-        return int(exc.exit_code)
+    """Entry point: bad input and unusable paths are one line (exit 2 and 1), a bug is a
+    traceback with a hint to report it."""
+    import traceback
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = _one_line_warnings()
+        try:
+            cli.main(args=argv, prog_name="qgreedyucb", standalone_mode=False)
+        except click.exceptions.NoArgsIsHelpError as exc:
+            click.echo(exc.ctx.get_help() if exc.ctx else str(exc))
+            return 0
+        except click.UsageError as exc:
+            hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx else ""
+            click.echo(f"error: {exc.format_message()}{hint}".replace("\n", " "), err=True)
+            return 2
+        except QGreedyUCBError as exc:
+            click.echo(f"error: {exc}".replace("\n", " "), err=True)
+            return 2
+        except OSError as exc:
+            where = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            return 1
+        except click.exceptions.Abort:
+            click.echo("aborted", err=True)
+            return 130
+        except click.exceptions.Exit as exc:
+            return int(exc.exit_code)
+        except Exception:
+            traceback.print_exc()
+            click.echo(f"error: {BUG_HINT}", err=True)
+            return 1
     return 0
 
 

@@ -19,6 +19,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from .errors import QGreedyUCBError
 from .system import QueueSystem
 
 ENV_ID = "qgreedyucb/QueueScheduling-v0"
@@ -47,16 +48,16 @@ class _QueueModel:
                                   lam=lam, power=power, overflow=overflow,
                                   drop_penalty=drop_penalty)
         if invalid_action not in INVALID_ACTION_MODES:
-            raise ValueError(f"invalid_action={invalid_action!r}: allowed: "
+            raise QGreedyUCBError(f"invalid_action={invalid_action!r}: allowed: "
                              + ", ".join(repr(m) for m in INVALID_ACTION_MODES))
         if not (isinstance(invalid_penalty, int | float) and np.isfinite(invalid_penalty)
                 and invalid_penalty >= 0):
-            raise ValueError(f"invalid_penalty={invalid_penalty!r}: must be a finite "
+            raise QGreedyUCBError(f"invalid_penalty={invalid_penalty!r}: must be a finite "
                              "number >= 0")
         if max_episode_steps is not None and (
                 isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int)
                 or max_episode_steps < 1):
-            raise ValueError(f"max_episode_steps={max_episode_steps!r}: must be an integer "
+            raise QGreedyUCBError(f"max_episode_steps={max_episode_steps!r}: must be an integer "
                              ">= 1 or None")
         self.mdp = self.system.mdp()
         self.invalid_action = invalid_action
@@ -73,7 +74,7 @@ class _QueueModel:
         if changed.any() and self.invalid_action == "raise":
             i = int(np.flatnonzero(changed)[0])
             q = int(s[i])
-            raise ValueError(
+            raise QGreedyUCBError(
                 f"action={int(a[i])}: not valid at queue length {q}; valid actions: "
                 f"{self.mdp.valid_actions(q).tolist()} (invalid_action='raise')")
         return self._nearest[s, a], changed
@@ -150,7 +151,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     def step(self, action: Any) -> tuple[np.int64, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
             top = self.mdp.n_actions - 1
-            raise ValueError(f"action={action!r}: must be an integer in 0..{top}")
+            raise QGreedyUCBError(f"action={action!r}: must be an integer in 0..{top}")
         s = self._s
         sent, changed = self._check_actions(np.array([s]), np.array([int(action)]))
         a = int(sent[0])
@@ -188,7 +189,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
                  invalid_action: str = "clip", invalid_penalty: float = 10.0,
                  max_episode_steps: int | None = None) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs={num_envs!r}: must be an integer >= 1")
+            raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
         self._build(buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty,
                     invalid_action, invalid_penalty, max_episode_steps)
         self.num_envs = num_envs
@@ -220,7 +221,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         acts = np.asarray(actions)
         if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer) \
                 or acts.min() < 0 or acts.max() >= self._A:
-            raise ValueError(f"actions: need {self.num_envs} integers in 0..{self._A - 1}, "
+            raise QGreedyUCBError(f"actions: need {self.num_envs} integers in 0..{self._A - 1}, "
                              f"got shape {acts.shape} dtype {acts.dtype}")
         s = self._s
         sent, changed = self._check_actions(s, acts.astype(np.int64))

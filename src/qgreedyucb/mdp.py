@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from .errors import QGreedyUCBError
+
 
 @dataclass(frozen=True, eq=False)
 class TabularMDP:
@@ -128,14 +130,15 @@ class TabularMDP:
         if arr.shape == (S,):
             if not np.issubdtype(arr.dtype, np.integer):
                 if not np.all(np.equal(np.mod(arr, 1), 0)):
-                    raise ValueError(f"policy: deterministic policies hold integers, got {arr}")
+                    raise QGreedyUCBError(
+                        f"policy: deterministic policies hold integers, got {arr}")
                 arr = arr.astype(np.int64)
             if arr.min() < 0 or arr.max() >= A:
-                raise ValueError(f"policy: actions must lie in 0..{A - 1}, got {arr.tolist()}")
+                raise QGreedyUCBError(f"policy: actions must lie in 0..{A - 1}, got {arr.tolist()}")
             bad = ~self.valid[np.arange(S), arr]
             if bad.any():
                 s = int(np.flatnonzero(bad)[0])
-                raise ValueError(
+                raise QGreedyUCBError(
                     f"policy: action {int(arr[s])} is not valid in state {s}; "
                     f"valid actions there: {self.valid_actions(s).tolist()}"
                 )
@@ -143,12 +146,12 @@ class TabularMDP:
             mat[np.arange(S), arr] = 1.0
             return mat
         if arr.shape != (S, A):
-            raise ValueError(f"policy: expected shape ({S},) or ({S}, {A}), got {arr.shape}")
+            raise QGreedyUCBError(f"policy: expected shape ({S},) or ({S}, {A}), got {arr.shape}")
         mat = np.asarray(arr, dtype=float)
         if np.any(mat < -1e-12) or np.any(mat[~self.valid] > 1e-12):
-            raise ValueError("policy: probabilities must be >= 0 and 0 on invalid actions")
+            raise QGreedyUCBError("policy: probabilities must be >= 0 and 0 on invalid actions")
         if not np.allclose(mat.sum(axis=1), 1.0, atol=1e-9):
-            raise ValueError("policy: each state's probabilities must sum to 1")
+            raise QGreedyUCBError("policy: each state's probabilities must sum to 1")
         return np.where(self.valid, np.clip(mat, 0.0, None), 0.0)
 
     def transition_matrix(self, policy: np.ndarray) -> sp.csr_matrix:

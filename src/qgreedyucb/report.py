@@ -22,6 +22,7 @@ import numpy as np
 import tomllib
 
 from . import plots
+from .errors import QGreedyUCBError
 from .experiments import (
     load_results,
     paired_regret,
@@ -31,7 +32,8 @@ from .experiments import (
     summarize,
 )
 from .experiments.run import write_tables
-from .experiments.store import versions, write_json_atomic
+from .experiments.store import claim_output, versions
+from .io import write_json_atomic, write_text_atomic
 from .solve import evaluate, policy_iteration, threshold_policies, tradeoff_curve
 from .system import QueueSystem
 
@@ -87,24 +89,85 @@ def exact_answers() -> dict[str, Any]:
 
 
 # --- claims ---------------------------------------------------------------------------------
+#
+# Each claim of the paper is one function below; its verdict thresholds are these constants.
+
+GAIN_TOLERANCE = 0.01      # the paper prints gains to two decimals (and truncates)
+B10_MATCH = 0.05           # an overflow rule "gives" -5.6 if within this: half a printed digit
+MIN_OPTIMAL_FRACTION = 0.8  # "overlap": at least 4 of 5 seeds end on an optimal policy
+MAX_FLAT_GROWTH = 0.25     # "almost flat": regret grows by at most a quarter after 10^6
+UP_TO_FROM = 10**4         # "up to 12%" is read from 10^4 on (earlier: the untried-action phase)
+MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a verdict
+MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
+NOT_ENOUGH = "not enough data"
+
 
 @dataclass
 class Claim:
     claim: str
     paper: str
     measured: str
-    verdict: str  # "reproduced", "not reproduced" or "ambiguous"
+    verdict: str  # "reproduced", "not reproduced", "ambiguous" or "not enough data"
     why: str
 
 
+@dataclass
+class Evidence:
+    """The learned results the claims read, with their statistics computed once."""
+
+    runs: Any
+    checkpoints: Any
+    summary: Any
+    paired: Any
+    paired_area: Any
+    steps: int
+    seeds: int
+
+    @classmethod
+    def of(cls, runs: Any, checkpoints: Any, summary: Any = None, paired: Any = None
+           ) -> Evidence:
+        summary = summarize(runs, checkpoints) if summary is None else summary
+        paired = paired_regret(runs, checkpoints) if paired is None else paired
+        steps = int(runs["steps"].min()) if len(runs) else 0
+        seeds = int(runs.groupby("group")["seed"].nunique().min()) if len(runs) else 0
+        return cls(runs, checkpoints, summary, paired,
+                   paired_regret(runs, area_regret(checkpoints, runs)), steps, seeds)
+
+    @property
+    def shortfall(self) -> str | None:
+        """Why these results cannot carry a learning verdict, or None."""
+        if self.seeds < MIN_SEEDS:
+            return f"{self.seeds} seeds per learner; a verdict needs at least {MIN_SEEDS}"
+        if self.steps < MIN_STEPS:
+            return (f"{self.steps:.0e} steps per run; the paper's claims are about "
+                    f"{MIN_STEPS:.0e} steps and more")
+        return None
+
+    def metric(self, system: str, algorithm: str, metric: str) -> Any:
+        s = self.summary
+        return s[(s["system"] == system) & (s["algorithm"] == algorithm)
+                 & (s["metric"] == metric)].set_index("t")
+
+    @property
+    def systems(self) -> list[str]:
+        return list(dict.fromkeys(self.runs["system"]))
+
+
 def _ci(mean: float, low: float, high: float, fmt: str = "{:.3g}") -> str:
-    if not math.isfinite(low) or low == high:
+    if not (math.isfinite(low) and math.isfinite(high)) or low == high:
         return fmt.format(mean)
     return f"{fmt.format(mean)} [{fmt.format(low)}, {fmt.format(high)}]"
 
 
 def _pct(mean: float, low: float, high: float) -> str:
     return _ci(100 * mean, 100 * low, 100 * high, "{:+.1f}%")
+
+
+def _judged(ev: Evidence, ok: bool, why_ok: str, why_not: str) -> tuple[str, str]:
+    """The verdict of a learning claim: not enough data overrides the numbers."""
+    if ev.shortfall:
+        return NOT_ENOUGH, ev.shortfall
+    return ("reproduced", why_ok) if ok else ("not reproduced", why_not)
 
 
 def area_regret(checkpoints: Any, runs: Any) -> Any:
@@ -125,25 +188,28 @@ def area_regret(checkpoints: Any, runs: Any) -> Any:
         logt = np.log10(g["t"].to_numpy(float))
         area = np.concatenate([[0.0], np.cumsum(0.5 * (gap[1:] + gap[:-1]) * np.diff(logt))])
         parts.append(pd.DataFrame({"id": run_id, "t": g["t"].to_numpy(), "regret": area}))
+    if not parts:
+        return pd.DataFrame(columns=["id", "t", "regret"])
     return pd.concat(parts, ignore_index=True)
 
 
-def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any) -> list[Claim]:
-    """The claims table. Pure: exact numbers from ``exact``, learned ones from the results."""
-    claims: list[Claim] = []
+def claim_optimum_b12(exact: dict[str, Any]) -> Claim:
     g12 = exact["b12"]["gain"]
-    ok = round(g12, 2) == PAPER["gain_b12"] or abs(g12 - PAPER["gain_b12"]) < 0.01
-    claims.append(Claim(
+    ok = abs(g12 - PAPER["gain_b12"]) < GAIN_TOLERANCE
+    return Claim(
         "Optimal average reward, B=12, M=5, C=5", f"{PAPER['gain_b12']}",
         f"{g12:.6f} (policy iteration; policy {','.join(map(str, exact['b12']['policy']))})",
         "reproduced" if ok else "not reproduced",
         "agrees to the paper's two decimals (the paper truncates)" if ok else
-        "differs beyond the paper's rounding"))
+        "differs beyond the paper's rounding")
+
+
+def claim_optimum_b10(exact: dict[str, Any]) -> Claim:
     g10d, g10r, g10m4 = (exact["b10_drop"]["gain"], exact["b10_reject"]["gain"],
                          exact["b10_m4"]["gain"])
     near = [name for name, g in (("drop", g10d), ("reject", g10r))
-            if abs(g - PAPER["gain_b10"]) < 0.05]
-    claims.append(Claim(
+            if abs(g - PAPER["gain_b10"]) < B10_MATCH]
+    return Claim(
         "Optimal average reward, B=10, M=5, C=4", f"{PAPER['gain_b10']}",
         f"not defined under Eq. (2) (C < M: no valid action at q=10); overflow='drop' "
         f"{g10d:.4f}, 'reject' {g10r:.4f}; the nearest valid system B=10, M=4, C=4 gives "
@@ -151,138 +217,190 @@ def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any) -> list[Cla
         "reproduced" if near else "not reproduced",
         f"matched by overflow={near[0]!r}" if near else
         "no overflow rule gives the printed value; B=10, M=4, C=4 is within "
-        f"{abs(g10m4 - PAPER['gain_b10']):.3f} of it, which suggests a typo in M"))
+        f"{abs(g10m4 - PAPER['gain_b10']):.3f} of it, which suggests a typo in M")
 
-    summary = summarize(runs, checkpoints)
-    by = summary.set_index(["system", "algorithm", "metric"])
-    systems = list(dict.fromkeys(runs["system"]))
+
+def claim_policies_overlap(ev: Evidence) -> Claim:
     lines, all_ok = [], True
-    for system in systems:
+    for system in ev.systems:
         for algo in PAPER_ALGORITHMS:
-            key = (system, algo, "fraction_optimal")
-            if key not in by.index:
+            frac = ev.metric(system, algo, "fraction_optimal")
+            if frac.empty:
                 continue
-            row = by.loc[key]
-            row = row.iloc[0] if hasattr(row, "iloc") and row.ndim > 1 else row
-            sub = runs[(runs["system"] == system) & (runs["algorithm"] == algo)]
-            exact_match = float(np.mean([list(p) == list(o) for p, o in
-                                         zip(sub["greedy"], sub["optimal_policy"],
-                                             strict=True)]))
-            lines.append(f"{system} {algo}: {row['mean']:.0%} optimal "
-                         f"({exact_match:.0%} identical)")
-            all_ok &= bool(row["mean"] >= 0.8)
-    claims.append(Claim(
-        "Learned policies overlap policy iteration's (Fig. 3)", "all three learners, both "
-        "systems", "; ".join(lines), "reproduced" if all_ok else "not reproduced",
-        "share of seeds whose final greedy policy has the optimal gain (and is identical); "
-        "verdict: at least 80% for every learner" if all_ok else
-        "some learner ends on a suboptimal policy in more than 20% of seeds"))
+            sub = ev.runs[(ev.runs["system"] == system) & (ev.runs["algorithm"] == algo)]
+            identical = float(np.mean([list(p) == list(o) for p, o in
+                                       zip(sub["greedy"], sub["optimal_policy"], strict=True)]))
+            share = float(frac["mean"].iloc[0])
+            lines.append(f"{system} {algo}: {share:.0%} optimal ({identical:.0%} identical)")
+            all_ok &= share >= MIN_OPTIMAL_FRACTION
+    verdict, why = _judged(
+        ev, all_ok, "share of seeds whose final greedy policy has the optimal gain (and "
+                    f"is identical); verdict: at least {MIN_OPTIMAL_FRACTION:.0%} for every "
+                    "learner",
+        f"some learner ends on a suboptimal policy in more than "
+        f"{1 - MIN_OPTIMAL_FRACTION:.0%} of seeds")
+    return Claim("Learned policies overlap policy iteration's (Fig. 3)",
+                 "all three learners, both systems", "; ".join(lines), verdict, why)
 
-    paired = paired_regret(runs, checkpoints)
-    area_cp = area_regret(checkpoints, runs)
-    paired_area = paired_regret(runs, area_cp)
-    for system in systems:
-        reg = summary[(summary["system"] == system) & (summary["algorithm"] == "qgreedyucb")
-                      & (summary["metric"] == "regret")].set_index("t")
-        if reg.empty:
+
+def claim_regret_flat(ev: Evidence, system: str) -> Claim | None:
+    reg = ev.metric(system, "qgreedyucb", "regret")
+    flat, last = PAPER["flat_after"], int(reg.index.max()) if len(reg) else 0
+    if reg.empty or flat not in reg.index or last <= flat:
+        return None
+    r1, r2 = reg.loc[flat, "mean"], reg.loc[last, "mean"]
+    growth = (r2 - r1) / abs(r1) if r1 else math.inf
+    ql = ev.metric(system, "qlearning", "regret")
+    ql_growth = ((ql.loc[last, "mean"] - ql.loc[flat, "mean"]) / abs(ql.loc[flat, "mean"])
+                 if flat in ql.index and last in ql.index else math.nan)
+    ok = growth <= MAX_FLAT_GROWTH
+    verdict, why = _judged(ev, ok, f"verdict: the regret grows by at most "
+                                   f"{MAX_FLAT_GROWTH:.0%} between 10^6 and the end",
+                           "the regret keeps growing after 10^6 steps")
+    return Claim(
+        f"Q-greedyUCB's regret is almost flat after about 10^6 steps ({system})",
+        "regret ~ 0 after 10^6 (Fig. 5)",
+        f"regret {r1:.4g} at 10^6, {r2:.4g} at {last:.0e}: growth {growth:+.0%} "
+        f"(Q-learning {ql_growth:+.0%})", verdict, why)
+
+
+def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
+    rows, ok = [], True
+    for base in ("qlearning", "arl"):
+        p = ev.paired[(ev.paired["system"] == system) & (ev.paired["baseline"] == base)]
+        if p.empty:
             continue
-        flat = PAPER["flat_after"]
-        last = int(reg.index.max())
-        if flat in reg.index and last > flat:
-            r1, r2 = reg.loc[flat, "mean"], reg.loc[last, "mean"]
-            growth = (r2 - r1) / abs(r1) if r1 else math.inf
-            ql = summary[(summary["system"] == system) & (summary["algorithm"] == "qlearning")
-                         & (summary["metric"] == "regret")].set_index("t")
-            ql_growth = ((ql.loc[last, "mean"] - ql.loc[flat, "mean"]) / abs(ql.loc[flat, "mean"])
-                         if flat in ql.index and last in ql.index else math.nan)
-            claims.append(Claim(
-                f"Q-greedyUCB's regret is almost flat after about 10^6 steps ({system})",
-                "regret ~ 0 after 10^6 (Fig. 5)",
-                f"regret {r1:.4g} at 10^6, {r2:.4g} at {last:.0e}: growth {growth:+.0%} "
-                f"(Q-learning {ql_growth:+.0%})",
-                "reproduced" if growth <= 0.25 else "not reproduced",
-                "verdict: the regret grows by at most 25% between 10^6 and the end" if
-                growth <= 0.25 else "the regret keeps growing after 10^6 steps"))
-        rows_lower, lower_ok = [], True
-        for base in ("qlearning", "arl"):
-            p = paired[(paired["system"] == system) & (paired["baseline"] == base)]
+        end = p[p["t"] == p["t"].max()].iloc[0]
+        rows.append(f"vs {base} at t={int(end['t']):.0e}: "
+                    + _pct(end["reduction"], end["reduction_low"], end["reduction_high"]))
+        ok &= bool(end["reduction_low"] > 0)
+    if not rows:
+        return None
+    verdict, why = _judged(
+        ev, ok, "relative regret reduction 1 - R_ucb/R_baseline over the same seeds, "
+                "95% paired bootstrap interval above 0",
+        "the interval of some reduction reaches 0 or below")
+    return Claim(f"Q-greedyUCB's regret is lower than Q-learning's and ARL's ({system})",
+                 "lower (Figs. 4-5)", "; ".join(rows), verdict, why)
+
+
+def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
+    detail, contains = [], []
+    for base in ("qlearning", "arl"):
+        for label, frame in (("t g* - sum r", ev.paired), ("area", ev.paired_area)):
+            p = frame[(frame["system"] == system) & (frame["baseline"] == base)
+                      & (frame["t"] >= UP_TO_FROM)]
             if p.empty:
                 continue
-            end = p[p["t"] == p["t"].max()].iloc[0]
-            reduction = _pct(end["reduction"], end["reduction_low"], end["reduction_high"])
-            rows_lower.append(f"vs {base} at t={int(end['t']):.0e}: {reduction}")
-            lower_ok &= bool(end["reduction_low"] > 0)
-        if rows_lower:
-            claims.append(Claim(
-                f"Q-greedyUCB's regret is lower than Q-learning's and ARL's ({system})",
-                "lower (Figs. 4-5)", "; ".join(rows_lower),
-                "reproduced" if lower_ok else "not reproduced",
-                "relative regret reduction 1 - R_ucb/R_baseline over the same seeds, 95% "
-                "paired bootstrap interval above 0" if lower_ok else
-                "the interval of some reduction reaches 0 or below"))
-        detail, contains = [], []
-        for base in ("qlearning", "arl"):
-            for label, frame in (("t g* - sum r", paired), ("area", paired_area)):
-                p = frame[(frame["system"] == system) & (frame["baseline"] == base)
-                          & (frame["t"] >= 10**4)]
-                if p.empty:
-                    continue
-                detail.append(f"{base}, {label}: " + ", ".join(
-                    f"t={int(r['t']):.0e} "
-                    + _pct(r["reduction"], r["reduction_low"], r["reduction_high"])
-                    for _, r in p.iterrows()))
-                if label == "area":
-                    continue
+            detail.append(f"{base}, {label}: " + ", ".join(
+                f"t={int(r['t']):.0e} " + _pct(r["reduction"], r["reduction_low"],
+                                               r["reduction_high"])
+                for _, r in p.iterrows()))
+            if label == "t g* - sum r":
                 top = p.loc[p["reduction"].idxmax()]  # "up to": the largest reduction
                 contains.append(bool(top["reduction_low"] <= PAPER["reduction"]
                                      <= top["reduction_high"]))
-        if detail:
-            if contains and all(contains):
-                verdict, why = "reproduced", ("the largest reduction against each baseline "
-                                              "has 12% inside its interval")
-            elif contains and not any(contains):
-                verdict, why = "not reproduced", (
-                    "the largest reduction against each baseline excludes 12%; the paper "
-                    "does not define the figure: Fig. 5 shades the area between the running "
-                    "average reward and g* ('area' rows, log-time axis), the text defines "
-                    "regret as t g* minus the reward sum")
-            else:
-                verdict, why = "ambiguous", ("12% is inside the interval against one "
-                                             "baseline only")
-            claims.append(Claim(f"Regret reduced \"by up to 12%\" ({system})", "up to 12%",
-                                "; ".join(detail), verdict, why))
+    if not detail:
+        return None
+    if ev.shortfall:
+        verdict, why = NOT_ENOUGH, ev.shortfall
+    elif all(contains):
+        verdict, why = "reproduced", ("the largest reduction against each baseline has 12% "
+                                      "inside its interval")
+    elif not any(contains):
+        verdict, why = "not reproduced", (
+            "the largest reduction against each baseline excludes 12%; the paper does not "
+            "define the figure: Fig. 5 shades the area between the running average reward "
+            "and g* ('area' rows, log-time axis), the text defines regret as t g* minus the "
+            "reward sum")
+    else:
+        verdict, why = "ambiguous", "12% is inside the interval against one baseline only"
+    return Claim(f"Regret reduced \"by up to 12%\" ({system})", "up to 12%",
+                 "; ".join(detail), verdict, why)
 
+
+def claim_alpha_sweep(exact: dict[str, Any]) -> Claim:
     sweep = exact["alpha_sweep"]
     alphas = sorted(sweep, key=float)
     pols = np.array([sweep[a]["policy"] for a in alphas])
     gains = np.array([sweep[a]["gain"] for a in alphas])
     rate_up = bool(np.all(np.diff(pols, axis=0) >= 0))
     cost_up = bool(np.all(np.diff(gains) < 0))
-    claims.append(Claim(
+    return Claim(
         "Optimal rate and average cost rise with alpha (Fig. 6)", "both rise",
         "gains " + ", ".join(f"α={a}: {sweep[a]['gain']:.3f}" for a in alphas)
         + f"; policies pointwise nondecreasing in α: {rate_up}",
         "reproduced" if rate_up and cost_up else "not reproduced",
-        "exact solutions of B=10, M=5, C=4 under overflow='drop'"))
+        "exact solutions of B=10, M=5, C=4 under overflow='drop'")
+
+
+def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
+                 evidence: Evidence | None = None) -> list[Claim]:
+    """The claims table. Pure: exact numbers from ``exact``, learned ones from the results
+    (``evidence``, when given, holds their statistics already computed)."""
+    ev = Evidence.of(runs, checkpoints) if evidence is None else evidence
+    claims = [claim_optimum_b12(exact), claim_optimum_b10(exact), claim_policies_overlap(ev)]
+    for system in ev.systems:
+        for claim in (claim_regret_flat, claim_regret_lower, claim_up_to_12):
+            found = claim(ev, system)
+            if found is not None:
+                claims.append(found)
+    claims.append(claim_alpha_sweep(exact))
     return claims
 
 
 # --- report ---------------------------------------------------------------------------------
 
-def _md_table(header: list[str], rows: list[list[str]]) -> str:
-    def cell(x: str) -> str:
-        return str(x).replace("|", "\\|")
-
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cell(x) for x in r) + " |" for r in rows]
-    return "\n".join(lines)
+# A report is a list of blocks, written out twice (Markdown and self-contained HTML):
+# ("h1" | "h2" | "h3" | "p", text), ("ul", [items]), ("table", header, rows), ("img", name, path).
+Block = tuple[Any, ...]
 
 
-def _html_table(header: list[str], rows: list[list[str]]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>"
-                   for r in rows)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+def to_markdown(blocks: list[Block]) -> str:
+    def cell(x: object) -> str:
+        return str(x).replace("|", "\\|").replace("\n", " ")
+
+    out: list[str] = []
+    for kind, *rest in blocks:
+        if kind in ("h1", "h2", "h3"):
+            out += ["#" * int(kind[1]) + " " + rest[0], ""]
+        elif kind == "p":
+            out += [rest[0], ""]
+        elif kind == "ul":
+            out += [f"- {item}" for item in rest[0]] + [""]
+        elif kind == "table":
+            header, rows = rest
+            out += ["| " + " | ".join(map(cell, header)) + " |", "|" + "---|" * len(header)]
+            out += ["| " + " | ".join(map(cell, r)) + " |" for r in rows] + [""]
+        elif kind == "img":
+            name, path = rest
+            out += [f"![{name}](figures/{Path(path).name})", ""]
+    return "\n".join(out)
+
+
+def to_html(blocks: list[Block], title: str) -> str:
+    esc = html.escape
+    parts: list[str] = []
+    for kind, *rest in blocks:
+        if kind in ("h1", "h2", "h3", "p"):
+            parts.append(f"<{kind}>{esc(rest[0])}</{kind}>")
+        elif kind == "ul":
+            parts.append("<ul>" + "".join(f"<li>{esc(i)}</li>" for i in rest[0]) + "</ul>")
+        elif kind == "table":
+            header, rows = rest
+            head = "".join(f"<th>{esc(str(h))}</th>" for h in header)
+            body = "".join("<tr>" + "".join(f"<td>{esc(str(c))}</td>" for c in r) + "</tr>"
+                           for r in rows)
+            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif kind == "img":
+            name, path = rest
+            data = base64.b64encode(Path(path).read_bytes()).decode()
+            parts.append(f'<img alt="{esc(name)}" src="data:image/png;base64,{data}">')
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+             "padding:4px 8px;vertical-align:top;font-size:90%}img{max-width:100%}")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(title)}</title>"
+            f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
 
 
 @dataclass
@@ -315,50 +433,57 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
 
     Args:
         mode: ``"quick"`` (10^7 steps, 5 seeds) or ``"full"`` (10^7 steps, 20 seeds).
-        steps, seeds: override the mode (a tiny reproduction for tests).
+        steps, seeds: override the mode (a tiny reproduction for tests); the report then
+            says "custom" and the steps and seeds it used.
     """
     if mode not in MODES:
-        raise ValueError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
+        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
     start = time.perf_counter()
     out = Path(out)
-    results = out / "results"
     n_steps = MODES[mode]["steps"] if steps is None else steps
     n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
+    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) \
+        else "custom"
     experiments = [paper_experiment(name, n_steps, n_seeds) for name in PAPER_FILES]
-    for exp in experiments:
-        run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
-    wanted = {r.id for e in experiments for r in e.runs}
-    runs, checkpoints = load_results(results)
-    runs = runs[runs["id"].isin(wanted)].reset_index(drop=True)
-    checkpoints = checkpoints[checkpoints["id"].isin(wanted)].reset_index(drop=True)
-    exact = exact_answers()
-    main_runs = runs[runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])]
-    main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
-    claims = build_claims(exact, main_runs, main_cp)
+    with claim_output(out, kind="reproduction"):
+        results = out / "results"
+        for exp in experiments:
+            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
+        runs, checkpoints = load_results(results, ids=[r.id for e in experiments
+                                                       for r in e.runs])
+        summary, paired = write_tables(out, runs, checkpoints)
+        exact = exact_answers()
+        main = runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])
+        main_runs = runs[main]
+        main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
+        evidence = Evidence.of(main_runs, main_cp,
+                               summary[summary["group"].isin(main_runs["group"])],
+                               paired[paired["system"].isin(main_runs["system"])])
+        claims = build_claims(exact, main_runs, main_cp, evidence)
 
-    figdir = out / "figures"
-    figures: dict[str, Path] = {}
-    b6 = QueueSystem(6, 3, 3, 0.4, 1.0).mdp()
-    opt6 = evaluate(b6, exact["b6"]["policy"])
-    ax = plots.tradeoff_plot(tradeoff_curve(b6), threshold_policies(b6),
-                             system=QueueSystem(6, 3, 3, 0.4, 1.0),
-                             marked=[("λ = 1 optimum", opt6.power, opt6.delay)])
-    figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
-    for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
-        if path.suffix == ".png":
-            figures[path.stem] = path
-    summary, _ = write_tables(out, runs, checkpoints)
-    seconds = time.perf_counter() - start
-    rep = Reproduction(out, claims, figures, seconds)
-    _write_reports(rep, exact, experiments, mode, n_steps, n_seeds, summary)
-    write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
+        figdir = out / "figures"
+        figures: dict[str, Path] = {}
+        b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
+        b6 = b6_system.mdp()
+        opt6 = evaluate(b6, exact["b6"]["policy"])
+        ax = plots.tradeoff_plot(tradeoff_curve(b6), threshold_policies(b6),
+                                 title=b6_system.title(),
+                                 marked=[("λ = 1 optimum", opt6.power, opt6.cost)])
+        figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
+        for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
+            if path.suffix == ".png":
+                figures[path.stem] = path
+        rep = Reproduction(out, claims, figures, time.perf_counter() - start)
+        blocks = report_blocks(rep, exact, experiments, label, n_steps, n_seeds, summary)
+        write_text_atomic(rep.report_md, to_markdown(blocks))
+        write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
+        write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
     return rep
 
 
-def _write_reports(rep: Reproduction, exact: dict[str, Any], experiments: list[Any],
-                   mode: str, steps: int, seeds: int, summary: Any) -> None:
-    ver = versions()
-    settings_rows = [[e.name, e.description, str(len(e.runs))] for e in experiments]
+def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[Any],
+                  label: str, steps: int, seeds: int, summary: Any) -> list[Block]:
+    """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
     exact_rows = [[k, v["system"], f"{v['gain']:.6f}", ",".join(map(str, v["policy"])),
                    f"{v['delay']:.4f}", f"{v['power']:.4f}"]
                   for k, v in exact.items() if isinstance(v, dict) and "gain" in v]
@@ -366,10 +491,11 @@ def _write_reports(rep: Reproduction, exact: dict[str, Any], experiments: list[A
                                             "policy_regret"])]
     stat_rows = [[r["system"], r["variant"], r["metric"], str(r["n"]),
                   _ci(r["mean"], r["low"], r["high"], "{:.4g}")] for _, r in stats.iterrows()]
-    order = ["fig2_tradeoff", *sorted(k for k in rep.figures if k != "fig2_tradeoff")]
     notes = [
         "Regret is `t·g* − Σ rewards` (realised) unless a row says 'area'; g* comes from "
         "policy iteration.",
+        f"A learning claim needs at least {MIN_SEEDS} seeds and {MIN_STEPS:.0e} steps per "
+        f"run; below that its verdict is '{NOT_ENOUGH}'.",
         "R-learning and Differential Q-learning are extra rows, not in the paper.",
         f"B=10, M=5, C=4 under the paper's own constraint: {exact['b10_error']}",
         "Overflow rule for B=10, M=5, C=4 here: 'drop' (send C, lose what does not fit; "
@@ -377,45 +503,24 @@ def _write_reports(rep: Reproduction, exact: dict[str, Any], experiments: list[A
         "Learners: sigma=1, delta=0.01, epsilon=0.01, step size 1/(k+1) with k the pair's "
         "visit count; reference state 0; random tie-breaking (see README, Learners).",
     ]
-    md = [f"# Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({mode})", "",
-          f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
-          f"{rep.seconds:.0f} s. Regenerate with `qgreedyucb reproduce --{mode}`.", "",
-          "## Claims", "", _md_table(CLAIM_HEADER, claims_rows(rep.claims)), "",
-          "## Notes", ""] + [f"- {n}" for n in notes] + [
-          "", "## Exact solutions (policy iteration)", "",
-          _md_table(["case", "system", "gain", "policy", "delay", "power"], exact_rows), "",
-          "## Learned results", "",
-          _md_table(["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows), "",
-          "## Figures", ""]
-    for key in order:
-        md += [f"### {key}", "", f"![{key}](figures/{rep.figures[key].name})", ""]
-    md += ["## Experiments", "", _md_table(["file", "description", "runs"], settings_rows), "",
-           "## Software", "", _md_table(["package", "version"],
-                                        [[k, str(v)] for k, v in ver.items()]), ""]
-    rep.report_md.write_text("\n".join(md))
-
-    def img(path: Path) -> str:
-        data = base64.b64encode(path.read_bytes()).decode()
-        return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
-
-    parts = [f"<h1>Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({mode})</h1>",
-             f"<p>{steps:,} steps a run, {seeds} seeds; wall time {rep.seconds:.0f} s.</p>",
-             "<h2>Claims</h2>", _html_table(CLAIM_HEADER, claims_rows(rep.claims)),
-             "<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes)
-             + "</ul>", "<h2>Exact solutions (policy iteration)</h2>",
-             _html_table(["case", "system", "gain", "policy", "delay", "power"], exact_rows),
-             "<h2>Learned results</h2>",
-             _html_table(["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows),
-             "<h2>Figures</h2>"]
-    for key in order:
-        parts += [f"<h3>{html.escape(key)}</h3>", img(rep.figures[key])]
-    parts += ["<h2>Experiments</h2>",
-              _html_table(["file", "description", "runs"], settings_rows),
-              "<h2>Software</h2>",
-              _html_table(["package", "version"], [[k, str(v)] for k, v in ver.items()])]
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
-             "padding:4px 8px;vertical-align:top;font-size:90%}img{max-width:100%}")
-    rep.report_html.write_text(f"<!doctype html><html><head><meta charset='utf-8'>"
-                               f"<title>qgreedyucb reproduction</title><style>{style}</style>"
-                               f"</head><body>{''.join(parts)}</body></html>")
+    again = "" if label == "custom" else f" Regenerate with `qgreedyucb reproduce --{label}`."
+    blocks: list[Block] = [
+        ("h1", f"Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({label})"),
+        ("p", f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
+              f"{rep.seconds:.0f} s.{again}"),
+        ("h2", "Claims"), ("table", CLAIM_HEADER, claims_rows(rep.claims)),
+        ("h2", "Notes"), ("ul", notes),
+        ("h2", "Exact solutions (policy iteration)"),
+        ("table", ["case", "system", "gain", "policy", "delay", "power"], exact_rows),
+        ("h2", "Learned results"),
+        ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows),
+        ("h2", "Figures"),
+    ]
+    for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k != "fig2_tradeoff")]:
+        blocks += [("h3", key), ("img", key, rep.figures[key])]
+    blocks += [("h2", "Experiments"),
+               ("table", ["file", "description", "runs"],
+                [[e.name, e.description, str(len(e.runs))] for e in experiments]),
+               ("h2", "Software"),
+               ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()])]
+    return blocks

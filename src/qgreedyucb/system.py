@@ -11,16 +11,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
 
+from .errors import QGreedyUCBError
 from .mdp import TabularMDP
 
 Overflow = Literal["error", "drop", "reject"]
 OVERFLOW_RULES: tuple[str, ...] = ("error", "drop", "reject")
 PowerSpec = Callable[[int], float] | Sequence[float] | None
+# The largest cost of one slot: beyond it, sums over 10**12 steps would lose all precision
+# (and far beyond it, overflow to inf and give NaN gains).
+MAX_COST = 1e12
 
 
 def _check_int(name: str, value: object, minimum: int) -> int:
@@ -28,19 +32,24 @@ def _check_int(name: str, value: object, minimum: int) -> int:
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
-            raise ValueError(f"{name}={value!r}: must be an integer >= {minimum}")
+            raise QGreedyUCBError(f"{name}={value!r}: must be an integer >= {minimum}")
     if value < minimum:
-        raise ValueError(f"{name}={value!r}: must be an integer >= {minimum}")
+        raise QGreedyUCBError(f"{name}={value!r}: must be an integer >= {minimum}")
     return int(value)
 
 
 def _check_real(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name}={value!r}: must be a real number")
+        raise QGreedyUCBError(f"{name}={value!r}: must be a real number")
     out = float(value)
     if not math.isfinite(out):
-        raise ValueError(f"{name}={value!r}: must be finite")
+        raise QGreedyUCBError(f"{name}={value!r}: must be finite")
     return out
+
+
+def _num(x: float) -> str:
+    """The shortest text that reads back as ``x`` (``1.0`` as ``1``)."""
+    return repr(float(x)).removesuffix(".0")
 
 
 def power_table(power: PowerSpec, max_tx: int) -> np.ndarray:
@@ -61,21 +70,42 @@ def power_table(power: PowerSpec, max_tx: int) -> np.ndarray:
     else:
         table = np.asarray(power, dtype=float)
         if table.shape != (max_tx + 1,):
-            raise ValueError(
-                f"power={list(table.ravel())}: needs max_tx + 1 = {max_tx + 1} costs, one per "
+            raise QGreedyUCBError(
+                f"power={table.ravel().tolist()}: needs max_tx + 1 = {max_tx + 1} costs, one per "
                 f"packet count 0..{max_tx}"
             )
     if not np.all(np.isfinite(table)):
-        raise ValueError(f"power={table.tolist()}: costs must be finite")
+        raise QGreedyUCBError(f"power={table.tolist()}: costs must be finite")
     steps = np.diff(table)
     scale = max(1.0, float(np.abs(table).max()))
     if max_tx >= 1 and np.any(steps <= 0):
-        raise ValueError(
+        raise QGreedyUCBError(
             f"power={table.tolist()}: must be strictly increasing on 0..{max_tx}"
         )
     if max_tx >= 2 and np.any(np.diff(steps) < -1e-12 * scale):
-        raise ValueError(f"power={table.tolist()}: must be convex on 0..{max_tx}")
+        raise QGreedyUCBError(f"power={table.tolist()}: must be convex on 0..{max_tx}")
     return table
+
+
+def _check_costs(buffer: int, batch: int, alpha: float, lam: float, drop_penalty: float,
+                 table: np.ndarray) -> None:
+    """Refuse parameters whose per-slot costs exceed :data:`MAX_COST` (or overflow)."""
+    bound = f"per-slot costs up to {MAX_COST:.0e}"
+    if not buffer / (alpha * batch) <= MAX_COST:
+        raise QGreedyUCBError(
+            f"alpha={alpha!r}: the delay cost q/(alpha M) reaches {buffer / (alpha * batch):.3g} "
+            f"at q=B; allowed: alpha >= {buffer / (batch * MAX_COST):.3g} ({bound})")
+    if not table[-1] <= MAX_COST:
+        raise QGreedyUCBError(f"power={table.tolist()}: e(C) = {table[-1]:.3g}; allowed: "
+                              f"{bound}")
+    if not lam * table[-1] <= MAX_COST:
+        raise QGreedyUCBError(
+            f"lam={lam!r}: lam * e(C) = {lam * table[-1]:.3g}; allowed: lam <= "
+            f"{MAX_COST / table[-1]:.6g} ({bound})")
+    if not drop_penalty * batch <= MAX_COST:
+        raise QGreedyUCBError(
+            f"drop_penalty={drop_penalty!r}: a lost batch costs {drop_penalty * batch:.3g}; "
+            f"allowed: drop_penalty <= {MAX_COST / batch:.6g} ({bound})")
 
 
 @dataclass(frozen=True)
@@ -102,14 +132,18 @@ class QueueSystem:
         7
     """
 
-    buffer: int
-    batch: int
-    max_tx: int
-    alpha: float
-    lam: float = 1.0
-    power: PowerSpec = field(default=None, compare=False)
-    overflow: str = "error"
-    drop_penalty: float = 0.0
+    buffer: int = field(metadata={"help": "Buffer size B.", "short": "-B"})
+    batch: int = field(metadata={"help": "Packets per arrival M.", "short": "-M"})
+    max_tx: int = field(metadata={"help": "Most packets sent per slot C.", "short": "-C"})
+    alpha: float = field(metadata={"help": "Arrival probability per slot, in (0, 1]."})
+    lam: float = field(default=1.0, metadata={
+        "help": "Weight of power against delay (Lagrange multiplier), >= 0."})
+    power: PowerSpec = field(default=None, compare=False, metadata={
+        "help": "Power of sending 0..C packets, comma-separated [default: c**2]."})
+    overflow: str = field(default="error", metadata={
+        "help": "Rule where no action keeps 0 <= q-c <= B-M.", "choices": OVERFLOW_RULES})
+    drop_penalty: float = field(default=0.0, metadata={
+        "help": "Cost per lost packet (overflow drop or reject), >= 0."})
     power_costs: tuple[float, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -117,27 +151,27 @@ class QueueSystem:
         batch = _check_int("batch", self.batch, 1)
         max_tx = _check_int("max_tx", self.max_tx, 1)
         if batch >= buffer:
-            raise ValueError(
+            raise QGreedyUCBError(
                 f"batch={batch}: must be smaller than buffer={buffer} (the paper needs B > M)"
             )
         alpha = _check_real("alpha", self.alpha)
         if not 0.0 < alpha <= 1.0:
-            raise ValueError(f"alpha={self.alpha!r}: must lie in (0, 1]")
+            raise QGreedyUCBError(f"alpha={self.alpha!r}: must lie in (0, 1]")
         lam = _check_real("lam", self.lam)
         if lam < 0:
-            raise ValueError(f"lam={self.lam!r}: must be >= 0")
+            raise QGreedyUCBError(f"lam={self.lam!r}: must be >= 0")
         drop_penalty = _check_real("drop_penalty", self.drop_penalty)
         if drop_penalty < 0:
-            raise ValueError(f"drop_penalty={self.drop_penalty!r}: must be >= 0")
+            raise QGreedyUCBError(f"drop_penalty={self.drop_penalty!r}: must be >= 0")
         if self.overflow not in OVERFLOW_RULES:
-            raise ValueError(
+            raise QGreedyUCBError(
                 f"overflow={self.overflow!r}: unknown rule; allowed: "
                 + ", ".join(repr(r) for r in OVERFLOW_RULES)
             )
         if max_tx < batch and self.overflow == "error":
             q = buffer - batch + max_tx + 1
             where = f"queue length {q} is" if q == buffer else f"queue lengths {q}..{buffer} are"
-            raise ValueError(
+            raise QGreedyUCBError(
                 f"max_tx={max_tx}: with max_tx < batch={batch}, {where} reachable and "
                 f"{'has' if q == buffer else 'have'} no action keeping 0 <= q - c <= B - M "
                 f"(paper Eq. 2); "
@@ -145,6 +179,7 @@ class QueueSystem:
                 f"(send C, refuse an arrival that does not fit)"
             )
         table = power_table(self.power, max_tx)
+        _check_costs(buffer, batch, alpha, lam, drop_penalty, table)
         for name, value in (("buffer", buffer), ("batch", batch), ("max_tx", max_tx),
                             ("alpha", alpha), ("lam", lam), ("drop_penalty", drop_penalty)):
             object.__setattr__(self, name, value)
@@ -232,13 +267,30 @@ class QueueSystem:
             name=self.label(),
         )
 
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        """The parameters of a system, as in Python, TOML files and JSON output."""
+        return tuple(f.name for f in fields(cls) if f.init)
+
     def label(self) -> str:
-        """Short readable name, e.g. ``B12-M5-C5-a0.4-lam1``."""
-        text = (
-            f"B{self.buffer}-M{self.batch}-C{self.max_tx}-a{self.alpha:g}-lam{self.lam:g}"
-        )
+        """Short readable name that tells apart any two different systems, e.g.
+        ``B12-M5-C5-a0.4-lam1`` (power costs other than c**2 and a drop penalty are added:
+        ``B6-M3-C3-a0.4-lam1-e0,2,4,6-drop-dp2``)."""
+        text = (f"B{self.buffer}-M{self.batch}-C{self.max_tx}-a{_num(self.alpha)}"
+                f"-lam{_num(self.lam)}")
+        if self.power_costs != tuple(float(c * c) for c in range(self.max_tx + 1)):
+            text += "-e" + ",".join(_num(c) for c in self.power_costs)
         if self.overflow != "error":
             text += f"-{self.overflow}"
+        if self.drop_penalty:
+            text += f"-dp{_num(self.drop_penalty)}"
+        return text
+
+    def title(self) -> str:
+        """A figure title, e.g. ``B=12, M=5, C=5, α=0.4``."""
+        text = f"B={self.buffer}, M={self.batch}, C={self.max_tx}, α={self.alpha:g}"
+        if self.overflow != "error":
+            text += f", overflow={self.overflow}"
         return text
 
     def as_dict(self) -> dict[str, Any]:

@@ -1,9 +1,11 @@
 """Statistics across seeds: means with bootstrap intervals, and paired comparisons.
 
 Data contract: ``runs`` and ``checkpoints`` as returned by :func:`load_results` (one row per
-run; one row per run and checkpoint). A *group* is one (system, algorithm, settings); its
-seeds are its samples. Algorithms compared on the same system share seeds, and with them the
-arrival streams, so their differences are paired.
+run; one row per run and checkpoint). A *group* (column ``group``) is every run that agrees
+in everything but the seed: system, learner, settings, steps, checkpoints; its seeds are its
+samples, and nothing else is ever averaged together. A *pairing* (column ``pairing``) is the
+runs on the same system with the same steps and checkpoints: learners of one pairing with the
+same seed see the same arrivals, so their differences are paired.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-GROUP = ["system", "algorithm", "settings"]  # a group's seeds are its samples
+DESCRIBE = ["system", "algorithm", "variant", "settings", "steps"]  # readable group columns
 
 
 def bootstrap_ci(values: Any, confidence: float = 0.95, n_resamples: int = 4999,
@@ -37,7 +39,9 @@ def bootstrap_ci(values: Any, confidence: float = 0.95, n_resamples: int = 4999,
         return mean, mean, mean
     for method in ("BCa", "percentile"):
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            # BCa is undefined for some resamples of few distinct values; the percentile
+            # fallback below handles that case.
+            warnings.simplefilter("ignore", stats.DegenerateDataWarning)
             res = stats.bootstrap((x,), np.mean, confidence_level=confidence,
                                   n_resamples=n_resamples, method=method,
                                   rng=np.random.default_rng(seed))
@@ -74,36 +78,33 @@ def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
     seeds that converged), and the cumulative regret at every decade and at the last step.
 
     Returns:
-        A long DataFrame: ``system, algorithm, variant, settings, metric, t, n, mean, low,
-        high``.
+        A long DataFrame: ``group, system, algorithm, variant, settings, steps, metric, t, n,
+        mean, low, high``.
     """
     import pandas as pd
 
     rows = []
-    for (system, algorithm, settings), g in runs.groupby(GROUP, sort=False):
-        steps = int(g["steps"].max())
-        variant = str(g["variant"].iloc[0]) if "variant" in g else str(algorithm)
+    for group, g in runs.groupby("group", sort=False):
+        first = g.iloc[0]
+        head = {"group": group, **{k: first[k] for k in DESCRIBE}}
+        steps = int(first["steps"])
 
-        def add(metric: str, t: int, values: Any, system: str = system,
-                algorithm: str = algorithm, settings: str = settings,
-                variant: str = variant) -> None:
+        def add(metric: str, t: int, values: Any, head: dict[str, Any] = head) -> None:
             mean, low, high = bootstrap_ci(values, confidence)
-            rows.append({"system": system, "algorithm": algorithm, "variant": variant,
-                         "settings": settings,
-                         "metric": metric, "t": t, "n": int(np.isfinite(
-                             np.asarray(values, dtype=float)).sum()),
-                         "mean": mean, "low": low, "high": high})
+            n = int(np.isfinite(np.asarray(values, dtype=float)).sum())
+            rows.append({**head, "metric": metric, "t": t, "n": n, "mean": mean, "low": low,
+                         "high": high})
 
         add("final_average_reward", steps, g["final_average_reward"])
         add("policy_regret", steps, g["policy_regret"])
         add("fraction_optimal", steps, g["optimal"].astype(float))
-        conv = g["converged_at"].dropna().astype(float)
-        add("converged_at", steps, conv)
+        add("converged_at", steps, g["converged_at"].dropna().astype(float))
         cp = checkpoints[checkpoints["id"].isin(g["id"])]
         for t in decades(steps):
             add("regret", t, cp.loc[cp["t"] == t, "regret"])
         add("optimal_gain", steps, g["optimal_gain"])
-    return pd.DataFrame(rows)
+    columns = ["group", *DESCRIBE, "metric", "t", "n", "mean", "low", "high"]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
@@ -114,8 +115,8 @@ def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
     regret reduction; 0.12 is "12% less regret"), with a paired bootstrap interval over seeds,
     and the mean paired difference ``R_baseline - R_target`` with its interval.
 
-    Algorithms with several settings are compared variant by variant (``variant`` column of
-    :func:`load_results`).
+    Only runs of one pairing (same system, steps and checkpoints) are compared, and within
+    it variant by variant (``variant`` column of :func:`load_results`), seed by seed.
 
     Returns:
         DataFrame: ``system, target, baseline, t, n, reduction, reduction_low, reduction_high,
@@ -123,16 +124,19 @@ def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
     """
     import pandas as pd
 
-    if "variant" not in runs:
-        runs = runs.assign(variant=runs["algorithm"])
     rows = []
-    for system, g in runs.groupby("system", sort=False):
+    for _, g in runs.groupby("pairing", sort=False):
+        system = str(g["system"].iloc[0])
         for target_variant, mine in g[g["algorithm"] == target].groupby("variant", sort=False):
             others = g[g["algorithm"] != target]
             for baseline, other in others.groupby("variant", sort=False):
                 rows += _paired_rows(system, str(target_variant), str(baseline), mine, other,
                                      checkpoints, confidence)
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=PAIRED_COLUMNS)
+
+
+PAIRED_COLUMNS = ["system", "target", "baseline", "t", "n", "reduction", "reduction_low",
+                  "reduction_high", "difference", "difference_low", "difference_high"]
 
 
 def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,

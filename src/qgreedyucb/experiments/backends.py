@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..learn import runner
+from ..errors import QGreedyUCBError
 from ..learn.registry import make_settings
-from ..learn.runner import Run, Trace
+from ..learn.runner import Run, Trace, warm_up
+from ..parallel import check_workers, map_unordered, tick
 from .spec import RunSpec
 
 Optimal = tuple[float, list[int]]
@@ -37,12 +38,12 @@ def execute(spec: RunSpec, optimal: Optimal,
 
 def _local_task(args: tuple[RunSpec, Optimal]) -> tuple[str, Trace, float]:
     spec, optimal = args
-    trace, wall = execute(spec, optimal, runner._tick)
+    trace, wall = execute(spec, optimal, tick)
     return spec.id, trace, wall
 
 
 class LocalBackend:
-    """A process pool over the local cores.
+    """The toolkit's process pool over the local cores (:mod:`qgreedyucb.parallel`).
 
     Args:
         workers: processes (default: the cores this process may use).
@@ -51,40 +52,19 @@ class LocalBackend:
     name = "local"
 
     def __init__(self, workers: int | None = None) -> None:
-        self.workers = runner.default_workers() if workers is None else int(workers)
-        if self.workers < 1:
-            raise ValueError(f"workers={workers!r}: must be an integer >= 1")
+        self.workers = check_workers(workers)
 
     def map(self, tasks: list[tuple[RunSpec, Optimal]],
             progress: Callable[[int], None] | None = None
             ) -> Iterator[tuple[str, Trace, float]]:
         """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
-        if self.workers == 1 or len(tasks) <= 1:
-            for spec, optimal in tasks:
-                trace, wall = execute(spec, optimal, progress)
-                yield spec.id, trace, wall
-            return
-        import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        def warm() -> None:
+            for name in sorted({spec.algorithm for spec, _ in tasks}):
+                warm_up(name)  # compiled before the fork, inherited by the workers
 
-        for name in sorted({spec.algorithm for spec, _ in tasks}):
-            runner.warm_up(name)  # compiled before the fork, inherited by the workers
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() \
-            else mp.get_context()
-        counter = ctx.Value("q", 0)
-        with ProcessPoolExecutor(min(self.workers, len(tasks)), mp_context=ctx,
-                                 initializer=runner._init_worker,
-                                 initargs=(counter,)) as pool:
-            pending = {pool.submit(_local_task, task) for task in tasks}
-            reported = 0
-            while pending:
-                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                if progress is not None:
-                    now = counter.value
-                    progress(now - reported)
-                    reported = now
-                for fut in done:
-                    yield fut.result()
+        for _, result in map_unordered(_local_task, tasks, workers=self.workers,
+                                       progress=progress, warm=warm):
+            yield result
 
 
 def _ray_task(spec_json: dict[str, Any], optimal: Optimal) -> tuple[str, Trace, float]:
@@ -109,7 +89,8 @@ class RayBackend:
         try:
             import ray
         except ImportError:
-            raise ValueError("backend='ray' needs Ray: pip install 'qgreedyucb[ray]'") from None
+            raise QGreedyUCBError(
+                "backend='ray' needs Ray: pip install 'qgreedyucb[ray]'") from None
         self.ray = ray
         self.address = address
         self.workers = workers
@@ -151,10 +132,10 @@ def make_backend(name: str, *, workers: int | None = None, address: str | None =
                  temp_dir: str | None = None) -> LocalBackend | RayBackend:
     if name == "local":
         if address is not None:
-            raise ValueError("address: only the ray backend joins a cluster")
+            raise QGreedyUCBError("address: only the ray backend joins a cluster")
         return LocalBackend(workers)
     if name == "ray":
         return RayBackend(address, workers, temp_dir)
-    raise ValueError(f"backend={name!r}: unknown; allowed: {', '.join(BACKENDS)}")
+    raise QGreedyUCBError(f"backend={name!r}: unknown; allowed: {', '.join(BACKENDS)}")
 
 

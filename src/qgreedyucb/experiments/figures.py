@@ -1,4 +1,4 @@
-"""All figures of a results folder, per system and for swept parameters."""
+"""All figures of a results folder: statistics here, drawing in :mod:`qgreedyucb.plots`."""
 
 from __future__ import annotations
 
@@ -10,30 +10,68 @@ from typing import Any
 import numpy as np
 
 from .. import plots
+from ..learn.registry import ALGORITHMS
 from ..solve import evaluate, threshold_policies, tradeoff_curve
 from ..solve.tradeoff import count_threshold_policies
 from ..system import QueueSystem
+from .aggregate import bootstrap_band
 from .store import ResultStore, load_results
 
-SYSTEM_FIELDS = ("buffer", "batch", "max_tx", "alpha", "lam", "overflow", "drop_penalty")
+SYSTEM_FIELDS = tuple(k for k in QueueSystem.keys() if k != "power")
+MAX_MARKED_POLICIES = 5000  # threshold points drawn on a delay-power figure, at most
 
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", text)
 
 
-def _system_of(store: ResultStore, run_id: str) -> QueueSystem:
-    return store.spec(run_id).queue()
+def learner_label(variant: str) -> str:
+    """A learner variant's label, marked when the paper does not compare against it."""
+    algo = ALGORITHMS.get(variant.split("(")[0])
+    return variant if algo is None or algo.in_paper else f"{variant} (not in paper)"
+
+
+def _groups(runs: Any) -> list[tuple[str, Any]]:
+    """Runs per learner variant, the paper's learners first, in the registry's order."""
+    order = list(ALGORITHMS)
+    groups = [(str(k), g) for k, g in runs.groupby("variant", sort=False)]
+    return sorted(groups, key=lambda kg: (order.index(kg[1]["algorithm"].iloc[0])
+                                          if kg[1]["algorithm"].iloc[0] in order
+                                          else len(order), kg[0]))
+
+
+def bands(checkpoints: Any, runs: Any, column: str, *, with_seeds: bool = False
+          ) -> dict[str, plots.Band]:
+    """Per learner variant: the mean of ``column`` over seeds at every checkpoint and its 95%
+    bootstrap band, as :func:`plots.curves_plot` draws them."""
+    out: dict[str, plots.Band] = {}
+    for variant, g in _groups(runs):
+        cp = checkpoints[checkpoints["id"].isin(g["id"])]
+        wide = cp.pivot_table(index="id", columns="t", values=column).dropna(axis=1)
+        m = wide.to_numpy(float)
+        label = learner_label(variant) + (f" ({m.shape[0]} seeds)" if with_seeds else "")
+        out[label] = (np.asarray(wide.columns, dtype=float), *bootstrap_band(m))
+    return out
+
+
+def final_policies(runs: Any) -> dict[str, list[int]]:
+    """Per learner variant: its most common final greedy policy, labelled with how many seeds
+    ended on it."""
+    out = {}
+    for variant, g in _groups(runs):
+        policy, n = Counter(tuple(p) for p in g["greedy"]).most_common(1)[0]
+        out[f"{learner_label(variant)}: {n}/{len(g)} seeds"] = list(policy)
+    return out
 
 
 def plot_results(root: str | Path, out: str | Path | None = None,
                  runs: Any = None, checkpoints: Any = None) -> list[Path]:
     """Draw every figure for the results in ``root`` into ``out`` (default ``root/figures``).
 
-    Per system: average reward (Fig. 4), regret linear (Fig. 5) and log-log, final policies
-    (Fig. 3), and the delay-power plane with each learner's most common final policy. Per
-    group of systems that differ only in alpha: the optimal policies and the learners'
-    average reward curves for each alpha (Fig. 6).
+    Per system (and run length): average reward (Fig. 4), regret linear (Fig. 5) and log-log,
+    final policies (Fig. 3), and the delay-power plane with each learner's most common final
+    policy. Per group of systems that differ only in alpha: the optimal policies and the
+    learners' average reward curves for each alpha (Fig. 6).
 
     Returns:
         The files written (PNG and SVG of each figure).
@@ -46,67 +84,60 @@ def plot_results(root: str | Path, out: str | Path | None = None,
     if runs.empty:
         return written
     for label, g in runs.groupby("system", sort=False):
-        system = _system_of(store, g["id"].iloc[0])
+        system = store.spec(g["id"].iloc[0]).queue()
         gain = float(g["optimal_gain"].iloc[0])
-        policy = list(g["optimal_policy"].iloc[0])
         slug = _slug(str(label))
-        title = f"B={system.buffer}, M={system.batch}, C={system.max_tx}, α={system.alpha:g}"
-        if system.overflow != "error":
-            title += f", overflow={system.overflow}"
+        title = system.title()
         written += plots.save_figure(plots.average_reward_plot(
-            checkpoints, g, optimal_gain=gain, title=title), out / f"average_reward_{slug}")
-        written += plots.save_figure(plots.regret_plot(checkpoints, g, title=title),
+            bands(checkpoints, g, "average_reward", with_seeds=True), optimal_gain=gain,
+            title=title), out / f"average_reward_{slug}")
+        regret = bands(checkpoints, g, "regret")
+        written += plots.save_figure(plots.regret_plot(regret, title=title),
                                      out / f"regret_{slug}")
-        written += plots.save_figure(plots.regret_plot(checkpoints, g, loglog=True,
-                                                       title=title),
+        written += plots.save_figure(plots.regret_plot(regret, loglog=True, title=title),
                                      out / f"regret_loglog_{slug}")
-        written += plots.save_figure(plots.policy_plot(g, optimal_policy=policy, title=title),
-                                     out / f"policy_{slug}")
+        written += plots.save_figure(plots.policy_plot(
+            final_policies(g), optimal_policy=list(g["optimal_policy"].iloc[0]), title=title),
+            out / f"policy_{slug}")
         mdp = system.mdp()
-        if count_threshold_policies(mdp) <= 5000 and system.buffer <= 40:
+        if count_threshold_policies(mdp) <= MAX_MARKED_POLICIES:
             marked = []
-            for algorithm, ga in g.groupby("variant", sort=False):
+            for variant, ga in _groups(g):
                 common = Counter(tuple(p) for p in ga["greedy"]).most_common(1)[0][0]
                 sol = evaluate(mdp, np.asarray(common))
-                marked.append((f"{algorithm} final policy", sol.power,
-                               sol.delay + mdp.drop_penalty * sol.drops))
+                marked.append((f"{variant} final policy", sol.power, sol.cost))
             ax = plots.tradeoff_plot(tradeoff_curve(mdp), threshold_policies(mdp),
-                                     system=system, marked=marked)
+                                     title=title, marked=marked)
             written += plots.save_figure(ax, out / f"tradeoff_{slug}")
-    written += _alpha_sweeps(store, runs, checkpoints, out)
+    written += _alpha_sweeps(runs, checkpoints, out)
     return written
 
 
-def _alpha_sweeps(store: ResultStore, runs: Any, checkpoints: Any, out: Path) -> list[Path]:
+def _alpha_sweeps(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
     written: list[Path] = []
     others = [f"system.{k}" for k in SYSTEM_FIELDS if k != "alpha" and f"system.{k}" in runs]
-    for key, g in runs.groupby(others, sort=False):
+    for _, g in runs.groupby([*others, "steps", "checkpoints_per_decade"], sort=False):
         alphas = sorted(set(g["system.alpha"]))
         if len(alphas) < 2:
             continue
         first = g.iloc[0]
         slug = _slug(f"B{first['system.buffer']}-M{first['system.batch']}-"
                      f"C{first['system.max_tx']}-lam{first['system.lam']:g}")
-        policies = {}
-        for a in alphas:
-            row = g[g["system.alpha"] == a].iloc[0]
-            policies[float(a)] = list(row["optimal_policy"])
+        policies = {float(a): list(g[g["system.alpha"] == a].iloc[0]["optimal_policy"])
+                    for a in alphas}
         written += plots.save_figure(plots.sweep_policy_plot(policies),
                                      out / f"sweep_alpha_policy_{slug}")
-        for algorithm, ga in g.groupby("variant", sort=False):
+        for variant, ga in _groups(g):
             curves = {}
             for a in alphas:
                 sub = ga[ga["system.alpha"] == a]
                 if sub.empty:
                     continue
-                cp = checkpoints[checkpoints["id"].isin(sub["id"])]
-                wide = cp.pivot_table(index="id", columns="t", values="average_reward")
-                wide = wide.dropna(axis=1)
-                curves[float(a)] = (np.asarray(wide.columns, float), wide.to_numpy(float),
-                                    float(sub["optimal_gain"].iloc[0]))
+                (t, *band), = bands(checkpoints, sub, "average_reward").values()
+                curves[float(a)] = (t, *band, float(sub["optimal_gain"].iloc[0]))
             if len(curves) < 2:
                 continue
             written += plots.save_figure(
-                plots.sweep_reward_plot(curves, algorithm=str(algorithm)),
-                out / f"sweep_alpha_reward_{_slug(str(algorithm))}_{slug}")
+                plots.sweep_reward_plot(curves, algorithm=variant),
+                out / f"sweep_alpha_reward_{_slug(variant)}_{slug}")
     return written

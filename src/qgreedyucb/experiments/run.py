@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..errors import QGreedyUCBWarning
+from ..io import atomic_path, write_json_atomic
 from ..solve import policy_iteration
 from .backends import Optimal, make_backend
 from .spec import Experiment, RunSpec
-from .store import Problem, ResultStore
+from .store import Problem, ResultStore, claim_output
 
 
 @dataclass
@@ -33,15 +36,13 @@ def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any
     """Write ``summary.csv``, ``paired_regret.csv`` and ``summary.json`` into ``out``
     (atomically) and return the two tables."""
     from .aggregate import paired_regret, summarize
-    from .store import write_json_atomic
 
     summary = summarize(runs, checkpoints)
     paired = paired_regret(runs, checkpoints)
     root = Path(out)
     for name, frame in (("summary", summary), ("paired_regret", paired)):
-        tmp = root / f".{name}.csv.tmp"
-        frame.to_csv(tmp, index=False)
-        tmp.replace(root / f"{name}.csv")
+        with atomic_path(root / f"{name}.csv") as tmp:
+            frame.to_csv(tmp, index=False)
     write_json_atomic(root / "summary.json", {"summary": summary.to_dict("records"),
                                               "paired_regret": paired.to_dict("records")})
     return summary, paired
@@ -64,10 +65,22 @@ def run_experiment(experiment: Experiment, out: str | Path, *, backend: str = "l
                    temp_dir: str | None = None) -> ExperimentReport:
     """Run every run of ``experiment`` not already complete in ``out``.
 
-    Complete runs are skipped (``force`` recomputes them); a corrupt or truncated run folder
-    is reported on stderr, set aside and recomputed. Each finished run is written atomically
-    as soon as it arrives, so a killed experiment loses only the runs in flight.
+    Complete runs are skipped (``force`` recomputes them, and lets ``out`` be a folder the
+    toolkit did not make); a corrupt or truncated run folder is reported (a warning), set
+    aside and recomputed. Each finished run is written atomically as soon as it arrives, so a
+    killed experiment loses only the runs in flight. The folder is locked meanwhile: a second
+    process on the same folder waits, then finds the runs done.
     """
+    with claim_output(out, force=force):
+        return _run_experiment(experiment, out, backend=backend, workers=workers,
+                               address=address, force=force, progress=progress,
+                               temp_dir=temp_dir)
+
+
+def _run_experiment(experiment: Experiment, out: str | Path, *, backend: str,
+                    workers: int | None, address: str | None, force: bool, progress: bool,
+                    temp_dir: str | None) -> ExperimentReport:
+    runner = make_backend(backend, workers=workers, address=address, temp_dir=temp_dir)
     store = ResultStore(out)
     store.clean_temporary()
     report = ExperimentReport(Path(out))
@@ -79,14 +92,13 @@ def run_experiment(experiment: Experiment, out: str | Path, *, backend: str = "l
             continue
         if reason not in (None, "missing"):
             report.corrupt.append(Problem(spec.id, reason))
-            print(f"warning: {store.path(spec.id)}: {reason}; set aside and recomputed",
-                  file=sys.stderr)
+            warnings.warn(f"{store.path(spec.id)}: {reason}; set aside and recomputed",
+                          QGreedyUCBWarning, stacklevel=3)
             store.discard(spec.id)
         todo.append(spec)
     optimal = optimal_for(todo)
     tasks = [(spec, optimal[json.dumps(spec.system, sort_keys=True)]) for spec in todo]
     by_id = {spec.id: spec for spec in todo}
-    runner = make_backend(backend, workers=workers, address=address, temp_dir=temp_dir)
     from tqdm import tqdm
 
     bar = tqdm(total=sum(s.steps for s in todo), unit="step", unit_scale=True,

@@ -41,17 +41,24 @@ from typing import Any
 
 import tomllib
 
-from ..learn.registry import ALGORITHMS, make_settings
+from ..errors import QGreedyUCBError
+from ..learn.registry import ALGORITHMS, make_settings, setting_names
+from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
 
-SYSTEM_KEYS = ("buffer", "batch", "max_tx", "alpha", "lam", "power", "overflow",
-               "drop_penalty")
+SYSTEM_KEYS = QueueSystem.keys()
 RUN_KEYS = ("steps", "seeds", "seed", "checkpoints_per_decade")
 TOP_KEYS = ("name", "description", "system", "algorithms", "run")
+MAX_RUNS = 10**6  # runs one file may expand to
 
 
-class ExperimentError(ValueError):
+class ExperimentError(QGreedyUCBError):
     """An experiment file that cannot be run; the message names the file and key path."""
+
+
+def _digest(content: dict[str, Any]) -> str:
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -70,15 +77,12 @@ class RunSpec:
     id: str = field(init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "id", hashlib.sha256(self.canonical().encode()).hexdigest()[:16])
+        object.__setattr__(self, "id", _digest(self.content()))
 
     def content(self) -> dict[str, Any]:
         return {"system": self.system, "algorithm": self.algorithm, "settings": self.settings,
                 "steps": self.steps, "seed": self.seed,
                 "checkpoints_per_decade": self.checkpoints_per_decade}
-
-    def canonical(self) -> str:
-        return json.dumps(self.content(), sort_keys=True, separators=(",", ":"))
 
     def queue(self) -> QueueSystem:
         return QueueSystem(**self.system)
@@ -89,10 +93,18 @@ class RunSpec:
         return f"{self.queue().label()}_{self.algorithm}_seed{self.seed}"
 
     @property
-    def group(self) -> tuple[str, str, str]:
-        """(system label, algorithm, settings) that seeds of the same setting share."""
-        return (self.queue().label(), self.algorithm,
-                json.dumps(self.settings, sort_keys=True))
+    def group_id(self) -> str:
+        """Hash of everything but the seed: the runs of one group differ only in their seed
+        (their statistics are taken across seeds)."""
+        content = {k: v for k, v in self.content().items() if k != "seed"}
+        return _digest(content)
+
+    @property
+    def pairing_id(self) -> str:
+        """Hash of the system, steps and checkpoints: runs with the same pairing and seed see
+        the same arrivals, so learners can be compared seed by seed."""
+        return _digest({"system": self.system, "steps": self.steps,
+                        "checkpoints_per_decade": self.checkpoints_per_decade})
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "name": self.name, **self.content()}
@@ -103,7 +115,7 @@ class RunSpec:
                    settings=data["settings"], steps=int(data["steps"]), seed=int(data["seed"]),
                    checkpoints_per_decade=int(data["checkpoints_per_decade"]))
         if "id" in data and data["id"] != spec.id:
-            raise ValueError(f"spec id {data['id']!r} does not match its content ({spec.id})")
+            raise QGreedyUCBError(f"spec id {data['id']!r} does not match its content ({spec.id})")
         return spec
 
 
@@ -115,6 +127,7 @@ class Experiment:
     description: str
     runs: tuple[RunSpec, ...]
     source: str = ""
+    duplicates: int = 0  # runs the file asked for more than once (computed once)
 
     @property
     def systems(self) -> list[dict[str, Any]]:
@@ -142,12 +155,17 @@ def _cross(table: dict[str, Any], where: str, list_valued: tuple[str, ...] = ()
     return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*choices)]
 
 
-def _count(path: str, value: Any, minimum: int) -> int:
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _count(path: str, value: Any, minimum: int, maximum: int) -> int:
+    allowed = f"must be a whole number from {minimum} to {maximum:.6g}, got {value!r}"
     if isinstance(value, bool) or not isinstance(value, int | float) or (
             isinstance(value, float) and not (math.isfinite(value) and value.is_integer())):
-        raise ExperimentError(f"{path}: must be a whole number >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ExperimentError(f"{path}: must be a whole number >= {minimum}, got {value!r}")
+        raise ExperimentError(f"{path}: {allowed}")
+    if not minimum <= value <= maximum:
+        raise ExperimentError(f"{path}: {allowed}")
     return int(value)
 
 
@@ -189,13 +207,19 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
     for key in system:
         if key not in SYSTEM_KEYS:
             raise ExperimentError(f"system.{key}: unknown key; allowed: {', '.join(SYSTEM_KEYS)}")
+    power = system.get("power", [])
+    if not (isinstance(power, list) and all(
+            _number(v) or (isinstance(v, list) and all(map(_number, v))) for v in power)):
+        raise ExperimentError(f"system.power: must be a list of C+1 numbers (the cost of "
+                              f"sending 0..C packets) or a list of such lists, got "
+                              f"{system['power']!r}")
     systems = []
     for combo in _cross(system, "system", list_valued=("power",)):
         try:
             q = QueueSystem(**combo)
         except (TypeError, ValueError) as exc:
             raise _fail("system", "", ValueError(str(exc))) from None
-        systems.append(q.as_dict())
+        systems.append(q)
 
     algos = data["algorithms"]
     if not isinstance(algos, list) or not algos or not all(isinstance(a, dict) for a in algos):
@@ -210,11 +234,11 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             raise ExperimentError(f"{where}.name: unknown algorithm {algo!r}; allowed: "
                                   + ", ".join(ALGORITHMS))
         values = {k: v for k, v in table.items() if k != "name"}
-        known = set(ALGORITHMS[algo].settings.__dataclass_fields__)
+        known = setting_names(algo)
         for key in values:
             if key not in known:
                 raise ExperimentError(f"{where}.{key}: unknown setting of {algo}; allowed: "
-                                      + ", ".join(sorted(known)))
+                                      + ", ".join(known))
         for combo in _cross(values, where):
             try:
                 settings = make_settings(algo, **combo)
@@ -230,24 +254,33 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             raise ExperimentError(f"run.{key}: unknown key; allowed: {', '.join(RUN_KEYS)}")
     if "steps" not in run:
         raise ExperimentError("run.steps: missing")
-    steps = _count("run.steps", run["steps"], 1)
-    seeds = _count("run.seeds", run.get("seeds", 1), 1)
-    seed0 = _count("run.seed", run.get("seed", 0), 0)
-    per_decade = _count("run.checkpoints_per_decade", run.get("checkpoints_per_decade", 20), 1)
+    steps = _count("run.steps", run["steps"], 1, MAX_STEPS)
+    seeds = _count("run.seeds", run.get("seeds", 1), 1, MAX_SEEDS)
+    seed0 = _count("run.seed", run.get("seed", 0), 0, 2**63 - 1 - seeds)
+    per_decade = _count("run.checkpoints_per_decade", run.get("checkpoints_per_decade", 20), 1,
+                        MAX_CHECKPOINTS_PER_DECADE)
+    total = len(systems) * len(algorithm_runs) * seeds
+    if total > MAX_RUNS:
+        raise ExperimentError(f"the file asks for {total:,} runs ({len(systems)} systems x "
+                              f"{len(algorithm_runs)} learner settings x {seeds} seeds); "
+                              f"allowed: at most {MAX_RUNS:,}")
 
-    runs = []
-    for sys_dict in systems:
-        n_states = int(sys_dict["buffer"]) + 1
+    runs: dict[str, RunSpec] = {}
+    asked = 0
+    for q in systems:
+        mdp = q.mdp()
         for i, algo, chosen in algorithm_runs:
-            for key in ("reference", "ref_state"):
-                if key in chosen and chosen[key] >= n_states:
-                    raise ExperimentError(
-                        f"algorithms[{i}].{key}: must be a state of the system, "
-                        f"0..{n_states - 1}, got {chosen[key]}")
+            try:
+                make_settings(algo, **chosen).check_mdp(mdp)
+            except ValueError as exc:
+                raise _fail(f"algorithms[{i}]", "", exc) from None
             for seed in range(seed0, seed0 + seeds):
-                runs.append(RunSpec(system=sys_dict, algorithm=algo, settings=chosen,
-                                    steps=steps, seed=seed, checkpoints_per_decade=per_decade))
-    return Experiment(name=name, description=description, runs=tuple(runs), source=source)
+                spec = RunSpec(system=q.as_dict(), algorithm=algo, settings=chosen,
+                               steps=steps, seed=seed, checkpoints_per_decade=per_decade)
+                runs.setdefault(spec.id, spec)
+                asked += 1
+    return Experiment(name=name, description=description, runs=tuple(runs.values()),
+                      source=source, duplicates=asked - len(runs))
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -259,9 +292,14 @@ def load_experiment(path: str | Path) -> Experiment:
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ExperimentError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ExperimentError(f"{path}: is a folder, not an experiment file") from None
+    except UnicodeDecodeError as exc:
+        raise ExperimentError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                              "TOML files are UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{path}: not valid TOML: {exc}") from None
     return parse_experiment(data, str(path))

@@ -11,48 +11,52 @@ Layout of ``--out DIR``::
 A run folder is written under a temporary name and renamed into place only when complete. A
 folder whose files are missing, unreadable or do not match the checksums in its summary is
 reported as corrupt and set aside (renamed ``.corrupt-<id>-<time>``), never used.
+
+What is never touched: a folder that is not empty and holds no ``manifest.json`` of ours is
+refused (unless ``force``); a temporary folder is removed only when it holds the writer token
+this module wrote into it and its writer process is gone. One process at a time writes into a
+results folder (an exclusive lock on ``DIR/.qgreedyucb.lock``); another waits for it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
 import platform
+import secrets
 import shutil
+import socket
 import tempfile
 import time
+import warnings
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from ..errors import QGreedyUCBError, QGreedyUCBWarning
+from ..io import check_writable, write_json_atomic
 from ..learn.runner import Trace
 from .spec import RunSpec
 
-SUMMARY_KEYS = ("final_average_reward", "regret", "greedy", "greedy_gain", "converged_at",
-                "optimal_gain")
+# Every key of summary.json that a reader uses: a folder missing one is corrupt.
+SUMMARY_KEYS = ("id", "name", "algorithm", "seed", "steps", "final_average_reward", "regret",
+                "greedy", "greedy_gain", "policy_regret", "converged_at", "optimal_gain",
+                "optimal_policy", "steps_per_second", "wall_seconds", "sha256")
+MANIFEST = "manifest.json"
+LOCK = ".qgreedyucb.lock"
+WRITER = ".writer"  # the token inside a temporary run folder that proves it is ours
+MARK = "qgreedyucb"  # manifest.json["created_by"]
 PACKAGES = ("qgreedyucb", "numpy", "scipy", "numba", "pyarrow", "pandas", "gymnasium",
             "matplotlib", "ray")
 
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to a temporary file in the same folder, fsync, then rename over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def versions() -> dict[str, str | None]:
@@ -96,9 +100,11 @@ class ResultStore:
         import pyarrow.parquet as pq
 
         self.runs_dir.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{spec.id}-{os.getpid()}-",
-                                    dir=self.runs_dir))
+        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{spec.id}-", dir=self.runs_dir))
         try:
+            (tmp / WRITER).write_text(json.dumps({
+                "created_by": MARK, "pid": os.getpid(), "host": socket.gethostname(),
+                "token": secrets.token_hex(8)}))
             (tmp / "spec.json").write_text(json.dumps(spec.to_json(), indent=1,
                                                       sort_keys=True))
             table = pa.table({
@@ -112,22 +118,13 @@ class ResultStore:
             pq.write_table(table, tmp / "trace.parquet")
             summary = {
                 "id": spec.id, "name": spec.name, "algorithm": spec.algorithm,
-                "seed": spec.seed, "steps": spec.steps,
-                "final_average_reward": trace.final_average_reward,
-                "regret": trace.final_regret,
-                "greedy": trace.greedy[-1].tolist(),
-                "greedy_gain": float(trace.greedy_gain[-1]),
-                "policy_regret": float(trace.optimal_gain - trace.greedy_gain[-1]),
-                "converged_at": trace.converged_at,
-                "optimal_gain": trace.optimal_gain,
-                "optimal_policy": trace.optimal_policy.tolist(),
-                "steps_per_second": trace.steps_per_second,
-                "wall_seconds": wall_seconds,
-                "checkpoints": len(trace.t),
+                "steps": spec.steps, **trace.summary(checkpoints=False),
+                "wall_seconds": wall_seconds, "checkpoints": len(trace.t),
                 "sha256": {"spec.json": _sha256(tmp / "spec.json"),
                            "trace.parquet": _sha256(tmp / "trace.parquet")},
             }
             (tmp / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
+            (tmp / WRITER).unlink()
             for f in tmp.iterdir():
                 with open(f, "rb") as fh:
                     os.fsync(fh.fileno())
@@ -142,17 +139,11 @@ class ResultStore:
 
     def write_manifest(self, experiment_name: str, source: str, n_runs: int) -> None:
         """Record versions and the experiment in ``manifest.json`` (atomically)."""
-        path = self.root / "manifest.json"
-        data: dict[str, Any] = {"experiments": {}}
-        if path.exists():
-            try:
-                data = json.loads(path.read_text())
-            except json.JSONDecodeError:
-                data = {"experiments": {}}
+        data = read_manifest(self.root) or new_manifest("results")
         data["versions"] = versions()
         data.setdefault("experiments", {})[experiment_name] = {
             "source": source, "runs": n_runs, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        write_json_atomic(path, data)
+        write_json_atomic(self.root / MANIFEST, data)
 
     def _set_aside(self, folder: Path) -> Path:
         dest = folder.with_name(f".corrupt-{folder.name}-{time.time_ns()}")
@@ -175,10 +166,14 @@ class ResultStore:
             return f"unreadable: {exc}"
         if spec.id != run_id:
             return f"spec id {spec.id} does not match folder {run_id}"
+        if not isinstance(summary, dict):
+            return "summary.json is not a JSON object"
         missing = [k for k in SUMMARY_KEYS if k not in summary]
         if missing:
             return f"summary.json lacks {missing[0]}"
-        for name, digest in summary.get("sha256", {}).items():
+        if not isinstance(summary["sha256"], dict):
+            return "summary.json: sha256 is not a table of checksums"
+        for name, digest in summary["sha256"].items():
             f = folder / name
             if not f.exists():
                 return f"missing file {name}"
@@ -210,23 +205,28 @@ class ResultStore:
         return good, bad
 
     def clean_temporary(self) -> int:
-        """Remove temporary folders left by writers that died (their process is gone)."""
+        """Remove temporary run folders whose writer is provably gone.
+
+        Only a folder named ``.tmp-*`` that holds this module's writer token (written first
+        thing into every temporary folder) from a process of this host that no longer runs is
+        removed; anything else is left alone.
+        """
         removed = 0
         if not self.runs_dir.is_dir():
             return removed
         for folder in self.runs_dir.glob(".tmp-*"):
-            parts = folder.name.split("-")
-            pid = int(parts[2]) if len(parts) > 2 and parts[2].isdigit() else -1
-            if pid == os.getpid():
-                continue
             try:
-                os.kill(pid, 0)
-                alive = pid > 0
-            except (ProcessLookupError, PermissionError, OverflowError):
-                alive = False
-            if not alive:
-                shutil.rmtree(folder, ignore_errors=True)
-                removed += 1
+                writer = json.loads((folder / WRITER).read_text())
+                ours = (isinstance(writer, dict) and writer.get("created_by") == MARK
+                        and isinstance(writer.get("pid"), int) and writer.get("token"))
+            except (OSError, ValueError):
+                continue
+            if not ours or writer.get("host") != socket.gethostname():
+                continue
+            if _alive(writer["pid"]):
+                continue
+            shutil.rmtree(folder, ignore_errors=True)
+            removed += 1
         return removed
 
     def discard(self, run_id: str) -> None:
@@ -246,6 +246,103 @@ class ResultStore:
         return pq.read_table(self.path(run_id) / "trace.parquet")
 
 
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # it exists, under another user
+    except OverflowError:
+        return False
+    return True
+
+
+def new_manifest(kind: str) -> dict[str, Any]:
+    return {"created_by": MARK, "kind": kind, "versions": versions(), "experiments": {}}
+
+
+def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The folder's ``manifest.json``, None when there is none.
+
+    Raises:
+        QGreedyUCBError: the file is not valid JSON or not one of ours; nothing is replaced.
+    """
+    path = Path(root) / MANIFEST
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise QGreedyUCBError(f"{path}: not valid JSON ({exc}); it is left as it is: move it "
+                              "away or choose another folder") from None
+    if not isinstance(data, dict) or not (data.get("created_by") == MARK or "versions" in data):
+        raise QGreedyUCBError(f"{path}: not a qgreedyucb manifest; this folder was not made "
+                              "by the toolkit: choose another folder")
+    return data
+
+
+_HELD: dict[Path, tuple[int, int]] = {}  # folder -> (file descriptor, depth) of locks held
+
+
+@contextlib.contextmanager
+def claim_output(out: str | os.PathLike[str], *, force: bool = False,
+                 kind: str = "results") -> Iterator[Path]:
+    """Make ``out`` the toolkit's to write into, for the duration of the block.
+
+    The folder may be new, empty, or one the toolkit made (it has our ``manifest.json``);
+    another folder is refused unless ``force``. Writability is proven before any work, and an
+    exclusive lock is held so that a second process waits (re-entrant within a process).
+
+    Raises:
+        QGreedyUCBError: the folder is someone else's, is a file, cannot be written, or its
+            manifest is broken.
+    """
+    root = Path(out)
+    if root.exists() and not root.is_dir():
+        raise QGreedyUCBError(f"{root}: exists and is not a folder")
+    key = root.resolve()
+    if key in _HELD:
+        fd, depth = _HELD[key]
+        _HELD[key] = (fd, depth + 1)
+        try:
+            yield root
+        finally:
+            _HELD[key] = (fd, _HELD[key][1] - 1)
+        return
+    manifest = read_manifest(root) if root.is_dir() else None
+    if root.is_dir() and manifest is None and not force and any(
+            p.name != LOCK for p in root.iterdir()):
+        raise QGreedyUCBError(
+            f"{root}: not empty and not made by qgreedyucb (no {MANIFEST}), so its files "
+            "could be overwritten; choose a new or empty folder, or add --force to write "
+            "into it")
+    check_writable(root)
+    fd = os.open(root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            warnings.warn(f"{root}: another qgreedyucb process is writing here; waiting for "
+                          "it to finish", QGreedyUCBWarning, stacklevel=3)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        if manifest is None:
+            write_json_atomic(root / MANIFEST, new_manifest(kind))
+        _HELD[key] = (fd, 1)
+        try:
+            yield root
+        finally:
+            del _HELD[key]
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     """``algorithm`` or, with non-default settings, e.g. ``qlearning(epsilon=0.1)``."""
     from ..learn.registry import ALGORITHMS
@@ -256,48 +353,82 @@ def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     return f"{algorithm}({', '.join(changed)})" if changed else algorithm
 
 
-def load_results(root: str | os.PathLike[str]) -> tuple[Any, Any]:
-    """Everything in a results folder as two pandas DataFrames.
+TRACE_COLUMNS = ("t", "average_reward", "regret", "greedy_gain", "greedy")
+
+
+def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None, *,
+                 warn: bool = True) -> tuple[Any, Any]:
+    """Everything in a results folder (or only the runs ``ids``) as two pandas DataFrames.
 
     Returns:
         ``(runs, checkpoints)``: one row per intact run (spec fields flattened, summary
-        figures), and one row per checkpoint of every run (``id``, ``t``, ``average_reward``,
+        figures, ``group``: the runs that differ only in their seed, ``pairing``: the runs
+        on the same system with the same steps and checkpoints, whose seeds share arrivals),
+        and one row per checkpoint of every run (``id``, ``t``, ``average_reward``,
         ``regret``, ``greedy_gain``, ``policy_regret``). Corrupt folders are skipped, with a
-        warning naming them.
+        warning naming them (``warn=False``: silently; :meth:`ResultStore.scan` lists them).
     """
-    import warnings
-
     import pandas as pd
 
     store = ResultStore(root)
     good, bad = store.scan()
-    for p in bad:
-        warnings.warn(f"{store.path(p.run_id)}: skipped, {p.reason}", RuntimeWarning,
-                      stacklevel=2)
+    if ids is not None:
+        wanted = set(ids)
+        good = [i for i in good if i in wanted]
+        bad = [p for p in bad if p.run_id in wanted]
+    if warn:
+        for p in bad:
+            warnings.warn(f"{store.path(p.run_id)}: skipped, {p.reason}", QGreedyUCBWarning,
+                          stacklevel=2)
     rows, parts = [], []
     for run_id in good:
         spec = store.spec(run_id)
         summary = store.summary(run_id)
-        label, algorithm, settings = spec.group
-        row = {"id": run_id, "name": spec.name, "system": label, "algorithm": algorithm,
-               "variant": variant_label(algorithm, spec.settings), "settings": settings,
-               "seed": spec.seed, "steps": spec.steps}
+        table = store.trace_table(run_id).to_pandas()
+        missing = [c for c in TRACE_COLUMNS if c not in table.columns]
+        if missing:
+            if warn:
+                warnings.warn(f"{store.path(run_id)}: skipped, trace.parquet lacks "
+                              f"{missing[0]}", QGreedyUCBWarning, stacklevel=2)
+            continue
+        row = {"id": run_id, "name": spec.name, "group": spec.group_id,
+               "pairing": spec.pairing_id, "system": spec.queue().label(),
+               "algorithm": spec.algorithm,
+               "variant": variant_label(spec.algorithm, spec.settings),
+               "settings": json.dumps(spec.settings, sort_keys=True),
+               "seed": spec.seed, "steps": spec.steps,
+               "checkpoints_per_decade": spec.checkpoints_per_decade}
         row.update({f"system.{k}": v for k, v in spec.system.items() if k != "power"})
         row.update({k: summary[k] for k in ("final_average_reward", "regret", "greedy_gain",
                                             "policy_regret", "converged_at", "optimal_gain",
                                             "steps_per_second", "wall_seconds")})
         row["greedy"] = summary["greedy"]
         row["optimal_policy"] = summary["optimal_policy"]
-        row["optimal"] = bool(summary["policy_regret"] <= 1e-9 * (1 + abs(summary["optimal_gain"])))
+        row["optimal"] = bool(summary["policy_regret"]
+                              <= 1e-9 * (1 + abs(summary["optimal_gain"])))
         rows.append(row)
-        table = store.trace_table(run_id).to_pandas()
         table.insert(0, "id", run_id)
         table["policy_regret"] = summary["optimal_gain"] - table["greedy_gain"]
         parts.append(table)
     runs = pd.DataFrame(rows)
     checkpoints = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(
-        columns=["id", "t", "average_reward", "regret", "greedy_gain", "greedy",
-                 "policy_regret"])
+        columns=["id", *TRACE_COLUMNS, "policy_regret"])
     if len(runs):
         runs["converged_at"] = runs["converged_at"].astype("Int64")
+        _unique_labels(runs)
     return runs, checkpoints
+
+
+def _unique_labels(runs: Any) -> None:
+    """Make ``system`` one label per pairing and ``variant`` one label per group, adding
+    what differs (steps, checkpoints) where the readable labels would coincide."""
+    for column, key in (("system", "pairing"), ("variant", "group")):
+        scope = ["pairing"] if column == "variant" else []
+        for _, g in runs.groupby([*scope, column], sort=False):
+            if g[key].nunique() < 2:
+                continue
+            for k, sub in g.groupby(key, sort=False):
+                first = sub.iloc[0]
+                runs.loc[sub.index, column] = (
+                    f"{first[column]} [steps={first['steps']:.0e}, "
+                    f"cp={first['checkpoints_per_decade']}, {str(k)[:6]}]")

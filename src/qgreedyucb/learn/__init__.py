@@ -1,11 +1,11 @@
 """Learners: Q-greedyUCB and its baselines over one compiled loop."""
 
 from .arl import ARLSettings
-from .common import Settings
+from .common import Algorithm, Settings, setting
 from .differential import DifferentialSettings
 from .qgreedyucb import QGreedyUCBSettings
 from .qlearning import QLearningSettings
-from .registry import ALGORITHMS, Algorithm, get_algorithm, make_settings
+from .registry import ALGORITHMS, get_algorithm, make_settings, setting_names
 from .rlearning import RLearningSettings
 from .runner import Run, Trace, checkpoint_grid, run, run_seeds
 
@@ -25,4 +25,6 @@ __all__ = [
     "make_settings",
     "run",
     "run_seeds",
+    "setting",
+    "setting_names",
 ]

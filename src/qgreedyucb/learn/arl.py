@@ -11,59 +11,71 @@ with one reference pair pinned to Q = 0 (it is never updated), which fixes the f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from numba import njit
 
+from ..errors import QGreedyUCBError
 from .common import (
+    TIES,
+    Algorithm,
     Settings,
     check_exploration,
     check_state,
     check_unit,
     epsilon_greedy_act,
     max_valid,
+    setting,
     step_size,
 )
 
+if TYPE_CHECKING:
+    from ..mdp import TabularMDP
+
 CITATION = ("Singh (1994), Reinforcement learning algorithms for average-payoff Markovian "
             "decision processes, AAAI, Algorithm 3")
-
-EPSILON, PHI, THETA, BETA, REF_STATE, REF_ACTION, TIE = range(7)
-RHO = 0
+RHO = 0  # scalars[RHO]: the reward-rate estimate
 
 
 @dataclass(frozen=True)
 class ARLSettings(Settings):
-    """Args:
-        epsilon: exploration probability (paper: 0.01).
-        phi, theta: Q step size phi / (k + theta).
-        beta: reward-rate step size, in (0, 1].
-        ref_state, ref_action: the pair pinned to Q = 0 (must be valid).
-        ties: "random" or "lowest".
-    """
+    """Settings of average-payoff RL."""
 
-    epsilon: float = 0.01
-    phi: float = 1.0
-    theta: float = 1.0
-    beta: float = 0.01
-    ref_state: int = 0
-    ref_action: int = 0
-    ties: str = "random"
+    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (paper: 0.01)")
+    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0")
+    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0")
+    beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
+    reference: int = setting(0, "state of the pair pinned to Q = 0", state=True)
+    ref_action: int = setting(0, "action of the pair pinned to Q = 0 (valid in the "
+                                 "reference state)")
+    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
         check_exploration(self)
         check_unit("beta", self.beta, open_low=True)
-        check_state("ref_state", self.ref_state)
         check_state("ref_action", self.ref_action)
 
+    def check_mdp(self, mdp: TabularMDP) -> None:
+        super().check_mdp(mdp)
+        s, a = self.reference, self.ref_action
+        if a >= mdp.n_actions or not mdp.valid[s, a]:
+            raise QGreedyUCBError(f"ref_action={a!r}: must be a valid action of state {s}; "
+                                  f"allowed: {mdp.valid_actions(s).tolist()}")
 
-act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]
+
+EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE = ARLSettings.index(
+    "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties")
+act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
     counts[s, a] += 1
-    future = max_valid(q, s_next, valid, n_valid)
-    td = r - scalars[RHO] + future - q[s, a]
-    if not (s == int(params[REF_STATE]) and a == int(params[REF_ACTION])):
-        q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
+    future = max_valid(Q, s_next, valid, n_valid)
+    td = r - scalars[RHO] + future - Q[s, a]
+    if not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
+        Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
     scalars[RHO] += params[BETA] * td
+
+
+ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True)

@@ -4,16 +4,25 @@
 count; a learner only ever looks at ``valid[s, :n_valid[s]]``. The helpers index the 2-D
 tables directly instead of taking row views: in the compiled loop that is several times
 faster.
+
+Names: ``Q`` is a learner's (S, A) table of action values; ``q`` is always a queue length.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
 
+from ..errors import QGreedyUCBError
 from .rng import randint, uniform
+
+if TYPE_CHECKING:
+    from ..mdp import TabularMDP
 
 TIES = ("random", "lowest")
 
@@ -68,12 +77,18 @@ def epsilon_greedy(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.nda
     return a
 
 
-@njit(inline="always")
-def epsilon_greedy_act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):
-    """The ``act`` of every epsilon-greedy learner: ``params[0]`` is epsilon and the last
-    entry the tie rule (0 = random)."""
-    return epsilon_greedy(q, s, valid, n_valid, params[0], params[params.shape[0] - 1] == 0.0,
-                          rng)
+@functools.cache
+def epsilon_greedy_act(epsilon_index: int, ties_index: int) -> Any:
+    """The ``act`` of an epsilon-greedy learner whose settings hold epsilon and the tie rule
+    (0 = random) at these kernel indices (learners with the same layout share one function,
+    and so one compiled loop per update)."""
+
+    @njit(inline="always")
+    def act(s, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+        return epsilon_greedy(Q, s, valid, n_valid, params[epsilon_index],
+                              params[ties_index] == 0.0, rng)
+
+    return act
 
 
 @njit(inline="always")
@@ -82,50 +97,105 @@ def step_size(k: int, phi: float, theta: float) -> float:
     return phi / (k + theta)
 
 
+def setting(default: Any, help: str, *, choices: tuple[str, ...] | None = None,
+            state: bool = False) -> Any:
+    """Declare one learner setting: its default, its help text (shown by ``--help``) and,
+    for a string setting, its allowed values; ``state=True`` marks a state index (checked
+    against the MDP)."""
+    return field(default=default, metadata={"help": help, "choices": choices,
+                                            "state": state})
+
+
 @dataclass(frozen=True)
 class Settings:
     """Base of every learner's settings: validated, frozen, packed into a float array.
 
-    Subclasses list their fields in the order of their ``params`` indices.
+    Each field is declared once with :func:`setting`; the command line, experiment files and
+    JSON output all read their options from these declarations, and the kernel's parameter
+    indices come from :meth:`index`, so a reordered field cannot make the kernel read the
+    wrong value.
     """
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            choices = f.metadata.get("choices")
+            if choices is not None:
+                check_choice(f.name, getattr(self, f.name), choices)
+            elif f.metadata.get("state"):
+                check_state(f.name, getattr(self, f.name))
         self.validate()
 
     def validate(self) -> None:  # overridden
         pass
 
+    @classmethod
+    def index(cls, *names: str) -> tuple[int, ...]:
+        """Positions of the named fields in :meth:`to_params` (the kernel's indices)."""
+        order = [f.name for f in fields(cls)]
+        missing = [n for n in names if n not in order]
+        if missing:
+            raise AttributeError(f"{cls.__name__} has no setting {missing[0]!r}")
+        return tuple(order.index(n) for n in names)
+
     def to_params(self) -> np.ndarray:
-        """The settings as a float64 array for the compiled kernel (strings as indices)."""
+        """The settings as a float64 array for the compiled kernel (a string setting as the
+        index of its value among its choices)."""
         out = []
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "ties":
-                v = TIES.index(v)
-            elif isinstance(v, str):
-                v = _CHOICES[f.name].index(v)
-            out.append(float(v))
+            choices = f.metadata.get("choices")
+            out.append(float(choices.index(v) if choices is not None else v))
         return np.array(out, dtype=np.float64)
 
     def as_dict(self) -> dict[str, object]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
+    def check_mdp(self, mdp: TabularMDP) -> None:
+        """Checks that need the system: every state setting names a state of ``mdp``."""
+        S = mdp.n_states
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.metadata.get("state") and value >= S:
+                raise QGreedyUCBError(
+                    f"{f.name}={value!r}: must be a state of the system, 0..{S - 1}")
 
-_CHOICES: dict[str, tuple[str, ...]] = {"target": ("q", "qhat")}
+
+@dataclass(frozen=True)
+class Algorithm:
+    """A learner, declared once in its own module: name, settings type, the compiled
+    ``act``/``update`` pair the loop inlines, and its citation.
+
+    Attributes:
+        in_paper: whether the paper compares against it.
+        prepare: builds the kernel parameters from the settings and (S, A) when they need
+            the MDP (default: :meth:`Settings.to_params`).
+    """
+
+    name: str
+    settings: type[Settings]
+    act: Any
+    update: Any
+    citation: str
+    in_paper: bool = False
+    prepare: Callable[..., np.ndarray] | None = None
+
+    def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
+        if self.prepare is not None:
+            return self.prepare(settings, n_states, n_actions)
+        return settings.to_params()
 
 
 def check_exploration(settings: Settings) -> None:
-    """The checks every learner shares: epsilon in [0, 1], phi, theta > 0, a known tie rule."""
+    """The checks every epsilon-greedy-style learner shares: epsilon in [0, 1], phi, theta > 0."""
     check_unit("epsilon", settings.epsilon)  # type: ignore[attr-defined]
     check_positive("phi", settings.phi)  # type: ignore[attr-defined]
     check_positive("theta", settings.theta)  # type: ignore[attr-defined]
-    check_choice("ties", settings.ties, TIES)  # type: ignore[attr-defined]
 
 
 def check_positive(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and not isinstance(value, bool)) or not value > 0 \
             or value != value or value == float("inf"):
-        raise ValueError(f"{name}={value!r}: must be a finite number > 0")
+        raise QGreedyUCBError(f"{name}={value!r}: must be a finite number > 0")
 
 
 def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bool = False
@@ -135,14 +205,14 @@ def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bo
         ok = (value > 0 if open_low else value >= 0) and (value < 1 if open_high else value <= 1)
     if not ok:
         lo, hi = ("(" if open_low else "["), (")" if open_high else "]")
-        raise ValueError(f"{name}={value!r}: must lie in {lo}0, 1{hi}")
+        raise QGreedyUCBError(f"{name}={value!r}: must lie in {lo}0, 1{hi}")
 
 
 def check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
-        raise ValueError(f"{name}={value!r}: allowed: {', '.join(repr(a) for a in allowed)}")
+        raise QGreedyUCBError(f"{name}={value!r}: allowed: {', '.join(repr(a) for a in allowed)}")
 
 
 def check_state(name: str, value: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"{name}={value!r}: must be a state index >= 0")
+        raise QGreedyUCBError(f"{name}={value!r}: must be a state index >= 0")

@@ -10,49 +10,51 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
+    TIES,
+    Algorithm,
     Settings,
     check_exploration,
     check_positive,
     epsilon_greedy_act,
     max_valid,
+    setting,
     step_size,
 )
 
 CITATION = ("Wan, Naik, Sutton (2021), Learning and planning in average-reward Markov "
             "decision processes, ICML")
-
-EPSILON, PHI, THETA, ETA, TIE = range(5)
-RBAR = 0
+RBAR = 0  # scalars[RBAR]: the reward-rate estimate
 
 
 @dataclass(frozen=True)
 class DifferentialSettings(Settings):
-    """Args:
-        epsilon: exploration probability (0.01 as for the paper's baselines).
-        phi, theta: step size phi / (k + theta).
-        eta: reward-rate step relative to the Q step, > 0.
-        ties: "random" or "lowest".
-    """
+    """Settings of Differential Q-learning."""
 
-    epsilon: float = 0.01
-    phi: float = 1.0
-    theta: float = 1.0
-    eta: float = 0.1
-    ties: str = "random"
+    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (0.01 as for the "
+                                   "paper's baselines)")
+    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0")
+    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0")
+    eta: float = setting(0.1, "reward-rate step relative to the Q step, > 0")
+    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
         check_exploration(self)
         check_positive("eta", self.eta)
 
 
-act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]
+EPSILON, PHI, THETA, ETA, TIE = DifferentialSettings.index("epsilon", "phi", "theta", "eta",
+                                                            "ties")
+act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
     counts[s, a] += 1
-    future = max_valid(q, s_next, valid, n_valid)
-    td = r - scalars[RBAR] + future - q[s, a]
+    future = max_valid(Q, s_next, valid, n_valid)
+    td = r - scalars[RBAR] + future - Q[s, a]
     gamma = step_size(counts[s, a], params[PHI], params[THETA])
-    q[s, a] += gamma * td
+    Q[s, a] += gamma * td
     scalars[RBAR] += params[ETA] * gamma * td
+
+
+ALGORITHM = Algorithm("differential", DifferentialSettings, act, update, CITATION)

@@ -17,89 +17,82 @@ import numpy as np
 from numba import njit
 
 from .common import (
+    TIES,
+    Algorithm,
     Settings,
     argmax_valid,
-    check_choice,
     check_exploration,
     check_positive,
     check_state,
     check_unit,
     max_valid,
+    setting,
     step_size,
 )
 from .rng import randint, uniform
 
 CITATION = "Zhao, Lee, Chen: Q-greedyUCB, Algorithm 1 and Eq. (3)"
 
-# params indices, in the field order of QGreedyUCBSettings
-SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES, N_ACTIONS = range(10)
-
 
 @dataclass(frozen=True)
 class QGreedyUCBSettings(Settings):
-    """Settings of Q-greedyUCB; each of the paper's ambiguities is one of them.
+    """Settings of Q-greedyUCB; each of the paper's ambiguities is one of them."""
 
-    Args:
-        sigma: exploration weight of the bonus, > 0 (paper: 1).
-        delta: confidence parameter in ln(SAkt/delta), in (0, 1) (paper: 0.01).
-        phi, theta: step size phi / (k + theta) (paper: 1/(k+1)).
-        reference: reference state i of max_v Q(i, v) (0: keeps the Q-hat = 0 start
-            optimistic).
-        ties: "random" (uniform among maximisers) or "lowest".
-        epsilon: probability of a uniform valid action instead (the journal variant's mix;
-            0 as in Algorithm 1, where the listed epsilon is unused).
-        target: next-state value from "q" (Eq. 3 as printed) or "qhat".
-        n_states, n_actions: S and A inside the log factor; 0 means the MDP's own.
-    """
-
-    sigma: float = 1.0
-    delta: float = 0.01
-    phi: float = 1.0
-    theta: float = 1.0
-    reference: int = 0
-    ties: str = "random"
-    epsilon: float = 0.0
-    target: str = "q"
-    n_states: int = 0
-    n_actions: int = 0
+    sigma: float = setting(1.0, "exploration weight of the bonus, > 0 (paper: 1)")
+    delta: float = setting(0.01, "confidence parameter in ln(SAkt/delta), in (0, 1) "
+                                 "(paper: 0.01)")
+    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
+    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
+    reference: int = setting(0, "reference state i of max_v Q(i, v) (0 keeps the Q-hat = 0 "
+                                "start optimistic)", state=True)
+    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
+    epsilon: float = setting(0.0, "probability of a uniform valid action instead (the "
+                                  "journal variant's mix; 0 as in Algorithm 1)")
+    target: str = setting("q", "next-state value from Q (Eq. 3 as printed) or Q-hat",
+                          choices=("q", "qhat"))
+    n_states: int = setting(0, "S inside the log factor; 0 means the MDP's own")
+    n_actions: int = setting(0, "A inside the log factor; 0 means the MDP's own")
 
     def validate(self) -> None:
         check_exploration(self)
         check_positive("sigma", self.sigma)
         check_unit("delta", self.delta, open_low=True, open_high=True)
-        check_state("reference", self.reference)
-        check_choice("target", self.target, ("q", "qhat"))
         check_state("n_states", self.n_states)
         check_state("n_actions", self.n_actions)
 
 
+(SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES,
+ N_ACTIONS) = QGreedyUCBSettings.index("sigma", "delta", "phi", "theta", "reference", "ties",
+                                       "epsilon", "target", "n_states", "n_actions")
+
+
 @njit(inline="always")
-def act(s, t, q, qhat, counts, scalars, valid, n_valid, params, rng):
+def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
     """Algorithm 1, line 4: ``argmax_a Q-hat(s, a)`` (optionally epsilon-mixed)."""
     if params[EPSILON] > 0.0 and uniform(rng) < params[EPSILON]:
         a = valid[s, randint(rng, n_valid[s])]
     else:
-        a = argmax_valid(qhat, s, valid, n_valid, params[TIE] == 0.0, rng)
+        a = argmax_valid(Qhat, s, valid, n_valid, params[TIE] == 0.0, rng)
     return a
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, qhat, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
     """Algorithm 1, lines 6-9."""
     counts[s, a] += 1
     k = counts[s, a]
     i = int(params[REFERENCE])
-    offset = max_valid(q, i, valid, n_valid)
+    offset = max_valid(Q, i, valid, n_valid)
     if params[TARGET] == 1.0:
-        future = max_valid(qhat, s_next, valid, n_valid)
+        future = max_valid(Qhat, s_next, valid, n_valid)
     else:
-        future = max_valid(q, s_next, valid, n_valid)
+        future = max_valid(Q, s_next, valid, n_valid)
     bonus = params[SIGMA] * math.sqrt(
         math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k)
     gamma = step_size(k, params[PHI], params[THETA])
-    q[s, a] = (1.0 - gamma) * q[s, a] + gamma * (r + future - offset + bonus)
-    if q[s, a] < qhat[s, a]:
-        qhat[s, a] = q[s, a]
+    Q[s, a] = (1.0 - gamma) * Q[s, a] + gamma * (r + future - offset + bonus)
+    if Q[s, a] < Qhat[s, a]:
+        Qhat[s, a] = Q[s, a]
 
 
 def prepare(settings: QGreedyUCBSettings, n_states: int, n_actions: int) -> np.ndarray:
@@ -108,3 +101,7 @@ def prepare(settings: QGreedyUCBSettings, n_states: int, n_actions: int) -> np.n
     params[N_STATES] = settings.n_states or n_states
     params[N_ACTIONS] = settings.n_actions or n_actions
     return params
+
+
+ALGORITHM = Algorithm("qgreedyucb", QGreedyUCBSettings, act, update, CITATION, in_paper=True,
+                      prepare=prepare)

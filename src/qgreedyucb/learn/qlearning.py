@@ -12,47 +12,46 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
+    TIES,
+    Algorithm,
     Settings,
     check_exploration,
-    check_state,
     epsilon_greedy_act,
     max_valid,
+    setting,
     step_size,
 )
 
 CITATION = ("Abounadi, Bertsekas, Borkar (2001), Learning algorithms for Markov decision "
             "processes with average cost, SIAM J. Control Optim. 40(3)")
 
-EPSILON, PHI, THETA, REFERENCE, TIE = range(5)
-
 
 @dataclass(frozen=True)
 class QLearningSettings(Settings):
-    """Args:
-        epsilon: exploration probability, in [0, 1] (paper: 0.01).
-        phi, theta: step size phi / (k + theta), k the pair's visit count.
-        reference: reference state i of f(Q).
-        ties: "random" or "lowest".
-    """
+    """Settings of RVI Q-learning."""
 
-    epsilon: float = 0.01
-    phi: float = 1.0
-    theta: float = 1.0
-    reference: int = 0
-    ties: str = "random"
+    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (paper: 0.01)")
+    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
+    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
+    reference: int = setting(0, "reference state i of f(Q) = max_v Q(i, v)", state=True)
+    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
         check_exploration(self)
-        check_state("reference", self.reference)
 
 
-act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]
+EPSILON, PHI, THETA, REFERENCE, TIE = QLearningSettings.index(
+    "epsilon", "phi", "theta", "reference", "ties")
+act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
     counts[s, a] += 1
-    offset = max_valid(q, int(params[REFERENCE]), valid, n_valid)
-    future = max_valid(q, s_next, valid, n_valid)
-    q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
-        r + future - offset - q[s, a])
+    offset = max_valid(Q, int(params[REFERENCE]), valid, n_valid)
+    future = max_valid(Q, s_next, valid, n_valid)
+    Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
+        r + future - offset - Q[s, a])
+
+
+ALGORITHM = Algorithm("qlearning", QLearningSettings, act, update, CITATION, in_paper=True)

@@ -1,51 +1,26 @@
-"""The learners by name."""
+"""The learners by name.
+
+A learner is one module that declares its settings (with :func:`~.common.setting`), its
+compiled ``act`` and ``update`` and an :class:`~.common.Algorithm` named ``ALGORITHM``; listing
+the module in :data:`MODULES` is all it takes for it to appear on the command line, in
+experiment files and in JSON output.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import warnings
+from dataclasses import fields
 from typing import Any
 
-import numpy as np
-
+from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from . import arl, differential, qgreedyucb, qlearning, rlearning
-from .common import Settings
+from .common import Algorithm, Settings
 
+MODULES = (qgreedyucb, qlearning, arl, rlearning, differential)
+ALGORITHMS: dict[str, Algorithm] = {m.ALGORITHM.name: m.ALGORITHM for m in MODULES}
 
-@dataclass(frozen=True)
-class Algorithm:
-    """A learner: its settings type, compiled act/update pair and citation.
-
-    Attributes:
-        in_paper: whether the paper compares against it.
-    """
-
-    name: str
-    settings: type[Settings]
-    act: Any
-    update: Any
-    citation: str
-    in_paper: bool
-    prepare: Callable[..., np.ndarray] | None = None
-
-    def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
-        if self.prepare is not None:
-            return self.prepare(settings, n_states, n_actions)
-        return settings.to_params()
-
-
-ALGORITHMS: dict[str, Algorithm] = {
-    "qgreedyucb": Algorithm("qgreedyucb", qgreedyucb.QGreedyUCBSettings, qgreedyucb.act,
-                            qgreedyucb.update, qgreedyucb.CITATION, True, qgreedyucb.prepare),
-    "qlearning": Algorithm("qlearning", qlearning.QLearningSettings, qlearning.act,
-                           qlearning.update, qlearning.CITATION, True),
-    "arl": Algorithm("arl", arl.ARLSettings, arl.act, arl.update, arl.CITATION, True),
-    "rlearning": Algorithm("rlearning", rlearning.RLearningSettings, rlearning.act,
-                           rlearning.update, rlearning.CITATION, False),
-    "differential": Algorithm("differential", differential.DifferentialSettings,
-                              differential.act, differential.update, differential.CITATION,
-                              False),
-}
+# Settings renamed so that one idea has one name; the old name is still read, with a warning.
+RENAMED = {"ref_state": "reference"}
 
 
 def get_algorithm(name: str) -> Algorithm:
@@ -53,16 +28,26 @@ def get_algorithm(name: str) -> Algorithm:
     try:
         return ALGORITHMS[name]
     except KeyError:
-        raise ValueError(
+        raise QGreedyUCBError(
             f"algorithm={name!r}: unknown; allowed: {', '.join(ALGORITHMS)}") from None
+
+
+def setting_names(name: str) -> list[str]:
+    """The settings of learner ``name``, in declaration order."""
+    return [f.name for f in fields(get_algorithm(name).settings)]
 
 
 def make_settings(name: str, **values: Any) -> Settings:
     """Settings of learner ``name`` from keyword values (unknown keys are refused)."""
     algo = get_algorithm(name)
-    known = set(algo.settings.__dataclass_fields__)
-    unknown = sorted(set(values) - known)
+    known = setting_names(name)
+    for old, new in RENAMED.items():
+        if old in values and new in known and new not in values:
+            warnings.warn(f"{name}: setting {old!r} is now called {new!r}",
+                          QGreedyUCBWarning, stacklevel=2)
+            values[new] = values.pop(old)
+    unknown = sorted(set(values) - set(known))
     if unknown:
-        raise ValueError(f"{name}: unknown setting {unknown[0]!r}; allowed: "
-                         + ", ".join(sorted(known)))
+        raise QGreedyUCBError(f"{name}: unknown setting {unknown[0]!r}; allowed: "
+                              + ", ".join(sorted(known)))
     return algo.settings(**values)

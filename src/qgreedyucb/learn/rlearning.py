@@ -13,51 +13,53 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
+    TIES,
+    Algorithm,
     Settings,
     check_exploration,
     check_unit,
     epsilon_greedy_act,
     max_valid,
+    setting,
     step_size,
 )
 
 CITATION = ("Schwartz (1993), A reinforcement learning method for maximizing undiscounted "
             "rewards, ICML")
-
-EPSILON, PHI, THETA, BETA, TIE = range(5)
-RHO = 0
+RHO = 0  # scalars[RHO]: the reward-rate estimate
 
 
 @dataclass(frozen=True)
 class RLearningSettings(Settings):
-    """Args:
-        epsilon: exploration probability (0.01 as for the paper's baselines).
-        phi, theta: Q step size phi / (k + theta).
-        beta: reward-rate step size, in (0, 1].
-        ties: "random" or "lowest".
-    """
+    """Settings of R-learning."""
 
-    epsilon: float = 0.01
-    phi: float = 1.0
-    theta: float = 1.0
-    beta: float = 0.01
-    ties: str = "random"
+    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (0.01 as for the "
+                                   "paper's baselines)")
+    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0")
+    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0")
+    beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
+    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
         check_exploration(self)
         check_unit("beta", self.beta, open_low=True)
 
 
-act = epsilon_greedy_act  # epsilon = params[EPSILON = 0], ties = params[TIE = last]
+EPSILON, PHI, THETA, BETA, TIE = RLearningSettings.index("epsilon", "phi", "theta", "beta",
+                                                          "ties")
+act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
     counts[s, a] += 1
-    best_here = max_valid(q, s, valid, n_valid)
-    greedy = q[s, a] == best_here
-    future = max_valid(q, s_next, valid, n_valid)
-    q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
-        r - scalars[RHO] + future - q[s, a])
+    best_here = max_valid(Q, s, valid, n_valid)
+    greedy = Q[s, a] == best_here
+    future = max_valid(Q, s_next, valid, n_valid)
+    Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
+        r - scalars[RHO] + future - Q[s, a])
     if greedy:
         scalars[RHO] += params[BETA] * (r - scalars[RHO] + future - best_here)
+
+
+ALGORITHM = Algorithm("rlearning", RLearningSettings, act, update, CITATION)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -11,7 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
+from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .common import Settings
 from .kernel import make_advance, valid_lists
@@ -19,13 +20,20 @@ from .registry import Algorithm, get_algorithm, make_settings
 from .rng import seed_streams
 
 CHUNK = 1 << 20  # most steps between two looks at the run (progress, checkpoints)
+# Bounds on what a run may ask for: steps fit int64 with room to spare (10**12 steps is
+# about 9 hours at 30 M steps/s); checkpoints stay in memory (13 decades x 1000 each).
+MAX_STEPS = 10**12
+MAX_SEEDS = 10**5
+MAX_CHECKPOINTS_PER_DECADE = 1000
 
 
 def checkpoint_grid(steps: int, per_decade: int = 20) -> np.ndarray:
     """Log-spaced steps ``round(10**(j/per_decade))`` up to ``steps``, every power of ten
     included, and ``steps`` itself: (n,) int64, increasing."""
-    if per_decade < 1:
-        raise ValueError(f"checkpoints_per_decade={per_decade!r}: must be an integer >= 1")
+    if isinstance(per_decade, bool) or not isinstance(per_decade, int | np.integer) or not (
+            1 <= per_decade <= MAX_CHECKPOINTS_PER_DECADE):
+        raise QGreedyUCBError(f"checkpoints_per_decade={per_decade!r}: must be an integer "
+                              f"from 1 to {MAX_CHECKPOINTS_PER_DECADE}")
     top = math.log10(steps)
     grid = np.round(10.0 ** (np.arange(0, math.floor(top * per_decade) + 1) / per_decade))
     powers = 10 ** np.arange(0, math.floor(top) + 1)
@@ -46,7 +54,9 @@ class Trace:
             policy regret).
         optimal_gain: g*; optimal_policy: (S,) the exact optimum (policy iteration).
         converged_at: first checkpoint after which every greedy policy is optimal, or None.
-        steps_per_second: simulation throughput of this run.
+        steps_per_second: simulation throughput of this run (the loop only, without
+            Numba's compilation).
+        Q: (S, A) the learner's final action values.
     """
 
     algorithm: str
@@ -62,7 +72,7 @@ class Trace:
     optimal_policy: np.ndarray
     converged_at: int | None
     steps_per_second: float
-    q: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+    Q: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def final_average_reward(self) -> float:
@@ -76,23 +86,29 @@ class Trace:
     def policy_regret(self) -> np.ndarray:
         return self.optimal_gain - self.greedy_gain
 
-    def summary(self) -> dict[str, Any]:
-        """JSON-ready summary with the checkpoint lists."""
-        return {
+    def summary(self, checkpoints: bool = True) -> dict[str, Any]:
+        """JSON-ready summary (``learn --json`` and the results store both write this),
+        with the checkpoint lists unless ``checkpoints=False``."""
+        out: dict[str, Any] = {
             "seed": self.seed,
             "final_average_reward": self.final_average_reward,
             "regret": self.final_regret,
             "greedy": self.greedy[-1].tolist(),
             "greedy_gain": float(self.greedy_gain[-1]),
+            "policy_regret": float(self.policy_regret[-1]),
             "converged_at": self.converged_at,
+            "optimal_gain": self.optimal_gain,
+            "optimal_policy": self.optimal_policy.tolist(),
             "steps_per_second": self.steps_per_second,
-            "checkpoints": {
+        }
+        if checkpoints:
+            out["checkpoints"] = {
                 "t": self.t.tolist(),
                 "average_reward": self.average_reward.tolist(),
                 "regret": self.regret.tolist(),
                 "greedy_gain": self.greedy_gain.tolist(),
-            },
-        }
+            }
+        return out
 
 
 class Run:
@@ -118,16 +134,18 @@ class Run:
         self.algo: Algorithm = get_algorithm(algorithm)
         self.settings = settings if settings is not None else self.algo.settings()
         if not isinstance(self.settings, self.algo.settings):
-            raise ValueError(f"settings: expected {self.algo.settings.__name__} for "
+            raise QGreedyUCBError(f"settings: expected {self.algo.settings.__name__} for "
                              f"{algorithm!r}, got {type(self.settings).__name__}")
-        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
-            raise ValueError(f"steps={steps!r}: must be an integer >= 1")
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or not (
+                1 <= steps <= MAX_STEPS):
+            raise QGreedyUCBError(f"steps={steps!r}: must be an integer from 1 to "
+                                  f"{MAX_STEPS:.0e}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-            raise ValueError(f"seed={seed!r}: must be an integer >= 0")
+            raise QGreedyUCBError(f"seed={seed!r}: must be an integer >= 0")
         self.mdp = mdp
         self.steps = int(steps)
         self.seed = int(seed)
-        self._check_settings()
+        self.settings.check_mdp(mdp)
         self.grid = checkpoint_grid(self.steps, checkpoints_per_decade)
         if optimal is None:
             sol = policy_iteration(mdp)
@@ -139,23 +157,12 @@ class Run:
         env_rng, agent_rng = seed_streams(self.seed)
         self.state: dict[str, Any] = {
             "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
-            "q": np.zeros((S, A)), "table": np.zeros((S, A)),
+            "Q": np.zeros((S, A)), "table": np.zeros((S, A)),
             "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
             "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
         }
         self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "greedy": []}
-
-    def _check_settings(self) -> None:
-        S = self.mdp.n_states
-        for name in ("reference", "ref_state"):
-            ref = getattr(self.settings, name, None)
-            if ref is not None and ref >= S:
-                raise ValueError(f"{name}={ref!r}: must be a state of the MDP, 0..{S - 1}")
-        if self.algo.name == "arl":
-            s, a = self.settings.ref_state, self.settings.ref_action  # type: ignore[attr-defined]
-            if a >= self.mdp.n_actions or not self.mdp.valid[s, a]:
-                raise ValueError(f"ref_action={a!r}: must be a valid action of state {s}; "
-                                 f"allowed: {self.mdp.valid_actions(s).tolist()}")
+        self._compiled = False
 
     @property
     def t(self) -> int:
@@ -168,11 +175,15 @@ class Run:
     def _advance(self, n: int) -> None:
         st = self.state
         mdp = self.mdp
+        loop = make_advance(self.algo.act, self.algo.update)
+        args = (st["t"], st["s"], mdp.next_state, mdp.next_prob, mdp.next_reward, self.valid,
+                self.n_valid, st["Q"], st["table"], st["counts"], st["scalars"], self.params,
+                st["agent_rng"], st["env_rng"])
+        if not self._compiled:
+            loop(0, *args)  # compiles (zero steps change nothing): kept out of the timing
+            self._compiled = True
         start = time.perf_counter()
-        t, s, total = make_advance(self.algo.act, self.algo.update)(
-            n, st["t"], st["s"], mdp.next_state,
-            mdp.next_prob, mdp.next_reward, self.valid, self.n_valid, st["q"], st["table"],
-            st["counts"], st["scalars"], self.params, st["agent_rng"], st["env_rng"])
+        t, s, total = loop(n, *args)
         st["elapsed"] += time.perf_counter() - start
         st["t"], st["s"] = int(t), int(s)
         st["reward_sum"] += float(total)
@@ -191,7 +202,7 @@ class Run:
         if self.t == nxt:
             self.records["t"].append(self.t)
             self.records["reward_sum"].append(self.state["reward_sum"])
-            self.records["greedy"].append(self.mdp.greedy(self.state["q"]))
+            self.records["greedy"].append(self.mdp.greedy(self.state["Q"]))
         return n
 
     def run(self, progress: Callable[[int], None] | None = None,
@@ -252,7 +263,7 @@ class Run:
             optimal_gain=self.optimal_gain, optimal_policy=self.optimal_policy,
             converged_at=converged_at,
             steps_per_second=self.t / elapsed if elapsed > 0 else float("nan"),
-            q=self.state["q"].copy(),
+            Q=self.state["Q"].copy(),
         )
 
 
@@ -274,37 +285,12 @@ def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | Non
 
 # --- many seeds on many cores -------------------------------------------------------------
 
-_COUNTER: Any = None
-
-
-def _init_worker(counter: Any) -> None:
-    global _COUNTER
-    _COUNTER = counter
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except ImportError:  # pragma: no cover - threadpoolctl ships with scipy's stack
-        pass
-
-
-def _tick(n: int) -> None:
-    if _COUNTER is not None:
-        with _COUNTER.get_lock():
-            _COUNTER.value += n
-
-
-def _one(args: tuple[TabularMDP, str, Settings, int, int, int, tuple[float, np.ndarray]],
-         progress: Callable[[int], None] | None = _tick) -> Trace:
+def _one(args: tuple[TabularMDP, str, Settings, int, int, int, tuple[float, np.ndarray]]
+         ) -> Trace:
     mdp, algorithm, settings, steps, seed, per_decade, optimal = args
     r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
             checkpoints_per_decade=per_decade, optimal=optimal)
-    return r.run(progress).trace()
-
-
-def default_workers() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
-        os.cpu_count() or 1)
+    return r.run(tick).trace()
 
 
 def warm_up(algorithm: str) -> None:
@@ -324,36 +310,14 @@ def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None,
     Results do not depend on ``workers``: each seed's run is self-contained. ``progress`` is
     called with the number of steps done since its last call.
     """
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
     algo = get_algorithm(algorithm)
     settings = settings if settings is not None else algo.settings()
+    check_workers(workers)
     sol = policy_iteration(mdp)
     optimal = (sol.gain, sol.greedy)
     Run(mdp, algorithm, settings, steps=steps, optimal=optimal)  # refuse bad input up front
-    workers = default_workers() if workers is None else int(workers)
-    if workers < 1:
-        raise ValueError(f"workers={workers!r}: must be an integer >= 1")
     tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal)
              for s in seeds]
-    if workers == 1 or len(tasks) == 1:
-        return [_one(task, progress) for task in tasks]
-    warm_up(algorithm)
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    counter = ctx.Value("q", 0)
-    results: dict[int, Trace] = {}
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx,
-                             initializer=_init_worker, initargs=(counter,)) as pool:
-        futures = {pool.submit(_one, task): i for i, task in enumerate(tasks)}
-        pending = set(futures)
-        reported = 0
-        while pending:
-            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            for fut in done:
-                results[futures[fut]] = fut.result()
-            if progress is not None:
-                now = counter.value
-                progress(now - reported)
-                reported = now
+    results = dict(map_unordered(_one, tasks, workers=workers, progress=progress,
+                                 warm=lambda: warm_up(algorithm)))
     return [results[i] for i in range(len(tasks))]

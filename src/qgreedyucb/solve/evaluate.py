@@ -165,6 +165,7 @@ def evaluate(
         delay=delay,
         power=power,
         drops=drops,
+        cost=delay + mdp.drop_penalty * drops,
         policy=pi,
         distribution=dist,
         method=method,

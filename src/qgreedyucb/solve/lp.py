@@ -13,6 +13,7 @@ import scipy.sparse as sp
 from scipy.optimize import OptimizeResult, brentq, linprog
 from scipy.sparse.csgraph import breadth_first_order
 
+from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from .evaluate import evaluate
 from .pi import route_to
@@ -155,10 +156,10 @@ def linear_program(
     else:
         budget = float(power_budget)
         if not np.isfinite(budget) or budget < 0:
-            raise ValueError(f"power_budget={power_budget!r}: must be a finite number >= 0")
+            raise QGreedyUCBError(f"power_budget={power_budget!r}: must be a finite number >= 0")
         floor = least_power(mdp)
         if budget < floor - 1e-9 * max(1.0, floor):
-            raise ValueError(
+            raise QGreedyUCBError(
                 f"power_budget={power_budget!r}: infeasible; the least achievable average "
                 f"power of this system is {floor:.6g}, allowed: power_budget >= {floor:.6g}"
             )

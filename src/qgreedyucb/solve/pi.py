@@ -12,7 +12,7 @@ from .evaluate import chain_structure, closed_classes, evaluate, poisson_bias
 from .result import Solution
 
 
-class NotCommunicating(ValueError):
+class NotCommunicating(Exception):
     """Some state cannot reach the target set under any policy."""
 
 

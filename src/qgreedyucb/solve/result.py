@@ -15,9 +15,13 @@ class Solution:
     ``policy`` started from the MDP's start state (computed by :func:`evaluate`), whatever
     the method; ``gain = -(delay + lam * power + drop_penalty * drops)``.
 
+    Names: ``delay`` is always the queueing delay alone; ``cost`` is what problem P1
+    minimises and the trade-off curve plots, ``delay + drop_penalty * drops`` (equal to
+    ``delay`` without a drop penalty).
+
     Attributes:
         gain: average reward (negative).
-        delay: average delay cost per slot.
+        delay: average queueing delay per slot, ``q / (alpha M)`` averaged.
         power: average power per slot.
         drops: average packets lost per slot (0 unless overflow is 'drop' or 'reject').
         policy: (S, A) action probabilities.
@@ -30,6 +34,7 @@ class Solution:
         converged: False when the solver stopped at its iteration limit.
         iterations: solver iterations used.
         message: what the solver says about the solve.
+        cost: ``delay + drop_penalty * drops``, the objective of P1.
     """
 
     gain: float
@@ -44,6 +49,7 @@ class Solution:
     converged: bool = True
     iterations: int = 0
     message: str = ""
+    cost: float = float("nan")
 
     @property
     def greedy(self) -> np.ndarray:
@@ -63,6 +69,7 @@ class Solution:
             "delay": self.delay,
             "power": self.power,
             "drops": self.drops,
+            "cost": self.cost,
             "policy": np.round(self.policy, 15).tolist(),
             "greedy": self.greedy.tolist(),
             "multiplier": self.multiplier,

@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 
+from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from .evaluate import evaluate
 from .result import Solution
@@ -38,7 +39,7 @@ def relative_value_iteration(
         message gives the bracket on g*.
     """
     if not 0.0 < tau <= 1.0:
-        raise ValueError(f"tau={tau!r}: must lie in (0, 1]")
+        raise QGreedyUCBError(f"tau={tau!r}: must lie in (0, 1]")
     h = np.zeros(mdp.n_states)
     lower, upper = -np.inf, np.inf
     converged = False

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from .lp import linear_program
 from .pi import policy_iteration
@@ -19,7 +20,7 @@ def solve(mdp: TabularMDP, *, method: str = "pi", power_budget: float | None = N
         ValueError: an unknown method, or a bad or infeasible power budget.
     """
     if method not in METHODS:
-        raise ValueError(f"method={method!r}: unknown; allowed: {', '.join(METHODS)}")
+        raise QGreedyUCBError(f"method={method!r}: unknown; allowed: {', '.join(METHODS)}")
     if power_budget is not None:
         return linear_program(mdp, power_budget=power_budget)
     if method == "pi":

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from .evaluate import evaluate
 from .pi import policy_iteration
@@ -22,43 +23,48 @@ from .result import Solution
 
 
 @dataclass(frozen=True)
-class Vertex:
-    """A corner of the optimal delay-power curve.
+class ThresholdPoint:
+    """A deterministic policy and its point in the delay-power plane.
 
     Attributes:
-        power, delay: its long-run averages (delay includes the drop penalty, if any).
+        power, delay, drops: its long-run averages (``delay`` is the queueing delay alone,
+            as in :class:`Solution`).
+        cost: ``delay + drop_penalty * drops``, the curve's vertical axis (P1's objective;
+            equal to ``delay`` without a drop penalty).
         policy: (S,) deterministic actions.
-        lam_min, lam_max: the lambda interval on which this policy is optimal for P2
-            (``lam_max = inf`` for the least-power corner).
     """
 
     power: float
     delay: float
+    drops: float
+    cost: float
     policy: tuple[int, ...]
-    lam_min: float
-    lam_max: float
+
+    @classmethod
+    def of(cls, sol: Solution) -> ThresholdPoint:
+        return cls(sol.power, sol.delay, sol.drops, sol.cost,
+                   tuple(int(a) for a in sol.greedy))
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "power": self.power,
-            "delay": self.delay,
-            "policy": list(self.policy),
-            "lam_min": self.lam_min,
-            "lam_max": None if math.isinf(self.lam_max) else self.lam_max,
-        }
+        return {"power": self.power, "delay": self.delay, "drops": self.drops,
+                "cost": self.cost, "policy": list(self.policy)}
 
 
 @dataclass(frozen=True)
-class ThresholdPoint:
-    """A threshold (monotone deterministic) policy and its delay-power point."""
+class Vertex(ThresholdPoint):
+    """A corner of the optimal delay-power curve (fields of :class:`ThresholdPoint`).
 
-    power: float
-    delay: float
-    policy: tuple[int, ...]
+    Attributes:
+        lam_min, lam_max: the lambda interval on which this policy is optimal for P2
+            (``lam_max = inf`` for the least-power corner).
+    """
 
+    lam_min: float = 0.0
+    lam_max: float = math.inf
 
-def _delay_of(sol: Solution, mdp: TabularMDP) -> float:
-    return sol.delay + mdp.drop_penalty * sol.drops
+    def to_dict(self) -> dict[str, object]:
+        return {**super().to_dict(), "lam_min": self.lam_min,
+                "lam_max": None if math.isinf(self.lam_max) else self.lam_max}
 
 
 def _solve_at(mdp: TabularMDP, lam: float, delay_weight: float = 1.0) -> Solution:
@@ -78,15 +84,14 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         Vertices sorted by decreasing power (increasing delay). Consecutive vertices' lambda
         intervals meet at the slope of the segment between them.
     """
-    def point(sol: Solution) -> tuple[float, float, tuple[int, ...]]:
-        exact = evaluate(mdp, sol.greedy)  # figures on the original weights
-        return exact.power, _delay_of(exact, mdp), tuple(int(a) for a in sol.greedy)
+    def point(sol: Solution) -> ThresholdPoint:
+        return ThresholdPoint.of(evaluate(mdp, sol.greedy))  # on the original weights
 
     # Ends: least delay (lam = 0) and least power (lam = inf, i.e. delay weight 0). Each may
     # be one of several tied policies; a spurious end is removed below.
     first = point(_solve_at(mdp, 0.0))
     last = point(_solve_at(mdp, 1.0, delay_weight=0.0))
-    if abs(first[0] - last[0]) <= tol * max(1.0, abs(first[0])):
+    if abs(first.power - last.power) <= tol * max(1.0, abs(first.power)):
         corners = [first]
     else:
         result = [first]
@@ -95,9 +100,10 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
             left, right = segments.pop()
             lam = _slope(left, right)
             cand = point(_solve_at(mdp, lam))
-            line = left[1] + lam * left[0]
-            value = cand[1] + lam * cand[0]
-            if value < line - tol * max(1.0, abs(line)) and cand[0] not in (left[0], right[0]):
+            line = left.cost + lam * left.power
+            value = cand.cost + lam * cand.power
+            if value < line - tol * max(1.0, abs(line)) and cand.power not in (left.power,
+                                                                              right.power):
                 segments.append((cand, right))
                 segments.append((left, cand))  # popped first: corners come out in order
             else:
@@ -107,36 +113,34 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         corners = result
     corners = _lower_hull(corners, tol)
     vertices = []
-    for i, (power, delay, policy) in enumerate(corners):
-        lam_min = 0.0 if i == 0 else _slope(corners[i - 1], corners[i])
-        lam_max = math.inf if i == len(corners) - 1 else _slope(corners[i], corners[i + 1])
-        vertices.append(Vertex(power, delay, policy, lam_min, lam_max))
+    for i, c in enumerate(corners):
+        lam_min = 0.0 if i == 0 else _slope(corners[i - 1], c)
+        lam_max = math.inf if i == len(corners) - 1 else _slope(c, corners[i + 1])
+        vertices.append(Vertex(c.power, c.delay, c.drops, c.cost, c.policy, lam_min, lam_max))
     return vertices
 
 
-def _slope(a: tuple[float, float, tuple[int, ...]], b: tuple[float, float, tuple[int, ...]]
-           ) -> float:
+def _slope(a: ThresholdPoint, b: ThresholdPoint) -> float:
     """Lambda at which corners a (more power) and b (less power) tie: (D_b - D_a)/(E_a - E_b)."""
-    return (b[1] - a[1]) / (a[0] - b[0])
+    return (b.cost - a.cost) / (a.power - b.power)
 
 
-def _lower_hull(points: list[tuple[float, float, tuple[int, ...]]], tol: float
-                ) -> list[tuple[float, float, tuple[int, ...]]]:
+def _lower_hull(points: list[ThresholdPoint], tol: float) -> list[ThresholdPoint]:
     """Keep the corners of the lower-left convex hull (sorted by decreasing power).
 
-    Removes a tied end (same delay with more power, or same power with more delay) and any
+    Removes a tied end (same cost with more power, or same power with more cost) and any
     point on or above the segment of its neighbours.
     """
-    hull: list[tuple[float, float, tuple[int, ...]]] = []
+    hull: list[ThresholdPoint] = []
     for p in points:
-        while hull and p[1] <= hull[-1][1] + tol * max(1.0, abs(p[1])):
-            hull.pop()  # p has less power and no more delay: it dominates
+        while hull and p.cost <= hull[-1].cost + tol * max(1.0, abs(p.cost)):
+            hull.pop()  # p has less power and no more cost: it dominates
         while len(hull) >= 2:
             a, b = hull[-2], hull[-1]
             # b is kept only if it lies strictly below the segment a-p.
-            t = (a[0] - b[0]) / (a[0] - p[0])
-            on_line = a[1] + t * (p[1] - a[1])
-            if b[1] < on_line - tol * max(1.0, abs(on_line)):
+            t = (a.power - b.power) / (a.power - p.power)
+            on_line = a.cost + t * (p.cost - a.cost)
+            if b.cost < on_line - tol * max(1.0, abs(on_line)):
                 break
             hull.pop()
         hull.append(p)
@@ -165,10 +169,9 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
     """
     count = count_threshold_policies(mdp)
     if count > limit:
-        raise ValueError(
-            f"threshold_policies: this system has {count} monotone policies, more than "
-            f"limit={limit}; use a smaller system or raise the limit"
-        )
+        raise QGreedyUCBError(
+            f"limit={limit}: this system has {count} threshold (monotone) policies, more "
+            "than the limit; use a smaller system or raise the limit")
     S = mdp.n_states
     options = [mdp.valid_actions(s) for s in range(S)]
     points: list[ThresholdPoint] = []
@@ -176,9 +179,7 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
 
     def extend(s: int, floor: int) -> None:
         if s == S:
-            sol = evaluate(mdp, policy)
-            points.append(ThresholdPoint(sol.power, _delay_of(sol, mdp),
-                                         tuple(int(a) for a in policy)))
+            points.append(ThresholdPoint.of(evaluate(mdp, policy)))
             return
         for a in options[s]:
             if a >= floor:

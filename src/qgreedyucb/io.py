@@ -1,0 +1,67 @@
+"""Writing files safely: every output is written under a unique temporary name in its own
+folder, flushed to disk and renamed into place, so a reader sees the old file or the new one,
+never half of one, and two writers never share a temporary file."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from .errors import QGreedyUCBError
+
+# What matplotlib's Agg, SVG and PDF backends write without extra packages.
+FIGURE_FORMATS = ("png", "svg", "pdf", "jpg", "jpeg", "tif", "tiff", "webp", "eps", "ps")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a unique temporary path beside ``path``; on success it is fsynced and renamed
+    over ``path``, on failure removed. The temporary name keeps the suffix, so writers that
+    pick a format from it (matplotlib, pandas) still work."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
+                                dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
+    """Write JSON atomically (indented, keys sorted)."""
+    write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True))
+
+
+def check_writable(folder: str | os.PathLike[str]) -> Path:
+    """Create ``folder`` if needed and prove it takes a file, before any work is done.
+
+    Raises:
+        QGreedyUCBError: one line naming the folder and the reason (not a folder, read-only,
+            no permission, ...).
+    """
+    path = Path(folder)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise QGreedyUCBError(f"{path}: cannot write there ({exc.strerror or exc})") from None
+    return path

@@ -7,6 +7,11 @@ import pytest
 from qgreedyucb import QueueSystem
 
 
+# A script run in a child process by test_learn.py, not a test module (doctests are collected
+# from every module under testpaths).
+collect_ignore = ["_interpreted.py"]
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--runslow", action="store_true", help="also run tests marked slow")
 

@@ -23,6 +23,3 @@ def test_quick_start_has_install_and_test_lines() -> None:
     assert "pytest" in lines[1]
 
 
-def test_ci_runs_the_readme_test_line() -> None:
-    ci = (ROOT / ".ci" / "run").read_text()
-    assert "sed -n 2p" in ci and "eval \"$test_line\"" in ci

@@ -25,6 +25,8 @@ from .system import QueueSystem
 ENV_ID = "qgreedyucb/QueueScheduling-v0"
 DEFAULT_MAX_EPISODE_STEPS = 10_000
 INVALID_ACTION_MODES = ("clip", "raise", "penalty")
+RESET_OPTIONS = ("queue",)  # reset(options={"queue": q}) starts from queue length q
+SLOT_FIELDS = ("action_taken", "invalid_action", "delay", "power", "arrival", "drops")
 
 
 def _nearest_valid(valid: np.ndarray) -> np.ndarray:
@@ -68,6 +70,29 @@ class _QueueModel:
         # Successor 0 is "no arrival": the arrival is one uniform draw against 1 - alpha.
         self._p_none = self.mdp.next_prob[:, :, 0]
 
+    def _start(self, options: dict[str, Any] | None, n: int | None = None) -> Any:
+        """The start state(s) of a reset: the MDP's, or ``options["queue"]``."""
+        if options is None:
+            return self.mdp.start_state
+        if not isinstance(options, dict):
+            raise QGreedyUCBError(f"options={options!r}: must be a dict; allowed keys: "
+                                  + ", ".join(RESET_OPTIONS))
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise QGreedyUCBError(f"options: unknown key {unknown[0]!r}; allowed: "
+                                  + ", ".join(RESET_OPTIONS))
+        if "queue" not in options:
+            return self.mdp.start_state
+        q = np.asarray(options["queue"])
+        top = self.mdp.n_states - 1
+        shape_ok = q.shape == () or (n is not None and q.shape == (n,))
+        if not shape_ok or not np.issubdtype(q.dtype, np.integer) or q.min() < 0 \
+                or q.max() > top:
+            raise QGreedyUCBError(f"options['queue']={options['queue']!r}: must be a queue "
+                                  f"length, an integer in 0..{top}"
+                                  + (f" (or {n} of them)" if n is not None else ""))
+        return q
+
     def _check_actions(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The action actually sent and whether it differed from the one asked for."""
         changed = self.mdp.valid[s, a] == 0
@@ -99,7 +124,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     ``Discrete(B + 1)``: the queue length.
 
     ## Starting State
-    An empty queue.
+    An empty queue, or ``reset(options={"queue": q})``; any other option is refused.
 
     ## Reward
     ``-(q / (alpha M) + lam * e(c))`` per slot (plus ``drop_penalty`` per lost packet under
@@ -118,6 +143,11 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     ``buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty`` as in
     :class:`qgreedyucb.QueueSystem`; ``invalid_action``, ``invalid_penalty``,
     ``max_episode_steps``.
+
+    Action masks through wrappers: ``gymnasium.make`` wraps the environment (``TimeLimit``,
+    ...), and wrappers do not forward methods; use ``env.unwrapped.action_masks()`` or
+    ``env.get_wrapper_attr("action_masks")()``, or ``info["action_mask"]``.
+    sb3-contrib's ``get_action_masks`` finds the method through its vector environments.
 
     ## References
     Zhao, Lee, Chen, "Q-greedyUCB: a New Exploration Policy for Adaptive and
@@ -144,7 +174,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.int64, dict[str, Any]]:
         super().reset(seed=seed)
-        self._s = int(self.mdp.start_state)
+        self._s = int(self._start(options))
         self._t = 0
         return np.int64(self._s), {"action_mask": self._mask[self._s].copy()}
 
@@ -175,9 +205,12 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     """``num_envs`` independent queues stepped together with NumPy (same model as above).
 
     Sub-environments truncated at ``max_episode_steps`` are reset on the next call to
-    :meth:`step` (Gymnasium's next-step autoreset), which then reports reward 0 for them.
-    ``infos`` holds arrays: ``action_mask`` (N, C+1), ``action_taken``, ``invalid_action``,
-    ``delay``, ``power``, ``arrival``, ``drops``.
+    :meth:`step` (Gymnasium's next-step autoreset), which then reports reward 0 for them and
+    plays no slot: ``infos["autoreset"]`` is True there, and the slot fields are absent for
+    them in Gymnasium's way (``infos["_delay"]`` etc. False; the value NaN, -1 or False).
+    ``infos`` holds arrays: ``action_mask`` (N, C+1), ``autoreset``, and the slot fields
+    ``action_taken``, ``invalid_action``, ``delay``, ``power``, ``arrival``, ``drops``.
+    ``reset(options={"queue": q})`` takes one queue length or N of them.
     """
 
     metadata: dict[str, Any] = {"render_modes": [],  # noqa: RUF012 - Gymnasium convention
@@ -211,7 +244,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        self._s[:] = self.mdp.start_state
+        self._s[:] = self._start(options, self.num_envs)
         self._t[:] = 0
         self._needs_reset[:] = False
         return self._s.copy(), {"action_mask": self._mask[self._s]}
@@ -219,10 +252,15 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
         acts = np.asarray(actions)
-        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer) \
-                or acts.min() < 0 or acts.max() >= self._A:
-            raise QGreedyUCBError(f"actions: need {self.num_envs} integers in 0..{self._A - 1}, "
-                             f"got shape {acts.shape} dtype {acts.dtype}")
+        allowed = f"need {self.num_envs} integers in 0..{self._A - 1}"
+        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
+            raise QGreedyUCBError(f"actions: {allowed}, got shape {acts.shape} dtype "
+                                  f"{acts.dtype}")
+        bad = np.flatnonzero((acts < 0) | (acts >= self._A))
+        if bad.size:
+            shown = ", ".join(f"actions[{i}]={int(acts[i])}" for i in bad[:5])
+            raise QGreedyUCBError(f"actions: {shown}" + (" ..." if bad.size > 5 else "")
+                                  + f"; {allowed}")
         s = self._s
         sent, changed = self._check_actions(s, acts.astype(np.int64))
         arrival = self.np_random.random(self.num_envs) >= self._p_none[s, sent]
@@ -234,10 +272,17 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         info = {"action_taken": sent, "invalid_action": changed, "delay": self.mdp.delay[s],
                 "power": self.mdp.power[s, sent], "arrival": arrival,
                 "drops": self.mdp.drops.reshape(-1)[flat]}
-        if self._needs_reset.any():
-            r = self._needs_reset
+        r = self._needs_reset
+        info["autoreset"] = r.copy()
+        if r.any():
             s_next = np.where(r, self.mdp.start_state, s_next)
             reward = np.where(r, 0.0, reward)
+            for key in SLOT_FIELDS:
+                v = info[key]
+                empty = np.nan if v.dtype.kind == "f" else (-1 if v.dtype.kind == "i" else False)
+                info[key] = np.where(r, empty, v)
+        for key in SLOT_FIELDS:
+            info[f"_{key}"] = ~r
         self._s = s_next
         self._t += 1
         self._t[self._needs_reset] = 0  # an autoreset step is not a slot of the new episode

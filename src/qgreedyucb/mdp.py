@@ -8,6 +8,7 @@ linear in the number of pairs; a dense ``(S, S, A)`` array is never built.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -51,6 +52,7 @@ class TabularMDP:
     reward: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self._validate()
         cost = (
             self.delay[:, None, None]
             + self.lam * self.power[:, :, None]
@@ -60,6 +62,60 @@ class TabularMDP:
         object.__setattr__(self, "next_reward", next_reward)
         object.__setattr__(self, "reward", np.einsum("sak,sak->sa", self.next_prob, next_reward))
         self._freeze()
+
+    def _validate(self) -> None:
+        """Refuse arrays that do not describe an MDP, with one line naming the array."""
+        def fail(text: str) -> None:
+            raise QGreedyUCBError(f"TabularMDP: {text}")
+
+        valid = np.asarray(self.valid)
+        if valid.ndim != 2 or valid.dtype != bool or 0 in valid.shape:
+            fail(f"valid: must be a non-empty (S, A) bool array, got shape {valid.shape} "
+                 f"dtype {valid.dtype}")
+        S, A = valid.shape
+        empty = np.flatnonzero(~valid.any(axis=1))
+        if empty.size:
+            fail(f"valid: state {int(empty[0])} has no valid action")
+        ns, p = np.asarray(self.next_state), np.asarray(self.next_prob)
+        if ns.ndim != 3 or ns.shape[:2] != (S, A) or not np.issubdtype(ns.dtype, np.integer):
+            fail(f"next_state: must be an (S, A, K) = ({S}, {A}, K) integer array, got shape "
+                 f"{ns.shape} dtype {ns.dtype}")
+        if p.shape != ns.shape or not np.issubdtype(p.dtype, np.floating):
+            fail(f"next_prob: must be a float array of next_state's shape {ns.shape}, got "
+                 f"{p.shape} dtype {p.dtype}")
+        if ns.min() < 0 or ns.max() >= S:
+            fail(f"next_state: holds {int(ns.min())}..{int(ns.max())}; allowed: states "
+                 f"0..{S - 1}")
+        if not np.all(np.isfinite(p)) or p.min() < 0:
+            fail("next_prob: probabilities must be finite and >= 0")
+        sums = p.sum(axis=2)
+        bad = np.argwhere(valid & (np.abs(sums - 1.0) > 1e-9))
+        if bad.size:
+            s, a = (int(x) for x in bad[0])
+            fail(f"next_prob[{s}, {a}] sums to {float(sums[s, a]):.12g}; allowed: rows that sum to 1 "
+                 "(within 1e-9) on valid pairs")
+        for name, arr, shape in (("delay", self.delay, (S,)), ("power", self.power, (S, A)),
+                                 ("drops", self.drops, ns.shape)):
+            arr = np.asarray(arr)
+            if arr.shape != shape:
+                fail(f"{name}: must have shape {shape}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                fail(f"{name}: costs must be finite")
+        for name, value in (("lam", self.lam), ("drop_penalty", self.drop_penalty)):
+            if not (isinstance(value, int | float | np.number) and math.isfinite(value)
+                    and value >= 0):
+                fail(f"{name}={value!r}: must be a finite number >= 0")
+        start = self.start_state
+        if isinstance(start, bool) or not isinstance(start, int | np.integer) or not (
+                0 <= start < S):
+            fail(f"start_state={start!r}: must be a state, 0..{S - 1}")
+
+    def check_state(self, name: str, value: object) -> int:
+        """``value`` as a state index of this MDP, or a one-line error naming ``name``."""
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or not (
+                0 <= value < self.n_states):
+            raise QGreedyUCBError(f"{name}={value!r}: must be a state, 0..{self.n_states - 1}")
+        return int(value)
 
     def _freeze(self) -> None:
         for arr in (self.valid, self.next_state, self.next_prob, self.delay, self.power,

@@ -13,13 +13,13 @@ import base64
 import html
 import math
 import time
+import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from . import plots
 from .errors import QGreedyUCBError

@@ -91,17 +91,17 @@ def _check_costs(buffer: int, batch: int, alpha: float, lam: float, drop_penalty
                  table: np.ndarray) -> None:
     """Refuse parameters whose per-slot costs exceed :data:`MAX_COST` (or overflow)."""
     bound = f"per-slot costs up to {MAX_COST:.0e}"
+    top = float(table[-1])  # Python floats: an overflow is inf, not a NumPy warning
     if not buffer / (alpha * batch) <= MAX_COST:
         raise QGreedyUCBError(
             f"alpha={alpha!r}: the delay cost q/(alpha M) reaches {buffer / (alpha * batch):.3g} "
             f"at q=B; allowed: alpha >= {buffer / (batch * MAX_COST):.3g} ({bound})")
-    if not table[-1] <= MAX_COST:
-        raise QGreedyUCBError(f"power={table.tolist()}: e(C) = {table[-1]:.3g}; allowed: "
-                              f"{bound}")
-    if not lam * table[-1] <= MAX_COST:
+    if not top <= MAX_COST:
+        raise QGreedyUCBError(f"power={table.tolist()}: e(C) = {top:.3g}; allowed: {bound}")
+    if not lam * top <= MAX_COST:
         raise QGreedyUCBError(
-            f"lam={lam!r}: lam * e(C) = {lam * table[-1]:.3g}; allowed: lam <= "
-            f"{MAX_COST / table[-1]:.6g} ({bound})")
+            f"lam={lam!r}: lam * e(C) = {lam * top:.3g}; allowed: lam <= "
+            f"{MAX_COST / top:.6g} ({bound})")
     if not drop_penalty * batch <= MAX_COST:
         raise QGreedyUCBError(
             f"drop_penalty={drop_penalty!r}: a lost batch costs {drop_penalty * batch:.3g}; "

@@ -92,6 +92,8 @@ class RayBackend:
             raise QGreedyUCBError(
                 "backend='ray' needs Ray: pip install 'qgreedyucb[ray]'") from None
         self.ray = ray
+        if address is not None and address != "auto":
+            _check_reachable(address)
         self.address = address
         self.workers = workers
         self.temp_dir = temp_dir
@@ -126,6 +128,28 @@ class RayBackend:
         finally:
             if started:
                 ray.shutdown()
+
+
+RAY_CONNECT_TIMEOUT = 10.0  # seconds to wait for a cluster's address to answer
+
+
+def _check_reachable(address: str) -> None:
+    """Refuse, within :data:`RAY_CONNECT_TIMEOUT`, an address where nothing listens (Ray
+    itself would retry for minutes)."""
+    import socket
+
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        raise QGreedyUCBError(f"address={address!r}: must be HOST:PORT (or ray://HOST:PORT, "
+                              "or 'auto')")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)),
+                                 timeout=RAY_CONNECT_TIMEOUT).close()
+    except OSError as exc:
+        raise QGreedyUCBError(
+            f"address={address!r}: no Ray cluster answers there within "
+            f"{RAY_CONNECT_TIMEOUT:g} s ({exc.strerror or exc})") from None
 
 
 def make_backend(name: str, *, workers: int | None = None, address: str | None = None,

@@ -35,11 +35,10 @@ import hashlib
 import itertools
 import json
 import math
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from ..errors import QGreedyUCBError
 from ..learn.registry import ALGORITHMS, make_settings, setting_names

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.sparse.csgraph import breadth_first_order
 
 from ..mdp import TabularMDP
+from .graph import closed_classes
 from .result import Solution
 
 
@@ -49,16 +50,6 @@ def _stationary(P: sp.csr_matrix) -> np.ndarray:
     pi = spla.spsolve(M, b)
     pi = np.clip(np.asarray(pi, dtype=float), 0.0, None)
     return pi / pi.sum()
-
-
-def closed_classes(P: sp.csr_matrix) -> list[np.ndarray]:
-    """The closed communicating classes of a chain (strongly connected, nothing leaves)."""
-    n_comp, labels = connected_components(P, directed=True, connection="strong")
-    coo = P.tocoo()
-    leaving = labels[coo.row] != labels[coo.col]
-    open_comp = np.zeros(n_comp, dtype=bool)
-    open_comp[labels[coo.row[leaving]]] = True
-    return [np.flatnonzero(labels == comp) for comp in np.flatnonzero(~open_comp)]
 
 
 def chain_structure(P: sp.csr_matrix) -> ChainStructure:
@@ -147,6 +138,7 @@ def evaluate(
         >>> round(evaluate(mdp, [0, 1, 2, 2, 2, 2, 3]).gain, 6)
         -3.900885
     """
+    reference = mdp.check_state("reference", reference)
     pi = mdp.policy_matrix(policy)
     P = mdp.transition_matrix(pi)
     dist, structure = long_run_distribution(P, mdp.start_state)

@@ -8,32 +8,25 @@ P2 maximises ``sum x R``; P1 minimises the delay ``sum x d`` subject to the powe
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import OptimizeResult, brentq, linprog
-from scipy.sparse.csgraph import breadth_first_order
 
-from ..errors import QGreedyUCBError
+from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
 from .evaluate import evaluate
-from .pi import route_to
+from .graph import reachable_states, route_to
 from .result import Solution
 
 _METHODS = ("highs", "highs-ipm", "highs-ds")
+# A budget this close to the least power (relative) is taken as the least power: the printed
+# floor (10 significant digits) is then always accepted.
+BUDGET_TOLERANCE = 1e-9
 # Rare states have occupation measures near HiGHS's default 1e-7 feasibility tolerance (for
 # example alpha = 0.05), which is enough to land 1e-6 off the optimum; tighten it.
 _TOLERANCES = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
-
-
-def reachable_states(mdp: TabularMDP) -> np.ndarray:
-    """Mask (S,) of the states some policy reaches from the start state."""
-    S = mdp.n_states
-    edges = mdp.valid[:, :, None] & (mdp.next_prob > 0)
-    rows = np.broadcast_to(np.arange(S)[:, None, None], edges.shape)[edges]
-    graph = sp.csr_matrix((np.ones(len(rows)), (rows, mdp.next_state[edges])), shape=(S, S))
-    mask = np.zeros(S, dtype=bool)
-    mask[breadth_first_order(graph, mdp.start_state, return_predecessors=False)] = True
-    return mask
 
 
 def _balance(mdp: TabularMDP) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
@@ -60,14 +53,13 @@ def _balance(mdp: TabularMDP) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
 
 def _solve(c: np.ndarray, A_eq: sp.csr_matrix, b_eq: np.ndarray,
            A_ub: np.ndarray | None = None, b_ub: np.ndarray | None = None) -> OptimizeResult:
-    """HiGHS, retrying other HiGHS methods on a solve error (seen near infeasibility)."""
-    res = None
+    """HiGHS, retrying other HiGHS methods on a solve error (seen near infeasibility); the
+    last method's result when none succeeds."""
     for method in _METHODS:
         res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=(0, None),
                       method=method, options=_TOLERANCES)
         if res.status in (0, 2):  # solved, or proven infeasible
-            return res
-    assert res is not None
+            break
     return res
 
 
@@ -126,7 +118,7 @@ def least_power(mdp: TabularMDP) -> float:
     pairs, A_eq, b_eq = _balance(mdp)
     res = _solve(mdp.power[pairs[:, 0], pairs[:, 1]], A_eq, b_eq)
     if res.status != 0:
-        raise RuntimeError(f"least_power: HiGHS failed: {res.message}")
+        raise RuntimeError(f"least_power: HiGHS failed on every method: {res.message}")
     return float(res.fun)
 
 
@@ -148,6 +140,7 @@ def linear_program(
         ValueError: a negative budget, or one below the least achievable power (the message
             gives that least power).
     """
+    reference = mdp.check_state("reference", reference)
     pairs, A_eq, b_eq = _balance(mdp)
     s, a = pairs[:, 0], pairs[:, 1]
     multiplier = None
@@ -158,19 +151,22 @@ def linear_program(
         if not np.isfinite(budget) or budget < 0:
             raise QGreedyUCBError(f"power_budget={power_budget!r}: must be a finite number >= 0")
         floor = least_power(mdp)
-        if budget < floor - 1e-9 * max(1.0, floor):
+        if budget < floor - BUDGET_TOLERANCE * max(1.0, floor):
             raise QGreedyUCBError(
                 f"power_budget={power_budget!r}: infeasible; the least achievable average "
-                f"power of this system is {floor:.6g}, allowed: power_budget >= {floor:.6g}"
-            )
+                f"power of this system is {floor:.10g}, allowed: power_budget >= "
+                f"{floor:.10g} (budgets within {BUDGET_TOLERANCE:g} of it, relative, count "
+                "as the least power)")
         budget = max(budget, floor)
         res = _solve(_delay_cost(mdp)[s, a], A_eq, b_eq,
                      A_ub=mdp.power[s, a][None, :], b_ub=np.array([budget]))
         if res.status == 0:
             multiplier = max(0.0, -float(res.ineqlin.marginals[0]))
     if res.status != 0:
+        message = f"linear program failed: {res.message}"
+        warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
         return evaluate(mdp, np.argmax(mdp.valid, axis=1), method="lp", converged=False,
-                        message=f"linear program failed: {res.message}")
+                        message=message)
     policy = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
     if power_budget is not None and multiplier:
         policy = _meet_budget(mdp, policy, budget)

@@ -7,44 +7,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..errors import QGreedyUCBWarning
 from ..mdp import TabularMDP
-from .evaluate import chain_structure, closed_classes, evaluate, poisson_bias
+from .evaluate import chain_structure, evaluate, poisson_bias
+from .graph import NotCommunicating, closed_classes, route_to
+from .lp import linear_program
 from .result import Solution
-
-
-class NotCommunicating(Exception):
-    """Some state cannot reach the target set under any policy."""
-
-
-def route_to(mdp: TabularMDP, policy: np.ndarray, target: np.ndarray, *, strict: bool = True
-             ) -> np.ndarray:
-    """Keep ``policy`` on ``target`` states and send every other state towards them.
-
-    States outside ``target`` get, layer by layer, an action with a successor already routed,
-    so the chain reaches ``target`` with probability 1 from anywhere. That needs every state to
-    reach ``target`` under some policy (true of every queue with alpha < 1: sending the most
-    possible empties it); with ``strict=False`` the states that cannot keep their actions.
-
-    Args:
-        policy: (S,) deterministic actions.
-        target: states to keep (a closed set of ``policy``).
-        strict: raise :class:`NotCommunicating` when some state cannot reach ``target``.
-    """
-    out = np.array(policy, dtype=np.int64)
-    done = np.zeros(mdp.n_states, dtype=bool)
-    done[target] = True
-    while not done.all():
-        reaches = (mdp.next_prob > 0) & done[mdp.next_state]
-        ok = mdp.valid & reaches.any(axis=2) & ~done[:, None]
-        states = np.flatnonzero(ok.any(axis=1))
-        if states.size == 0:
-            if strict:
-                raise NotCommunicating("route_to: some states cannot reach the target set")
-            break
-        # Lowest valid action that reaches: a fixed, documented choice.
-        out[states] = ok[states].argmax(axis=1)
-        done[states] = True
-    return out
 
 
 def initial_policy(mdp: TabularMDP) -> np.ndarray:
@@ -81,6 +49,7 @@ def policy_iteration(
     Returns:
         A deterministic optimal :class:`Solution` (method ``"pi"``).
     """
+    reference = mdp.check_state("reference", reference)
     policy = initial_policy(mdp) if initial is None else np.asarray(initial, dtype=np.int64)
     mdp.policy_matrix(policy)  # validates
     rows = np.arange(mdp.n_states)
@@ -96,8 +65,6 @@ def policy_iteration(
             try:
                 policy = route_to(mdp, policy, best)
             except NotCommunicating:
-                from .lp import linear_program
-
                 sol = linear_program(mdp, reference=reference)
                 return replace(sol, method="pi", message="policy iteration: the MDP is not "
                                "communicating; solved by the linear program instead. "
@@ -117,7 +84,7 @@ def policy_iteration(
     message = f"policy iteration: {iterations} iterations"
     if not converged:
         message += f"; stopped at max_iter={max_iter} before the policy was stable"
-        warnings.warn(message, RuntimeWarning, stacklevel=2)
+        warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
     return evaluate(
         mdp, policy, reference=reference, method="pi", converged=converged,
         iterations=iterations, message=message,

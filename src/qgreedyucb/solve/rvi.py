@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 
-from ..errors import QGreedyUCBError
+from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
 from .evaluate import evaluate
 from .result import Solution
@@ -40,6 +40,7 @@ def relative_value_iteration(
     """
     if not 0.0 < tau <= 1.0:
         raise QGreedyUCBError(f"tau={tau!r}: must lie in (0, 1]")
+    reference = mdp.check_state("reference", reference)
     h = np.zeros(mdp.n_states)
     lower, upper = -np.inf, np.inf
     converged = False
@@ -58,6 +59,6 @@ def relative_value_iteration(
     message = f"relative value iteration: {iterations} iterations, {lower!r} <= g* <= {upper!r}"
     if not converged:
         message += f"; stopped at max_iter={max_iter} before the span fell below tol"
-        warnings.warn(message, RuntimeWarning, stacklevel=2)
+        warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
     return evaluate(mdp, policy, reference=reference, method="rvi", converged=converged,
                    iterations=iterations, message=message)

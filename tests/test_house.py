@@ -1,0 +1,361 @@
+"""The house rules: one-way imports, settings declared once, plots that take an ax, solver
+failures reported alike, and the CI line the README gives."""
+
+from __future__ import annotations
+
+import ast
+import math
+import subprocess
+import sys
+import warnings
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qgreedyucb import QueueSystem, linear_program, plots
+from qgreedyucb.errors import QGreedyUCBError, QGreedyUCBWarning
+from qgreedyucb.learn import ALGORITHMS
+from qgreedyucb.learn.kernel import valid_lists
+from qgreedyucb.learn.registry import MODULES, make_settings
+from qgreedyucb.learn.rng import seed_streams
+from qgreedyucb.mdp import TabularMDP
+from qgreedyucb.solve import lp as lp_module
+from qgreedyucb.solve import threshold_policies, tradeoff_curve
+
+ROOT = Path(__file__).parents[1]
+PACKAGE = ROOT / "src" / "qgreedyucb"
+
+
+# --- imports ---------------------------------------------------------------------------------
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _runtime_imports(tree: ast.AST) -> list[ast.ImportFrom | ast.Import]:
+    """Every import statement, in functions too, except those under ``if TYPE_CHECKING``."""
+    found: list[ast.ImportFrom | ast.Import] = []
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                continue
+            if isinstance(child, ast.Import | ast.ImportFrom):
+                found.append(child)
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the package modules it imports, read from the source."""
+    files = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph: dict[str, set[str]] = {m: set() for m in files}
+    for module, path in files.items():
+        package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        for node in _runtime_imports(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                base = package
+                for _ in range(node.level - 1):
+                    base = base.rpartition(".")[0]
+                base = (f"{base}.{node.module}" if node.module else base) if node.level \
+                    else (node.module or "")
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base
+                           for a in node.names]
+            graph[module] |= {t for t in targets if t in files and t != module}
+    return graph
+
+
+def test_the_import_graph_has_no_cycle() -> None:
+    graph = import_graph()
+    assert "qgreedyucb.solve.pi" in graph and graph["qgreedyucb.cli"], "graph was read"
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def dfs(m: str) -> None:
+        state[m] = 1
+        path.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                cycle = [*path[path.index(n):], n]
+                pytest.fail("import cycle: " + " -> ".join(cycle))
+            if n not in state:
+                dfs(n)
+        path.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            dfs(m)
+
+
+def test_plots_and_library_code_import_no_statistics_and_no_pyplot() -> None:
+    graph = import_graph()
+    assert graph["qgreedyucb.plots"] <= {"qgreedyucb.io"}
+    for path in PACKAGE.rglob("*.py"):
+        text = path.read_text()
+        assert "matplotlib.use(" not in text and "import matplotlib.pyplot" not in text, path
+        assert "print(" not in text.replace("print(json.dumps(out))", ""), path
+
+
+# --- settings --------------------------------------------------------------------------------
+
+def test_kernel_indices_are_the_settings_field_order() -> None:
+    for module in MODULES:
+        algo = module.ALGORITHM
+        names = [f.name for f in fields(algo.settings)]
+        for i, name in enumerate(names):
+            const = "TIE" if name == "ties" else name.upper()
+            if hasattr(module, const):
+                assert getattr(module, const) == i, (algo.name, name)
+        # distinct values at every numeric position land where the index says
+        settings = algo.settings()
+        params = settings.to_params()
+        for name in names:
+            (i,) = algo.settings.index(name)
+            value = getattr(settings, name)
+            choices = next(f for f in fields(settings) if f.name == name).metadata["choices"]
+            assert params[i] == (choices.index(value) if choices else value), (algo.name, name)
+        with pytest.raises(AttributeError):
+            algo.settings.index("no_such_setting")
+
+
+def test_every_setting_has_help_and_reaches_the_cli() -> None:
+    from click.testing import CliRunner
+
+    from qgreedyucb.cli import cli
+
+    text = CliRunner().invoke(cli, ["learn", "--help"], terminal_width=200).output
+    for algo in ALGORITHMS.values():
+        for f in fields(algo.settings):
+            assert f.metadata.get("help"), (algo.name, f.name)
+            assert "--" + f.name.replace("_", "-") in text, f.name
+
+
+def test_renamed_setting_is_still_read_with_a_warning() -> None:
+    with pytest.warns(QGreedyUCBWarning, match="'ref_state' is now called 'reference'"):
+        s = make_settings("arl", ref_state=3)
+    assert s.reference == 3
+
+
+# --- known answers of every update, several steps, written out by hand -----------------------
+
+def tiny() -> TabularMDP:
+    valid = np.array([[True, True], [True, False]])
+    next_state = np.array([[[0, 0], [0, 1]], [[0, 1], [1, 1]]])
+    next_prob = np.array([[[1.0, 0.0], [0.5, 0.5]], [[0.5, 0.5], [1.0, 0.0]]])
+    return TabularMDP(valid=valid, next_state=next_state, next_prob=next_prob,
+                      delay=np.array([0.0, 2.0]), power=np.array([[0.0, 1.0], [0.0, 0.0]]),
+                      drops=np.zeros((2, 2, 2)), lam=1.0)
+
+
+STEPS = [(0, 1, -1.0, 1, 1), (1, 0, -2.0, 0, 2), (0, 1, -1.0, 1, 3)]  # (s, a, r, s', t)
+PHI, THETA = 0.7, 2.5  # a swap would give 2.5 / (k + 0.7): a different step
+
+
+def replay(name: str, **settings: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    algo = ALGORITHMS[name]
+    valid, n_valid = valid_lists(tiny().valid)
+    Q, table = np.zeros((2, 2)), np.zeros((2, 2))
+    counts, scalars = np.zeros((2, 2), dtype=np.int64), np.zeros(4)
+    params = algo.params(make_settings(name, phi=PHI, theta=THETA, **settings), 2, 2)
+    for s, a, r, s_next, t in STEPS:
+        algo.update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+                    seed_streams(0)[1])
+    return Q, table, scalars
+
+
+def g(k: int) -> float:
+    return PHI / (k + THETA)
+
+
+def test_qgreedyucb_three_steps_by_hand() -> None:
+    sigma, delta = 0.5, 0.1
+
+    def bonus(k: int, t: int) -> float:
+        return sigma * math.sqrt(math.log(2 * 2 * k * t / delta) / k)
+
+    Q, Qhat, _ = replay("qgreedyucb", sigma=sigma, delta=delta)
+    q01 = g(1) * (-1.0 + 0.0 - 0.0 + bonus(1, 1))           # future Q(1,0)=0, offset 0
+    q10 = g(1) * (-2.0 + max(0.0, q01) - max(0.0, q01) + bonus(1, 2))
+    q01 = (1 - g(2)) * q01 + g(2) * (-1.0 + q10 - max(0.0, q01) + bonus(2, 3))
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and Q[1, 0] == pytest.approx(q10, rel=1e-14)
+    assert Qhat[1, 0] == min(0.0, Q[1, 0]) and Qhat[0, 0] == 0.0
+
+
+def test_qlearning_three_steps_by_hand() -> None:
+    Q, _, _ = replay("qlearning", reference=1)   # f(Q) = Q(1, 0)
+    q01 = g(1) * (-1.0 + 0.0 - 0.0)
+    q10 = g(1) * (-2.0 + max(0.0, q01) - 0.0)
+    q01 = q01 + g(2) * (-1.0 + q10 - q10 - q01)
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and Q[1, 0] == pytest.approx(q10, rel=1e-14)
+
+
+def test_arl_three_steps_by_hand() -> None:
+    beta = 0.3
+    Q, _, sc = replay("arl", beta=beta, reference=1, ref_action=0)  # Q(1, 0) pinned
+    rho = 0.0
+    td = -1.0 - rho + 0.0 - 0.0
+    q01, rho = g(1) * td, rho + beta * td
+    td = -2.0 - rho + max(0.0, q01) - 0.0           # the pinned pair: rho moves, Q does not
+    rho += beta * td
+    td = -1.0 - rho + 0.0 - q01
+    q01, rho = q01 + g(2) * td, rho + beta * td
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and Q[1, 0] == 0.0
+    assert sc[0] == pytest.approx(rho, rel=1e-14)
+
+
+def test_rlearning_three_steps_by_hand() -> None:
+    beta = 0.3
+    Q, _, sc = replay("rlearning", beta=beta)
+    rho = 0.0
+    # step 1: (0,1) ties with (0,0) at 0, so it is greedy
+    q01 = g(1) * (-1.0 - rho + 0.0 - 0.0)
+    rho += beta * (-1.0 - rho + 0.0 - 0.0)
+    q10 = g(1) * (-2.0 - rho + 0.0 - 0.0)         # (1,0) is the only action: greedy
+    rho += beta * (-2.0 - rho + 0.0 - 0.0)
+    # step 3: Q(0,1) < Q(0,0) = 0, not greedy: rho stays
+    q01 = q01 + g(2) * (-1.0 - rho + q10 - q01)
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and Q[1, 0] == pytest.approx(q10, rel=1e-14)
+    assert sc[0] == pytest.approx(rho, rel=1e-14)
+
+
+def test_differential_three_steps_by_hand() -> None:
+    eta = 0.4
+    Q, _, sc = replay("differential", eta=eta)
+    rbar = 0.0
+    td = -1.0 - rbar + 0.0 - 0.0
+    q01, rbar = g(1) * td, rbar + eta * g(1) * td
+    td = -2.0 - rbar + max(0.0, q01) - 0.0
+    q10, rbar = g(1) * td, rbar + eta * g(1) * td
+    td = -1.0 - rbar + q10 - q01
+    q01, rbar = q01 + g(2) * td, rbar + eta * g(2) * td
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and Q[1, 0] == pytest.approx(q10, rel=1e-14)
+    assert sc[0] == pytest.approx(rbar, rel=1e-14)
+
+
+# --- plots take an ax and return it; without one they make a Figure of their own ------------
+
+def _band(n: int = 5) -> tuple[np.ndarray, ...]:
+    t = np.logspace(0, 3, n)
+    return t, -np.ones(n), -1.1 * np.ones(n), -0.9 * np.ones(n)
+
+
+PLOTS = [
+    lambda ax: plots.curves_plot({"a": _band()}, ax=ax),
+    lambda ax: plots.average_reward_plot({"a": _band()}, optimal_gain=-1.0, ax=ax),
+    lambda ax: plots.regret_plot({"a": _band()}, loglog=True, ax=ax),
+    lambda ax: plots.policy_plot({"a": [0, 1, 1]}, optimal_policy=[0, 1, 2], ax=ax),
+    lambda ax: plots.sweep_policy_plot({0.3: [0, 1], 0.4: [0, 2]}, ax=ax),
+    lambda ax: plots.sweep_reward_plot({0.3: (*_band(), -1.0)}, ax=ax),
+]
+
+
+@pytest.mark.parametrize("draw", PLOTS)
+def test_plot_functions_draw_on_the_given_ax(draw: object, tmp_path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    given = plots.new_axes()
+    assert draw(given) is given  # type: ignore[operator]
+    fresh = draw(None)  # type: ignore[operator]
+    assert isinstance(fresh.get_figure(root=True), Figure) and fresh is not given
+    assert fresh.lines, "something was drawn"
+    paths = plots.save_figure(fresh, tmp_path / "fig.x")
+    assert [p.name for p in paths] == ["fig.x.png", "fig.x.svg"]
+    assert all(p.stat().st_size > 1000 for p in paths)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "no temporaries"
+
+
+def test_tradeoff_plot_on_a_given_ax() -> None:
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    ax = plots.new_axes()
+    assert plots.tradeoff_plot(tradeoff_curve(mdp), threshold_policies(mdp), ax=ax) is ax
+    assert len(ax.lines) == 2
+
+
+# --- the LP reports failure like PI and RVI, and retries HiGHS methods -----------------------
+
+class _Result:
+    def __init__(self, status: int, message: str) -> None:
+        self.status, self.message = status, message
+
+
+def test_lp_retries_the_next_highs_method(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = lp_module.linprog
+    methods: list[str] = []
+
+    def flaky(*args: object, method: str, **kwargs: object) -> object:
+        methods.append(method)
+        return _Result(4, "Solve error") if method == "highs" else real(
+            *args, method=method, **kwargs)
+
+    monkeypatch.setattr(lp_module, "linprog", flaky)
+    sol = linear_program(QueueSystem(6, 3, 3, 0.4).mdp())
+    assert methods == ["highs", "highs-ipm"] and sol.converged
+    assert sol.gain == pytest.approx(-3.900885, abs=1e-6)
+
+
+def test_lp_failure_warns_and_says_converged_false(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(lp_module, "linprog",
+                        lambda *a, method, **k: _Result(4, f"Solve error ({method})"))
+    with pytest.warns(QGreedyUCBWarning, match="linear program failed: Solve error"):
+        sol = linear_program(QueueSystem(6, 3, 3, 0.4).mdp())
+    assert not sol.converged and "highs-ds" in sol.message
+
+
+def test_pi_and_rvi_non_convergence_warn_with_the_same_type() -> None:
+    from qgreedyucb import policy_iteration, relative_value_iteration
+
+    mdp = QueueSystem(12, 5, 5, 0.4).mdp()
+    for solver in (policy_iteration, relative_value_iteration):
+        with pytest.warns(QGreedyUCBWarning, match="stopped at max_iter=1"):
+            assert not solver(mdp, max_iter=1).converged
+
+
+# --- errors: bad input is QGreedyUCBError, a bug is not --------------------------------------
+
+def test_cli_turns_only_user_errors_into_one_line(capsys: pytest.CaptureFixture[str],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from qgreedyucb import cli
+
+    assert cli.main(["solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "2"]) == 2
+    assert capsys.readouterr().err.startswith("error: alpha=2.0")
+
+    def bug(*args: object, **kwargs: object) -> None:
+        raise ValueError("an internal mistake")
+
+    monkeypatch.setattr(sys.modules["qgreedyucb.solve"], "solve", bug)
+    assert cli.main(["solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ValueError: an internal mistake" in err
+    assert err.rstrip().endswith(cli.BUG_HINT)
+    assert issubclass(QGreedyUCBError, ValueError)
+
+
+# --- CI runs exactly the README's test line --------------------------------------------------
+
+def test_ci_extracts_and_runs_the_readme_test_line() -> None:
+    from test_readme import quick_start
+
+    ci = (ROOT / ".ci" / "run").read_text()
+    line = next(x for x in ci.splitlines() if x.startswith("test_line="))
+    out = subprocess.run(["bash", "-c", f'{line}\nprintf %s "$test_line"'], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    assert out == quick_start()[1]
+    assert 'eval "$test_line"' in ci.splitlines()[-1]
+    assert "set -euo pipefail" in ci and "|| true" not in ci, "a failure is never hidden"
+
+
+def test_warnings_in_library_code_are_warnings_not_prints() -> None:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        from qgreedyucb import policy_iteration
+
+        policy_iteration(QueueSystem(12, 5, 5, 0.4).mdp(), max_iter=1)
+    assert [w.category for w in caught] == [QGreedyUCBWarning]

@@ -6,7 +6,6 @@ import pytest
 
 from qgreedyucb import QueueSystem
 
-
 # A script run in a child process by test_learn.py, not a test module (doctests are collected
 # from every module under testpaths).
 collect_ignore = ["_interpreted.py"]

@@ -92,8 +92,8 @@ class TabularMDP:
         bad = np.argwhere(valid & (np.abs(sums - 1.0) > 1e-9))
         if bad.size:
             s, a = (int(x) for x in bad[0])
-            fail(f"next_prob[{s}, {a}] sums to {float(sums[s, a]):.12g}; allowed: rows that sum to 1 "
-                 "(within 1e-9) on valid pairs")
+            fail(f"next_prob[{s}, {a}] sums to {float(sums[s, a]):.12g}; allowed: rows that "
+                 "sum to 1 (within 1e-9) on valid pairs")
         for name, arr, shape in (("delay", self.delay, (S,)), ("power", self.power, (S, A)),
                                  ("drops", self.drops, ns.shape)):
             arr = np.asarray(arr)

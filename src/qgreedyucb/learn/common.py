@@ -84,7 +84,7 @@ def epsilon_greedy_act(epsilon_index: int, ties_index: int) -> Any:
     and so one compiled loop per update)."""
 
     @njit(inline="always")
-    def act(s, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+    def act(s, t, Q, table, counts, scalars, valid, n_valid, params, rng):
         return epsilon_greedy(Q, s, valid, n_valid, params[epsilon_index],
                               params[ties_index] == 0.0, rng)
 

@@ -48,7 +48,7 @@ act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):
     counts[s, a] += 1
     future = max_valid(Q, s_next, valid, n_valid)
     td = r - scalars[RBAR] + future - Q[s, a]

@@ -30,7 +30,7 @@ def loop_jit() -> Any:
     that refuses the option only costs speed, never correctness.
     """
     try:
-        probe = njit(_nrt=False)(lambda x: x + 1)
+        probe = njit(_nrt=False)(lambda x: x + 1)  # type: ignore[call-overload]
         probe(1)
     except Exception as exc:  # Numba reports an unknown option at compile time
         warnings.warn(f"this Numba refuses _nrt=False ({type(exc).__name__}: {exc}); the "

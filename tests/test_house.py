@@ -20,9 +20,9 @@ from qgreedyucb.learn import ALGORITHMS
 from qgreedyucb.learn.kernel import valid_lists
 from qgreedyucb.learn.registry import MODULES, make_settings
 from qgreedyucb.learn.rng import seed_streams
-from qgreedyucb.mdp import TabularMDP
 from qgreedyucb.solve import lp as lp_module
 from qgreedyucb.solve import threshold_policies, tradeoff_curve
+from test_learn import tiny_mdp
 
 ROOT = Path(__file__).parents[1]
 PACKAGE = ROOT / "src" / "qgreedyucb"
@@ -146,22 +146,13 @@ def test_renamed_setting_is_still_read_with_a_warning() -> None:
 
 # --- known answers of every update, several steps, written out by hand -----------------------
 
-def tiny() -> TabularMDP:
-    valid = np.array([[True, True], [True, False]])
-    next_state = np.array([[[0, 0], [0, 1]], [[0, 1], [1, 1]]])
-    next_prob = np.array([[[1.0, 0.0], [0.5, 0.5]], [[0.5, 0.5], [1.0, 0.0]]])
-    return TabularMDP(valid=valid, next_state=next_state, next_prob=next_prob,
-                      delay=np.array([0.0, 2.0]), power=np.array([[0.0, 1.0], [0.0, 0.0]]),
-                      drops=np.zeros((2, 2, 2)), lam=1.0)
-
-
 STEPS = [(0, 1, -1.0, 1, 1), (1, 0, -2.0, 0, 2), (0, 1, -1.0, 1, 3)]  # (s, a, r, s', t)
 PHI, THETA = 0.7, 2.5  # a swap would give 2.5 / (k + 0.7): a different step
 
 
 def replay(name: str, **settings: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     algo = ALGORITHMS[name]
-    valid, n_valid = valid_lists(tiny().valid)
+    valid, n_valid = valid_lists(tiny_mdp().valid)
     Q, table = np.zeros((2, 2)), np.zeros((2, 2))
     counts, scalars = np.zeros((2, 2), dtype=np.int64), np.zeros(4)
     params = algo.params(make_settings(name, phi=PHI, theta=THETA, **settings), 2, 2)

@@ -264,8 +264,7 @@ def test_huge_values_in_files_are_refused_with_their_key(tmp_path: Path) -> None
                        "asks for 1,600,000 runs")):
         start = time.perf_counter()
         with pytest.raises(QGreedyUCBError, match=key):
-            load_experiment(toml(Path(str(time.time_ns())), text) if False else
-                            toml(Path(os.environ.get("TMPDIR", "/tmp")), text, "big.toml"))
+            load_experiment(toml(tmp_path, text, "big.toml"))
         assert time.perf_counter() - start < 5
 
 

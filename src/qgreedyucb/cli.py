@@ -115,9 +115,8 @@ def learner_options(func: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(func)
     def wrapper(**kwargs: Any) -> Any:
-        kwargs["setting_values"] = {k: kwargs.pop(k) for k in found if kwargs.get(k) is not None}
-        for k in found:
-            kwargs.pop(k, None)
+        given = {k: kwargs.pop(k) for k in found}
+        kwargs["setting_values"] = {k: v for k, v in given.items() if v is not None}
         return func(**kwargs)
 
     for option in reversed(options):

@@ -10,6 +10,7 @@ import sys
 import warnings
 from dataclasses import fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -136,6 +137,23 @@ def test_every_setting_has_help_and_reaches_the_cli() -> None:
         for f in fields(algo.settings):
             assert f.metadata.get("help"), (algo.name, f.name)
             assert "--" + f.name.replace("_", "-") in text, f.name
+
+
+def test_environments_take_every_system_key_from_queue_system() -> None:
+    from qgreedyucb.env import QueueSchedulingEnv, QueueSchedulingVectorEnv
+
+    params: dict[str, Any] = {"buffer": 6, "batch": 3, "max_tx": 2, "alpha": 0.5, "lam": 2.0,
+              "power": [0.0, 1.0, 3.0], "overflow": "drop", "drop_penalty": 4.0}
+    assert set(params) == set(QueueSystem.keys())  # a new system key must reach the envs
+    want = QueueSystem(**params)
+    assert QueueSchedulingEnv(**params).system == want
+    assert QueueSchedulingVectorEnv(2, **params).system == want
+    positional = [params[k] for k in QueueSystem.keys()]
+    assert QueueSchedulingEnv(*positional).system == want
+    with pytest.raises(QGreedyUCBError, match="buffr=6: unknown parameter; allowed: buffer"):
+        QueueSchedulingEnv(buffr=6)
+    with pytest.raises(QGreedyUCBError, match="buffer: given both"):
+        QueueSchedulingEnv(6, buffer=6)
 
 
 def test_renamed_setting_is_still_read_with_a_warning() -> None:

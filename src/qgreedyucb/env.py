@@ -23,6 +23,8 @@ from .errors import QGreedyUCBError
 from .system import QueueSystem
 
 ENV_ID = "qgreedyucb/QueueScheduling-v0"
+# The paper's B=12 system (Fig. 3), the environments' defaults; any QueueSystem key overrides.
+DEFAULT_SYSTEM: dict[str, Any] = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4}
 DEFAULT_MAX_EPISODE_STEPS = 10_000
 INVALID_ACTION_MODES = ("clip", "raise", "penalty")
 RESET_OPTIONS = ("queue",)  # reset(options={"queue": q}) starts from queue length q
@@ -43,12 +45,9 @@ def _nearest_valid(valid: np.ndarray) -> np.ndarray:
 class _QueueModel:
     """What both environments share: the validated system and its arrays."""
 
-    def _build(self, buffer: int, batch: int, max_tx: int, alpha: float, lam: float,
-               power: Any, overflow: str, drop_penalty: float, invalid_action: str,
-               invalid_penalty: float, max_episode_steps: int | None) -> None:
-        self.system = QueueSystem(buffer=buffer, batch=batch, max_tx=max_tx, alpha=alpha,
-                                  lam=lam, power=power, overflow=overflow,
-                                  drop_penalty=drop_penalty)
+    def _build(self, system: QueueSystem, invalid_action: str, invalid_penalty: float,
+               max_episode_steps: int | None) -> None:
+        self.system = system
         if invalid_action not in INVALID_ACTION_MODES:
             raise QGreedyUCBError(f"invalid_action={invalid_action!r}: allowed: "
                              + ", ".join(repr(m) for m in INVALID_ACTION_MODES))
@@ -140,9 +139,10 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     ``drops`` of the slot just played.
 
     ## Arguments
-    ``buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty`` as in
-    :class:`qgreedyucb.QueueSystem`; ``invalid_action``, ``invalid_penalty``,
-    ``max_episode_steps``.
+    The system's parameters, by position in the order of :meth:`QueueSystem.keys`
+    (``buffer, batch, max_tx, alpha, ...``) or by name, defaulting to :data:`DEFAULT_SYSTEM`
+    (the paper's B=12, M=5, C=5, alpha=0.4); then, by name only, ``invalid_action``,
+    ``invalid_penalty``, ``max_episode_steps``.
 
     Action masks through wrappers: ``gymnasium.make`` wraps the environment (``TimeLimit``,
     ...), and wrappers do not forward methods; use ``env.unwrapped.action_masks()`` or
@@ -156,11 +156,10 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium convention
 
-    def __init__(self, buffer: int = 12, batch: int = 5, max_tx: int = 5, alpha: float = 0.4,
-                 lam: float = 1.0, power: Any = None, overflow: str = "error",
-                 drop_penalty: float = 0.0, invalid_action: str = "clip",
-                 invalid_penalty: float = 10.0, max_episode_steps: int | None = None) -> None:
-        self._build(buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty,
+    def __init__(self, *system_args: Any, invalid_action: str = "clip",
+                 invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
+                 **system: Any) -> None:
+        self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
                     invalid_action, invalid_penalty, max_episode_steps)
         self.observation_space = spaces.Discrete(self.mdp.n_states)
         self.action_space = spaces.Discrete(self.mdp.n_actions)
@@ -216,14 +215,12 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     metadata: dict[str, Any] = {"render_modes": [],  # noqa: RUF012 - Gymnasium convention
                                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, buffer: int = 12, batch: int = 5, max_tx: int = 5,
-                 alpha: float = 0.4, lam: float = 1.0, power: Any = None,
-                 overflow: str = "error", drop_penalty: float = 0.0,
-                 invalid_action: str = "clip", invalid_penalty: float = 10.0,
-                 max_episode_steps: int | None = None) -> None:
+    def __init__(self, num_envs: int = 1, *system_args: Any, invalid_action: str = "clip",
+                 invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
+                 **system: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
-        self._build(buffer, batch, max_tx, alpha, lam, power, overflow, drop_penalty,
+        self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
                     invalid_action, invalid_penalty, max_episode_steps)
         self.num_envs = num_envs
         self.single_observation_space = spaces.Discrete(self.mdp.n_states)

@@ -272,6 +272,33 @@ class QueueSystem:
         """The parameters of a system, as in Python, TOML files and JSON output."""
         return tuple(f.name for f in fields(cls) if f.init)
 
+    @classmethod
+    def from_arguments(cls, args: Sequence[Any], kwargs: dict[str, Any],
+                       defaults: dict[str, Any] | None = None) -> QueueSystem:
+        """A system from positional and keyword arguments in the order of :meth:`keys`.
+
+        For constructors that take a system's parameters beside their own (the Gymnasium
+        environments): ``args`` fill :meth:`keys` in order, ``kwargs`` name them, ``defaults``
+        fills what neither gives.
+
+        Example:
+            >>> QueueSystem.from_arguments((6, 3), {"max_tx": 3}, {"alpha": 0.4}).label()
+            'B6-M3-C3-a0.4-lam1'
+        """
+        keys = cls.keys()
+        if len(args) > len(keys):
+            raise QGreedyUCBError(f"{len(args)} positional system parameters given; at most "
+                                  f"{len(keys)} allowed: " + ", ".join(keys))
+        unknown = sorted(set(kwargs) - set(keys))
+        if unknown:
+            raise QGreedyUCBError(f"{unknown[0]}={kwargs[unknown[0]]!r}: unknown parameter; "
+                                  "allowed: " + ", ".join(keys))
+        given = dict(zip(keys, args, strict=False))
+        twice = sorted(set(given) & set(kwargs))
+        if twice:
+            raise QGreedyUCBError(f"{twice[0]}: given both by position and by name")
+        return cls(**{**(defaults or {}), **given, **kwargs})
+
     def label(self) -> str:
         """Short readable name that tells apart any two different systems, e.g.
         ``B12-M5-C5-a0.4-lam1`` (power costs other than c**2 and a drop penalty are added:

@@ -17,10 +17,8 @@ from numba import njit
 
 from ..errors import QGreedyUCBError
 from .common import (
-    TIES,
     Algorithm,
-    Settings,
-    check_exploration,
+    EpsilonGreedySettings,
     check_state,
     check_unit,
     epsilon_greedy_act,
@@ -38,20 +36,16 @@ RHO = 0  # scalars[RHO]: the reward-rate estimate
 
 
 @dataclass(frozen=True)
-class ARLSettings(Settings):
+class ARLSettings(EpsilonGreedySettings):
     """Settings of average-payoff RL."""
 
-    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (paper: 0.01)")
-    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0")
-    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0")
     beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
     reference: int = setting(0, "state of the pair pinned to Q = 0", state=True)
     ref_action: int = setting(0, "action of the pair pinned to Q = 0 (valid in the "
                                  "reference state)")
-    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
-        check_exploration(self)
+        super().validate()
         check_unit("beta", self.beta, open_low=True)
         check_state("ref_action", self.ref_action)
 

@@ -185,6 +185,21 @@ class Algorithm:
         return settings.to_params()
 
 
+@dataclass(frozen=True)
+class EpsilonGreedySettings(Settings):
+    """The settings every epsilon-greedy learner with visit-count step sizes shares; a
+    learner's own settings follow these four."""
+
+    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (the paper's "
+                                   "baselines: 0.01)")
+    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
+    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
+    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
+
+    def validate(self) -> None:
+        check_exploration(self)
+
+
 def check_exploration(settings: Settings) -> None:
     """The checks every epsilon-greedy-style learner shares: epsilon in [0, 1], phi, theta > 0."""
     check_unit("epsilon", settings.epsilon)  # type: ignore[attr-defined]

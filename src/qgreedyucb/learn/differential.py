@@ -10,10 +10,8 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Algorithm,
-    Settings,
-    check_exploration,
+    EpsilonGreedySettings,
     check_positive,
     epsilon_greedy_act,
     max_valid,
@@ -27,18 +25,13 @@ RBAR = 0  # scalars[RBAR]: the reward-rate estimate
 
 
 @dataclass(frozen=True)
-class DifferentialSettings(Settings):
+class DifferentialSettings(EpsilonGreedySettings):
     """Settings of Differential Q-learning."""
 
-    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (0.01 as for the "
-                                   "paper's baselines)")
-    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0")
-    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0")
     eta: float = setting(0.1, "reward-rate step relative to the Q step, > 0")
-    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
-        check_exploration(self)
+        super().validate()
         check_positive("eta", self.eta)
 
 

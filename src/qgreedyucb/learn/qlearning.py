@@ -12,10 +12,8 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Algorithm,
-    Settings,
-    check_exploration,
+    EpsilonGreedySettings,
     epsilon_greedy_act,
     max_valid,
     setting,
@@ -27,17 +25,10 @@ CITATION = ("Abounadi, Bertsekas, Borkar (2001), Learning algorithms for Markov 
 
 
 @dataclass(frozen=True)
-class QLearningSettings(Settings):
+class QLearningSettings(EpsilonGreedySettings):
     """Settings of RVI Q-learning."""
 
-    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (paper: 0.01)")
-    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
-    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
     reference: int = setting(0, "reference state i of f(Q) = max_v Q(i, v)", state=True)
-    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
-
-    def validate(self) -> None:
-        check_exploration(self)
 
 
 EPSILON, PHI, THETA, REFERENCE, TIE = QLearningSettings.index(

@@ -13,10 +13,8 @@ from dataclasses import dataclass
 from numba import njit
 
 from .common import (
-    TIES,
     Algorithm,
-    Settings,
-    check_exploration,
+    EpsilonGreedySettings,
     check_unit,
     epsilon_greedy_act,
     max_valid,
@@ -30,18 +28,13 @@ RHO = 0  # scalars[RHO]: the reward-rate estimate
 
 
 @dataclass(frozen=True)
-class RLearningSettings(Settings):
+class RLearningSettings(EpsilonGreedySettings):
     """Settings of R-learning."""
 
-    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (0.01 as for the "
-                                   "paper's baselines)")
-    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0")
-    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0")
     beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
-    ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
-        check_exploration(self)
+        super().validate()
         check_unit("beta", self.beta, open_low=True)
 
 

@@ -24,5 +24,7 @@ for algorithm, settings, system, steps, seed in json.loads(sys.argv[1]):
     st = run.state
     out.append({"Q": st["Q"].tolist(), "table": st["table"].tolist(),
                 "counts": st["counts"].tolist(), "scalars": st["scalars"].tolist(),
-                "reward_sum": st["reward_sum"], "s": st["s"]})
+                "work": [w.tolist() for w in st["work"]],
+                "reward_sum": st["reward_sum"], "s": st["s"],
+                "shadow_sum": st["shadow_sum"], "s_shadow": st["s_shadow"]})
 print(json.dumps(out))

@@ -121,7 +121,11 @@ def test_kernel_indices_are_the_settings_field_order() -> None:
         for name in names:
             (i,) = algo.settings.index(name)
             value = getattr(settings, name)
-            choices = next(f for f in fields(settings) if f.name == name).metadata["choices"]
+            meta = next(f for f in fields(settings) if f.name == name).metadata
+            if not meta["kernel"]:
+                assert math.isnan(params[i]), (algo.name, name)
+                continue
+            choices = meta["choices"]
             assert params[i] == (choices.index(value) if choices else value), (algo.name, name)
         with pytest.raises(AttributeError):
             algo.settings.index("no_such_setting")
@@ -174,9 +178,10 @@ def replay(name: str, **settings: object) -> tuple[np.ndarray, np.ndarray, np.nd
     Q, table = np.zeros((2, 2)), np.zeros((2, 2))
     counts, scalars = np.zeros((2, 2), dtype=np.int64), np.zeros(4)
     params = algo.params(make_settings(name, phi=PHI, theta=THETA, **settings), 2, 2)
+    work = algo.workspace(make_settings(name), tiny_mdp(), np.zeros(2, dtype=np.int64))
     for s, a, r, s_next, t in STEPS:
-        algo.update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-                    seed_streams(0)[1])
+        algo.update(s, a, 0, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+                    work, seed_streams(0)[1])
     return Q, table, scalars
 
 

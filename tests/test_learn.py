@@ -38,6 +38,7 @@ CASES = [
                                       "phi": 0.5, "theta": 0.5}),
     ("differential", {}), ("differential", {"eta": 0.5, "epsilon": 0.2, "ties": "lowest",
                                             "phi": 0.9, "theta": 1.5}),
+    ("fixed", {}), ("fixed", {"policy": "0,1,1,1,1,1,1,2,3,4,5,5,5"}),
 ]
 
 
@@ -58,7 +59,10 @@ def test_compiled_equals_interpreted_step_for_step() -> None:
         for key in ("Q", "table", "counts", "scalars"):
             np.testing.assert_array_equal(r.state[key], np.array(ref[key]), err_msg=f"{name} "
                                           f"{settings} {key}")
-        assert r.state["reward_sum"] == ref["reward_sum"] and r.state["s"] == ref["s"]
+        for mine, theirs in zip(r.state["work"], ref["work"], strict=True):
+            np.testing.assert_array_equal(mine, np.array(theirs), err_msg=f"{name} work")
+        for key in ("reward_sum", "s", "shadow_sum", "s_shadow"):
+            assert r.state[key] == ref[key], (name, settings, key)
 
 
 def tiny_mdp() -> TabularMDP:
@@ -83,7 +87,8 @@ def one_update(name: str, settings: dict[str, object], s: int, a: int, r: float,
     counts = np.zeros((2, 2), dtype=np.int64) if counts is None else counts.copy()
     scalars = np.zeros(4) if scalars is None else scalars.copy()
     params = algo.params(make_settings(name, **settings), 2, 2)
-    algo.update(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params,
+    work = algo.workspace(make_settings(name, **settings), mdp, np.zeros(2, dtype=np.int64))
+    algo.update(s, a, 0, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, work,
                 seed_streams(0)[1])
     return q, table, scalars
 
@@ -130,8 +135,9 @@ def test_known_answer_baselines() -> None:
 def test_learners_only_take_valid_actions() -> None:
     mdp = QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp()
     for name in ALGORITHMS:
-        r = Run(mdp, name, make_settings(name, **({} if name == "qgreedyucb" else
-                                                  {"epsilon": 0.5})), steps=20_000).run()
+        explore = {"epsilon": 0.5} if "epsilon" in ALGORITHMS[name].settings().as_dict() \
+            and name != "qgreedyucb" else {}
+        r = Run(mdp, name, make_settings(name, **explore), steps=20_000).run()
         assert not r.state["counts"][~mdp.valid].any()
 
 
@@ -174,16 +180,18 @@ def test_same_seed_same_arrivals_for_every_algorithm() -> None:
 
 
 @njit
-def _uniform_act(s, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def _uniform_act(s, t, q, table, counts, scalars, valid, n_valid, params, work, rng):  # type: ignore[no-untyped-def]
     return valid[s, randint(rng, n_valid[s])]
 
 
 @njit
-def _record(s, a, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, rng):  # type: ignore[no-untyped-def]
+def _record(s, a, outcome, r, s_next, t, q, table, counts, scalars, valid, n_valid, params,  # type: ignore[no-untyped-def]
+            work, rng):
     counts[s, a] += 1
     q[s, a] += r  # reward sum of the pair
     if s_next != s - a:  # an arrival
         table[s, a] += 1.0
+        work[0][0] += outcome  # the outcome slot says "arrival" exactly when one came
 
 
 def test_environment_half_matches_transition_law() -> None:
@@ -193,9 +201,12 @@ def test_environment_half_matches_transition_law() -> None:
     q, table = np.zeros(mdp.valid.shape), np.zeros(mdp.valid.shape)
     counts = np.zeros(mdp.valid.shape, dtype=np.int64)
     env, agent = seed_streams(123)
-    make_advance(_uniform_act, _record)(400_000, 0, 0, mdp.next_state, mdp.next_prob,
-            mdp.next_reward, valid, n_valid, q, table, counts, np.zeros(4), np.zeros(1),
-            agent, env)
+    work = (np.zeros(1),)
+    shadow = np.zeros(mdp.n_states, dtype=np.int64) + mdp.greedy(mdp.reward)
+    make_advance(_uniform_act, _record)(400_000, 0, 0, 0, mdp.next_state, mdp.next_prob,
+            mdp.next_reward, valid, n_valid, shadow, q, table, counts, np.zeros(4),
+            np.zeros(1), work, agent, env)
+    assert work[0][0] == table.sum()
     seen = counts > 0
     n = counts[seen]
     freq = table[seen] / n

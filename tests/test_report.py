@@ -56,7 +56,8 @@ def test_report_numbers_are_the_results_store_numbers(tiny: tuple[Path, dict]) -
     paired = paired_regret(runs, checkpoints)
     row = next(c for c in claims if c["claim"].startswith("Q-greedyUCB's regret is lower")
                and "B12" in c["claim"])
-    p = paired[(paired["system"] == "B12-M5-C5-a0.4-lam1") & (paired["baseline"] == "qlearning")]
+    p = paired[(paired["system"] == "B12-M5-C5-a0.4-lam1") & (paired["baseline"] == "qlearning")
+               & (paired["measure"] == "coupled_regret")]  # the measure this verdict reads
     end = p[p["t"] == p["t"].max()].iloc[0]
     assert f"{100 * end['reduction']:+.1f}%" in row["measured"]
     overlap = next(c for c in claims if c["claim"].startswith("Learned policies overlap"))

@@ -327,14 +327,17 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
     g = first.optimal_gain
     click.echo(f"{algorithm} on {system.label()}: {n_steps:,} steps x {seeds} seeds; "
                f"optimal gain {g:.6f}")
-    click.echo(" seed  avg reward     regret   greedy gain  converged at  steps/s")
+    click.echo(" seed  avg reward     regret    coupled   greedy gain  converged at  steps/s")
     for t in traces:
         conv = "-" if t.converged_at is None else f"{t.converged_at:,}"
         click.echo(f"{t.seed:>5}  {t.final_average_reward:10.5f}  {t.final_regret:9.4g}  "
-                   f"{t.greedy_gain[-1]:12.6f}  {conv:>12}  {t.steps_per_second:8.3g}")
+                   f"{t.final_coupled_regret:9.4g}  {t.greedy_gain[-1]:12.6f}  {conv:>12}  "
+                   f"{t.steps_per_second:8.3g}")
     optimal = sum(t.converged_at is not None for t in traces)
     click.echo(f"final greedy policy optimal in {optimal}/{seeds} seeds; mean regret "
-               f"{np.mean([t.final_regret for t in traces]):.6g}")
+               f"{np.mean([t.final_regret for t in traces]):.6g} (t g* - sum r), mean coupled "
+               f"regret {np.mean([t.final_coupled_regret for t in traces]):.6g} (against the "
+               "optimal policy on the same arrivals)")
     click.echo("  q  optimal  learned (one column per seed)")
     for q in range(mdp.n_states):
         learned = " ".join(str(int(t.greedy[-1][q])) for t in traces)
@@ -461,11 +464,13 @@ def results(results_dir: str, as_json: bool) -> None:
         click.echo(_summary_table(summary))
         if paired is not None and not paired.empty:
             click.echo("regret reduction of qgreedyucb, 1 - R_qgreedyucb / R_baseline "
-                       "[95% CI]:")
+                       "[95% CI] (regret: t g* - sum r; coupled: against the optimal policy "
+                       "on the same arrivals):")
             for _, row in paired.iterrows():
-                click.echo(f"  {row['system']:<24} vs {row['baseline']:<24} t={row['t']:<9.0e}"
-                           f" {row['reduction']:+7.1%} [{row['reduction_low']:+.1%}, "
-                           f"{row['reduction_high']:+.1%}]")
+                measure = "coupled" if row["measure"] == "coupled_regret" else "regret"
+                click.echo(f"  {row['system']:<24} vs {row['baseline']:<24} {measure:<7} "
+                           f"t={row['t']:<9.0e} {row['reduction']:+7.1%} "
+                           f"[{row['reduction_low']:+.1%}, {row['reduction_high']:+.1%}]")
 
 
 @cli.command()

@@ -100,6 +100,14 @@ UP_TO_FROM = 10**4         # "up to 12%" is read from 10^4 on (earlier: the untr
 MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a verdict
 MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
+# Which regret a verdict reads. t g* - sum r (the paper's definition) carries the arrivals' own
+# noise: the optimal policy itself scores about +-3e4 on it after 1e7 steps on B=12. The
+# coupled regret (against the optimal policy on the same arrivals) does not, so growth and
+# ratios are read on it; the "12%" claim is read on the paper's definition, and both shown.
+FLAT_MEASURE = "coupled_regret"
+LOWER_MEASURE = "coupled_regret"
+TWELVE_MEASURE = "regret"
+MEASURE_LABELS = {"regret": "t g* - sum r", "coupled_regret": "coupled"}
 
 
 @dataclass
@@ -142,6 +150,11 @@ class Evidence:
             return (f"{self.steps:.0e} steps per run; the paper's claims are about "
                     f"{MIN_STEPS:.0e} steps and more")
         return None
+
+    def pairs(self, measure: str, frame: Any = None) -> Any:
+        """The paired comparisons on one regret measure."""
+        p = self.paired if frame is None else frame
+        return p[p["measure"] == measure]
 
     def metric(self, system: str, algorithm: str, metric: str) -> Any:
         s = self.summary
@@ -244,30 +257,38 @@ def claim_policies_overlap(ev: Evidence) -> Claim:
 
 
 def claim_regret_flat(ev: Evidence, system: str) -> Claim | None:
-    reg = ev.metric(system, "qgreedyucb", "regret")
+    reg = ev.metric(system, "qgreedyucb", FLAT_MEASURE)
     flat, last = PAPER["flat_after"], int(reg.index.max()) if len(reg) else 0
     if reg.empty or flat not in reg.index or last <= flat:
         return None
     r1, r2 = reg.loc[flat, "mean"], reg.loc[last, "mean"]
     growth = (r2 - r1) / abs(r1) if r1 else math.inf
-    ql = ev.metric(system, "qlearning", "regret")
+    ql = ev.metric(system, "qlearning", FLAT_MEASURE)
+    noisy = ev.metric(system, "qgreedyucb", "regret")
     ql_growth = ((ql.loc[last, "mean"] - ql.loc[flat, "mean"]) / abs(ql.loc[flat, "mean"])
                  if flat in ql.index and last in ql.index else math.nan)
     ok = growth <= MAX_FLAT_GROWTH
-    verdict, why = _judged(ev, ok, f"verdict: the regret grows by at most "
+    verdict, why = _judged(ev, ok, f"verdict: the coupled regret grows by at most "
                                    f"{MAX_FLAT_GROWTH:.0%} between 10^6 and the end",
-                           "the regret keeps growing after 10^6 steps")
+                           "the coupled regret keeps growing after 10^6 steps")
+    why += (" (read on the coupled regret, against the optimal policy on the same arrivals: "
+            "t g* - sum r carries the arrivals' noise, about +-3e4 at 1e7 steps on B=12)")
+    extra = ""
+    if flat in noisy.index and last in noisy.index:
+        extra = (f"; t g* - sum r {noisy.loc[flat, 'mean']:.4g} at 10^6, "
+                 f"{noisy.loc[last, 'mean']:.4g} at {last:.0e}")
     return Claim(
         f"Q-greedyUCB's regret is almost flat after about 10^6 steps ({system})",
         "regret ~ 0 after 10^6 (Fig. 5)",
-        f"regret {r1:.4g} at 10^6, {r2:.4g} at {last:.0e}: growth {growth:+.0%} "
-        f"(Q-learning {ql_growth:+.0%})", verdict, why)
+        f"coupled regret {r1:.4g} at 10^6, {r2:.4g} at {last:.0e}: growth {growth:+.0%} "
+        f"(Q-learning {ql_growth:+.0%}){extra}", verdict, why)
 
 
 def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
     rows, ok = [], True
     for base in ("qlearning", "arl"):
-        p = ev.paired[(ev.paired["system"] == system) & (ev.paired["baseline"] == base)]
+        paired = ev.pairs(LOWER_MEASURE)
+        p = paired[(paired["system"] == system) & (paired["baseline"] == base)]
         if p.empty:
             continue
         end = p[p["t"] == p["t"].max()].iloc[0]
@@ -277,8 +298,9 @@ def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
     if not rows:
         return None
     verdict, why = _judged(
-        ev, ok, "relative regret reduction 1 - R_ucb/R_baseline over the same seeds, "
-                "95% paired bootstrap interval above 0",
+        ev, ok, "relative reduction of the coupled regret 1 - R_ucb/R_baseline over the "
+                "same seeds, 95% paired bootstrap interval above 0 (the coupled regret: its "
+                "denominator has no arrival noise)",
         "the interval of some reduction reaches 0 or below")
     return Claim(f"Q-greedyUCB's regret is lower than Q-learning's and ARL's ({system})",
                  "lower (Figs. 4-5)", "; ".join(rows), verdict, why)
@@ -287,7 +309,9 @@ def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
 def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
     detail, contains = [], []
     for base in ("qlearning", "arl"):
-        for label, frame in (("t g* - sum r", ev.paired), ("area", ev.paired_area)):
+        for label, frame in (("t g* - sum r", ev.pairs("regret")),
+                             ("coupled", ev.pairs("coupled_regret")),
+                             ("area", ev.pairs("regret", ev.paired_area))):
             p = frame[(frame["system"] == system) & (frame["baseline"] == base)
                       & (frame["t"] >= UP_TO_FROM)]
             if p.empty:
@@ -296,7 +320,7 @@ def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
                 f"t={int(r['t']):.0e} " + _pct(r["reduction"], r["reduction_low"],
                                                r["reduction_high"])
                 for _, r in p.iterrows()))
-            if label == "t g* - sum r":
+            if label == MEASURE_LABELS[TWELVE_MEASURE]:
                 top = p.loc[p["reduction"].idxmax()]  # "up to": the largest reduction
                 contains.append(bool(top["reduction_low"] <= PAPER["reduction"]
                                      <= top["reduction_high"]))
@@ -312,7 +336,8 @@ def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
             "the largest reduction against each baseline excludes 12%; the paper does not "
             "define the figure: Fig. 5 shades the area between the running average reward "
             "and g* ('area' rows, log-time axis), the text defines regret as t g* minus the "
-            "reward sum")
+            "reward sum (the verdict reads that one; 'coupled' rows: against the optimal "
+            "policy on the same arrivals)")
     else:
         verdict, why = "ambiguous", "12% is inside the interval against one baseline only"
     return Claim(f"Regret reduced \"by up to 12%\" ({system})", "up to 12%",
@@ -487,13 +512,19 @@ def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[An
     exact_rows = [[k, v["system"], f"{v['gain']:.6f}", ",".join(map(str, v["policy"])),
                    f"{v['delay']:.4f}", f"{v['power']:.4f}"]
                   for k, v in exact.items() if isinstance(v, dict) and "gain" in v]
+    last = summary["t"] == summary["steps"]
     stats = summary[summary["metric"].isin(["final_average_reward", "fraction_optimal",
-                                            "policy_regret"])]
+                                            "policy_regret"])
+                    | (summary["metric"].isin(["regret", "coupled_regret"]) & last)]
     stat_rows = [[r["system"], r["variant"], r["metric"], str(r["n"]),
                   _ci(r["mean"], r["low"], r["high"], "{:.4g}")] for _, r in stats.iterrows()]
     notes = [
-        "Regret is `t·g* − Σ rewards` (realised) unless a row says 'area'; g* comes from "
-        "policy iteration.",
+        "Two regrets: `t·g* − Σ rewards` (the paper's, realised; g* from policy iteration) "
+        "and the coupled regret, the rewards of the exact optimal policy run on the same "
+        "arrivals minus the learner's. The first carries the arrivals' own noise (the "
+        "optimal policy scores about ±3·10⁴ on it after 10⁷ steps on B=12); the second does "
+        "not. The 'almost flat' and 'lower' verdicts read the coupled regret; the '12%' "
+        "verdict reads the paper's definition; 'area' rows are the area of Fig. 5.",
         f"A learning claim needs at least {MIN_SEEDS} seeds and {MIN_STEPS:.0e} steps per "
         f"run; below that its verdict is '{NOT_ENOUGH}'.",
         "R-learning and Differential Q-learning are extra rows, not in the paper.",

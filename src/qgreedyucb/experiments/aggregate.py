@@ -66,6 +66,11 @@ def bootstrap_band(matrix: Any, confidence: float = 0.95, n_resamples: int = 999
     return mean, low, high
 
 
+# The two cumulative regrets: t g* - sum r (the paper's), and against the optimal policy run
+# on the same arrivals (no arrival noise).
+REGRETS = ("regret", "coupled_regret")
+
+
 def decades(steps: int) -> list[int]:
     """Powers of ten up to ``steps``, from 10**2, and ``steps`` itself."""
     out = [10 ** k for k in range(2, int(math.log10(steps)) + 1)]
@@ -75,7 +80,9 @@ def decades(steps: int) -> list[int]:
 def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
     """Per group: mean and interval of the final average reward, the policy regret, the
     fraction of seeds whose final greedy policy is optimal, the step of convergence (over the
-    seeds that converged), and the cumulative regret at every decade and at the last step.
+    seeds that converged), and the cumulative regret (``regret``, t g* - sum r, and
+    ``coupled_regret``, against the optimal policy on the same arrivals) at every decade and
+    at the last step.
 
     Returns:
         A long DataFrame: ``group, system, algorithm, variant, settings, steps, metric, t, n,
@@ -100,47 +107,58 @@ def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
         add("fraction_optimal", steps, g["optimal"].astype(float))
         add("converged_at", steps, g["converged_at"].dropna().astype(float))
         cp = checkpoints[checkpoints["id"].isin(g["id"])]
-        for t in decades(steps):
-            add("regret", t, cp.loc[cp["t"] == t, "regret"])
+        for measure in REGRETS:
+            if measure not in cp.columns:
+                continue
+            for t in decades(steps):
+                add(measure, t, cp.loc[cp["t"] == t, measure])
         add("optimal_gain", steps, g["optimal_gain"])
     columns = ["group", *DESCRIBE, "metric", "t", "n", "mean", "low", "high"]
     return pd.DataFrame(rows, columns=columns)
 
 
 def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
-                  confidence: float = 0.95) -> Any:
+                  confidence: float = 0.95, measures: tuple[str, ...] = REGRETS) -> Any:
     """Regret of ``target`` against each other algorithm on the same systems and seeds.
 
-    For every decade t: ``reduction = 1 - mean(R_target) / mean(R_baseline)`` (the relative
-    regret reduction; 0.12 is "12% less regret"), with a paired bootstrap interval over seeds,
+    For each regret measure of ``measures`` found in ``checkpoints`` and every decade t:
+    ``reduction = 1 - mean(R_target) / mean(R_baseline)`` (the relative regret reduction;
+    0.12 is "12% less regret"), with a paired bootstrap interval over seeds,
     and the mean paired difference ``R_baseline - R_target`` with its interval.
 
     Only runs of one pairing (same system, steps and checkpoints) are compared, and within
     it variant by variant (``variant`` column of :func:`load_results`), seed by seed.
 
     Returns:
-        DataFrame: ``system, target, baseline, t, n, reduction, reduction_low, reduction_high,
-        difference, difference_low, difference_high``.
+        DataFrame: ``system, target, baseline, measure, t, n, reduction, reduction_low,
+        reduction_high, difference, difference_low, difference_high``. On the same seeds the
+        difference is the same for both measures (the optimal policy's rewards cancel); the
+        reduction is not: its denominator, the baseline's coupled regret, has no arrival
+        noise.
     """
     import pandas as pd
 
     rows = []
-    for _, g in runs.groupby("pairing", sort=False):
-        system = str(g["system"].iloc[0])
-        for target_variant, mine in g[g["algorithm"] == target].groupby("variant", sort=False):
-            others = g[g["algorithm"] != target]
-            for baseline, other in others.groupby("variant", sort=False):
-                rows += _paired_rows(system, str(target_variant), str(baseline), mine, other,
-                                     checkpoints, confidence)
+    for measure in (m for m in measures if m in checkpoints.columns):
+        for _, g in runs.groupby("pairing", sort=False):
+            system = str(g["system"].iloc[0])
+            mine_all = g[g["algorithm"] == target]
+            for target_variant, mine in mine_all.groupby("variant", sort=False):
+                others = g[g["algorithm"] != target]
+                for baseline, other in others.groupby("variant", sort=False):
+                    rows += _paired_rows(system, str(target_variant), str(baseline), mine,
+                                         other, checkpoints, confidence, measure)
     return pd.DataFrame(rows, columns=PAIRED_COLUMNS)
 
 
-PAIRED_COLUMNS = ["system", "target", "baseline", "t", "n", "reduction", "reduction_low",
-                  "reduction_high", "difference", "difference_low", "difference_high"]
+PAIRED_COLUMNS = ["system", "target", "baseline", "measure", "t", "n", "reduction",
+                  "reduction_low", "reduction_high", "difference", "difference_low",
+                  "difference_high"]
 
 
 def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,
-                 checkpoints: Any, confidence: float) -> list[dict[str, Any]]:
+                 checkpoints: Any, confidence: float, measure: str = "regret"
+                 ) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     seeds = sorted(set(mine["seed"]) & set(other["seed"]))
     if not seeds:
@@ -149,7 +167,7 @@ def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,
     id_t = mine.set_index("seed").loc[seeds, "id"]
     id_b = other.set_index("seed").loc[seeds, "id"]
     for t in decades(steps):
-        at_t = checkpoints[checkpoints["t"] == t].set_index("id")["regret"]
+        at_t = checkpoints[checkpoints["t"] == t].set_index("id")[measure]
         r_t = at_t.reindex(id_t.values).to_numpy(float)
         r_b = at_t.reindex(id_b.values).to_numpy(float)
         ok = np.isfinite(r_t) & np.isfinite(r_b)
@@ -158,7 +176,8 @@ def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,
             continue
         red, red_lo, red_hi = paired_ratio_ci(r_t, r_b, confidence)
         diff, diff_lo, diff_hi = bootstrap_ci(r_b - r_t, confidence)
-        rows.append({"system": system, "target": target, "baseline": baseline, "t": t,
+        rows.append({"system": system, "target": target, "baseline": baseline,
+                     "measure": measure, "t": t,
                      "n": int(r_t.size), "reduction": red, "reduction_low": red_lo,
                      "reduction_high": red_hi, "difference": diff,
                      "difference_low": diff_lo, "difference_high": diff_hi})

@@ -64,11 +64,18 @@ def final_policies(runs: Any) -> dict[str, list[int]]:
     return out
 
 
+# The regret figures: file prefix (the checkpoint column) and y-axis label.
+REGRET_LABELS = {"regret": "cumulative regret t g* - sum r",
+                 "coupled_regret": "coupled regret (optimal policy, same arrivals)"}
+
+
 def plot_results(root: str | Path, out: str | Path | None = None,
                  runs: Any = None, checkpoints: Any = None) -> list[Path]:
     """Draw every figure for the results in ``root`` into ``out`` (default ``root/figures``).
 
-    Per system (and run length): average reward (Fig. 4), regret linear (Fig. 5) and log-log,
+    Per system (and run length): average reward (Fig. 4), both regrets (``regret_*``:
+    t g* - sum r as in Fig. 5; ``coupled_regret_*``: against the optimal policy on the same
+    arrivals) linear and log-log,
     final policies (Fig. 3), and the delay-power plane with each learner's most common final
     policy. Per group of systems that differ only in alpha: the optimal policies and the
     learners' average reward curves for each alpha (Fig. 6).
@@ -91,11 +98,15 @@ def plot_results(root: str | Path, out: str | Path | None = None,
         written += plots.save_figure(plots.average_reward_plot(
             bands(checkpoints, g, "average_reward", with_seeds=True), optimal_gain=gain,
             title=title), out / f"average_reward_{slug}")
-        regret = bands(checkpoints, g, "regret")
-        written += plots.save_figure(plots.regret_plot(regret, title=title),
-                                     out / f"regret_{slug}")
-        written += plots.save_figure(plots.regret_plot(regret, loglog=True, title=title),
-                                     out / f"regret_loglog_{slug}")
+        for measure, ylabel in REGRET_LABELS.items():
+            if measure not in checkpoints.columns:
+                continue
+            regret = bands(checkpoints, g, measure)
+            written += plots.save_figure(plots.regret_plot(regret, ylabel=ylabel, title=title),
+                                         out / f"{measure}_{slug}")
+            written += plots.save_figure(
+                plots.regret_plot(regret, loglog=True, ylabel=ylabel, title=title),
+                out / f"{measure}_loglog_{slug}")
         written += plots.save_figure(plots.policy_plot(
             final_policies(g), optimal_policy=list(g["optimal_policy"].iloc[0]), title=title),
             out / f"policy_{slug}")

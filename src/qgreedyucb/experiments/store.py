@@ -4,8 +4,8 @@ Layout of ``--out DIR``::
 
     DIR/manifest.json             package and dependency versions, experiments run here
     DIR/runs/<id>/spec.json       the resolved RunSpec
-    DIR/runs/<id>/trace.parquet   the checkpoints (t, average_reward, regret, greedy_gain,
-                                  greedy)
+    DIR/runs/<id>/trace.parquet   the checkpoints (t, average_reward, regret,
+                                  coupled_regret, greedy_gain, greedy)
     DIR/runs/<id>/summary.json    final figures, and the SHA-256 of the two other files
 
 A run folder is written under a temporary name and renamed into place only when complete. A
@@ -45,8 +45,8 @@ from .spec import RunSpec
 
 # Every key of summary.json that a reader uses: a folder missing one is corrupt.
 SUMMARY_KEYS = ("id", "name", "algorithm", "seed", "steps", "final_average_reward", "regret",
-                "greedy", "greedy_gain", "policy_regret", "converged_at", "optimal_gain",
-                "optimal_policy", "steps_per_second", "wall_seconds", "sha256")
+                "coupled_regret", "greedy", "greedy_gain", "policy_regret", "converged_at",
+                "optimal_gain", "optimal_policy", "steps_per_second", "wall_seconds", "sha256")
 MANIFEST = "manifest.json"
 LOCK = ".qgreedyucb.lock"
 WRITER = ".writer"  # the token inside a temporary run folder that proves it is ours
@@ -111,6 +111,7 @@ class ResultStore:
                 "t": pa.array(trace.t, pa.int64()),
                 "average_reward": pa.array(trace.average_reward, pa.float64()),
                 "regret": pa.array(trace.regret, pa.float64()),
+                "coupled_regret": pa.array(trace.coupled_regret, pa.float64()),
                 "greedy_gain": pa.array(trace.greedy_gain, pa.float64()),
                 "greedy": pa.array([row.tolist() for row in trace.greedy],
                                    pa.list_(pa.int64())),
@@ -169,6 +170,9 @@ class ResultStore:
         if not isinstance(summary, dict):
             return "summary.json is not a JSON object"
         missing = [k for k in SUMMARY_KEYS if k not in summary]
+        if missing == ["coupled_regret"]:
+            return ("outdated: written before runs recorded coupled_regret; set aside and "
+                    "run again")
         if missing:
             return f"summary.json lacks {missing[0]}"
         if not isinstance(summary["sha256"], dict):
@@ -353,7 +357,7 @@ def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     return f"{algorithm}({', '.join(changed)})" if changed else algorithm
 
 
-TRACE_COLUMNS = ("t", "average_reward", "regret", "greedy_gain", "greedy")
+TRACE_COLUMNS = ("t", "average_reward", "regret", "coupled_regret", "greedy_gain", "greedy")
 
 
 def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None, *,
@@ -365,8 +369,9 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
         figures, ``group``: the runs that differ only in their seed, ``pairing``: the runs
         on the same system with the same steps and checkpoints, whose seeds share arrivals),
         and one row per checkpoint of every run (``id``, ``t``, ``average_reward``,
-        ``regret``, ``greedy_gain``, ``policy_regret``). Corrupt folders are skipped, with a
-        warning naming them (``warn=False``: silently; :meth:`ResultStore.scan` lists them).
+        ``regret``, ``coupled_regret``, ``greedy_gain``, ``policy_regret``). Corrupt folders
+        are skipped, with a warning naming them (``warn=False``: silently;
+        :meth:`ResultStore.scan` lists them).
     """
     import pandas as pd
 
@@ -399,7 +404,8 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
                "seed": spec.seed, "steps": spec.steps,
                "checkpoints_per_decade": spec.checkpoints_per_decade}
         row.update({f"system.{k}": v for k, v in spec.system.items() if k != "power"})
-        row.update({k: summary[k] for k in ("final_average_reward", "regret", "greedy_gain",
+        row.update({k: summary[k] for k in ("final_average_reward", "regret",
+                                            "coupled_regret", "greedy_gain",
                                             "policy_regret", "converged_at", "optimal_gain",
                                             "steps_per_second", "wall_seconds")})
         row["greedy"] = summary["greedy"]

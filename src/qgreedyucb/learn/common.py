@@ -84,7 +84,7 @@ def epsilon_greedy_act(epsilon_index: int, ties_index: int) -> Any:
     and so one compiled loop per update)."""
 
     @njit(inline="always")
-    def act(s, t, Q, table, counts, scalars, valid, n_valid, params, rng):
+    def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
         return epsilon_greedy(Q, s, valid, n_valid, params[epsilon_index],
                               params[ties_index] == 0.0, rng)
 
@@ -98,12 +98,13 @@ def step_size(k: int, phi: float, theta: float) -> float:
 
 
 def setting(default: Any, help: str, *, choices: tuple[str, ...] | None = None,
-            state: bool = False) -> Any:
+            state: bool = False, kernel: bool = True) -> Any:
     """Declare one learner setting: its default, its help text (shown by ``--help``) and,
     for a string setting, its allowed values; ``state=True`` marks a state index (checked
-    against the MDP)."""
+    against the MDP); ``kernel=False`` a setting the kernel does not read from its
+    parameters (such as a policy, turned into arrays by the learner's workspace)."""
     return field(default=default, metadata={"help": help, "choices": choices,
-                                            "state": state})
+                                            "state": state, "kernel": kernel})
 
 
 @dataclass(frozen=True)
@@ -139,12 +140,15 @@ class Settings:
 
     def to_params(self) -> np.ndarray:
         """The settings as a float64 array for the compiled kernel (a string setting as the
-        index of its value among its choices)."""
+        index of its value among its choices; a ``kernel=False`` setting as NaN)."""
         out = []
         for f in fields(self):
             v = getattr(self, f.name)
             choices = f.metadata.get("choices")
-            out.append(float(choices.index(v) if choices is not None else v))
+            if not f.metadata.get("kernel", True):
+                out.append(float("nan"))
+            else:
+                out.append(float(choices.index(v) if choices is not None else v))
         return np.array(out, dtype=np.float64)
 
     def as_dict(self) -> dict[str, object]:
@@ -169,6 +173,12 @@ class Algorithm:
         in_paper: whether the paper compares against it.
         prepare: builds the kernel parameters from the settings and (S, A) when they need
             the MDP (default: :meth:`Settings.to_params`).
+        make_workspace: builds the learner's ``work`` arrays from the settings, the MDP and
+            the exact optimal policy (see :meth:`workspace`); a learner that uses known
+            structure reads it here, from :attr:`TabularMDP.exogenous`, never the law it has
+            to learn.
+        policy: the learner's current policy from its run state (default: argmax of Q,
+            lowest on ties; see :meth:`greedy`).
     """
 
     name: str
@@ -178,11 +188,27 @@ class Algorithm:
     citation: str
     in_paper: bool = False
     prepare: Callable[..., np.ndarray] | None = None
+    make_workspace: Callable[..., tuple[np.ndarray, ...]] | None = None
+    policy: Callable[[dict[str, Any], TabularMDP], np.ndarray] | None = None
 
     def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
         if self.prepare is not None:
             return self.prepare(settings, n_states, n_actions)
         return settings.to_params()
+
+    def workspace(self, settings: Settings, mdp: TabularMDP,
+                  optimal_policy: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The learner's own arrays (the ``work`` tuple its kernels get), built from the
+        settings and what the learner may know of the MDP (default: one unused array)."""
+        if self.make_workspace is not None:
+            return tuple(self.make_workspace(settings, mdp, optimal_policy))
+        return (np.zeros(1),)
+
+    def greedy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+        """The policy the learner would follow now (recorded at every checkpoint)."""
+        if self.policy is not None:
+            return np.asarray(self.policy(state, mdp), dtype=np.int64)
+        return mdp.greedy(state["Q"])
 
 
 @dataclass(frozen=True)

@@ -40,42 +40,60 @@ def loop_jit() -> Any:
     return functools.partial(njit, _nrt=False)
 
 
+@njit(inline="always")
+def successor(next_prob: np.ndarray, s: int, a: int, u: float) -> int:
+    """The successor slot ``k`` of ``(s, a)`` that the uniform ``u`` picks (inverse CDF)."""
+    last = next_prob.shape[2] - 1
+    k = 0
+    acc = next_prob[s, a, 0]
+    while u >= acc and k < last and next_prob[s, a, k + 1] > 0.0:
+        k += 1
+        acc += next_prob[s, a, k]
+    return k
+
+
 @functools.cache
 def make_advance(act: Any, update: Any) -> Any:
     """The compiled loop specialised to one algorithm's ``act`` and ``update`` (cached).
 
-    ``act(s, t, Q, table, counts, scalars, valid, n_valid, params, rng) -> a`` and
-    ``update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng)``
-    are captured by the loop rather than passed in, so Numba inlines them into it; and the
-    loop runs without reference counting (it allocates nothing), so the arrays handed to the
-    inlined helpers cost no atomic operations. Each choice is worth 2-3x (measured).
+    ``act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng) -> a`` and
+    ``update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+    work, rng)`` (``outcome`` the successor slot k drawn, the exogenous outcome; ``work`` the
+    learner's own tuple of arrays, see :meth:`Algorithm.workspace`) are captured by the loop
+    rather than passed in, so Numba inlines them into it; and the loop runs without reference
+    counting (it allocates nothing), so the arrays handed to the inlined helpers cost no
+    atomic operations. Each choice is worth 2-3x (measured).
+
+    Beside the learner, a shadow copy of the system follows ``shadow_policy`` (the exact
+    optimum) on the same uniforms, so it sees the same arrivals: ``shadow_total - total`` is
+    the coupled regret, free of the arrivals' own noise.
     """
 
     @loop_jit()
-    def advance(steps, t, s, next_state, next_prob, next_reward, valid, n_valid,
-                Q, table, counts, scalars, params, agent_rng, env_rng):
-        """Run ``steps`` slots from global step ``t`` in state ``s``.
-
-        Arrays are updated in place. Returns the new ``(t, s, sum of rewards)``.
+    def advance(steps, t, s, s_shadow, next_state, next_prob, next_reward, valid, n_valid,
+                shadow_policy, Q, table, counts, scalars, params, work, agent_rng, env_rng):
+        """Run ``steps`` slots from global step ``t`` in state ``s`` (shadow in
+        ``s_shadow``). Arrays are updated in place. Returns the new
+        ``(t, s, s_shadow, sum of rewards, sum of shadow rewards)``.
         """
         total = 0.0
-        last = next_state.shape[2] - 1
+        shadow_total = 0.0
         for _ in range(steps):
             t += 1
-            a = act(s, t, Q, table, counts, scalars, valid, n_valid, params, agent_rng)
+            a = act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, agent_rng)
             u = uniform(env_rng)
-            k = 0
-            acc = next_prob[s, a, 0]
-            while u >= acc and k < last and next_prob[s, a, k + 1] > 0.0:
-                k += 1
-                acc += next_prob[s, a, k]
+            k = successor(next_prob, s, a, u)
             s_next = next_state[s, a, k]
             r = next_reward[s, a, k]
-            update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-                   agent_rng)
+            update(s, a, k, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+                   work, agent_rng)
             total += r
             s = s_next
-        return t, s, total
+            b = shadow_policy[s_shadow]
+            j = successor(next_prob, s_shadow, b, u)
+            shadow_total += next_reward[s_shadow, b, j]
+            s_shadow = next_state[s_shadow, b, j]
+        return t, s, s_shadow, total, shadow_total
 
     return advance
 

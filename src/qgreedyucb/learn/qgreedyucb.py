@@ -67,7 +67,7 @@ class QGreedyUCBSettings(Settings):
 
 
 @njit(inline="always")
-def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, rng):
+def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, work, rng):
     """Algorithm 1, line 4: ``argmax_a Q-hat(s, a)`` (optionally epsilon-mixed)."""
     if params[EPSILON] > 0.0 and uniform(rng) < params[EPSILON]:
         a = valid[s, randint(rng, n_valid[s])]
@@ -77,7 +77,8 @@ def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, rng):
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, outcome, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid, params,
+           work, rng):
     """Algorithm 1, lines 6-9."""
     counts[s, a] += 1
     k = counts[s, a]

@@ -37,7 +37,8 @@ act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+           work, rng):
     counts[s, a] += 1
     offset = max_valid(Q, int(params[REFERENCE]), valid, n_valid)
     future = max_valid(Q, s_next, valid, n_valid)

@@ -44,7 +44,8 @@ act = epsilon_greedy_act(EPSILON, TIE)
 
 
 @njit(inline="always")
-def update(s, a, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, rng):
+def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+           work, rng):
     counts[s, a] += 1
     best_here = max_valid(Q, s, valid, n_valid)
     greedy = Q[s, a] == best_here

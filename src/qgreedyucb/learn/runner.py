@@ -48,7 +48,12 @@ class Trace:
     Attributes:
         t: (n,) checkpoint steps.
         average_reward: (n,) running average reward ``sum of rewards / t``.
-        regret: (n,) cumulative regret ``t g* - sum of rewards``.
+        regret: (n,) cumulative regret ``t g* - sum of rewards`` (it carries the noise of
+            the arrivals: the optimal policy itself scores about +-3e4 on it after 1e7 steps
+            on the paper's B=12 system).
+        coupled_regret: (n,) the rewards of the exact optimal policy run on the same
+            arrivals (the same uniforms) minus the learner's: the arrivals' noise cancels, and
+            it is exactly 0 for a learner that follows the optimal policy.
         greedy: (n, S) the greedy policy (argmax of Q, lowest on ties) at each checkpoint.
         greedy_gain: (n,) exact gain of each greedy policy (``g* - greedy_gain`` is the
             policy regret).
@@ -66,6 +71,7 @@ class Trace:
     t: np.ndarray
     average_reward: np.ndarray
     regret: np.ndarray
+    coupled_regret: np.ndarray
     greedy: np.ndarray
     greedy_gain: np.ndarray
     optimal_gain: float
@@ -83,6 +89,10 @@ class Trace:
         return float(self.regret[-1])
 
     @property
+    def final_coupled_regret(self) -> float:
+        return float(self.coupled_regret[-1])
+
+    @property
     def policy_regret(self) -> np.ndarray:
         return self.optimal_gain - self.greedy_gain
 
@@ -93,6 +103,7 @@ class Trace:
             "seed": self.seed,
             "final_average_reward": self.final_average_reward,
             "regret": self.final_regret,
+            "coupled_regret": self.final_coupled_regret,
             "greedy": self.greedy[-1].tolist(),
             "greedy_gain": float(self.greedy_gain[-1]),
             "policy_regret": float(self.policy_regret[-1]),
@@ -106,16 +117,27 @@ class Trace:
                 "t": self.t.tolist(),
                 "average_reward": self.average_reward.tolist(),
                 "regret": self.regret.tolist(),
+                "coupled_regret": self.coupled_regret.tolist(),
                 "greedy_gain": self.greedy_gain.tolist(),
             }
         return out
 
 
+def _copy(value: Any) -> Any:
+    """A copy of a run-state value: arrays and tuples of arrays copied, scalars as they are."""
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, tuple):
+        return tuple(v.copy() for v in value)
+    return value
+
+
 class Run:
     """One learner on one MDP from one seed, advanced in chunks.
 
-    The whole state (tables, counts, scalars, both random streams, the step, the state, the
-    reward sum and the checkpoints so far) is in :meth:`snapshot`, so a run can be saved,
+    The whole state (tables, counts, scalars, the learner's workspace, both random streams,
+    the step, the state, the shadow optimal policy's state, both reward sums and the
+    checkpoints so far) is in :meth:`snapshot`, so a run can be saved,
     resumed and continued with results identical to an uninterrupted one.
 
     Args:
@@ -154,14 +176,18 @@ class Run:
         S, A = mdp.valid.shape
         self.params = self.algo.params(self.settings, S, A)
         self.valid, self.n_valid = valid_lists(mdp.valid)
+        self.shadow_policy = np.ascontiguousarray(self.optimal_policy, dtype=np.int64)
         env_rng, agent_rng = seed_streams(self.seed)
         self.state: dict[str, Any] = {
             "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
+            "s_shadow": int(mdp.start_state), "shadow_sum": 0.0,
             "Q": np.zeros((S, A)), "table": np.zeros((S, A)),
             "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
+            "work": self.algo.workspace(self.settings, mdp, self.shadow_policy),
             "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
         }
-        self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "greedy": []}
+        self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "shadow_sum": [],
+                                              "greedy": []}
         self._compiled = False
 
     @property
@@ -176,17 +202,19 @@ class Run:
         st = self.state
         mdp = self.mdp
         loop = make_advance(self.algo.act, self.algo.update)
-        args = (st["t"], st["s"], mdp.next_state, mdp.next_prob, mdp.next_reward, self.valid,
-                self.n_valid, st["Q"], st["table"], st["counts"], st["scalars"], self.params,
+        args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
+                mdp.next_reward, self.valid, self.n_valid, self.shadow_policy, st["Q"],
+                st["table"], st["counts"], st["scalars"], self.params, st["work"],
                 st["agent_rng"], st["env_rng"])
         if not self._compiled:
             loop(0, *args)  # compiles (zero steps change nothing): kept out of the timing
             self._compiled = True
         start = time.perf_counter()
-        t, s, total = loop(n, *args)
+        t, s, s_shadow, total, shadow_total = loop(n, *args)
         st["elapsed"] += time.perf_counter() - start
-        st["t"], st["s"] = int(t), int(s)
+        st["t"], st["s"], st["s_shadow"] = int(t), int(s), int(s_shadow)
         st["reward_sum"] += float(total)
+        st["shadow_sum"] += float(shadow_total)
 
     def step(self, max_steps: int = CHUNK) -> int:
         """Advance to the next checkpoint, or by ``max_steps``, whichever is first.
@@ -202,7 +230,8 @@ class Run:
         if self.t == nxt:
             self.records["t"].append(self.t)
             self.records["reward_sum"].append(self.state["reward_sum"])
-            self.records["greedy"].append(self.mdp.greedy(self.state["Q"]))
+            self.records["shadow_sum"].append(self.state["shadow_sum"])
+            self.records["greedy"].append(self.algo.greedy(self.state, self.mdp))
         return n
 
     def run(self, progress: Callable[[int], None] | None = None,
@@ -221,8 +250,7 @@ class Run:
             "algorithm": self.algo.name, "settings": self.settings.as_dict(),
             "steps": self.steps, "seed": self.seed, "grid": self.grid.copy(),
             "optimal_gain": self.optimal_gain, "optimal_policy": self.optimal_policy.copy(),
-            "state": {k: (v.copy() if isinstance(v, np.ndarray) else v)
-                      for k, v in self.state.items()},
+            "state": {k: _copy(v) for k, v in self.state.items()},
             "records": {k: list(v) for k, v in self.records.items()},
         }
 
@@ -233,8 +261,7 @@ class Run:
         run = cls(mdp, snap["algorithm"], settings, steps=snap["steps"], seed=snap["seed"],
                   optimal=(snap["optimal_gain"], snap["optimal_policy"]))
         run.grid = np.asarray(snap["grid"])
-        run.state = {k: (v.copy() if isinstance(v, np.ndarray) else v)
-                     for k, v in snap["state"].items()}
+        run.state = {k: _copy(v) for k, v in snap["state"].items()}
         run.records = {k: list(v) for k, v in snap["records"].items()}
         return run
 
@@ -242,6 +269,7 @@ class Run:
         """The learning curve so far, with the exact gain of every recorded greedy policy."""
         t = np.asarray(self.records["t"], dtype=np.int64)
         sums = np.asarray(self.records["reward_sum"], dtype=float)
+        shadow = np.asarray(self.records["shadow_sum"], dtype=float)
         greedy = np.asarray(self.records["greedy"], dtype=np.int64).reshape(len(t), -1)
         cache: dict[bytes, float] = {}
         gains = np.empty(len(t))
@@ -259,7 +287,8 @@ class Run:
         return Trace(
             algorithm=self.algo.name, settings=self.settings.as_dict(), seed=self.seed,
             steps=self.steps, t=t, average_reward=sums / np.maximum(t, 1),
-            regret=t * self.optimal_gain - sums, greedy=greedy, greedy_gain=gains,
+            regret=t * self.optimal_gain - sums, coupled_regret=shadow - sums, greedy=greedy,
+            greedy_gain=gains,
             optimal_gain=self.optimal_gain, optimal_policy=self.optimal_policy,
             converged_at=converged_at,
             steps_per_second=self.t / elapsed if elapsed > 0 else float("nan"),

@@ -1,0 +1,85 @@
+"""A fixed policy run as a learner: the measuring stick of the other learners.
+
+``policy="optimal"`` follows the exact optimum (policy iteration), so its coupled regret is
+exactly 0 at every checkpoint while its ``regret`` (t g* - sum of rewards) shows the arrivals'
+own noise; ``policy="0,1,2,..."`` follows the given action per state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numba import njit
+
+from ..errors import QGreedyUCBError
+from .common import Algorithm, Settings, setting
+
+if TYPE_CHECKING:
+    from ..mdp import TabularMDP
+
+CITATION = "a given stationary deterministic policy (no learning)"
+ACTIONS = 0  # work[ACTIONS]: the action of each state
+
+
+@dataclass(frozen=True)
+class FixedSettings(Settings):
+    """Settings of the fixed policy."""
+
+    policy: str = setting("optimal", "'optimal' (the exact optimum) or one action per state, "
+                                     "comma-separated, e.g. 0,1,2,2", kernel=False)
+
+    def validate(self) -> None:
+        if not isinstance(self.policy, str) or not (
+                self.policy == "optimal" or _parse(self.policy) is not None):
+            raise QGreedyUCBError(f"policy={self.policy!r}: must be 'optimal' or integers "
+                                  "separated by commas, one action per state (e.g. 0,1,2,2)")
+
+    def check_mdp(self, mdp: TabularMDP) -> None:
+        super().check_mdp(mdp)
+        if self.policy == "optimal":
+            return
+        actions = _parse(self.policy)
+        assert actions is not None  # validate() refused anything else
+        if len(actions) != mdp.n_states:
+            raise QGreedyUCBError(f"policy={self.policy!r}: has {len(actions)} actions; the "
+                                  f"system has {mdp.n_states} states, one action each")
+        for s, a in enumerate(actions):
+            if a >= mdp.n_actions or not mdp.valid[s, a]:
+                raise QGreedyUCBError(
+                    f"policy={self.policy!r}: action {a} is not valid in state {s}; "
+                    f"allowed there: {mdp.valid_actions(s).tolist()}")
+
+
+def _parse(text: str) -> list[int] | None:
+    parts = [p.strip() for p in text.split(",")]
+    if not parts or not all(p.isdigit() for p in parts):
+        return None
+    return [int(p) for p in parts]
+
+
+def workspace(settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarray
+              ) -> tuple[np.ndarray, ...]:
+    if settings.policy == "optimal":
+        return (np.array(optimal_policy, dtype=np.int64),)
+    return (np.array(_parse(settings.policy), dtype=np.int64),)
+
+
+def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+    return state["work"][ACTIONS]
+
+
+@njit(inline="always")
+def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+    return work[ACTIONS][s]
+
+
+@njit(inline="always")
+def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+           work, rng):
+    counts[s, a] += 1
+
+
+ALGORITHM = Algorithm("fixed", FixedSettings, act, update, CITATION,
+                      make_workspace=workspace, policy=policy)

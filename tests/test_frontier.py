@@ -1,0 +1,115 @@
+"""Coupled regret, the fixed-policy learner and the learners that use the known structure."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qgreedyucb import QueueSystem
+from qgreedyucb.cli import main
+from qgreedyucb.errors import QGreedyUCBError
+from qgreedyucb.experiments import (
+    load_results,
+    paired_regret,
+    parse_experiment,
+    run_experiment,
+    summarize,
+)
+from qgreedyucb.learn import Run, make_settings, run
+from qgreedyucb.solve import evaluate, policy_iteration
+
+B12 = QueueSystem(12, 5, 5, 0.4)
+
+
+def test_the_optimal_policy_has_coupled_regret_zero_at_every_checkpoint() -> None:
+    trace = run(B12.mdp(), "fixed", steps=200_000, seed=3)
+    assert np.all(trace.coupled_regret == 0.0)
+    assert np.any(trace.regret != 0.0)  # t g* - sum r carries the arrivals' noise
+    assert abs(trace.final_regret) > 10
+    assert trace.converged_at == 1
+
+
+def test_coupled_regret_of_a_fixed_policy_grows_at_its_gain_gap() -> None:
+    mdp = B12.mdp()
+    policy = [0, 1, 1, 1, 1, 1, 1, 2, 3, 4, 5, 5, 5]
+    gap = policy_iteration(mdp).gain - evaluate(mdp, np.array(policy)).gain
+    steps = 2_000_000
+    trace = run(mdp, "fixed", make_settings("fixed", policy=",".join(map(str, policy))),
+                steps=steps, seed=1)
+    assert trace.final_coupled_regret / steps == pytest.approx(gap, rel=0.05)
+    assert list(trace.greedy[-1]) == policy and trace.converged_at is None
+
+
+def test_same_seed_same_arrivals_for_every_learner() -> None:
+    """The shadow optimal policy sees the same arrivals whatever the learner does, so its
+    reward sum does not depend on the learner."""
+    mdp = B12.mdp()
+    sums = {name: Run(mdp, name, steps=50_000, seed=7).run().state["shadow_sum"]
+            for name in ("qgreedyucb", "qlearning", "fixed")}
+    assert len(set(sums.values())) == 1
+
+
+@pytest.mark.parametrize(("policy", "message"), [
+    ("0,1,x", "policy='0,1,x': must be 'optimal' or integers separated by commas"),
+    ("0,1,2", "has 3 actions; the system has 13 states"),
+    ("5,1,2,2,2,2,3,3,3,3,4,4,5", "action 5 is not valid in state 0; allowed there: [0]"),
+])
+def test_bad_fixed_policies_are_refused(policy: str, message: str) -> None:
+    with pytest.raises(QGreedyUCBError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        Run(B12.mdp(), "fixed", make_settings("fixed", policy=policy), steps=10)
+
+
+def test_learn_json_has_coupled_regret_per_run_and_checkpoint(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["learn", "--algo", "fixed", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4",
+                 "--steps", "1e4", "--seeds", "2", "--no-progress", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for r in data["runs"]:
+        assert r["coupled_regret"] == 0.0
+        assert r["checkpoints"]["coupled_regret"] == [0.0] * len(r["checkpoints"]["t"])
+    assert main(["learn", "--algo", "fixed", "--policy", "0,1,2", "-B", "6", "-M", "3", "-C",
+                 "3", "--alpha", "0.4", "--steps", "10"]) == 2
+
+
+def test_store_summary_and_paired_comparisons_carry_both_regrets(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text('name = "c"\n[system]\nbuffer = 6\nbatch = 3\nmax_tx = 3\nalpha = 0.4\n'
+                    '[[algorithms]]\nname = "qgreedyucb"\n[[algorithms]]\nname = "fixed"\n'
+                    '[run]\nsteps = 10_000\nseeds = 3\n')
+    assert main(["run", str(path), "--out", str(tmp_path / "r"), "--no-progress",
+                 "--workers", "1"]) == 0
+    runs, checkpoints = load_results(tmp_path / "r")
+    assert {"regret", "coupled_regret"} <= set(checkpoints.columns)
+    assert (runs.loc[runs["algorithm"] == "fixed", "coupled_regret"] == 0).all()
+    summary = summarize(runs, checkpoints)
+    assert {"regret", "coupled_regret"} <= set(summary["metric"])
+    paired = paired_regret(runs, checkpoints)
+    assert set(paired["measure"]) == {"regret", "coupled_regret"}
+    # the optimal policy's rewards cancel in a paired difference: the same for both measures
+    by = paired.set_index(["measure", "t"])["difference"]
+    np.testing.assert_allclose(by["regret"].to_numpy(), by["coupled_regret"].to_numpy())
+    text = (tmp_path / "r" / "summary.csv").read_text()
+    assert "coupled_regret" in text
+    figures = {p.name for p in (tmp_path / "r" / "figures").iterdir()}
+    assert "coupled_regret_B6-M3-C3-a0.4-lam1.png" in figures
+    assert "coupled_regret_loglog_B6-M3-C3-a0.4-lam1.png" in figures
+
+
+def test_a_run_folder_from_before_coupled_regret_is_outdated_not_mixed(tmp_path: Path) -> None:
+    exp = parse_experiment({
+        "name": "c", "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+        "algorithms": [{"name": "qlearning"}], "run": {"steps": 1000, "seeds": 1}}, "c.toml")
+    run_experiment(exp, tmp_path / "r", workers=1, progress=False)
+    folder = next((tmp_path / "r" / "runs").iterdir())
+    summary = json.loads((folder / "summary.json").read_text())
+    del summary["coupled_regret"]
+    (folder / "summary.json").write_text(json.dumps(summary))
+    from qgreedyucb.experiments import ResultStore
+
+    assert ResultStore(tmp_path / "r").check(folder.name).startswith("outdated")
+    with pytest.warns(Warning, match="outdated"):
+        report = run_experiment(exp, tmp_path / "r", workers=1, progress=False)
+    assert len(report.computed) == 1

@@ -52,6 +52,18 @@ def test_same_seed_same_arrivals_for_every_learner() -> None:
     assert len(set(sums.values())) == 1
 
 
+def test_the_shared_law_shortcut_gives_the_same_numbers(monkeypatch: pytest.MonkeyPatch) -> None:
+    from qgreedyucb.learn import runner
+
+    mdp = QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp()
+    fast = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
+    real = runner.make_advance
+    monkeypatch.setattr(runner, "make_advance", lambda act, update, shared: real(act, update))
+    slow = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
+    np.testing.assert_array_equal(fast.coupled_regret, slow.coupled_regret)
+    assert fast.final_coupled_regret != 0
+
+
 @pytest.mark.parametrize(("policy", "message"), [
     ("0,1,x", "policy='0,1,x': must be 'optimal' or integers separated by commas"),
     ("0,1,2", "has 3 actions; the system has 13 states"),

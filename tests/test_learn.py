@@ -21,7 +21,7 @@ from qgreedyucb.learn import (
     run,
     run_seeds,
 )
-from qgreedyucb.learn.kernel import make_advance, valid_lists
+from qgreedyucb.learn.kernel import make_advance, policy_rows, valid_lists
 from qgreedyucb.learn.rng import randint, seed_streams
 from qgreedyucb.mdp import TabularMDP
 
@@ -202,9 +202,9 @@ def test_environment_half_matches_transition_law() -> None:
     counts = np.zeros(mdp.valid.shape, dtype=np.int64)
     env, agent = seed_streams(123)
     work = (np.zeros(1),)
-    shadow = np.zeros(mdp.n_states, dtype=np.int64) + mdp.greedy(mdp.reward)
+    shadow = policy_rows(mdp, mdp.greedy(mdp.reward))
     make_advance(_uniform_act, _record)(400_000, 0, 0, 0, mdp.next_state, mdp.next_prob,
-            mdp.next_reward, valid, n_valid, shadow, q, table, counts, np.zeros(4),
+            mdp.next_reward, valid, n_valid, *shadow, q, table, counts, np.zeros(4),
             np.zeros(1), work, agent, env)
     assert work[0][0] == table.sum()
     seen = counts > 0

@@ -18,6 +18,31 @@ from .errors import QGreedyUCBError
 
 
 @dataclass(frozen=True, eq=False)
+class Exogenous:
+    """The successor slot ``k`` read as an exogenous outcome (the queue: no batch, batch).
+
+    A scheduler knows the post-decision map and the costs; it does not know ``law``. The
+    learners that use this structure (``certainty``, ``pds``) read ``post`` and the MDP's
+    successor and reward arrays, count the outcomes they see, and never read ``law``.
+
+    Attributes:
+        law: (K,) probability of each outcome, the same for every valid pair.
+        post: (S, A) int64, the post-decision state of each valid pair (the queue: ``q - c``);
+            the successor ``next_state[s, a, k]`` and the outcome's part of the reward
+            ``next_reward[s, a, k] - next_reward[s, a, 0]`` depend on ``(post[s, a], k)`` only.
+        names: a name per outcome.
+    """
+
+    law: np.ndarray
+    post: np.ndarray
+    names: tuple[str, ...]
+
+    @property
+    def n_post(self) -> int:
+        return int(self.post.max()) + 1
+
+
+@dataclass(frozen=True, eq=False)
 class TabularMDP:
     """A finite MDP with per-transition rewards and a valid-action mask.
 
@@ -34,6 +59,8 @@ class TabularMDP:
         drop_penalty: cost per lost packet in the reward.
         start_state: the state every run and every evaluation starts from.
         name: readable description.
+        exogenous: the successor slot as an exogenous outcome with a known post-decision
+            map, when the system has that structure (:class:`Exogenous`), else None.
 
     The reward of a transition is ``-(delay[s] + lam * power[s, a] + drop_penalty * drops)``.
     """
@@ -48,6 +75,7 @@ class TabularMDP:
     drop_penalty: float = 0.0
     start_state: int = 0
     name: str = "mdp"
+    exogenous: Exogenous | None = None
     next_reward: np.ndarray = field(init=False, repr=False)
     reward: np.ndarray = field(init=False, repr=False)
 
@@ -61,7 +89,68 @@ class TabularMDP:
         next_reward = np.where(self.valid[:, :, None], -cost, 0.0)
         object.__setattr__(self, "next_reward", next_reward)
         object.__setattr__(self, "reward", np.einsum("sak,sak->sa", self.next_prob, next_reward))
+        if self.exogenous is not None:
+            self._check_exogenous()
         self._freeze()
+
+    def _check_exogenous(self) -> None:
+        """Refuse an :class:`Exogenous` that does not describe these arrays."""
+        exo = self.exogenous
+        assert exo is not None
+
+        def fail(text: str) -> None:
+            raise QGreedyUCBError(f"TabularMDP.exogenous: {text}")
+
+        K = self.next_state.shape[2]
+        law, post = np.asarray(exo.law, dtype=float), np.asarray(exo.post)
+        if law.shape != (K,) or abs(law.sum() - 1.0) > 1e-9 or law.min() < 0:
+            fail(f"law: must be {K} probabilities summing to 1, got {law.tolist()}")
+        if post.shape != self.valid.shape or not np.issubdtype(post.dtype, np.integer) \
+                or post.min() < 0:
+            fail(f"post: must be an (S, A) array of post-decision states >= 0, got shape "
+                 f"{post.shape}")
+        if len(exo.names) != K:
+            fail(f"names: need {K}, one per outcome, got {len(exo.names)}")
+        v = self.valid
+        bad = np.argwhere(v & np.any(np.abs(self.next_prob - law) > 1e-12, axis=2))
+        if bad.size:
+            s, a = (int(x) for x in bad[0])
+            fail(f"next_prob[{s}, {a}] = {self.next_prob[s, a].tolist()} is not the law "
+                 f"{law.tolist()}")
+        P = int(post.max()) + 1
+        after = np.full((P, K), -1, dtype=np.int64)
+        part = np.full((P, K), np.nan)
+        for s, a in np.argwhere(v):
+            p = post[s, a]
+            r = self.next_reward[s, a]
+            for table, value in ((after, self.next_state[s, a]), (part, r - r[0])):
+                seen = ~np.isnan(table[p]) if table.dtype.kind == "f" else table[p] >= 0
+                if np.any(seen & (np.abs(table[p] - value) > 1e-9 * (1 + np.abs(value)))):
+                    fail(f"pairs with post-decision state {p} disagree on their successors "
+                         f"or the outcome's reward (at state {s}, action {a})")
+                table[p] = value
+        object.__setattr__(self, "_post_after", after)
+        object.__setattr__(self, "_post_reward", np.nan_to_num(part))
+
+    def post_decision(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The known part of a system with exogenous outcomes, as arrays.
+
+        Returns:
+            ``post`` (S, A) post-decision state of each pair, ``after`` (P, K) the state
+            outcome ``k`` leads to from post-decision state ``p``, ``pre`` (S, A) the reward
+            of the decision (``next_reward[s, a, 0]``), ``post_reward`` (P, K) the outcome's
+            part (``next_reward[s, a, k] = pre[s, a] + post_reward[post[s, a], k]``).
+
+        Raises:
+            QGreedyUCBError: the MDP has no exogenous structure.
+        """
+        if self.exogenous is None:
+            raise QGreedyUCBError(f"{self.name}: has no exogenous outcome structure "
+                                  "(TabularMDP.exogenous is None); learners that use it "
+                                  "need a system built by QueueSystem")
+        post = np.where(self.valid, self.exogenous.post, 0).astype(np.int64)
+        return (post, self._post_after.copy(), self.next_reward[:, :, 0].copy(),
+                self._post_reward.copy())
 
     def _validate(self) -> None:
         """Refuse arrays that do not describe an MDP, with one line naming the array."""
@@ -158,6 +247,7 @@ class TabularMDP:
             drop_penalty=self.drop_penalty * delay_weight,
             start_state=self.start_state,
             name=self.name,
+            exogenous=self.exogenous,
         )
 
     def expected(self, values: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import QGreedyUCBError
-from .mdp import TabularMDP
+from .mdp import Exogenous, TabularMDP
 
 Overflow = Literal["error", "drop", "reject"]
 OVERFLOW_RULES: tuple[str, ...] = ("error", "drop", "reject")
@@ -265,6 +265,9 @@ class QueueSystem:
             drop_penalty=self.drop_penalty,
             start_state=0,
             name=self.label(),
+            exogenous=Exogenous(law=np.array([1.0 - self.alpha, self.alpha]),
+                                post=np.where(valid, q - c, 0).astype(np.int64),
+                                names=("no batch", "batch")),
         )
 
     @classmethod

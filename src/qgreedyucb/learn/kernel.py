@@ -53,7 +53,7 @@ def successor(next_prob: np.ndarray, s: int, a: int, u: float) -> int:
 
 
 @functools.cache
-def make_advance(act: Any, update: Any) -> Any:
+def make_advance(act: Any, update: Any, shared_law: bool = False) -> Any:
     """The compiled loop specialised to one algorithm's ``act`` and ``update`` (cached).
 
     ``act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng) -> a`` and
@@ -64,14 +64,19 @@ def make_advance(act: Any, update: Any) -> Any:
     counting (it allocates nothing), so the arrays handed to the inlined helpers cost no
     atomic operations. Each choice is worth 2-3x (measured).
 
-    Beside the learner, a shadow copy of the system follows ``shadow_policy`` (the exact
-    optimum) on the same uniforms, so it sees the same arrivals: ``shadow_total - total`` is
-    the coupled regret, free of the arrivals' own noise.
+    Beside the learner, a shadow copy of the system follows the exact optimum (its rows of
+    the MDP's arrays: ``shadow_next`` and ``shadow_reward`` (S, K), ``shadow_prob``
+    (S, 1, K), see :func:`policy_rows`) on the same uniforms, so it sees the same arrivals:
+    ``shadow_total - total`` is the coupled regret, free of the arrivals' own noise. With
+    ``shared_law`` (every valid pair has the same successor probabilities:
+    :attr:`TabularMDP.exogenous`) the shadow's outcome is the learner's, ``k``, and is not
+    drawn again (the same number, found faster).
     """
 
     @loop_jit()
     def advance(steps, t, s, s_shadow, next_state, next_prob, next_reward, valid, n_valid,
-                shadow_policy, Q, table, counts, scalars, params, work, agent_rng, env_rng):
+                shadow_next, shadow_prob, shadow_reward, Q, table, counts, scalars, params,
+                work, agent_rng, env_rng):
         """Run ``steps`` slots from global step ``t`` in state ``s`` (shadow in
         ``s_shadow``). Arrays are updated in place. Returns the new
         ``(t, s, s_shadow, sum of rewards, sum of shadow rewards)``.
@@ -89,13 +94,24 @@ def make_advance(act: Any, update: Any) -> Any:
                    work, agent_rng)
             total += r
             s = s_next
-            b = shadow_policy[s_shadow]
-            j = successor(next_prob, s_shadow, b, u)
-            shadow_total += next_reward[s_shadow, b, j]
-            s_shadow = next_state[s_shadow, b, j]
+            if shared_law:
+                j = k
+            else:
+                j = successor(shadow_prob, s_shadow, 0, u)
+            shadow_total += shadow_reward[s_shadow, j]
+            s_shadow = shadow_next[s_shadow, j]
         return t, s, s_shadow, total, shadow_total
 
     return advance
+
+
+def policy_rows(mdp: Any, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The MDP's successor, probability and reward rows of a policy: (S, K), (S, 1, K),
+    (S, K), contiguous, for the loop's shadow."""
+    s = np.arange(mdp.n_states)
+    return (np.ascontiguousarray(mdp.next_state[s, policy]),
+            np.ascontiguousarray(mdp.next_prob[s, policy][:, None, :]),
+            np.ascontiguousarray(mdp.next_reward[s, policy]))
 
 
 def valid_lists(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

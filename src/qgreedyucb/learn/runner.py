@@ -15,7 +15,7 @@ from ..mdp import TabularMDP
 from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .common import Settings
-from .kernel import make_advance, valid_lists
+from .kernel import make_advance, policy_rows, valid_lists
 from .registry import Algorithm, get_algorithm, make_settings
 from .rng import seed_streams
 
@@ -177,6 +177,7 @@ class Run:
         self.params = self.algo.params(self.settings, S, A)
         self.valid, self.n_valid = valid_lists(mdp.valid)
         self.shadow_policy = np.ascontiguousarray(self.optimal_policy, dtype=np.int64)
+        self.shadow = policy_rows(mdp, self.shadow_policy)
         env_rng, agent_rng = seed_streams(self.seed)
         self.state: dict[str, Any] = {
             "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
@@ -201,9 +202,9 @@ class Run:
     def _advance(self, n: int) -> None:
         st = self.state
         mdp = self.mdp
-        loop = make_advance(self.algo.act, self.algo.update)
+        loop = make_advance(self.algo.act, self.algo.update, mdp.exogenous is not None)
         args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
-                mdp.next_reward, self.valid, self.n_valid, self.shadow_policy, st["Q"],
+                mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],
                 st["table"], st["counts"], st["scalars"], self.params, st["work"],
                 st["agent_rng"], st["env_rng"])
         if not self._compiled:

@@ -78,6 +78,8 @@ class TabularMDP:
     exogenous: Exogenous | None = None
     next_reward: np.ndarray = field(init=False, repr=False)
     reward: np.ndarray = field(init=False, repr=False)
+    _post_after: np.ndarray = field(init=False, repr=False)  # see post_decision()
+    _post_reward: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._validate()

@@ -125,3 +125,54 @@ def test_a_run_folder_from_before_coupled_regret_is_outdated_not_mixed(tmp_path:
     with pytest.warns(Warning, match="outdated"):
         report = run_experiment(exp, tmp_path / "r", workers=1, progress=False)
     assert len(report.computed) == 1
+
+
+# --- learners that use the known structure --------------------------------------------------
+
+B6 = QueueSystem(6, 3, 3, 0.4)
+
+
+def test_certainty_plans_on_the_doubling_schedule_and_ends_optimal() -> None:
+    r = Run(B6.mdp(), "certainty", steps=100_000, seed=0).run()
+    trace = r.trace()
+    stats = r.state["work"][-1]
+    assert stats[1] == 17  # plans at 1, 2, 4, ..., 65536
+    assert trace.converged_at is not None
+    assert 0 <= trace.final_coupled_regret < 200
+
+
+def test_pds_ends_optimal_and_near_the_shadow() -> None:
+    for seed in range(3):
+        trace = run(B6.mdp(), "pds", steps=100_000, seed=seed)
+        assert trace.converged_at is not None
+        assert abs(trace.final_coupled_regret) < 1000
+
+
+def test_structure_learners_refuse_a_system_without_exogenous_outcomes() -> None:
+    from test_learn import tiny_mdp
+
+    for name in ("certainty", "pds"):
+        with pytest.raises(QGreedyUCBError, match="has no exogenous outcome structure"):
+            Run(tiny_mdp(), name, steps=10)
+
+
+@pytest.mark.parametrize(("name", "values", "message"), [
+    ("certainty", {"prior": 0}, "prior=0: must be a finite number > 0"),
+    ("certainty", {"moved": 2.0}, r"moved=2.0: must lie in \(0, 1\]"),
+    ("certainty", {"delta": 1.0}, r"delta=1.0: must lie in \(0, 1\)"),
+    ("certainty", {"tol": 0.0}, "tol=0.0: must be a finite number > 0"),
+    ("certainty", {"optimism": "maybe"}, "optimism='maybe': allowed: 'none', 'pessimistic'"),
+    ("pds", {"phi": -1.0}, "phi=-1.0: must be a finite number > 0"),
+    ("pds", {"virtual": "yes"}, "virtual='yes': allowed: 'on', 'off'"),
+    ("pds", {"reference": -1}, "reference=-1: must be a post-decision state index >= 0"),
+])
+def test_bad_settings_of_new_learners_get_one_line_errors(name: str, values: dict,
+                                                          message: str) -> None:
+    with pytest.raises(QGreedyUCBError, match=message):
+        make_settings(name, **values)
+
+
+def test_pds_reference_must_be_a_post_decision_state() -> None:
+    with pytest.raises(QGreedyUCBError, match=r"reference=9: must be a post-decision state "
+                                              r"of the system, 0..3"):
+        Run(B6.mdp(), "pds", make_settings("pds", reference=9), steps=10)

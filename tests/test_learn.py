@@ -39,6 +39,10 @@ CASES = [
     ("differential", {}), ("differential", {"eta": 0.5, "epsilon": 0.2, "ties": "lowest",
                                             "phi": 0.9, "theta": 1.5}),
     ("fixed", {}), ("fixed", {"policy": "0,1,1,1,1,1,1,2,3,4,5,5,5"}),
+    ("certainty", {}), ("certainty", {"schedule": "moved", "optimism": "pessimistic",
+                                      "prior": 2.0, "moved": 0.05}),
+    ("certainty", {"optimism": "optimistic", "delta": 0.2, "tol": 1e-6}),
+    ("pds", {}), ("pds", {"virtual": "off", "phi": 0.5, "theta": 2.0, "reference": 1}),
 ]
 
 

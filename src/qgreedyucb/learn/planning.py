@@ -1,0 +1,149 @@
+"""Planning inside the compiled loop: (extended) relative value iteration on a model.
+
+Model-based learners (``certainty``, ``psrl``, ``ucrl2``) re-plan at episode boundaries from
+inside the loop, so the planner allocates nothing: every array it writes is handed to it
+from the learner's workspace.
+
+The model: ``succ`` (S, A, K) successor states, ``prob`` (S, A, K) their probabilities,
+``reward`` (S, A) expected rewards; pairs outside ``valid`` are never read. With a
+``radius`` > 0 for a pair, the probabilities are not fixed but any law within that L1
+distance of ``prob`` (Jaksch, Ortner, Auer 2010, Fig. 2): ``sign = 1`` picks the best one
+(optimism, extended value iteration), ``sign = -1`` the worst (a pessimistic, robust plan).
+
+Value iteration runs on the aperiodic transform ``P' = tau P + (1 - tau) I`` (Puterman 1994,
+Sec. 8.5.4), which has the same optimal policies and ``g' = tau g``, so it converges on
+periodic chains too; it stops when the span of ``T h - h`` is below ``tol`` (then the greedy
+policy's gain is within ``tol`` of the model's optimum).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(inline="always")
+def _order_by_value(h: np.ndarray, states: np.ndarray, n: int, order: np.ndarray) -> None:
+    """``order[:n]``: positions 0..n-1 sorted by ``h[states[position]]``, highest first
+    (insertion sort: n is small, or the order is nearly sorted already)."""
+    for i in range(n):
+        order[i] = i
+    for i in range(1, n):
+        j = i
+        while j > 0 and h[states[order[j - 1]]] < h[states[order[j]]]:
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+
+
+@njit(inline="always")
+def _sort_states(h: np.ndarray, order: np.ndarray) -> None:
+    """Re-sort ``order`` (a permutation of the states) by ``h``, highest first, in place."""
+    for i in range(1, order.shape[0]):
+        j = i
+        while j > 0 and h[order[j - 1]] < h[order[j]]:
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+
+
+@njit(inline="always")
+def _continuation(s: int, a: int, h: np.ndarray, succ: np.ndarray, prob: np.ndarray,
+                  radius: float, sign: int, identity: bool, order: np.ndarray,
+                  tmp: np.ndarray) -> float:
+    """``sum_k p_k h[succ[s, a, k]]`` for the law ``p`` the radius and sign allow."""
+    K = succ.shape[2]
+    if radius <= 0.0 or sign == 0:
+        v = 0.0
+        for k in range(K):
+            pk = prob[s, a, k]
+            if pk > 0.0:
+                v += pk * h[succ[s, a, k]]
+        return v
+    if not identity:  # successors are few: order them here (order[:K] is scratch)
+        for k in range(K):
+            tmp[k] = h[succ[s, a, k]]
+        for i in range(K):
+            order[i] = i
+        for i in range(1, K):
+            j = i
+            while j > 0 and tmp[order[j - 1]] < tmp[order[j]]:
+                order[j - 1], order[j] = order[j], order[j - 1]
+                j -= 1
+    # position of the favoured successor: the best (optimism) or the worst (pessimism)
+    first = 0 if sign > 0 else K - 1
+    step = 1 if sign > 0 else -1
+    for k in range(K):
+        tmp[k] = prob[s, a, k]
+    top = order[first]
+    tmp[top] = min(1.0, tmp[top] + radius / 2.0)
+    excess = -1.0
+    for k in range(K):
+        excess += tmp[k]
+    i = first + step * (K - 1)  # from the other end
+    while excess > 0.0 and i != first:
+        low = order[i]
+        cut = min(excess, tmp[low])
+        tmp[low] -= cut
+        excess -= cut
+        i -= step
+    v = 0.0
+    for k in range(K):
+        if tmp[k] > 0.0:
+            v += tmp[k] * h[succ[s, a, k]]
+    return v
+
+
+@njit(inline="always")
+def value_iteration(succ: np.ndarray, prob: np.ndarray, reward: np.ndarray,
+                    radius: np.ndarray, sign: int, identity: bool, valid: np.ndarray,
+                    n_valid: np.ndarray, h: np.ndarray, w: np.ndarray, order: np.ndarray,
+                    tmp: np.ndarray, policy: np.ndarray, tau: float, tol: float,
+                    max_sweeps: int) -> tuple[float, int]:
+    """Relative value iteration on the model, warm-started from ``h``.
+
+    Args:
+        radius: (S, A) L1 radius of each pair's law (zeros: the plain model).
+        sign: 1 optimistic, -1 pessimistic, 0 the plain model.
+        identity: ``succ[s, a, k] == k`` for every pair (K = S): the successors are all the
+            states, ordered once per sweep instead of once per pair.
+        h: (S,) relative values, updated in place (``h[0] = 0`` on return).
+        w, order, tmp: scratch of shapes (S,), (max(S, K),) int64, (K,).
+        policy: (S,) written with the greedy action of the last sweep.
+
+    Returns:
+        ``(gain, sweeps)``: the model's optimal gain (midpoint of the span bounds) and the
+        sweeps taken.
+    """
+    S = h.shape[0]
+    gain = 0.0
+    sweeps = 0
+    if identity and sign != 0:
+        for i in range(S):
+            order[i] = i
+    for sweep in range(max_sweeps):
+        sweeps = sweep + 1
+        if identity and sign != 0:
+            _sort_states(h, order)
+        lo = np.inf
+        hi = -np.inf
+        for s in range(S):
+            best = -np.inf
+            arg = valid[s, 0]
+            for j in range(n_valid[s]):
+                a = valid[s, j]
+                v = reward[s, a] + _continuation(s, a, h, succ, prob, radius[s, a], sign,
+                                                 identity, order, tmp)
+                if v > best:
+                    best = v
+                    arg = a
+            policy[s] = arg
+            d = best - h[s]
+            w[s] = h[s] + tau * d
+            lo = min(lo, d)
+            hi = max(hi, d)
+        offset = w[0]
+        for s in range(S):
+            h[s] = w[s] - offset
+        gain = 0.5 * (lo + hi)
+        if hi - lo < tol:
+            break
+    return gain, sweeps

@@ -176,3 +176,41 @@ def test_pds_reference_must_be_a_post_decision_state() -> None:
     with pytest.raises(QGreedyUCBError, match=r"reference=9: must be a post-decision state "
                                               r"of the system, 0..3"):
         Run(B6.mdp(), "pds", make_settings("pds", reference=9), steps=10)
+
+
+# --- the paper's ARL: reward-rate rules, by hand --------------------------------------------
+
+def test_arl_reward_rate_rules_three_steps_by_hand() -> None:
+    from test_house import g, replay
+
+    beta = 0.3
+    pinned = {"beta": beta, "reference": 1, "ref_action": 0}  # Q(1, 0) pinned
+    # greedy flags of the three steps: (0,1) ties at 0 (greedy), (1,0) only action (greedy),
+    # then Q(0,1) < Q(0,0) = 0 (not greedy)
+    Q, _, sc = replay("arl", rho="greedy", **pinned)
+    rho = 0.0
+    td = -1.0 - rho
+    q01, rho = g(1) * td, rho + beta * td
+    td = -2.0 - rho + 0.0 - 0.0
+    rho += beta * td
+    q01 += g(2) * (-1.0 - rho + 0.0 - q01)        # not greedy: rho stays
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and sc[0] == pytest.approx(rho, rel=1e-14)
+
+    Q, _, sc = replay("arl", rho="mean", **pinned)
+    q01 = g(1) * (-1.0 - 0.0)
+    rho = -1.0                                     # mean of the greedy rewards: -1
+    rho = (-1.0 - 2.0) / 2                         # then -1 and -2
+    q01 += g(2) * (-1.0 - rho + 0.0 - q01)
+    assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and sc[0] == pytest.approx(rho, rel=1e-14)
+    assert sc[1] == 2                              # two greedy steps counted
+
+    Q, _, sc = replay("arl", pin="off", **pinned)  # every step, and Q(1, 0) learns too
+    rho = 0.0
+    td = -1.0
+    q01, rho = g(1) * td, rho + beta * td
+    td = -2.0 - rho + 0.0 - 0.0
+    q10, rho = g(1) * td, rho + beta * td
+    td = -1.0 - rho + q10 - q01
+    q01, rho = q01 + g(2) * td, rho + beta * td
+    assert Q[1, 0] == pytest.approx(q10, rel=1e-14) and Q[0, 1] == pytest.approx(q01, rel=1e-14)
+    assert sc[0] == pytest.approx(rho, rel=1e-14)

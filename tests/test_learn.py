@@ -34,6 +34,7 @@ CASES = [
                                       "reference": 1, "ties": "lowest"}),
     ("arl", {}), ("arl", {"epsilon": 0.1, "beta": 0.2, "reference": 5, "ref_action": 2,
                           "ties": "lowest", "phi": 2.0, "theta": 4.0}),
+    ("arl", {"rho": "mean", "pin": "off"}), ("arl", {"rho": "greedy", "epsilon": 0.2}),
     ("rlearning", {}), ("rlearning", {"epsilon": 0.3, "beta": 0.05, "ties": "lowest",
                                       "phi": 0.5, "theta": 0.5}),
     ("differential", {}), ("differential", {"eta": 0.5, "epsilon": 0.2, "ties": "lowest",

@@ -100,6 +100,7 @@ UP_TO_FROM = 10**4         # "up to 12%" is read from 10^4 on (earlier: the untr
 MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a verdict
 MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
+ARL_MATCH = 0.02  # "extremely similar": final average rewards within what Fig. 4 can show
 # Which regret a verdict reads. t g* - sum r (the paper's definition) carries the arrivals' own
 # noise: the optimal policy itself scores about +-3e4 on it after 1e7 steps on B=12. The
 # coupled regret (against the optimal policy on the same arrivals) does not, so growth and
@@ -156,9 +157,12 @@ class Evidence:
         p = self.paired if frame is None else frame
         return p[p["measure"] == measure]
 
-    def metric(self, system: str, algorithm: str, metric: str) -> Any:
+    def metric(self, system: str, algorithm: str, metric: str, variant: str | None = None
+               ) -> Any:
+        """One metric of one learner on one system; with its default settings unless
+        ``variant`` names another (a variant's label, as in the results)."""
         s = self.summary
-        return s[(s["system"] == system) & (s["algorithm"] == algorithm)
+        return s[(s["system"] == system) & (s["variant"] == (variant or algorithm))
                  & (s["metric"] == metric)].set_index("t")
 
     @property
@@ -240,7 +244,7 @@ def claim_policies_overlap(ev: Evidence) -> Claim:
             frac = ev.metric(system, algo, "fraction_optimal")
             if frac.empty:
                 continue
-            sub = ev.runs[(ev.runs["system"] == system) & (ev.runs["algorithm"] == algo)]
+            sub = ev.runs[(ev.runs["system"] == system) & (ev.runs["variant"] == algo)]
             identical = float(np.mean([list(p) == list(o) for p, o in
                                        zip(sub["greedy"], sub["optimal_policy"], strict=True)]))
             share = float(frac["mean"].iloc[0])
@@ -344,6 +348,35 @@ def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
                  "; ".join(detail), verdict, why)
 
 
+def claim_arl_like_qlearning(ev: Evidence, system: str) -> Claim | None:
+    """Fig. 4: "ARL's curves are extremely similar to Q-learning's". Every ARL variant in the
+    results (its reward-rate rule ``rho`` and ``pin``) is set against Q-learning's final
+    average reward; the closest is named."""
+    ql = ev.metric(system, "qlearning", "final_average_reward")
+    variants = ev.runs.loc[(ev.runs["system"] == system) & (ev.runs["algorithm"] == "arl"),
+                           "variant"].unique()
+    if ql.empty or len(variants) == 0:
+        return None
+    target = float(ql["mean"].iloc[0])
+    rows = []
+    for v in variants:
+        m = ev.metric(system, "arl", "final_average_reward", variant=str(v)).iloc[0]
+        rows.append((abs(float(m["mean"]) - target), str(v), m))
+    rows.sort(key=lambda x: x[0])
+    gap, best, _ = rows[0]
+    detail = "; ".join(f"{v}: {_ci(m['mean'], m['low'], m['high'], '{:.4f}')} (gap {g:.3f})"
+                       for g, v, m in rows)
+    verdict, why = _judged(
+        ev, gap <= ARL_MATCH,
+        f"closest to Q-learning's final average reward {target:.4f}: {best}, within "
+        f"{ARL_MATCH} (the resolution of the paper's Fig. 4)",
+        f"closest to Q-learning's final average reward {target:.4f}: {best}, {gap:.3f} away "
+        f"(more than {ARL_MATCH}, the resolution of the paper's Fig. 4); no ARL variant tried "
+        "(reward-rate rule, pinned pair) gives the paper's ARL curve")
+    return Claim(f"ARL's curves are extremely similar to Q-learning's ({system})",
+                 "extremely similar (Fig. 4)", detail, verdict, why)
+
+
 def claim_alpha_sweep(exact: dict[str, Any]) -> Claim:
     sweep = exact["alpha_sweep"]
     alphas = sorted(sweep, key=float)
@@ -366,7 +399,8 @@ def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
     ev = Evidence.of(runs, checkpoints) if evidence is None else evidence
     claims = [claim_optimum_b12(exact), claim_optimum_b10(exact), claim_policies_overlap(ev)]
     for system in ev.systems:
-        for claim in (claim_regret_flat, claim_regret_lower, claim_up_to_12):
+        for claim in (claim_regret_flat, claim_regret_lower, claim_up_to_12,
+                      claim_arl_like_qlearning):
             found = claim(ev, system)
             if found is not None:
                 claims.append(found)

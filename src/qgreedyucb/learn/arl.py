@@ -6,6 +6,7 @@ AAAI 1994; the reward-rate update with the TD error as in Wan, Naik, Sutton (202
     d = r - rho + max_a' Q(s',a') - Q(s,a);  Q(s,a) += g_k d;  rho += beta d,
 
 with one reference pair pinned to Q = 0 (it is never updated), which fixes the free constant.
+The ``rho`` setting chooses among the reward-rate rules of the literature (see RHO_RULES).
 """
 
 from __future__ import annotations
@@ -33,6 +34,11 @@ if TYPE_CHECKING:
 CITATION = ("Singh (1994), Reinforcement learning algorithms for average-payoff Markovian "
             "decision processes, AAAI, Algorithm 3")
 RHO = 0  # scalars[RHO]: the reward-rate estimate
+GREEDY_STEPS = 1  # scalars[GREEDY_STEPS]: greedy steps so far (rho="mean")
+# The reward-rate rules found in the literature: every step with the TD error (Wan, Naik,
+# Sutton 2021's reading), only after greedy actions (Singh 1994, Algorithm 3 as R-learning
+# does), or the sample mean of the rewards on greedy steps (Singh 1994, Algorithm 4).
+RHO_RULES = ("every", "greedy", "mean")
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,11 @@ class ARLSettings(EpsilonGreedySettings):
     reference: int = setting(0, "state of the pair pinned to Q = 0", state=True)
     ref_action: int = setting(0, "action of the pair pinned to Q = 0 (valid in the "
                                  "reference state)")
+    pin: str = setting("on", "pin the reference pair to Q = 0 ('off': no pinned pair, rho "
+                             "alone fixes the level)", choices=("on", "off"))
+    rho: str = setting("every", "reward-rate rule: 'every' step by the TD error, only after "
+                                "'greedy' actions, or the 'mean' reward of greedy steps",
+                       choices=RHO_RULES)
 
     def validate(self) -> None:
         super().validate()
@@ -57,8 +68,8 @@ class ARLSettings(EpsilonGreedySettings):
                                   f"allowed: {mdp.valid_actions(s).tolist()}")
 
 
-EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE = ARLSettings.index(
-    "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties")
+EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettings.index(
+    "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties", "pin", "rho")
 act = epsilon_greedy_act(EPSILON, TIE)
 
 
@@ -66,11 +77,18 @@ act = epsilon_greedy_act(EPSILON, TIE)
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
     counts[s, a] += 1
+    rule = params[RHO_RULE]
+    greedy = rule == 0.0 or Q[s, a] == max_valid(Q, s, valid, n_valid)  # before the update
     future = max_valid(Q, s_next, valid, n_valid)
     td = r - scalars[RHO] + future - Q[s, a]
-    if not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
+    if params[PIN] == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
         Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
-    scalars[RHO] += params[BETA] * td
+    if rule == 2.0:
+        if greedy:
+            scalars[GREEDY_STEPS] += 1.0
+            scalars[RHO] += (r - scalars[RHO]) / scalars[GREEDY_STEPS]
+    elif greedy:
+        scalars[RHO] += params[BETA] * td
 
 
 ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True)

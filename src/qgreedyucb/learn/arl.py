@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 CITATION = ("Singh (1994), Reinforcement learning algorithms for average-payoff Markovian "
             "decision processes, AAAI, Algorithm 3")
-RHO = 0  # scalars[RHO]: the reward-rate estimate
+RATE = 0  # scalars[RATE]: the reward-rate estimate rho
 GREEDY_STEPS = 1  # scalars[GREEDY_STEPS]: greedy steps so far (rho="mean")
 # The reward-rate rules found in the literature: every step with the TD error (Wan, Naik,
 # Sutton 2021's reading), only after greedy actions (Singh 1994, Algorithm 3 as R-learning
@@ -80,15 +80,15 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
     rule = params[RHO_RULE]
     greedy = rule == 0.0 or Q[s, a] == max_valid(Q, s, valid, n_valid)  # before the update
     future = max_valid(Q, s_next, valid, n_valid)
-    td = r - scalars[RHO] + future - Q[s, a]
+    td = r - scalars[RATE] + future - Q[s, a]
     if params[PIN] == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
         Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
     if rule == 2.0:
         if greedy:
             scalars[GREEDY_STEPS] += 1.0
-            scalars[RHO] += (r - scalars[RHO]) / scalars[GREEDY_STEPS]
+            scalars[RATE] += (r - scalars[RATE]) / scalars[GREEDY_STEPS]
     elif greedy:
-        scalars[RHO] += params[BETA] * td
+        scalars[RATE] += params[BETA] * td
 
 
 ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True)

@@ -214,3 +214,72 @@ def test_arl_reward_rate_rules_three_steps_by_hand() -> None:
     q01, rho = q01 + g(2) * td, rho + beta * td
     assert Q[1, 0] == pytest.approx(q10, rel=1e-14) and Q[0, 1] == pytest.approx(q01, rel=1e-14)
     assert sc[0] == pytest.approx(rho, rel=1e-14)
+
+
+# --- generic learners with regret guarantees and their planner ------------------------------
+
+def test_value_iteration_on_the_true_model_finds_the_exact_optimum() -> None:
+    from qgreedyucb.learn.kernel import valid_lists
+    from qgreedyucb.learn.planning import value_iteration
+
+    for system in (B12, QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=1.0)):
+        mdp = system.mdp()
+        S, A = mdp.valid.shape
+        dense = np.zeros((S, A, S))  # the same law over successor states (K = S)
+        for k in range(mdp.next_state.shape[2]):
+            np.add.at(dense, (np.arange(S)[:, None], np.arange(A)[None, :],
+                              mdp.next_state[:, :, k]), mdp.next_prob[:, :, k])
+        succ = np.broadcast_to(np.arange(S), (S, A, S)).copy()
+        valid, n_valid = valid_lists(mdp.valid)
+        policy = np.zeros(S, dtype=np.int64)
+        for sign, identity in ((0, True), (1, True), (-1, False)):  # radius 0: all the same
+            h = np.zeros(S)
+            gain, _ = value_iteration(succ, dense, mdp.reward, np.zeros((S, A)), sign,
+                                      identity, valid, n_valid, h, np.zeros(S),
+                                      np.zeros(S, dtype=np.int64), np.zeros(S), policy, 0.5,
+                                      1e-10, 100_000)
+            exact = policy_iteration(mdp)
+            assert gain == pytest.approx(exact.gain, abs=1e-8)
+            assert evaluate(mdp, policy).gain == pytest.approx(exact.gain, abs=1e-9)
+
+
+def test_optimism_moves_mass_to_the_best_successor_within_the_radius() -> None:
+    from qgreedyucb.learn.planning import _continuation
+
+    h = np.array([0.0, 5.0, -3.0])
+    succ = np.array([[[0, 1, 2]]])
+    prob = np.array([[[0.5, 0.2, 0.3]]])
+    order = np.array([1, 0, 2])  # h descending
+    # optimism: +0.2 on the best successor (1), taken from the worst (2): (0.5, 0.4, 0.1)
+    best = _continuation(0, 0, h, succ, prob, 0.4, 1, True, order, np.zeros(3))
+    assert best == pytest.approx(0.5 * 0 + 0.4 * 5 + 0.1 * -3)
+    # pessimism: +0.2 on the worst (2), taken from the best first (1): (0.5, 0.0, 0.5)
+    worst = _continuation(0, 0, h, succ, prob, 0.4, -1, False, np.zeros(3, dtype=np.int64),
+                          np.zeros(3))
+    assert worst == pytest.approx(0.5 * 0 + 0.0 * 5 + 0.5 * -3)
+    # a radius of 2 or more: all the mass on the best successor
+    assert _continuation(0, 0, h, succ, prob, 2.5, 1, True, order, np.zeros(3)) == 5.0
+
+
+@pytest.mark.parametrize("name", ["ucrl2", "psrl", "optimistic_q"])
+def test_generic_learners_run_and_improve_on_b6(name: str) -> None:
+    mdp = B6.mdp()
+    early = run(mdp, name, steps=1_000, seed=0)
+    late = run(mdp, name, steps=300_000, seed=0)
+    assert late.final_average_reward > early.final_average_reward
+    # UCRL2 explores the longest (its confidence sets are wide): 0.5 holds all three here
+    assert late.greedy_gain[-1] >= policy_iteration(mdp).gain - 0.5
+
+
+@pytest.mark.parametrize(("name", "values", "message"), [
+    ("ucrl2", {"delta": 0.0}, r"delta=0.0: must lie in \(0, 1\)"),
+    ("ucrl2", {"reward_range": -1.0}, "reward_range=-1.0: must be a finite number >= 0"),
+    ("psrl", {"prior": 0.0}, "prior=0.0: must be a finite number > 0"),
+    ("psrl", {"tol": -1.0}, "tol=-1.0: must be a finite number > 0"),
+    ("optimistic_q", {"gamma": 1.0}, r"gamma=1.0: must lie in \(0, 1\)"),
+    ("optimistic_q", {"c": 0.0}, "c=0.0: must be a finite number > 0"),
+])
+def test_bad_settings_of_generic_learners_get_one_line_errors(name: str, values: dict,
+                                                              message: str) -> None:
+    with pytest.raises(QGreedyUCBError, match=message):
+        make_settings(name, **values)

@@ -44,6 +44,9 @@ CASES = [
                                       "prior": 2.0, "moved": 0.05}),
     ("certainty", {"optimism": "optimistic", "delta": 0.2, "tol": 1e-6}),
     ("pds", {}), ("pds", {"virtual": "off", "phi": 0.5, "theta": 2.0, "reference": 1}),
+    ("ucrl2", {}), ("ucrl2", {"delta": 0.2, "reward_range": 40.0}),
+    ("psrl", {}), ("psrl", {"prior": 0.5, "tol": 1e-3}),
+    ("optimistic_q", {}), ("optimistic_q", {"gamma": 0.9, "c": 0.5, "reward_range": 50.0}),
 ]
 
 

@@ -18,6 +18,8 @@ policy's gain is within ``tol`` of the model's optimum).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 
@@ -147,3 +149,55 @@ def value_iteration(succ: np.ndarray, prob: np.ndarray, reward: np.ndarray,
         if hi - lo < tol:
             break
     return gain, sweeps
+
+
+# --- the workspace of a learner that models (s, a) -> s' from what it sees ---------------------
+
+# work[...] of ucrl2 and psrl, in this order (see model_workspace)
+(SUCC, SEEN, REWARD_SUM, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, EPISODE,
+ STATS) = range(13)
+START, EPISODES, SWEEPS, PREVIOUS, SCALE = range(5)  # work[STATS][...]
+TAU = 0.5  # the aperiodic transform of value iteration
+MAX_SWEEPS = 100_000
+
+
+def reward_scale(setting_value: float, mdp: Any) -> float:
+    """The width ``w`` of the reward interval ``[-w, 0]`` a learner that needs rewards in
+    [0, 1] scales by (``r' = 1 + r / w``): the setting, or when 0 the system's largest cost
+    of one slot (the costs are known, so is their range)."""
+    if setting_value > 0:
+        return float(setting_value)
+    low = float(np.min(np.where(mdp.valid[:, :, None], mdp.next_reward, 0.0)))
+    return max(-low, 1e-12)
+
+
+def model_workspace(mdp: Any, scale: float) -> tuple[np.ndarray, ...]:
+    """Room for a model over successor states (K = S): counts, estimates, a plan."""
+    S, A = mdp.valid.shape
+    succ = np.broadcast_to(np.arange(S, dtype=np.int64), (S, A, S)).copy()
+    stats = np.zeros(5)
+    stats[START] = 1.0
+    stats[SCALE] = scale
+    first_valid = np.argmax(mdp.valid, axis=1).astype(np.int64)
+    return (succ, np.zeros((S, A, S)), np.zeros((S, A)), np.zeros((S, A, S)),
+            np.zeros((S, A)), np.zeros((S, A)), np.zeros(S), np.zeros(S),
+            np.zeros(S, dtype=np.int64), np.zeros(S), first_valid, np.zeros((S, A)), stats)
+
+
+def model_policy(state: dict[str, Any], mdp: Any) -> np.ndarray:
+    return state["work"][POLICY]
+
+
+@njit(inline="always")
+def observe(s: int, a: int, r: float, s_next: int, work: Any) -> float:
+    """Count one transition in the model; returns the reward scaled to [0, 1]."""
+    scaled = 1.0 + r / work[STATS][SCALE]
+    work[SEEN][s, a, s_next] += 1.0
+    work[REWARD_SUM][s, a] += scaled
+    work[EPISODE][s, a] += 1.0
+    return scaled
+
+
+@njit(inline="always")
+def model_act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+    return work[POLICY][s]

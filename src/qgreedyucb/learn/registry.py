@@ -13,10 +13,23 @@ from dataclasses import fields
 from typing import Any
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
-from . import arl, certainty, differential, fixed, pds, qgreedyucb, qlearning, rlearning
+from . import (
+    arl,
+    certainty,
+    differential,
+    fixed,
+    optimistic_q,
+    pds,
+    psrl,
+    qgreedyucb,
+    qlearning,
+    rlearning,
+    ucrl2,
+)
 from .common import Algorithm, Settings
 
-MODULES = (qgreedyucb, qlearning, arl, rlearning, differential, fixed, certainty, pds)
+MODULES = (qgreedyucb, qlearning, arl, rlearning, differential, fixed, certainty, pds, ucrl2,
+           psrl, optimistic_q)
 ALGORITHMS: dict[str, Algorithm] = {m.ALGORITHM.name: m.ALGORITHM for m in MODULES}
 
 # Settings renamed so that one idea has one name; the old name is still read, with a warning.

@@ -53,3 +53,34 @@ def uniform(state: np.ndarray) -> float:
 def randint(state: np.ndarray, n: int) -> int:
     """A uniform integer in 0..n-1 (n is small here: the bias is below 2**-50)."""
     return int(uniform(state) * n)
+
+
+@njit
+def normal(state: np.ndarray) -> float:
+    """A standard normal draw (Box-Muller, one of the pair; two uniforms)."""
+    u = 1.0 - uniform(state)  # in (0, 1]
+    v = uniform(state)
+    return float(np.sqrt(-2.0 * np.log(u)) * np.cos(2.0 * np.pi * v))
+
+
+@njit
+def gamma(state: np.ndarray, shape: float) -> float:
+    """A Gamma(shape, 1) draw, shape > 0 (Marsaglia, Tsang 2000; shape < 1 by boosting)."""
+    boost = 1.0
+    if shape < 1.0:
+        boost = (1.0 - uniform(state)) ** (1.0 / shape)
+        shape += 1.0
+    d = shape - 1.0 / 3.0
+    c = 1.0 / np.sqrt(9.0 * d)
+    out = 0.0
+    while True:
+        x = normal(state)
+        v = 1.0 + c * x
+        if v <= 0.0:
+            continue
+        v = v * v * v
+        u = 1.0 - uniform(state)
+        if np.log(u) < 0.5 * x * x + d - d * v + d * np.log(v):
+            out = d * v
+            break
+    return out * boost

@@ -283,3 +283,33 @@ def test_bad_settings_of_generic_learners_get_one_line_errors(name: str, values:
                                                               message: str) -> None:
     with pytest.raises(QGreedyUCBError, match=message):
         make_settings(name, **values)
+
+
+# --- the frontier command ---------------------------------------------------------------------
+
+def test_frontier_command_writes_its_table_and_resumes(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    args = ["frontier", "--out", str(tmp_path / "f"), "--steps", "1e3", "--seeds", "2",
+            "--system", "B12", "--learner", "qgreedyucb", "--learner", "certainty",
+            "--no-progress", "--json"]
+    assert main(args) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert [r["learner"] for r in data["rows"]] == ["qgreedyucb", "certainty"]
+    assert (tmp_path / "f" / "frontier.md").read_text().count("| certainty |") == 1
+    assert (tmp_path / "f" / "frontier.csv").exists()
+    assert main(args) == 0  # again: every run found done
+    assert json.loads(capsys.readouterr().out)["rows"] == data["rows"]
+
+
+def test_frontier_refuses_unknown_systems_and_learners(tmp_path: Path) -> None:
+    assert main(["frontier", "--out", str(tmp_path / "f"), "--system", "B99"]) == 2
+    assert main(["frontier", "--out", str(tmp_path / "g"), "--learner", "fixed"]) == 2
+
+
+def test_frontier_slope_reads_the_last_decades() -> None:
+    from qgreedyucb.frontier import slope
+
+    assert slope(np.array([1e5, 1e7]), np.array([10.0, 1000.0])) == pytest.approx(1.0)
+    assert slope(np.array([1e5, 1e7]), np.array([10.0, 100.0])) == pytest.approx(0.5)
+    assert np.isnan(slope(np.array([1e5, 1e7]), np.array([-1.0, 100.0])))

@@ -84,3 +84,17 @@ def test_paper_files_ship_with_the_package() -> None:
         exp = paper_experiment(name)
         assert exp.runs[0].steps == 10_000_000 and len({r.seed for r in exp.runs}) == 20
     assert (Path(__file__).parents[1] / "experiments" / "paper_b12.toml").exists()
+
+
+def test_report_says_where_qgreedyucb_stands(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    text = (out / "report.md").read_text()
+    assert "## Where Q-greedyUCB stands" in text
+    rows = json.loads((out / "frontier.json").read_text())["rows"]
+    assert {r["learner"] for r in rows} >= {"qgreedyucb", "certainty", "pds", "ucrl2", "psrl",
+                                            "optimistic_q"}
+    certainty = next(r for r in rows if r["learner"] == "certainty"
+                     and r["system"].startswith("B12"))
+    cell = certainty["R@1e+06"]
+    assert f"{cell['mean']:.3g} [{cell['low']:.3g}, {cell['high']:.3g}]" in text
+    assert (out / "figures" / "frontier_B12-M5-C5-a0.4-lam1.png").exists()

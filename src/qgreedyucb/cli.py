@@ -533,6 +533,53 @@ def reproduce(mode: str, out: str, force: bool, backend: str, workers: int | Non
     click.echo(f"report: {rep.report_md} and {rep.report_html} ({rep.seconds:.0f} s)")
 
 
+@cli.command()
+@click.option("--quick", "mode", flag_value="quick", default=True,
+              help="10^6 steps, 5 seeds (a few minutes on 2 cores) [default].")
+@click.option("--full", "mode", flag_value="full",
+              help="10^7 steps, 20 seeds (about an hour on 2 cores).")
+@click.option("--out", default="frontier", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for results, table, figures.")
+@click.option("--system", "systems", multiple=True,
+              help="Only these systems (repeatable): B12, B10-drop, B50 [default: all].")
+@click.option("--learner", "learners", multiple=True,
+              help="Only these learners (repeatable) [default: all but 'fixed'].")
+@click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
+@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
+@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
+@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def frontier(mode: str, out: str, systems: tuple[str, ...], learners: tuple[str, ...],
+             steps: str | None, seeds: int | None, force: bool, backend: str,
+             workers: int | None, no_progress: bool, as_json: bool) -> None:
+    """Every learner on the paper's systems and a larger one, by coupled regret.
+
+    Coupled regret: the rewards of the exact optimal policy run on the same arrivals minus
+    the learner's (no arrival noise). The table (frontier.md, .csv, .json) gives it at each
+    decade with 95% intervals, its log-log slope over the last two decades, the share of
+    seeds ending optimal and the speed; figures/frontier_<system>.png draws it. Finished
+    runs are kept: running again resumes.
+    """
+    from .frontier import run_frontier, to_markdown
+    from .learn.runner import MAX_SEEDS, MAX_STEPS
+
+    if seeds is not None:
+        _check_range("seeds", seeds, 1, MAX_SEEDS)
+    n_steps = None if steps is None else _parse_count("steps", steps, MAX_STEPS)
+    result = run_frontier(out, mode=mode, steps=n_steps, seeds=seeds,
+                          systems=list(systems) or None, learners=list(learners) or None,
+                          backend=backend, workers=workers, progress=not no_progress,
+                          force=force)
+    if as_json:
+        emit_json(result.to_dict())
+        return
+    click.echo(to_markdown(result.rows))
+    click.echo(f"table: {result.out / 'frontier.md'}; figures: {result.out / 'figures'} "
+               f"({result.seconds:.0f} s)")
+
+
 BUG_HINT = ("this is a bug in qgreedyucb, not a problem with your input: please report it "
             "with the command you ran and the traceback above")
 

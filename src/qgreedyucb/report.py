@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from . import plots
+from . import frontier, plots
 from .errors import QGreedyUCBError
 from .experiments import (
     load_results,
@@ -100,6 +100,15 @@ UP_TO_FROM = 10**4         # "up to 12%" is read from 10^4 on (earlier: the untr
 MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a verdict
 MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
+FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the paper's
+WHERE_IT_STANDS = (
+    "Every learner with its default settings on the paper's two systems, by coupled regret "
+    "(the rewards of the exact optimal policy on the same arrivals minus the learner's), "
+    "mean [95% bootstrap interval over seeds]; slope: d log R / d log t over the last two "
+    "decades (1: linear regret, 0: bounded). 'uses the known structure': learners told the "
+    "queue update and the costs, learning only the arrival law (certainty equivalence, "
+    "post-decision states); 'generic': learners with regret guarantees that, like the "
+    "paper's, see only (s, a, r, s'). `qgreedyucb frontier --full` adds B=50.")
 ARL_MATCH = 0.02  # "extremely similar": final average rewards within what Fig. 4 can show
 # Which regret a verdict reads. t g* - sum r (the paper's definition) carries the arrivals' own
 # noise: the optimal policy itself scores about +-3e4 on it after 1e7 steps on B=12. The
@@ -508,6 +517,10 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
         results = out / "results"
         for exp in experiments:
             run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
+        frontier_exps = frontier.experiments(
+            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS})
+        for exp in frontier_exps:
+            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
         runs, checkpoints = load_results(results, ids=[r.id for e in experiments
                                                        for r in e.runs])
         summary, paired = write_tables(out, runs, checkpoints)
@@ -532,8 +545,14 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
         for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
             if path.suffix == ".png":
                 figures[path.stem] = path
+        rows, frontier_figures = frontier.write_frontier(out, results, frontier_exps, n_steps,
+                                                         n_seeds, figdir)
+        for path in frontier_figures:
+            if path.suffix == ".png":
+                figures[path.stem] = path
         rep = Reproduction(out, claims, figures, time.perf_counter() - start)
-        blocks = report_blocks(rep, exact, experiments, label, n_steps, n_seeds, summary)
+        blocks = report_blocks(rep, exact, experiments, label, n_steps, n_seeds, summary,
+                               rows)
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
         write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
@@ -541,7 +560,8 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
 
 
 def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[Any],
-                  label: str, steps: int, seeds: int, summary: Any) -> list[Block]:
+                  label: str, steps: int, seeds: int, summary: Any,
+                  frontier_rows: list[dict[str, Any]] | None = None) -> list[Block]:
     """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
     exact_rows = [[k, v["system"], f"{v['gain']:.6f}", ",".join(map(str, v["policy"])),
                    f"{v['delay']:.4f}", f"{v['power']:.4f}"]
@@ -579,9 +599,17 @@ def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[An
         ("table", ["case", "system", "gain", "policy", "delay", "power"], exact_rows),
         ("h2", "Learned results"),
         ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows),
-        ("h2", "Figures"),
     ]
-    for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k != "fig2_tradeoff")]:
+    if frontier_rows:
+        blocks += [("h2", "Where Q-greedyUCB stands"), ("p", WHERE_IT_STANDS)]
+        for title, head, cells in frontier.system_tables(frontier_rows):
+            blocks += [("h3", title), ("table", head, cells)]
+            key = "frontier_" + title.split(" ")[0]
+            if key in rep.figures:
+                blocks.append(("img", key, rep.figures[key]))
+    blocks.append(("h2", "Figures"))
+    shown = {"fig2_tradeoff", *(k for k in rep.figures if k.startswith("frontier_"))}
+    for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
         blocks += [("h3", key), ("img", key, rep.figures[key])]
     blocks += [("h2", "Experiments"),
                ("table", ["file", "description", "runs"],

@@ -239,6 +239,14 @@ def check_positive(name: str, value: float) -> None:
         raise QGreedyUCBError(f"{name}={value!r}: must be a finite number > 0")
 
 
+def check_reward_range(value: float) -> None:
+    """``reward_range`` of a learner that scales rewards to [0, 1]: finite and >= 0."""
+    if isinstance(value, bool) or not (isinstance(value, int | float) and value >= 0
+                                       and value < float("inf")):
+        raise QGreedyUCBError(f"reward_range={value!r}: must be a finite number >= 0 (0: from "
+                              "the system's costs)")
+
+
 def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bool = False
                ) -> None:
     ok = isinstance(value, int | float) and not isinstance(value, bool) and value == value

@@ -24,8 +24,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, argmax_valid, check_positive, check_unit, setting
+from .common import (
+    Algorithm,
+    Settings,
+    argmax_valid,
+    check_positive,
+    check_reward_range,
+    check_unit,
+    setting,
+)
 from .planning import reward_scale
 
 if TYPE_CHECKING:
@@ -49,11 +56,7 @@ class OptimisticQSettings(Settings):
     def validate(self) -> None:
         check_unit("gamma", self.gamma, open_low=True, open_high=True)
         check_positive("c", self.c)
-        if isinstance(self.reward_range, bool) or not (
-                isinstance(self.reward_range, int | float) and self.reward_range >= 0
-                and math.isfinite(self.reward_range)):
-            raise QGreedyUCBError(f"reward_range={self.reward_range!r}: must be a finite "
-                                  "number >= 0 (0: from the system's costs)")
+        check_reward_range(self.reward_range)
 
 
 GAMMA, C, REWARD_RANGE = OptimisticQSettings.index("gamma", "c", "reward_range")

@@ -201,3 +201,15 @@ def observe(s: int, a: int, r: float, s_next: int, work: Any) -> float:
 @njit(inline="always")
 def model_act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
     return work[POLICY][s]
+
+
+@njit(inline="always")
+def plan_model(work: Any, valid: np.ndarray, n_valid: np.ndarray, sign: int, tol: float
+               ) -> None:
+    """Value iteration on the workspace's model (``PROB``, ``REWARD``, ``RADIUS``) into its
+    ``POLICY``, counting the episode and the sweeps."""
+    _, sweeps = value_iteration(work[SUCC], work[PROB], work[REWARD], work[RADIUS], sign,
+                                True, valid, n_valid, work[H], work[W], work[ORDER],
+                                work[TMP], work[POLICY], TAU, tol, MAX_SWEEPS)
+    work[STATS][SWEEPS] += sweeps
+    work[STATS][EPISODES] += 1.0

@@ -20,35 +20,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, check_positive, setting
-from .planning import (
-    EPISODE,
-    EPISODES,
-    MAX_SWEEPS,
-    ORDER,
-    POLICY,
-    PREVIOUS,
-    PROB,
-    RADIUS,
-    REWARD,
-    REWARD_SUM,
-    SEEN,
-    START,
-    STATS,
-    SUCC,
-    SWEEPS,
-    TAU,
-    TMP,
-    H,
-    W,
-    model_act,
-    model_policy,
-    model_workspace,
-    observe,
-    reward_scale,
-    value_iteration,
-)
+from . import planning as pl
+from .common import Algorithm, Settings, check_positive, check_reward_range, setting
 from .rng import gamma, normal
 
 if TYPE_CHECKING:
@@ -70,11 +43,7 @@ class PSRLSettings(Settings):
     def validate(self) -> None:
         check_positive("prior", self.prior)
         check_positive("tol", self.tol)
-        if isinstance(self.reward_range, bool) or not (
-                isinstance(self.reward_range, int | float) and self.reward_range >= 0
-                and math.isfinite(self.reward_range)):
-            raise QGreedyUCBError(f"reward_range={self.reward_range!r}: must be a finite "
-                                  "number >= 0 (0: from the system's costs)")
+        check_reward_range(self.reward_range)
 
 
 PRIOR, TOL, REWARD_RANGE = PSRLSettings.index("prior", "tol", "reward_range")
@@ -82,13 +51,14 @@ PRIOR, TOL, REWARD_RANGE = PSRLSettings.index("prior", "tol", "reward_range")
 
 def workspace(settings: PSRLSettings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
-    return model_workspace(mdp, reward_scale(settings.reward_range, mdp))
+    return pl.model_workspace(mdp, pl.reward_scale(settings.reward_range, mdp))
 
 
 @njit(inline="always")
 def plan(valid, n_valid, params, work, rng):
     """Draw a model from the posteriors and plan on it."""
-    seen, reward_sum, prob, reward = work[SEEN], work[REWARD_SUM], work[PROB], work[REWARD]
+    seen, reward_sum = work[pl.SEEN], work[pl.REWARD_SUM]
+    prob, reward = work[pl.PROB], work[pl.REWARD]
     S = seen.shape[0]
     prior = params[PRIOR]
     for s in range(S):
@@ -105,29 +75,25 @@ def plan(valid, n_valid, params, work, rng):
                 prob[s, a, x] /= total
             mean = (reward_sum[s, a] + 1.0) / (n + 1.0)
             reward[s, a] = min(1.0, max(0.0, mean + normal(rng) / math.sqrt(n + 1.0)))
-    _, sweeps = value_iteration(work[SUCC], prob, reward, work[RADIUS], 0, True, valid,
-                                n_valid, work[H], work[W], work[ORDER], work[TMP],
-                                work[POLICY], TAU, params[TOL], MAX_SWEEPS)
-    work[STATS][SWEEPS] += sweeps
-    work[STATS][EPISODES] += 1.0
+    pl.plan_model(work, valid, n_valid, 0, params[TOL])
 
 
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
     counts[s, a] += 1
-    observe(s, a, r, s_next, work)
-    stats, episode = work[STATS], work[EPISODE]
-    length = t - stats[START] + 1.0
+    pl.observe(s, a, r, s_next, work)
+    stats, episode = work[pl.STATS], work[pl.EPISODE]
+    length = t - stats[pl.START] + 1.0
     before = counts[s, a] - episode[s, a]
-    if length > stats[PREVIOUS] or counts[s, a] > 2.0 * before:  # TSDE's two rules
-        stats[PREVIOUS] = length
-        stats[START] = t + 1.0
+    if length > stats[pl.PREVIOUS] or counts[s, a] > 2.0 * before:  # TSDE's two rules
+        stats[pl.PREVIOUS] = length
+        stats[pl.START] = t + 1.0
         plan(valid, n_valid, params, work, rng)
         for x in range(episode.shape[0]):
             for y in range(episode.shape[1]):
                 episode[x, y] = 0.0
 
 
-ALGORITHM = Algorithm("psrl", PSRLSettings, model_act, update, CITATION,
-                      make_workspace=workspace, policy=model_policy)
+ALGORITHM = Algorithm("psrl", PSRLSettings, pl.model_act, update, CITATION,
+                      make_workspace=workspace, policy=pl.model_policy)

@@ -23,32 +23,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from .common import Algorithm, Settings, check_unit, setting
-from .planning import (
-    EPISODE,
-    EPISODES,
-    MAX_SWEEPS,
-    ORDER,
-    POLICY,
-    PROB,
-    RADIUS,
-    REWARD,
-    REWARD_SUM,
-    SEEN,
-    STATS,
-    SUCC,
-    SWEEPS,
-    TAU,
-    TMP,
-    H,
-    W,
-    model_act,
-    model_policy,
-    model_workspace,
-    observe,
-    reward_scale,
-    value_iteration,
-)
+from . import planning as pl
+from .common import Algorithm, Settings, check_reward_range, check_unit, setting
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -66,12 +42,7 @@ class UCRL2Settings(Settings):
 
     def validate(self) -> None:
         check_unit("delta", self.delta, open_low=True, open_high=True)
-        if not (isinstance(self.reward_range, int | float) and self.reward_range >= 0
-                and math.isfinite(self.reward_range)) or isinstance(self.reward_range, bool):
-            from ..errors import QGreedyUCBError
-
-            raise QGreedyUCBError(f"reward_range={self.reward_range!r}: must be a finite "
-                                  "number >= 0 (0: from the system's costs)")
+        check_reward_range(self.reward_range)
 
 
 DELTA, REWARD_RANGE = UCRL2Settings.index("delta", "reward_range")
@@ -79,14 +50,14 @@ DELTA, REWARD_RANGE = UCRL2Settings.index("delta", "reward_range")
 
 def workspace(settings: UCRL2Settings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
-    return model_workspace(mdp, reward_scale(settings.reward_range, mdp))
+    return pl.model_workspace(mdp, pl.reward_scale(settings.reward_range, mdp))
 
 
 @njit(inline="always")
 def plan(t_k, valid, n_valid, params, work):
     """Extended value iteration on the confidence set at the start of episode ``t_k``."""
-    seen, reward_sum, prob, reward, radius = (work[SEEN], work[REWARD_SUM], work[PROB],
-                                              work[REWARD], work[RADIUS])
+    seen, reward_sum, prob, reward, radius = (work[pl.SEEN], work[pl.REWARD_SUM], work[pl.PROB],
+                                              work[pl.REWARD], work[pl.RADIUS])
     S, A, _ = seen.shape
     delta = params[DELTA]
     log_r = math.log(2.0 * S * A * t_k / delta)
@@ -102,19 +73,15 @@ def plan(t_k, valid, n_valid, params, work):
                 prob[s, a, x] = seen[s, a, x] / m
             reward[s, a] = min(1.0, reward_sum[s, a] / m + math.sqrt(7.0 * log_r / (2.0 * m)))
             radius[s, a] = math.sqrt(14.0 * S * log_p / m)
-    _, sweeps = value_iteration(work[SUCC], prob, reward, radius, 1, True, valid, n_valid,
-                                work[H], work[W], work[ORDER], work[TMP], work[POLICY], TAU,
-                                1.0 / math.sqrt(t_k), MAX_SWEEPS)
-    work[STATS][SWEEPS] += sweeps
-    work[STATS][EPISODES] += 1.0
+    pl.plan_model(work, valid, n_valid, 1, 1.0 / math.sqrt(t_k))
 
 
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
     counts[s, a] += 1
-    observe(s, a, r, s_next, work)
-    episode = work[EPISODE]
+    pl.observe(s, a, r, s_next, work)
+    episode = work[pl.EPISODE]
     before = counts[s, a] - episode[s, a]
     if episode[s, a] >= max(1.0, before):  # the doubling criterion: a new episode
         plan(t + 1.0, valid, n_valid, params, work)
@@ -123,5 +90,5 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
                 episode[x, y] = 0.0
 
 
-ALGORITHM = Algorithm("ucrl2", UCRL2Settings, model_act, update, CITATION,
-                      make_workspace=workspace, policy=model_policy)
+ALGORITHM = Algorithm("ucrl2", UCRL2Settings, pl.model_act, update, CITATION,
+                      make_workspace=workspace, policy=pl.model_policy)

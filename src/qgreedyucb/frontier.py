@@ -51,7 +51,7 @@ SYSTEMS: dict[str, dict[str, Any]] = {
 }
 MODES = {"quick": {"steps": 10**6, "seeds": 5}, "full": {"steps": 10**7, "seeds": 20}}
 SLOPE_DECADES = 2  # the slope is read over the last two decades of the run
-OPTIMAL_TOL = 1e-9  # a final policy is optimal when its gain is within this (relative) of g*
+FIGURE_FLOOR = 10.0  # the figures' symlog axis shows coupled regret down to -10
 
 
 def experiments(steps: int, seeds: int, systems: dict[str, dict[str, Any]] | None = None,
@@ -182,6 +182,9 @@ def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
         curves = bands(checkpoints, g, "coupled_regret")
         ax = plots.regret_plot(curves, loglog=True, title=f"{system}: where Q-greedyUCB stands",
                                ylabel="coupled regret (optimal policy, same arrivals)")
+        low, high = ax.get_ylim()
+        ax.set_ylim(max(low, -FIGURE_FLOOR), high)  # early luck below 0 is not the story
+        ax.legend(loc="upper left", fontsize=7)
         written += plots.save_figure(ax, out / f"frontier_{system}")
     return written
 

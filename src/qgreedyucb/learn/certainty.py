@@ -56,7 +56,7 @@ class CertaintySettings(Settings):
                                  "probability moved by more than this, in (0, 1]")
     optimism: str = setting("none", "plan on the estimate, or on the worst or best law in its "
                                     "L1 confidence ball", choices=OPTIMISM_RULES)
-    delta: float = setting(0.05, "confidence of that ball, in (0, 1)")
+    delta: float = setting(0.05, "confidence of the L1 ball of optimism, in (0, 1)")
     tol: float = setting(1e-9, "span tolerance of value iteration, > 0")
 
     def validate(self) -> None:

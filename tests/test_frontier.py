@@ -313,3 +313,21 @@ def test_frontier_slope_reads_the_last_decades() -> None:
     assert slope(np.array([1e5, 1e7]), np.array([10.0, 1000.0])) == pytest.approx(1.0)
     assert slope(np.array([1e5, 1e7]), np.array([10.0, 100.0])) == pytest.approx(0.5)
     assert np.isnan(slope(np.array([1e5, 1e7]), np.array([-1.0, 100.0])))
+
+
+def test_an_exogenous_structure_that_does_not_fit_the_arrays_is_refused() -> None:
+    from dataclasses import replace as dc_replace
+
+    from qgreedyucb.mdp import Exogenous, TabularMDP
+
+    mdp = B6.mdp()
+    assert mdp.exogenous is not None
+    fields = {k: getattr(mdp, k) for k in ("valid", "next_state", "next_prob", "delay", "power",
+                                           "drops", "lam", "drop_penalty", "start_state")}
+    post = mdp.exogenous.post.copy()
+    post[3, 1] = 0  # q=3 sending 1 leaves 2, not 0
+    with pytest.raises(QGreedyUCBError, match="post-decision state 0 disagree"):
+        TabularMDP(**fields, exogenous=Exogenous(mdp.exogenous.law, post, ("a", "b")))
+    with pytest.raises(QGreedyUCBError, match=r"next_prob\[0, 0\] = \[0.6, 0.4\] is not the "
+                                              r"law \[0.5, 0.5\]"):
+        TabularMDP(**fields, exogenous=dc_replace(mdp.exogenous, law=np.array([0.5, 0.5])))

@@ -120,19 +120,26 @@ class TabularMDP:
             fail(f"next_prob[{s}, {a}] = {self.next_prob[s, a].tolist()} is not the law "
                  f"{law.tolist()}")
         P = int(post.max()) + 1
+        pairs = np.argwhere(v)
+        ps = post[pairs[:, 0], pairs[:, 1]]
+        succ = self.next_state[pairs[:, 0], pairs[:, 1]]
+        rew = self.next_reward[pairs[:, 0], pairs[:, 1]]
+        part_of = rew - rew[:, :1]
+        first = np.full(P, -1, dtype=np.int64)  # a representative pair per post state
+        first[ps[::-1]] = np.arange(len(ps))[::-1]
+        seen = first >= 0
         after = np.full((P, K), -1, dtype=np.int64)
-        part = np.full((P, K), np.nan)
-        for s, a in np.argwhere(v):
-            p = post[s, a]
-            r = self.next_reward[s, a]
-            for table, value in ((after, self.next_state[s, a]), (part, r - r[0])):
-                seen = ~np.isnan(table[p]) if table.dtype.kind == "f" else table[p] >= 0
-                if np.any(seen & (np.abs(table[p] - value) > 1e-9 * (1 + np.abs(value)))):
-                    fail(f"pairs with post-decision state {p} disagree on their successors "
-                         f"or the outcome's reward (at state {s}, action {a})")
-                table[p] = value
+        part = np.zeros((P, K))
+        after[seen] = succ[first[seen]]
+        part[seen] = part_of[first[seen]]
+        wrong = np.flatnonzero(np.any(succ != after[ps], axis=1) | np.any(
+            np.abs(part_of - part[ps]) > 1e-9 * (1 + np.abs(part_of)), axis=1))
+        if wrong.size:
+            s_, a_ = (int(x) for x in pairs[wrong[0]])
+            fail(f"pairs with post-decision state {int(ps[wrong[0]])} disagree on their "
+                 f"successors or the outcome's reward (at state {s_}, action {a_})")
         object.__setattr__(self, "_post_after", after)
-        object.__setattr__(self, "_post_reward", np.nan_to_num(part))
+        object.__setattr__(self, "_post_reward", part)
 
     def post_decision(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The known part of a system with exogenous outcomes, as arrays.

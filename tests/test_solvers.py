@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import warnings
 
 import numpy as np
@@ -229,3 +230,23 @@ def test_tradeoff_curve_against_every_deterministic_policy() -> None:
             assert sol.power >= pw[0] - 1e-9
             if sol.power <= pw[-1]:
                 assert sol.delay >= np.interp(sol.power, pw, dl) - 1e-9
+
+
+@pytest.mark.parametrize("system", [
+    QueueSystem(12, 5, 5, 0.4),
+    QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
+    QueueSystem(30, 3, 6, 0.5, power=[0, 1, 3, 6, 10, 15, 21]),
+])
+def test_every_corner_is_optimal_on_its_lambda_interval_by_a_cold_solve(system: QueueSystem
+                                                                        ) -> None:
+    """The curve warm-starts each solve from a neighbouring corner; a solve from the default
+    start at the middle of each corner's lambda interval must find the same value."""
+    mdp = system.mdp()
+    for v in tradeoff_curve(mdp):
+        if math.isinf(v.lam_max):
+            continue
+        lam = 0.5 * (v.lam_min + v.lam_max)
+        cold = policy_iteration(mdp.with_weights(lam))
+        assert cold.cost + lam * cold.power == pytest.approx(v.cost + lam * v.power, rel=1e-9)
+        assert tuple(int(a) for a in cold.greedy) == v.policy or math.isclose(
+            cold.power, v.power, rel_tol=1e-9)

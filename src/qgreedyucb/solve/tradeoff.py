@@ -67,8 +67,10 @@ class Vertex(ThresholdPoint):
                 "lam_max": None if math.isinf(self.lam_max) else self.lam_max}
 
 
-def _solve_at(mdp: TabularMDP, lam: float, delay_weight: float = 1.0) -> Solution:
-    return policy_iteration(mdp.with_weights(lam, delay_weight))
+def _solve_at(mdp: TabularMDP, lam: float, delay_weight: float = 1.0,
+              initial: tuple[int, ...] | None = None) -> Solution:
+    start = None if initial is None else np.asarray(initial, dtype=np.int64)
+    return policy_iteration(mdp.with_weights(lam, delay_weight), initial=start)
 
 
 def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10_000
@@ -88,7 +90,10 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         return ThresholdPoint.of(evaluate(mdp, sol.greedy))  # on the original weights
 
     # Ends: least delay (lam = 0) and least power (lam = inf, i.e. delay weight 0). Each may
-    # be one of several tied policies; a spurious end is removed below.
+    # be one of several tied policies; a spurious end is removed below. Inside, a solve at
+    # lambda keeps delay weight 1, so its delay and power are the original ones, and it starts
+    # from the policy of the segment's more-power end (a near-optimal start: policy iteration
+    # then takes a few iterations instead of about twenty).
     first = point(_solve_at(mdp, 0.0))
     last = point(_solve_at(mdp, 1.0, delay_weight=0.0))
     if abs(first.power - last.power) <= tol * max(1.0, abs(first.power)):
@@ -99,7 +104,7 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         while segments:
             left, right = segments.pop()
             lam = _slope(left, right)
-            cand = point(_solve_at(mdp, lam))
+            cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
             line = left.cost + lam * left.power
             value = cand.cost + lam * cand.power
             if value < line - tol * max(1.0, abs(line)) and cand.power not in (left.power,

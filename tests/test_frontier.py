@@ -331,3 +331,17 @@ def test_an_exogenous_structure_that_does_not_fit_the_arrays_is_refused() -> Non
     with pytest.raises(QGreedyUCBError, match=r"next_prob\[0, 0\] = \[0.6, 0.4\] is not the "
                                               r"law \[0.5, 0.5\]"):
         TabularMDP(**fields, exogenous=dc_replace(mdp.exogenous, law=np.array([0.5, 0.5])))
+
+
+def test_with_weights_keeps_the_post_decision_tables_right() -> None:
+    mdp = QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0).mdp()
+    for lam, weight in ((3.0, 1.0), (1.0, 0.0), (0.5, 0.25)):
+        fast = mdp.with_weights(lam, weight)
+        from qgreedyucb.mdp import TabularMDP
+
+        checked = TabularMDP(valid=fast.valid, next_state=fast.next_state,
+                             next_prob=fast.next_prob, delay=fast.delay, power=fast.power,
+                             drops=fast.drops, lam=fast.lam, drop_penalty=fast.drop_penalty,
+                             exogenous=mdp.exogenous)
+        for a, b in zip(fast.post_decision(), checked.post_decision(), strict=True):
+            np.testing.assert_allclose(a, b)

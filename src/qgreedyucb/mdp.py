@@ -245,7 +245,7 @@ class TabularMDP:
         Used to move along the delay-power trade-off, including its ``lam = inf`` end
         (``delay_weight = 0``, ``lam = 1``).
         """
-        return TabularMDP(
+        out = TabularMDP(
             valid=self.valid,
             next_state=self.next_state,
             next_prob=self.next_prob,
@@ -256,8 +256,14 @@ class TabularMDP:
             drop_penalty=self.drop_penalty * delay_weight,
             start_state=self.start_state,
             name=self.name,
-            exogenous=self.exogenous,
         )
+        if self.exogenous is not None:
+            # The structure is unchanged (checked once, when self was built); the outcome's
+            # part of the reward is the drop cost alone, scaled with the drop penalty.
+            object.__setattr__(out, "exogenous", self.exogenous)
+            object.__setattr__(out, "_post_after", self._post_after)
+            object.__setattr__(out, "_post_reward", self._post_reward * delay_weight)
+        return out
 
     def expected(self, values: np.ndarray) -> np.ndarray:
         """Expected next-state value ``sum_k p[s,a,k] * values[next_state[s,a,k]]``: (S, A)."""

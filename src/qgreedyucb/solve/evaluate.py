@@ -38,17 +38,21 @@ class ChainStructure:
 
 
 def _stationary(P: sp.csr_matrix) -> np.ndarray:
-    """Stationary distribution of an irreducible chain: solve pi (I - P) = 0, sum(pi) = 1."""
+    """Stationary distribution of an irreducible chain.
+
+    With ``pi[0] = 1`` the balance equations of the other states are the sparse system
+    ``pi_rest (I - P_rest,rest) = P[0, rest]`` (nonsingular: the chain leaves ``rest`` for
+    state 0); then ``pi`` is normalised. (Replacing one balance equation by ``sum(pi) = 1``
+    instead adds a dense row, and the sparse LU fills in: 5-6x slower at B = 500.)
+    """
     n = P.shape[0]
     if n == 1:
         return np.ones(1)
-    # (I - P)^T pi = 0 with the first equation replaced by sum(pi) = 1.
-    M = (sp.identity(n, format="csr") - P).T.tocsr()
-    M = sp.vstack([sp.csr_matrix(np.ones((1, n))), M[1:]]).tocsc()
-    b = np.zeros(n)
-    b[0] = 1.0
-    pi = spla.spsolve(M, b)
-    pi = np.clip(np.asarray(pi, dtype=float), 0.0, None)
+    rest = P[1:, 1:]
+    A = (sp.identity(n - 1, format="csr") - rest).T.tocsc()
+    b = np.asarray(P[0, 1:].todense()).ravel()
+    x = np.atleast_1d(np.asarray(spla.spsolve(A, b), dtype=float))
+    pi = np.clip(np.concatenate([[1.0], x]), 0.0, None)
     return pi / pi.sum()
 
 

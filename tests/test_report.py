@@ -98,3 +98,16 @@ def test_report_says_where_qgreedyucb_stands(tiny: tuple[Path, dict]) -> None:
     cell = certainty["R@1e+06"]
     assert f"{cell['mean']:.3g} [{cell['low']:.3g}, {cell['high']:.3g}]" in text
     assert (out / "figures" / "frontier_B12-M5-C5-a0.4-lam1.png").exists()
+
+
+def test_report_names_the_arl_variant_closest_to_qlearning(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    claims = json.loads((out / "claims.json").read_text())
+    arl = [c for c in claims if c["claim"].startswith("ARL's curves are extremely similar")]
+    assert len(arl) == 2  # one per paper system
+    for c in arl:
+        for variant in ("arl(pin=off)", "arl(rho=greedy)", "arl(rho=mean)", "arl:"):
+            assert variant in c["measured"]
+        gaps = [float(x) for x in re.findall(r"\(gap ([0-9.]+)\)", c["measured"])]
+        assert len(gaps) == 4 and gaps == sorted(gaps)  # the closest variant first
+        assert c["verdict"] == "not enough data"  # 2 seeds: the claim says so, not a verdict

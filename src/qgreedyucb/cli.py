@@ -535,9 +535,9 @@ def reproduce(mode: str, out: str, force: bool, backend: str, workers: int | Non
 
 @cli.command()
 @click.option("--quick", "mode", flag_value="quick", default=True,
-              help="10^6 steps, 5 seeds (a few minutes on 2 cores) [default].")
+              help="10^6 steps, 5 seeds (under a minute on 2 cores) [default].")
 @click.option("--full", "mode", flag_value="full",
-              help="10^7 steps, 20 seeds (about an hour on 2 cores).")
+              help="10^7 steps, 20 seeds (about 10 minutes on 2 cores).")
 @click.option("--out", default="frontier", show_default=True,
               type=click.Path(file_okay=False), help="Folder for results, table, figures.")
 @click.option("--system", "systems", multiple=True,

@@ -498,7 +498,7 @@ def plot(results_dir: str, out: str | None, as_json: bool) -> None:
 
 @cli.command()
 @click.option("--quick", "mode", flag_value="quick", default=True,
-              help="10^7 steps, 5 seeds (about a minute on 2 cores) [default].")
+              help="10^7 steps, 5 seeds (under 2 minutes on 2 cores) [default].")
 @click.option("--full", "mode", flag_value="full", help="10^7 steps, 20 seeds, as the paper.")
 @click.option("--out", default="reproduction", show_default=True,
               type=click.Path(file_okay=False), help="Folder for results, figures, report.")

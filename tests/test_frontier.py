@@ -345,3 +345,20 @@ def test_with_weights_keeps_the_post_decision_tables_right() -> None:
                              exogenous=mdp.exogenous)
         for a, b in zip(fast.post_decision(), checked.post_decision(), strict=True):
             np.testing.assert_allclose(a, b)
+
+
+@pytest.mark.parametrize("name", ["certainty", "psrl", "ucrl2", "fixed", "pds"])
+def test_recorded_policies_are_copies_not_the_learners_live_array(name: str) -> None:
+    r = Run(B12.mdp(), name, steps=20_000, seed=0)
+    r.step()  # the first checkpoint
+    first = r.records["greedy"][0].copy()
+    r.run()
+    np.testing.assert_array_equal(r.records["greedy"][0], first)
+    for rec in r.records["greedy"]:
+        assert all(rec is not w for w in r.state["work"])
+
+
+def test_certainty_policy_history_is_its_own() -> None:
+    trace = run(B12.mdp(), "certainty", steps=100_000, seed=0)
+    # the plan at step 1 (alpha estimated from one outcome) is not the final one
+    assert list(trace.greedy[0]) != list(trace.greedy[-1])

@@ -23,12 +23,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
-from .common import Algorithm, Settings, check_positive, check_unit, setting
+from .common import (
+    Algorithm,
+    Settings,
+    check_positive,
+    check_unit,
+    follow_work_policy,
+    setting,
+)
 from .planning import value_iteration
 
 if TYPE_CHECKING:
@@ -84,13 +91,7 @@ def workspace(settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.n
             np.zeros(K), np.zeros(K), stats)
 
 
-def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
-    return state["work"][POLICY]
-
-
-@njit(inline="always")
-def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
-    return work[POLICY][s]
+act, policy = follow_work_policy(POLICY)
 
 
 @njit(inline="always")

@@ -91,6 +91,21 @@ def epsilon_greedy_act(epsilon_index: int, ties_index: int) -> Any:
     return act
 
 
+@functools.cache
+def follow_work_policy(index: int) -> tuple[Any, Callable[..., np.ndarray]]:
+    """``(act, policy)`` of a learner that keeps the policy it follows in ``work[index]``
+    (an (S,) array of actions): the compiled ``act`` and :attr:`Algorithm.policy`."""
+
+    @njit(inline="always")
+    def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+        return work[index][s]
+
+    def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+        return np.asarray(state["work"][index])
+
+    return act, policy
+
+
 @njit(inline="always")
 def step_size(k: int, phi: float, theta: float) -> float:
     """Visit-count step size ``gamma_k = phi / (k + theta)`` (paper Section 3.2)."""
@@ -206,8 +221,8 @@ class Algorithm:
 
     def greedy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
         """The policy the learner would follow now (recorded at every checkpoint)."""
-        if self.policy is not None:
-            return np.asarray(self.policy(state, mdp), dtype=np.int64)
+        if self.policy is not None:  # a copy: the learner goes on changing its own array
+            return np.array(self.policy(state, mdp), dtype=np.int64, copy=True)
         return mdp.greedy(state["Q"])
 
 

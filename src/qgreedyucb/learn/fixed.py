@@ -8,13 +8,13 @@ own noise; ``policy="0,1,2,..."`` follows the given action per state.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, setting
+from .common import Algorithm, Settings, follow_work_policy, setting
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -66,13 +66,7 @@ def workspace(settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarr
     return (np.array(_parse(settings.policy), dtype=np.int64),)
 
 
-def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
-    return state["work"][ACTIONS]
-
-
-@njit(inline="always")
-def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
-    return work[ACTIONS][s]
+act, policy = follow_work_policy(ACTIONS)
 
 
 @njit(inline="always")

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from .common import follow_work_policy
+
 
 @njit(inline="always")
 def _order_by_value(h: np.ndarray, states: np.ndarray, n: int, order: np.ndarray) -> None:
@@ -161,6 +163,9 @@ TAU = 0.5  # the aperiodic transform of value iteration
 MAX_SWEEPS = 100_000
 
 
+model_act, model_policy = follow_work_policy(POLICY)
+
+
 def reward_scale(setting_value: float, mdp: Any) -> float:
     """The width ``w`` of the reward interval ``[-w, 0]`` a learner that needs rewards in
     [0, 1] scales by (``r' = 1 + r / w``): the setting, or when 0 the system's largest cost
@@ -184,10 +189,6 @@ def model_workspace(mdp: Any, scale: float) -> tuple[np.ndarray, ...]:
             np.zeros(S, dtype=np.int64), np.zeros(S), first_valid, np.zeros((S, A)), stats)
 
 
-def model_policy(state: dict[str, Any], mdp: Any) -> np.ndarray:
-    return state["work"][POLICY]
-
-
 @njit(inline="always")
 def observe(s: int, a: int, r: float, s_next: int, work: Any) -> float:
     """Count one transition in the model; returns the reward scaled to [0, 1]."""
@@ -198,9 +199,6 @@ def observe(s: int, a: int, r: float, s_next: int, work: Any) -> float:
     return scaled
 
 
-@njit(inline="always")
-def model_act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
-    return work[POLICY][s]
 
 
 @njit(inline="always")

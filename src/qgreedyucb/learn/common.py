@@ -194,6 +194,7 @@ class Algorithm:
             to learn.
         policy: the learner's current policy from its run state (default: argmax of Q,
             lowest on ties; see :meth:`greedy`).
+        start_value: the value ``Q`` and ``table`` start from (default 0).
     """
 
     name: str
@@ -205,11 +206,18 @@ class Algorithm:
     prepare: Callable[..., np.ndarray] | None = None
     make_workspace: Callable[..., tuple[np.ndarray, ...]] | None = None
     policy: Callable[[dict[str, Any], TabularMDP], np.ndarray] | None = None
+    start_value: Callable[..., float] | None = None
 
     def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
         if self.prepare is not None:
             return self.prepare(settings, n_states, n_actions)
         return settings.to_params()
+
+    def start_tables(self, settings: Settings, n_states: int, n_actions: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """``Q`` and ``table`` as a run starts them: (S, A) each."""
+        value = 0.0 if self.start_value is None else float(self.start_value(settings))
+        return (np.full((n_states, n_actions), value), np.full((n_states, n_actions), value))
 
     def workspace(self, settings: Settings, mdp: TabularMDP,
                   optimal_policy: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -31,6 +31,7 @@ from .common import (
     check_positive,
     check_reward_range,
     check_unit,
+    max_valid,
     setting,
 )
 from .planning import reward_scale
@@ -64,21 +65,19 @@ GAMMA, C, REWARD_RANGE = OptimisticQSettings.index("gamma", "c", "reward_range")
 
 def workspace(settings: OptimisticQSettings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
-    H = settings.gamma / (1.0 - settings.gamma)
+    H = horizon(settings)
     constants = np.array([H, settings.c * math.sqrt(H),
                           1.0 / reward_scale(settings.reward_range, mdp)])
-    return (np.zeros(mdp.n_states), constants)
+    return (np.full(mdp.n_states, H), constants)
+
+
+def horizon(settings: OptimisticQSettings) -> float:
+    """H = gamma / (1 - gamma), the value Q, Q^ and V^ start from."""
+    return settings.gamma / (1.0 - settings.gamma)
 
 
 @njit(inline="always")
 def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
-    if t == 1:  # the start values: Q = Q^ = V^ = H
-        H = work[CONSTANTS][HORIZON]
-        for x in range(Q.shape[0]):
-            work[V_HAT][x] = H
-            for y in range(Q.shape[1]):
-                Q[x, y] = H
-                table[x, y] = H
     return argmax_valid(Q, s, valid, n_valid, False, rng)
 
 
@@ -96,12 +95,8 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
     table[s, a] = (1.0 - step) * table[s, a] + step * target
     if table[s, a] < Q[s, a]:  # Q^ falls, and with it perhaps V^(s)
         Q[s, a] = table[s, a]
-        best = Q[s, valid[s, 0]]
-        for j in range(1, n_valid[s]):
-            if Q[s, valid[s, j]] > best:
-                best = Q[s, valid[s, j]]
-        work[V_HAT][s] = best
+        work[V_HAT][s] = max_valid(Q, s, valid, n_valid)
 
 
 ALGORITHM = Algorithm("optimistic_q", OptimisticQSettings, act, update, CITATION,
-                      make_workspace=workspace)
+                      make_workspace=workspace, start_value=horizon)

@@ -182,7 +182,8 @@ class Run:
         self.state: dict[str, Any] = {
             "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
             "s_shadow": int(mdp.start_state), "shadow_sum": 0.0,
-            "Q": np.zeros((S, A)), "table": np.zeros((S, A)),
+            **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A),
+                       strict=True)),
             "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
             "work": self.algo.workspace(self.settings, mdp, self.shadow_policy),
             "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,

@@ -36,7 +36,7 @@ from .common import (
     follow_work_policy,
     setting,
 )
-from .planning import value_iteration
+from .planning import MAX_SWEEPS, TAU, value_iteration
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -44,8 +44,6 @@ if TYPE_CHECKING:
 CITATION = ("certainty equivalence with a known post-decision map (e.g. Kumar, Varaiya 1986, "
             "Stochastic Systems, Ch. 12); the arrival law estimated from counts")
 OPTIMISM_RULES = ("none", "pessimistic", "optimistic")
-MAX_SWEEPS = 100_000  # a plan stops at tol long before (warm-started: 10-1000 sweeps)
-TAU = 0.5  # the aperiodic transform of value iteration (see planning.py)
 # work[...]: the learner's arrays, in this order (see workspace())
 (SUCC, NEXT_REWARD, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, SEEN, PLANNED,
  STATS) = range(13)
@@ -82,7 +80,7 @@ def workspace(settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.n
     """What the scheduler knows (successors and rewards per outcome) and room to plan."""
     mdp.post_decision()  # refuses a system without exogenous outcomes
     S, A, K = mdp.next_state.shape
-    first_valid = np.argmax(mdp.valid, axis=1).astype(np.int64)
+    first_valid = mdp.greedy(np.zeros(mdp.valid.shape))  # lowest valid action: plan 0
     stats = np.zeros(4)
     stats[NEXT_PLAN] = 1.0
     return (np.array(mdp.next_state, dtype=np.int64), np.array(mdp.next_reward),

@@ -160,7 +160,7 @@ def value_iteration(succ: np.ndarray, prob: np.ndarray, reward: np.ndarray,
  STATS) = range(13)
 START, EPISODES, SWEEPS, PREVIOUS, SCALE = range(5)  # work[STATS][...]
 TAU = 0.5  # the aperiodic transform of value iteration
-MAX_SWEEPS = 100_000
+MAX_SWEEPS = 100_000  # a plan stops at its tolerance long before (warm-started: 10-1000)
 
 
 model_act, model_policy = follow_work_policy(POLICY)
@@ -183,22 +183,18 @@ def model_workspace(mdp: Any, scale: float) -> tuple[np.ndarray, ...]:
     stats = np.zeros(5)
     stats[START] = 1.0
     stats[SCALE] = scale
-    first_valid = np.argmax(mdp.valid, axis=1).astype(np.int64)
+    first_valid = mdp.greedy(np.zeros(mdp.valid.shape))  # lowest valid action: plan 0
     return (succ, np.zeros((S, A, S)), np.zeros((S, A)), np.zeros((S, A, S)),
             np.zeros((S, A)), np.zeros((S, A)), np.zeros(S), np.zeros(S),
             np.zeros(S, dtype=np.int64), np.zeros(S), first_valid, np.zeros((S, A)), stats)
 
 
 @njit(inline="always")
-def observe(s: int, a: int, r: float, s_next: int, work: Any) -> float:
-    """Count one transition in the model; returns the reward scaled to [0, 1]."""
-    scaled = 1.0 + r / work[STATS][SCALE]
+def observe(s: int, a: int, r: float, s_next: int, work: Any) -> None:
+    """Count one transition in the model, its reward scaled to [0, 1]."""
     work[SEEN][s, a, s_next] += 1.0
-    work[REWARD_SUM][s, a] += scaled
+    work[REWARD_SUM][s, a] += 1.0 + r / work[STATS][SCALE]
     work[EPISODE][s, a] += 1.0
-    return scaled
-
-
 
 
 @njit(inline="always")

@@ -92,13 +92,11 @@ class TabularMDP:
         object.__setattr__(self, "next_reward", next_reward)
         object.__setattr__(self, "reward", np.einsum("sak,sak->sa", self.next_prob, next_reward))
         if self.exogenous is not None:
-            self._check_exogenous()
+            self._check_exogenous(self.exogenous)
         self._freeze()
 
-    def _check_exogenous(self) -> None:
+    def _check_exogenous(self, exo: Exogenous) -> None:
         """Refuse an :class:`Exogenous` that does not describe these arrays."""
-        exo = self.exogenous
-        assert exo is not None
 
         def fail(text: str) -> None:
             raise QGreedyUCBError(f"TabularMDP.exogenous: {text}")

@@ -31,17 +31,22 @@ class FixedSettings(Settings):
                                      "comma-separated, e.g. 0,1,2,2", kernel=False)
 
     def validate(self) -> None:
-        if not isinstance(self.policy, str) or not (
-                self.policy == "optimal" or _parse(self.policy) is not None):
+        if self.policy != "optimal":
+            self.actions()
+
+    def actions(self) -> list[int]:
+        """The given actions, one per state (for ``policy`` other than 'optimal')."""
+        parts = self.policy.split(",") if isinstance(self.policy, str) else []
+        if not parts or not all(p.strip().isdigit() for p in parts):
             raise QGreedyUCBError(f"policy={self.policy!r}: must be 'optimal' or integers "
                                   "separated by commas, one action per state (e.g. 0,1,2,2)")
+        return [int(p) for p in parts]
 
     def check_mdp(self, mdp: TabularMDP) -> None:
         super().check_mdp(mdp)
         if self.policy == "optimal":
             return
-        actions = _parse(self.policy)
-        assert actions is not None  # validate() refused anything else
+        actions = self.actions()
         if len(actions) != mdp.n_states:
             raise QGreedyUCBError(f"policy={self.policy!r}: has {len(actions)} actions; the "
                                   f"system has {mdp.n_states} states, one action each")
@@ -52,18 +57,11 @@ class FixedSettings(Settings):
                     f"allowed there: {mdp.valid_actions(s).tolist()}")
 
 
-def _parse(text: str) -> list[int] | None:
-    parts = [p.strip() for p in text.split(",")]
-    if not parts or not all(p.isdigit() for p in parts):
-        return None
-    return [int(p) for p in parts]
-
-
 def workspace(settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
     if settings.policy == "optimal":
         return (np.array(optimal_policy, dtype=np.int64),)
-    return (np.array(_parse(settings.policy), dtype=np.int64),)
+    return (np.array(settings.actions(), dtype=np.int64),)
 
 
 act, policy = follow_work_policy(ACTIONS)

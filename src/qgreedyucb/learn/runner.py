@@ -172,12 +172,12 @@ class Run:
         if optimal is None:
             sol = policy_iteration(mdp)
             optimal = (sol.gain, sol.greedy)
-        self.optimal_gain, self.optimal_policy = float(optimal[0]), np.asarray(optimal[1])
+        self.optimal_gain = float(optimal[0])
+        self.optimal_policy = np.ascontiguousarray(optimal[1], dtype=np.int64)
         S, A = mdp.valid.shape
         self.params = self.algo.params(self.settings, S, A)
         self.valid, self.n_valid = valid_lists(mdp.valid)
-        self.shadow_policy = np.ascontiguousarray(self.optimal_policy, dtype=np.int64)
-        self.shadow = policy_rows(mdp, self.shadow_policy)
+        self.shadow = policy_rows(mdp, self.optimal_policy)
         env_rng, agent_rng = seed_streams(self.seed)
         self.state: dict[str, Any] = {
             "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
@@ -185,7 +185,7 @@ class Run:
             **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A),
                        strict=True)),
             "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
-            "work": self.algo.workspace(self.settings, mdp, self.shadow_policy),
+            "work": self.algo.workspace(self.settings, mdp, self.optimal_policy),
             "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
         }
         self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "shadow_sum": [],

@@ -106,7 +106,8 @@ def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[st
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = at[t1][idx].mean(axis=1) / at[t0][idx].mean(axis=1)
                 boots = np.log(ratio[(ratio > 0) & np.isfinite(ratio)]) / math.log(t1 / t0)
-            low, high = (np.quantile(boots, [0.025, 0.975]) if boots.size
+            tail = (1 - confidence) / 2
+            low, high = (np.quantile(boots, [tail, 1 - tail]) if boots.size
                          else (math.nan, math.nan))
             row["slope"] = {"mean": value, "low": float(low), "high": float(high),
                             "from": t0, "to": t1}

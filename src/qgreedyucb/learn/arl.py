@@ -11,19 +11,20 @@ The ``rho`` setting chooses among the reward-rate rules of the literature (see R
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from numba import njit
 
 from ..errors import QGreedyUCBError
 from .common import (
+    PLAIN,
     Algorithm,
     EpsilonGreedySettings,
     check_state,
     check_unit,
     epsilon_greedy_act,
-    max_valid,
     setting,
     step_size,
 )
@@ -70,25 +71,35 @@ class ARLSettings(EpsilonGreedySettings):
 
 EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettings.index(
     "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties", "pin", "rho")
-act = epsilon_greedy_act(EPSILON, TIE)
 
 
-@njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
-    counts[s, a] += 1
-    rule = params[RHO_RULE]
-    greedy = rule == 0.0 or Q[s, a] == max_valid(Q, s, valid, n_valid)  # before the update
-    future = max_valid(Q, s_next, valid, n_valid)
-    td = r - scalars[RATE] + future - Q[s, a]
-    if params[PIN] == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
-        Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
-    if rule == 2.0:
-        if greedy:
-            scalars[GREEDY_STEPS] += 1.0
-            scalars[RATE] += (r - scalars[RATE]) / scalars[GREEDY_STEPS]
-    elif greedy:
-        scalars[RATE] += params[BETA] * td
+@functools.cache
+def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+    best, is_greedy = readers[0], readers[2]
+
+    @njit(inline="always")
+    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
+               params, work, rng):
+        counts[s, a] += 1
+        rule = params[RHO_RULE]
+        # before the update
+        greedy = rule == 0.0 or is_greedy(Q, s, a, valid, n_valid, work, 0)
+        future = best(Q, s_next, valid, n_valid, work, 0)
+        td = r - scalars[RATE] + future - Q[s, a]
+        if params[PIN] == 1.0 or not (s == int(params[REFERENCE])
+                                      and a == int(params[REF_ACTION])):
+            Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
+        if rule == 2.0:
+            if greedy:
+                scalars[GREEDY_STEPS] += 1.0
+                scalars[RATE] += (r - scalars[RATE]) / scalars[GREEDY_STEPS]
+        elif greedy:
+            scalars[RATE] += params[BETA] * td
+
+    return epsilon_greedy_act(EPSILON, TIE, readers), update
 
 
-ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True)
+act, update = kernels()
+ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True,
+                      kernels=kernels)

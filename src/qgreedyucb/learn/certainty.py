@@ -21,9 +21,10 @@ has no single gain (value iteration would not settle).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
@@ -153,5 +154,13 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
             stats[NEXT_PLAN] = np.inf
 
 
+@functools.cache
+def constrained() -> Any:
+    """Under a power budget: the P1 linear program of the estimate (budget.py)."""
+    from .budget import LinearProgramForm
+
+    return LinearProgramForm(PRIOR)
+
+
 ALGORITHM = Algorithm("certainty", CertaintySettings, act, update, CITATION,
-                      make_workspace=workspace, policy=policy)
+                      make_workspace=workspace, policy=policy, constrained=constrained)

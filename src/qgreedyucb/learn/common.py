@@ -66,27 +66,49 @@ def argmax_valid(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarr
     return arg
 
 
+# --- how a model-free learner reads its tables -------------------------------------------
+# A model-free learner reads its tables only through three functions, so that one learner can
+# run on one cost (these, PLAIN) or on two costs at once, delay and power, whose tables are
+# read as one (``budget.COMBINED``: the learner's constrained form). ``work`` is what the
+# reader needs besides the table (unused here) and ``which`` says which of the learner's two
+# tables is read (0: ``Q``, 1: ``table``).
+
 @njit(inline="always")
-def epsilon_greedy(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarray,
-                   epsilon: float, random_ties: bool, rng: np.ndarray) -> int:
-    """With probability epsilon a uniform valid action, else the greedy one (one draw)."""
-    if uniform(rng) < epsilon:
-        a = valid[s, randint(rng, n_valid[s])]
-    else:
-        a = argmax_valid(table, s, valid, n_valid, random_ties, rng)
-    return a
+def plain_best(Q, x, valid, n_valid, work, which):
+    """``max_a Q[x, a]`` over the valid actions of ``x``."""
+    return max_valid(Q, x, valid, n_valid)
+
+
+@njit(inline="always")
+def plain_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
+    """The greedy valid action of ``x`` (see :func:`argmax_valid`)."""
+    return argmax_valid(table, x, valid, n_valid, random_ties, rng)
+
+
+@njit(inline="always")
+def plain_is_greedy(Q, x, a, valid, n_valid, work, which):
+    """Whether ``a`` maximises ``Q[x, .]``."""
+    return Q[x, a] == max_valid(Q, x, valid, n_valid)
+
+
+PLAIN = (plain_best, plain_argmax, plain_is_greedy)
 
 
 @functools.cache
-def epsilon_greedy_act(epsilon_index: int, ties_index: int) -> Any:
+def epsilon_greedy_act(epsilon_index: int, ties_index: int, readers: tuple[Any, ...] = PLAIN
+                       ) -> Any:
     """The ``act`` of an epsilon-greedy learner whose settings hold epsilon and the tie rule
     (0 = random) at these kernel indices (learners with the same layout share one function,
-    and so one compiled loop per update)."""
+    and so one compiled loop per update); ``readers`` as in :data:`PLAIN`."""
+    argmax = readers[1]
 
     @njit(inline="always")
     def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
-        return epsilon_greedy(Q, s, valid, n_valid, params[epsilon_index],
-                              params[ties_index] == 0.0, rng)
+        if uniform(rng) < params[epsilon_index]:
+            a = valid[s, randint(rng, n_valid[s])]
+        else:
+            a = argmax(Q, s, valid, n_valid, params[ties_index] == 0.0, rng, work, 0)
+        return a
 
     return act
 
@@ -195,6 +217,13 @@ class Algorithm:
         policy: the learner's current policy from its run state (default: argmax of Q,
             lowest on ties; see :meth:`greedy`).
         start_value: the value ``Q`` and ``table`` start from (default 0).
+        kernels: for a model-free learner, ``kernels(readers) -> (act, update)`` builds its
+            kernels around the table readers (:data:`PLAIN` gives ``act`` and ``update``);
+            a learner with it has a constrained form (:mod:`.budget`).
+        acts_on: which table the learner is greedy on, ``"Q"`` or ``"table"``.
+        power_params: the kernel parameters of the learner's power table in its
+            constrained form, from its own (default: the same; Q-greedyUCB adds its bonus to
+            the delay table only).
     """
 
     name: str
@@ -207,6 +236,10 @@ class Algorithm:
     make_workspace: Callable[..., tuple[np.ndarray, ...]] | None = None
     policy: Callable[[dict[str, Any], TabularMDP], np.ndarray] | None = None
     start_value: Callable[..., float] | None = None
+    kernels: Callable[[tuple[Any, ...]], tuple[Any, Any]] | None = None
+    acts_on: str = "Q"
+    power_params: Callable[[np.ndarray], np.ndarray] | None = None
+    constrained: Callable[[], Any] | None = None
 
     def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
         if self.prepare is not None:

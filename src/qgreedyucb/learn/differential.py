@@ -5,16 +5,18 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any
 
 from numba import njit
 
 from .common import (
+    PLAIN,
     Algorithm,
     EpsilonGreedySettings,
     check_positive,
     epsilon_greedy_act,
-    max_valid,
     setting,
     step_size,
 )
@@ -37,18 +39,26 @@ class DifferentialSettings(EpsilonGreedySettings):
 
 EPSILON, PHI, THETA, ETA, TIE = DifferentialSettings.index("epsilon", "phi", "theta", "eta",
                                                             "ties")
-act = epsilon_greedy_act(EPSILON, TIE)
 
 
-@njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
-    counts[s, a] += 1
-    future = max_valid(Q, s_next, valid, n_valid)
-    td = r - scalars[RBAR] + future - Q[s, a]
-    gamma = step_size(counts[s, a], params[PHI], params[THETA])
-    Q[s, a] += gamma * td
-    scalars[RBAR] += params[ETA] * gamma * td
+@functools.cache
+def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+    best = readers[0]
+
+    @njit(inline="always")
+    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
+               params, work, rng):
+        counts[s, a] += 1
+        future = best(Q, s_next, valid, n_valid, work, 0)
+        td = r - scalars[RBAR] + future - Q[s, a]
+        gamma = step_size(counts[s, a], params[PHI], params[THETA])
+        Q[s, a] += gamma * td
+        scalars[RBAR] += params[ETA] * gamma * td
+
+    return epsilon_greedy_act(EPSILON, TIE, readers), update
 
 
-ALGORITHM = Algorithm("differential", DifferentialSettings, act, update, CITATION)
+act, update = kernels()
+ALGORITHM = Algorithm("differential", DifferentialSettings, act, update, CITATION,
+                      kernels=kernels)

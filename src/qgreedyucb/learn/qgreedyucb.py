@@ -10,22 +10,23 @@ with negative rewards an untried pair looks best, so every action is tried. Upda
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from .common import (
+    PLAIN,
     TIES,
     Algorithm,
     Settings,
-    argmax_valid,
     check_exploration,
     check_positive,
     check_state,
     check_unit,
-    max_valid,
     setting,
     step_size,
 )
@@ -66,34 +67,44 @@ class QGreedyUCBSettings(Settings):
                                        "epsilon", "target", "n_states", "n_actions")
 
 
-@njit(inline="always")
-def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, work, rng):
-    """Algorithm 1, line 4: ``argmax_a Q-hat(s, a)`` (optionally epsilon-mixed)."""
-    if params[EPSILON] > 0.0 and uniform(rng) < params[EPSILON]:
-        a = valid[s, randint(rng, n_valid[s])]
-    else:
-        a = argmax_valid(Qhat, s, valid, n_valid, params[TIE] == 0.0, rng)
-    return a
+@functools.cache
+def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+    best, argmax = readers[0], readers[1]
+
+    @njit(inline="always")
+    def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, work, rng):
+        """Algorithm 1, line 4: ``argmax_a Q-hat(s, a)`` (optionally epsilon-mixed)."""
+        if params[EPSILON] > 0.0 and uniform(rng) < params[EPSILON]:
+            a = valid[s, randint(rng, n_valid[s])]
+        else:
+            a = argmax(Qhat, s, valid, n_valid, params[TIE] == 0.0, rng, work, 1)
+        return a
+
+    @njit(inline="always")
+    def update(s, a, outcome, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid,
+               params, work, rng):
+        """Algorithm 1, lines 6-9."""
+        counts[s, a] += 1
+        k = counts[s, a]
+        offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
+        if params[TARGET] == 1.0:
+            future = best(Qhat, s_next, valid, n_valid, work, 1)
+        else:
+            future = best(Q, s_next, valid, n_valid, work, 0)
+        bonus = 0.0
+        if params[SIGMA] > 0.0:
+            bonus = params[SIGMA] * math.sqrt(
+                math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k)
+        gamma = step_size(k, params[PHI], params[THETA])
+        Q[s, a] = (1.0 - gamma) * Q[s, a] + gamma * (r + future - offset + bonus)
+        if Q[s, a] < Qhat[s, a]:
+            Qhat[s, a] = Q[s, a]
+
+    return act, update
 
 
-@njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid, params,
-           work, rng):
-    """Algorithm 1, lines 6-9."""
-    counts[s, a] += 1
-    k = counts[s, a]
-    i = int(params[REFERENCE])
-    offset = max_valid(Q, i, valid, n_valid)
-    if params[TARGET] == 1.0:
-        future = max_valid(Qhat, s_next, valid, n_valid)
-    else:
-        future = max_valid(Q, s_next, valid, n_valid)
-    bonus = params[SIGMA] * math.sqrt(
-        math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k)
-    gamma = step_size(k, params[PHI], params[THETA])
-    Q[s, a] = (1.0 - gamma) * Q[s, a] + gamma * (r + future - offset + bonus)
-    if Q[s, a] < Qhat[s, a]:
-        Qhat[s, a] = Q[s, a]
+act, update = kernels()
 
 
 def prepare(settings: QGreedyUCBSettings, n_states: int, n_actions: int) -> np.ndarray:
@@ -104,5 +115,14 @@ def prepare(settings: QGreedyUCBSettings, n_states: int, n_actions: int) -> np.n
     return params
 
 
+def power_params(params: np.ndarray) -> np.ndarray:
+    """The power table's parameters in the constrained form: no bonus (the bonus is the
+    delay table's; the combined value counts it once)."""
+    out = params.copy()
+    out[SIGMA] = 0.0
+    return out
+
+
 ALGORITHM = Algorithm("qgreedyucb", QGreedyUCBSettings, act, update, CITATION, in_paper=True,
-                      prepare=prepare)
+                      prepare=prepare, kernels=kernels, acts_on="table",
+                      power_params=power_params)

@@ -7,15 +7,17 @@ The paper's "Q-learning" baseline (its reference [zhao2019reinforcement]):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any
 
 from numba import njit
 
 from .common import (
+    PLAIN,
     Algorithm,
     EpsilonGreedySettings,
     epsilon_greedy_act,
-    max_valid,
     setting,
     step_size,
 )
@@ -33,17 +35,25 @@ class QLearningSettings(EpsilonGreedySettings):
 
 EPSILON, PHI, THETA, REFERENCE, TIE = QLearningSettings.index(
     "epsilon", "phi", "theta", "reference", "ties")
-act = epsilon_greedy_act(EPSILON, TIE)
 
 
-@njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
-    counts[s, a] += 1
-    offset = max_valid(Q, int(params[REFERENCE]), valid, n_valid)
-    future = max_valid(Q, s_next, valid, n_valid)
-    Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
-        r + future - offset - Q[s, a])
+@functools.cache
+def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+    best = readers[0]
+
+    @njit(inline="always")
+    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
+               params, work, rng):
+        counts[s, a] += 1
+        offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
+        future = best(Q, s_next, valid, n_valid, work, 0)
+        Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
+            r + future - offset - Q[s, a])
+
+    return epsilon_greedy_act(EPSILON, TIE, readers), update
 
 
-ALGORITHM = Algorithm("qlearning", QLearningSettings, act, update, CITATION, in_paper=True)
+act, update = kernels()
+ALGORITHM = Algorithm("qlearning", QLearningSettings, act, update, CITATION, in_paper=True,
+                      kernels=kernels)

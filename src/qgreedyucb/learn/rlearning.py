@@ -8,16 +8,18 @@ A step counts as greedy when the action taken had the highest Q at the time it w
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any
 
 from numba import njit
 
 from .common import (
+    PLAIN,
     Algorithm,
     EpsilonGreedySettings,
     check_unit,
     epsilon_greedy_act,
-    max_valid,
     setting,
     step_size,
 )
@@ -40,20 +42,27 @@ class RLearningSettings(EpsilonGreedySettings):
 
 EPSILON, PHI, THETA, BETA, TIE = RLearningSettings.index("epsilon", "phi", "theta", "beta",
                                                           "ties")
-act = epsilon_greedy_act(EPSILON, TIE)
 
 
-@njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
-    counts[s, a] += 1
-    best_here = max_valid(Q, s, valid, n_valid)
-    greedy = Q[s, a] == best_here
-    future = max_valid(Q, s_next, valid, n_valid)
-    Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
-        r - scalars[RHO] + future - Q[s, a])
-    if greedy:
-        scalars[RHO] += params[BETA] * (r - scalars[RHO] + future - best_here)
+@functools.cache
+def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+    best, is_greedy = readers[0], readers[2]
+
+    @njit(inline="always")
+    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
+               params, work, rng):
+        counts[s, a] += 1
+        best_here = best(Q, s, valid, n_valid, work, 0)
+        greedy = is_greedy(Q, s, a, valid, n_valid, work, 0)
+        future = best(Q, s_next, valid, n_valid, work, 0)
+        Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
+            r - scalars[RHO] + future - Q[s, a])
+        if greedy:
+            scalars[RHO] += params[BETA] * (r - scalars[RHO] + future - best_here)
+
+    return epsilon_greedy_act(EPSILON, TIE, readers), update
 
 
-ALGORITHM = Algorithm("rlearning", RLearningSettings, act, update, CITATION)
+act, update = kernels()
+ALGORITHM = Algorithm("rlearning", RLearningSettings, act, update, CITATION, kernels=kernels)

@@ -14,6 +14,7 @@ from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
+from .budget import BudgetSettings, Form, Target, budget_target, form_of
 from .common import Settings
 from .kernel import make_advance, policy_rows, valid_lists
 from .registry import Algorithm, get_algorithm, make_settings
@@ -62,6 +63,12 @@ class Trace:
         steps_per_second: simulation throughput of this run (the loop only, without
             Numba's compilation).
         Q: (S, A) the learner's final action values.
+        budget: with a power budget (problem P1), the budget's settings and the exact
+            target (:meth:`.budget.Target.to_dict`), else None; then also, at each
+            checkpoint: ``delay`` and ``power`` the running averages, ``multiplier`` the
+            learner's lambda_t, ``policy_delay`` and ``policy_power`` the exact long-run
+            delay and power of the policy it follows (rewards, regrets and gains are then
+            the Lagrangian ones at lambda*: ``-(delay + lambda* power)``).
     """
 
     algorithm: str
@@ -79,6 +86,34 @@ class Trace:
     converged_at: int | None
     steps_per_second: float
     Q: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+    budget: dict[str, Any] | None = None
+    delay: np.ndarray | None = None
+    power: np.ndarray | None = None
+    multiplier: np.ndarray | None = None
+    policy_delay: np.ndarray | None = None
+    policy_power: np.ndarray | None = None
+
+    @property
+    def delay_excess(self) -> np.ndarray | None:
+        """Average delay over D*(E), minus 1 (with a budget)."""
+        if self.budget is None or self.delay is None:
+            return None
+        return self.delay / self.budget["optimal_delay"] - 1.0
+
+    @property
+    def power_excess(self) -> np.ndarray | None:
+        """Average power over the budget E, minus 1 (with a budget)."""
+        if self.budget is None or self.power is None:
+            return None
+        return self.power / self.budget["power_budget"] - 1.0
+
+    def budget_columns(self) -> dict[str, np.ndarray]:
+        """The per-checkpoint figures of a run under a budget (empty without one)."""
+        if self.budget is None:
+            return {}
+        return {"delay": self.delay, "power": self.power, "delay_excess": self.delay_excess,
+                "power_excess": self.power_excess, "multiplier": self.multiplier,
+                "policy_delay": self.policy_delay, "policy_power": self.policy_power}
 
     @property
     def final_average_reward(self) -> float:
@@ -112,6 +147,12 @@ class Trace:
             "optimal_policy": self.optimal_policy.tolist(),
             "steps_per_second": self.steps_per_second,
         }
+        columns = self.budget_columns()
+        if self.budget is not None:
+            out["budget"] = self.budget
+            out.update({k: self.budget[k] for k in ("power_budget", "optimal_delay",
+                                                    "optimal_multiplier", "slack")})
+            out.update({k: float(v[-1]) for k, v in columns.items()})
         if checkpoints:
             out["checkpoints"] = {
                 "t": self.t.tolist(),
@@ -119,6 +160,7 @@ class Trace:
                 "regret": self.regret.tolist(),
                 "coupled_regret": self.coupled_regret.tolist(),
                 "greedy_gain": self.greedy_gain.tolist(),
+                **{k: v.tolist() for k, v in columns.items()},
             }
         return out
 
@@ -147,12 +189,18 @@ class Run:
         steps: total steps, >= 1.
         seed: the run's seed; arrivals and the agent draw from streams spawned from it.
         checkpoints_per_decade: density of the log-spaced checkpoints.
-        optimal: the exact optimum, if already known (saves a solve).
+        optimal: the exact optimum, if already known (saves a solve); with a budget, the
+            optimum of the Lagrangian system at lambda* (``target.lagrangian``).
+        budget: run the learner's constrained form under this power budget (problem P1,
+            :mod:`.budget`); None runs it on ``mdp`` as it is (problem P2).
+        target: the budget's exact answer, if already known (:func:`.budget.budget_target`).
     """
 
     def __init__(self, mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
                  steps: int, seed: int = 0, checkpoints_per_decade: int = 20,
-                 optimal: tuple[float, np.ndarray] | None = None) -> None:
+                 optimal: tuple[float, np.ndarray] | None = None,
+                 budget: BudgetSettings | None = None, target: Target | None = None
+                 ) -> None:
         self.algo: Algorithm = get_algorithm(algorithm)
         self.settings = settings if settings is not None else self.algo.settings()
         if not isinstance(self.settings, self.algo.settings):
@@ -164,11 +212,27 @@ class Run:
                                   f"{MAX_STEPS:.0e}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise QGreedyUCBError(f"seed={seed!r}: must be an integer >= 0")
-        self.mdp = mdp
         self.steps = int(steps)
         self.seed = int(seed)
         self.settings.check_mdp(mdp)
         self.grid = checkpoint_grid(self.steps, checkpoints_per_decade)
+        self.budget = budget
+        self.form: Form | None = None
+        self.target: Target | None = None
+        self.act, self.update = self.algo.act, self.algo.update
+        if budget is not None:
+            if not isinstance(budget, BudgetSettings):
+                raise QGreedyUCBError(f"budget: expected BudgetSettings, got "
+                                      f"{type(budget).__name__}")
+            self.form = form_of(self.algo)
+            self.form.check(self.settings)
+            self.target = target if target is not None else budget_target(
+                mdp, budget.power_budget)
+            mdp = self.target.lagrangian
+            self.act, self.update = self.form.act, self.form.update
+            plans = self.form.plan_steps(self.steps)
+            self.grid_plans = plans[plans <= self.steps]
+        self.mdp = mdp
         if optimal is None:
             sol = policy_iteration(mdp)
             optimal = (sol.gain, sol.greedy)
@@ -176,6 +240,13 @@ class Run:
         self.optimal_policy = np.ascontiguousarray(optimal[1], dtype=np.int64)
         S, A = mdp.valid.shape
         self.params = self.algo.params(self.settings, S, A)
+        if self.form is not None:
+            base_params = self.params
+            self.params = self.form.params(base_params, budget)
+            work = self.form.workspace(self.algo, self.settings, budget, mdp, self.target,
+                                       base_params)
+        else:
+            work = self.algo.workspace(self.settings, mdp, self.optimal_policy)
         self.valid, self.n_valid = valid_lists(mdp.valid)
         self.shadow = policy_rows(mdp, self.optimal_policy)
         env_rng, agent_rng = seed_streams(self.seed)
@@ -185,11 +256,13 @@ class Run:
             **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A),
                        strict=True)),
             "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
-            "work": self.algo.workspace(self.settings, mdp, self.optimal_policy),
+            "work": work,
             "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
         }
         self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "shadow_sum": [],
                                               "greedy": []}
+        if self.form is not None:
+            self.records.update({"power_sum": [], "multiplier": [], "policy": []})
         self._compiled = False
 
     @property
@@ -203,7 +276,7 @@ class Run:
     def _advance(self, n: int) -> None:
         st = self.state
         mdp = self.mdp
-        loop = make_advance(self.algo.act, self.algo.update, mdp.exogenous is not None)
+        loop = make_advance(self.act, self.update, mdp.exogenous is not None)
         args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
                 mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],
                 st["table"], st["counts"], st["scalars"], self.params, st["work"],
@@ -228,12 +301,28 @@ class Run:
             return 0
         nxt = int(self.grid[np.searchsorted(self.grid, self.t, side="right")])
         n = min(nxt - self.t, max_steps)
+        form = self.form
+        plans = self.grid_plans if form is not None else None
+        if plans is not None and plans.size:
+            i = np.searchsorted(plans, self.t, side="right")
+            if i < plans.size:
+                n = min(n, int(plans[i]) - self.t)
         self._advance(n)
+        if plans is not None and plans.size and self.t in plans:
+            form.replan(self.state, self.mdp, self.settings, self.budget)
         if self.t == nxt:
-            self.records["t"].append(self.t)
-            self.records["reward_sum"].append(self.state["reward_sum"])
-            self.records["shadow_sum"].append(self.state["shadow_sum"])
-            self.records["greedy"].append(self.algo.greedy(self.state, self.mdp))
+            rec = self.records
+            rec["t"].append(self.t)
+            rec["reward_sum"].append(self.state["reward_sum"])
+            rec["shadow_sum"].append(self.state["shadow_sum"])
+            if form is None:
+                rec["greedy"].append(self.algo.greedy(self.state, self.mdp))
+            else:
+                policy = form.policy(self.state, self.mdp)
+                rec["greedy"].append(policy.argmax(axis=1))
+                rec["policy"].append(policy)
+                rec["power_sum"].append(form.power_sum(self.state))
+                rec["multiplier"].append(form.multiplier(self.state))
         return n
 
     def run(self, progress: Callable[[int], None] | None = None,
@@ -252,6 +341,7 @@ class Run:
             "algorithm": self.algo.name, "settings": self.settings.as_dict(),
             "steps": self.steps, "seed": self.seed, "grid": self.grid.copy(),
             "optimal_gain": self.optimal_gain, "optimal_policy": self.optimal_policy.copy(),
+            "budget": None if self.budget is None else self.budget.as_dict(),
             "state": {k: _copy(v) for k, v in self.state.items()},
             "records": {k: list(v) for k, v in self.records.items()},
         }
@@ -260,8 +350,10 @@ class Run:
     def restore(cls, mdp: TabularMDP, snap: dict[str, Any]) -> Run:
         """Rebuild a run from :meth:`snapshot` (on the same MDP)."""
         settings = make_settings(snap["algorithm"], **snap["settings"])
+        budget = snap.get("budget")
         run = cls(mdp, snap["algorithm"], settings, steps=snap["steps"], seed=snap["seed"],
-                  optimal=(snap["optimal_gain"], snap["optimal_policy"]))
+                  optimal=(snap["optimal_gain"], snap["optimal_policy"]),
+                  budget=None if budget is None else BudgetSettings(**budget))
         run.grid = np.asarray(snap["grid"])
         run.state = {k: _copy(v) for k, v in snap["state"].items()}
         run.records = {k: list(v) for k, v in snap["records"].items()}
@@ -280,12 +372,32 @@ class Run:
             if key not in cache:
                 cache[key] = evaluate(self.mdp, pol).gain
             gains[i] = cache[key]
+        elapsed = self.state["elapsed"]
+        extra: dict[str, Any] = {}
+        if self.form is not None:
+            assert self.target is not None and self.budget is not None
+            power = np.asarray(self.records["power_sum"], dtype=float)
+            # reward = -(delay + lambda* power): the delay sum follows from the two sums
+            delay = -sums - self.target.multiplier * power
+            exact: dict[bytes, tuple[float, float]] = {}
+            pd_, pp_ = np.empty(len(t)), np.empty(len(t))
+            for i, pol in enumerate(self.records["policy"]):
+                key = np.asarray(pol).tobytes()
+                if key not in exact:
+                    sol = evaluate(self.mdp, np.asarray(pol))
+                    exact[key] = (sol.cost, sol.power)
+                pd_[i], pp_[i] = exact[key]
+                if self.form.randomised:
+                    gains[i] = -(pd_[i] + self.target.multiplier * pp_[i])
+            extra = {"budget": {**self.budget.as_dict(), **self.target.to_dict()},
+                     "delay": delay / np.maximum(t, 1), "power": power / np.maximum(t, 1),
+                     "multiplier": np.asarray(self.records["multiplier"], dtype=float),
+                     "policy_delay": pd_, "policy_power": pp_}
         optimal = gains >= self.optimal_gain - tol * (1.0 + abs(self.optimal_gain))
         converged_at = None
         if len(t) and optimal[-1]:
             bad = np.flatnonzero(~optimal)
             converged_at = int(t[bad[-1] + 1]) if bad.size else int(t[0])
-        elapsed = self.state["elapsed"]
         return Trace(
             algorithm=self.algo.name, settings=self.settings.as_dict(), seed=self.seed,
             steps=self.steps, t=t, average_reward=sums / np.maximum(t, 1),
@@ -294,7 +406,7 @@ class Run:
             optimal_gain=self.optimal_gain, optimal_policy=self.optimal_policy,
             converged_at=converged_at,
             steps_per_second=self.t / elapsed if elapsed > 0 else float("nan"),
-            Q=self.state["Q"].copy(),
+            Q=self.state["Q"].copy(), **extra,
         )
 
 

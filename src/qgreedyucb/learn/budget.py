@@ -1,0 +1,549 @@
+"""Learning under a power budget: problem P1 online, the arrival rate unknown.
+
+P1 asks for the least average delay with average power at most ``E``. Its Lagrangian form
+(P2 at the multiplier lambda* of the budget) has the same optimum, so a learner that knows
+lambda* learns P1 by learning P2; nobody knows lambda* in advance, since it depends on the
+traffic. The constrained form of a learner therefore learns two things at once:
+
+* its tables, once for the delay cost and once for the power cost (:class:`ModelFreeForm`:
+  two copies of the learner's own update, sharing one greedy policy on
+  ``delay table + lambda * power table``, so a new lambda takes effect at once, in every
+  state; the TD targets of both tables read the action that policy picks), and
+* the multiplier ``lambda_t``, by one of :data:`RULES` (``multiplier_rule``):
+
+  - ``queue``: a virtual power queue ``Z <- max(0, Z + p_t - E)``, ``lambda = Z / V``
+    (drift-plus-penalty, Neely 2010);
+  - ``dual``: projected dual ascent ``lambda <- [lambda + eta_t (p_t - E)]+`` with
+    ``eta_t = eta0 / t**eta_exponent``, slower than the tables' steps;
+  - ``pid``: the PID Lagrangian of Stooke, Achiam, Abbeel (ICML 2020) on the running power
+    ``P_t <- P_t + smoothing (p_t - P_t)``: with the error ``e = P_t - E``, the integral
+    ``I <- max(0, I + e)`` and the derivative ``D = max(0, P_t - P_{t-1})``,
+    ``lambda = max(0, kp e + ki I + kd D)``;
+  - ``fixed``: ``lambda`` held at ``multiplier_start`` (a learner held at lambda* is the
+    learner on P2 at lambda*: the bookkeeping check).
+
+``certainty`` knows the queue and the costs and estimates the arrival law; its constrained
+form (:class:`LinearProgramForm`) solves the P1 linear program of its estimate at steps
+1, 2, 4, ... and follows the LP's randomised policy.
+
+Bookkeeping: the run's rewards are the Lagrangian ones at the true lambda*,
+``-(delay + lambda* power)``, so its regret and coupled regret measure the Lagrangian gap
+``(D - D*) + lambda* (P - E)``; the learner never reads lambda*: it recovers its delay cost
+from the reward and the known power of its action.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numba import njit
+
+from ..errors import QGreedyUCBError
+from .common import Algorithm, Settings, check_positive, check_unit, setting
+from .rng import randint, uniform
+
+if TYPE_CHECKING:
+    from ..mdp import TabularMDP
+    from ..solve import Solution
+
+RULES = ("queue", "dual", "pid", "fixed")
+# work[STATE][...] of every constrained form
+LAMBDA, Z, POWER_SUM, LAGRANGE, INTEGRAL, SMOOTHED = range(6)
+STATE_SIZE = 6
+
+
+def _check_nonnegative(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            math.isfinite(value) and value >= 0):
+        raise QGreedyUCBError(f"{name}={value!r}: must be a finite number >= 0")
+
+
+@dataclass(frozen=True)
+class BudgetSettings(Settings):
+    """A power budget and the rule that learns its multiplier (see the module text).
+
+    On the command line these are ``learn --power-budget E --multiplier-rule ...``; in
+    experiment files they sit beside a learner's settings (``power_budget = [6, 7]``) and
+    cross like any value.
+    """
+
+    power_budget: float = field(metadata={"help": "average power budget E of problem P1, "
+                                                  ">= the least power of the system",
+                                          "choices": None, "state": False, "kernel": True})
+    multiplier_rule: str = setting("queue", "how lambda_t is learned", choices=RULES)
+    v: float = setting(1e4, "queue: lambda = Z / V, V > 0 (larger: smoother lambda, "
+                              "slower to meet the budget)")
+    eta0: float = setting(0.1, "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0")
+    eta_exponent: float = setting(0.6, "dual: exponent of the step, in [0, 1] (0: a "
+                                       "constant step)")
+    kp: float = setting(0.05, "pid: proportional gain, >= 0")
+    ki: float = setting(1e-5, "pid: integral gain, >= 0")
+    kd: float = setting(0.0, "pid: derivative gain, >= 0")
+    smoothing: float = setting(1e-3, "pid: weight of the newest slot in the running power, "
+                                     "in (0, 1]")
+    multiplier_start: float = setting(0.0, "lambda at the start, >= 0 (the held value of "
+                                           "multiplier_rule='fixed')")
+
+    def validate(self) -> None:
+        _check_nonnegative("power_budget", self.power_budget)
+        check_positive("v", self.v)
+        check_positive("eta0", self.eta0)
+        check_unit("eta_exponent", self.eta_exponent)
+        for name in ("kp", "ki", "kd", "multiplier_start"):
+            _check_nonnegative(name, getattr(self, name))
+        if self.multiplier_rule == "pid" and self.kp == self.ki == self.kd == 0:
+            raise QGreedyUCBError("kp=0, ki=0, kd=0: multiplier_rule='pid' needs a gain > 0")
+        check_unit("smoothing", self.smoothing, open_low=True)
+
+
+BUDGET_KEYS = tuple(f.name for f in fields(BudgetSettings))
+(E, RULE, V, ETA0, KAPPA, KP, KI, KD, SMOOTHING, START) = BudgetSettings.index(*BUDGET_KEYS)
+
+
+def split_settings(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """A learner's settings and its budget settings (None without ``power_budget``)."""
+    budget = {k: v for k, v in values.items() if k in BUDGET_KEYS}
+    rest = {k: v for k, v in values.items() if k not in BUDGET_KEYS}
+    if budget and "power_budget" not in budget:
+        raise QGreedyUCBError(f"{sorted(budget)[0]}: a multiplier setting needs a "
+                              "power_budget")
+    return rest, (budget or None)
+
+
+# --- what the budget asks for ----------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Target:
+    """The exact answer a constrained learner is measured against.
+
+    Attributes:
+        power_budget: E.
+        delay: D*(E), the least average delay (P1's objective, with the drop cost if any).
+        multiplier: lambda*, the Lagrange multiplier of the budget (0 when it is slack).
+        power: the optimum's average power (E, or less when the budget is slack).
+        least_power: the least average power of any policy.
+        slack: whether sending as fast as allowed already meets the budget.
+        solution: the P1 optimum (the LP's policy randomises in at most one state).
+        lagrangian: the system with reward ``-(delay + lambda* power)``, on which runs are
+            scored.
+    """
+
+    power_budget: float
+    delay: float
+    multiplier: float
+    power: float
+    least_power: float
+    slack: bool
+    solution: Solution
+    lagrangian: TabularMDP
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"power_budget": self.power_budget, "optimal_delay": self.delay,
+                "optimal_multiplier": self.multiplier, "optimal_power": self.power,
+                "least_power": self.least_power, "slack": self.slack}
+
+
+def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
+    """Solve P1 for ``mdp`` and ``power_budget`` (the LP); refuses an infeasible budget with
+    the error ``solve --power-budget`` gives (it names the least power)."""
+    from ..solve import evaluate, linear_program
+    from ..solve.lp import least_power
+
+    sol = linear_program(mdp, power_budget=power_budget)
+    lam = float(sol.multiplier or 0.0)
+    fastest = evaluate(mdp.with_weights(0.0), linear_program(mdp.with_weights(0.0)).policy)
+    slack = bool(power_budget >= fastest.power - 1e-12 * max(1.0, fastest.power))
+    if slack:
+        lam = 0.0
+    return Target(power_budget=float(power_budget), delay=float(sol.cost), multiplier=lam,
+                  power=float(sol.power), least_power=least_power(mdp), slack=slack,
+                  solution=sol, lagrangian=mdp.with_weights(lam))
+
+
+# --- the multiplier rules --------------------------------------------------------------------
+
+def multiplier_update(offset: int) -> Any:
+    """The compiled rule ``(p, t, state, params) -> lambda`` for budget parameters that start
+    at ``offset`` in the kernel parameters."""
+    e_, rule_, v_, eta0_, kappa_ = offset + E, offset + RULE, offset + V, offset + ETA0, \
+        offset + KAPPA
+    kp_, ki_, kd_, smooth_ = offset + KP, offset + KI, offset + KD, offset + SMOOTHING
+
+    @njit(inline="always")
+    def update(p, t, st, params):
+        rule = params[rule_]
+        error = p - params[e_]
+        if rule == 0.0:  # queue
+            z = st[Z] + error
+            if z < 0.0:
+                z = 0.0
+            st[Z] = z
+            lam = z / params[v_]
+        elif rule == 1.0:  # dual
+            lam = st[LAMBDA] + params[eta0_] * math.exp(-params[kappa_] * math.log(t)) * error
+            if lam < 0.0:
+                lam = 0.0
+        elif rule == 2.0:  # pid
+            old = st[SMOOTHED]
+            new = old + params[smooth_] * (p - old)
+            st[SMOOTHED] = new
+            err = new - params[e_]
+            integral = st[INTEGRAL] + err
+            if integral < 0.0:
+                integral = 0.0
+            st[INTEGRAL] = integral
+            rise = new - old
+            if rise < 0.0:
+                rise = 0.0
+            lam = params[kp_] * err + params[ki_] * integral + params[kd_] * rise
+            if lam < 0.0:
+                lam = 0.0
+        else:  # fixed
+            lam = st[LAMBDA]
+        st[LAMBDA] = lam
+        st[POWER_SUM] += p
+        return lam
+
+    return update
+
+
+def start_state(budget: BudgetSettings, target: Target) -> np.ndarray:
+    """``work[STATE]`` as a run starts: lambda, the queue Z and the integral all give
+    ``multiplier_start``; the running power starts at the budget."""
+    st = np.zeros(STATE_SIZE)
+    lam0 = float(budget.multiplier_start)
+    st[LAMBDA] = lam0
+    st[Z] = lam0 * budget.v
+    st[INTEGRAL] = lam0 / budget.ki if budget.ki > 0 else 0.0
+    st[SMOOTHED] = budget.power_budget
+    st[LAGRANGE] = target.multiplier
+    return st
+
+
+# --- two tables read as one -------------------------------------------------------------------
+# The readers of common.PLAIN, for a learner whose table ``T`` (its Q or its second table) has
+# a partner ``U`` (the same table of the other cost): ``work = ((U for Q, U for table), coef)``
+# and the combined value of (x, a) is ``coef[0] T[x, a] + coef[1] U[x, a]``, which is
+# ``delay + lambda * power`` whichever of the two is ``T``.
+
+@njit(inline="always")
+def _combined(T, U, coef, x, a):
+    return coef[0] * T[x, a] + coef[1] * U[x, a]
+
+
+@njit(inline="always")
+def combined_best(Q, x, valid, n_valid, work, which):
+    """``Q[x, a*]`` at the action ``a*`` maximising the combined value (lowest on ties:
+    tied actions have the same combined value, so the sum of both tables does not depend on
+    which one is read)."""
+    U, coef = work[0][which], work[1]
+    arg = valid[x, 0]
+    best = _combined(Q, U, coef, x, arg)
+    for j in range(1, n_valid[x]):
+        a = valid[x, j]
+        v = _combined(Q, U, coef, x, a)
+        if v > best:
+            best = v
+            arg = a
+    return Q[x, arg]
+
+
+@njit(inline="always")
+def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
+    """The greedy valid action of ``x`` on the combined value (ties as argmax_valid)."""
+    U, coef = work[0][which], work[1]
+    n = n_valid[x]
+    arg = valid[x, 0]
+    best = _combined(table, U, coef, x, arg)
+    count = 1
+    for j in range(1, n):
+        v = _combined(table, U, coef, x, valid[x, j])
+        if v > best:
+            best = v
+            arg = valid[x, j]
+            count = 1
+        elif v == best:
+            count += 1
+    if count > 1 and random_ties:
+        pick = randint(rng, count)
+        for j in range(n):
+            if _combined(table, U, coef, x, valid[x, j]) == best:
+                if pick == 0:
+                    arg = valid[x, j]
+                    break
+                pick -= 1
+    return arg
+
+
+@njit(inline="always")
+def combined_is_greedy(Q, x, a, valid, n_valid, work, which):
+    """Whether ``a`` maximises the combined value of ``x``."""
+    U, coef = work[0][which], work[1]
+    best = _combined(Q, U, coef, x, valid[x, 0])
+    for j in range(1, n_valid[x]):
+        v = _combined(Q, U, coef, x, valid[x, j])
+        if v > best:
+            best = v
+    return _combined(Q, U, coef, x, a) == best
+
+
+COMBINED = (combined_best, combined_argmax, combined_is_greedy)
+
+
+# --- the forms ----------------------------------------------------------------------------------
+
+class Form:
+    """A learner's constrained form: the kernels the loop inlines and how to read a run.
+
+    Attributes:
+        act, update: the compiled pair (same signatures as a learner's own).
+        randomised: whether the policy it follows may randomise.
+    """
+
+    act: Any
+    update: Any
+    randomised = False
+
+    def check(self, settings: Settings) -> None:
+        """Refuse learner settings the form cannot honour."""
+
+    def params(self, params: np.ndarray, budget: BudgetSettings) -> np.ndarray:
+        """The kernel parameters: the learner's, then the budget's."""
+        return np.concatenate([params, budget.to_params()])
+
+    def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
+                  mdp: TabularMDP, target: Target, params: np.ndarray
+                  ) -> tuple[np.ndarray, ...]:
+        raise NotImplementedError
+
+    def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+        """The policy followed now, (S, A) probabilities."""
+        raise NotImplementedError
+
+    def plan_steps(self, steps: int) -> np.ndarray:
+        """Steps after which :meth:`replan` runs (none unless the form plans in Python)."""
+        return np.zeros(0, dtype=np.int64)
+
+    def replan(self, state: dict[str, Any], mdp: TabularMDP, settings: Settings,
+               budget: BudgetSettings) -> None:
+        """Re-plan between chunks of the loop (the forms that plan in Python)."""
+
+    @staticmethod
+    def multiplier(state: dict[str, Any]) -> float:
+        return float(state["work"][-1][LAMBDA])
+
+    @staticmethod
+    def power_sum(state: dict[str, Any]) -> float:
+        return float(state["work"][-1][POWER_SUM])
+
+
+# work[...] of ModelFreeForm; STATE is always last
+QP, TP, COUNTS_P, SCALARS_P, COEF_D, COEF_P, POWER, PARAMS_P, STATE = range(9)
+
+
+class ModelFreeForm(Form):
+    """Two copies of a model-free learner's update (delay and power tables) under one
+    greedy policy, and a multiplier rule; built from the learner's ``kernels`` (see
+    :data:`COMBINED`), not a copy of it.
+
+    Each step updates the delay table (reward: the delay cost, with the learner's bonus if
+    it has one) and then the power table (reward: minus the power, no bonus), both reading
+    the other table as it was before the step, so with lambda held fixed the sum
+    ``delay + lambda * power`` follows the learner's own update on P2 at that lambda
+    exactly (up to rounding). Q-greedyUCB keeps its running minimum and its bonus for the
+    delay table and acts on ``min delay Q + lambda * power Q`` (a running minimum of the
+    power table, which has no bonus, would only lock in its earliest, noisiest values).
+    """
+
+    def __init__(self, algo: Algorithm) -> None:
+        assert algo.kernels is not None
+        self.acts_on = algo.acts_on
+        base_act, base_update = algo.kernels(COMBINED)
+        rule = multiplier_update(len(fields(algo.settings)))
+
+        # A learner that acts on a running minimum of its Q (Q-greedyUCB) keeps it, with its
+        # bonus, for the delay table; the power table has neither, so it is Q alone: the
+        # learner's update gets the power Q as both of its tables.
+        minimum = algo.acts_on == "table"
+
+        @njit(inline="always")
+        def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+            Qp = work[QP]
+            partners = (Qp, Qp) if minimum else (Qp, work[TP])
+            return base_act(s, t, Q, table, counts, scalars, valid, n_valid, params,
+                            (partners, work[COEF_D]), rng)
+
+        @njit(inline="always")
+        def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
+                   params, work, rng):
+            Qp, st = work[QP], work[STATE]
+            Tp = Qp if minimum else work[TP]
+            p = work[POWER][s, a]
+            q_old, t_old = Q[s, a], table[s, a]
+            base_update(s, a, outcome, r + st[LAGRANGE] * p, s_next, t, Q, table, counts,
+                        scalars, valid, n_valid, params, ((Qp, Tp), work[COEF_D]), rng)
+            q_new, t_new = Q[s, a], table[s, a]
+            Q[s, a], table[s, a] = q_old, t_old  # the power table reads the old delay
+            base_update(s, a, outcome, -p, s_next, t, Qp, Tp, work[COUNTS_P],
+                        work[SCALARS_P], valid, n_valid, work[PARAMS_P],
+                        ((Q, table), work[COEF_P]), rng)
+            Q[s, a], table[s, a] = q_new, t_new
+            lam = rule(p, t, st, params)
+            work[COEF_D][1] = lam
+            work[COEF_P][0] = lam
+
+        self.act, self.update = act, update
+
+    def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
+                  mdp: TabularMDP, target: Target, params: np.ndarray
+                  ) -> tuple[np.ndarray, ...]:
+        S, A = mdp.valid.shape
+        n_base = len(fields(algo.settings))
+        base = params[:n_base]
+        Qp, Tp = algo.start_tables(settings, S, A)
+        st = start_state(budget, target)
+        lam = st[LAMBDA]
+        power_params = algo.power_params(base) if algo.power_params else base.copy()
+        return (Qp, Tp, np.zeros((S, A), dtype=np.int64), np.zeros(4), np.array([1.0, lam]),
+                np.array([lam, 1.0]), np.ascontiguousarray(mdp.power, dtype=np.float64),
+                np.ascontiguousarray(power_params), st)
+
+    def values(self, state: dict[str, Any]) -> np.ndarray:
+        """The combined table the policy is greedy on, ``delay + lambda * power``."""
+        work = state["work"]
+        lam = work[STATE][LAMBDA]
+        if self.acts_on == "table":
+            return state["table"] + lam * work[QP]
+        return state["Q"] + lam * work[QP]
+
+    def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+        greedy = mdp.greedy(self.values(state))
+        out = np.zeros(mdp.valid.shape)
+        out[np.arange(mdp.n_states), greedy] = 1.0
+        return out
+
+
+# work[...] of LinearProgramForm
+SEEN, BASE, ALT, MIX, LP_POWER, LP_STATE = range(6)
+
+
+@njit(inline="always")
+def _lp_act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+    a = work[BASE][s]
+    if work[MIX][s] > 0.0 and uniform(rng) < work[MIX][s]:
+        a = work[ALT][s]
+    return a
+
+
+class LinearProgramForm(Form):
+    """``certainty`` under a budget: the arrival law estimated from the outcomes seen
+    (Dirichlet prior ``prior``), the P1 linear program of the estimate solved at steps
+    1, 2, 4, ... (HiGHS, between chunks of the loop), its randomised policy followed, its
+    multiplier reported as lambda_t. A budget below the estimate's least power is met as
+    closely as the estimate allows (its least-power policy)."""
+
+    randomised = True
+
+    def __init__(self, prior_index: int) -> None:
+        self.prior_index = prior_index
+
+        @njit(inline="always")
+        def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
+                   params, work, rng):
+            counts[s, a] += 1
+            work[SEEN][outcome] += 1.0
+            work[LP_STATE][POWER_SUM] += work[LP_POWER][s, a]
+
+        self.act, self.update = _lp_act, update
+
+    def check(self, settings: Settings) -> None:
+        for name, plain in (("schedule", "doubling"), ("optimism", "none")):
+            value = getattr(settings, name)
+            if value != plain:
+                raise QGreedyUCBError(f"{name}={value!r}: with a power budget, certainty "
+                                      f"plans the P1 linear program at steps 1, 2, 4, ...; "
+                                      f"allowed: {name}={plain!r}")
+
+    def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
+                  mdp: TabularMDP, target: Target, params: np.ndarray
+                  ) -> tuple[np.ndarray, ...]:
+        mdp.post_decision()  # refuses a system without exogenous outcomes
+        S, _, K = mdp.next_state.shape
+        first_valid = mdp.greedy(np.zeros(mdp.valid.shape))
+        st = start_state(budget, target)
+        st[LAMBDA] = 0.0
+        return (np.zeros(K), first_valid, first_valid.copy(), np.zeros(S),
+                np.ascontiguousarray(mdp.power, dtype=np.float64), st)
+
+    def plan_steps(self, steps: int) -> np.ndarray:
+        return 2 ** np.arange(0, int(math.log2(steps)) + 1, dtype=np.int64)
+
+    def estimate(self, state: dict[str, Any], mdp: TabularMDP, prior: float) -> TabularMDP:
+        """The system with the estimated arrival law (what the scheduler plans on)."""
+        from ..mdp import TabularMDP
+
+        seen = state["work"][SEEN]
+        law = (seen + prior) / (seen.sum() + len(seen) * prior)
+        prob = np.where(mdp.valid[:, :, None], law[None, None, :], 0.0)
+        return TabularMDP(valid=mdp.valid, next_state=mdp.next_state, next_prob=prob,
+                          delay=mdp.delay, power=mdp.power, drops=mdp.drops, lam=0.0,
+                          drop_penalty=mdp.drop_penalty, start_state=mdp.start_state,
+                          name=f"{mdp.name} (estimate)")
+
+    def replan(self, state: dict[str, Any], mdp: TabularMDP, settings: Settings,
+               budget: BudgetSettings) -> None:
+        from ..solve import linear_program
+        from ..solve.lp import least_power
+
+        model = self.estimate(state, mdp, float(settings.prior))  # type: ignore[attr-defined]
+        E = float(budget.power_budget)
+        floor = least_power(model)
+        sol = linear_program(model, power_budget=max(E, floor))
+        pi = np.asarray(sol.policy)
+        work = state["work"]
+        masked = np.where(mdp.valid, pi, -1.0)
+        base = masked.argmax(axis=1)
+        alt = base.copy()
+        mix = np.zeros(mdp.n_states)
+        for s in np.flatnonzero((pi > 1e-12).sum(axis=1) > 1):
+            low, high = np.flatnonzero(pi[s] > 1e-12)[[0, -1]]
+            base[s], alt[s], mix[s] = low, high, pi[s, high]
+        work[BASE][:] = base
+        work[ALT][:] = alt
+        work[MIX][:] = mix
+        work[LP_STATE][LAMBDA] = float(sol.multiplier or 0.0)
+
+    def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+        work = state["work"]
+        out = np.zeros(mdp.valid.shape)
+        rows = np.arange(mdp.n_states)
+        out[rows, work[BASE]] += 1.0 - work[MIX]
+        out[rows, work[ALT]] += work[MIX]
+        return out
+
+
+@functools.cache
+def _model_free(algo: Algorithm) -> ModelFreeForm:
+    return ModelFreeForm(algo)
+
+
+def form_of(algo: Algorithm) -> Form:
+    """The constrained form of a learner (one per learner, built once)."""
+    if algo.kernels is not None:
+        return _model_free(algo)
+    if algo.constrained is not None:
+        return algo.constrained()
+    raise QGreedyUCBError(f"power_budget: {algo.name} has no constrained form; allowed "
+                          f"with a budget: {', '.join(constrained_learners())}")
+
+
+def constrained_learners() -> list[str]:
+    """Names of the learners that can run under a power budget."""
+    from .registry import ALGORITHMS
+
+    return [n for n, a in ALGORITHMS.items()
+            if a.kernels is not None or a.constrained is not None]

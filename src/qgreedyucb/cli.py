@@ -124,6 +124,38 @@ def learner_options(func: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def budget_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """One option per field of :class:`~.learn.budget.BudgetSettings` (``--power-budget``,
+    ``--multiplier-rule``, ...), read as ``budget_values``."""
+    from .learn.budget import BudgetSettings
+
+    names = []
+    options = []
+    for f in dataclasses.fields(BudgetSettings):
+        choices = f.metadata.get("choices")
+        kind = click.Choice(choices) if choices else _TYPES.get(str(f.type), str)
+        help_ = f.metadata.get("help", "")
+        if f.name == "power_budget":
+            help_ = ("Learn problem P1: least delay with average power <= this budget "
+                     "(the learner's constrained form; lam is then learned).")
+        elif f.default is not dataclasses.MISSING:
+            help_ += f" [default: {f.default:g}]" if isinstance(f.default, float) else \
+                f" [default: {f.default}]"
+        names.append(f.name)
+        options.append(click.option(_flag(f.name), f.name, type=kind, default=None,
+                                    help=help_))
+
+    @functools.wraps(func)
+    def wrapper(**kwargs: Any) -> Any:
+        given = {k: kwargs.pop(k) for k in names}
+        kwargs["budget_values"] = {k: v for k, v in given.items() if v is not None}
+        return func(**kwargs)
+
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
 def json_option(func: Callable[..., Any]) -> Callable[..., Any]:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout.")(func)
@@ -290,17 +322,23 @@ class _Progress:
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--checkpoints-per-decade", default=20, show_default=True, type=int)
 @learner_options
+@budget_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @json_option
 def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: int,
           workers: int | None, checkpoints_per_decade: int, no_progress: bool, as_json: bool,
-          setting_values: dict[str, Any]) -> None:
+          setting_values: dict[str, Any], budget_values: dict[str, Any]) -> None:
     """Run a learner over several seeds and compare it with the exact optimum.
 
     Learner settings (the options below --checkpoints-per-decade) belong to the learners
     named in their help; giving one the chosen learner does not have is refused.
+
+    With --power-budget E the learner runs in its constrained form (problem P1: least
+    delay with average power <= E, the multiplier learned by --multiplier-rule) and is
+    measured against the exact P1 optimum D*(E), lambda* (the linear program).
     """
     from .learn import make_settings, run_seeds
+    from .learn.budget import BudgetSettings, split_settings
     from .learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 
     n_steps = _parse_count("steps", steps, MAX_STEPS)
@@ -309,20 +347,33 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
     _check_range("checkpoints_per_decade", checkpoints_per_decade, 1,
                  MAX_CHECKPOINTS_PER_DECADE)
     settings = make_settings(algorithm, **setting_values)
+    _, budget_given = split_settings(budget_values)
+    budget = None if budget_given is None else BudgetSettings(**budget_given)
     mdp = system.mdp()
     bar = _Progress(n_steps * seeds, algorithm, enabled=not no_progress)
-    traces = run_seeds(mdp, algorithm, settings, steps=n_steps,
-                       seeds=range(seed0, seed0 + seeds), workers=workers,
-                       checkpoints_per_decade=checkpoints_per_decade, progress=bar)
-    bar.close()
+    try:
+        traces = run_seeds(mdp, algorithm, settings, steps=n_steps,
+                           seeds=range(seed0, seed0 + seeds), workers=workers,
+                           checkpoints_per_decade=checkpoints_per_decade, progress=bar,
+                           budget=budget)
+    finally:
+        bar.close()
     first = traces[0]
     if as_json:
-        emit_json({
+        out: dict[str, Any] = {
             "algorithm": algorithm, "settings": settings.as_dict(), "system": system.as_dict(),
             "steps": n_steps, "optimal_gain": first.optimal_gain,
             "optimal_policy": first.optimal_policy.tolist(),
             "runs": [t.summary() for t in traces],
-        })
+        }
+        if first.budget is not None:
+            out["budget"] = first.budget
+            out.update({k: first.budget[k] for k in ("power_budget", "optimal_delay",
+                                                     "optimal_multiplier", "slack")})
+        emit_json(out)
+        return
+    if first.budget is not None:
+        _budget_report(algorithm, system, n_steps, traces)
         return
     g = first.optimal_gain
     click.echo(f"{algorithm} on {system.label()}: {n_steps:,} steps x {seeds} seeds; "
@@ -342,6 +393,30 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
     for q in range(mdp.n_states):
         learned = " ".join(str(int(t.greedy[-1][q])) for t in traces)
         click.echo(f"{q:>3}  {int(first.optimal_policy[q]):>7}  {learned}")
+
+
+def _budget_report(algorithm: str, system: QueueSystem, steps: int, traces: list[Any]) -> None:
+    """The text of ``learn --power-budget``: the target and, per seed, where the run is."""
+    b = traces[0].budget
+    rule = b["multiplier_rule"] if algorithm != "certainty" else "the P1 linear program"
+    click.echo(f"{algorithm} under power budget E={b['power_budget']:g} on {system.label()}: "
+               f"{steps:,} steps x {len(traces)} seeds; lambda by {rule}")
+    click.echo(f"optimum (LP): delay D*(E) = {b['optimal_delay']:.6f}, power "
+               f"{b['optimal_power']:.6f}, lambda* = {b['optimal_multiplier']:.6f}"
+               + ("; the budget is slack (sending as fast as allowed meets it)"
+                  if b["slack"] else ""))
+    click.echo(" seed     delay     power  delay excess  power excess  lambda_t  "
+               "policy delay  policy power  steps/s")
+    for t in traces:
+        click.echo(f"{t.seed:>5}  {t.delay[-1]:8.5f}  {t.power[-1]:8.5f}  "
+                   f"{t.delay_excess[-1]:+12.4%}  {t.power_excess[-1]:+12.4%}  "
+                   f"{t.multiplier[-1]:8.4f}  {t.policy_delay[-1]:12.5f}  "
+                   f"{t.policy_power[-1]:12.5f}  {t.steps_per_second:7.3g}")
+    de = np.array([t.delay_excess[-1] for t in traces])
+    pe = np.array([t.power_excess[-1] for t in traces])
+    click.echo(f"mean delay excess {de.mean():+.4%} (largest {de.max():+.4%}); mean power "
+               f"excess {pe.mean():+.4%} (largest |.| {np.abs(pe).max():.4%}); "
+               "excess = average / optimum - 1")
 
 
 @cli.command()

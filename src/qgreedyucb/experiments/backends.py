@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import QGreedyUCBError
-from ..learn.registry import make_settings
 from ..learn.runner import Run, Trace, warm_up
 from ..parallel import check_workers, map_unordered, tick
 from .spec import RunSpec
@@ -28,10 +27,10 @@ def execute(spec: RunSpec, optimal: Optimal,
     """Compute one run; returns its trace and wall time in seconds."""
     start = time.perf_counter()
     mdp = spec.queue().mdp()
-    run = Run(mdp, spec.algorithm, make_settings(spec.algorithm, **spec.settings),
-              steps=spec.steps, seed=spec.seed,
+    settings, budget = spec.learner()
+    run = Run(mdp, spec.algorithm, settings, steps=spec.steps, seed=spec.seed,
               checkpoints_per_decade=spec.checkpoints_per_decade,
-              optimal=(optimal[0], np.asarray(optimal[1])))
+              optimal=(optimal[0], np.asarray(optimal[1])), budget=budget)
     run.run(progress)
     return run.trace(), time.perf_counter() - start
 
@@ -59,8 +58,9 @@ class LocalBackend:
             ) -> Iterator[tuple[str, Trace, float]]:
         """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
         def warm() -> None:
-            for name in sorted({spec.algorithm for spec, _ in tasks}):
-                warm_up(name)  # compiled before the fork, inherited by the workers
+            for name, budget in sorted({(spec.algorithm, spec.learner()[1] is not None)
+                                        for spec, _ in tasks}):
+                warm_up(name, budget)  # compiled before the fork, inherited by the workers
 
         for _, result in map_unordered(_local_task, tasks, workers=self.workers,
                                        progress=progress, warm=warm):

@@ -11,6 +11,7 @@ from typing import Any
 
 from ..errors import QGreedyUCBWarning
 from ..io import atomic_path, write_json_atomic
+from ..learn.budget import budget_target
 from ..solve import policy_iteration
 from .backends import Optimal, make_backend
 from .spec import Experiment, RunSpec
@@ -49,14 +50,24 @@ def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any
 
 
 def optimal_for(specs: list[RunSpec]) -> dict[str, Optimal]:
-    """The exact optimum (gain, policy) of every distinct system, by canonical system key."""
+    """The exact optimum (gain, policy) of every distinct system and budget, by
+    :func:`optimal_key`."""
     out: dict[str, Optimal] = {}
     for spec in specs:
-        key = json.dumps(spec.system, sort_keys=True)
+        key = optimal_key(spec)
         if key not in out:
-            sol = policy_iteration(spec.queue().mdp())
+            mdp = spec.queue().mdp()
+            budget = spec.learner()[1]
+            if budget is not None:  # scored on the Lagrangian system at lambda*
+                mdp = budget_target(mdp, budget.power_budget).lagrangian
+            sol = policy_iteration(mdp)
             out[key] = (sol.gain, sol.greedy.tolist())
     return out
+
+
+def optimal_key(spec: RunSpec) -> str:
+    """Runs with the same key share their exact optimum: the system and the budget."""
+    return json.dumps([spec.system, spec.settings.get("power_budget")], sort_keys=True)
 
 
 def run_experiment(experiment: Experiment, out: str | Path, *, backend: str = "local",
@@ -97,7 +108,7 @@ def _run_experiment(experiment: Experiment, out: str | Path, *, backend: str,
             store.discard(spec.id)
         todo.append(spec)
     optimal = optimal_for(todo)
-    tasks = [(spec, optimal[json.dumps(spec.system, sort_keys=True)]) for spec in todo]
+    tasks = [(spec, optimal[optimal_key(spec)]) for spec in todo]
     by_id = {spec.id: spec for spec in todo}
     from tqdm import tqdm
 

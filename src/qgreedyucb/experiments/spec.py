@@ -18,6 +18,8 @@ An experiment file has three tables::
 
     [[algorithms]]
     name = "qlearning"
+    power_budget = [6, 7]                # problem P1: the learner's constrained form
+    multiplier_rule = "pid"              # and the other budget settings (budget.py)
 
     [run]
     steps = 10_000_000
@@ -41,6 +43,14 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import QGreedyUCBError
+from ..learn.budget import (
+    BUDGET_KEYS,
+    BudgetSettings,
+    budget_target,
+    constrained_learners,
+    form_of,
+    split_settings,
+)
 from ..learn.registry import ALGORITHMS, make_settings, setting_names
 from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
@@ -85,6 +95,12 @@ class RunSpec:
 
     def queue(self) -> QueueSystem:
         return QueueSystem(**self.system)
+
+    def learner(self) -> tuple[Any, Any]:
+        """The learner's settings and its budget settings (None without a budget)."""
+        plain, budget = split_settings(self.settings)
+        return (make_settings(self.algorithm, **plain),
+                None if budget is None else BudgetSettings(**budget))
 
     @property
     def name(self) -> str:
@@ -234,16 +250,21 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                                   + ", ".join(ALGORITHMS))
         values = {k: v for k, v in table.items() if k != "name"}
         known = setting_names(algo)
+        if algo in constrained_learners():
+            known = known + list(BUDGET_KEYS)
         for key in values:
             if key not in known:
                 raise ExperimentError(f"{where}.{key}: unknown setting of {algo}; allowed: "
                                       + ", ".join(known))
         for combo in _cross(values, where):
             try:
-                settings = make_settings(algo, **combo)
+                plain, budget = split_settings(combo)
+                settings = make_settings(algo, **plain).as_dict()
+                if budget is not None:
+                    settings.update(BudgetSettings(**budget).as_dict())
             except (TypeError, ValueError) as exc:
                 raise _fail(where, "", ValueError(str(exc))) from None
-            algorithm_runs.append((i, algo, settings.as_dict()))
+            algorithm_runs.append((i, algo, settings))
 
     run = data["run"]
     if not isinstance(run, dict):
@@ -266,11 +287,19 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
 
     runs: dict[str, RunSpec] = {}
     asked = 0
+    targets: dict[tuple[str, float], Any] = {}  # budgets checked once per system
     for q in systems:
         mdp = q.mdp()
         for i, algo, chosen in algorithm_runs:
             try:
-                make_settings(algo, **chosen).check_mdp(mdp)
+                plain, budget = split_settings(chosen)
+                learner = make_settings(algo, **plain)
+                learner.check_mdp(mdp)
+                if budget is not None:
+                    form_of(ALGORITHMS[algo]).check(learner)
+                    key = (json.dumps(q.as_dict(), sort_keys=True), budget["power_budget"])
+                    if key not in targets:
+                        targets[key] = budget_target(mdp, budget["power_budget"])
             except ValueError as exc:
                 raise _fail(f"algorithms[{i}]", "", exc) from None
             for seed in range(seed0, seed0 + seeds):

@@ -115,6 +115,7 @@ class ResultStore:
                 "greedy_gain": pa.array(trace.greedy_gain, pa.float64()),
                 "greedy": pa.array([row.tolist() for row in trace.greedy],
                                    pa.list_(pa.int64())),
+                **{k: pa.array(v, pa.float64()) for k, v in trace.budget_columns().items()},
             })
             pq.write_table(table, tmp / "trace.parquet")
             summary = {
@@ -349,15 +350,25 @@ def claim_output(out: str | os.PathLike[str], *, force: bool = False,
 
 def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     """``algorithm`` or, with non-default settings, e.g. ``qlearning(epsilon=0.1)``."""
+    from ..learn.budget import BudgetSettings
     from ..learn.registry import ALGORITHMS
 
     defaults = ALGORITHMS[algorithm].settings().as_dict()
+    if "power_budget" in settings:  # the budget is always named, its rule when not default
+        defaults.update(BudgetSettings(power_budget=settings["power_budget"]).as_dict())
+        defaults.pop("power_budget")
     changed = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
                for k, v in settings.items() if defaults.get(k) != v]
     return f"{algorithm}({', '.join(changed)})" if changed else algorithm
 
 
 TRACE_COLUMNS = ("t", "average_reward", "regret", "coupled_regret", "greedy_gain", "greedy")
+# What a run under a power budget adds: per checkpoint in trace.parquet, and at the end (with
+# the target) in summary.json; None / missing for runs without a budget.
+BUDGET_COLUMNS = ("delay", "power", "delay_excess", "power_excess", "multiplier",
+                  "policy_delay", "policy_power")
+BUDGET_SUMMARY = ("power_budget", "optimal_delay", "optimal_multiplier", "slack",
+                  *BUDGET_COLUMNS)
 
 
 def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None, *,
@@ -408,6 +419,7 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
                                             "coupled_regret", "greedy_gain",
                                             "policy_regret", "converged_at", "optimal_gain",
                                             "steps_per_second", "wall_seconds")})
+        row.update({k: summary.get(k) for k in BUDGET_SUMMARY})
         row["greedy"] = summary["greedy"]
         row["optimal_policy"] = summary["optimal_policy"]
         row["optimal"] = bool(summary["policy_regret"]

@@ -109,7 +109,8 @@ def split_settings(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     budget = {k: v for k, v in values.items() if k in BUDGET_KEYS}
     rest = {k: v for k, v in values.items() if k not in BUDGET_KEYS}
     if budget and "power_budget" not in budget:
-        raise QGreedyUCBError(f"{sorted(budget)[0]}: a multiplier setting needs a "
+        key = sorted(budget)[0]
+        raise QGreedyUCBError(f"{key}={budget[key]!r}: a multiplier setting needs a "
                               "power_budget")
     return rest, (budget or None)
 

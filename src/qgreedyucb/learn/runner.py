@@ -428,27 +428,31 @@ def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | Non
 
 # --- many seeds on many cores -------------------------------------------------------------
 
-def _one(args: tuple[TabularMDP, str, Settings, int, int, int, tuple[float, np.ndarray]]
-         ) -> Trace:
-    mdp, algorithm, settings, steps, seed, per_decade, optimal = args
+def _one(args: tuple[Any, ...]) -> Trace:
+    mdp, algorithm, settings, steps, seed, per_decade, optimal, budget, target = args
     r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
-            checkpoints_per_decade=per_decade, optimal=optimal)
+            checkpoints_per_decade=per_decade, optimal=optimal, budget=budget,
+            target=target)
     return r.run(tick).trace()
 
 
-def warm_up(algorithm: str) -> None:
-    """Compile the loop for ``algorithm`` (before forking workers, so they inherit it)."""
+def warm_up(algorithm: str, budget: bool = False) -> None:
+    """Compile the loop for ``algorithm`` (before forking workers, so they inherit it;
+    ``budget``: its constrained form)."""
     from ..system import QueueSystem
 
     mdp = QueueSystem(3, 1, 1, 0.5).mdp()
-    Run(mdp, algorithm, steps=2, optimal=(0.0, np.zeros(4, dtype=np.int64))).run()
+    Run(mdp, algorithm, steps=2, optimal=(0.0, np.zeros(4, dtype=np.int64)),
+        budget=BudgetSettings(power_budget=1.0) if budget else None).run()
 
 
 def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
               steps: int, seeds: Sequence[int], workers: int | None = None,
               checkpoints_per_decade: int = 20,
-              progress: Callable[[int], None] | None = None) -> list[Trace]:
-    """Run one learner from several seeds, in parallel over ``workers`` processes.
+              progress: Callable[[int], None] | None = None,
+              budget: BudgetSettings | None = None) -> list[Trace]:
+    """Run one learner from several seeds, in parallel over ``workers`` processes
+    (``budget``: its constrained form under that power budget, see :class:`Run`).
 
     Results do not depend on ``workers``: each seed's run is self-contained. ``progress`` is
     called with the number of steps done since its last call.
@@ -456,11 +460,16 @@ def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None,
     algo = get_algorithm(algorithm)
     settings = settings if settings is not None else algo.settings()
     check_workers(workers)
-    sol = policy_iteration(mdp)
+    target = None
+    if budget is not None:
+        form_of(algo).check(settings)
+        target = budget_target(mdp, budget.power_budget)
+    sol = policy_iteration(mdp if target is None else target.lagrangian)
     optimal = (sol.gain, sol.greedy)
-    Run(mdp, algorithm, settings, steps=steps, optimal=optimal)  # refuse bad input up front
-    tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal)
-             for s in seeds]
+    Run(mdp, algorithm, settings, steps=steps, optimal=optimal, budget=budget,
+        target=target)  # refuse bad input up front
+    tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal,
+              budget, target) for s in seeds]
     results = dict(map_unordered(_one, tasks, workers=workers, progress=progress,
-                                 warm=lambda: warm_up(algorithm)))
+                                 warm=lambda: warm_up(algorithm, budget is not None)))
     return [results[i] for i in range(len(tasks))]

@@ -1,0 +1,338 @@
+"""Learning under a power budget: every constrained learner against the exact P1 optimum.
+
+``qgreedyucb budget --full`` runs, on the paper's B=12, M=5, C=5, alpha=0.4 and the budgets
+E = 6 and E = 7, every model-free learner under each multiplier rule (``queue``, ``dual``,
+``pid``) and ``certainty`` (the P1 linear program of its estimate), 10 seeds of 10**7 steps,
+and tabulates at the end of the runs:
+
+- ``delay excess``: average delay / D*(E) - 1, mean [95% bootstrap interval] and the largest
+  seed; ``power excess``: average power / E - 1, mean [interval] and the largest |seed|;
+- the learned multiplier lambda_t (mean over seeds) against lambda*;
+- the exact delay and power of the policies the runs end on; the speed;
+- whether the targets hold: the best model-free rule within 2% of D*(E) in delay and 0.5% of
+  E in power (no seed over 1%); ``certainty`` within 0.5% and 0.1%.
+
+Results go to a resumable store (``OUT/results``); the table to ``budget.md``, ``.csv``,
+``.json``; the figures (the delay-power plane with each learner's running path, and lambda_t
+against t) to ``OUT/figures``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import QGreedyUCBError
+from .experiments.aggregate import bootstrap_ci
+from .experiments.run import run_experiment
+from .experiments.spec import parse_experiment
+from .experiments.store import claim_output, load_results
+from .io import atomic_path, write_json_atomic, write_text_atomic
+from .learn.budget import RULES
+from .system import QueueSystem
+
+SYSTEM: dict[str, Any] = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0}
+BUDGETS = (6.0, 7.0)
+MODEL_FREE = ("qgreedyucb", "qlearning", "arl", "rlearning", "differential")
+LEARNING_RULES = tuple(r for r in RULES if r != "fixed")
+MODES = {"quick": {"steps": 10**6, "seeds": 3}, "full": {"steps": 10**7, "seeds": 10}}
+# The targets: (delay, power, no seed's power over) as fractions of D*(E) and E.
+MODEL_FREE_TARGET = (0.02, 0.005, 0.01)
+CERTAINTY_TARGET = (0.005, 0.001, None)
+
+
+def experiment(steps: int, seeds: int, learners: list[str] | None = None,
+               rules: list[str] | None = None, budgets: tuple[float, ...] = BUDGETS,
+               name: str = "budget") -> Any:
+    """The budget study as one experiment: each model-free learner under each rule, and
+    ``certainty``, at every budget."""
+    names = [*MODEL_FREE, "certainty"] if learners is None else learners
+    allowed = (*MODEL_FREE, "certainty")
+    for n in names:
+        if n not in allowed:
+            raise QGreedyUCBError(f"learners: {n!r} is not in the budget study; allowed: "
+                                  + ", ".join(allowed))
+    chosen_rules = list(LEARNING_RULES) if rules is None else rules
+    for r in chosen_rules:
+        if r not in LEARNING_RULES:
+            raise QGreedyUCBError(f"rules: {r!r} unknown; allowed: "
+                                  + ", ".join(LEARNING_RULES))
+    tables: list[dict[str, Any]] = []
+    for n in names:
+        table: dict[str, Any] = {"name": n, "power_budget": list(budgets)}
+        if n != "certainty":
+            table["multiplier_rule"] = chosen_rules
+        tables.append(table)
+    return parse_experiment({
+        "name": name, "description": "learning under a power budget (problem P1)",
+        "system": dict(SYSTEM), "algorithms": tables,
+        "run": {"steps": steps, "seeds": seeds, "checkpoints_per_decade": 20}}, name)
+
+
+def rule_column(runs: Any) -> list[str]:
+    """Each run's multiplier rule ("LP" for certainty, which has none)."""
+    return ["LP" if a == "certainty" else json.loads(s)["multiplier_rule"]
+            for a, s in zip(runs["algorithm"], runs["settings"], strict=True)]
+
+
+def _interval(values: np.ndarray) -> dict[str, float]:
+    mean, low, high = bootstrap_ci(values)
+    return {"mean": mean, "low": low, "high": high}
+
+
+def table(runs: Any) -> list[dict[str, Any]]:
+    """One row per (budget, learner, rule), in the study's order, with the target check."""
+    runs = runs[runs["power_budget"].notna()].copy()
+    runs["rule"] = rule_column(runs)
+    rows = []
+    for (E, algorithm, rule), g in runs.groupby(["power_budget", "algorithm", "rule"],
+                                               sort=False):
+        de = g["delay_excess"].to_numpy(float)
+        pe = g["power_excess"].to_numpy(float)
+        rows.append({
+            "power_budget": float(E), "learner": algorithm, "rule": rule, "seeds": len(g),
+            "steps": int(g["steps"].min()),
+            "optimal_delay": float(g["optimal_delay"].iloc[0]),
+            "optimal_multiplier": float(g["optimal_multiplier"].iloc[0]),
+            "delay_excess": {**_interval(de), "worst": float(de[np.argmax(np.abs(de))])},
+            "power_excess": {**_interval(pe), "worst": float(pe[np.argmax(np.abs(pe))])},
+            "multiplier": float(g["multiplier"].mean()),
+            "policy_delay": float(g["policy_delay"].mean()),
+            "policy_power": float(g["policy_power"].mean()),
+            "steps_per_second": float(g["steps_per_second"].median()),
+        })
+    order = {n: i for i, n in enumerate((*MODEL_FREE, "certainty"))}
+    rule_order = {r: i for i, r in enumerate((*LEARNING_RULES, "LP"))}
+    rows.sort(key=lambda r: (r["power_budget"], order.get(r["learner"], 99),
+                             rule_order.get(r["rule"], 99)))
+    for r in rows:
+        r["meets"] = meets(r)
+    return rows
+
+
+def meets(row: dict[str, Any]) -> bool:
+    """Whether a row meets its target (model-free or certainty, see the module text)."""
+    delay, power, seed_power = (CERTAINTY_TARGET if row["learner"] == "certainty"
+                                else MODEL_FREE_TARGET)
+    ok = (abs(row["delay_excess"]["mean"]) <= delay
+          and abs(row["power_excess"]["mean"]) <= power)
+    if seed_power is not None:
+        ok = ok and abs(row["power_excess"]["worst"]) <= seed_power
+    return bool(ok)
+
+
+def best_rules(rows: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
+    """Per budget, the model-free row with the least mean delay excess among those that
+    meet the power target (or, if none does, with the least power excess)."""
+    out = {}
+    for E in dict.fromkeys(r["power_budget"] for r in rows):
+        mine = [r for r in rows if r["power_budget"] == E and r["learner"] != "certainty"]
+        if not mine:
+            continue
+        power_ok = [r for r in mine if abs(r["power_excess"]["mean"]) <= MODEL_FREE_TARGET[1]]
+        pool = power_ok or mine
+        key = (lambda r: abs(r["delay_excess"]["mean"])) if power_ok else (
+            lambda r: abs(r["power_excess"]["mean"]))
+        out[E] = min(pool, key=key)
+    return out
+
+
+def _pct(cell: dict[str, float]) -> str:
+    if not math.isfinite(cell["mean"]):
+        return "n/a"
+    if cell["low"] == cell["high"]:
+        return f"{cell['mean']:+.2%}"
+    return f"{cell['mean']:+.2%} [{cell['low']:+.2%}, {cell['high']:+.2%}]"
+
+
+HEADER = ["E", "learner", "rule", "delay excess [95% CI]", "worst seed", "power excess "
+          "[95% CI]", "worst seed", "λ_t (λ*)", "policy delay, power", "M steps/s", "target"]
+
+
+def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    """The table's cells, one line per row."""
+    return [[f"{r['power_budget']:g}", r["learner"], r["rule"], _pct(r["delay_excess"]),
+             f"{r['delay_excess']['worst']:+.2%}", _pct(r["power_excess"]),
+             f"{r['power_excess']['worst']:+.2%}",
+             f"{r['multiplier']:.3f} ({r['optimal_multiplier']:.3f})",
+             f"{r['policy_delay']:.3f}, {r['policy_power']:.3f}",
+             f"{r['steps_per_second'] / 1e6:.3g}", "yes" if r["meets"] else "no"]
+            for r in rows]
+
+
+def to_markdown(rows: list[dict[str, Any]]) -> str:
+    lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
+    lines += ["| " + " | ".join(line) + " |" for line in cells(rows)]
+    return "\n".join(lines) + "\n"
+
+
+def verdict(rows: list[dict[str, Any]]) -> str:
+    """One paragraph: does Q-greedyUCB learn under a power constraint, and which rule is
+    best, in numbers."""
+    parts = []
+    for E, best in best_rules(rows).items():
+        q = [r for r in rows if r["power_budget"] == E and r["learner"] == "qgreedyucb"]
+        c = [r for r in rows if r["power_budget"] == E and r["learner"] == "certainty"]
+        text = (f"E = {E:g} (D* = {best['optimal_delay']:.4f}, λ* = "
+                f"{best['optimal_multiplier']:.4f}): the best model-free rule is "
+                f"{best['learner']} with {best['rule']}, delay {_pct(best['delay_excess'])} "
+                f"and power {_pct(best['power_excess'])} off the optimum "
+                f"({'meets' if best['meets'] else 'misses'} the 2% / 0.5% target)")
+        if q:
+            qb = min(q, key=lambda r: (not r["meets"], abs(r["delay_excess"]["mean"])))
+            text += (f"; Q-greedyUCB's best rule is {qb['rule']} with delay "
+                     f"{_pct(qb['delay_excess'])} and power {_pct(qb['power_excess'])} "
+                     f"({'meets' if qb['meets'] else 'misses'} it)")
+        if c:
+            text += (f"; certainty (LP on its estimate): delay {_pct(c[0]['delay_excess'])}, "
+                     f"power {_pct(c[0]['power_excess'])} "
+                     f"({'meets' if c[0]['meets'] else 'misses'} the 0.5% / 0.1% target)")
+        parts.append(text + ".")
+    return " ".join(parts)
+
+
+def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None) -> list[Path]:
+    """The delay-power plane (exact curve, targets, the learners' running paths, mean over
+    seeds) and lambda_t against t with lambda* marked; ``rule``: draw the model-free
+    learners under this rule only (default: each learner's best)."""
+    from . import plots
+    from .solve import tradeoff_curve
+
+    runs = runs[runs["power_budget"].notna()].copy()
+    if not len(runs):
+        return []
+    runs["rule"] = rule_column(runs)
+    rows = table(runs)
+    keep: set[tuple[float, str, str]] = set()
+    for E in dict.fromkeys(r["power_budget"] for r in rows):
+        for learner in dict.fromkeys(r["learner"] for r in rows):
+            mine = [r for r in rows if r["power_budget"] == E and r["learner"] == learner]
+            if rule is not None and learner != "certainty":
+                mine = [r for r in mine if r["rule"] == rule] or mine
+            if mine:
+                pick = min(mine, key=lambda r: (not r["meets"],
+                                                abs(r["delay_excess"]["mean"])))
+                keep.add((E, learner, pick["rule"]))
+    system = QueueSystem(**SYSTEM)
+    mdp = system.mdp()
+    written: list[Path] = []
+    learners = list(dict.fromkeys(r["learner"] for r in rows))
+    colour = {n: f"C{i}" for i, n in enumerate(learners)}
+
+    ax = plots.new_axes((7.0, 5.0))
+    plots.tradeoff_plot(tradeoff_curve(mdp), ax=ax, title=f"{system.title()}: learning "
+                        "under a power budget")
+    for (E, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
+        if (E, learner, r) not in keep:
+            continue
+        cp = checkpoints[checkpoints["id"].isin(g["id"]) & (checkpoints["t"] >= 1000)]
+        mean = cp.groupby("t")[["power", "delay"]].mean()
+        label = f"{learner} ({r})" if E == min(BUDGETS) else None
+        ax.plot(mean["power"], mean["delay"], "-", color=colour[learner], lw=1, alpha=0.8,
+                label=label)
+        ax.plot(mean["power"].iloc[-1:], mean["delay"].iloc[-1:], "o", ms=4,
+                color=colour[learner])
+    for r in rows:
+        if r["learner"] == learners[0]:
+            ax.plot([r["power_budget"]], [r["optimal_delay"]], "*", ms=14, color="k",
+                    zorder=5)
+            ax.annotate(f"E={r['power_budget']:g}, D*={r['optimal_delay']:.3f}",
+                        (r["power_budget"], r["optimal_delay"]), textcoords="offset points",
+                        xytext=(6, 6), fontsize=8)
+    ax.set_xlim(min(BUDGETS) - 1.0, max(BUDGETS) + 1.0)
+    ax.set_ylim(1.0, 2.6)
+    ax.legend(fontsize=7, loc="upper right")
+    written += plots.save_figure(ax, out / "budget_delay_power")
+
+    ax = plots.new_axes((7.0, 4.5))
+    for (E, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
+        if (E, learner, r) not in keep:
+            continue
+        cp = checkpoints[checkpoints["id"].isin(g["id"])]
+        mean = cp.groupby("t")["multiplier"].mean()
+        ax.plot(mean.index, mean.to_numpy(), color=colour[learner], lw=1,
+                ls="-" if E == min(BUDGETS) else "--",
+                label=f"{learner} ({r}), E={E:g}")
+    for r in rows:
+        if r["learner"] == learners[0]:
+            ax.axhline(r["optimal_multiplier"], color="k", lw=0.8, ls=":")
+            ax.annotate(f"λ* (E={r['power_budget']:g})", (1.0, r["optimal_multiplier"]),
+                        fontsize=8, va="bottom")
+    ax.set_xscale("log")
+    ax.set_xlabel("time slot t")
+    ax.set_ylabel("multiplier λ_t")
+    ax.set_title("the learned multiplier against λ*")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    written += plots.save_figure(ax, out / "budget_multiplier")
+    return written
+
+
+@dataclass
+class BudgetStudy:
+    """What :func:`run_budget` wrote."""
+
+    out: Path
+    rows: list[dict[str, Any]]
+    figures: list[Path]
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"out": str(self.out), "rows": self.rows, "verdict": verdict(self.rows),
+                "seconds": self.seconds, "figures": [str(p) for p in self.figures],
+                "table": str(self.out / "budget.md")}
+
+
+def write_budget(out: Path, results: Path, exp: Any, figure_dir: Path | None = None
+                 ) -> tuple[list[dict[str, Any]], list[Path]]:
+    """The table (``budget.md``, ``.csv``, ``.json`` in ``out``) and figures of the runs of
+    ``exp`` found in ``results``."""
+    import pandas as pd
+
+    runs, checkpoints = load_results(results, ids=[r.id for r in exp.runs])
+    rows = table(runs)
+    steps, seeds = rows[0]["steps"], rows[0]["seeds"]
+    text = ("# Learning under a power budget\n\n"
+            f"{QueueSystem(**SYSTEM).title()}; {steps:.0e} steps, {seeds} seeds; excess = "
+            "average / optimum − 1 at the end of the runs, mean [95% bootstrap interval over "
+            "seeds]; the optimum D*(E), λ* from the P1 linear program.\n\n"
+            + to_markdown(rows) + "\n" + verdict(rows) + "\n")
+    write_text_atomic(out / "budget.md", text)
+    write_json_atomic(out / "budget.json", {"steps": steps, "seeds": seeds, "rows": rows,
+                                            "verdict": verdict(rows)})
+    with atomic_path(out / "budget.csv") as tmp:
+        pd.json_normalize(rows).to_csv(tmp, index=False)
+    written = figures(runs, checkpoints, figure_dir or out / "figures")
+    return rows, written
+
+
+def run_budget(out: str | Path = "budget", *, mode: str = "quick", steps: int | None = None,
+               seeds: int | None = None, learners: list[str] | None = None,
+               rules: list[str] | None = None, backend: str = "local",
+               workers: int | None = None, progress: bool = True,
+               force: bool = False) -> BudgetStudy:
+    """Run the budget study into ``out`` (resumable) and write its table and figures.
+
+    Args:
+        mode: ``"quick"`` (10**6 steps, 3 seeds) or ``"full"`` (10**7 steps, 10 seeds).
+        steps, seeds: override the mode's.
+        learners, rules: subsets of the model-free learners and ``certainty``, and of the
+            multiplier rules.
+    """
+    if mode not in MODES:
+        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
+    start = time.perf_counter()
+    exp = experiment(MODES[mode]["steps"] if steps is None else steps,
+                     MODES[mode]["seeds"] if seeds is None else seeds, learners, rules)
+    root = Path(out)
+    with claim_output(root, force=force, kind="budget"):
+        run_experiment(exp, root / "results", backend=backend, workers=workers,
+                       progress=progress)
+        rows, written = write_budget(root, root / "results", exp)
+    return BudgetStudy(root, rows, written, time.perf_counter() - start)

@@ -227,26 +227,21 @@ def start_state(budget: BudgetSettings, target: Target) -> np.ndarray:
 
 # --- two tables read as one -------------------------------------------------------------------
 # The readers of common.PLAIN, for a learner whose table ``T`` (its Q or its second table) has
-# a partner ``U`` (the same table of the other cost): ``work = ((U for Q, U for table), coef)``
-# and the combined value of (x, a) is ``coef[0] T[x, a] + coef[1] U[x, a]``, which is
-# ``delay + lambda * power`` whichever of the two is ``T``.
-
-@njit(inline="always")
-def _combined(T, U, coef, x, a):
-    return coef[0] * T[x, a] + coef[1] * U[x, a]
-
+# a partner ``U`` (the same table of the power cost): ``work = ((U for Q, U for table), state,
+# ...)`` with ``state[LAMBDA]`` the multiplier, and the combined value of (x, a) is
+# ``T[x, a] + lambda U[x, a]``, delay + lambda * power.
 
 @njit(inline="always")
 def combined_best(Q, x, valid, n_valid, work, which):
     """``Q[x, a*]`` at the action ``a*`` maximising the combined value (lowest on ties:
     tied actions have the same combined value, so the sum of both tables does not depend on
     which one is read)."""
-    U, coef = work[0][which], work[1]
+    U, lam = work[0][which], work[1][LAMBDA]
     arg = valid[x, 0]
-    best = _combined(Q, U, coef, x, arg)
+    best = Q[x, arg] + lam * U[x, arg]
     for j in range(1, n_valid[x]):
         a = valid[x, j]
-        v = _combined(Q, U, coef, x, a)
+        v = Q[x, a] + lam * U[x, a]
         if v > best:
             best = v
             arg = a
@@ -256,25 +251,27 @@ def combined_best(Q, x, valid, n_valid, work, which):
 @njit(inline="always")
 def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
     """The greedy valid action of ``x`` on the combined value (ties as argmax_valid)."""
-    U, coef = work[0][which], work[1]
+    U, lam = work[0][which], work[1][LAMBDA]
     n = n_valid[x]
     arg = valid[x, 0]
-    best = _combined(table, U, coef, x, arg)
+    best = table[x, arg] + lam * U[x, arg]
     count = 1
     for j in range(1, n):
-        v = _combined(table, U, coef, x, valid[x, j])
+        a = valid[x, j]
+        v = table[x, a] + lam * U[x, a]
         if v > best:
             best = v
-            arg = valid[x, j]
+            arg = a
             count = 1
         elif v == best:
             count += 1
     if count > 1 and random_ties:
         pick = randint(rng, count)
         for j in range(n):
-            if _combined(table, U, coef, x, valid[x, j]) == best:
+            a = valid[x, j]
+            if table[x, a] + lam * U[x, a] == best:
                 if pick == 0:
-                    arg = valid[x, j]
+                    arg = a
                     break
                 pick -= 1
     return arg
@@ -283,16 +280,68 @@ def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
 @njit(inline="always")
 def combined_is_greedy(Q, x, a, valid, n_valid, work, which):
     """Whether ``a`` maximises the combined value of ``x``."""
-    U, coef = work[0][which], work[1]
-    best = _combined(Q, U, coef, x, valid[x, 0])
+    U, lam = work[0][which], work[1][LAMBDA]
+    j0 = valid[x, 0]
+    best = Q[x, j0] + lam * U[x, j0]
     for j in range(1, n_valid[x]):
-        v = _combined(Q, U, coef, x, valid[x, j])
+        b = valid[x, j]
+        v = Q[x, b] + lam * U[x, b]
         if v > best:
             best = v
-    return _combined(Q, U, coef, x, a) == best
+    return Q[x, a] + lam * U[x, a] == best
 
 
 COMBINED = (combined_best, combined_argmax, combined_is_greedy)
+
+# The power table's update reads the tables at the same states, in the same order, as the
+# delay table's did (the same learner code on the same tables as they were before the step),
+# so the actions the delay update found are recorded, ``work[2][i]`` for its i-th read
+# (``work[3][0]`` counts), and the power update replays them instead of searching again.
+
+
+@njit(inline="always")
+def recorded_best(Q, x, valid, n_valid, work, which):
+    """:func:`combined_best`, recording the action it read."""
+    U, lam, seen, count = work[0][which], work[1][LAMBDA], work[2], work[3]
+    arg = valid[x, 0]
+    best = Q[x, arg] + lam * U[x, arg]
+    for j in range(1, n_valid[x]):
+        a = valid[x, j]
+        v = Q[x, a] + lam * U[x, a]
+        if v > best:
+            best = v
+            arg = a
+    seen[count[0]] = arg
+    count[0] += 1
+    return Q[x, arg]
+
+
+@njit(inline="always")
+def recorded_is_greedy(Q, x, a, valid, n_valid, work, which):
+    """:func:`combined_is_greedy`, recording its answer."""
+    answer = combined_is_greedy(Q, x, a, valid, n_valid, (work[0], work[1]), which)
+    work[2][work[3][0]] = 1 if answer else 0
+    work[3][0] += 1
+    return answer
+
+
+@njit(inline="always")
+def replayed_best(Q, x, valid, n_valid, work, which):
+    """``Q[x, a]`` at the action the delay update's read of the same turn found."""
+    arg = work[2][work[3][0]]
+    work[3][0] += 1
+    return Q[x, arg]
+
+
+@njit(inline="always")
+def replayed_is_greedy(Q, x, a, valid, n_valid, work, which):
+    answer = work[2][work[3][0]] == 1
+    work[3][0] += 1
+    return answer
+
+
+RECORDED = (recorded_best, combined_argmax, recorded_is_greedy)
+REPLAYED = (replayed_best, combined_argmax, replayed_is_greedy)
 
 
 # --- the forms ----------------------------------------------------------------------------------
@@ -343,7 +392,7 @@ class Form:
 
 
 # work[...] of ModelFreeForm; STATE is always last
-QP, TP, COUNTS_P, SCALARS_P, COEF_D, COEF_P, POWER, PARAMS_P, STATE = range(9)
+QP, TP, COUNTS_P, SCALARS_P, POWER, PARAMS_P, READS, COUNT, STATE = range(9)
 
 
 class ModelFreeForm(Form):
@@ -352,8 +401,9 @@ class ModelFreeForm(Form):
     :data:`COMBINED`), not a copy of it.
 
     Each step updates the delay table (reward: the delay cost, with the learner's bonus if
-    it has one) and then the power table (reward: minus the power, no bonus), both reading
-    the other table as it was before the step, so with lambda held fixed the sum
+    it has one) and then the power table (reward: minus the power, no bonus) at the actions
+    the delay update read (:data:`RECORDED`, :data:`REPLAYED`: the combined greedy actions
+    before the step), so with lambda held fixed the sum
     ``delay + lambda * power`` follows the learner's own update on P2 at that lambda
     exactly (up to rounding). Q-greedyUCB keeps its running minimum and its bonus for the
     delay table and acts on ``min delay Q + lambda * power Q`` (a running minimum of the
@@ -363,7 +413,9 @@ class ModelFreeForm(Form):
     def __init__(self, algo: Algorithm) -> None:
         assert algo.kernels is not None
         self.acts_on = algo.acts_on
-        base_act, base_update = algo.kernels(COMBINED)
+        base_act, _ = algo.kernels(COMBINED)
+        _, delay_update = algo.kernels(RECORDED)
+        _, power_update = algo.kernels(REPLAYED)
         rule = multiplier_update(len(fields(algo.settings)))
 
         # A learner that acts on a running minimum of its Q (Q-greedyUCB) keeps it, with its
@@ -376,26 +428,23 @@ class ModelFreeForm(Form):
             Qp = work[QP]
             partners = (Qp, Qp) if minimum else (Qp, work[TP])
             return base_act(s, t, Q, table, counts, scalars, valid, n_valid, params,
-                            (partners, work[COEF_D]), rng)
+                            (partners, work[STATE]), rng)
 
         @njit(inline="always")
         def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                    params, work, rng):
-            Qp, st = work[QP], work[STATE]
+            Qp, st, reads, count = work[QP], work[STATE], work[READS], work[COUNT]
             Tp = Qp if minimum else work[TP]
             p = work[POWER][s, a]
-            q_old, t_old = Q[s, a], table[s, a]
-            base_update(s, a, outcome, r + st[LAGRANGE] * p, s_next, t, Q, table, counts,
-                        scalars, valid, n_valid, params, ((Qp, Tp), work[COEF_D]), rng)
-            q_new, t_new = Q[s, a], table[s, a]
-            Q[s, a], table[s, a] = q_old, t_old  # the power table reads the old delay
-            base_update(s, a, outcome, -p, s_next, t, Qp, Tp, work[COUNTS_P],
-                        work[SCALARS_P], valid, n_valid, work[PARAMS_P],
-                        ((Q, table), work[COEF_P]), rng)
-            Q[s, a], table[s, a] = q_new, t_new
-            lam = rule(p, t, st, params)
-            work[COEF_D][1] = lam
-            work[COEF_P][0] = lam
+            count[0] = 0
+            delay_update(s, a, outcome, r + st[LAGRANGE] * p, s_next, t, Q, table, counts,
+                         scalars, valid, n_valid, params,
+                         ((Qp, Tp), st, reads, count), rng)
+            count[0] = 0  # the power update replays the delay update's reads
+            power_update(s, a, outcome, -p, s_next, t, Qp, Tp, work[COUNTS_P],
+                         work[SCALARS_P], valid, n_valid, work[PARAMS_P],
+                         ((Q, table), st, reads, count), rng)
+            rule(p, t, st, params)
 
         self.act, self.update = act, update
 
@@ -407,11 +456,11 @@ class ModelFreeForm(Form):
         base = params[:n_base]
         Qp, Tp = algo.start_tables(settings, S, A)
         st = start_state(budget, target)
-        lam = st[LAMBDA]
         power_params = algo.power_params(base) if algo.power_params else base.copy()
-        return (Qp, Tp, np.zeros((S, A), dtype=np.int64), np.zeros(4), np.array([1.0, lam]),
-                np.array([lam, 1.0]), np.ascontiguousarray(mdp.power, dtype=np.float64),
-                np.ascontiguousarray(power_params), st)
+        return (Qp, Tp, np.zeros((S, A), dtype=np.int64), np.zeros(4),
+                np.ascontiguousarray(mdp.power, dtype=np.float64),
+                np.ascontiguousarray(power_params), np.zeros(8, dtype=np.int64),
+                np.zeros(1, dtype=np.int64), st)
 
     def values(self, state: dict[str, Any]) -> np.ndarray:
         """The combined table the policy is greedy on, ``delay + lambda * power``."""
@@ -503,7 +552,7 @@ class LinearProgramForm(Form):
         model = self.estimate(state, mdp, float(settings.prior))  # type: ignore[attr-defined]
         E = float(budget.power_budget)
         floor = least_power(model)
-        sol = linear_program(model, power_budget=max(E, floor))
+        sol = linear_program(model, power_budget=max(E, floor), exact_budget=False)
         pi = np.asarray(sol.policy)
         work = state["work"]
         masked = np.where(mdp.valid, pi, -1.0)

@@ -123,7 +123,8 @@ def least_power(mdp: TabularMDP) -> float:
 
 
 def linear_program(
-    mdp: TabularMDP, *, power_budget: float | None = None, reference: int = 0
+    mdp: TabularMDP, *, power_budget: float | None = None, reference: int = 0,
+    exact_budget: bool = True,
 ) -> Solution:
     """Solve P2 (``power_budget=None``) or P1 (least delay with power <= budget) as an LP.
 
@@ -131,6 +132,10 @@ def linear_program(
         mdp: the system (its ``lam`` is used by P2 only).
         power_budget: E_th of problem P1; None solves P2.
         reference: state whose bias is 0.
+        exact_budget: set the P1 policy's mixing probability by root finding on the exact
+            evaluation, so that it meets the budget to machine precision (False: as the LP
+            gives it, to HiGHS's tolerance, about 1e-9; four times faster, for learners that
+            re-plan often).
 
     Returns:
         A :class:`Solution` (method ``"lp"``). For P1 the policy randomises in at most one
@@ -168,7 +173,7 @@ def linear_program(
         return evaluate(mdp, np.argmax(mdp.valid, axis=1), method="lp", converged=False,
                         message=message)
     policy = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
-    if power_budget is not None and multiplier:
+    if power_budget is not None and multiplier and exact_budget:
         policy = _meet_budget(mdp, policy, budget)
     message = f"HiGHS: {res.message}"
     return evaluate(mdp, policy, reference=reference, method="lp", multiplier=multiplier,

@@ -111,3 +111,21 @@ def test_report_names_the_arl_variant_closest_to_qlearning(tiny: tuple[Path, dic
         gaps = [float(x) for x in re.findall(r"\(gap ([0-9.]+)\)", c["measured"])]
         assert len(gaps) == 4 and gaps == sorted(gaps)  # the closest variant first
         assert c["verdict"] == "not enough data"  # 2 seeds: the claim says so, not a verdict
+
+
+def test_report_has_the_budget_section(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    text = (out / "report.md").read_text()
+    assert "## Learning under a power budget" in text
+    rows = json.loads((out / "budget.json").read_text())["rows"]
+    assert {(r["power_budget"], r["learner"]) for r in rows} == {
+        (E, n) for E in (6.0, 7.0) for n in ("qgreedyucb", "qlearning", "arl", "certainty")}
+    q6 = next(r for r in rows if r["learner"] == "qgreedyucb" and r["power_budget"] == 6.0)
+    assert f"{q6['delay_excess']['mean']:+.2%}" in text  # the table reads the store
+    claims = json.loads((out / "claims.json").read_text())
+    claim = next(c for c in claims if "under a power budget" in c["claim"])
+    assert claim["verdict"] == "not enough data"  # 2 seeds
+    assert "E=6: delay" in claim["measured"]
+    for fig in ("budget_delay_power", "budget_multiplier"):
+        assert (out / "figures" / f"{fig}.png").exists()
+        assert f"figures/{fig}.png" in text

@@ -399,8 +399,9 @@ def _budget_report(algorithm: str, system: QueueSystem, steps: int, traces: list
     """The text of ``learn --power-budget``: the target and, per seed, where the run is."""
     b = traces[0].budget
     rule = b["multiplier_rule"] if algorithm != "certainty" else "the P1 linear program"
-    click.echo(f"{algorithm} under power budget E={b['power_budget']:g} on {system.label()}: "
-               f"{steps:,} steps x {len(traces)} seeds; lambda by {rule}")
+    click.echo(f"{algorithm} under power budget E={b['power_budget']:g} on "
+               f"{system.label(b['power_budget'])}: {steps:,} steps x {len(traces)} seeds; "
+               f"lambda by {rule}")
     click.echo(f"optimum (LP): delay D*(E) = {b['optimal_delay']:.6f}, power "
                f"{b['optimal_power']:.6f}, lambda* = {b['optimal_multiplier']:.6f}"
                + ("; the budget is slack (sending as fast as allowed meets it)"
@@ -436,7 +437,8 @@ def bench(steps: str, python_steps: str, repeats: int, as_json: bool) -> None:
         emit_json(result)
         return
     click.echo("B=12, M=5, C=5, alpha=0.4, lam=1; one core; median of "
-               f"{repeats} runs")
+               f"{repeats} runs; 'under E=6': the constrained form, power budget 6, "
+               "multiplier rule pid (certainty: its LP re-plans included)")
     click.echo("| learner | compiled (M steps/s) | plain Python (k steps/s) | speed-up |")
     click.echo("|---|---|---|---|")
     for row in result["algorithms"]:
@@ -652,6 +654,56 @@ def frontier(mode: str, out: str, systems: tuple[str, ...], learners: tuple[str,
         return
     click.echo(to_markdown(result.rows))
     click.echo(f"table: {result.out / 'frontier.md'}; figures: {result.out / 'figures'} "
+               f"({result.seconds:.0f} s)")
+
+
+@cli.command("budget")
+@click.option("--quick", "mode", flag_value="quick", default=True,
+              help="10^6 steps, 3 seeds (about a minute on 2 cores) [default].")
+@click.option("--full", "mode", flag_value="full",
+              help="10^7 steps, 10 seeds: the targets (about 3 minutes on 2 cores).")
+@click.option("--out", default="budget", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for results, table, figures.")
+@click.option("--learner", "learners", multiple=True,
+              help="Only these learners (repeatable): qgreedyucb, qlearning, arl, rlearning, "
+                   "differential, certainty [default: all].")
+@click.option("--rule", "rules", multiple=True, type=click.Choice(["queue", "dual", "pid"]),
+              help="Only these multiplier rules (repeatable) [default: all three].")
+@click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
+@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
+@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
+@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def budget(mode: str, out: str, learners: tuple[str, ...], rules: tuple[str, ...],
+           steps: str | None, seeds: int | None, force: bool, backend: str,
+           workers: int | None, no_progress: bool, as_json: bool) -> None:
+    """Every constrained learner under a power budget against the exact P1 optimum.
+
+    On B=12, M=5, C=5, alpha=0.4 with E = 6 and E = 7: each model-free learner under each
+    multiplier rule and certainty (the P1 LP of its estimate). The table (budget.md, .csv,
+    .json) gives the delay and power excess over D*(E) and E with 95% intervals, the worst
+    seed, the learned multiplier against lambda*, the speed and whether the targets hold;
+    figures/budget_delay_power.png and budget_multiplier.png draw the paths. Finished runs
+    are kept: running again resumes.
+    """
+    from .learn.runner import MAX_SEEDS, MAX_STEPS
+    from .powerbudget import run_budget, to_markdown, verdict
+
+    if seeds is not None:
+        _check_range("seeds", seeds, 1, MAX_SEEDS)
+    n_steps = None if steps is None else _parse_count("steps", steps, MAX_STEPS)
+    result = run_budget(out, mode=mode, steps=n_steps, seeds=seeds,
+                        learners=list(learners) or None, rules=list(rules) or None,
+                        backend=backend, workers=workers, progress=not no_progress,
+                        force=force)
+    if as_json:
+        emit_json(result.to_dict())
+        return
+    click.echo(to_markdown(result.rows))
+    click.echo(verdict(result.rows))
+    click.echo(f"table: {result.out / 'budget.md'}; figures: {result.out / 'figures'} "
                f"({result.seconds:.0f} s)")
 
 

@@ -81,6 +81,20 @@ def rule_column(runs: Any) -> list[str]:
             for a, s in zip(runs["algorithm"], runs["settings"], strict=True)]
 
 
+# What the reproduction runs: the paper's learners and certainty, each under the default
+# rule (the whole study, every rule, is ``qgreedyucb budget --full``).
+REPORT_LEARNERS = ["qgreedyucb", "qlearning", "arl", "certainty"]
+
+
+def claim_rows(rows: list[dict[str, Any]], learner: str = "qgreedyucb"
+               ) -> list[dict[str, Any]]:
+    """The rows of ``learner`` under the default rule, one per budget."""
+    from .learn.budget import BudgetSettings
+
+    rule = "LP" if learner == "certainty" else BudgetSettings(power_budget=1.0).multiplier_rule
+    return [r for r in rows if r["learner"] == learner and r["rule"] == rule]
+
+
 def _interval(values: np.ndarray) -> dict[str, float]:
     mean, low, high = bootstrap_ci(values)
     return {"mean": mean, "low": low, "high": high}
@@ -143,7 +157,7 @@ def best_rules(rows: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
     return out
 
 
-def _pct(cell: dict[str, float]) -> str:
+def percent(cell: dict[str, float]) -> str:
     if not math.isfinite(cell["mean"]):
         return "n/a"
     if cell["low"] == cell["high"]:
@@ -157,8 +171,8 @@ HEADER = ["E", "learner", "rule", "delay excess [95% CI]", "worst seed", "power 
 
 def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
     """The table's cells, one line per row."""
-    return [[f"{r['power_budget']:g}", r["learner"], r["rule"], _pct(r["delay_excess"]),
-             f"{r['delay_excess']['worst']:+.2%}", _pct(r["power_excess"]),
+    return [[f"{r['power_budget']:g}", r["learner"], r["rule"], percent(r["delay_excess"]),
+             f"{r['delay_excess']['worst']:+.2%}", percent(r["power_excess"]),
              f"{r['power_excess']['worst']:+.2%}",
              f"{r['multiplier']:.3f} ({r['optimal_multiplier']:.3f})",
              f"{r['policy_delay']:.3f}, {r['policy_power']:.3f}",
@@ -181,17 +195,17 @@ def verdict(rows: list[dict[str, Any]]) -> str:
         c = [r for r in rows if r["power_budget"] == E and r["learner"] == "certainty"]
         text = (f"E = {E:g} (D* = {best['optimal_delay']:.4f}, λ* = "
                 f"{best['optimal_multiplier']:.4f}): the best model-free rule is "
-                f"{best['learner']} with {best['rule']}, delay {_pct(best['delay_excess'])} "
-                f"and power {_pct(best['power_excess'])} off the optimum "
+                f"{best['learner']} with {best['rule']}, delay {percent(best['delay_excess'])} "
+                f"and power {percent(best['power_excess'])} off the optimum "
                 f"({'meets' if best['meets'] else 'misses'} the 2% / 0.5% target)")
         if q:
             qb = min(q, key=lambda r: (not r["meets"], abs(r["delay_excess"]["mean"])))
             text += (f"; Q-greedyUCB's best rule is {qb['rule']} with delay "
-                     f"{_pct(qb['delay_excess'])} and power {_pct(qb['power_excess'])} "
+                     f"{percent(qb['delay_excess'])} and power {percent(qb['power_excess'])} "
                      f"({'meets' if qb['meets'] else 'misses'} it)")
         if c:
-            text += (f"; certainty (LP on its estimate): delay {_pct(c[0]['delay_excess'])}, "
-                     f"power {_pct(c[0]['power_excess'])} "
+            text += (f"; certainty (LP on its estimate): delay {percent(c[0]['delay_excess'])}, "
+                     f"power {percent(c[0]['power_excess'])} "
                      f"({'meets' if c[0]['meets'] else 'misses'} the 0.5% / 0.1% target)")
         parts.append(text + ".")
     return " ".join(parts)

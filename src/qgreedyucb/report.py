@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from . import frontier, plots
+from . import frontier, plots, powerbudget
 from .errors import QGreedyUCBError
 from .experiments import (
     load_results,
@@ -34,6 +34,7 @@ from .experiments import (
 from .experiments.run import write_tables
 from .experiments.store import claim_output, versions
 from .io import write_json_atomic, write_text_atomic
+from .learn.budget import BudgetSettings
 from .solve import evaluate, policy_iteration, threshold_policies, tradeoff_curve
 from .system import QueueSystem
 
@@ -101,6 +102,15 @@ MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a ver
 MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
 FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the paper's
+UNDER_A_BUDGET = (
+    "Problem P1 online: each learner is given the power budget E, not λ, on B=12, M=5, C=5, "
+    "α=0.4, and runs in its constrained form (`learn --power-budget E`): the model-free "
+    "learners learn a delay table and a power table under one greedy policy on "
+    "delay + λ_t·power, λ_t by the default multiplier rule; certainty solves the P1 linear "
+    "program of its estimate of α at steps 1, 2, 4, ... and follows its randomised policy. "
+    "Excess = average / optimum − 1 at the end of the runs, against D*(E) and λ* of the exact "
+    "LP. The whole study, every rule and every model-free learner, 10 seeds of 10⁷ steps: "
+    "`qgreedyucb budget --full`.")
 WHERE_IT_STANDS = (
     "Every learner with its default settings on the paper's two systems, by coupled regret "
     "(the rewards of the exact optimal policy on the same arrivals minus the learner's), "
@@ -401,8 +411,41 @@ def claim_alpha_sweep(exact: dict[str, Any]) -> Claim:
         "exact solutions of B=10, M=5, C=4 under overflow='drop'")
 
 
+def claim_budget(rows: list[dict[str, Any]] | None) -> Claim | None:
+    """The journal version's claim that Q-greedyUCB learns under a power constraint, read
+    against the targets: within 2% of D*(E) in delay and 0.5% of E in power (no seed over
+    1%), at every budget of the reproduction."""
+    if not rows:
+        return None
+    mine = powerbudget.claim_rows(rows)
+    if not mine:
+        return None
+    measured = "; ".join(
+        f"E={r['power_budget']:g}: delay {powerbudget.percent(r['delay_excess'])}, power "
+        f"{powerbudget.percent(r['power_excess'])} (worst seed {r['power_excess']['worst']:+.2%})"
+        for r in mine)
+    seeds, steps = min(r["seeds"] for r in mine), min(r["steps"] for r in mine)
+    if seeds < MIN_SEEDS or steps < MIN_STEPS:
+        return Claim("Q-greedyUCB learns the least-delay policy under a power budget",
+                     BUDGET_PAPER, measured, NOT_ENOUGH,
+                     f"{seeds} seeds of {steps:.0e} steps; a verdict needs {MIN_SEEDS} "
+                     f"seeds of {MIN_STEPS:.0e}")
+    ok = all(r["meets"] for r in mine)
+    rule = mine[0]["rule"]
+    why = (f"its constrained form (two tables, λ by the {rule} rule) ends within 2% of "
+           "D*(E) and 0.5% of E at every budget" if ok else
+           "at least one budget misses the 2% delay / 0.5% power target")
+    return Claim("Q-greedyUCB learns the least-delay policy under a power budget",
+                 BUDGET_PAPER, measured, "reproduced" if ok else "not reproduced", why)
+
+
+BUDGET_PAPER = ("learns the optimal scheduling policy under an average power constraint "
+                "(journal version; Lagrangian relaxation, λ not given)")
+
+
 def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
-                 evidence: Evidence | None = None) -> list[Claim]:
+                 evidence: Evidence | None = None,
+                 budget_rows: list[dict[str, Any]] | None = None) -> list[Claim]:
     """The claims table. Pure: exact numbers from ``exact``, learned ones from the results
     (``evidence``, when given, holds their statistics already computed)."""
     ev = Evidence.of(runs, checkpoints) if evidence is None else evidence
@@ -414,6 +457,9 @@ def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
             if found is not None:
                 claims.append(found)
     claims.append(claim_alpha_sweep(exact))
+    budget = claim_budget(budget_rows)
+    if budget is not None:
+        claims.append(budget)
     return claims
 
 
@@ -521,6 +567,11 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
             n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS})
         for exp in frontier_exps:
             run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
+        budget_exp = powerbudget.experiment(
+            n_steps, n_seeds, powerbudget.REPORT_LEARNERS,
+            [BudgetSettings(power_budget=1.0).multiplier_rule], name="budget")
+        run_experiment(budget_exp, results, backend=backend, workers=workers,
+                       progress=progress)
         runs, checkpoints = load_results(results, ids=[r.id for e in experiments
                                                        for r in e.runs])
         summary, paired = write_tables(out, runs, checkpoints)
@@ -531,7 +582,9 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
         evidence = Evidence.of(main_runs, main_cp,
                                summary[summary["group"].isin(main_runs["group"])],
                                paired[paired["system"].isin(main_runs["system"])])
-        claims = build_claims(exact, main_runs, main_cp, evidence)
+        budget_rows, budget_figures = powerbudget.write_budget(out, results, budget_exp,
+                                                               out / "figures")
+        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows)
 
         figdir = out / "figures"
         figures: dict[str, Path] = {}
@@ -547,12 +600,12 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
                 figures[path.stem] = path
         rows, frontier_figures = frontier.write_frontier(out, results, frontier_exps, n_steps,
                                                          n_seeds, figdir)
-        for path in frontier_figures:
+        for path in [*frontier_figures, *budget_figures]:
             if path.suffix == ".png":
                 figures[path.stem] = path
         rep = Reproduction(out, claims, figures, time.perf_counter() - start)
         blocks = report_blocks(rep, exact, experiments, label, n_steps, n_seeds, summary,
-                               rows)
+                               rows, budget_rows)
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
         write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
@@ -561,7 +614,8 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
 
 def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[Any],
                   label: str, steps: int, seeds: int, summary: Any,
-                  frontier_rows: list[dict[str, Any]] | None = None) -> list[Block]:
+                  frontier_rows: list[dict[str, Any]] | None = None,
+                  budget_rows: list[dict[str, Any]] | None = None) -> list[Block]:
     """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
     exact_rows = [[k, v["system"], f"{v['gain']:.6f}", ",".join(map(str, v["policy"])),
                    f"{v['delay']:.4f}", f"{v['power']:.4f}"]
@@ -607,8 +661,16 @@ def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[An
             key = "frontier_" + title.split(" ")[0]
             if key in rep.figures:
                 blocks.append(("img", key, rep.figures[key]))
+    if budget_rows:
+        blocks += [("h2", "Learning under a power budget"), ("p", UNDER_A_BUDGET),
+                   ("table", powerbudget.HEADER, powerbudget.cells(budget_rows)),
+                   ("p", powerbudget.verdict(budget_rows))]
+        for key in ("budget_delay_power", "budget_multiplier"):
+            if key in rep.figures:
+                blocks.append(("img", key, rep.figures[key]))
     blocks.append(("h2", "Figures"))
-    shown = {"fig2_tradeoff", *(k for k in rep.figures if k.startswith("frontier_"))}
+    shown = {"fig2_tradeoff", *(k for k in rep.figures if k.startswith(("frontier_",
+                                                                       "budget_")))}
     for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
         blocks += [("h3", key), ("img", key, rep.figures[key])]
     blocks += [("h2", "Experiments"),

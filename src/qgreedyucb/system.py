@@ -302,12 +302,13 @@ class QueueSystem:
             raise QGreedyUCBError(f"{twice[0]}: given both by position and by name")
         return cls(**{**(defaults or {}), **given, **kwargs})
 
-    def label(self) -> str:
+    def label(self, power_budget: float | None = None) -> str:
         """Short readable name that tells apart any two different systems, e.g.
         ``B12-M5-C5-a0.4-lam1`` (power costs other than c**2 and a drop penalty are added:
-        ``B6-M3-C3-a0.4-lam1-e0,2,4,6-drop-dp2``)."""
-        text = (f"B{self.buffer}-M{self.batch}-C{self.max_tx}-a{_num(self.alpha)}"
-                f"-lam{_num(self.lam)}")
+        ``B6-M3-C3-a0.4-lam1-e0,2,4,6-drop-dp2``); under a power budget (problem P1, where
+        lam is not used) ``B12-M5-C5-a0.4-E6``."""
+        weight = f"lam{_num(self.lam)}" if power_budget is None else f"E{_num(power_budget)}"
+        text = f"B{self.buffer}-M{self.batch}-C{self.max_tx}-a{_num(self.alpha)}-{weight}"
         if self.power_costs != tuple(float(c * c) for c in range(self.max_tx + 1)):
             text += "-e" + ",".join(_num(c) for c in self.power_costs)
         if self.overflow != "error":

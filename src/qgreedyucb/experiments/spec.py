@@ -105,7 +105,12 @@ class RunSpec:
     @property
     def name(self) -> str:
         """Readable name, e.g. ``B12-M5-C5-a0.4-lam1_qgreedyucb_seed3``."""
-        return f"{self.queue().label()}_{self.algorithm}_seed{self.seed}"
+        return f"{self.label}_{self.algorithm}_seed{self.seed}"
+
+    @property
+    def label(self) -> str:
+        """The system's label (with the power budget in place of lam for a budget run)."""
+        return self.queue().label(self.settings.get("power_budget"))
 
     @property
     def group_id(self) -> str:
@@ -116,10 +121,14 @@ class RunSpec:
 
     @property
     def pairing_id(self) -> str:
-        """Hash of the system, steps and checkpoints: runs with the same pairing and seed see
-        the same arrivals, so learners can be compared seed by seed."""
-        return _digest({"system": self.system, "steps": self.steps,
-                        "checkpoints_per_decade": self.checkpoints_per_decade})
+        """Hash of the system, steps and checkpoints (and the power budget, which sets what a
+        reward is): runs with the same pairing and seed see the same arrivals and are scored
+        alike, so learners can be compared seed by seed."""
+        content: dict[str, Any] = {"system": self.system, "steps": self.steps,
+                                   "checkpoints_per_decade": self.checkpoints_per_decade}
+        if "power_budget" in self.settings:
+            content["power_budget"] = self.settings["power_budget"]
+        return _digest(content)
 
     def to_json(self) -> dict[str, Any]:
         return {"id": self.id, "name": self.name, **self.content()}

@@ -408,7 +408,7 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
                               f"{missing[0]}", QGreedyUCBWarning, stacklevel=2)
             continue
         row = {"id": run_id, "name": spec.name, "group": spec.group_id,
-               "pairing": spec.pairing_id, "system": spec.queue().label(),
+               "pairing": spec.pairing_id, "system": spec.label,
                "algorithm": spec.algorithm,
                "variant": variant_label(spec.algorithm, spec.settings),
                "settings": json.dumps(spec.settings, sort_keys=True),

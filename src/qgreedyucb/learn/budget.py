@@ -74,7 +74,8 @@ class BudgetSettings(Settings):
     power_budget: float = field(metadata={"help": "average power budget E of problem P1, "
                                                   ">= the least power of the system",
                                           "choices": None, "state": False, "kernel": True})
-    multiplier_rule: str = setting("queue", "how lambda_t is learned", choices=RULES)
+    multiplier_rule: str = setting("pid", "how lambda_t is learned (pid: the closest to the "
+                                          "optimum in the budget study)", choices=RULES)
     v: float = setting(1e4, "queue: lambda = Z / V, V > 0 (larger: smoother lambda, "
                               "slower to meet the budget)")
     eta0: float = setting(0.1, "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0")

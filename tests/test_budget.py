@@ -17,12 +17,12 @@ from qgreedyucb.learn.budget import (
     LAMBDA,
     POWER_SUM,
     STATE,
-    Z,
     BudgetSettings,
+    Z,
     budget_target,
-    constrained_learners,
     split_settings,
 )
+from qgreedyucb.learn.registry import constrained_learners
 from qgreedyucb.learn.runner import Run, run_seeds
 from qgreedyucb.solve import linear_program
 
@@ -239,7 +239,7 @@ def test_experiment_files_cross_budgets(tmp_path) -> None:
     budgets = [r.settings.get("power_budget") for r in exp.runs]
     assert sorted(b for b in budgets if b is not None) == [3.0, 3.0, 4.0, 4.0]
     assert budgets.count(None) == 1
-    plain = [r for r in exp.runs if "power_budget" not in r.settings][0]
+    plain = next(r for r in exp.runs if "power_budget" not in r.settings)
     assert plain.id == parse_experiment({**data, "algorithms": [{"name": "qlearning"}]},
                                         "x.toml").runs[0].id  # plain runs keep their ids
     bad = {**data, "algorithms": [{"name": "qlearning", "power_budget": 0.1}]}

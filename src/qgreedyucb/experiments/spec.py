@@ -43,15 +43,14 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import QGreedyUCBError
-from ..learn.budget import (
-    BUDGET_KEYS,
-    BudgetSettings,
-    budget_target,
+from ..learn.budget import BUDGET_KEYS, BudgetSettings, budget_target, split_settings
+from ..learn.registry import (
+    ALGORITHMS,
     constrained_learners,
     form_of,
-    split_settings,
+    make_settings,
+    setting_names,
 )
-from ..learn.registry import ALGORITHMS, make_settings, setting_names
 from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
 
@@ -306,9 +305,9 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                 learner.check_mdp(mdp)
                 if budget is not None:
                     form_of(ALGORITHMS[algo]).check(learner)
-                    key = (json.dumps(q.as_dict(), sort_keys=True), budget["power_budget"])
-                    if key not in targets:
-                        targets[key] = budget_target(mdp, budget["power_budget"])
+                    which = (json.dumps(q.as_dict(), sort_keys=True), budget["power_budget"])
+                    if which not in targets:
+                        targets[which] = budget_target(mdp, budget["power_budget"])
             except ValueError as exc:
                 raise _fail(f"algorithms[{i}]", "", exc) from None
             for seed in range(seed0, seed0 + seeds):

@@ -11,12 +11,12 @@ import time
 from typing import Any
 
 from ..system import QueueSystem
-from .budget import BudgetSettings, constrained_learners
-from .registry import ALGORITHMS
+from .budget import BudgetSettings
+from .registry import ALGORITHMS, constrained_learners
 from .runner import Run, run_seeds, warm_up
 
 PAPER = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0}
-BUDGET = {"power_budget": 6.0}  # the constrained forms' row: E = 6, the default rule
+BUDGET: dict[str, Any] = {"power_budget": 6.0}  # the constrained forms' rows: E = 6
 
 _PLAIN = r"""
 import json, os, sys, time

@@ -578,23 +578,6 @@ class LinearProgramForm(Form):
 
 
 @functools.cache
-def _model_free(algo: Algorithm) -> ModelFreeForm:
+def model_free_form(algo: Algorithm) -> ModelFreeForm:
+    """The constrained form of a learner with ``kernels`` (built once per learner)."""
     return ModelFreeForm(algo)
-
-
-def form_of(algo: Algorithm) -> Form:
-    """The constrained form of a learner (one per learner, built once)."""
-    if algo.kernels is not None:
-        return _model_free(algo)
-    if algo.constrained is not None:
-        return algo.constrained()
-    raise QGreedyUCBError(f"power_budget: {algo.name} has no constrained form; allowed "
-                          f"with a budget: {', '.join(constrained_learners())}")
-
-
-def constrained_learners() -> list[str]:
-    """Names of the learners that can run under a power budget."""
-    from .registry import ALGORITHMS
-
-    return [n for n, a in ALGORITHMS.items()
-            if a.kernels is not None or a.constrained is not None]

@@ -45,6 +45,24 @@ def get_algorithm(name: str) -> Algorithm:
             f"algorithm={name!r}: unknown; allowed: {', '.join(ALGORITHMS)}") from None
 
 
+def form_of(algo: Algorithm) -> Any:
+    """The constrained form of a learner (:mod:`.budget`; one per learner, built once)."""
+    from .budget import model_free_form
+
+    if algo.kernels is not None:
+        return model_free_form(algo)
+    if algo.constrained is not None:
+        return algo.constrained()
+    raise QGreedyUCBError(f"power_budget: {algo.name} has no constrained form; allowed "
+                          f"with a budget: {', '.join(constrained_learners())}")
+
+
+def constrained_learners() -> list[str]:
+    """Names of the learners that can run under a power budget."""
+    return [n for n, a in ALGORITHMS.items()
+            if a.kernels is not None or a.constrained is not None]
+
+
 def setting_names(name: str) -> list[str]:
     """The settings of learner ``name``, in declaration order."""
     return [f.name for f in fields(get_algorithm(name).settings)]

@@ -14,10 +14,10 @@ from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
-from .budget import BudgetSettings, Form, Target, budget_target, form_of
+from .budget import BudgetSettings, Form, Target, budget_target
 from .common import Settings
 from .kernel import make_advance, policy_rows, valid_lists
-from .registry import Algorithm, get_algorithm, make_settings
+from .registry import Algorithm, form_of, get_algorithm, make_settings
 from .rng import seed_streams
 
 CHUNK = 1 << 20  # most steps between two looks at the run (progress, checkpoints)
@@ -107,7 +107,7 @@ class Trace:
             return None
         return self.power / self.budget["power_budget"] - 1.0
 
-    def budget_columns(self) -> dict[str, np.ndarray]:
+    def budget_columns(self) -> dict[str, Any]:
         """The per-checkpoint figures of a run under a budget (empty without one)."""
         if self.budget is None:
             return {}
@@ -240,7 +240,7 @@ class Run:
         self.optimal_policy = np.ascontiguousarray(optimal[1], dtype=np.int64)
         S, A = mdp.valid.shape
         self.params = self.algo.params(self.settings, S, A)
-        if self.form is not None:
+        if self.form is not None and budget is not None and self.target is not None:
             base_params = self.params
             self.params = self.form.params(base_params, budget)
             work = self.form.workspace(self.algo, self.settings, budget, mdp, self.target,
@@ -302,13 +302,13 @@ class Run:
         nxt = int(self.grid[np.searchsorted(self.grid, self.t, side="right")])
         n = min(nxt - self.t, max_steps)
         form = self.form
-        plans = self.grid_plans if form is not None else None
-        if plans is not None and plans.size:
+        plans = self.grid_plans if form is not None else np.zeros(0, dtype=np.int64)
+        if plans.size:
             i = np.searchsorted(plans, self.t, side="right")
             if i < plans.size:
                 n = min(n, int(plans[i]) - self.t)
         self._advance(n)
-        if plans is not None and plans.size and self.t in plans:
+        if form is not None and self.budget is not None and self.t in plans:
             form.replan(self.state, self.mdp, self.settings, self.budget)
         if self.t == nxt:
             rec = self.records

@@ -237,7 +237,8 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None) -> 
     mdp = system.mdp()
     written: list[Path] = []
     learners = list(dict.fromkeys(r["learner"] for r in rows))
-    colour = {n: f"C{i}" for i, n in enumerate(learners)}
+    palette = ["C0", "C1", "C2", "C4", "C5", "C6", "C8", "C9"]  # C3 is the exact curve's
+    colour = {n: palette[i % len(palette)] for i, n in enumerate(learners)}
 
     ax = plots.new_axes((7.0, 5.0))
     plots.tradeoff_plot(tradeoff_curve(mdp), ax=ax, title=f"{system.title()}: learning "
@@ -264,26 +265,30 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None) -> 
     ax.legend(fontsize=7, loc="upper right")
     written += plots.save_figure(ax, out / "budget_delay_power")
 
-    ax = plots.new_axes((7.0, 4.5))
-    for (E, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
-        if (E, learner, r) not in keep:
-            continue
-        cp = checkpoints[checkpoints["id"].isin(g["id"])]
-        mean = cp.groupby("t")["multiplier"].mean()
-        ax.plot(mean.index, mean.to_numpy(), color=colour[learner], lw=1,
-                ls="-" if E == min(BUDGETS) else "--",
-                label=f"{learner} ({r}), E={E:g}")
-    for r in rows:
-        if r["learner"] == learners[0]:
-            ax.axhline(r["optimal_multiplier"], color="k", lw=0.8, ls=":")
-            ax.annotate(f"λ* (E={r['power_budget']:g})", (1.0, r["optimal_multiplier"]),
-                        fontsize=8, va="bottom")
-    ax.set_xscale("log")
-    ax.set_xlabel("time slot t")
-    ax.set_ylabel("multiplier λ_t")
-    ax.set_title("the learned multiplier against λ*")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
+    from matplotlib.figure import Figure
+
+    budgets = sorted({r["power_budget"] for r in rows})
+    fig = Figure(figsize=(4.0 * len(budgets), 3.8), layout="constrained")
+    axes = fig.subplots(1, len(budgets), squeeze=False)[0]
+    for ax_e, E in zip(axes, budgets, strict=True):
+        lam_star = next(r["optimal_multiplier"] for r in rows if r["power_budget"] == E)
+        for (E_, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"],
+                                                sort=False):
+            if E_ != E or (E_, learner, r) not in keep:
+                continue
+            cp = checkpoints[checkpoints["id"].isin(g["id"])]
+            mean = cp.groupby("t")["multiplier"].mean()
+            ax_e.plot(mean.index, mean.to_numpy(), color=colour[learner], lw=1,
+                      label=f"{learner} ({r})")
+        ax_e.axhline(lam_star, color="k", lw=1, ls=":", label=f"λ* = {lam_star:.3f}")
+        ax_e.set_xscale("log")
+        ax_e.set_ylim(0.0, 3.0 * lam_star)
+        ax_e.set_xlabel("time slot t")
+        ax_e.set_title(f"E = {E:g}")
+        ax_e.grid(alpha=0.3)
+    axes[0].set_ylabel("multiplier λ_t (mean over seeds)")
+    axes[-1].legend(fontsize=7, loc="upper left")
+    ax = axes[0]
     written += plots.save_figure(ax, out / "budget_multiplier")
     return written
 

@@ -179,3 +179,23 @@ def test_maskable_ppo_example_runs() -> None:
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "exact optimum" in proc.stdout
+
+
+def test_info_carries_the_slot_costs_apart() -> None:
+    """An outside agent can learn under a power budget: each step's info has the slot's
+    delay cost and power, and the reward is -(delay + lam power) (no drops here)."""
+    lam = 0.7
+    env = QueueSchedulingEnv(12, 5, 5, 0.4, lam)
+    mdp = QueueSystem(12, 5, 5, 0.4, lam).mdp()
+    obs, _ = env.reset(seed=1)
+    for step in range(300):
+        a = int(np.flatnonzero(mdp.valid[int(obs)])[step % mdp.valid[int(obs)].sum()])
+        before = int(obs)
+        obs, reward, _, _, info = env.step(a)
+        assert info["delay"] == pytest.approx(mdp.delay[before])
+        assert info["power"] == pytest.approx(mdp.power[before, a])
+        assert reward == pytest.approx(-(info["delay"] + lam * info["power"]))
+    venv = QueueSchedulingVectorEnv(4, 12, 5, 5, 0.4, lam)
+    venv.reset(seed=0)
+    _, rewards, _, _, info = venv.step(np.zeros(4, dtype=np.int64))
+    np.testing.assert_allclose(rewards, -(info["delay"] + lam * info["power"]))

@@ -142,7 +142,9 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
     if params[SCHEDULE] == 1.0 and not due:  # "moved": compare with the planned law
         K = seen.shape[0]
         prior = params[PRIOR]
-        total = t + K * prior
+        total = K * prior
+        for k in range(K):
+            total += seen[k]  # t, unless the counts forget (adapt='window')
         for k in range(K):
             if abs((seen[k] + prior) / total - planned[k]) > params[MOVED]:
                 due = True
@@ -162,5 +164,19 @@ def constrained() -> Any:
     return LinearProgramForm(PRIOR)
 
 
+def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP) -> None:
+    """A new traffic phase: its costs (the delay term q/(alpha M) has the phase's alpha,
+    which one observed reward gives away) replace the old; the law is still learned."""
+    work[NEXT_REWARD][:] = mdp.next_reward
+
+
+def adapt_params(params: np.ndarray) -> np.ndarray:
+    """An adaptive certainty re-plans whenever its estimate moves (schedule='moved')."""
+    out = params.copy()
+    out[SCHEDULE] = 1.0
+    return out
+
+
 ALGORITHM = Algorithm("certainty", CertaintySettings, act, update, CITATION,
-                      make_workspace=workspace, policy=policy, constrained=constrained)
+                      make_workspace=workspace, policy=policy, constrained=constrained,
+                      outcome_counts=SEEN, adapt_params=adapt_params, on_phase=on_phase)

@@ -224,6 +224,14 @@ class Algorithm:
         power_params: the kernel parameters of the learner's power table in its
             constrained form, from its own (default: the same; Q-greedyUCB adds its bonus to
             the delay table only).
+        constrained: for a learner without ``kernels``, builds its own constrained form
+            (a :class:`~.budget.Form`; ``certainty``: the P1 linear program).
+        outcome_counts: the position in ``work`` of the learner's counts of the exogenous
+            outcomes, for a learner that counts them (its adaptive form forgets them,
+            :mod:`.adapt`); None for the others.
+        adapt_params: its kernel parameters in its adaptive form, from its own.
+        on_phase: called as ``on_phase(work, mdp)`` when traffic enters a new phase, for a
+            learner that holds the costs it knows (``certainty``): the new phase's costs.
     """
 
     name: str
@@ -240,6 +248,9 @@ class Algorithm:
     acts_on: str = "Q"
     power_params: Callable[[np.ndarray], np.ndarray] | None = None
     constrained: Callable[[], Any] | None = None
+    outcome_counts: int | None = None
+    adapt_params: Callable[[np.ndarray], np.ndarray] | None = None
+    on_phase: Callable[[tuple[np.ndarray, ...], TabularMDP], None] | None = None
 
     def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
         if self.prepare is not None:

@@ -63,6 +63,12 @@ def constrained_learners() -> list[str]:
             if a.kernels is not None or a.constrained is not None]
 
 
+def adaptive_learners() -> list[str]:
+    """Names of the learners with an adaptive form (``adapt`` other than 'none')."""
+    return [n for n, a in ALGORITHMS.items()
+            if a.kernels is not None or a.outcome_counts is not None]
+
+
 def setting_names(name: str) -> list[str]:
     """The settings of learner ``name``, in declaration order."""
     return [f.name for f in fields(get_algorithm(name).settings)]

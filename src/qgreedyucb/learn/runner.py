@@ -14,10 +14,13 @@ from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
+from .adapt import STATE_SIZE as ADAPT_STATE_SIZE
+from .adapt import AdaptSettings, adaptive_kernels
 from .budget import BudgetSettings, Form, Target, budget_target
 from .common import Settings
 from .kernel import make_advance, policy_rows, valid_lists
-from .registry import Algorithm, form_of, get_algorithm, make_settings
+from .phases import Phase, check_steps
+from .registry import Algorithm, adaptive_learners, form_of, get_algorithm, make_settings
 from .rng import seed_streams
 
 CHUNK = 1 << 20  # most steps between two looks at the run (progress, checkpoints)
@@ -42,6 +45,16 @@ def checkpoint_grid(steps: int, per_decade: int = 20) -> np.ndarray:
     return grid[(grid >= 1) & (grid <= steps)]
 
 
+def phase_grid(starts: np.ndarray, steps: int, per_decade: int) -> np.ndarray:
+    """Checkpoints of a run in phases: each phase's own log-spaced grid from its start (so
+    the steps just after a change are seen as closely as the run's start), and every phase
+    boundary."""
+    ends = [*starts[1:], steps]
+    parts = [start + checkpoint_grid(int(end - start), per_decade)
+             for start, end in zip(starts, ends, strict=True)]
+    return np.unique(np.concatenate(parts).astype(np.int64))
+
+
 @dataclass
 class Trace:
     """The learning curve of one run.
@@ -63,6 +76,11 @@ class Trace:
         steps_per_second: simulation throughput of this run (the loop only, without
             Numba's compilation).
         Q: (S, A) the learner's final action values.
+        phases: with traffic in phases, one summary per phase (alpha, start, steps,
+            optimal_gain, optimal_policy, recovered_after, coupled_regret; see
+            :meth:`Run._phase_summaries`), else None; ``phase_gain`` (n,) the optimal gain of
+            each checkpoint's phase (regret and coupled regret are then against the
+            phase-wise optimum).
         budget: with a power budget (problem P1), the budget's settings and the exact
             target (:meth:`.budget.Target.to_dict`), else None; then also, at each
             checkpoint: ``delay`` and ``power`` the running averages, ``multiplier`` the
@@ -86,6 +104,8 @@ class Trace:
     converged_at: int | None
     steps_per_second: float
     Q: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+    phases: list[dict[str, Any]] | None = None
+    phase_gain: np.ndarray | None = None
     budget: dict[str, Any] | None = None
     delay: np.ndarray | None = None
     power: np.ndarray | None = None
@@ -129,7 +149,9 @@ class Trace:
 
     @property
     def policy_regret(self) -> np.ndarray:
-        return self.optimal_gain - self.greedy_gain
+        """g* of the checkpoint's phase minus the exact gain of the greedy policy."""
+        best = self.optimal_gain if self.phase_gain is None else self.phase_gain
+        return best - self.greedy_gain
 
     def summary(self, checkpoints: bool = True) -> dict[str, Any]:
         """JSON-ready summary (``learn --json`` and the results store both write this),
@@ -148,6 +170,8 @@ class Trace:
             "steps_per_second": self.steps_per_second,
         }
         columns = self.budget_columns()
+        if self.phases is not None:
+            out["phases"] = self.phases
         if self.budget is not None:
             out["budget"] = self.budget
             out.update({k: self.budget[k] for k in ("power_budget", "optimal_delay",
@@ -170,7 +194,7 @@ def _copy(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.copy()
     if isinstance(value, tuple):
-        return tuple(v.copy() for v in value)
+        return tuple(_copy(v) for v in value)
     return value
 
 
@@ -194,13 +218,18 @@ class Run:
         budget: run the learner's constrained form under this power budget (problem P1,
             :mod:`.budget`); None runs it on ``mdp`` as it is (problem P2).
         target: the budget's exact answer, if already known (:func:`.budget.budget_target`).
+        adapt: run the learner's adaptive form (:mod:`.adapt`); None: the learner as it is.
+        phases: traffic that changes (:mod:`.phases`): the run follows these phases (``mdp``
+            is the first one's system); the last phase lasts to ``steps``.
+        phase_optima: the exact optimum of each phase, if already known.
     """
 
     def __init__(self, mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
                  steps: int, seed: int = 0, checkpoints_per_decade: int = 20,
                  optimal: tuple[float, np.ndarray] | None = None,
-                 budget: BudgetSettings | None = None, target: Target | None = None
-                 ) -> None:
+                 budget: BudgetSettings | None = None, target: Target | None = None,
+                 adapt: AdaptSettings | None = None, phases: Sequence[Phase] | None = None,
+                 phase_optima: Sequence[tuple[float, np.ndarray]] | None = None) -> None:
         self.algo: Algorithm = get_algorithm(algorithm)
         self.settings = settings if settings is not None else self.algo.settings()
         if not isinstance(self.settings, self.algo.settings):
@@ -214,9 +243,18 @@ class Run:
             raise QGreedyUCBError(f"seed={seed!r}: must be an integer >= 0")
         self.steps = int(steps)
         self.seed = int(seed)
+        self.checkpoints_per_decade = checkpoints_per_decade
+        self.phases = list(phases) if phases else None
+        if self.phases is not None:
+            mdp = self.phases[0].mdp
+            check_steps(self.steps, [(p.alpha, p.steps) for p in self.phases])
+            if budget is not None:
+                raise QGreedyUCBError("power_budget: a run with an alpha_schedule cannot have "
+                                      "a power budget yet; run each phase's budget alone")
         self.settings.check_mdp(mdp)
         self.grid = checkpoint_grid(self.steps, checkpoints_per_decade)
         self.budget = budget
+        self.adapt = adapt
         self.form: Form | None = None
         self.target: Target | None = None
         self.act, self.update = self.algo.act, self.algo.update
@@ -233,6 +271,17 @@ class Run:
             plans = self.form.plan_steps(self.steps)
             self.grid_plans = plans[plans <= self.steps]
         self.mdp = mdp
+        if self.phases is not None and len(self.phases) > 1:
+            if phase_optima is None:
+                phase_optima = [(s.gain, s.greedy) for s in
+                                (policy_iteration(p.mdp) for p in self.phases)]
+            self.phase_optima = [(float(g), np.ascontiguousarray(p, dtype=np.int64))
+                                 for g, p in phase_optima]
+            self.phase_starts = np.cumsum([0] + [p.steps for p in self.phases[:-1]])
+            self.grid = phase_grid(self.phase_starts, self.steps, checkpoints_per_decade)
+            optimal = self.phase_optima[0]
+        elif phase_optima is not None and optimal is None:
+            optimal = phase_optima[0]
         if optimal is None:
             sol = policy_iteration(mdp)
             optimal = (sol.gain, sol.greedy)
@@ -247,6 +296,27 @@ class Run:
                                        base_params)
         else:
             work = self.algo.workspace(self.settings, mdp, self.optimal_policy)
+        if adapt is not None:
+            if not isinstance(adapt, AdaptSettings):
+                raise QGreedyUCBError(f"adapt: expected AdaptSettings, got "
+                                      f"{type(adapt).__name__}")
+            if budget is not None:
+                raise QGreedyUCBError("adapt: a learner under a power budget cannot adapt "
+                                      "yet; allowed: adapt='none' with power_budget")
+            if self.algo.kernels is None and self.algo.outcome_counts is None:
+                raise QGreedyUCBError(f"adapt={adapt.adapt!r}: {self.algo.name} has no "
+                                      f"adaptive form; allowed with adapt: "
+                                      f"{', '.join(adaptive_learners())}")
+            base = self.params
+            if self.algo.adapt_params is not None:
+                base = self.algo.adapt_params(base)
+            start = (0.0 if self.algo.start_value is None
+                     else float(self.algo.start_value(self.settings)))
+            self.act, self.update = adaptive_kernels(
+                self.algo.act, self.algo.update, len(base), self.algo.acts_on == "table",
+                -1 if self.algo.outcome_counts is None else self.algo.outcome_counts, start)
+            self.params = np.concatenate([base, adapt.to_params()])
+            work = (work, np.zeros(ADAPT_STATE_SIZE))  # type: ignore[assignment]
         self.valid, self.n_valid = valid_lists(mdp.valid)
         self.shadow = policy_rows(mdp, self.optimal_policy)
         env_rng, agent_rng = seed_streams(self.seed)
@@ -256,7 +326,7 @@ class Run:
             **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A),
                        strict=True)),
             "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
-            "work": work,
+            "work": work, "phase": 0,
             "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
         }
         self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "shadow_sum": [],
@@ -316,14 +386,33 @@ class Run:
             rec["reward_sum"].append(self.state["reward_sum"])
             rec["shadow_sum"].append(self.state["shadow_sum"])
             if form is None:
-                rec["greedy"].append(self.algo.greedy(self.state, self.mdp))
+                state = self.state
+                if self.adapt is not None:  # the learner's own work is inside
+                    state = {**state, "work": state["work"][0]}
+                rec["greedy"].append(self.algo.greedy(state, self.mdp))
             else:
                 policy = form.policy(self.state, self.mdp)
                 rec["greedy"].append(policy.argmax(axis=1))
                 rec["policy"].append(policy)
                 rec["power_sum"].append(form.power_sum(self.state))
                 rec["multiplier"].append(form.multiplier(self.state))
+            if self.phases is not None and len(self.phases) > 1:
+                here = int(np.searchsorted(self.phase_starts, self.t, side="right")) - 1
+                if here != self.state["phase"] and self.t == self.phase_starts[here]:
+                    self._set_phase(here, enter=True)
         return n
+
+    def _set_phase(self, i: int, enter: bool = False) -> None:
+        """Use phase ``i``'s arrays in the loop (``enter``: traffic changes now, so a
+        learner that holds the costs it knows gets the new phase's)."""
+        assert self.phases is not None
+        self.state["phase"] = i
+        self.mdp = self.phases[i].mdp
+        self.optimal_gain, self.optimal_policy = self.phase_optima[i]
+        self.shadow = policy_rows(self.mdp, self.optimal_policy)
+        if enter and self.algo.on_phase is not None:
+            work = self.state["work"] if self.adapt is None else self.state["work"][0]
+            self.algo.on_phase(work, self.mdp)
 
     def run(self, progress: Callable[[int], None] | None = None,
             until: int | None = None) -> Run:
@@ -342,22 +431,66 @@ class Run:
             "steps": self.steps, "seed": self.seed, "grid": self.grid.copy(),
             "optimal_gain": self.optimal_gain, "optimal_policy": self.optimal_policy.copy(),
             "budget": None if self.budget is None else self.budget.as_dict(),
+            "adapt": None if self.adapt is None else self.adapt.as_dict(),
+            "phase_optima": (None if self.phases is None or len(self.phases) < 2 else
+                             [(g, p.copy()) for g, p in self.phase_optima]),
             "state": {k: _copy(v) for k, v in self.state.items()},
             "records": {k: list(v) for k, v in self.records.items()},
         }
 
     @classmethod
-    def restore(cls, mdp: TabularMDP, snap: dict[str, Any]) -> Run:
-        """Rebuild a run from :meth:`snapshot` (on the same MDP)."""
+    def restore(cls, mdp: TabularMDP, snap: dict[str, Any],
+                phases: Sequence[Phase] | None = None) -> Run:
+        """Rebuild a run from :meth:`snapshot` (on the same MDP, or the same phases)."""
         settings = make_settings(snap["algorithm"], **snap["settings"])
-        budget = snap.get("budget")
+        budget, adapt = snap.get("budget"), snap.get("adapt")
+        optima = snap.get("phase_optima")
         run = cls(mdp, snap["algorithm"], settings, steps=snap["steps"], seed=snap["seed"],
-                  optimal=(snap["optimal_gain"], snap["optimal_policy"]),
-                  budget=None if budget is None else BudgetSettings(**budget))
+                  optimal=None if optima else (snap["optimal_gain"], snap["optimal_policy"]),
+                  budget=None if budget is None else BudgetSettings(**budget),
+                  adapt=None if adapt is None else AdaptSettings(**adapt), phases=phases,
+                  phase_optima=optima)
         run.grid = np.asarray(snap["grid"])
         run.state = {k: _copy(v) for k, v in snap["state"].items()}
         run.records = {k: list(v) for k, v in snap["records"].items()}
+        if run.phases is not None and len(run.phases) > 1:
+            run._set_phase(int(run.state["phase"]))
         return run
+
+    def _expected_reward(self, t: np.ndarray) -> np.ndarray:
+        """Sum of the phase-wise optimal gains over the first ``t`` steps, per checkpoint."""
+        starts = self.phase_starts
+        gains = np.array([g for g, _ in self.phase_optima])
+        out = np.zeros(len(t))
+        for i, start in enumerate(starts):
+            end = starts[i + 1] if i + 1 < len(starts) else np.inf
+            out += gains[i] * np.clip(np.minimum(t, end) - start, 0, None)
+        return out
+
+    def _phase_summaries(self, t: np.ndarray, which: np.ndarray, optimal: np.ndarray,
+                         coupled: np.ndarray) -> list[dict[str, Any]]:
+        """Per phase: alpha, start, steps, optimal gain and policy, recovered_after (steps
+        from the phase's start until the greedy policy is the phase's optimum and stays so
+        to its end; None if it never does, or the phase is not over) and the coupled regret
+        within the phase."""
+        assert self.phases is not None
+        out = []
+        ends = [*self.phase_starts[1:], self.steps]
+        for i, phase in enumerate(self.phases):
+            start, end = int(self.phase_starts[i]), int(ends[i])
+            mine = np.flatnonzero(which == i)
+            recovered = None
+            if mine.size and t[mine[-1]] == end and optimal[mine[-1]]:
+                bad = mine[~optimal[mine]]
+                first = mine[np.searchsorted(mine, bad[-1]) + 1] if bad.size else mine[0]
+                recovered = int(t[first] - start)
+            before = coupled[mine[0] - 1] if mine.size and mine[0] > 0 else 0.0
+            within = float(coupled[mine[-1]] - before) if mine.size else float("nan")
+            gain, policy = self.phase_optima[i]
+            out.append({"alpha": phase.alpha, "start": start, "steps": end - start,
+                        "optimal_gain": gain, "optimal_policy": policy.tolist(),
+                        "recovered_after": recovered, "coupled_regret": within})
+        return out
 
     def trace(self, tol: float = 1e-9) -> Trace:
         """The learning curve so far, with the exact gain of every recorded greedy policy."""
@@ -365,13 +498,20 @@ class Run:
         sums = np.asarray(self.records["reward_sum"], dtype=float)
         shadow = np.asarray(self.records["shadow_sum"], dtype=float)
         greedy = np.asarray(self.records["greedy"], dtype=np.int64).reshape(len(t), -1)
-        cache: dict[bytes, float] = {}
+        staged = self.phases is not None and len(self.phases) > 1
+        # the phase of each checkpoint: phase i holds the steps start_i + 1 .. start_{i+1}
+        which = (np.searchsorted(self.phase_starts, t, side="left") - 1).clip(0) if staged \
+            else np.zeros(len(t), dtype=np.int64)
+        mdps = [p.mdp for p in self.phases] if staged and self.phases else [self.mdp]
+        cache: dict[tuple[int, bytes], float] = {}
         gains = np.empty(len(t))
         for i, pol in enumerate(greedy):
-            key = pol.tobytes()
+            key = (int(which[i]), pol.tobytes())
             if key not in cache:
-                cache[key] = evaluate(self.mdp, pol).gain
+                cache[key] = evaluate(mdps[key[0]], pol).gain
             gains[i] = cache[key]
+        best = (np.array([g for g, _ in self.phase_optima])[which] if staged
+                else np.full(len(t), self.optimal_gain))
         elapsed = self.state["elapsed"]
         extra: dict[str, Any] = {}
         if self.form is not None:
@@ -382,26 +522,32 @@ class Run:
             exact: dict[bytes, tuple[float, float]] = {}
             pd_, pp_ = np.empty(len(t)), np.empty(len(t))
             for i, pol in enumerate(self.records["policy"]):
-                key = np.asarray(pol).tobytes()
-                if key not in exact:
+                pkey = np.asarray(pol).tobytes()
+                if pkey not in exact:
                     sol = evaluate(self.mdp, np.asarray(pol))
-                    exact[key] = (sol.cost, sol.power)
-                pd_[i], pp_[i] = exact[key]
+                    exact[pkey] = (sol.cost, sol.power)
+                pd_[i], pp_[i] = exact[pkey]
                 if self.form.randomised:
                     gains[i] = -(pd_[i] + self.target.multiplier * pp_[i])
             extra = {"budget": {**self.budget.as_dict(), **self.target.to_dict()},
                      "delay": delay / np.maximum(t, 1), "power": power / np.maximum(t, 1),
                      "multiplier": np.asarray(self.records["multiplier"], dtype=float),
                      "policy_delay": pd_, "policy_power": pp_}
-        optimal = gains >= self.optimal_gain - tol * (1.0 + abs(self.optimal_gain))
+        optimal = gains >= best - tol * (1.0 + np.abs(best))
         converged_at = None
         if len(t) and optimal[-1]:
             bad = np.flatnonzero(~optimal)
             converged_at = int(t[bad[-1] + 1]) if bad.size else int(t[0])
+        expected = t * self.optimal_gain
+        coupled = shadow - sums
+        if staged:
+            extra["phase_gain"] = best
+            expected = self._expected_reward(t)
+            extra["phases"] = self._phase_summaries(t, which, optimal, coupled)
         return Trace(
             algorithm=self.algo.name, settings=self.settings.as_dict(), seed=self.seed,
             steps=self.steps, t=t, average_reward=sums / np.maximum(t, 1),
-            regret=t * self.optimal_gain - sums, coupled_regret=shadow - sums, greedy=greedy,
+            regret=expected - sums, coupled_regret=coupled, greedy=greedy,
             greedy_gain=gains,
             optimal_gain=self.optimal_gain, optimal_policy=self.optimal_policy,
             converged_at=converged_at,

@@ -65,28 +65,52 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def system_options(func: Callable[..., Any]) -> Callable[..., Any]:
+def system_options(func: Callable[..., Any] | None = None, *, schedule: bool = False) -> Any:
     """The options that describe a :class:`QueueSystem`, generated from its fields (same
-    names, help from the field declarations)."""
+    names, help from the field declarations). ``schedule``: also ``--alpha-schedule``, which
+    takes the place of ``--alpha`` (the command then gets ``phases``, a list of
+    ``(alpha, steps)`` or None)."""
+    if func is None:
+        return functools.partial(system_options, schedule=schedule)
     options = []
     for f in dataclasses.fields(QueueSystem):
         if not f.init:
             continue
         decls = [f.metadata["short"]] if "short" in f.metadata else []
         decls.append(_flag(f.name))
-        required = f.default is dataclasses.MISSING
+        required = f.default is dataclasses.MISSING and not (schedule and f.name == "alpha")
         choices = f.metadata.get("choices")
         kind = click.Choice(choices) if choices else _TYPES.get(str(f.type), str)
         kwargs: dict[str, Any] = {"type": kind, "required": required, "help": f.metadata["help"]}
         if not required:
-            kwargs["default"] = f.default
-            kwargs["show_default"] = f.default is not None
+            given = f.default is not dataclasses.MISSING
+            kwargs["default"] = f.default if given else None
+            kwargs["show_default"] = given and f.default is not None
         options.append(click.option(*decls, f.name, **kwargs))
+
+    if schedule:
+        options.append(click.option(
+            "--alpha-schedule", "alpha_schedule", default=None,
+            help="Traffic in phases instead of --alpha: alpha:steps,alpha:steps,... (e.g. "
+                 "0.3:3e6,0.5:3e6,0.4:3e6); --steps defaults to their sum."))
 
     @functools.wraps(func)
     def wrapper(**kwargs: Any) -> Any:
         values = {k: kwargs.pop(k) for k in QueueSystem.keys()}
         values["power"] = _parse_power(values["power"])
+        if schedule:
+            from .learn.phases import parse_schedule
+
+            text = kwargs.pop("alpha_schedule")
+            phases = None
+            if text is not None:
+                if values["alpha"] is not None:
+                    raise QGreedyUCBError("--alpha and --alpha-schedule: give one of them")
+                phases = parse_schedule(text)
+                values["alpha"] = phases[0][0]
+            elif values["alpha"] is None:
+                raise QGreedyUCBError("--alpha: missing; give --alpha or --alpha-schedule")
+            kwargs["phases"] = phases
         kwargs["system"] = QueueSystem(**values)
         return func(**kwargs)
 
@@ -117,6 +141,33 @@ def learner_options(func: Callable[..., Any]) -> Callable[..., Any]:
     def wrapper(**kwargs: Any) -> Any:
         given = {k: kwargs.pop(k) for k in found}
         kwargs["setting_values"] = {k: v for k, v in given.items() if v is not None}
+        return func(**kwargs)
+
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
+def adapt_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """One option per field of :class:`~.learn.adapt.AdaptSettings` (``--adapt``,
+    ``--window``, ``--detector-*``), read as ``adapt_values``."""
+    from .learn.adapt import AdaptSettings
+
+    names = []
+    options = []
+    for f in dataclasses.fields(AdaptSettings):
+        choices = f.metadata.get("choices")
+        kind = click.Choice(choices) if choices else _TYPES.get(str(f.type), str)
+        default = f" [default: {f.default:g}]" if isinstance(f.default, float) else \
+            f" [default: {f.default}]"
+        names.append(f.name)
+        options.append(click.option(_flag(f.name), f.name, type=kind, default=None,
+                                    help=f.metadata.get("help", "") + default))
+
+    @functools.wraps(func)
+    def wrapper(**kwargs: Any) -> Any:
+        given = {k: kwargs.pop(k) for k in names}
+        kwargs["adapt_values"] = {k: v for k, v in given.items() if v is not None}
         return func(**kwargs)
 
     for option in reversed(options):
@@ -313,21 +364,24 @@ class _Progress:
 
 
 @cli.command()
-@system_options
+@system_options(schedule=True)
 @click.option("--algo", "algorithm", type=click.Choice(list(ALGORITHMS)), default="qgreedyucb",
               show_default=True, help="Learner.")
-@click.option("--steps", default="1e6", show_default=True, help="Steps per run (1e7 is fine).")
+@click.option("--steps", default=None,
+              help="Steps per run (1e7 is fine) [default: 1e6, or the --alpha-schedule's].")
 @click.option("--seeds", default=1, show_default=True, type=int, help="Number of seeds.")
 @click.option("--seed", "seed0", default=0, show_default=True, type=int, help="First seed.")
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--checkpoints-per-decade", default=20, show_default=True, type=int)
 @learner_options
 @budget_options
+@adapt_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @json_option
-def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: int,
+def learn(system: QueueSystem, algorithm: str, steps: str | None, seeds: int, seed0: int,
           workers: int | None, checkpoints_per_decade: int, no_progress: bool, as_json: bool,
-          setting_values: dict[str, Any], budget_values: dict[str, Any]) -> None:
+          setting_values: dict[str, Any], budget_values: dict[str, Any],
+          adapt_values: dict[str, Any], phases: list[tuple[float, int]] | None) -> None:
     """Run a learner over several seeds and compare it with the exact optimum.
 
     Learner settings (the options below --checkpoints-per-decade) belong to the learners
@@ -336,12 +390,26 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
     With --power-budget E the learner runs in its constrained form (problem P1: least
     delay with average power <= E, the multiplier learned by --multiplier-rule) and is
     measured against the exact P1 optimum D*(E), lambda* (the linear program).
+
+    With --alpha-schedule the traffic changes by phase; each run reports, per phase, its
+    optimum, recovered_after (steps until the greedy policy is the phase's optimum for
+    good) and the coupled regret against the phase-wise optimum. --adapt window|restart
+    runs the learner's adaptive form.
     """
     from .learn import make_settings, run_seeds
+    from .learn.adapt import AdaptSettings, split_adapt
     from .learn.budget import BudgetSettings, split_settings
+    from .learn.phases import build_phases, check_steps
     from .learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 
+    schedule = phases
+    if steps is None:
+        steps = "1e6" if schedule is None else str(sum(n for _, n in schedule))
     n_steps = _parse_count("steps", steps, MAX_STEPS)
+    staged = None
+    if schedule is not None:
+        check_steps(n_steps, schedule)
+        staged = build_phases(system, schedule)
     _check_range("seeds", seeds, 1, MAX_SEEDS)
     _check_range("seed", seed0, 0, 2**63 - 1 - seeds)
     _check_range("checkpoints_per_decade", checkpoints_per_decade, 1,
@@ -349,13 +417,15 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
     settings = make_settings(algorithm, **setting_values)
     _, budget_given = split_settings(budget_values)
     budget = None if budget_given is None else BudgetSettings(**budget_given)
-    mdp = system.mdp()
+    _, adapt_given = split_adapt(adapt_values)
+    adapt = None if adapt_given is None else AdaptSettings(**adapt_given)
+    mdp = system.mdp() if staged is None else staged[0].mdp
     bar = _Progress(n_steps * seeds, algorithm, enabled=not no_progress)
     try:
         traces = run_seeds(mdp, algorithm, settings, steps=n_steps,
                            seeds=range(seed0, seed0 + seeds), workers=workers,
                            checkpoints_per_decade=checkpoints_per_decade, progress=bar,
-                           budget=budget)
+                           budget=budget, adapt=adapt, phases=staged)
     finally:
         bar.close()
     first = traces[0]
@@ -370,10 +440,17 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
             out["budget"] = first.budget
             out.update({k: first.budget[k] for k in ("power_budget", "optimal_delay",
                                                      "optimal_multiplier", "slack")})
+        if adapt is not None:
+            out["adapt"] = adapt.as_dict()
+        if schedule is not None:
+            out["alpha_schedule"] = [[a, n] for a, n in schedule]
         emit_json(out)
         return
     if first.budget is not None:
         _budget_report(algorithm, system, n_steps, traces)
+        return
+    if first.phases is not None:
+        _phase_report(algorithm, system, n_steps, traces, adapt)
         return
     g = first.optimal_gain
     click.echo(f"{algorithm} on {system.label()}: {n_steps:,} steps x {seeds} seeds; "
@@ -393,6 +470,29 @@ def learn(system: QueueSystem, algorithm: str, steps: str, seeds: int, seed0: in
     for q in range(mdp.n_states):
         learned = " ".join(str(int(t.greedy[-1][q])) for t in traces)
         click.echo(f"{q:>3}  {int(first.optimal_policy[q]):>7}  {learned}")
+
+
+def _phase_report(algorithm: str, system: QueueSystem, steps: int, traces: list[Any],
+                  adapt: Any) -> None:
+    """The text of ``learn --alpha-schedule``: per phase and seed, when the learner recovered
+    and what the phase cost it."""
+    from .learn.phases import schedule_text
+
+    phases = traces[0].phases
+    label = algorithm if adapt is None else f"{algorithm} (adapt={adapt.adapt})"
+    click.echo(f"{label} on {system.label()} with alpha schedule "
+               f"{schedule_text([(p['alpha'], p['steps']) for p in phases])}: {steps:,} "
+               f"steps x {len(traces)} seeds")
+    click.echo("phase  alpha  optimal gain  recovered after (per seed)  coupled regret (mean)")
+    for i, p in enumerate(phases):
+        rec = " ".join("-" if t.phases[i]["recovered_after"] is None
+                       else f"{t.phases[i]['recovered_after']:.3g}" for t in traces)
+        mean = np.mean([t.phases[i]["coupled_regret"] for t in traces])
+        click.echo(f"{i + 1:>5}  {p['alpha']:5g}  {p['optimal_gain']:12.6f}  {rec:<26}  "
+                   f"{mean:.4g}")
+    click.echo("total coupled regret (against the phase-wise optimum) per seed: "
+               + ", ".join(f"{t.final_coupled_regret:.4g}" for t in traces)
+               + "; '-': never back on the phase's optimum for good")
 
 
 def _budget_report(algorithm: str, system: QueueSystem, steps: int, traces: list[Any]) -> None:

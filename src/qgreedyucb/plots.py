@@ -132,6 +132,39 @@ def regret_plot(curves: Mapping[str, Band], *, loglog: bool = False,
     return curves_plot(curves, ylabel=ylabel, logx=loglog, symlogy=loglog, title=title, ax=ax)
 
 
+def phase_plot(curves: Mapping[str, Band], phases: Sequence[Mapping[str, Any]], *,
+               title: str | None = None, ax: Axes | None = None) -> Axes:
+    """Traffic in phases: one band per label (the average reward since the phase began),
+    each phase shaded and its optimal gain drawn as a dashed segment."""
+    ax = _axes(ax)
+    for i, p in enumerate(phases):
+        start, end = p["start"], p["start"] + p["steps"]
+        if i % 2:
+            ax.axvspan(start, end, color="0.92", lw=0)
+        ax.hlines(p["optimal_gain"], start, end, colors="k", linestyles="--", lw=1,
+                  **({"label": "phase optimum"} if i == 0 else {}))
+        ax.annotate(f"α = {p['alpha']:g}", (start, p["optimal_gain"]),
+                    textcoords="offset points", xytext=(4, 4), fontsize=8)
+    import numpy as np
+
+    boundaries = [p["start"] for p in phases[1:]]
+    for i, (label, band) in enumerate(curves.items()):
+        t, mean, low, high = (np.asarray(x, dtype=float) for x in band)
+        cut = np.flatnonzero(np.isin(t, boundaries)) + 1  # no line across a change
+        t, mean, low, high = (np.insert(x, cut, np.nan) for x in (t, mean, low, high))
+        ax.plot(t, mean, color=f"C{i}", lw=1, label=label)
+        ax.fill_between(t, low, high, color=f"C{i}", alpha=0.2, lw=0)
+    gains = [p["optimal_gain"] for p in phases]
+    ax.set_ylim(min(gains) - 1.5, max(gains) + 0.8)
+    ax.set_xlabel("time slot t")
+    ax.set_ylabel("average reward since the phase began")
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    return ax
+
+
 def policy_plot(policies: Mapping[str, Sequence[int]], *,
                 optimal_policy: Sequence[int] | None = None, title: str | None = None,
                 ax: Axes | None = None) -> Axes:

@@ -28,9 +28,12 @@ def execute(spec: RunSpec, optimal: Optimal,
     start = time.perf_counter()
     mdp = spec.queue().mdp()
     settings, budget = spec.learner()
-    run = Run(mdp, spec.algorithm, settings, steps=spec.steps, seed=spec.seed,
+    phases = spec.phases()
+    run = Run(mdp if phases is None else phases[0].mdp, spec.algorithm, settings,
+              steps=spec.steps, seed=spec.seed,
               checkpoints_per_decade=spec.checkpoints_per_decade,
-              optimal=(optimal[0], np.asarray(optimal[1])), budget=budget)
+              optimal=(optimal[0], np.asarray(optimal[1])), budget=budget,
+              adapt=spec.adapt(), phases=phases)
     run.run(progress)
     return run.trace(), time.perf_counter() - start
 
@@ -58,9 +61,10 @@ class LocalBackend:
             ) -> Iterator[tuple[str, Trace, float]]:
         """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
         def warm() -> None:
-            for name, budget in sorted({(spec.algorithm, spec.learner()[1] is not None)
-                                        for spec, _ in tasks}):
-                warm_up(name, budget)  # compiled before the fork, inherited by the workers
+            for name, budget, adapt in sorted({(spec.algorithm, spec.learner()[1] is not None,
+                                                spec.adapt() is not None)
+                                               for spec, _ in tasks}):
+                warm_up(name, budget, adapt)  # compiled before the fork, inherited
 
         for _, result in map_unordered(_local_task, tasks, workers=self.workers,
                                        progress=progress, warm=warm):

@@ -91,7 +91,11 @@ def plot_results(root: str | Path, out: str | Path | None = None,
     if runs.empty:
         return written
     for label, g in runs.groupby("system", sort=False):
-        system = store.spec(g["id"].iloc[0]).queue()
+        spec = store.spec(g["id"].iloc[0])
+        system = spec.queue()
+        if spec.schedule is not None:
+            written += phase_figure(g, checkpoints, out)
+            continue
         gain = float(g["optimal_gain"].iloc[0])
         slug = _slug(str(label))
         title = system.title()
@@ -124,8 +128,41 @@ def plot_results(root: str | Path, out: str | Path | None = None,
     return written
 
 
+def phase_figure(runs: Any, checkpoints: Any, out: Path, title: str | None = None
+                 ) -> list[Path]:
+    """Traffic in phases (runs of one system label): each learner's average reward since
+    the current phase began (mean over seeds, 95% band), against each phase's optimal gain,
+    the phases shaded."""
+    import pandas as pd
+
+    phases = runs["phases"].iloc[0]
+    label = str(runs["system"].iloc[0])
+    starts = np.array([p["start"] for p in phases])
+    curves = {}
+    for variant, g in _groups(runs):
+        cp = checkpoints[checkpoints["id"].isin(g["id"])]
+        rows = []
+        for run_id, one in cp.groupby("id", sort=False):
+            t = one["t"].to_numpy()
+            total = one["average_reward"].to_numpy() * t
+            at = dict(zip(t.tolist(), total.tolist(), strict=True))
+            phase = (np.searchsorted(starts, t, side="left") - 1).clip(0)
+            begin = starts[phase]
+            since = total - np.array([at.get(int(b), 0.0) for b in begin])
+            rows.append(pd.DataFrame({"t": t, "value": since / (t - begin)}))
+        stats = pd.concat(rows).groupby("t")["value"].agg(["mean", "std", "count"])
+        half = 1.96 * stats["std"].fillna(0.0) / np.sqrt(stats["count"])
+        curves[variant] = (stats.index.to_numpy(), stats["mean"].to_numpy(),
+                           (stats["mean"] - half).to_numpy(), (stats["mean"] + half).to_numpy())
+    ax = plots.phase_plot(curves, phases, title=title or f"{label}: traffic in phases")
+    return plots.save_figure(ax, out / f"phases_{_slug(label)}")
+
+
 def _alpha_sweeps(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
     written: list[Path] = []
+    if "system.alpha" not in runs:
+        return written
+    runs = runs[runs["system.alpha"].notna()]
     others = [f"system.{k}" for k in SYSTEM_FIELDS if k != "alpha" and f"system.{k}" in runs]
     for _, g in runs.groupby([*others, "steps", "checkpoints_per_decade"], sort=False):
         alphas = sorted(set(g["system.alpha"]))

@@ -10,6 +10,7 @@ An experiment file has three tables::
     batch = 5
     max_tx = 5
     alpha = [0.3, 0.4]                   # any value may be a list: lists are crossed
+    # alpha_schedule = "0.3:3e6,0.5:3e6" # traffic in phases, in place of alpha
     lam = 1.0
 
     [[algorithms]]
@@ -20,6 +21,10 @@ An experiment file has three tables::
     name = "qlearning"
     power_budget = [6, 7]                # problem P1: the learner's constrained form
     multiplier_rule = "pid"              # and the other budget settings (budget.py)
+
+    [[algorithms]]
+    name = "certainty"
+    adapt = ["none", "restart"]          # adapting to changing traffic (adapt.py)
 
     [run]
     steps = 10_000_000
@@ -43,9 +48,12 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import QGreedyUCBError
+from ..learn.adapt import ADAPT_KEYS, AdaptSettings, split_adapt
 from ..learn.budget import BUDGET_KEYS, BudgetSettings, budget_target, split_settings
+from ..learn.phases import build_phases, parse_schedule
 from ..learn.registry import (
     ALGORITHMS,
+    adaptive_learners,
     constrained_learners,
     form_of,
     make_settings,
@@ -54,7 +62,8 @@ from ..learn.registry import (
 from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
 
-SYSTEM_KEYS = QueueSystem.keys()
+SCHEDULE_KEY = "alpha_schedule"  # traffic in phases, in place of alpha (learn/phases.py)
+SYSTEM_KEYS = (*QueueSystem.keys(), SCHEDULE_KEY)
 RUN_KEYS = ("steps", "seeds", "seed", "checkpoints_per_decade")
 TOP_KEYS = ("name", "description", "system", "algorithms", "run")
 MAX_RUNS = 10**6  # runs one file may expand to
@@ -93,13 +102,35 @@ class RunSpec:
                 "checkpoints_per_decade": self.checkpoints_per_decade}
 
     def queue(self) -> QueueSystem:
-        return QueueSystem(**self.system)
+        """The system (with traffic in phases: the first phase's)."""
+        system = dict(self.system)
+        schedule = system.pop(SCHEDULE_KEY, None)
+        if schedule is not None:
+            system["alpha"] = schedule[0][0]
+        return QueueSystem(**system)
+
+    @property
+    def schedule(self) -> list[tuple[float, int]] | None:
+        """The traffic's phases ``(alpha, steps)``, or None for a fixed alpha."""
+        value = self.system.get(SCHEDULE_KEY)
+        return None if value is None else [(float(a), int(n)) for a, n in value]
+
+    def phases(self) -> list[Any] | None:
+        """The phases' systems (:func:`.learn.phases.build_phases`), or None."""
+        schedule = self.schedule
+        return None if schedule is None else build_phases(self.queue(), schedule)
 
     def learner(self) -> tuple[Any, Any]:
         """The learner's settings and its budget settings (None without a budget)."""
         plain, budget = split_settings(self.settings)
+        plain, _ = split_adapt(plain)
         return (make_settings(self.algorithm, **plain),
                 None if budget is None else BudgetSettings(**budget))
+
+    def adapt(self) -> Any:
+        """The learner's adapt settings (None when it does not adapt)."""
+        _, adapt = split_adapt(split_settings(self.settings)[0])
+        return None if adapt is None else AdaptSettings(**adapt)
 
     @property
     def name(self) -> str:
@@ -108,8 +139,15 @@ class RunSpec:
 
     @property
     def label(self) -> str:
-        """The system's label (with the power budget in place of lam for a budget run)."""
-        return self.queue().label(self.settings.get("power_budget"))
+        """The system's label (with the power budget in place of lam for a budget run, and
+        every phase's alpha for traffic in phases: ``B12-M5-C5-a0.3-0.5-0.4-lam1``)."""
+        text = self.queue().label(self.settings.get("power_budget"))
+        schedule = self.schedule
+        if schedule is not None:
+            first = f"-a{self.queue().label().split('-a', 1)[1].split('-', 1)[0]}-"
+            text = text.replace(first, "-a" + "-".join(f"{a:g}" for a, _ in schedule) + "-",
+                                1)
+        return text
 
     @property
     def group_id(self) -> str:
@@ -236,13 +274,29 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         raise ExperimentError(f"system.power: must be a list of C+1 numbers (the cost of "
                               f"sending 0..C packets) or a list of such lists, got "
                               f"{system['power']!r}")
-    systems = []
-    for combo in _cross(system, "system", list_valued=("power",)):
+    schedules: list[list[tuple[float, int]] | None] = [None]
+    if SCHEDULE_KEY in system:
+        system = dict(system)
+        value = system.pop(SCHEDULE_KEY)
+        if "alpha" in system:
+            raise ExperimentError(f"system.{SCHEDULE_KEY}: takes the place of alpha; give "
+                                  "one of them")
+        many = isinstance(value, list) and value and all(isinstance(v, str) for v in value)
         try:
-            q = QueueSystem(**combo)
-        except (TypeError, ValueError) as exc:
-            raise _fail("system", "", ValueError(str(exc))) from None
-        systems.append(q)
+            schedules = [parse_schedule(v) for v in (value if many else [value])]
+        except QGreedyUCBError as exc:
+            raise ExperimentError(f"system.{exc}") from None
+        system["alpha"] = 1.0  # checked per phase below
+    systems: list[tuple[QueueSystem, list[tuple[float, int]] | None]] = []
+    for combo in _cross(system, "system", list_valued=("power",)):
+        for schedule in schedules:
+            try:
+                q = QueueSystem(**{**combo, "alpha": schedule[0][0]} if schedule else combo)
+                if schedule:
+                    build_phases(q, schedule)
+            except (TypeError, ValueError) as exc:
+                raise _fail("system", "", ValueError(str(exc))) from None
+            systems.append((q, schedule))
 
     algos = data["algorithms"]
     if not isinstance(algos, list) or not algos or not all(isinstance(a, dict) for a in algos):
@@ -260,6 +314,8 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         known = setting_names(algo)
         if algo in constrained_learners():
             known = known + list(BUDGET_KEYS)
+        if algo in adaptive_learners():
+            known = known + list(ADAPT_KEYS)
         for key in values:
             if key not in known:
                 raise ExperimentError(f"{where}.{key}: unknown setting of {algo}; allowed: "
@@ -267,9 +323,12 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         for combo in _cross(values, where):
             try:
                 plain, budget = split_settings(combo)
+                plain, adapt = split_adapt(plain)
                 settings = make_settings(algo, **plain).as_dict()
                 if budget is not None:
                     settings.update(BudgetSettings(**budget).as_dict())
+                if adapt is not None:
+                    settings.update(AdaptSettings(**adapt).as_dict())
             except (TypeError, ValueError) as exc:
                 raise _fail(where, "", ValueError(str(exc))) from None
             algorithm_runs.append((i, algo, settings))
@@ -296,13 +355,27 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
     runs: dict[str, RunSpec] = {}
     asked = 0
     targets: dict[tuple[str, float], Any] = {}  # budgets checked once per system
-    for q in systems:
+    for q, schedule in systems:
         mdp = q.mdp()
+        if schedule is not None:
+            total = sum(n for _, n in schedule)
+            if steps < total:
+                raise ExperimentError(f"run.steps: {steps} is shorter than the "
+                                      f"system.{SCHEDULE_KEY} ({total} steps); allowed: "
+                                      f">= {total}")
         for i, algo, chosen in algorithm_runs:
             try:
                 plain, budget = split_settings(chosen)
+                plain, adapt = split_adapt(plain)
                 learner = make_settings(algo, **plain)
                 learner.check_mdp(mdp)
+                if adapt is not None and budget is not None:
+                    raise QGreedyUCBError("adapt: a learner under a power budget cannot "
+                                          "adapt yet; allowed: adapt='none' with "
+                                          "power_budget")
+                if schedule is not None and budget is not None:
+                    raise QGreedyUCBError("power_budget: a run with an alpha_schedule "
+                                          "cannot have a power budget yet")
                 if budget is not None:
                     form_of(ALGORITHMS[algo]).check(learner)
                     which = (json.dumps(q.as_dict(), sort_keys=True), budget["power_budget"])
@@ -310,8 +383,12 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                         targets[which] = budget_target(mdp, budget["power_budget"])
             except ValueError as exc:
                 raise _fail(f"algorithms[{i}]", "", exc) from None
+            described = q.as_dict()
+            if schedule is not None:
+                del described["alpha"]
+                described[SCHEDULE_KEY] = [[a, n] for a, n in schedule]
             for seed in range(seed0, seed0 + seeds):
-                spec = RunSpec(system=q.as_dict(), algorithm=algo, settings=chosen,
+                spec = RunSpec(system=described, algorithm=algo, settings=chosen,
                                steps=steps, seed=seed, checkpoints_per_decade=per_decade)
                 runs.setdefault(spec.id, spec)
                 asked += 1

@@ -350,10 +350,14 @@ def claim_output(out: str | os.PathLike[str], *, force: bool = False,
 
 def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     """``algorithm`` or, with non-default settings, e.g. ``qlearning(epsilon=0.1)``."""
+    from ..learn.adapt import AdaptSettings
     from ..learn.budget import BudgetSettings
     from ..learn.registry import ALGORITHMS
 
     defaults = ALGORITHMS[algorithm].settings().as_dict()
+    if "adapt" in settings:  # adapt is always named, its other settings when not default
+        defaults.update(AdaptSettings().as_dict())
+        defaults.pop("adapt")
     if "power_budget" in settings:  # the budget is always named, its rule when not default
         defaults.update(BudgetSettings(power_budget=settings["power_budget"]).as_dict())
         defaults.pop("power_budget")
@@ -420,6 +424,7 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
                                             "policy_regret", "converged_at", "optimal_gain",
                                             "steps_per_second", "wall_seconds")})
         row.update({k: summary.get(k) for k in BUDGET_SUMMARY})
+        row["phases"] = summary.get("phases")
         row["greedy"] = summary["greedy"]
         row["optimal_policy"] = summary["optimal_policy"]
         row["optimal"] = bool(summary["policy_regret"]

@@ -575,30 +575,32 @@ def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | Non
 # --- many seeds on many cores -------------------------------------------------------------
 
 def _one(args: tuple[Any, ...]) -> Trace:
-    mdp, algorithm, settings, steps, seed, per_decade, optimal, budget, target = args
+    mdp, algorithm, settings, steps, seed, per_decade, optimal, extra = args
     r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
-            checkpoints_per_decade=per_decade, optimal=optimal, budget=budget,
-            target=target)
+            checkpoints_per_decade=per_decade, optimal=optimal, **extra)
     return r.run(tick).trace()
 
 
-def warm_up(algorithm: str, budget: bool = False) -> None:
+def warm_up(algorithm: str, budget: bool = False, adapt: bool = False) -> None:
     """Compile the loop for ``algorithm`` (before forking workers, so they inherit it;
-    ``budget``: its constrained form)."""
+    ``budget``: its constrained form; ``adapt``: its adaptive form)."""
     from ..system import QueueSystem
 
     mdp = QueueSystem(3, 1, 1, 0.5).mdp()
     Run(mdp, algorithm, steps=2, optimal=(0.0, np.zeros(4, dtype=np.int64)),
-        budget=BudgetSettings(power_budget=1.0) if budget else None).run()
+        budget=BudgetSettings(power_budget=1.0) if budget else None,
+        adapt=AdaptSettings(adapt="restart") if adapt else None).run()
 
 
 def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
               steps: int, seeds: Sequence[int], workers: int | None = None,
               checkpoints_per_decade: int = 20,
               progress: Callable[[int], None] | None = None,
-              budget: BudgetSettings | None = None) -> list[Trace]:
+              budget: BudgetSettings | None = None, adapt: AdaptSettings | None = None,
+              phases: Sequence[Phase] | None = None) -> list[Trace]:
     """Run one learner from several seeds, in parallel over ``workers`` processes
-    (``budget``: its constrained form under that power budget, see :class:`Run`).
+    (``budget``: its constrained form under that power budget; ``adapt``: its adaptive
+    form; ``phases``: traffic in phases, ``mdp`` their first; see :class:`Run`).
 
     Results do not depend on ``workers``: each seed's run is self-contained. ``progress`` is
     called with the number of steps done since its last call.
@@ -612,10 +614,16 @@ def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None,
         target = budget_target(mdp, budget.power_budget)
     sol = policy_iteration(mdp if target is None else target.lagrangian)
     optimal = (sol.gain, sol.greedy)
-    Run(mdp, algorithm, settings, steps=steps, optimal=optimal, budget=budget,
-        target=target)  # refuse bad input up front
-    tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal,
-              budget, target) for s in seeds]
-    results = dict(map_unordered(_one, tasks, workers=workers, progress=progress,
-                                 warm=lambda: warm_up(algorithm, budget is not None)))
+    extra: dict[str, Any] = {"budget": budget, "target": target, "adapt": adapt}
+    if phases is not None:
+        extra["phases"] = list(phases)
+        extra["phase_optima"] = [(s.gain, s.greedy) for s in
+                                 (policy_iteration(p.mdp) for p in phases)]
+    Run(mdp, algorithm, settings, steps=steps, optimal=optimal,
+        **extra)  # refuse bad input up front
+    tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal, extra)
+             for s in seeds]
+    results = dict(map_unordered(
+        _one, tasks, workers=workers, progress=progress,
+        warm=lambda: warm_up(algorithm, budget is not None, adapt is not None)))
     return [results[i] for i in range(len(tasks))]

@@ -142,7 +142,7 @@ def phase_plot(curves: Mapping[str, Band], phases: Sequence[Mapping[str, Any]], 
         if i % 2:
             ax.axvspan(start, end, color="0.92", lw=0)
         ax.hlines(p["optimal_gain"], start, end, colors="k", linestyles="--", lw=1,
-                  **({"label": "phase optimum"} if i == 0 else {}))
+                  label="phase optimum" if i == 0 else "_nolegend_")
         ax.annotate(f"α = {p['alpha']:g}", (start, p["optimal_gain"]),
                     textcoords="offset points", xytext=(4, 4), fontsize=8)
     import numpy as np

@@ -11,6 +11,7 @@ Registered on import of :mod:`qgreedyucb` as ``qgreedyucb/QueueScheduling-v0``::
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -27,7 +28,9 @@ ENV_ID = "qgreedyucb/QueueScheduling-v0"
 DEFAULT_SYSTEM: dict[str, Any] = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4}
 DEFAULT_MAX_EPISODE_STEPS = 10_000
 INVALID_ACTION_MODES = ("clip", "raise", "penalty")
-RESET_OPTIONS = ("queue",)  # reset(options={"queue": q}) starts from queue length q
+# reset(options={"queue": q}) starts from queue length q; {"alpha": a} plays the episode at
+# arrival rate a (in place of the constructor's alpha or alpha_schedule)
+RESET_OPTIONS = ("queue", "alpha")
 SLOT_FIELDS = ("action_taken", "invalid_action", "delay", "power", "arrival", "drops")
 
 
@@ -46,7 +49,17 @@ class _QueueModel:
     """What both environments share: the validated system and its arrays."""
 
     def _build(self, system: QueueSystem, invalid_action: str, invalid_penalty: float,
-               max_episode_steps: int | None) -> None:
+               max_episode_steps: int | None, alpha_schedule: Any = None) -> None:
+        from .learn.phases import build_phases, parse_schedule
+
+        if alpha_schedule is not None:
+            schedule = parse_schedule(alpha_schedule)
+            system = dataclasses.replace(system, alpha=schedule[0][0])
+            self._phases: list[Any] | None = build_phases(system, schedule)
+            self._ends = np.cumsum([p.steps for p in self._phases])
+        else:
+            self._phases = None
+        self._phase = 0
         self.system = system
         if invalid_action not in INVALID_ACTION_MODES:
             raise QGreedyUCBError(f"invalid_action={invalid_action!r}: allowed: "
@@ -60,14 +73,41 @@ class _QueueModel:
                 or max_episode_steps < 1):
             raise QGreedyUCBError(f"max_episode_steps={max_episode_steps!r}: must be an integer "
                              ">= 1 or None")
-        self.mdp = self.system.mdp()
         self.invalid_action = invalid_action
         self.invalid_penalty = float(invalid_penalty)
         self.max_episode_steps = max_episode_steps
+        self._base_mdp = self.system.mdp()
+        self._use(self._base_mdp)
         self._mask = self.mdp.valid.astype(np.int8)
         self._nearest = _nearest_valid(self.mdp.valid)
+        self._fixed_alpha = False
+
+    def _use(self, mdp: Any) -> None:
+        """Play the slots on ``mdp`` (a phase's, or the episode's alpha)."""
+        self.mdp = mdp
         # Successor 0 is "no arrival": the arrival is one uniform draw against 1 - alpha.
-        self._p_none = self.mdp.next_prob[:, :, 0]
+        self._p_none = mdp.next_prob[:, :, 0]
+
+    def _traffic_at(self, slots: int) -> None:
+        """Before the slot after ``slots`` slots: enter the next phase when it is due."""
+        if self._phases is None or self._fixed_alpha:
+            return
+        while self._phase + 1 < len(self._phases) and slots >= self._ends[self._phase]:
+            self._phase += 1
+            self._use(self._phases[self._phase].mdp)
+
+    def _reset_traffic(self, options: dict[str, Any] | None) -> None:
+        """A reset: back to the first phase, or the episode's own alpha."""
+        self._phase = 0
+        alpha = None if not isinstance(options, dict) else options.get("alpha")
+        self._fixed_alpha = alpha is not None
+        if alpha is not None:
+            try:
+                self._use(dataclasses.replace(self.system, alpha=alpha).mdp())
+            except QGreedyUCBError as exc:
+                raise QGreedyUCBError(f"options['alpha']={alpha!r}: {exc}") from None
+        else:
+            self._use(self._phases[0].mdp if self._phases else self._base_mdp)
 
     def _start(self, options: dict[str, Any] | None, n: int | None = None) -> Any:
         """The start state(s) of a reset: the MDP's, or ``options["queue"]``."""
@@ -123,7 +163,15 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     ``Discrete(B + 1)``: the queue length.
 
     ## Starting State
-    An empty queue, or ``reset(options={"queue": q})``; any other option is refused.
+    An empty queue, or ``reset(options={"queue": q})``; ``options={"alpha": a}`` plays the
+    episode at arrival rate ``a`` instead; any other option is refused.
+
+    ## Changing traffic
+    ``alpha_schedule="0.3:3e6,0.5:3e6,0.4:3e6"`` (or a list of ``[alpha, steps]``) in place
+    of ``alpha``: the arrival rate follows these phases, counted in slots since the last
+    reset (the last phase lasts); each phase's reward has its own alpha in the delay term,
+    so it stays the true delay. The vector environment counts the slots of the whole vector
+    since its last ``reset()``: every queue sees the same traffic at the same time.
 
     ## Reward
     ``-(q / (alpha M) + lam * e(c))`` per slot (plus ``drop_penalty`` per lost packet under
@@ -142,7 +190,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     The system's parameters, by position in the order of :meth:`QueueSystem.keys`
     (``buffer, batch, max_tx, alpha, ...``) or by name, defaulting to :data:`DEFAULT_SYSTEM`
     (the paper's B=12, M=5, C=5, alpha=0.4); then, by name only, ``invalid_action``,
-    ``invalid_penalty``, ``max_episode_steps``.
+    ``invalid_penalty``, ``max_episode_steps``, ``alpha_schedule``.
 
     Action masks through wrappers: ``gymnasium.make`` wraps the environment (``TimeLimit``,
     ...), and wrappers do not forward methods; use ``env.unwrapped.action_masks()`` or
@@ -158,9 +206,9 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
 
     def __init__(self, *system_args: Any, invalid_action: str = "clip",
                  invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
-                 **system: Any) -> None:
+                 alpha_schedule: Any = None, **system: Any) -> None:
         self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
-                    invalid_action, invalid_penalty, max_episode_steps)
+                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule)
         self.observation_space = spaces.Discrete(self.mdp.n_states)
         self.action_space = spaces.Discrete(self.mdp.n_actions)
         self._s = 0
@@ -175,6 +223,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         super().reset(seed=seed)
         self._s = int(self._start(options))
         self._t = 0
+        self._reset_traffic(options)
         return np.int64(self._s), {"action_mask": self._mask[self._s].copy()}
 
     def step(self, action: Any) -> tuple[np.int64, float, bool, bool, dict[str, Any]]:
@@ -182,6 +231,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
             top = self.mdp.n_actions - 1
             raise QGreedyUCBError(f"action={action!r}: must be an integer in 0..{top}")
         s = self._s
+        self._traffic_at(self._t)
         sent, changed = self._check_actions(np.array([s]), np.array([int(action)]))
         a = int(sent[0])
         arrival = bool(self.np_random.random() >= self._p_none[s, a])
@@ -217,11 +267,12 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
 
     def __init__(self, num_envs: int = 1, *system_args: Any, invalid_action: str = "clip",
                  invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
-                 **system: Any) -> None:
+                 alpha_schedule: Any = None, **system: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
         self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
-                    invalid_action, invalid_penalty, max_episode_steps)
+                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule)
+        self._slots = 0  # slots since the last reset(): the traffic's clock
         self.num_envs = num_envs
         self.single_observation_space = spaces.Discrete(self.mdp.n_states)
         self.single_action_space = spaces.Discrete(self.mdp.n_actions)
@@ -230,9 +281,12 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         self._s = np.zeros(num_envs, dtype=np.int64)
         self._t = np.zeros(num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
-        self._flat_state = self.mdp.next_state.reshape(-1)
-        self._flat_reward = self.mdp.next_reward.reshape(-1)
         self._A = self.mdp.n_actions
+
+    def _use(self, mdp: Any) -> None:
+        super()._use(mdp)
+        self._flat_state = mdp.next_state.reshape(-1)
+        self._flat_reward = mdp.next_reward.reshape(-1)
 
     def action_masks(self) -> np.ndarray:
         """(N, C+1) bool valid actions of every queue's current state."""
@@ -244,6 +298,8 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         self._s[:] = self._start(options, self.num_envs)
         self._t[:] = 0
         self._needs_reset[:] = False
+        self._slots = 0
+        self._reset_traffic(options)
         return self._s.copy(), {"action_mask": self._mask[self._s]}
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
@@ -259,6 +315,8 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
             raise QGreedyUCBError(f"actions: {shown}" + (" ..." if bad.size > 5 else "")
                                   + f"; {allowed}")
         s = self._s
+        self._traffic_at(self._slots)
+        self._slots += 1
         sent, changed = self._check_actions(s, acts.astype(np.int64))
         arrival = self.np_random.random(self.num_envs) >= self._p_none[s, sent]
         flat = (s * self._A + sent) * 2 + arrival

@@ -57,7 +57,7 @@ class AdaptSettings(Settings):
 
     adapt: str = setting("none", "adapt to changing traffic: 'window' (forget) or "
                                  "'restart' (on a detected change)", choices=ADAPT_RULES)
-    window: int = setting(100_000, "adapt='window': the visit-count cap and the forgetting "
+    window: int = setting(10_000, "adapt='window': the visit-count cap and the forgetting "
                                    "horizon in slots, >= 1")
     detector_shift: float = setting(0.1, "adapt='restart': the change of the arrival "
                                          "probability the CUSUM looks for, in (0, 1]")

@@ -807,6 +807,54 @@ def budget(mode: str, out: str, learners: tuple[str, ...], rules: tuple[str, ...
                f"({result.seconds:.0f} s)")
 
 
+@cli.command("traffic")
+@click.option("--quick", "mode", flag_value="quick", default=True,
+              help="3 seeds, phases of 3e5 slots (under a minute on 2 cores) [default].")
+@click.option("--full", "mode", flag_value="full",
+              help="10 seeds, the shipped phases of 3e6 slots: the targets.")
+@click.option("--out", default="traffic", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for results, table, figure.")
+@click.option("--learner", "learners", multiple=True,
+              help="Only these learners (repeatable): qgreedyucb, qlearning, arl, rlearning, "
+                   "differential, certainty [default: all].")
+@click.option("--adapt", "variants", multiple=True,
+              type=click.Choice(["none", "window", "restart"]),
+              help="Only these adapt variants (repeatable) [default: all three].")
+@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
+@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
+@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def traffic(mode: str, out: str, learners: tuple[str, ...], variants: tuple[str, ...],
+            seeds: int | None, force: bool, backend: str, workers: int | None,
+            no_progress: bool, as_json: bool) -> None:
+    """Changing traffic: every learner, plain and adaptive, on the shipped schedule.
+
+    B=12, M=5, C=5 with alpha 0.3, 0.5, 0.4 for 3e6 slots each (experiments/
+    changing_traffic.toml). The table (traffic.md, .csv, .json) gives, per phase, the seeds
+    back on the phase's optimum within 1e5 slots, the total coupled regret against the
+    phase-wise optimum, and on how many seeds an adaptive variant beats the plain learner;
+    figures/phases_*.png draws the average reward since each phase began. Finished runs are
+    kept: running again resumes.
+    """
+    from .learn.runner import MAX_SEEDS
+    from .traffic import run_traffic, to_markdown, verdict
+
+    if seeds is not None:
+        _check_range("seeds", seeds, 1, MAX_SEEDS)
+    result = run_traffic(out, mode=mode, seeds=seeds, learners=list(learners) or None,
+                         variants=list(variants) or None, backend=backend, workers=workers,
+                         progress=not no_progress, force=force)
+    if as_json:
+        emit_json(result.to_dict())
+        return
+    click.echo(to_markdown(result.rows))
+    click.echo(verdict(result.rows))
+    click.echo(f"table: {result.out / 'traffic.md'}; figure: {result.out / 'figures'} "
+               f"({result.seconds:.0f} s)")
+
+
 BUG_HINT = ("this is a bug in qgreedyucb, not a problem with your input: please report it "
             "with the command you ran and the traceback above")
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from . import frontier, plots, powerbudget
+from . import frontier, plots, powerbudget, traffic
 from .errors import QGreedyUCBError
 from .experiments import (
     load_results,
@@ -102,6 +102,18 @@ MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a ver
 MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
 FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the paper's
+TRAFFIC_STEPS = 9_000_000  # the shipped schedule's length; shorter reproductions scale it
+CHANGING_TRAFFIC = (
+    "The journal version says Q-greedyUCB adapts to changes of the environment. On B=12, "
+    "M=5, C=5 the arrival rate goes 0.3, 0.5, 0.4 for 3·10⁶ slots each "
+    "(`experiments/changing_traffic.toml`; each phase's reward has its own α in the delay "
+    "term). Every learner runs plain (`adapt=none`), forgetting (`window`: visit counts "
+    "capped, Q-greedyUCB's Q-hat relaxing toward Q, certainty's counts discounted) and "
+    "restarting on a change detected by a CUSUM on the arrivals (`restart`). 'back within "
+    "1e5': seeds whose greedy policy is the phase's optimum for good within 10⁵ slots of the "
+    "change (median recovered_after in brackets); coupled regret against the phase-wise "
+    "optimal policy on the same arrivals; 'below plain': seeds on which the variant's total is "
+    "below the plain learner's. The same study with 10 seeds: `qgreedyucb traffic --full`.")
 UNDER_A_BUDGET = (
     "Problem P1 online: each learner is given the power budget E, not λ, on B=12, M=5, C=5, "
     "α=0.4, and runs in its constrained form (`learn --power-budget E`): the model-free "
@@ -439,13 +451,44 @@ def claim_budget(rows: list[dict[str, Any]] | None) -> Claim | None:
                  BUDGET_PAPER, measured, "reproduced" if ok else "not reproduced", why)
 
 
+ADAPT_SHARE = 0.8  # "adapts": back on every phase's optimum for good in this share of seeds
+ADAPT_PAPER = "can learn and adapt to the changes of the environment (journal version)"
+
+
+def claim_adapts(rows: list[dict[str, Any]] | None) -> Claim | None:
+    """The journal version's claim that Q-greedyUCB adapts to changes, read on plain
+    Q-greedyUCB under the shipped schedule: back on each phase's optimal policy for good by
+    the phase's end in at least 80% of seeds."""
+    plain = next((r for r in rows or [] if r["learner"] == "qgreedyucb"
+                  and r["adapt"] == "none"), None)
+    if plain is None:
+        return None
+    seeds = plain["seeds"]
+    measured = "; ".join(
+        f"α={p['alpha']:g}: back for good in {p['recovered']}/{seeds} seeds "
+        f"({p['within']} within 10⁵ slots)" for p in plain["phases"])
+    measured += f"; total coupled regret {traffic.interval(plain['coupled_regret'])}"
+    text = "Q-greedyUCB adapts to changing traffic"
+    if seeds < MIN_SEEDS:
+        return Claim(text, ADAPT_PAPER, measured, NOT_ENOUGH,
+                     f"{seeds} seeds; a verdict needs {MIN_SEEDS}")
+    ok = all(p["recovered"] >= ADAPT_SHARE * seeds for p in plain["phases"])
+    why = (f"its greedy policy returns to each phase's optimum in at least "
+           f"{ADAPT_SHARE:.0%} of seeds" if ok else
+           f"in some phase fewer than {ADAPT_SHARE:.0%} of seeds return to the phase's "
+           "optimal policy for good (its running minimum Q-hat cannot rise and its bonuses "
+           "have shrunk); see 'Changing traffic' for the adaptive variants")
+    return Claim(text, ADAPT_PAPER, measured, "reproduced" if ok else "not reproduced", why)
+
+
 BUDGET_PAPER = ("learns the optimal scheduling policy under an average power constraint "
                 "(journal version; Lagrangian relaxation, λ not given)")
 
 
 def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
                  evidence: Evidence | None = None,
-                 budget_rows: list[dict[str, Any]] | None = None) -> list[Claim]:
+                 budget_rows: list[dict[str, Any]] | None = None,
+                 traffic_rows: list[dict[str, Any]] | None = None) -> list[Claim]:
     """The claims table. Pure: exact numbers from ``exact``, learned ones from the results
     (``evidence``, when given, holds their statistics already computed)."""
     ev = Evidence.of(runs, checkpoints) if evidence is None else evidence
@@ -460,6 +503,9 @@ def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
     budget = claim_budget(budget_rows)
     if budget is not None:
         claims.append(budget)
+    adapts = claim_adapts(traffic_rows)
+    if adapts is not None:
+        claims.append(adapts)
     return claims
 
 
@@ -572,6 +618,10 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
             [BudgetSettings(power_budget=1.0).multiplier_rule], name="budget")
         run_experiment(budget_exp, results, backend=backend, workers=workers,
                        progress=progress)
+        traffic_exp = traffic.experiment(n_seeds, min(1.0, n_steps / TRAFFIC_STEPS),
+                                         name="changing_traffic")
+        run_experiment(traffic_exp, results, backend=backend, workers=workers,
+                       progress=progress)
         runs, checkpoints = load_results(results, ids=[r.id for e in experiments
                                                        for r in e.runs])
         summary, paired = write_tables(out, runs, checkpoints)
@@ -584,7 +634,9 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
                                paired[paired["system"].isin(main_runs["system"])])
         budget_rows, budget_figures = powerbudget.write_budget(out, results, budget_exp,
                                                                out / "figures")
-        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows)
+        traffic_rows, traffic_figures = traffic.write_traffic(out, results, traffic_exp,
+                                                              out / "figures")
+        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
 
         figdir = out / "figures"
         figures: dict[str, Path] = {}
@@ -600,12 +652,12 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
                 figures[path.stem] = path
         rows, frontier_figures = frontier.write_frontier(out, results, frontier_exps, n_steps,
                                                          n_seeds, figdir)
-        for path in [*frontier_figures, *budget_figures]:
+        for path in [*frontier_figures, *budget_figures, *traffic_figures]:
             if path.suffix == ".png":
                 figures[path.stem] = path
         rep = Reproduction(out, claims, figures, time.perf_counter() - start)
         blocks = report_blocks(rep, exact, experiments, label, n_steps, n_seeds, summary,
-                               rows, budget_rows)
+                               rows, budget_rows, traffic_rows)
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
         write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
@@ -615,7 +667,8 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
 def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[Any],
                   label: str, steps: int, seeds: int, summary: Any,
                   frontier_rows: list[dict[str, Any]] | None = None,
-                  budget_rows: list[dict[str, Any]] | None = None) -> list[Block]:
+                  budget_rows: list[dict[str, Any]] | None = None,
+                  traffic_rows: list[dict[str, Any]] | None = None) -> list[Block]:
     """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
     exact_rows = [[k, v["system"], f"{v['gain']:.6f}", ",".join(map(str, v["policy"])),
                    f"{v['delay']:.4f}", f"{v['power']:.4f}"]
@@ -668,9 +721,17 @@ def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[An
         for key in ("budget_delay_power", "budget_multiplier"):
             if key in rep.figures:
                 blocks.append(("img", key, rep.figures[key]))
+    if traffic_rows:
+        blocks += [("h2", "Changing traffic"), ("p", CHANGING_TRAFFIC),
+                   ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
+                   ("p", traffic.verdict(traffic_rows))]
+        for key in rep.figures:
+            if key.startswith("phases_"):
+                blocks.append(("img", key, rep.figures[key]))
     blocks.append(("h2", "Figures"))
     shown = {"fig2_tradeoff", *(k for k in rep.figures if k.startswith(("frontier_",
-                                                                       "budget_")))}
+                                                                       "budget_",
+                                                                       "phases_")))}
     for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
         blocks += [("h3", key), ("img", key, rep.figures[key])]
     blocks += [("h2", "Experiments"),

@@ -164,7 +164,8 @@ def constrained() -> Any:
     return LinearProgramForm(PRIOR)
 
 
-def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP) -> None:
+def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray
+             ) -> None:
     """A new traffic phase: its costs (the delay term q/(alpha M) has the phase's alpha,
     which one observed reward gives away) replace the old; the law is still learned."""
     work[NEXT_REWARD][:] = mdp.next_reward

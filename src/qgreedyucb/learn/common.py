@@ -230,8 +230,9 @@ class Algorithm:
             outcomes, for a learner that counts them (its adaptive form forgets them,
             :mod:`.adapt`); None for the others.
         adapt_params: its kernel parameters in its adaptive form, from its own.
-        on_phase: called as ``on_phase(work, mdp)`` when traffic enters a new phase, for a
-            learner that holds the costs it knows (``certainty``): the new phase's costs.
+        on_phase: called as ``on_phase(work, mdp, optimal_policy)`` when traffic enters a
+            new phase, for a learner that holds what it knows of the system: ``certainty``
+            its costs, ``fixed`` (policy 'optimal') the phase's optimum.
     """
 
     name: str
@@ -250,7 +251,7 @@ class Algorithm:
     constrained: Callable[[], Any] | None = None
     outcome_counts: int | None = None
     adapt_params: Callable[[np.ndarray], np.ndarray] | None = None
-    on_phase: Callable[[tuple[np.ndarray, ...], TabularMDP], None] | None = None
+    on_phase: Callable[[tuple[np.ndarray, ...], TabularMDP, np.ndarray], None] | None = None
 
     def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
         if self.prepare is not None:

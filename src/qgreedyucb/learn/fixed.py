@@ -60,8 +60,16 @@ class FixedSettings(Settings):
 def workspace(settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
     if settings.policy == "optimal":
-        return (np.array(optimal_policy, dtype=np.int64),)
-    return (np.array(settings.actions(), dtype=np.int64),)
+        return (np.array(optimal_policy, dtype=np.int64), np.ones(1))
+    return (np.array(settings.actions(), dtype=np.int64), np.zeros(1))
+
+
+def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray
+             ) -> None:
+    """Traffic in phases: ``policy='optimal'`` follows each phase's optimum (an oracle that
+    knows the change); a given policy stays."""
+    if work[1][0] == 1.0:
+        work[ACTIONS][:] = optimal_policy
 
 
 act, policy = follow_work_policy(ACTIONS)
@@ -74,4 +82,4 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
 
 
 ALGORITHM = Algorithm("fixed", FixedSettings, act, update, CITATION,
-                      make_workspace=workspace, policy=policy)
+                      make_workspace=workspace, policy=policy, on_phase=on_phase)

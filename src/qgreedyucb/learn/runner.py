@@ -412,7 +412,7 @@ class Run:
         self.shadow = policy_rows(self.mdp, self.optimal_policy)
         if enter and self.algo.on_phase is not None:
             work = self.state["work"] if self.adapt is None else self.state["work"][0]
-            self.algo.on_phase(work, self.mdp)
+            self.algo.on_phase(work, self.mdp, self.optimal_policy)
 
     def run(self, progress: Callable[[int], None] | None = None,
             until: int | None = None) -> Run:

@@ -128,6 +128,9 @@ def plot_results(root: str | Path, out: str | Path | None = None,
     return written
 
 
+PHASE_FIGURE_FROM = 1000  # the phase figure starts each phase's curves this many slots in
+
+
 def phase_figure(runs: Any, checkpoints: Any, out: Path, title: str | None = None
                  ) -> list[Path]:
     """Traffic in phases (runs of one system label): each learner's average reward since
@@ -149,7 +152,8 @@ def phase_figure(runs: Any, checkpoints: Any, out: Path, title: str | None = Non
             phase = (np.searchsorted(starts, t, side="left") - 1).clip(0)
             begin = starts[phase]
             since = total - np.array([at.get(int(b), 0.0) for b in begin])
-            rows.append(pd.DataFrame({"t": t, "value": since / (t - begin)}))
+            keep = t - begin >= PHASE_FIGURE_FROM  # a few slots' average is only noise
+            rows.append(pd.DataFrame({"t": t[keep], "value": (since / (t - begin))[keep]}))
         stats = pd.concat(rows).groupby("t")["value"].agg(["mean", "std", "count"])
         half = 1.96 * stats["std"].fillna(0.0) / np.sqrt(stats["count"])
         curves[variant] = (stats.index.to_numpy(), stats["mean"].to_numpy(),

@@ -129,3 +129,18 @@ def test_report_has_the_budget_section(tiny: tuple[Path, dict]) -> None:
     for fig in ("budget_delay_power", "budget_multiplier"):
         assert (out / "figures" / f"{fig}.png").exists()
         assert f"figures/{fig}.png" in text
+
+
+def test_report_has_the_changing_traffic_section(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    text = (out / "report.md").read_text()
+    assert "## Changing traffic" in text
+    rows = json.loads((out / "traffic.json").read_text())["rows"]
+    assert {(r["learner"], r["adapt"]) for r in rows} == {
+        (n, a) for n in ("qgreedyucb", "qlearning", "arl", "rlearning", "differential",
+                         "certainty") for a in ("none", "window", "restart")}
+    assert all(r["seeds"] == 2 for r in rows)
+    claims = json.loads((out / "claims.json").read_text())
+    claim = next(c for c in claims if c["claim"] == "Q-greedyUCB adapts to changing traffic")
+    assert claim["verdict"] == "not enough data"
+    assert "figures/phases_" in text

@@ -236,3 +236,35 @@ def test_traffic_study_table_and_figure(tmp_path) -> None:
     assert any(p.name.endswith(".png") for p in study.figures)
     with pytest.raises(QGreedyUCBError, match="variants: 'forget'"):
         traffic.experiment(variants=["forget"])
+
+
+def test_the_budget_may_change_by_phase() -> None:
+    from qgreedyucb.learn.budget import BudgetSettings, budget_target
+
+    schedule = parse_schedule("0.4:100000:6,0.4:100000:7")
+    assert schedule == [(0.4, 100000, 6.0), (0.4, 100000, 7.0)]
+    phases = build_phases(B12, schedule)
+    budget = BudgetSettings(power_budget=6.0, multiplier_rule="queue", v=1000.0)
+    trace = Run(phases[0].mdp, "qlearning", steps=200_000, seed=0, phases=phases,
+                budget=budget).run().trace()
+    for p, E in zip(trace.phases, (6.0, 7.0), strict=True):
+        target = budget_target(B12.mdp(), E)
+        assert p["power_budget"] == E
+        assert p["optimal_delay"] == pytest.approx(target.delay)
+        assert p["optimal_multiplier"] == pytest.approx(target.multiplier)
+        assert p["optimal_gain"] == pytest.approx(-(target.delay + target.multiplier * E))
+        assert p["power_excess"] == pytest.approx(p["power"] / E - 1)
+    # one phase under a budget is the plain budget run, bit for bit
+    one = build_phases(B12, parse_schedule("0.4:50000:7"))
+    staged = Run(one[0].mdp, "qgreedyucb", steps=50_000, seed=1, phases=one,
+                 budget=BudgetSettings(power_budget=7.0)).run().trace()
+    plain = Run(B12.mdp(), "qgreedyucb", steps=50_000, seed=1,
+                budget=BudgetSettings(power_budget=7.0)).run().trace()
+    for key in ("average_reward", "delay", "power", "multiplier", "coupled_regret"):
+        assert np.array_equal(getattr(staged, key), getattr(plain, key)), key
+    with pytest.raises(QGreedyUCBError, match=r"phase 2: power_budget=1\.0: infeasible"):
+        Run(phases[0].mdp, "qlearning", steps=200_000,
+            phases=build_phases(B12, parse_schedule("0.4:100000:6,0.4:100000:1")),
+            budget=budget)
+    with pytest.raises(QGreedyUCBError, match="phase 2: either every phase has a power"):
+        parse_schedule("0.4:10:6,0.4:10")

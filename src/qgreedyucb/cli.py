@@ -381,7 +381,7 @@ class _Progress:
 def learn(system: QueueSystem, algorithm: str, steps: str | None, seeds: int, seed0: int,
           workers: int | None, checkpoints_per_decade: int, no_progress: bool, as_json: bool,
           setting_values: dict[str, Any], budget_values: dict[str, Any],
-          adapt_values: dict[str, Any], phases: list[tuple[float, int]] | None) -> None:
+          adapt_values: dict[str, Any], phases: list[tuple[Any, ...]] | None) -> None:
     """Run a learner over several seeds and compare it with the exact optimum.
 
     Learner settings (the options below --checkpoints-per-decade) belong to the learners
@@ -399,12 +399,12 @@ def learn(system: QueueSystem, algorithm: str, steps: str | None, seeds: int, se
     from .learn import make_settings, run_seeds
     from .learn.adapt import AdaptSettings, split_adapt
     from .learn.budget import BudgetSettings, split_settings
-    from .learn.phases import build_phases, check_steps
+    from .learn.phases import build_phases, check_steps, has_budgets, schedule_steps
     from .learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 
     schedule = phases
     if steps is None:
-        steps = "1e6" if schedule is None else str(sum(n for _, n in schedule))
+        steps = "1e6" if schedule is None else str(schedule_steps(schedule))
     n_steps = _parse_count("steps", steps, MAX_STEPS)
     staged = None
     if schedule is not None:
@@ -415,6 +415,9 @@ def learn(system: QueueSystem, algorithm: str, steps: str | None, seeds: int, se
     _check_range("checkpoints_per_decade", checkpoints_per_decade, 1,
                  MAX_CHECKPOINTS_PER_DECADE)
     settings = make_settings(algorithm, **setting_values)
+    if has_budgets(schedule) and "power_budget" not in budget_values:
+        assert schedule is not None  # the phases' budgets make the run a constrained one
+        budget_values = {**budget_values, "power_budget": schedule[0][2]}
     _, budget_given = split_settings(budget_values)
     budget = None if budget_given is None else BudgetSettings(**budget_given)
     _, adapt_given = split_adapt(adapt_values)
@@ -443,7 +446,7 @@ def learn(system: QueueSystem, algorithm: str, steps: str | None, seeds: int, se
         if adapt is not None:
             out["adapt"] = adapt.as_dict()
         if schedule is not None:
-            out["alpha_schedule"] = [[a, n] for a, n in schedule]
+            out["alpha_schedule"] = [list(p) for p in schedule]
         emit_json(out)
         return
     if first.budget is not None:

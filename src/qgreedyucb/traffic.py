@@ -68,9 +68,10 @@ def experiment(seeds: int | None = None, scale: float = 1.0, learners: list[str]
             raise QGreedyUCBError(f"variants: {v!r} unknown; allowed: " + ", ".join(VARIANTS))
     if not 0 < scale <= 1:
         raise QGreedyUCBError(f"scale={scale!r}: must lie in (0, 1]")
-    schedule = [[a, max(1, round(n * scale))] for a, n in data["system"]["alpha_schedule"]]
+    schedule = [[p[0], max(1, round(p[1] * scale)), *p[2:]]
+                for p in data["system"]["alpha_schedule"]]
     data["system"]["alpha_schedule"] = schedule
-    data["run"]["steps"] = sum(n for _, n in schedule)
+    data["run"]["steps"] = sum(p[1] for p in schedule)
     if seeds is not None:
         data["run"]["seeds"] = seeds
     tables = []

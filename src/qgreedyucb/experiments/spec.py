@@ -50,7 +50,7 @@ from typing import Any
 from ..errors import QGreedyUCBError
 from ..learn.adapt import ADAPT_KEYS, AdaptSettings, split_adapt
 from ..learn.budget import BUDGET_KEYS, BudgetSettings, budget_target, split_settings
-from ..learn.phases import build_phases, parse_schedule
+from ..learn.phases import build_phases, has_budgets, parse_schedule, schedule_steps
 from ..learn.registry import (
     ALGORITHMS,
     adaptive_learners,
@@ -110,10 +110,11 @@ class RunSpec:
         return QueueSystem(**system)
 
     @property
-    def schedule(self) -> list[tuple[float, int]] | None:
+    def schedule(self) -> list[tuple[Any, ...]] | None:
         """The traffic's phases ``(alpha, steps)``, or None for a fixed alpha."""
         value = self.system.get(SCHEDULE_KEY)
-        return None if value is None else [(float(a), int(n)) for a, n in value]
+        return None if value is None else [
+            (float(p[0]), int(p[1]), *([float(p[2])] if len(p) > 2 else [])) for p in value]
 
     def phases(self) -> list[Any] | None:
         """The phases' systems (:func:`.learn.phases.build_phases`), or None."""
@@ -274,7 +275,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         raise ExperimentError(f"system.power: must be a list of C+1 numbers (the cost of "
                               f"sending 0..C packets) or a list of such lists, got "
                               f"{system['power']!r}")
-    schedules: list[list[tuple[float, int]] | None] = [None]
+    schedules: list[list[tuple[Any, ...]] | None] = [None]
     if SCHEDULE_KEY in system:
         system = dict(system)
         value = system.pop(SCHEDULE_KEY)
@@ -287,7 +288,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         except QGreedyUCBError as exc:
             raise ExperimentError(f"system.{exc}") from None
         system["alpha"] = 1.0  # checked per phase below
-    systems: list[tuple[QueueSystem, list[tuple[float, int]] | None]] = []
+    systems: list[tuple[QueueSystem, list[tuple[Any, ...]] | None]] = []
     for combo in _cross(system, "system", list_valued=("power",)):
         for schedule in schedules:
             try:
@@ -358,7 +359,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
     for q, schedule in systems:
         mdp = q.mdp()
         if schedule is not None:
-            total = sum(n for _, n in schedule)
+            total = schedule_steps(schedule)
             if steps < total:
                 raise ExperimentError(f"run.steps: {steps} is shorter than the "
                                       f"system.{SCHEDULE_KEY} ({total} steps); allowed: "
@@ -373,20 +374,26 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                     raise QGreedyUCBError("adapt: a learner under a power budget cannot "
                                           "adapt yet; allowed: adapt='none' with "
                                           "power_budget")
-                if schedule is not None and budget is not None:
-                    raise QGreedyUCBError("power_budget: a run with an alpha_schedule "
-                                          "cannot have a power budget yet")
+                if has_budgets(schedule) and budget is None:
+                    raise QGreedyUCBError("power_budget: the alpha_schedule's phases have "
+                                          "power budgets; the learner needs power_budget "
+                                          "(any value: each phase's own is used) and its "
+                                          "multiplier settings")
                 if budget is not None:
                     form_of(ALGORITHMS[algo]).check(learner)
-                    which = (json.dumps(q.as_dict(), sort_keys=True), budget["power_budget"])
-                    if which not in targets:
-                        targets[which] = budget_target(mdp, budget["power_budget"])
+                    checks = [(mdp, budget["power_budget"])]
+                    if schedule is not None and has_budgets(schedule):
+                        checks = [(p.mdp, p.power_budget) for p in build_phases(q, schedule)]
+                    for phase_mdp, E in checks:
+                        which = (phase_mdp.name, float(E))  # the name says the system
+                        if which not in targets:
+                            targets[which] = budget_target(phase_mdp, E)
             except ValueError as exc:
                 raise _fail(f"algorithms[{i}]", "", exc) from None
             described = q.as_dict()
             if schedule is not None:
                 del described["alpha"]
-                described[SCHEDULE_KEY] = [[a, n] for a, n in schedule]
+                described[SCHEDULE_KEY] = [list(p) for p in schedule]
             for seed in range(seed0, seed0 + seeds):
                 spec = RunSpec(system=described, algorithm=algo, settings=chosen,
                                steps=steps, seed=seed, checkpoints_per_decade=per_decade)

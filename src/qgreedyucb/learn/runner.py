@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -16,7 +16,9 @@ from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .adapt import STATE_SIZE as ADAPT_STATE_SIZE
 from .adapt import AdaptSettings, adaptive_kernels
-from .budget import BudgetSettings, Form, Target, budget_target
+from .budget import BUDGET_KEYS, LAGRANGE, BudgetSettings, Form, Target, budget_target
+from .budget import STATE_SIZE as BUDGET_STATE_SIZE
+from .budget import E as E_INDEX
 from .common import Settings
 from .kernel import make_advance, policy_rows, valid_lists
 from .phases import Phase, check_steps
@@ -113,19 +115,28 @@ class Trace:
     policy_delay: np.ndarray | None = None
     policy_power: np.ndarray | None = None
 
+    optimal_delay_at: np.ndarray | None = None
+    power_budget_at: np.ndarray | None = None
+
     @property
     def delay_excess(self) -> np.ndarray | None:
-        """Average delay over D*(E), minus 1 (with a budget)."""
+        """Average delay over D*(E), minus 1 (with a budget; with phases, since the phase
+        began and against the phase's D*(E))."""
         if self.budget is None or self.delay is None:
             return None
-        return self.delay / self.budget["optimal_delay"] - 1.0
+        best = self.budget["optimal_delay"] if self.optimal_delay_at is None \
+            else self.optimal_delay_at
+        return self.delay / best - 1.0
 
     @property
     def power_excess(self) -> np.ndarray | None:
-        """Average power over the budget E, minus 1 (with a budget)."""
+        """Average power over the budget E, minus 1 (with a budget; with phases, since the
+        phase began and against the phase's budget)."""
         if self.budget is None or self.power is None:
             return None
-        return self.power / self.budget["power_budget"] - 1.0
+        budget = self.budget["power_budget"] if self.power_budget_at is None \
+            else self.power_budget_at
+        return self.power / budget - 1.0
 
     def budget_columns(self) -> dict[str, Any]:
         """The per-checkpoint figures of a run under a budget (empty without one)."""
@@ -248,9 +259,6 @@ class Run:
         if self.phases is not None:
             mdp = self.phases[0].mdp
             check_steps(self.steps, [(p.alpha, p.steps) for p in self.phases])
-            if budget is not None:
-                raise QGreedyUCBError("power_budget: a run with an alpha_schedule cannot have "
-                                      "a power budget yet; run each phase's budget alone")
         self.settings.check_mdp(mdp)
         self.grid = checkpoint_grid(self.steps, checkpoints_per_decade)
         self.budget = budget
@@ -264,6 +272,18 @@ class Run:
                                       f"{type(budget).__name__}")
             self.form = form_of(self.algo)
             self.form.check(self.settings)
+            if self.phases is not None:  # each phase its own budget (or the run's) and P1
+                self.phase_targets = []
+                for i, p in enumerate(self.phases):
+                    try:
+                        self.phase_targets.append(budget_target(
+                            p.mdp, budget.power_budget if p.power_budget is None
+                            else p.power_budget))
+                    except QGreedyUCBError as exc:
+                        raise QGreedyUCBError(f"alpha_schedule: phase {i + 1}: {exc}") \
+                            from None
+                target = self.phase_targets[0]
+                self.budget = budget = replace(budget, power_budget=target.power_budget)
             self.target = target if target is not None else budget_target(
                 mdp, budget.power_budget)
             mdp = self.target.lagrangian
@@ -271,10 +291,13 @@ class Run:
             plans = self.form.plan_steps(self.steps)
             self.grid_plans = plans[plans <= self.steps]
         self.mdp = mdp
+        self.phase_mdps = [] if self.phases is None else [
+            t.lagrangian for t in self.phase_targets] if budget is not None else [
+            p.mdp for p in self.phases]
         if self.phases is not None and len(self.phases) > 1:
             if phase_optima is None:
                 phase_optima = [(s.gain, s.greedy) for s in
-                                (policy_iteration(p.mdp) for p in self.phases)]
+                                (policy_iteration(m) for m in self.phase_mdps)]
             self.phase_optima = [(float(g), np.ascontiguousarray(p, dtype=np.int64))
                                  for g, p in phase_optima]
             self.phase_starts = np.cumsum([0] + [p.steps for p in self.phases[:-1]])
@@ -407,9 +430,17 @@ class Run:
         learner that holds the costs it knows gets the new phase's)."""
         assert self.phases is not None
         self.state["phase"] = i
-        self.mdp = self.phases[i].mdp
+        self.mdp = self.phase_mdps[i]
         self.optimal_gain, self.optimal_policy = self.phase_optima[i]
         self.shadow = policy_rows(self.mdp, self.optimal_policy)
+        if self.budget is not None and self.form is not None:  # the phase's budget and P1
+            self.target = self.phase_targets[i]
+            self.budget = replace(self.budget, power_budget=self.target.power_budget)
+            self.params[len(self.params) - len(BUDGET_KEYS) + E_INDEX] = \
+                self.target.power_budget
+            work = self.state["work"]
+            if isinstance(work[-1], np.ndarray) and work[-1].shape == (BUDGET_STATE_SIZE,):
+                work[-1][LAGRANGE] = self.target.multiplier
         if enter and self.algo.on_phase is not None:
             work = self.state["work"] if self.adapt is None else self.state["work"][0]
             self.algo.on_phase(work, self.mdp, self.optimal_policy)
@@ -502,7 +533,7 @@ class Run:
         # the phase of each checkpoint: phase i holds the steps start_i + 1 .. start_{i+1}
         which = (np.searchsorted(self.phase_starts, t, side="left") - 1).clip(0) if staged \
             else np.zeros(len(t), dtype=np.int64)
-        mdps = [p.mdp for p in self.phases] if staged and self.phases else [self.mdp]
+        mdps = self.phase_mdps if staged else [self.mdp]
         cache: dict[tuple[int, bytes], float] = {}
         gains = np.empty(len(t))
         for i, pol in enumerate(greedy):
@@ -516,23 +547,38 @@ class Run:
         extra: dict[str, Any] = {}
         if self.form is not None:
             assert self.target is not None and self.budget is not None
+            targets = self.phase_targets if staged else [self.target]
+            lam = np.array([tg.multiplier for tg in targets])[which]
             power = np.asarray(self.records["power_sum"], dtype=float)
-            # reward = -(delay + lambda* power): the delay sum follows from the two sums
-            delay = -sums - self.target.multiplier * power
-            exact: dict[bytes, tuple[float, float]] = {}
+            # Since the phase began (the run, without phases): reward = -(delay + lambda*
+            # power), so the delay sum follows from the two sums.
+            start = self.phase_starts[which] if staged else np.zeros(len(t), dtype=np.int64)
+            at = {0: (0.0, 0.0), **{int(x): (float(r), float(p))
+                                    for x, r, p in zip(t, sums, power, strict=True)}}
+            r0 = np.array([at[int(x)][0] for x in start])
+            p0 = np.array([at[int(x)][1] for x in start])
+            span = np.maximum(t - start, 1)
+            delay = (-(sums - r0) - lam * (power - p0)) / span
+            exact: dict[tuple[int, bytes], tuple[float, float]] = {}
             pd_, pp_ = np.empty(len(t)), np.empty(len(t))
             for i, pol in enumerate(self.records["policy"]):
-                pkey = np.asarray(pol).tobytes()
+                pkey = (int(which[i]), np.asarray(pol).tobytes())
                 if pkey not in exact:
-                    sol = evaluate(self.mdp, np.asarray(pol))
+                    sol = evaluate(mdps[pkey[0]], np.asarray(pol))
                     exact[pkey] = (sol.cost, sol.power)
                 pd_[i], pp_[i] = exact[pkey]
                 if self.form.randomised:
-                    gains[i] = -(pd_[i] + self.target.multiplier * pp_[i])
-            extra = {"budget": {**self.budget.as_dict(), **self.target.to_dict()},
-                     "delay": delay / np.maximum(t, 1), "power": power / np.maximum(t, 1),
+                    gains[i] = -(pd_[i] + lam[i] * pp_[i])
+            first = targets[0]
+            extra = {"budget": {**self.budget.as_dict(), **first.to_dict(),
+                                "power_budget": first.power_budget},
+                     "delay": delay, "power": (power - p0) / span,
                      "multiplier": np.asarray(self.records["multiplier"], dtype=float),
                      "policy_delay": pd_, "policy_power": pp_}
+            if staged:
+                extra["optimal_delay_at"] = np.array([tg.delay for tg in targets])[which]
+                extra["power_budget_at"] = np.array([tg.power_budget
+                                                     for tg in targets])[which]
         optimal = gains >= best - tol * (1.0 + np.abs(best))
         converged_at = None
         if len(t) and optimal[-1]:
@@ -544,6 +590,19 @@ class Run:
             extra["phase_gain"] = best
             expected = self._expected_reward(t)
             extra["phases"] = self._phase_summaries(t, which, optimal, coupled)
+            if self.form is not None:
+                for i, summary in enumerate(extra["phases"]):
+                    tg = self.phase_targets[i]
+                    last = np.flatnonzero(which == i)
+                    summary.update(tg.to_dict())
+                    if last.size:
+                        j = last[-1]
+                        summary.update({
+                            "delay": float(extra["delay"][j]),
+                            "power": float(extra["power"][j]),
+                            "delay_excess": float(extra["delay"][j] / tg.delay - 1.0),
+                            "power_excess": float(extra["power"][j] / tg.power_budget - 1.0),
+                            "multiplier": float(extra["multiplier"][j])})
         return Trace(
             algorithm=self.algo.name, settings=self.settings.as_dict(), seed=self.seed,
             steps=self.steps, t=t, average_reward=sums / np.maximum(t, 1),
@@ -617,8 +676,9 @@ def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None,
     extra: dict[str, Any] = {"budget": budget, "target": target, "adapt": adapt}
     if phases is not None:
         extra["phases"] = list(phases)
-        extra["phase_optima"] = [(s.gain, s.greedy) for s in
-                                 (policy_iteration(p.mdp) for p in phases)]
+        if budget is None:  # under a budget each run solves its phases' Lagrangian systems
+            extra["phase_optima"] = [(s.gain, s.greedy) for s in
+                                     (policy_iteration(p.mdp) for p in phases)]
     Run(mdp, algorithm, settings, steps=steps, optimal=optimal,
         **extra)  # refuse bad input up front
     tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal, extra)

@@ -207,6 +207,23 @@ def budget_options(func: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def study_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """The options every study command (frontier, budget, traffic) shares: --force,
+    --backend, --workers, --no-progress, --json."""
+    options: list[Callable[..., Any]] = [
+        click.option("--force", is_flag=True,
+                     help="Write into a folder the toolkit did not create."),
+        click.option("--backend", type=click.Choice(BACKENDS), default="local",
+                     show_default=True),
+        click.option("--workers", default=None, type=int,
+                     help="Processes [default: all cores]."),
+        click.option("--no-progress", is_flag=True, help="No progress bar."),
+        json_option]
+    for option in reversed(options):
+        func = option(func)
+    return func
+
+
 def json_option(func: Callable[..., Any]) -> Callable[..., Any]:
     return click.option("--json", "as_json", is_flag=True,
                         help="Print one JSON object on stdout.")(func)
@@ -726,11 +743,7 @@ def reproduce(mode: str, out: str, force: bool, backend: str, workers: int | Non
               help="Only these learners (repeatable) [default: all but 'fixed'].")
 @click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
 @click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
-@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
-@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
-@json_option
+@study_options
 def frontier(mode: str, out: str, systems: tuple[str, ...], learners: tuple[str, ...],
              steps: str | None, seeds: int | None, force: bool, backend: str,
              workers: int | None, no_progress: bool, as_json: bool) -> None:
@@ -774,11 +787,7 @@ def frontier(mode: str, out: str, systems: tuple[str, ...], learners: tuple[str,
               help="Only these multiplier rules (repeatable) [default: all three].")
 @click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
 @click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
-@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
-@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
-@json_option
+@study_options
 def budget(mode: str, out: str, learners: tuple[str, ...], rules: tuple[str, ...],
            steps: str | None, seeds: int | None, force: bool, backend: str,
            workers: int | None, no_progress: bool, as_json: bool) -> None:
@@ -824,11 +833,7 @@ def budget(mode: str, out: str, learners: tuple[str, ...], rules: tuple[str, ...
               type=click.Choice(["none", "window", "restart"]),
               help="Only these adapt variants (repeatable) [default: all three].")
 @click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
-@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
-@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
-@json_option
+@study_options
 def traffic(mode: str, out: str, learners: tuple[str, ...], variants: tuple[str, ...],
             seeds: int | None, force: bool, backend: str, workers: int | None,
             no_progress: bool, as_json: bool) -> None:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ from .experiments.figures import bands
 from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
 from .experiments.store import claim_output, load_results
+from .experiments.study import Study
 from .io import atomic_path, write_json_atomic, write_text_atomic
 from .system import QueueSystem
 
@@ -159,19 +159,7 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
-@dataclass
-class Frontier:
-    """What :func:`run_frontier` wrote."""
-
-    out: Path
-    rows: list[dict[str, Any]]
-    figures: list[Path]
-    seconds: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"out": str(self.out), "rows": self.rows, "seconds": self.seconds,
-                "figures": [str(p) for p in self.figures],
-                "table": str(self.out / "frontier.md")}
+Frontier = Study  # what run_frontier returns
 
 
 def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
@@ -220,7 +208,7 @@ def run_frontier(out: str | Path = "frontier", *, mode: str = "quick", steps: in
             run_experiment(exp, root / "results", backend=backend, workers=workers,
                            progress=progress)
         rows, written = write_frontier(root, root / "results", exps, n_steps, n_seeds)
-    return Frontier(root, rows, written, time.perf_counter() - start)
+    return Study(root, rows, written, time.perf_counter() - start, "frontier.md")
 
 
 def write_frontier(out: Path, results: Path, exps: list[Any], steps: int, seeds: int,

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +32,7 @@ from .experiments.aggregate import bootstrap_ci
 from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
 from .experiments.store import claim_output, load_results
+from .experiments.study import Study
 from .io import atomic_path, write_json_atomic, write_text_atomic
 from .learn.budget import RULES
 from .system import QueueSystem
@@ -293,21 +293,6 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None) -> 
     return written
 
 
-@dataclass
-class BudgetStudy:
-    """What :func:`run_budget` wrote."""
-
-    out: Path
-    rows: list[dict[str, Any]]
-    figures: list[Path]
-    seconds: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"out": str(self.out), "rows": self.rows, "verdict": verdict(self.rows),
-                "seconds": self.seconds, "figures": [str(p) for p in self.figures],
-                "table": str(self.out / "budget.md")}
-
-
 def write_budget(out: Path, results: Path, exp: Any, figure_dir: Path | None = None
                  ) -> tuple[list[dict[str, Any]], list[Path]]:
     """The table (``budget.md``, ``.csv``, ``.json`` in ``out``) and figures of the runs of
@@ -335,7 +320,7 @@ def run_budget(out: str | Path = "budget", *, mode: str = "quick", steps: int | 
                seeds: int | None = None, learners: list[str] | None = None,
                rules: list[str] | None = None, backend: str = "local",
                workers: int | None = None, progress: bool = True,
-               force: bool = False) -> BudgetStudy:
+               force: bool = False) -> Study:
     """Run the budget study into ``out`` (resumable) and write its table and figures.
 
     Args:
@@ -354,4 +339,4 @@ def run_budget(out: str | Path = "budget", *, mode: str = "quick", steps: int | 
         run_experiment(exp, root / "results", backend=backend, workers=workers,
                        progress=progress)
         rows, written = write_budget(root, root / "results", exp)
-    return BudgetStudy(root, rows, written, time.perf_counter() - start)
+    return Study(root, rows, written, time.perf_counter() - start, "budget.md", verdict(rows))

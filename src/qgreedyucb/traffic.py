@@ -24,7 +24,6 @@ import json
 import math
 import time
 import tomllib
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ from .experiments.figures import phase_figure
 from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
 from .experiments.store import claim_output, load_results
+from .experiments.study import Study
 from .io import atomic_path, write_json_atomic, write_text_atomic
 
 FILE = "changing_traffic.toml"
@@ -199,21 +199,6 @@ def verdict(rows: list[dict[str, Any]]) -> str:
     return " ".join(parts)
 
 
-@dataclass
-class TrafficStudy:
-    """What :func:`run_traffic` wrote."""
-
-    out: Path
-    rows: list[dict[str, Any]]
-    figures: list[Path]
-    seconds: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"out": str(self.out), "rows": self.rows, "verdict": verdict(self.rows),
-                "seconds": self.seconds, "figures": [str(p) for p in self.figures],
-                "table": str(self.out / "traffic.md")}
-
-
 def write_traffic(out: Path, results: Path, exp: Any, figure_dir: Path | None = None
                   ) -> tuple[list[dict[str, Any]], list[Path]]:
     """The table (``traffic.md``, ``.csv``, ``.json`` in ``out``) and the figure of the runs
@@ -245,7 +230,7 @@ def write_traffic(out: Path, results: Path, exp: Any, figure_dir: Path | None = 
 def run_traffic(out: str | Path = "traffic", *, mode: str = "quick", seeds: int | None = None,
                 learners: list[str] | None = None, variants: list[str] | None = None,
                 backend: str = "local", workers: int | None = None, progress: bool = True,
-                force: bool = False) -> TrafficStudy:
+                force: bool = False) -> Study:
     """Run the traffic study into ``out`` (resumable) and write its table and figure.
 
     Args:
@@ -262,4 +247,4 @@ def run_traffic(out: str | Path = "traffic", *, mode: str = "quick", seeds: int 
         run_experiment(exp, root / "results", backend=backend, workers=workers,
                        progress=progress)
         rows, written = write_traffic(root, root / "results", exp)
-    return TrafficStudy(root, rows, written, time.perf_counter() - start)
+    return Study(root, rows, written, time.perf_counter() - start, "traffic.md", verdict(rows))

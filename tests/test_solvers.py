@@ -250,3 +250,21 @@ def test_every_corner_is_optimal_on_its_lambda_interval_by_a_cold_solve(system: 
         assert cold.cost + lam * cold.power == pytest.approx(v.cost + lam * v.power, rel=1e-9)
         assert tuple(int(a) for a in cold.greedy) == v.policy or math.isclose(
             cold.power, v.power, rel_tol=1e-9)
+
+
+def test_tradeoff_curve_where_two_candidates_have_almost_the_same_power() -> None:
+    """B=50, M=5, C=8, alpha=0.5 once met a candidate whose power equals an end's to 1e-13:
+    the slope between them was about -2e14 (and the solve refused the negative lambda)."""
+    from qgreedyucb.solve import policy_iteration, tradeoff_curve
+
+    mdp = QueueSystem(50, 5, 8, 0.5).mdp()
+    curve = tradeoff_curve(mdp)
+    powers = np.array([v.power for v in curve])
+    costs = np.array([v.cost for v in curve])
+    assert len(curve) > 50 and np.all(np.diff(powers) < 0) and np.all(np.diff(costs) > 0)
+    slopes = -np.diff(costs) / np.diff(powers)
+    assert np.all(np.diff(slopes) > -1e-9)  # convex
+    for v in curve[1:-1:10]:  # each corner is P2-optimal inside its lambda interval
+        lam = 0.5 * (v.lam_min + v.lam_max)
+        best = policy_iteration(mdp.with_weights(lam))
+        assert -(v.cost + lam * v.power) == pytest.approx(best.gain, rel=1e-9, abs=1e-9)

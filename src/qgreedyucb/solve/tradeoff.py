@@ -107,8 +107,11 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
             cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
             line = left.cost + lam * left.power
             value = cand.cost + lam * cand.power
-            if value < line - tol * max(1.0, abs(line)) and cand.power not in (left.power,
-                                                                              right.power):
+            # A candidate with (almost) the power of an end is that end again, or a tie: the
+            # slope to it would be meaningless (about 0/0).
+            distinct = all(abs(cand.power - end.power) > tol * max(1.0, abs(end.power))
+                           for end in (left, right))
+            if value < line - tol * max(1.0, abs(line)) and distinct:
                 segments.append((cand, right))
                 segments.append((left, cand))  # popped first: corners come out in order
             else:

@@ -107,10 +107,12 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
             cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
             line = left.cost + lam * left.power
             value = cand.cost + lam * cand.power
-            # A candidate with (almost) the power of an end is that end again, or a tie: the
-            # slope to it would be meaningless (about 0/0).
-            distinct = all(abs(cand.power - end.power) > tol * max(1.0, abs(end.power))
-                           for end in (left, right))
+            # A candidate between the ends has more power than the right end and less than
+            # the left: one that rounding puts (almost) on an end's power would give a
+            # negative or infinite slope (it happened with -2e14): the segment is the curve.
+            distinct = cand.power not in (left.power, right.power) and all(
+                0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right))
+            ) if left.power > cand.power > right.power else False
             if value < line - tol * max(1.0, abs(line)) and distinct:
                 segments.append((cand, right))
                 segments.append((left, cand))  # popped first: corners come out in order

@@ -77,9 +77,8 @@ def _rule_by_hand(budget: BudgetSettings, powers: np.ndarray) -> tuple[np.ndarra
         if budget.multiplier_rule == "queue":
             z = max(0.0, z + p - E)
             lam = z / budget.v
-        elif budget.multiplier_rule == "dual":  # the step is fixed per block of 256 slots
-            first = (t - 1) // 256 * 256 + 1
-            lam = max(0.0, lam + budget.eta0 * first ** -budget.eta_exponent * (p - E))
+        elif budget.multiplier_rule == "dual":
+            lam = max(0.0, lam + budget.eta0 * t ** -budget.eta_exponent * (p - E))
         elif budget.multiplier_rule == "pid":
             old = smooth
             smooth = old + budget.smoothing * (p - old)
@@ -98,9 +97,9 @@ def _rule_by_hand(budget: BudgetSettings, powers: np.ndarray) -> tuple[np.ndarra
     ("queue", {"v": 20.0, "multiplier_start": 0.3})])
 def test_multiplier_rules_step_by_step(b12, rule: str, extra: dict[str, float]) -> None:
     budget = BudgetSettings(power_budget=6.0, multiplier_rule=rule, **extra)
-    run = Run(b12, "qlearning", steps=600, seed=5, budget=budget)
+    run = Run(b12, "qlearning", steps=300, seed=5, budget=budget)
     sums, lams, zs = [0.0], [], []
-    for t in range(1, 601):
+    for t in range(1, 301):
         run.run(until=t)
         st = run.state["work"][STATE]
         sums.append(st[POWER_SUM])

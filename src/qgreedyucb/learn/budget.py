@@ -14,8 +14,7 @@ traffic. The constrained form of a learner therefore learns two things at once:
   - ``queue``: a virtual power queue ``Z <- max(0, Z + p_t - E)``, ``lambda = Z / V``
     (drift-plus-penalty, Neely 2010);
   - ``dual``: projected dual ascent ``lambda <- [lambda + eta_t (p_t - E)]+`` with
-    ``eta_t = eta0 / t0**eta_exponent``, slower than the tables' steps, where ``t0`` is the
-    first slot of ``t``'s block of :data:`ETA_BLOCK` slots (a power every slot cost 8 ns);
+    ``eta_t = eta0 / t**eta_exponent``, slower than the tables' steps;
   - ``pid``: the PID Lagrangian of Stooke, Achiam, Abbeel (ICML 2020) on the running power
     ``P_t <- P_t + smoothing (p_t - P_t)``: with the error ``e = P_t - E``, the integral
     ``I <- max(0, I + e)`` and the derivative ``D = max(0, P_t - P_{t-1})``,
@@ -53,9 +52,8 @@ if TYPE_CHECKING:
 
 RULES = ("queue", "dual", "pid", "fixed")
 # work[STATE][...] of every constrained form
-LAMBDA, Z, POWER_SUM, LAGRANGE, INTEGRAL, SMOOTHED, ETA = range(7)
-STATE_SIZE = 7
-ETA_BLOCK = 256  # the dual rule's step is recomputed at slots 1, 257, 513, ...
+LAMBDA, Z, POWER_SUM, LAGRANGE, INTEGRAL, SMOOTHED = range(6)
+STATE_SIZE = 6
 
 
 def _check_nonnegative(name: str, value: float) -> None:
@@ -191,9 +189,7 @@ def multiplier_update(offset: int) -> Any:
             st[Z] = z
             lam = z / params[v_]
         elif rule == 1.0:  # dual
-            if t % ETA_BLOCK == 1 or st[ETA] == 0.0:
-                st[ETA] = params[eta0_] * math.exp(-params[kappa_] * math.log(t))
-            lam = st[LAMBDA] + st[ETA] * error
+            lam = st[LAMBDA] + params[eta0_] * math.exp(-params[kappa_] * math.log(t)) * error
             if lam < 0.0:
                 lam = 0.0
         elif rule == 2.0:  # pid

@@ -262,6 +262,10 @@ def test_the_budget_may_change_by_phase() -> None:
                 budget=BudgetSettings(power_budget=7.0)).run().trace()
     for key in ("average_reward", "delay", "power", "multiplier", "coupled_regret"):
         assert np.array_equal(getattr(staged, key), getattr(plain, key)), key
+    lp = Run(phases[0].mdp, "certainty", steps=200_000, seed=0, phases=phases,
+             budget=BudgetSettings(power_budget=6.0)).run().trace()
+    assert [p["power_budget"] for p in lp.phases] == [6.0, 7.0]
+    assert abs(lp.phases[1]["power_excess"]) < 0.02  # it re-plans when told its new budget
     with pytest.raises(QGreedyUCBError, match=r"phase 2: power_budget=1\.0: infeasible"):
         Run(phases[0].mdp, "qlearning", steps=200_000,
             phases=build_phases(B12, parse_schedule("0.4:100000:6,0.4:100000:1")),

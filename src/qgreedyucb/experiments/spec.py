@@ -141,13 +141,18 @@ class RunSpec:
     @property
     def label(self) -> str:
         """The system's label (with the power budget in place of lam for a budget run, and
-        every phase's alpha for traffic in phases: ``B12-M5-C5-a0.3-0.5-0.4-lam1``)."""
-        text = self.queue().label(self.settings.get("power_budget"))
+        every phase's alpha, and budget, for traffic in phases:
+        ``B12-M5-C5-a0.3-0.5-0.4-lam1``, ``B12-M5-C5-a0.4-0.4-E6-7``)."""
+        budget = self.settings.get("power_budget")
+        text = self.queue().label(budget)
         schedule = self.schedule
         if schedule is not None:
             first = f"-a{self.queue().label().split('-a', 1)[1].split('-', 1)[0]}-"
-            text = text.replace(first, "-a" + "-".join(f"{a:g}" for a, _ in schedule) + "-",
+            text = text.replace(first, "-a" + "-".join(f"{p[0]:g}" for p in schedule) + "-",
                                 1)
+            if budget is not None and has_budgets(schedule):
+                text = text.replace(f"-E{budget:g}", "-E" + "-".join(
+                    f"{p[2]:g}" for p in schedule), 1)
         return text
 
     @property

@@ -441,7 +441,10 @@ class Run:
             work = self.state["work"]
             if isinstance(work[-1], np.ndarray) and work[-1].shape == (BUDGET_STATE_SIZE,):
                 work[-1][LAGRANGE] = self.target.multiplier
-        if enter and self.algo.on_phase is not None:
+            if enter:  # the scheduler is told its new budget: a planner plans for it now
+                self.form.replan(self.state, self.mdp, self.settings, self.budget)
+        # (a constrained form holds its own arrays and reads the phase's costs from self.mdp)
+        if enter and self.algo.on_phase is not None and self.form is None:
             work = self.state["work"] if self.adapt is None else self.state["work"][0]
             self.algo.on_phase(work, self.mdp, self.optimal_policy)
 

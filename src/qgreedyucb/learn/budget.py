@@ -235,19 +235,26 @@ def start_state(budget: BudgetSettings, target: Target) -> np.ndarray:
 # ``T[x, a] + lambda U[x, a]``, delay + lambda * power.
 
 @njit(inline="always")
+def _combined_max(T, U, lam, x, valid, n_valid):
+    """The valid action of ``x`` with the largest ``T + lam U`` (lowest on ties) and that
+    value."""
+    arg = valid[x, 0]
+    best = T[x, arg] + lam * U[x, arg]
+    for j in range(1, n_valid[x]):
+        a = valid[x, j]
+        v = T[x, a] + lam * U[x, a]
+        if v > best:
+            best = v
+            arg = a
+    return arg, best
+
+
+@njit(inline="always")
 def combined_best(Q, x, valid, n_valid, work, which):
     """``Q[x, a*]`` at the action ``a*`` maximising the combined value (lowest on ties:
     tied actions have the same combined value, so the sum of both tables does not depend on
     which one is read)."""
-    U, lam = work[0][which], work[1][LAMBDA]
-    arg = valid[x, 0]
-    best = Q[x, arg] + lam * U[x, arg]
-    for j in range(1, n_valid[x]):
-        a = valid[x, j]
-        v = Q[x, a] + lam * U[x, a]
-        if v > best:
-            best = v
-            arg = a
+    arg, _ = _combined_max(Q, work[0][which], work[1][LAMBDA], x, valid, n_valid)
     return Q[x, arg]
 
 
@@ -284,13 +291,7 @@ def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
 def combined_is_greedy(Q, x, a, valid, n_valid, work, which):
     """Whether ``a`` maximises the combined value of ``x``."""
     U, lam = work[0][which], work[1][LAMBDA]
-    j0 = valid[x, 0]
-    best = Q[x, j0] + lam * U[x, j0]
-    for j in range(1, n_valid[x]):
-        b = valid[x, j]
-        v = Q[x, b] + lam * U[x, b]
-        if v > best:
-            best = v
+    _, best = _combined_max(Q, U, lam, x, valid, n_valid)
     return Q[x, a] + lam * U[x, a] == best
 
 
@@ -305,17 +306,9 @@ COMBINED = (combined_best, combined_argmax, combined_is_greedy)
 @njit(inline="always")
 def recorded_best(Q, x, valid, n_valid, work, which):
     """:func:`combined_best`, recording the action it read."""
-    U, lam, seen, count = work[0][which], work[1][LAMBDA], work[2], work[3]
-    arg = valid[x, 0]
-    best = Q[x, arg] + lam * U[x, arg]
-    for j in range(1, n_valid[x]):
-        a = valid[x, j]
-        v = Q[x, a] + lam * U[x, a]
-        if v > best:
-            best = v
-            arg = a
-    seen[count[0]] = arg
-    count[0] += 1
+    arg, _ = _combined_max(Q, work[0][which], work[1][LAMBDA], x, valid, n_valid)
+    work[2][work[3][0]] = arg
+    work[3][0] += 1
     return Q[x, arg]
 
 
@@ -502,9 +495,7 @@ class LinearProgramForm(Form):
 
     randomised = True
 
-    def __init__(self, prior_index: int) -> None:
-        self.prior_index = prior_index
-
+    def __init__(self) -> None:
         @njit(inline="always")
         def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                    params, work, rng):

@@ -161,7 +161,7 @@ def constrained() -> Any:
     """Under a power budget: the P1 linear program of the estimate (budget.py)."""
     from .budget import LinearProgramForm
 
-    return LinearProgramForm(PRIOR)
+    return LinearProgramForm()
 
 
 def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray

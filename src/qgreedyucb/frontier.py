@@ -26,12 +26,11 @@ from typing import Any
 import numpy as np
 
 from .errors import QGreedyUCBError
-from .experiments.aggregate import bootstrap_ci
 from .experiments.figures import bands
 from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
 from .experiments.store import claim_output, load_results
-from .experiments.study import Study
+from .experiments.study import Study, interval_of, interval_text
 from .io import atomic_path, write_json_atomic, write_text_atomic
 from .system import QueueSystem
 
@@ -96,8 +95,7 @@ def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[st
             values = (cp[cp["t"] == t].set_index("id")["coupled_regret"]
                       .reindex(g["id"]).to_numpy(float))
             at[t] = values
-            mean, low, high = bootstrap_ci(values, confidence)
-            row[f"R@{t:.0e}"] = {"mean": mean, "low": low, "high": high}
+            row[f"R@{t:.0e}"] = interval_of(values, confidence)
         if len(decades) > SLOPE_DECADES:
             t0, t1 = decades[-1 - SLOPE_DECADES], decades[-1]
             value = slope(np.array([t0, t1]), np.array([at[t0].mean(), at[t1].mean()]))
@@ -121,15 +119,6 @@ def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[st
     return rows
 
 
-def _fmt(cell: dict[str, float], digits: str = "{:.3g}") -> str:
-    if not math.isfinite(cell["mean"]):
-        return "n/a"
-    if cell["low"] == cell["high"]:
-        return digits.format(cell["mean"])
-    return (f"{digits.format(cell['mean'])} [{digits.format(cell['low'])}, "
-            f"{digits.format(cell['high'])}]")
-
-
 def system_tables(rows: list[dict[str, Any]]) -> list[tuple[str, list[str], list[list[str]]]]:
     """The table, one ``(title, header, cells)`` per system."""
     out = []
@@ -140,8 +129,8 @@ def system_tables(rows: list[dict[str, Any]]) -> list[tuple[str, list[str], list
                 + ["slope", "optimal", "M steps/s"])
         cells = []
         for r in mine:
-            line = [r["learner"], r["family"]] + [_fmt(r[k]) for k in decades]
-            line += [_fmt(r["slope"], "{:.2f}") if "slope" in r else "n/a",
+            line = [r["learner"], r["family"]] + [interval_text(r[k]) for k in decades]
+            line += [interval_text(r["slope"], "{:.2f}") if "slope" in r else "n/a",
                      f"{r['optimal']:.0%}", f"{r['steps_per_second'] / 1e6:.3g}"]
             cells.append(line)
         title = f"{system} ({mine[0]['seeds']} seeds, {mine[0]['steps']:.0e} steps)"

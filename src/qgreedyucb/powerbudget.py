@@ -20,7 +20,6 @@ against t) to ``OUT/figures``.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -28,11 +27,10 @@ from typing import Any
 import numpy as np
 
 from .errors import QGreedyUCBError
-from .experiments.aggregate import bootstrap_ci
 from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
 from .experiments.store import claim_output, load_results
-from .experiments.study import Study
+from .experiments.study import Study, interval_of, interval_text
 from .io import atomic_path, write_json_atomic, write_text_atomic
 from .learn.budget import RULES
 from .system import QueueSystem
@@ -95,11 +93,6 @@ def claim_rows(rows: list[dict[str, Any]], learner: str = "qgreedyucb"
     return [r for r in rows if r["learner"] == learner and r["rule"] == rule]
 
 
-def _interval(values: np.ndarray) -> dict[str, float]:
-    mean, low, high = bootstrap_ci(values)
-    return {"mean": mean, "low": low, "high": high}
-
-
 def table(runs: Any) -> list[dict[str, Any]]:
     """One row per (budget, learner, rule), in the study's order, with the target check."""
     runs = runs[runs["power_budget"].notna()].copy()
@@ -114,8 +107,8 @@ def table(runs: Any) -> list[dict[str, Any]]:
             "steps": int(g["steps"].min()),
             "optimal_delay": float(g["optimal_delay"].iloc[0]),
             "optimal_multiplier": float(g["optimal_multiplier"].iloc[0]),
-            "delay_excess": {**_interval(de), "worst": float(de[np.argmax(np.abs(de))])},
-            "power_excess": {**_interval(pe), "worst": float(pe[np.argmax(np.abs(pe))])},
+            "delay_excess": {**interval_of(de), "worst": float(de[np.argmax(np.abs(de))])},
+            "power_excess": {**interval_of(pe), "worst": float(pe[np.argmax(np.abs(pe))])},
             "multiplier": float(g["multiplier"].mean()),
             "policy_delay": float(g["policy_delay"].mean()),
             "policy_power": float(g["policy_power"].mean()),
@@ -158,11 +151,8 @@ def best_rules(rows: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
 
 
 def percent(cell: dict[str, float]) -> str:
-    if not math.isfinite(cell["mean"]):
-        return "n/a"
-    if cell["low"] == cell["high"]:
-        return f"{cell['mean']:+.2%}"
-    return f"{cell['mean']:+.2%} [{cell['low']:+.2%}, {cell['high']:+.2%}]"
+    """An excess cell as signed percentages, ``+0.42% [+0.31%, +0.59%]``."""
+    return interval_text(cell, "{:+.2%}")
 
 
 HEADER = ["E", "learner", "rule", "delay excess [95% CI]", "worst seed", "power excess "
@@ -211,7 +201,8 @@ def verdict(rows: list[dict[str, Any]]) -> str:
     return " ".join(parts)
 
 
-def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None) -> list[Path]:
+def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None,
+            rows: list[dict[str, Any]] | None = None) -> list[Path]:
     """The delay-power plane (exact curve, targets, the learners' running paths, mean over
     seeds) and lambda_t against t with lambda* marked; ``rule``: draw the model-free
     learners under this rule only (default: each learner's best)."""
@@ -222,7 +213,8 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None) -> 
     if not len(runs):
         return []
     runs["rule"] = rule_column(runs)
-    rows = table(runs)
+    if rows is None:
+        rows = table(runs)
     keep: set[tuple[float, str, str]] = set()
     for E in dict.fromkeys(r["power_budget"] for r in rows):
         for learner in dict.fromkeys(r["learner"] for r in rows):
@@ -312,7 +304,7 @@ def write_budget(out: Path, results: Path, exp: Any, figure_dir: Path | None = N
                                             "verdict": verdict(rows)})
     with atomic_path(out / "budget.csv") as tmp:
         pd.json_normalize(rows).to_csv(tmp, index=False)
-    written = figures(runs, checkpoints, figure_dir or out / "figures")
+    written = figures(runs, checkpoints, figure_dir or out / "figures", rows=rows)
     return rows, written
 
 

@@ -33,6 +33,7 @@ from .experiments import (
 )
 from .experiments.run import write_tables
 from .experiments.store import claim_output, versions
+from .experiments.study import interval_text
 from .io import write_json_atomic, write_text_atomic
 from .learn.budget import BudgetSettings
 from .solve import evaluate, policy_iteration, threshold_policies, tradeoff_curve
@@ -467,7 +468,7 @@ def claim_adapts(rows: list[dict[str, Any]] | None) -> Claim | None:
     measured = "; ".join(
         f"α={p['alpha']:g}: back for good in {p['recovered']}/{seeds} seeds "
         f"({p['within']} within 10⁵ slots)" for p in plain["phases"])
-    measured += f"; total coupled regret {traffic.interval(plain['coupled_regret'])}"
+    measured += f"; total coupled regret {interval_text(plain['coupled_regret'])}"
     text = "Q-greedyUCB adapts to changing traffic"
     if seeds < MIN_SEEDS:
         return Claim(text, ADAPT_PAPER, measured, NOT_ENOUGH,

@@ -21,7 +21,6 @@ optimum) to ``OUT/figures``.
 from __future__ import annotations
 
 import json
-import math
 import time
 import tomllib
 from importlib import resources
@@ -31,12 +30,11 @@ from typing import Any
 import numpy as np
 
 from .errors import QGreedyUCBError
-from .experiments.aggregate import bootstrap_ci
 from .experiments.figures import phase_figure
 from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
 from .experiments.store import claim_output, load_results
-from .experiments.study import Study
+from .experiments.study import Study, interval_of, interval_text
 from .io import atomic_path, write_json_atomic, write_text_atomic
 
 FILE = "changing_traffic.toml"
@@ -113,11 +111,10 @@ def table(runs: Any) -> list[dict[str, Any]]:
                 "coupled_regret": float(np.mean([ph[i]["coupled_regret"]
                                                  for ph in g["phases"]]))})
         total = g["coupled_regret"].to_numpy(float)
-        mean, low, high = bootstrap_ci(total)
         row: dict[str, Any] = {
             "learner": algorithm, "adapt": adapt, "seeds": len(g),
             "steps": int(g["steps"].min()), "phases": per_phase,
-            "coupled_regret": {"mean": mean, "low": low, "high": high},
+            "coupled_regret": interval_of(total),
             "steps_per_second": float(g["steps_per_second"].median())}
         if adapt != "none":
             pairs = [(c, plain.get((algorithm, s))) for c, s in zip(g["coupled_regret"],
@@ -130,14 +127,6 @@ def table(runs: Any) -> list[dict[str, Any]]:
     vorder = {v: i for i, v in enumerate(VARIANTS)}
     rows.sort(key=lambda r: (order.get(r["learner"], 99), vorder.get(r["adapt"], 99)))
     return rows
-
-
-def interval(cell: dict[str, float]) -> str:
-    if not math.isfinite(cell["mean"]):
-        return "n/a"
-    if cell["low"] == cell["high"]:
-        return f"{cell['mean']:.3g}"
-    return f"{cell['mean']:.3g} [{cell['low']:.3g}, {cell['high']:.3g}]"
 
 
 def header(rows: list[dict[str, Any]]) -> list[str]:
@@ -156,7 +145,7 @@ def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
             line.append(f"{p['within']}/{r['seeds']} ({median})")
         below = (f"{r['lower_than_plain']}/{r['paired_seeds']}" if "lower_than_plain" in r
                  else "-")
-        line += [interval(r["coupled_regret"]), below, f"{r['steps_per_second'] / 1e6:.3g}"]
+        line += [interval_text(r["coupled_regret"]), below, f"{r['steps_per_second'] / 1e6:.3g}"]
         out.append(line)
     return out
 
@@ -182,12 +171,12 @@ def verdict(rows: list[dict[str, Any]]) -> str:
         parts.append(f"Plain Q-greedyUCB is back on the phase's optimal policy for good by "
                      f"the end of the phases in {back} seeds (phase by phase) and within 10⁵ "
                      f"slots in {', '.join(str(p['within']) for p in plain['phases'])}; its "
-                     f"total coupled regret is {interval(plain['coupled_regret'])}.")
+                     f"total coupled regret is {interval_text(plain['coupled_regret'])}.")
         for adapt in ("window", "restart"):
             r = find("qgreedyucb", adapt)
             if r is not None:
-                parts.append(f"With adapt={adapt}: {interval(r['coupled_regret'])}, lower than "
-                             f"plain on {r['lower_than_plain']} of {r['paired_seeds']} "
+                parts.append(f"With adapt={adapt}: {interval_text(r['coupled_regret'])}, "
+                             f"lower than plain on {r['lower_than_plain']} of {r['paired_seeds']} "
                              "seeds.")
     for adapt in ("restart", "window"):
         c = find("certainty", adapt)
@@ -195,7 +184,7 @@ def verdict(rows: list[dict[str, Any]]) -> str:
             within = [p["within"] for p in c["phases"]]
             parts.append(f"Certainty with adapt={adapt} is back on each phase's optimum "
                          f"within 10⁵ slots in {', '.join(map(str, within))} of {c['seeds']} "
-                         f"seeds (total coupled regret {interval(c['coupled_regret'])}).")
+                         f"seeds (total coupled regret {interval_text(c['coupled_regret'])}).")
     return " ".join(parts)
 
 

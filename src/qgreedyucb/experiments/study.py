@@ -2,9 +2,30 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from .aggregate import bootstrap_ci
+
+
+def interval_of(values: Any, confidence: float = 0.95) -> dict[str, float]:
+    """A table cell: the mean of ``values`` and its bootstrap interval (:func:`bootstrap_ci`),
+    as ``{"mean", "low", "high"}``."""
+    mean, low, high = bootstrap_ci(values, confidence)
+    return {"mean": mean, "low": low, "high": high}
+
+
+def interval_text(cell: dict[str, float], digits: str = "{:.3g}") -> str:
+    """A cell of :func:`interval_of` as ``mean [low, high]`` (the mean alone when the
+    interval is empty; ``n/a`` when there is no mean)."""
+    if not math.isfinite(cell["mean"]):
+        return "n/a"
+    if cell["low"] == cell["high"]:
+        return digits.format(cell["mean"])
+    return (f"{digits.format(cell['mean'])} [{digits.format(cell['low'])}, "
+            f"{digits.format(cell['high'])}]")
 
 
 @dataclass

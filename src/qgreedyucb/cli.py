@@ -756,20 +756,33 @@ def frontier(mode: str, out: str, systems: tuple[str, ...], learners: tuple[str,
     runs are kept: running again resumes.
     """
     from .frontier import run_frontier, to_markdown
-    from .learn.runner import MAX_SEEDS, MAX_STEPS
 
-    if seeds is not None:
-        _check_range("seeds", seeds, 1, MAX_SEEDS)
-    n_steps = None if steps is None else _parse_count("steps", steps, MAX_STEPS)
+    n_steps = _study_size(steps, seeds)
     result = run_frontier(out, mode=mode, steps=n_steps, seeds=seeds,
                           systems=list(systems) or None, learners=list(learners) or None,
                           backend=backend, workers=workers, progress=not no_progress,
                           force=force)
+    _show_study(result, to_markdown(result.rows), as_json)
+
+
+def _study_size(steps: str | None, seeds: int | None) -> int | None:
+    """A study command's --steps (parsed; None: the mode's) after checking --seeds."""
+    from .learn.runner import MAX_SEEDS, MAX_STEPS
+
+    if seeds is not None:
+        _check_range("seeds", seeds, 1, MAX_SEEDS)
+    return None if steps is None else _parse_count("steps", steps, MAX_STEPS)
+
+
+def _show_study(result: Any, table: str, as_json: bool) -> None:
+    """What a study command prints: its JSON, or its table, its verdict and where it wrote."""
     if as_json:
         emit_json(result.to_dict())
         return
-    click.echo(to_markdown(result.rows))
-    click.echo(f"table: {result.out / 'frontier.md'}; figures: {result.out / 'figures'} "
+    click.echo(table)
+    if result.verdict:
+        click.echo(result.verdict)
+    click.echo(f"table: {result.out / result.table}; figures: {result.out / 'figures'} "
                f"({result.seconds:.0f} s)")
 
 
@@ -800,23 +813,14 @@ def budget(mode: str, out: str, learners: tuple[str, ...], rules: tuple[str, ...
     figures/budget_delay_power.png and budget_multiplier.png draw the paths. Finished runs
     are kept: running again resumes.
     """
-    from .learn.runner import MAX_SEEDS, MAX_STEPS
-    from .powerbudget import run_budget, to_markdown, verdict
+    from .powerbudget import run_budget, to_markdown
 
-    if seeds is not None:
-        _check_range("seeds", seeds, 1, MAX_SEEDS)
-    n_steps = None if steps is None else _parse_count("steps", steps, MAX_STEPS)
+    n_steps = _study_size(steps, seeds)
     result = run_budget(out, mode=mode, steps=n_steps, seeds=seeds,
                         learners=list(learners) or None, rules=list(rules) or None,
                         backend=backend, workers=workers, progress=not no_progress,
                         force=force)
-    if as_json:
-        emit_json(result.to_dict())
-        return
-    click.echo(to_markdown(result.rows))
-    click.echo(verdict(result.rows))
-    click.echo(f"table: {result.out / 'budget.md'}; figures: {result.out / 'figures'} "
-               f"({result.seconds:.0f} s)")
+    _show_study(result, to_markdown(result.rows), as_json)
 
 
 @cli.command("traffic")
@@ -846,21 +850,13 @@ def traffic(mode: str, out: str, learners: tuple[str, ...], variants: tuple[str,
     figures/phases_*.png draws the average reward since each phase began. Finished runs are
     kept: running again resumes.
     """
-    from .learn.runner import MAX_SEEDS
-    from .traffic import run_traffic, to_markdown, verdict
+    from .traffic import run_traffic, to_markdown
 
-    if seeds is not None:
-        _check_range("seeds", seeds, 1, MAX_SEEDS)
+    _study_size(None, seeds)
     result = run_traffic(out, mode=mode, seeds=seeds, learners=list(learners) or None,
                          variants=list(variants) or None, backend=backend, workers=workers,
                          progress=not no_progress, force=force)
-    if as_json:
-        emit_json(result.to_dict())
-        return
-    click.echo(to_markdown(result.rows))
-    click.echo(verdict(result.rows))
-    click.echo(f"table: {result.out / 'traffic.md'}; figure: {result.out / 'figures'} "
-               f"({result.seconds:.0f} s)")
+    _show_study(result, to_markdown(result.rows), as_json)
 
 
 BUG_HINT = ("this is a bug in qgreedyucb, not a problem with your input: please report it "

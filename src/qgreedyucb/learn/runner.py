@@ -254,7 +254,6 @@ class Run:
             raise QGreedyUCBError(f"seed={seed!r}: must be an integer >= 0")
         self.steps = int(steps)
         self.seed = int(seed)
-        self.checkpoints_per_decade = checkpoints_per_decade
         self.phases = list(phases) if phases else None
         if self.phases is not None:
             mdp = self.phases[0].mdp
@@ -266,6 +265,7 @@ class Run:
         self.form: Form | None = None
         self.target: Target | None = None
         self.act, self.update = self.algo.act, self.algo.update
+        self.grid_plans = np.zeros(0, dtype=np.int64)  # steps after which a form re-plans
         if budget is not None:
             if not isinstance(budget, BudgetSettings):
                 raise QGreedyUCBError(f"budget: expected BudgetSettings, got "
@@ -291,9 +291,11 @@ class Run:
             plans = self.form.plan_steps(self.steps)
             self.grid_plans = plans[plans <= self.steps]
         self.mdp = mdp
-        self.phase_mdps = [] if self.phases is None else [
-            t.lagrangian for t in self.phase_targets] if budget is not None else [
-            p.mdp for p in self.phases]
+        # the systems the loop runs on, phase by phase (under a budget: the Lagrangian ones)
+        self.phase_mdps: list[TabularMDP] = []
+        if self.phases is not None:
+            self.phase_mdps = ([t.lagrangian for t in self.phase_targets] if budget is not None
+                               else [p.mdp for p in self.phases])
         if self.phases is not None and len(self.phases) > 1:
             if phase_optima is None:
                 phase_optima = [(s.gain, s.greedy) for s in
@@ -395,7 +397,7 @@ class Run:
         nxt = int(self.grid[np.searchsorted(self.grid, self.t, side="right")])
         n = min(nxt - self.t, max_steps)
         form = self.form
-        plans = self.grid_plans if form is not None else np.zeros(0, dtype=np.int64)
+        plans = self.grid_plans
         if plans.size:
             i = np.searchsorted(plans, self.t, side="right")
             if i < plans.size:

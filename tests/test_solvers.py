@@ -268,3 +268,11 @@ def test_tradeoff_curve_where_two_candidates_have_almost_the_same_power() -> Non
         lam = 0.5 * (v.lam_min + v.lam_max)
         best = policy_iteration(mdp.with_weights(lam))
         assert -(v.cost + lam * v.power) == pytest.approx(best.gain, rel=1e-9, abs=1e-9)
+
+
+def test_tradeoff_curve_ends_break_ties_toward_the_curve() -> None:
+    """B=8, M=3, C=3, alpha=0.5: several policies have the least power 2.75; the curve must
+    end at the one with the least delay among them (2.5), not at another (2.833)."""
+    vertices = tradeoff_curve(QueueSystem(8, 3, 3, 0.5).mdp())
+    assert vertices[-1].power == pytest.approx(2.75)
+    assert vertices[-1].delay == pytest.approx(2.5)

@@ -73,6 +73,29 @@ def _solve_at(mdp: TabularMDP, lam: float, delay_weight: float = 1.0,
     return policy_iteration(mdp.with_weights(lam, delay_weight), initial=start)
 
 
+def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
+    """An end of the curve, tie-broken: the least delay and, among the policies that have
+    it, the least power (``least_delay``); or the least power and, among those, the least
+    delay. Solving at lam = 0 (or at delay weight 0) alone may return any of the tied
+    policies, and a tied one with more delay (power) lies off the curve."""
+    from .structure import optimal_action_sets
+
+    model = mdp.with_weights(0.0) if least_delay else mdp.with_weights(1.0, delay_weight=0.0)
+    sol = policy_iteration(model)
+    keep = optimal_action_sets(model, np.asarray(sol.bias), tol)
+    if keep.sum() == mdp.valid.sum():
+        return sol
+    tied = TabularMDP(valid=keep, next_state=mdp.next_state, next_prob=mdp.next_prob,
+                      delay=mdp.delay, power=mdp.power, drops=mdp.drops, lam=1.0,
+                      drop_penalty=mdp.drop_penalty, start_state=mdp.start_state,
+                      name=mdp.name)
+    # among the tied actions, the other objective alone
+    second = tied.with_weights(1.0, delay_weight=0.0) if least_delay else tied.with_weights(0.0)
+    return policy_iteration(second, initial=np.where(keep[np.arange(mdp.n_states),
+                                                          sol.greedy], sol.greedy,
+                                                     keep.argmax(axis=1)))
+
+
 def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10_000
                    ) -> list[Vertex]:
     """Vertices of the optimal delay-power curve, from least delay to least power.
@@ -94,8 +117,8 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
     # lambda keeps delay weight 1, so its delay and power are the original ones, and it starts
     # from the policy of the segment's more-power end (a near-optimal start: policy iteration
     # then takes a few iterations instead of about twenty).
-    first = point(_solve_at(mdp, 0.0))
-    last = point(_solve_at(mdp, 1.0, delay_weight=0.0))
+    first = point(_end(mdp, least_delay=True, tol=tol))
+    last = point(_end(mdp, least_delay=False, tol=tol))
     if abs(first.power - last.power) <= tol * max(1.0, abs(first.power)):
         corners = [first]
     else:

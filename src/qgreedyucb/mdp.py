@@ -22,24 +22,51 @@ class Exogenous:
     """The successor slot ``k`` read as an exogenous outcome (the queue: no batch, batch).
 
     A scheduler knows the post-decision map and the costs; it does not know ``law``. The
-    learners that use this structure (``certainty``, ``pds``) read ``post`` and the MDP's
-    successor and reward arrays, count the outcomes they see, and never read ``law``.
+    learners that use this structure (``certainty``, ``pds``) read ``post``, ``context`` and
+    the MDP's successor and reward arrays, count the outcomes they see in each context, and
+    never read ``law``.
+
+    The law of the outcome may depend on a *context*: the part of the state that no action
+    moves (the channel state and the arrival state of the general system; the paper's
+    system has one context). Outcome ``k`` means the same thing in every context (for the
+    queue: the batch size and the next channel and arrival states), and the next context
+    depends on the context and the outcome only, so two copies of the system that start in
+    the same context and see the same outcomes stay in the same context whatever they do.
 
     Attributes:
-        law: (K,) probability of each outcome, the same for every valid pair.
-        post: (S, A) int64, the post-decision state of each valid pair (the queue: ``q - c``);
-            the successor ``next_state[s, a, k]`` and the outcome's part of the reward
-            ``next_reward[s, a, k] - next_reward[s, a, 0]`` depend on ``(post[s, a], k)`` only.
+        law: (G, K) probability of outcome ``k`` in context ``g`` (a (K,) law is one
+            context), the same for every valid pair of that context.
+        post: (S, A) int64, the post-decision state of each valid pair (the queue: ``q - c``
+            with the channel and arrival state kept); the successor ``next_state[s, a, k]``
+            and the outcome's part of the reward ``next_reward[s, a, k] - next_reward[s, a,
+            0]`` depend on ``(post[s, a], k)`` only.
         names: a name per outcome.
+        context: (S,) int64, the context of each state (None: all 0).
     """
 
     law: np.ndarray
     post: np.ndarray
     names: tuple[str, ...]
+    context: np.ndarray | None = None
 
     @property
     def n_post(self) -> int:
         return int(self.post.max()) + 1
+
+    @property
+    def laws(self) -> np.ndarray:
+        """The law as a (G, K) array."""
+        return np.atleast_2d(np.asarray(self.law, dtype=float))
+
+    @property
+    def n_contexts(self) -> int:
+        return int(self.laws.shape[0])
+
+    def contexts(self, n_states: int) -> np.ndarray:
+        """(S,) int64 context of each state."""
+        if self.context is None:
+            return np.zeros(n_states, dtype=np.int64)
+        return np.asarray(self.context, dtype=np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +107,7 @@ class TabularMDP:
     reward: np.ndarray = field(init=False, repr=False)
     _post_after: np.ndarray = field(init=False, repr=False)  # see post_decision()
     _post_reward: np.ndarray = field(init=False, repr=False)
+    _post_context: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._validate()
@@ -101,10 +129,16 @@ class TabularMDP:
         def fail(text: str) -> None:
             raise QGreedyUCBError(f"TabularMDP.exogenous: {text}")
 
-        K = self.next_state.shape[2]
-        law, post = np.asarray(exo.law, dtype=float), np.asarray(exo.post)
-        if law.shape != (K,) or abs(law.sum() - 1.0) > 1e-9 or law.min() < 0:
-            fail(f"law: must be {K} probabilities summing to 1, got {law.tolist()}")
+        S, _, K = self.next_state.shape
+        law, post = np.atleast_2d(np.asarray(exo.law, dtype=float)), np.asarray(exo.post)
+        if law.ndim != 2 or law.shape[1] != K or law.min() < 0 or np.any(
+                np.abs(law.sum(axis=1) - 1.0) > 1e-9):
+            fail(f"law: must be {K} probabilities summing to 1 (one row per context), got "
+                 f"{law.tolist()}")
+        G = law.shape[0]
+        context = exo.contexts(S)
+        if context.shape != (S,) or context.min() < 0 or context.max() >= G:
+            fail(f"context: must be an (S,) = ({S},) array of contexts 0..{G - 1}")
         if post.shape != self.valid.shape or not np.issubdtype(post.dtype, np.integer) \
                 or post.min() < 0:
             fail(f"post: must be an (S, A) array of post-decision states >= 0, got shape "
@@ -112,11 +146,12 @@ class TabularMDP:
         if len(exo.names) != K:
             fail(f"names: need {K}, one per outcome, got {len(exo.names)}")
         v = self.valid
-        bad = np.argwhere(v & np.any(np.abs(self.next_prob - law) > 1e-12, axis=2))
+        bad = np.argwhere(v & np.any(np.abs(self.next_prob - law[context][:, None, :])
+                                     > 1e-12, axis=2))
         if bad.size:
             s, a = (int(x) for x in bad[0])
             fail(f"next_prob[{s}, {a}] = {self.next_prob[s, a].tolist()} is not the law "
-                 f"{law.tolist()}")
+                 f"{law[context[s]].tolist()} of its context {int(context[s])}")
         P = int(post.max()) + 1
         pairs = np.argwhere(v)
         ps = post[pairs[:, 0], pairs[:, 1]]
@@ -136,8 +171,20 @@ class TabularMDP:
             s_, a_ = (int(x) for x in pairs[wrong[0]])
             fail(f"pairs with post-decision state {int(ps[wrong[0]])} disagree on their "
                  f"successors or the outcome's reward (at state {s_}, action {a_})")
+        post_context = np.zeros(P, dtype=np.int64)
+        post_context[ps] = context[pairs[:, 0]]
+        if np.any(post_context[ps] != context[pairs[:, 0]]):
+            fail("post: a post-decision state is reached from states of different contexts")
+        # the next context is a function of (context, outcome) wherever the outcome can happen
+        g_of, k_of = np.nonzero(law > 0)
+        for g, k in zip(g_of.tolist(), k_of.tolist(), strict=True):
+            nxt = context[after[seen & (post_context == g), k]]
+            if nxt.size and np.any(nxt != nxt[0]):
+                fail(f"outcome {k} leads from context {g} to different contexts; the next "
+                     "context must depend on the context and the outcome only")
         object.__setattr__(self, "_post_after", after)
         object.__setattr__(self, "_post_reward", part)
+        object.__setattr__(self, "_post_context", post_context)
 
     def post_decision(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The known part of a system with exogenous outcomes, as arrays.
@@ -158,6 +205,17 @@ class TabularMDP:
         post = np.where(self.valid, self.exogenous.post, 0).astype(np.int64)
         return (post, self._post_after.copy(), self.next_reward[:, :, 0].copy(),
                 self._post_reward.copy())
+
+    def contexts(self) -> tuple[np.ndarray, np.ndarray]:
+        """The context of each state and of each post-decision state: (S,) and (P,) int64
+        (all 0 for the paper's system; see :class:`Exogenous`).
+
+        Raises:
+            QGreedyUCBError: the MDP has no exogenous structure.
+        """
+        self.post_decision()
+        assert self.exogenous is not None
+        return self.exogenous.contexts(self.n_states).copy(), self._post_context.copy()
 
     def _validate(self) -> None:
         """Refuse arrays that do not describe an MDP, with one line naming the array."""
@@ -261,6 +319,7 @@ class TabularMDP:
             object.__setattr__(out, "exogenous", self.exogenous)
             object.__setattr__(out, "_post_after", self._post_after)
             object.__setattr__(out, "_post_reward", self._post_reward * delay_weight)
+            object.__setattr__(out, "_post_context", self._post_context)
         return out
 
     def expected(self, values: np.ndarray) -> np.ndarray:

@@ -475,7 +475,7 @@ class ModelFreeForm(Form):
 
 
 # work[...] of LinearProgramForm
-SEEN, BASE, ALT, MIX, LP_POWER, LP_STATE = range(6)
+SEEN, BASE, ALT, MIX, LP_POWER, LP_OFFSET, LP_STATE = range(7)  # LP_STATE last
 
 
 @njit(inline="always")
@@ -500,7 +500,7 @@ class LinearProgramForm(Form):
         def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                    params, work, rng):
             counts[s, a] += 1
-            work[SEEN][outcome] += 1.0
+            work[SEEN][work[LP_OFFSET][s] + outcome] += 1.0  # counts per context
             work[LP_STATE][POWER_SUM] += work[LP_POWER][s, a]
 
         self.act, self.update = _lp_act, update
@@ -516,13 +516,13 @@ class LinearProgramForm(Form):
     def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
                   mdp: TabularMDP, target: Target, params: np.ndarray
                   ) -> tuple[np.ndarray, ...]:
-        mdp.post_decision()  # refuses a system without exogenous outcomes
+        context, _ = mdp.contexts()  # refuses a system without exogenous outcomes
         S, _, K = mdp.next_state.shape
         first_valid = mdp.greedy(np.zeros(mdp.valid.shape))
         st = start_state(budget, target)
         st[LAMBDA] = 0.0
-        return (np.zeros(K), first_valid, first_valid.copy(), np.zeros(S),
-                np.ascontiguousarray(mdp.power, dtype=np.float64), st)
+        return (np.zeros((int(context.max()) + 1) * K), first_valid, first_valid.copy(),
+                np.zeros(S), np.ascontiguousarray(mdp.power, dtype=np.float64), context * K, st)
 
     def plan_steps(self, steps: int) -> np.ndarray:
         return 2 ** np.arange(0, int(math.log2(steps)) + 1, dtype=np.int64)
@@ -531,9 +531,11 @@ class LinearProgramForm(Form):
         """The system with the estimated arrival law (what the scheduler plans on)."""
         from ..mdp import TabularMDP
 
-        seen = state["work"][SEEN]
-        law = (seen + prior) / (seen.sum() + len(seen) * prior)
-        prob = np.where(mdp.valid[:, :, None], law[None, None, :], 0.0)
+        K = mdp.next_state.shape[2]
+        seen = state["work"][SEEN].reshape(-1, K)  # one row per context
+        law = (seen + prior) / (seen.sum(axis=1, keepdims=True) + K * prior)
+        prob = np.where(mdp.valid[:, :, None], law[state["work"][LP_OFFSET] // K][:, None, :],
+                        0.0)
         return TabularMDP(valid=mdp.valid, next_state=mdp.next_state, next_prob=prob,
                           delay=mdp.delay, power=mdp.power, drops=mdp.drops, lam=0.0,
                           drop_penalty=mdp.drop_penalty, start_state=mdp.start_state,

@@ -1,7 +1,9 @@
 """Certainty equivalence: learn only the law of the arrivals, plan exactly with the rest.
 
 The scheduler knows the queue update and the costs (:meth:`TabularMDP.post_decision`); it
-counts the exogenous outcomes it sees (batch or not), estimates their law with a Dirichlet
+counts the exogenous outcomes it sees (batch or not; in the general system the batch size
+and the next channel and arrival states, counted per context: the current channel and
+arrival state), estimates each context's law with a Dirichlet
 prior (a Beta prior for the queue's two outcomes: ``prior`` pseudo-counts each, 1 = uniform),
 and re-plans on its estimate: relative value iteration on the built model, inside the
 compiled loop, to a span below ``tol`` (the plan's gain is then within ``tol`` of the
@@ -47,7 +49,7 @@ CITATION = ("certainty equivalence with a known post-decision map (e.g. Kumar, V
 OPTIMISM_RULES = ("none", "pessimistic", "optimistic")
 # work[...]: the learner's arrays, in this order (see workspace())
 (SUCC, NEXT_REWARD, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, SEEN, PLANNED,
- STATS) = range(13)
+ STATS, CONTEXT) = range(14)
 NEXT_PLAN, PLANS, SWEEPS, GAIN = range(4)  # work[STATS][...]
 
 
@@ -79,15 +81,16 @@ PRIOR, SCHEDULE, MOVED, OPTIMISM, DELTA, TOL = CertaintySettings.index(
 def workspace(settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
     """What the scheduler knows (successors and rewards per outcome) and room to plan."""
-    mdp.post_decision()  # refuses a system without exogenous outcomes
+    context, _ = mdp.contexts()  # refuses a system without exogenous outcomes
     S, A, K = mdp.next_state.shape
+    G = int(context.max()) + 1
     first_valid = mdp.greedy(np.zeros(mdp.valid.shape))  # lowest valid action: plan 0
     stats = np.zeros(4)
     stats[NEXT_PLAN] = 1.0
     return (np.array(mdp.next_state, dtype=np.int64), np.array(mdp.next_reward),
             np.zeros((S, A, K)), np.zeros((S, A)), np.zeros((S, A)), np.zeros(S),
-            np.zeros(S), np.zeros(max(S, K), dtype=np.int64), np.zeros(K), first_valid,
-            np.zeros(K), np.zeros(K), stats)
+            np.zeros(S), np.zeros(max(S, K), dtype=np.int64), np.zeros(max(K, G)), first_valid,
+            np.zeros(G * K), np.zeros(G * K), stats, context)
 
 
 act, policy = follow_work_policy(POLICY)
@@ -98,30 +101,36 @@ def plan(valid, n_valid, params, work):
     """Re-plan on the current estimate of the outcome law."""
     succ, next_reward, prob, reward, radius = (work[SUCC], work[NEXT_REWARD], work[PROB],
                                                work[REWARD], work[RADIUS])
-    seen, planned, stats = work[SEEN], work[PLANNED], work[STATS]
+    seen, planned, stats, context = work[SEEN], work[PLANNED], work[STATS], work[CONTEXT]
     S, _, K = succ.shape
-    total = 0.0
-    for k in range(K):
-        total += seen[k]
     prior = params[PRIOR]
-    for k in range(K):
-        planned[k] = (seen[k] + prior) / (total + K * prior)
     optimism = int(params[OPTIMISM])
     sign = 0 if optimism == 0 else (-1 if optimism == 1 else 1)
-    width = 0.0
-    if sign != 0:
-        width = math.sqrt(2.0 * math.log((2.0 ** K - 2.0) / params[DELTA]) / max(total, 1.0))
-        least = 1.0
-        for k in range(K):
-            least = min(least, planned[k])
-        width = min(width, least)  # every outcome keeps at least half its estimate
+    widths = work[TMP]  # (max(K, G),): a width per context before planning uses it
+    for g in range(seen.shape[0] // K):  # each context's law (the channel, arrival state)
+        total = 0.0
+        for k in range(g * K, g * K + K):
+            total += seen[k]
+        for k in range(g * K, g * K + K):
+            planned[k] = (seen[k] + prior) / (total + K * prior)
+        width = 0.0
+        if sign != 0:
+            width = math.sqrt(2.0 * math.log((2.0 ** K - 2.0) / params[DELTA])
+                              / max(total, 1.0))
+            least = 1.0
+            for k in range(g * K, g * K + K):
+                least = min(least, planned[k])
+            width = min(width, least)  # every outcome keeps at least half its estimate
+        widths[g] = width
     for s in range(S):
+        g = context[s]
+        width = widths[g]
         for j in range(n_valid[s]):
             a = valid[s, j]
             r = 0.0
             for k in range(K):
-                prob[s, a, k] = planned[k]
-                r += planned[k] * next_reward[s, a, k]
+                prob[s, a, k] = planned[g * K + k]
+                r += planned[g * K + k] * next_reward[s, a, k]
             reward[s, a] = r
             radius[s, a] = width
     gain, sweeps = value_iteration(succ, prob, reward, radius, sign, False, valid, n_valid,
@@ -137,15 +146,16 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
            work, rng):
     counts[s, a] += 1
     seen, planned, stats = work[SEEN], work[PLANNED], work[STATS]
-    seen[outcome] += 1.0
+    K = work[SUCC].shape[2]
+    g = work[CONTEXT][s]
+    seen[g * K + outcome] += 1.0
     due = t >= stats[NEXT_PLAN]
     if params[SCHEDULE] == 1.0 and not due:  # "moved": compare with the planned law
-        K = seen.shape[0]
         prior = params[PRIOR]
         total = K * prior
-        for k in range(K):
-            total += seen[k]  # t, unless the counts forget (adapt='window')
-        for k in range(K):
+        for k in range(g * K, g * K + K):
+            total += seen[k]  # the context's visits, unless the counts forget
+        for k in range(g * K, g * K + K):
             if abs((seen[k] + prior) / total - planned[k]) > params[MOVED]:
                 due = True
     if due:

@@ -42,13 +42,19 @@ def loop_jit() -> Any:
 
 @njit(inline="always")
 def successor(next_prob: np.ndarray, s: int, a: int, u: float) -> int:
-    """The successor slot ``k`` of ``(s, a)`` that the uniform ``u`` picks (inverse CDF)."""
+    """The successor slot ``k`` of ``(s, a)`` that the uniform ``u`` picks (inverse CDF).
+
+    Slots of probability 0 are passed over; a ``u`` above the row's rounded sum (the rows
+    sum to 1 within 1e-9) takes the last slot of positive probability, never padding.
+    """
     last = next_prob.shape[2] - 1
     k = 0
     acc = next_prob[s, a, 0]
-    while u >= acc and k < last and next_prob[s, a, k + 1] > 0.0:
+    while u >= acc and k < last:
         k += 1
         acc += next_prob[s, a, k]
+    while next_prob[s, a, k] <= 0.0 and k > 0:
+        k -= 1
     return k
 
 
@@ -68,9 +74,10 @@ def make_advance(act: Any, update: Any, shared_law: bool = False) -> Any:
     the MDP's arrays: ``shadow_next`` and ``shadow_reward`` (S, K), ``shadow_prob``
     (S, 1, K), see :func:`policy_rows`) on the same uniforms, so it sees the same arrivals:
     ``shadow_total - total`` is the coupled regret, free of the arrivals' own noise. With
-    ``shared_law`` (every valid pair has the same successor probabilities:
-    :attr:`TabularMDP.exogenous`) the shadow's outcome is the learner's, ``k``, and is not
-    drawn again (the same number, found faster).
+    ``shared_law`` (every valid pair of a context has the same successor probabilities, and
+    the context moves with the outcome alone: :attr:`TabularMDP.exogenous`; the shadow and
+    the learner start in the same context, so they stay in one) the shadow's outcome is the
+    learner's, ``k``, and is not drawn again (the same number, found faster).
     """
 
     @loop_jit()

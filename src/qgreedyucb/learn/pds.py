@@ -16,9 +16,11 @@ approximation in relative value form (reference post-decision state ``reference`
 
 with ``g_n = phi / (n + theta)``, ``n`` the visits of ``p``. ``virtual="on"`` (the default)
 applies the observed outcome to every post-decision state at once (``n`` is then the step
-count), as Mastronarde and van der Schaar do; measured on the paper's B=12 system over 10**7
-steps, the one-state form ``"off"`` locked into a suboptimal policy in 3 of 4 seeds, as
-greedy learning without exploration can, while ``"on"`` was optimal in 4 of 4.
+count), as Mastronarde and van der Schaar do (in the general system, to every post-decision
+state of the same channel and arrival state: the outcome's law depends on them); measured
+on the paper's B=12 system over 10**7 steps, the one-state form ``"off"`` locked into a
+suboptimal policy in 3 of 4 seeds, as greedy learning without exploration can, while
+``"on"`` was optimal in 4 of 4.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ if TYPE_CHECKING:
 
 CITATION = ("Salodkar, Bhorkar, Karandikar, Borkar (2008), IEEE JSAC 26(4); Mastronarde, "
             "van der Schaar (2011), IEEE TSP 59(12)")
-POST, AFTER, PRE, POST_REWARD, V, VISITS = range(6)  # work[...]
+POST, AFTER, PRE, POST_REWARD, V, VISITS, POST_CONTEXT = range(7)  # work[...]
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ def workspace(settings: PDSSettings, mdp: TabularMDP, optimal_policy: np.ndarray
               ) -> tuple[np.ndarray, ...]:
     post, after, pre, post_reward = mdp.post_decision()
     P = after.shape[0]
-    return (post, after, pre, post_reward, np.zeros(P), np.zeros(P))
+    return (post, after, pre, post_reward, np.zeros(P), np.zeros(P), mdp.contexts()[1])
 
 
 def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
@@ -114,7 +116,11 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
     if params[VIRTUAL] == 0.0:
         gamma = step_size(t, params[PHI], params[THETA])
         offset = values[ref]
+        contexts = work[POST_CONTEXT]
+        g = contexts[post[s, a]]
         for p in range(after.shape[0]):  # every post-decision state sees the same outcome
+            if contexts[p] != g:  # (that of its own context: channel and arrival state)
+                continue
             _, future = best_decision(after[p, outcome], valid, n_valid, post, pre, values)
             values[p] += gamma * (post_reward[p, outcome] + future - offset - values[p])
     else:

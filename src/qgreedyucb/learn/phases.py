@@ -126,6 +126,10 @@ def schedule_text(phases: list[tuple[Any, ...]]) -> str:
 def build_phases(system: QueueSystem, schedule: list[tuple[Any, ...]]) -> list[Phase]:
     """The phases of ``system`` under ``schedule`` (each the system with the phase's alpha;
     an alpha the system refuses is reported with its phase)."""
+    if system.arrivals is not None:
+        raise QGreedyUCBError("alpha_schedule: changes alpha, the rate of the paper's "
+                              "Bernoulli batches; allowed with batch (M) and alpha, not with "
+                              "arrivals")
     out = []
     for i, phase in enumerate(schedule):
         alpha, steps = phase[0], phase[1]

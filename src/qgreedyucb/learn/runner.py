@@ -332,6 +332,13 @@ class Run:
                 raise QGreedyUCBError(f"adapt={adapt.adapt!r}: {self.algo.name} has no "
                                       f"adaptive form; allowed with adapt: "
                                       f"{', '.join(adaptive_learners())}")
+            exo = mdp.exogenous
+            if adapt.adapt == "restart" and (exo is None or exo.n_contexts > 1
+                                             or mdp.next_state.shape[2] != 2):
+                raise QGreedyUCBError(
+                    "adapt='restart': its detector watches whether a batch arrived, which "
+                    "needs the paper's Bernoulli arrivals and a fixed channel; allowed on "
+                    "this system: adapt='window' or 'none'")
             base = self.params
             if self.algo.adapt_params is not None:
                 base = self.algo.adapt_params(base)

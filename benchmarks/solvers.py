@@ -5,7 +5,9 @@
 Prints a table: solve time (median of repeats) of policy iteration, relative value iteration
 and the LP at B = 10, 100, 1000, 10000 with C = 5 and 50 (M = 5, alpha = 0.4, lam = 1), beside
 pymdptoolbox's RelativeValueIteration on the same system (sparse matrices, same tolerance), and
-the trade-off curve at B = 10, 100, 1000. Each case runs in its own process with one BLAS thread.
+the trade-off curve at B = 10, 100, 1000, and the general system: policy iteration (and the
+model's build) with a 4-state Markov channel, and with 2 arrival states besides, at
+B = 100, 1000, 10000. Each case runs in its own process with one BLAS thread.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ warnings.simplefilter("ignore")
 from qgreedyucb import QueueSystem, policy_iteration, relative_value_iteration, linear_program
 from qgreedyucb.solve import tradeoff_curve
 what, B, C, repeats, budget = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5])
-mdp = QueueSystem(B, 5, C, 0.4, 1.0).mdp()
+CHANNEL = dict(channel_gains="1,0.8,0.5,0.3", channel_matrix="0.7,0.1,0.1,0.1;0.1,0.7,0.1,0.1;0.1,0.1,0.7,0.1;0.1,0.1,0.1,0.7")
+MARKOV = dict(arrivals="0:0.9,5:0.1;0:0.3,5:0.7", arrival_matrix="0.95,0.05;0.1,0.9")
+if what.startswith("general"):
+    kw = CHANNEL if what == "general" else {**CHANNEL, **MARKOV}
+    system = QueueSystem(B, max_tx=C, **({"batch": 5, "alpha": 0.4} if what == "general" else {}), **kw)
+    t = time.perf_counter(); mdp = system.mdp(); build = time.perf_counter() - t
+else:
+    mdp = QueueSystem(B, 5, C, 0.4, 1.0).mdp()
 def timed(fn):
     times, out = [], None
     for _ in range(repeats):
@@ -37,6 +46,8 @@ elif what == "rvi":
     t, s = timed(lambda: relative_value_iteration(mdp, max_iter=20000)); res = dict(seconds=t, gain=s.gain, iterations=s.iterations, converged=s.converged)
 elif what == "lp":
     t, s = timed(lambda: linear_program(mdp)); res = dict(seconds=t, gain=s.gain, converged=s.converged)
+elif what.startswith("general"):
+    t, s = timed(lambda: policy_iteration(mdp)); res = dict(seconds=t, build=build, states=mdp.n_states, gain=s.gain, iterations=s.iterations, converged=s.converged)
 elif what == "tradeoff":
     t, v = timed(lambda: tradeoff_curve(mdp)); res = dict(seconds=t, vertices=len(v))
 elif what == "mdptoolbox":
@@ -94,8 +105,14 @@ def main() -> None:
         for B in [10, 100, 1000]:
             curve.append({"B": B, "C": C, **run_case("tradeoff", B, C, 3, 30.0, args.timeout)})
             print(f"  tradeoff B={B} C={C}: {curve[-1]}", file=sys.stderr)
+    general = []
+    for what in ("general", "general-markov"):
+        for B in ([100, 1000] if args.quick else [100, 1000, 10000]):
+            general.append({"B": B, "C": 8, "what": what,
+                            **run_case(what, B, 8, 3, 20.0, args.timeout)})
+            print(f"  {what} B={B}: {general[-1]}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"solve": rows, "tradeoff": curve}))
+        print(json.dumps({"solve": rows, "tradeoff": curve, "general": general}))
         return
 
     def fmt(r: dict) -> str:
@@ -113,6 +130,15 @@ def main() -> None:
     print("|---|---|---|---|")
     for r in curve:
         print(f"| {r['B']} | {r['C']} | {fmt(r)} | {r.get('vertices', '—')} |")
+    print()
+    print("| system | B | states | build (s) | PI (s) | PI iterations |")
+    print("|---|---|---|---|---|---|")
+    for r in general:
+        name = ("4-state channel" if r["what"] == "general"
+                else "4-state channel, 2 arrival states")
+        build = "—" if r.get("build") is None else f"{r['build']:.3f}"
+        print(f"| {name} | {r['B']} | {r.get('states', '—')} | {build} | {fmt(r)} | "
+              f"{r.get('iterations', '—')} |")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from qgreedyucb.experiments import (
     run_experiment,
     summarize,
 )
-from qgreedyucb.learn import Run, make_settings, run
+from qgreedyucb.learn import Run, certainty, make_settings, run
 from qgreedyucb.solve import evaluate, policy_iteration
 
 B12 = QueueSystem(12, 5, 5, 0.4)
@@ -135,7 +135,7 @@ B6 = QueueSystem(6, 3, 3, 0.4)
 def test_certainty_plans_on_the_doubling_schedule_and_ends_optimal() -> None:
     r = Run(B6.mdp(), "certainty", steps=100_000, seed=0).run()
     trace = r.trace()
-    stats = r.state["work"][-1]
+    stats = r.state["work"][certainty.STATS]
     assert stats[1] == 17  # plans at 1, 2, 4, ..., 65536
     assert trace.converged_at is not None
     assert 0 <= trace.final_coupled_regret < 200

@@ -147,13 +147,17 @@ def test_environments_take_every_system_key_from_queue_system() -> None:
     from qgreedyucb.env import QueueSchedulingEnv, QueueSchedulingVectorEnv
 
     params: dict[str, Any] = {"buffer": 6, "batch": 3, "max_tx": 2, "alpha": 0.5, "lam": 2.0,
-              "power": [0.0, 1.0, 3.0], "overflow": "drop", "drop_penalty": 4.0}
-    assert set(params) == set(QueueSystem.keys())  # a new system key must reach the envs
-    want = QueueSystem(**params)
-    assert QueueSchedulingEnv(**params).system == want
-    assert QueueSchedulingVectorEnv(2, **params).system == want
-    positional = [params[k] for k in QueueSystem.keys()]
-    assert QueueSchedulingEnv(*positional).system == want
+              "power": [0.0, 1.0, 3.0], "overflow": "drop", "drop_penalty": 4.0,
+              "channel_gains": [1.0, 0.5], "channel_matrix": "0.9,0.1;0.3,0.7"}
+    general = {**params, "batch": None, "alpha": None, "arrivals": "0:0.5,3:0.5;0:0.9,2:0.1",
+               "arrival_matrix": [[0.9, 0.1], [0.2, 0.8]]}
+    assert set(general) == set(QueueSystem.keys())  # a new system key must reach the envs
+    for values in (params, general):
+        want = QueueSystem(**values)
+        assert QueueSchedulingEnv(**values).system == want
+        assert QueueSchedulingVectorEnv(2, **values).system == want
+        positional = [values.get(k) for k in QueueSystem.keys()]
+        assert QueueSchedulingEnv(*positional).system == want
     with pytest.raises(QGreedyUCBError, match="buffr=6: unknown parameter; allowed: buffer"):
         QueueSchedulingEnv(buffr=6)
     with pytest.raises(QGreedyUCBError, match="buffer: given both"):

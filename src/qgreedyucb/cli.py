@@ -78,9 +78,10 @@ def system_options(func: Callable[..., Any] | None = None, *, schedule: bool = F
             continue
         decls = [f.metadata["short"]] if "short" in f.metadata else []
         decls.append(_flag(f.name))
-        required = f.default is dataclasses.MISSING and not (schedule and f.name == "alpha")
+        required = f.default is dataclasses.MISSING or f.metadata.get("required", False)
         choices = f.metadata.get("choices")
-        kind = click.Choice(choices) if choices else _TYPES.get(str(f.type), str)
+        kind = click.Choice(choices) if choices else _TYPES.get(
+            f.metadata.get("type", str(f.type)), str)
         kwargs: dict[str, Any] = {"type": kind, "required": required, "help": f.metadata["help"]}
         if not required:
             given = f.default is not dataclasses.MISSING
@@ -106,11 +107,20 @@ def system_options(func: Callable[..., Any] | None = None, *, schedule: bool = F
             if text is not None:
                 if values["alpha"] is not None:
                     raise QGreedyUCBError("--alpha and --alpha-schedule: give one of them")
+                if values["arrivals"] is not None:
+                    raise QGreedyUCBError("--alpha-schedule: changes alpha, the rate of the "
+                                          "paper's Bernoulli batches; give it with -M, not "
+                                          "with --arrivals")
                 phases = parse_schedule(text)
                 values["alpha"] = phases[0][0]
-            elif values["alpha"] is None:
-                raise QGreedyUCBError("--alpha: missing; give --alpha or --alpha-schedule")
             kwargs["phases"] = phases
+        if values["arrivals"] is None:
+            for name, flag in (("batch", "-M/--batch"), ("alpha", "--alpha")):
+                if values[name] is None:
+                    raise QGreedyUCBError(
+                        f"{flag}: missing; give -M and --alpha"
+                        + (" (or --alpha-schedule)" if schedule else "")
+                        + ", or --arrivals (a batch-size pmf)")
         kwargs["system"] = QueueSystem(**values)
         return func(**kwargs)
 
@@ -229,8 +239,29 @@ def json_option(func: Callable[..., Any]) -> Callable[..., Any]:
                         help="Print one JSON object on stdout.")(func)
 
 
-def policy_table(policy: np.ndarray, optimal: np.ndarray | None = None) -> str:
-    """A readable table: queue length, packets sent, probability (and the optimum)."""
+def policy_table(policy: np.ndarray, optimal: np.ndarray | None = None,
+                 system: QueueSystem | None = None) -> str:
+    """A readable table: queue length, packets sent, probability (and the optimum). For a
+    general ``system`` (a channel or arrival states) a deterministic policy is a grid: one
+    row per queue length, one column per (channel state h, arrival state z)."""
+    policy = np.asarray(policy)
+    if system is not None and system.n_contexts > 1:
+        G = system.n_contexts
+        cols = [f"h{h}z{z}" if system.n_arrival_states > 1 else f"h{h}"
+                for h in range(system.n_channel) for z in range(system.n_arrival_states)]
+        if np.all((policy > 1e-12).sum(axis=1) == 1):
+            acts = policy.argmax(axis=1).reshape(-1, G)
+            lines = ["  q  " + " ".join(f"{c:>6}" for c in cols)]
+            lines += [f"{q:>3}  " + " ".join(f"{a:>6}" for a in row)
+                      for q, row in enumerate(acts)]
+            return "\n".join(lines)
+        lines = ["  q   h   z  send  prob"]
+        for s, row in enumerate(policy):
+            q, h, z = (int(x) for x in system.state_parts(s))
+            for i, a in enumerate(np.flatnonzero(row > 1e-12)):
+                head = f"{q:>3} {h:>3} {z:>3}" if i == 0 else " " * 11
+                lines.append(f"{head}  {a:>4}  {row[a]:.4f}")
+        return "\n".join(lines)
     lines = ["  q  send  prob" + ("  optimal" if optimal is not None else "")]
     for q, row in enumerate(np.asarray(policy)):
         acts = np.flatnonzero(row > 1e-12)
@@ -264,14 +295,17 @@ def cli() -> None:
 def solve(system: QueueSystem, power_budget: float | None, method: str, as_json: bool) -> None:
     """The exact optimal scheduler (problem P2, or P1 with --power-budget)."""
     from .solve import solve as solve_mdp
+    from .solve.structure import policy_structure, structure_text
 
     mdp = system.mdp()
     sol = solve_mdp(mdp, method=method, power_budget=power_budget)
     method_used = "lp" if power_budget is not None else method
+    structure = policy_structure(system, mdp, sol.greedy, lam=sol.multiplier)
     if as_json:
         out: dict[str, Any] = {"system": system.as_dict(), "power_budget": power_budget}
         out.update(sol.to_dict())
         out["method"] = method_used
+        out["structure"] = structure
         emit_json(out)
         return
     problem = f"P1 (least delay, power budget {power_budget:g})" if power_budget is not None \
@@ -281,7 +315,8 @@ def solve(system: QueueSystem, power_budget: float | None, method: str, as_json:
                + (f"   drops {sol.drops:.6f}" if system.overflow != "error" else ""))
     if sol.multiplier is not None:
         click.echo(f"multiplier lambda* {sol.multiplier:.6f}")
-    click.echo(policy_table(sol.policy))
+    click.echo(policy_table(sol.policy, system=system))
+    click.echo(structure_text(structure))
 
 
 @cli.command()
@@ -302,7 +337,13 @@ def tradeoff(system: QueueSystem, plot_file: str | None, points: bool | None, li
     if plot_file:
         check_figure_path(plot_file)
     mdp = system.mdp()
-    count = count_threshold_policies(mdp)
+    if system.n_contexts > 1:  # a policy per channel and arrival state: no single threshold
+        if points:
+            raise QGreedyUCBError("--points: threshold policies (nondecreasing in the queue "
+                                  "length) are listed for a fixed channel and one arrival "
+                                  "state; drop --points")
+        points = False
+    count = count_threshold_policies(mdp) if system.n_contexts == 1 else 0
     if points and count > limit:
         raise QGreedyUCBError(f"--points: this system has {count} threshold policies, more "
                               f"than --limit={limit}; raise --limit or drop --points")
@@ -322,9 +363,9 @@ def tradeoff(system: QueueSystem, plot_file: str | None, points: bool | None, li
             "plot": plot_file,
         })
         return
-    click.echo(f"system {system.label()}: {len(vertices)} vertices on the optimal curve, "
-               f"{count} threshold policies" + ("" if listed or not count else
-                                                " (not listed: use --points)"))
+    click.echo(f"system {system.label()}: {len(vertices)} vertices on the optimal curve"
+               + ("" if system.n_contexts > 1 else f", {count} threshold policies")
+               + ("" if listed or not count else " (not listed: use --points)"))
     click.echo("   power      delay   lam range            policy")
     for v in vertices:
         hi = "inf" if math.isinf(v.lam_max) else f"{v.lam_max:.4f}"
@@ -486,10 +527,12 @@ def learn(system: QueueSystem, algorithm: str, steps: str | None, seeds: int, se
                f"{np.mean([t.final_regret for t in traces]):.6g} (t g* - sum r), mean coupled "
                f"regret {np.mean([t.final_coupled_regret for t in traces]):.6g} (against the "
                "optimal policy on the same arrivals)")
-    click.echo("  q  optimal  learned (one column per seed)")
-    for q in range(mdp.n_states):
-        learned = " ".join(str(int(t.greedy[-1][q])) for t in traces)
-        click.echo(f"{q:>3}  {int(first.optimal_policy[q]):>7}  {learned}")
+    general = system.n_contexts > 1
+    click.echo(("  q   h   z" if general else "  q") + "  optimal  learned (one column per seed)")
+    for s in range(mdp.n_states):
+        learned = " ".join(str(int(t.greedy[-1][s])) for t in traces)
+        head = " ".join(f"{int(x):>3}" for x in system.state_parts(s)) if general else f"{s:>3}"
+        click.echo(f"{head}  {int(first.optimal_policy[s]):>7}  {learned}")
 
 
 def _phase_report(algorithm: str, system: QueueSystem, steps: int, traces: list[Any],

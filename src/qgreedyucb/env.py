@@ -30,8 +30,11 @@ DEFAULT_MAX_EPISODE_STEPS = 10_000
 INVALID_ACTION_MODES = ("clip", "raise", "penalty")
 # reset(options={"queue": q}) starts from queue length q; {"alpha": a} plays the episode at
 # arrival rate a (in place of the constructor's alpha or alpha_schedule)
-RESET_OPTIONS = ("queue", "alpha")
-SLOT_FIELDS = ("action_taken", "invalid_action", "delay", "power", "arrival", "drops")
+# {"channel": h, "arrival_state": z} start the general system in that channel / arrival state
+RESET_OPTIONS = ("queue", "alpha", "channel", "arrival_state")
+SLOT_FIELDS = ("action_taken", "invalid_action", "delay", "power", "arrival", "batch",
+               "drops")
+OBSERVATIONS = ("index", "dict")
 
 
 def _nearest_valid(valid: np.ndarray) -> np.ndarray:
@@ -49,8 +52,14 @@ class _QueueModel:
     """What both environments share: the validated system and its arrays."""
 
     def _build(self, system: QueueSystem, invalid_action: str, invalid_penalty: float,
-               max_episode_steps: int | None, alpha_schedule: Any = None) -> None:
+               max_episode_steps: int | None, alpha_schedule: Any = None,
+               observation: str = "index") -> None:
         from .learn.phases import build_phases, parse_schedule
+
+        if observation not in OBSERVATIONS:
+            raise QGreedyUCBError(f"observation={observation!r}: allowed: "
+                                  + ", ".join(repr(m) for m in OBSERVATIONS))
+        self.observation = observation
 
         if alpha_schedule is not None:
             schedule = parse_schedule(alpha_schedule)
@@ -81,12 +90,41 @@ class _QueueModel:
         self._mask = self.mdp.valid.astype(np.int8)
         self._nearest = _nearest_valid(self.mdp.valid)
         self._fixed_alpha = False
+        self._batch_of = self.system.outcomes()[0]  # packets arriving with each outcome
+        self._parts = np.stack(self.system.state_parts(np.arange(self.mdp.n_states)))
+
+    def _space(self) -> spaces.Space[Any]:
+        """One queue's observation space: the flat state index, or a Dict of its parts."""
+        if self.observation == "index":
+            return spaces.Discrete(self.mdp.n_states)
+        return spaces.Dict({"queue": spaces.Discrete(self.system.buffer + 1),
+                            "channel": spaces.Discrete(self.system.n_channel),
+                            "arrival_state": spaces.Discrete(self.system.n_arrival_states)})
+
+    def _observe(self, s: Any) -> Any:
+        """The observation of state(s) ``s``."""
+        if self.observation == "index":
+            return np.int64(s) if np.ndim(s) == 0 else np.asarray(s).copy()
+        q, h, z = self._parts[:, s]
+        return {"queue": np.int64(q) if np.ndim(s) == 0 else q,
+                "channel": np.int64(h) if np.ndim(s) == 0 else h,
+                "arrival_state": np.int64(z) if np.ndim(s) == 0 else z}
 
     def _use(self, mdp: Any) -> None:
         """Play the slots on ``mdp`` (a phase's, or the episode's alpha)."""
         self.mdp = mdp
-        # Successor 0 is "no arrival": the arrival is one uniform draw against 1 - alpha.
-        self._p_none = mdp.next_prob[:, :, 0]
+        # The outcome is one uniform draw against the row's cumulative probabilities (the
+        # paper's system: successor 0 "no arrival" against 1 - alpha); a draw above a row's
+        # rounded sum takes its last outcome of positive probability.
+        self._cum = np.cumsum(mdp.next_prob, axis=2)[:, :, :-1]
+        K = mdp.next_prob.shape[2]
+        self._last = K - 1 - np.argmax(mdp.next_prob[:, :, ::-1] > 0, axis=2)
+
+    def _outcome(self, s: Any, a: Any, u: Any) -> Any:
+        """The outcome index the uniform(s) ``u`` pick for pair(s) ``(s, a)``."""
+        k = (u[..., None] >= self._cum[s, a]).sum(axis=-1) if np.ndim(u) else int(
+            (u >= self._cum[s, a]).sum())
+        return np.minimum(k, self._last[s, a])
 
     def _traffic_at(self, slots: int) -> None:
         """Before the slot after ``slots`` slots: enter the next phase when it is due."""
@@ -120,27 +158,34 @@ class _QueueModel:
         if unknown:
             raise QGreedyUCBError(f"options: unknown key {unknown[0]!r}; allowed: "
                                   + ", ".join(RESET_OPTIONS))
-        if "queue" not in options:
+        parts: list[Any] = []
+        for key, top in (("queue", self.system.buffer), ("channel", self.system.n_channel - 1),
+                         ("arrival_state", self.system.n_arrival_states - 1)):
+            if key not in options:
+                parts.append(0)
+                continue
+            q = np.asarray(options[key])
+            shape_ok = q.shape == () or (n is not None and q.shape == (n,))
+            if not shape_ok or not np.issubdtype(q.dtype, np.integer) or q.min() < 0 \
+                    or q.max() > top:
+                what = "a queue length" if key == "queue" else f"a {key.replace('_', ' ')}"
+                raise QGreedyUCBError(f"options[{key!r}]={options[key]!r}: must be {what}, "
+                                      f"an integer in 0..{top}"
+                                      + (f" (or {n} of them)" if n is not None else ""))
+            parts.append(q)
+        if all(key not in options for key in ("queue", "channel", "arrival_state")):
             return self.mdp.start_state
-        q = np.asarray(options["queue"])
-        top = self.mdp.n_states - 1
-        shape_ok = q.shape == () or (n is not None and q.shape == (n,))
-        if not shape_ok or not np.issubdtype(q.dtype, np.integer) or q.min() < 0 \
-                or q.max() > top:
-            raise QGreedyUCBError(f"options['queue']={options['queue']!r}: must be a queue "
-                                  f"length, an integer in 0..{top}"
-                                  + (f" (or {n} of them)" if n is not None else ""))
-        return q
+        return self.system.state_index(*parts)
 
     def _check_actions(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The action actually sent and whether it differed from the one asked for."""
         changed = self.mdp.valid[s, a] == 0
         if changed.any() and self.invalid_action == "raise":
             i = int(np.flatnonzero(changed)[0])
-            q = int(s[i])
+            q = int(self._parts[0, s[i]])
             raise QGreedyUCBError(
                 f"action={int(a[i])}: not valid at queue length {q}; valid actions: "
-                f"{self.mdp.valid_actions(q).tolist()} (invalid_action='raise')")
+                f"{self.mdp.valid_actions(int(s[i])).tolist()} (invalid_action='raise')")
         return self._nearest[s, a], changed
 
 
@@ -160,11 +205,16 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     reward, ``"raise"`` raises ``ValueError``.
 
     ## Observation Space
-    ``Discrete(B + 1)``: the queue length.
+    ``Discrete(B + 1)``: the queue length. In the general system (``channel_gains``,
+    ``arrivals`` with arrival states: :class:`QueueSystem`) ``Discrete((B + 1) K Z)``, the
+    flat state index ``(q K + h) Z + z`` of queue length q, channel state h of K and arrival
+    state z of Z (:meth:`QueueSystem.state_index`, :meth:`QueueSystem.state_parts`); with
+    ``observation="dict"`` a ``Dict`` of ``queue``, ``channel`` and ``arrival_state``.
 
     ## Starting State
-    An empty queue, or ``reset(options={"queue": q})``; ``options={"alpha": a}`` plays the
-    episode at arrival rate ``a`` instead; any other option is refused.
+    An empty queue (channel state 0, arrival state 0), or ``reset(options={"queue": q})``
+    (and ``"channel"``, ``"arrival_state"``); ``options={"alpha": a}`` plays the episode at
+    arrival rate ``a`` instead; any other option is refused.
 
     ## Changing traffic
     ``alpha_schedule="0.3:3e6,0.5:3e6,0.4:3e6"`` (or a list of ``[alpha, steps]``) in place
@@ -174,7 +224,8 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
     since its last ``reset()``: every queue sees the same traffic at the same time.
 
     ## Reward
-    ``-(q / (alpha M) + lam * e(c))`` per slot (plus ``drop_penalty`` per lost packet under
+    ``-(q / (alpha M) + lam * e(c))`` per slot (the general system: ``-(q / mu + lam *
+    e(c) / g_h)``, mu the mean packets per slot) (plus ``drop_penalty`` per lost packet under
     overflow ``"drop"`` or ``"reject"``), the same numbers as the exact solvers use.
 
     ## Episode End
@@ -183,14 +234,16 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
 
     ## Information
     ``action_mask`` (int8, valid actions of the new state), ``action_taken``,
-    ``invalid_action`` (the asked action was changed), ``delay``, ``power``, ``arrival``,
-    ``drops`` of the slot just played.
+    ``invalid_action`` (the asked action was changed), ``delay``, ``power`` (``e(c)/g_h``),
+    ``arrival`` (a batch arrived), ``batch`` (its packets), ``drops`` of the slot just
+    played.
 
     ## Arguments
     The system's parameters, by position in the order of :meth:`QueueSystem.keys`
     (``buffer, batch, max_tx, alpha, ...``) or by name, defaulting to :data:`DEFAULT_SYSTEM`
     (the paper's B=12, M=5, C=5, alpha=0.4); then, by name only, ``invalid_action``,
-    ``invalid_penalty``, ``max_episode_steps``, ``alpha_schedule``.
+    ``invalid_penalty``, ``max_episode_steps``, ``alpha_schedule``, ``observation``
+    (``"index"`` or ``"dict"``).
 
     Action masks through wrappers: ``gymnasium.make`` wraps the environment (``TimeLimit``,
     ...), and wrappers do not forward methods; use ``env.unwrapped.action_masks()`` or
@@ -206,10 +259,12 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
 
     def __init__(self, *system_args: Any, invalid_action: str = "clip",
                  invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
-                 alpha_schedule: Any = None, **system: Any) -> None:
+                 alpha_schedule: Any = None, observation: str = "index", **system: Any
+                 ) -> None:
         self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
-                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule)
-        self.observation_space = spaces.Discrete(self.mdp.n_states)
+                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule,
+                    observation)
+        self.observation_space = self._space()
         self.action_space = spaces.Discrete(self.mdp.n_actions)
         self._s = 0
         self._t = 0
@@ -224,7 +279,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         self._s = int(self._start(options))
         self._t = 0
         self._reset_traffic(options)
-        return np.int64(self._s), {"action_mask": self._mask[self._s].copy()}
+        return self._observe(self._s), {"action_mask": self._mask[self._s].copy()}
 
     def step(self, action: Any) -> tuple[np.int64, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
@@ -234,8 +289,8 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         self._traffic_at(self._t)
         sent, changed = self._check_actions(np.array([s]), np.array([int(action)]))
         a = int(sent[0])
-        arrival = bool(self.np_random.random() >= self._p_none[s, a])
-        k = int(arrival)
+        k = int(self._outcome(s, a, self.np_random.random()))
+        batch = int(self._batch_of[k])
         s_next = int(self.mdp.next_state[s, a, k])
         reward = float(self.mdp.next_reward[s, a, k])
         if changed[0] and self.invalid_action == "penalty":
@@ -245,9 +300,9 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         truncated = self.max_episode_steps is not None and self._t >= self.max_episode_steps
         info = {"action_mask": self._mask[s_next].copy(), "action_taken": a,
                 "invalid_action": bool(changed[0]), "delay": float(self.mdp.delay[s]),
-                "power": float(self.mdp.power[s, a]), "arrival": arrival,
+                "power": float(self.mdp.power[s, a]), "arrival": batch > 0, "batch": batch,
                 "drops": float(self.mdp.drops[s, a, k])}
-        return np.int64(s_next), reward, False, truncated, info
+        return self._observe(s_next), reward, False, truncated, info
 
 
 class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
@@ -267,14 +322,16 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
 
     def __init__(self, num_envs: int = 1, *system_args: Any, invalid_action: str = "clip",
                  invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
-                 alpha_schedule: Any = None, **system: Any) -> None:
+                 alpha_schedule: Any = None, observation: str = "index", **system: Any
+                 ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
         self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
-                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule)
+                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule,
+                    observation)
         self._slots = 0  # slots since the last reset(): the traffic's clock
         self.num_envs = num_envs
-        self.single_observation_space = spaces.Discrete(self.mdp.n_states)
+        self.single_observation_space = self._space()
         self.single_action_space = spaces.Discrete(self.mdp.n_actions)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -287,6 +344,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         super()._use(mdp)
         self._flat_state = mdp.next_state.reshape(-1)
         self._flat_reward = mdp.next_reward.reshape(-1)
+        self._K = mdp.next_state.shape[2]
 
     def action_masks(self) -> np.ndarray:
         """(N, C+1) bool valid actions of every queue's current state."""
@@ -300,7 +358,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         self._needs_reset[:] = False
         self._slots = 0
         self._reset_traffic(options)
-        return self._s.copy(), {"action_mask": self._mask[self._s]}
+        return self._observe(self._s), {"action_mask": self._mask[self._s]}
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
@@ -318,14 +376,15 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         self._traffic_at(self._slots)
         self._slots += 1
         sent, changed = self._check_actions(s, acts.astype(np.int64))
-        arrival = self.np_random.random(self.num_envs) >= self._p_none[s, sent]
-        flat = (s * self._A + sent) * 2 + arrival
+        k = self._outcome(s, sent, self.np_random.random(self.num_envs))
+        batch = self._batch_of[k]
+        flat = (s * self._A + sent) * self._K + k
         s_next = self._flat_state[flat]
         reward = self._flat_reward[flat]
         if self.invalid_action == "penalty":
             reward = reward - self.invalid_penalty * changed
         info = {"action_taken": sent, "invalid_action": changed, "delay": self.mdp.delay[s],
-                "power": self.mdp.power[s, sent], "arrival": arrival,
+                "power": self.mdp.power[s, sent], "arrival": batch > 0, "batch": batch,
                 "drops": self.mdp.drops.reshape(-1)[flat]}
         r = self._needs_reset
         info["autoreset"] = r.copy()
@@ -347,7 +406,8 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
             truncated = np.zeros(self.num_envs, dtype=bool)
         self._needs_reset = truncated.copy()
         info["action_mask"] = self._mask[s_next]
-        return (s_next.copy(), reward, np.zeros(self.num_envs, dtype=bool), truncated, info)
+        return (self._observe(s_next), reward, np.zeros(self.num_envs, dtype=bool), truncated,
+                info)
 
 
 def register() -> None:

@@ -11,6 +11,9 @@ An experiment file has three tables::
     max_tx = 5
     alpha = [0.3, 0.4]                   # any value may be a list: lists are crossed
     # alpha_schedule = "0.3:3e6,0.5:3e6" # traffic in phases, in place of alpha
+    # arrivals = "0:0.6,5:0.4"           # any batch law, in place of batch and alpha;
+    # channel_gains = [1.0, 0.5]         # a Markov channel (lists of numbers or rows, or
+    # channel_matrix = "0.9,0.1;0.3,0.7" # the command line's text; a list of texts sweeps)
     lam = 1.0
 
     [[algorithms]]
@@ -64,6 +67,9 @@ from ..system import QueueSystem
 
 SCHEDULE_KEY = "alpha_schedule"  # traffic in phases, in place of alpha (learn/phases.py)
 SYSTEM_KEYS = (*QueueSystem.keys(), SCHEDULE_KEY)
+# the general system's keys: text as on the command line, or lists of numbers or of rows;
+# a list of texts sweeps them
+GENERAL_KEYS = ("arrivals", "arrival_matrix", "channel_gains", "channel_matrix")
 RUN_KEYS = ("steps", "seeds", "seed", "checkpoints_per_decade")
 TOP_KEYS = ("name", "description", "system", "algorithms", "run")
 MAX_RUNS = 10**6  # runs one file may expand to
@@ -204,13 +210,17 @@ class Experiment:
         return list(seen.values())
 
 
-def _cross(table: dict[str, Any], where: str, list_valued: tuple[str, ...] = ()
-           ) -> list[dict[str, Any]]:
+def _cross(table: dict[str, Any], where: str, list_valued: tuple[str, ...] = (),
+           text_swept: tuple[str, ...] = ()) -> list[dict[str, Any]]:
     """All combinations of a table whose values may be lists (keys in ``list_valued`` take a
-    list as a single value unless it is a list of lists)."""
+    list as a single value unless it is a list of lists; keys in ``text_swept`` take any
+    value as a single value unless it is a list of texts)."""
     keys, choices = [], []
     for key, value in table.items():
-        if key in list_valued:
+        if key in text_swept:
+            many = isinstance(value, list) and value and all(isinstance(v, str) for v in value)
+            options = value if many else [value]
+        elif key in list_valued:
             many = isinstance(value, list) and value and all(isinstance(v, list) for v in value)
             options = value if many else [value]
         else:
@@ -287,6 +297,10 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         if "alpha" in system:
             raise ExperimentError(f"system.{SCHEDULE_KEY}: takes the place of alpha; give "
                                   "one of them")
+        if "arrivals" in system:
+            raise ExperimentError(f"system.{SCHEDULE_KEY}: changes alpha, the rate of the "
+                                  "paper's Bernoulli batches; allowed with batch and alpha, "
+                                  "not with arrivals")
         many = isinstance(value, list) and value and all(isinstance(v, str) for v in value)
         try:
             schedules = [parse_schedule(v) for v in (value if many else [value])]
@@ -294,7 +308,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             raise ExperimentError(f"system.{exc}") from None
         system["alpha"] = 1.0  # checked per phase below
     systems: list[tuple[QueueSystem, list[tuple[Any, ...]] | None]] = []
-    for combo in _cross(system, "system", list_valued=("power",)):
+    for combo in _cross(system, "system", list_valued=("power",), text_swept=GENERAL_KEYS):
         for schedule in schedules:
             try:
                 q = QueueSystem(**{**combo, "alpha": schedule[0][0]} if schedule else combo)

@@ -418,7 +418,8 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
                "settings": json.dumps(spec.settings, sort_keys=True),
                "seed": spec.seed, "steps": spec.steps,
                "checkpoints_per_decade": spec.checkpoints_per_decade}
-        row.update({f"system.{k}": v for k, v in spec.system.items() if k != "power"})
+        row.update({f"system.{k}": json.dumps(v) if isinstance(v, list) else v
+                    for k, v in spec.system.items() if k != "power"})  # text: groupable
         row.update({k: summary[k] for k in ("final_average_reward", "regret",
                                             "coupled_regret", "greedy_gain",
                                             "policy_regret", "converged_at", "optimal_gain",

@@ -181,6 +181,42 @@ def test_maskable_ppo_example_runs() -> None:
     assert "exact optimum" in proc.stdout
 
 
+@pytest.mark.skipif(importlib.util.find_spec("sb3_contrib") is None,
+                    reason="the sb3 extra is not installed (pip install 'qgreedyucb[sb3]')")
+def test_deep_rl_example_runs_and_its_policies_are_the_ones_played() -> None:
+    script = Path(__file__).parents[1] / "examples" / "deep_rl.py"
+    proc = subprocess.run([sys.executable, str(script), "--steps", "600"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "maskable_ppo after 600 steps" in proc.stdout and "dqn after" in proc.stdout
+
+
+def test_learned_policy_reads_every_state_and_plays_valid_actions() -> None:
+    from qgreedyucb.deeprl import Features, features, learned_policy, make_env
+
+    system = QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5",
+                         channel_matrix="0.9,0.1;0.2,0.8")
+
+    class Greedy:  # asks for C packets everywhere; the environment clips to valid
+        def predict(self, obs: np.ndarray, deterministic: bool = True,
+                    action_masks: np.ndarray | None = None) -> tuple[np.ndarray, None]:
+            if action_masks is not None:
+                return np.where(action_masks, np.arange(6), -1).max(axis=1), None
+            return np.full(len(obs), 5), None
+
+    mdp = system.mdp()
+    for masked in (True, False):
+        policy = learned_policy(Greedy(), system, masked)
+        assert mdp.valid[np.arange(mdp.n_states), policy].all()
+        q = system.state_parts(np.arange(mdp.n_states))[0]
+        assert np.array_equal(policy, np.minimum(q, 5))
+    env = make_env(system, episode_steps=10)
+    assert isinstance(env, Features)
+    obs, _ = env.reset(seed=0, options={"queue": 3, "channel": 1})
+    assert np.array_equal(obs, features(system, 3, 1, 0)) and obs.tolist() == [0.25, 0, 1, 1]
+    assert env.action_masks().tolist() == mdp.valid[system.state_index(3, 1)].tolist()
+
+
 def test_info_carries_the_slot_costs_apart() -> None:
     """An outside agent can learn under a power budget: each step's info has the slot's
     delay cost and power, and the reward is -(delay + lam power) (no drops here)."""

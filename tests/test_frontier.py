@@ -55,13 +55,19 @@ def test_same_seed_same_arrivals_for_every_learner() -> None:
 def test_the_shared_law_shortcut_gives_the_same_numbers(monkeypatch: pytest.MonkeyPatch) -> None:
     from qgreedyucb.learn import runner
 
-    mdp = QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp()
-    fast = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
-    real = runner.make_advance
-    monkeypatch.setattr(runner, "make_advance", lambda act, update, shared: real(act, update))
-    slow = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
-    np.testing.assert_array_equal(fast.coupled_regret, slow.coupled_regret)
-    assert fast.final_coupled_regret != 0
+    # the paper's system, and a general one whose rows have zero-probability outcomes
+    # between positive ones (the channel never leaves state 0 for 1)
+    for mdp in (QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp(),
+                QueueSystem(10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5",
+                            channel_matrix="1,0;0.3,0.7").mdp()):
+        fast = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
+        real = runner.make_advance
+        with monkeypatch.context() as m:
+            m.setattr(runner, "make_advance",
+                      lambda act, update, shared, gaps, real=real: real(act, update, False, gaps))
+            slow = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
+        np.testing.assert_array_equal(fast.coupled_regret, slow.coupled_regret)
+        assert fast.final_coupled_regret != 0
 
 
 @pytest.mark.parametrize(("policy", "message"), [

@@ -376,3 +376,21 @@ def test_large_buffer_with_a_four_state_channel_solves() -> None:
                                         "0.1,0.1,0.1,0.7")
     sol = policy_iteration(system.mdp())
     assert sol.converged and system.n_states == 2001 * 4
+
+
+def test_zero_probability_outcomes_between_positive_ones_are_never_drawn() -> None:
+    from qgreedyucb.learn.kernel import has_gaps
+
+    # channel state 0 never moves to 1: in context h=0, outcome (b, h'=1) has probability 0
+    system = QueueSystem(10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5",
+                         channel_matrix="1,0;0.3,0.7")
+    mdp = system.mdp()
+    assert has_gaps(mdp.next_prob, mdp.valid)
+    assert not has_gaps(QueueSystem(12, 5, 5, 0.4).mdp().next_prob,
+                        QueueSystem(12, 5, 5, 0.4).mdp().valid)
+    r = Run(mdp, "certainty", steps=50_000, seed=0).run()
+    from qgreedyucb.learn import certainty
+
+    seen = r.state["work"][certainty.SEEN].reshape(system.n_contexts, -1)
+    impossible = mdp.exogenous.laws == 0
+    assert seen[impossible].sum() == 0 and seen.sum() == 50_000

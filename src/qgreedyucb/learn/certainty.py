@@ -49,7 +49,7 @@ CITATION = ("certainty equivalence with a known post-decision map (e.g. Kumar, V
 OPTIMISM_RULES = ("none", "pessimistic", "optimistic")
 # work[...]: the learner's arrays, in this order (see workspace())
 (SUCC, NEXT_REWARD, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, SEEN, PLANNED,
- STATS, CONTEXT) = range(14)
+ STATS, OFFSET) = range(14)  # OFFSET: a state's context times K, its counts' start in SEEN
 NEXT_PLAN, PLANS, SWEEPS, GAIN = range(4)  # work[STATS][...]
 
 
@@ -90,7 +90,7 @@ def workspace(settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.n
     return (np.array(mdp.next_state, dtype=np.int64), np.array(mdp.next_reward),
             np.zeros((S, A, K)), np.zeros((S, A)), np.zeros((S, A)), np.zeros(S),
             np.zeros(S), np.zeros(max(S, K), dtype=np.int64), np.zeros(max(K, G)), first_valid,
-            np.zeros(G * K), np.zeros(G * K), stats, context)
+            np.zeros(G * K), np.zeros(G * K), stats, context * K)
 
 
 act, policy = follow_work_policy(POLICY)
@@ -101,7 +101,7 @@ def plan(valid, n_valid, params, work):
     """Re-plan on the current estimate of the outcome law."""
     succ, next_reward, prob, reward, radius = (work[SUCC], work[NEXT_REWARD], work[PROB],
                                                work[REWARD], work[RADIUS])
-    seen, planned, stats, context = work[SEEN], work[PLANNED], work[STATS], work[CONTEXT]
+    seen, planned, stats, offset = work[SEEN], work[PLANNED], work[STATS], work[OFFSET]
     S, _, K = succ.shape
     prior = params[PRIOR]
     optimism = int(params[OPTIMISM])
@@ -123,14 +123,14 @@ def plan(valid, n_valid, params, work):
             width = min(width, least)  # every outcome keeps at least half its estimate
         widths[g] = width
     for s in range(S):
-        g = context[s]
-        width = widths[g]
+        base = offset[s]
+        width = widths[base // K]
         for j in range(n_valid[s]):
             a = valid[s, j]
             r = 0.0
             for k in range(K):
-                prob[s, a, k] = planned[g * K + k]
-                r += planned[g * K + k] * next_reward[s, a, k]
+                prob[s, a, k] = planned[base + k]
+                r += planned[base + k] * next_reward[s, a, k]
             reward[s, a] = r
             radius[s, a] = width
     gain, sweeps = value_iteration(succ, prob, reward, radius, sign, False, valid, n_valid,
@@ -146,16 +146,16 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
            work, rng):
     counts[s, a] += 1
     seen, planned, stats = work[SEEN], work[PLANNED], work[STATS]
-    K = work[SUCC].shape[2]
-    g = work[CONTEXT][s]
-    seen[g * K + outcome] += 1.0
+    base = work[OFFSET][s]
+    seen[base + outcome] += 1.0
     due = t >= stats[NEXT_PLAN]
     if params[SCHEDULE] == 1.0 and not due:  # "moved": compare with the planned law
+        K = work[SUCC].shape[2]
         prior = params[PRIOR]
         total = K * prior
-        for k in range(g * K, g * K + K):
+        for k in range(base, base + K):
             total += seen[k]  # the context's visits, unless the counts forget
-        for k in range(g * K, g * K + K):
+        for k in range(base, base + K):
             if abs((seen[k] + prior) / total - planned[k]) > params[MOVED]:
                 due = True
     if due:

@@ -44,9 +44,25 @@ def loop_jit() -> Any:
 def successor(next_prob: np.ndarray, s: int, a: int, u: float) -> int:
     """The successor slot ``k`` of ``(s, a)`` that the uniform ``u`` picks (inverse CDF).
 
-    Slots of probability 0 are passed over; a ``u`` above the row's rounded sum (the rows
-    sum to 1 within 1e-9) takes the last slot of positive probability, never padding.
+    For rows whose slots of probability 0 all come last (padding; every system of the
+    paper): a ``u`` above the row's rounded sum takes the last slot of positive probability,
+    never padding.
     """
+    last = next_prob.shape[2] - 1
+    k = 0
+    acc = next_prob[s, a, 0]
+    while u >= acc and k < last and next_prob[s, a, k + 1] > 0.0:
+        k += 1
+        acc += next_prob[s, a, k]
+    return k
+
+
+@njit(inline="always")
+def successor_with_gaps(next_prob: np.ndarray, s: int, a: int, u: float) -> int:
+    """:func:`successor` for rows with slots of probability 0 among positive ones (the
+    general system: an outcome the current channel or arrival state cannot produce): those
+    are passed over, and a ``u`` above the row's rounded sum takes the last slot of positive
+    probability."""
     last = next_prob.shape[2] - 1
     k = 0
     acc = next_prob[s, a, 0]
@@ -58,8 +74,18 @@ def successor(next_prob: np.ndarray, s: int, a: int, u: float) -> int:
     return k
 
 
+def has_gaps(next_prob: np.ndarray, valid: np.ndarray) -> bool:
+    """Whether a valid pair's row has a slot of probability 0 before one of positive
+    probability (then the loop needs :func:`successor_with_gaps`)."""
+    positive = next_prob[valid] > 0.0
+    # a gap: a zero with a positive slot somewhere after it
+    later = np.flip(np.logical_or.accumulate(np.flip(positive, axis=1), axis=1), axis=1)
+    return bool(np.any(~positive[:, :-1] & later[:, 1:]))
+
+
 @functools.cache
-def make_advance(act: Any, update: Any, shared_law: bool = False) -> Any:
+def make_advance(act: Any, update: Any, shared_law: bool = False, gaps: bool = False
+                 ) -> Any:
     """The compiled loop specialised to one algorithm's ``act`` and ``update`` (cached).
 
     ``act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng) -> a`` and
@@ -77,8 +103,10 @@ def make_advance(act: Any, update: Any, shared_law: bool = False) -> Any:
     ``shared_law`` (every valid pair of a context has the same successor probabilities, and
     the context moves with the outcome alone: :attr:`TabularMDP.exogenous`; the shadow and
     the learner start in the same context, so they stay in one) the shadow's outcome is the
-    learner's, ``k``, and is not drawn again (the same number, found faster).
+    learner's, ``k``, and is not drawn again (the same number, found faster). ``gaps``: some
+    row has a zero-probability slot among positive ones (:func:`has_gaps`).
     """
+    pick = successor_with_gaps if gaps else successor
 
     @loop_jit()
     def advance(steps, t, s, s_shadow, next_state, next_prob, next_reward, valid, n_valid,
@@ -94,7 +122,7 @@ def make_advance(act: Any, update: Any, shared_law: bool = False) -> Any:
             t += 1
             a = act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, agent_rng)
             u = uniform(env_rng)
-            k = successor(next_prob, s, a, u)
+            k = pick(next_prob, s, a, u)
             s_next = next_state[s, a, k]
             r = next_reward[s, a, k]
             update(s, a, k, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
@@ -104,7 +132,7 @@ def make_advance(act: Any, update: Any, shared_law: bool = False) -> Any:
             if shared_law:
                 j = k
             else:
-                j = successor(shadow_prob, s_shadow, 0, u)
+                j = pick(shadow_prob, s_shadow, 0, u)
             shadow_total += shadow_reward[s_shadow, j]
             s_shadow = shadow_next[s_shadow, j]
         return t, s, s_shadow, total, shadow_total

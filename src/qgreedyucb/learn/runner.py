@@ -20,7 +20,7 @@ from .budget import BUDGET_KEYS, LAGRANGE, BudgetSettings, Form, Target, budget_
 from .budget import STATE_SIZE as BUDGET_STATE_SIZE
 from .budget import E as E_INDEX
 from .common import Settings
-from .kernel import make_advance, policy_rows, valid_lists
+from .kernel import has_gaps, make_advance, policy_rows, valid_lists
 from .phases import Phase, check_steps
 from .registry import Algorithm, adaptive_learners, form_of, get_algorithm, make_settings
 from .rng import seed_streams
@@ -378,7 +378,9 @@ class Run:
     def _advance(self, n: int) -> None:
         st = self.state
         mdp = self.mdp
-        loop = make_advance(self.act, self.update, mdp.exogenous is not None)
+        loop = make_advance(self.act, self.update, mdp.exogenous is not None,
+                            any(has_gaps(m.next_prob, m.valid) for m in
+                                ([mdp] if not self.phases else [p.mdp for p in self.phases])))
         args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
                 mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],
                 st["table"], st["counts"], st["scalars"], self.params, st["work"],

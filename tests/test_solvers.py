@@ -21,6 +21,7 @@ from qgreedyucb import (
     threshold_policies,
     tradeoff_curve,
 )
+from qgreedyucb.errors import QGreedyUCBError
 from qgreedyucb.solve import count_threshold_policies
 
 
@@ -276,3 +277,36 @@ def test_tradeoff_curve_ends_break_ties_toward_the_curve() -> None:
     vertices = tradeoff_curve(QueueSystem(8, 3, 3, 0.5).mdp())
     assert vertices[-1].power == pytest.approx(2.75)
     assert vertices[-1].delay == pytest.approx(2.5)
+
+
+@pytest.mark.parametrize("system", [
+    QueueSystem(12, 5, 5, 0.4), QueueSystem(6, 3, 3, 0.4), QueueSystem(100, 5, 8, 0.4),
+    QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0), QueueSystem(8, 3, 3, 0.5),
+    QueueSystem(30, 3, 6, 0.3, power=[0, 1, 2.5, 4.5, 7, 10, 13.5]),
+    QueueSystem(10, 5, 4, 0.3, overflow="reject"),
+    QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
+], ids=lambda s: s.label())
+def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None:
+    """The walk (one LU a corner) and the dichotomic search (two PI solves a corner) draw
+    the same curve: every corner the search finds lies on the walk's curve within 1e-9, and
+    the walk's corners lie on or below the search's curve, within 1e-8. (The search stops
+    where a new corner would improve its segment's P2 value by less than 1e-9 relative, so it
+    can miss corners that close to the curve; the walk finds them.)"""
+    mdp = system.mdp()
+    walk = tradeoff_curve(mdp)
+    dich = tradeoff_curve(mdp, method="dichotomic")
+
+    def curve(vertices: list) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array([v.power for v in vertices])[::-1],
+                np.array([v.cost for v in vertices])[::-1])
+
+    for v in dich:
+        assert v.cost == pytest.approx(np.interp(v.power, *curve(walk)), rel=1e-9, abs=1e-9)
+    for v in walk:
+        on = np.interp(v.power, *curve(dich))
+        assert on - 1e-8 * max(1.0, on) <= v.cost <= on + 1e-9 * max(1.0, on)
+    for i in (0, -1):
+        assert walk[i].power == pytest.approx(dich[i].power, rel=1e-9)
+        assert walk[i].cost == pytest.approx(dich[i].cost, rel=1e-9)
+    with pytest.raises(QGreedyUCBError, match="method='newton': allowed"):
+        tradeoff_curve(mdp, method="newton")

@@ -1,11 +1,21 @@
 """The optimal delay-power trade-off (Chen, Chen, Lee, Shroff 2017) and threshold policies.
 
 The optimal curve ``D*(E)`` of problem P1 is decreasing, convex and piecewise linear; its
-vertices are deterministic policies, each optimal for P2 on an interval of lambda. We find
-them by parametric lambda (dichotomic search, Aneja and Nair 1979): between two known
-vertices, solve P2 at the lambda of the segment joining them; a strictly better policy is a
-new vertex between them, otherwise the segment lies on the curve. Collinear points are never
-added, so the vertices are exactly the corners.
+vertices are deterministic policies, each optimal for P2 on an interval of lambda. Two ways
+to find them:
+
+- the corner walk (default; Chen, Chen, Lee, Shroff 2017): from the least-delay corner, a
+  policy's Q-values are linear in lambda, so the lambda at which some state's other action
+  ties with the current one is found exactly from the policy's delay and power biases; the
+  tied states switch and the walk goes on to the least-power corner. One sparse LU (three
+  right-hand sides) per step;
+- parametric lambda by dichotomic search (Aneja and Nair 1979): between two known vertices,
+  solve P2 at the lambda of the segment joining them; a strictly better policy (by more than
+  ``tol``, relative) is a new vertex between them, otherwise the segment lies on the curve.
+
+Collinear points are never kept, so the vertices are the corners. The search stops at
+improvements below ``tol``; the walk is exact and can keep corners closer together than that
+(about 5% more corners at B = 100, each within 1e-8 of the search's curve).
 """
 
 from __future__ import annotations
@@ -96,14 +106,115 @@ def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
                                                      keep.argmax(axis=1)))
 
 
-def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10_000
-                   ) -> list[Vertex]:
+class _WalkFailed(Exception):
+    """The corner walk met a case it does not handle (several recurrent classes, a
+    singular Poisson system, an end that disagrees): the dichotomic search takes over."""
+
+
+def _poisson(mdp: TabularMDP, policy: np.ndarray, reference: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Gains and biases of ``policy`` for three costs at once (delay, drops, power): one
+    sparse LU of the unichain Poisson system, three right-hand sides. Returns (3,) gains
+    and (3, S) biases."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    S = mdp.n_states
+    rows = np.arange(S)
+    prob = mdp.next_prob[rows, policy]
+    succ = mdp.next_state[rows, policy]
+    keep = (prob > 0) & (succ != reference)
+    r = np.repeat(rows, prob.shape[1])[keep.ravel()]
+    A = sp.csc_matrix(
+        (np.concatenate([np.where(rows == reference, 0.0, 1.0), -prob[keep], np.ones(S)]),
+         (np.concatenate([rows, r, rows]),
+          np.concatenate([rows, succ[keep], np.full(S, reference)]))), shape=(S, S))
+    costs = np.stack([mdp.delay, np.einsum("sk,sk->s", prob, mdp.drops[rows, policy]),
+                      mdp.power[rows, policy]], axis=1)
+    try:
+        x = spla.splu(A).solve(costs)
+    except RuntimeError as exc:  # singular: several recurrent classes
+        raise _WalkFailed(str(exc)) from None
+    if not np.all(np.isfinite(x)):
+        raise _WalkFailed("non-finite bias")
+    gains = x[reference].copy()
+    x[reference] = 0.0
+    return gains, x.T
+
+
+def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
+          ) -> list[ThresholdPoint]:
+    """The corners from least delay to least power by a parametric walk (Chen, Chen, Lee,
+    Shroff 2017): a corner's policy stays optimal while lambda grows until some state's
+    other action ties with it; that lambda is found exactly from the policy's delay and
+    power biases (Q-values are linear in lambda), the tied states switch, and the new policy
+    is the next corner. One LU a corner, where the dichotomic search needs two
+    policy-iteration solves."""
+    S = mdp.n_states
+    rows = np.arange(S)
+    policy = np.asarray(first.policy, dtype=np.int64)
+    dp = mdp.drop_penalty
+    expected_drops = mdp.expected_drops()
+    cost_pair = mdp.delay[:, None] + dp * expected_drops  # the cost axis, per pair
+    corners: list[ThresholdPoint] = []
+    lam = 0.0
+    # a switch in a state the policy visits finitely often moves no point: steps outnumber
+    # corners (about 3 to 1 on the paper's systems)
+    for _ in range(10 * max_vertices + mdp.n_pairs):
+        gains, bias = _poisson(mdp, policy, mdp.start_state)
+        delay, drops, power = (float(g) for g in gains)
+        point = ThresholdPoint(power, delay, drops, delay + dp * drops,
+                               tuple(int(a) for a in policy))
+        if corners and abs(corners[-1].power - power) <= tol * max(1.0, abs(power)) \
+                and abs(corners[-1].cost - point.cost) <= tol * max(1.0, abs(point.cost)):
+            corners[-1] = point  # the same point: keep the latest policy
+        else:
+            corners.append(point)
+            if len(corners) > max_vertices:
+                break
+        h_cost = bias[0] + dp * bias[1]
+        a_val = cost_pair + mdp.expected(h_cost)  # A[s, a]: cost-to-go without lambda
+        b_val = mdp.power + mdp.expected(bias[2])  # B[s, a]: power-to-go
+        alpha = a_val[rows, policy][:, None] - a_val
+        beta = b_val[rows, policy][:, None] - b_val
+        scale = 1.0 + np.abs(a_val[rows, policy]) + lam * np.abs(b_val[rows, policy])
+        cand = mdp.valid & (beta > tol * (1.0 + np.abs(b_val[rows, policy]))[:, None])
+        if not cand.any():
+            return corners
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross = np.where(cand, -alpha / beta, np.inf)
+        # a crossing below the current lambda means the policy was not optimal there
+        if np.any(cross < lam - tol * (1.0 + lam) * 1e3):
+            raise _WalkFailed("a crossing below the current lambda")
+        cross = np.maximum(cross, lam)
+        nxt = float(cross.min())
+        if not math.isfinite(nxt):
+            return corners
+        # the switches at nxt: every (s, a) whose crossing ties with it; in a state, the
+        # action whose power-to-go falls fastest (the one optimal just above nxt)
+        tied = cand & (alpha + nxt * beta >= -tol * scale[:, None]) \
+            & (cross <= nxt + tol * (1.0 + nxt))
+        states = np.flatnonzero(tied.any(axis=1))
+        pick = np.where(tied, beta, -np.inf).argmax(axis=1)
+        policy = policy.copy()
+        policy[states] = pick[states]
+        lam = nxt
+    raise QGreedyUCBError(f"tradeoff_curve: more than max_vertices={max_vertices}")
+
+
+def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 100_000,
+                   method: str = "walk") -> list[Vertex]:
     """Vertices of the optimal delay-power curve, from least delay to least power.
 
     Args:
         mdp: the system (its own ``lam`` is ignored).
         tol: relative tolerance below which a point counts as on a segment.
         max_vertices: safety limit on the number of corners.
+        method: ``"walk"`` (default): from the least-delay end, the exact lambda at which
+            the next state changes its action, one sparse LU a corner (:func:`_walk`); a
+            case the walk does not handle (a policy with several recurrent classes on the
+            way) falls back to ``"dichotomic"``: the search between known corners, two
+            policy-iteration solves a corner.
 
     Returns:
         Vertices sorted by decreasing power (increasing delay). Consecutive vertices' lambda
@@ -117,9 +228,23 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
     # lambda keeps delay weight 1, so its delay and power are the original ones, and it starts
     # from the policy of the segment's more-power end (a near-optimal start: policy iteration
     # then takes a few iterations instead of about twenty).
+    if method not in ("walk", "dichotomic"):
+        raise QGreedyUCBError(f"method={method!r}: allowed: 'walk', 'dichotomic'")
     first = point(_end(mdp, least_delay=True, tol=tol))
     last = point(_end(mdp, least_delay=False, tol=tol))
-    if abs(first.power - last.power) <= tol * max(1.0, abs(first.power)):
+    walked = None
+    if method == "walk" and abs(first.power - last.power) > tol * max(1.0, abs(first.power)):
+        try:
+            walked = _walk(mdp, first, tol, max_vertices)
+            end = walked[-1]
+            if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)) or abs(
+                    end.cost - last.cost) > 1e-7 * max(1.0, abs(last.cost)):
+                raise _WalkFailed("the walk ended away from the least-power end")
+        except _WalkFailed:
+            walked = None
+    if walked is not None:
+        corners = walked
+    elif abs(first.power - last.power) <= tol * max(1.0, abs(first.power)):
         corners = [first]
     else:
         result = [first]

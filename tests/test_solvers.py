@@ -293,7 +293,7 @@ def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None
     where a new corner would improve its segment's P2 value by less than 1e-9 relative, so it
     can miss corners that close to the curve; the walk finds them.)"""
     mdp = system.mdp()
-    walk = tradeoff_curve(mdp)
+    walk = tradeoff_curve(mdp, method="walk")
     dich = tradeoff_curve(mdp, method="dichotomic")
 
     def curve(vertices: list) -> tuple[np.ndarray, np.ndarray]:
@@ -308,5 +308,5 @@ def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None
     for i in (0, -1):
         assert walk[i].power == pytest.approx(dich[i].power, rel=1e-9)
         assert walk[i].cost == pytest.approx(dich[i].cost, rel=1e-9)
-    with pytest.raises(QGreedyUCBError, match="method='newton': allowed"):
+    with pytest.raises(QGreedyUCBError, match="method='newton': allowed: 'auto'"):
         tradeoff_curve(mdp, method="newton")

@@ -7,8 +7,9 @@ to find them:
 - the corner walk (default; Chen, Chen, Lee, Shroff 2017): from the least-delay corner, a
   policy's Q-values are linear in lambda, so the lambda at which some state's other action
   ties with the current one is found exactly from the policy's delay and power biases; the
-  tied states switch and the walk goes on to the least-power corner. One sparse LU (three
-  right-hand sides) per step;
+  tied states switch and the walk goes on to the least-power corner. A switch changes one
+  row of the policy's Poisson system: one triangular solve (Woodbury) per step, a new sparse
+  LU every 40 switched states;
 - parametric lambda by dichotomic search (Aneja and Nair 1979): between two known vertices,
   solve P2 at the lambda of the segment joining them; a strictly better policy (by more than
   ``tol``, relative) is a new vertex between them, otherwise the segment lies on the curve.
@@ -21,7 +22,7 @@ improvements below ``tol``; the walk is exact and can keep corners closer togeth
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -106,40 +107,121 @@ def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
                                                      keep.argmax(axis=1)))
 
 
+# "auto" walks when states have at most this many valid actions on average: the walk's steps
+# grow with the pairs (a state steps through its actions), the search's solves with the
+# corners only (measured: the walk is 4x faster at C = 5 and C = 8, 4x slower at C = 50)
+WALK_ACTIONS = 12
+
+
 class _WalkFailed(Exception):
     """The corner walk met a case it does not handle (several recurrent classes, a
     singular Poisson system, an end that disagrees): the dichotomic search takes over."""
 
 
-def _poisson(mdp: TabularMDP, policy: np.ndarray, reference: int
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Gains and biases of ``policy`` for three costs at once (delay, drops, power): one
-    sparse LU of the unichain Poisson system, three right-hand sides. Returns (3,) gains
-    and (3, S) biases."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
+class _Poisson:
+    """The unichain Poisson system ``g + h = c + P h`` (``h[reference] = 0``) of a policy for
+    three costs at once (delay, drops, power), kept up to date as states switch actions.
 
-    S = mdp.n_states
-    rows = np.arange(S)
-    prob = mdp.next_prob[rows, policy]
-    succ = mdp.next_state[rows, policy]
-    keep = (prob > 0) & (succ != reference)
-    r = np.repeat(rows, prob.shape[1])[keep.ravel()]
-    A = sp.csc_matrix(
-        (np.concatenate([np.where(rows == reference, 0.0, 1.0), -prob[keep], np.ones(S)]),
-         (np.concatenate([rows, r, rows]),
-          np.concatenate([rows, succ[keep], np.full(S, reference)]))), shape=(S, S))
-    costs = np.stack([mdp.delay, np.einsum("sk,sk->s", prob, mdp.drops[rows, policy]),
-                      mdp.power[rows, policy]], axis=1)
-    try:
-        x = spla.splu(A).solve(costs)
-    except RuntimeError as exc:  # singular: several recurrent classes
-        raise _WalkFailed(str(exc)) from None
-    if not np.all(np.isfinite(x)):
-        raise _WalkFailed("non-finite bias")
-    gains = x[reference].copy()
-    x[reference] = 0.0
-    return gains, x.T
+    One sparse LU of a base policy's matrix; a switch changes one row, so the current matrix
+    is the base plus a low-rank term, solved by the Woodbury identity with one triangular
+    solve per switched state. After ``refactor`` switched states the current policy becomes
+    the base (a new LU)."""
+
+    def __init__(self, mdp: TabularMDP, policy: np.ndarray, reference: int,
+                 refactor: int = 40) -> None:
+        self.mdp, self.ref, self.refactor = mdp, reference, refactor
+        self.drops = np.einsum("sak,sak->sa", mdp.next_prob, mdp.drops)
+        self.costs = np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
+                               self.drops, mdp.power], axis=2)  # (S, A, 3)
+        self._factor(np.asarray(policy, dtype=np.int64).copy())
+
+    def _factor(self, policy: np.ndarray) -> None:
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+
+        mdp, ref = self.mdp, self.ref
+        S = mdp.n_states
+        rows = np.arange(S)
+        prob = mdp.next_prob[rows, policy]
+        succ = mdp.next_state[rows, policy]
+        keep = (prob > 0) & (succ != ref)
+        r = np.repeat(rows, prob.shape[1])[keep.ravel()]
+        A = sp.csc_matrix(
+            (np.concatenate([np.where(rows == ref, 0.0, 1.0), -prob[keep], np.ones(S)]),
+             (np.concatenate([rows, r, rows]),
+              np.concatenate([rows, succ[keep], np.full(S, ref)]))), shape=(S, S))
+        try:
+            self.lu = spla.splu(A)
+        except RuntimeError as exc:  # singular: several recurrent classes
+            raise _WalkFailed(str(exc)) from None
+        self.base = policy.copy()
+        self.current = policy.copy()
+        self.x0 = self.lu.solve(np.ascontiguousarray(self.costs[rows, policy]))
+        self.index: dict[int, int] = {}  # switched state -> its column in z
+        self.z = np.zeros((S, 0))
+        self.d_cols: list[np.ndarray] = []
+        self.d_vals: list[np.ndarray] = []
+        self.d_cost: list[np.ndarray] = []
+
+    def _row(self, s: int, a: int) -> tuple[np.ndarray, np.ndarray]:
+        """The row's part that an action sets: ``-p`` at its successors (not the reference)."""
+        prob, succ = self.mdp.next_prob[s, a], self.mdp.next_state[s, a]
+        keep = (prob > 0) & (succ != self.ref)
+        return succ[keep], -prob[keep]
+
+    def solve(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) gains and (3, S) biases of ``policy``."""
+        changed = np.flatnonzero(policy != self.current)
+        fresh = [int(s) for s in changed if int(s) not in self.index]
+        if len(self.index) + len(fresh) > self.refactor:
+            self._factor(np.asarray(policy, dtype=np.int64).copy())
+            return self._result(self.x0)
+        if fresh:
+            unit = np.zeros((self.mdp.n_states, len(fresh)))
+            for j, s in enumerate(fresh):
+                unit[s, j] = 1.0
+                self.index[s] = self.z.shape[1] + j
+                self.d_cols.append(np.zeros(0, dtype=np.int64))
+                self.d_vals.append(np.zeros(0))
+                self.d_cost.append(np.zeros(3))
+            self.z = np.hstack([self.z, self.lu.solve(unit).reshape(-1, len(fresh))])
+        for s in (int(x) for x in changed):
+            i, a, a0 = self.index[s], int(policy[s]), int(self.base[s])
+            new_c, new_v = self._row(s, a)
+            old_c, old_v = self._row(s, a0)
+            self.d_cols[i] = np.concatenate([new_c, old_c])
+            self.d_vals[i] = np.concatenate([new_v, -old_v])
+            self.d_cost[i] = self.costs[s, a] - self.costs[s, a0]
+        self.current = np.asarray(policy, dtype=np.int64).copy()
+        k = self.z.shape[1]
+        if k == 0:
+            return self._result(self.x0)
+        d_cost = np.array(self.d_cost)  # (k, 3)
+        y_at = lambda cols: self.x0[cols] + self.z[cols] @ d_cost  # noqa: E731
+        dz = np.array([v @ self.z[c] for c, v in zip(self.d_cols, self.d_vals, strict=True)])
+        dy = np.array([v @ y_at(c) for c, v in zip(self.d_cols, self.d_vals, strict=True)])
+        try:
+            w = np.linalg.solve(np.eye(k) + dz, dy)
+        except np.linalg.LinAlgError:
+            self._factor(self.current)
+            return self._result(self.x0)
+        x = self.x0 + self.z @ (d_cost - w)
+        if not np.all(np.isfinite(x)):
+            raise _WalkFailed("non-finite bias")
+        return self._result(x)
+
+    def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not np.all(np.isfinite(x)):
+            raise _WalkFailed("non-finite bias")
+        gains = x[self.ref].copy()
+        bias = x.copy()
+        bias[self.ref] = 0.0
+        return gains, bias.T
+
+
+def _as_tuples(points: list[ThresholdPoint]) -> list[ThresholdPoint]:
+    """The walk keeps policies as arrays while it goes; the corners hold tuples."""
+    return [replace(p, policy=tuple(np.asarray(p.policy).tolist())) for p in points]
 
 
 def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
@@ -148,8 +230,8 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
     Shroff 2017): a corner's policy stays optimal while lambda grows until some state's
     other action ties with it; that lambda is found exactly from the policy's delay and
     power biases (Q-values are linear in lambda), the tied states switch, and the new policy
-    is the next corner. One LU a corner, where the dichotomic search needs two
-    policy-iteration solves."""
+    is the next corner (or the same point, when the switch is in a state the policy visits
+    finitely often)."""
     S = mdp.n_states
     rows = np.arange(S)
     policy = np.asarray(first.policy, dtype=np.int64)
@@ -158,13 +240,14 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
     cost_pair = mdp.delay[:, None] + dp * expected_drops  # the cost axis, per pair
     corners: list[ThresholdPoint] = []
     lam = 0.0
+    system = _Poisson(mdp, policy, mdp.start_state)
     # a switch in a state the policy visits finitely often moves no point: steps outnumber
-    # corners (about 3 to 1 on the paper's systems)
+    # corners, about 3 to 1 on the paper's systems (C = 5), about 40 to 1 with C = 50 (each
+    # such state steps down through its actions one by one)
     for _ in range(10 * max_vertices + mdp.n_pairs):
-        gains, bias = _poisson(mdp, policy, mdp.start_state)
+        gains, bias = system.solve(policy)
         delay, drops, power = (float(g) for g in gains)
-        point = ThresholdPoint(power, delay, drops, delay + dp * drops,
-                               tuple(int(a) for a in policy))
+        point = ThresholdPoint(power, delay, drops, delay + dp * drops, policy)  # type: ignore[arg-type]
         if corners and abs(corners[-1].power - power) <= tol * max(1.0, abs(power)) \
                 and abs(corners[-1].cost - point.cost) <= tol * max(1.0, abs(point.cost)):
             corners[-1] = point  # the same point: keep the latest policy
@@ -180,7 +263,7 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
         scale = 1.0 + np.abs(a_val[rows, policy]) + lam * np.abs(b_val[rows, policy])
         cand = mdp.valid & (beta > tol * (1.0 + np.abs(b_val[rows, policy]))[:, None])
         if not cand.any():
-            return corners
+            return _as_tuples(corners)
         with np.errstate(divide="ignore", invalid="ignore"):
             cross = np.where(cand, -alpha / beta, np.inf)
         # a crossing below the current lambda means the policy was not optimal there
@@ -189,7 +272,7 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
         cross = np.maximum(cross, lam)
         nxt = float(cross.min())
         if not math.isfinite(nxt):
-            return corners
+            return _as_tuples(corners)
         # the switches at nxt: every (s, a) whose crossing ties with it; in a state, the
         # action whose power-to-go falls fastest (the one optimal just above nxt)
         tied = cand & (alpha + nxt * beta >= -tol * scale[:, None]) \
@@ -203,18 +286,19 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
 
 
 def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 100_000,
-                   method: str = "walk") -> list[Vertex]:
+                   method: str = "auto") -> list[Vertex]:
     """Vertices of the optimal delay-power curve, from least delay to least power.
 
     Args:
         mdp: the system (its own ``lam`` is ignored).
         tol: relative tolerance below which a point counts as on a segment.
         max_vertices: safety limit on the number of corners.
-        method: ``"walk"`` (default): from the least-delay end, the exact lambda at which
-            the next state changes its action, one sparse LU a corner (:func:`_walk`); a
-            case the walk does not handle (a policy with several recurrent classes on the
-            way) falls back to ``"dichotomic"``: the search between known corners, two
-            policy-iteration solves a corner.
+        method: ``"walk"``: from the least-delay end, the exact lambda at which the next
+            state changes its action (:func:`_walk`; a case it does not handle, such as a
+            policy with several recurrent classes on the way, falls back to the search);
+            ``"dichotomic"``: the search between known corners, about two
+            policy-iteration solves a corner; ``"auto"`` (default): the walk where states
+            have at most :data:`WALK_ACTIONS` valid actions on average, else the search.
 
     Returns:
         Vertices sorted by decreasing power (increasing delay). Consecutive vertices' lambda
@@ -228,8 +312,10 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
     # lambda keeps delay weight 1, so its delay and power are the original ones, and it starts
     # from the policy of the segment's more-power end (a near-optimal start: policy iteration
     # then takes a few iterations instead of about twenty).
-    if method not in ("walk", "dichotomic"):
-        raise QGreedyUCBError(f"method={method!r}: allowed: 'walk', 'dichotomic'")
+    if method not in ("auto", "walk", "dichotomic"):
+        raise QGreedyUCBError(f"method={method!r}: allowed: 'auto', 'walk', 'dichotomic'")
+    if method == "auto":
+        method = "walk" if mdp.n_pairs <= WALK_ACTIONS * mdp.n_states else "dichotomic"
     first = point(_end(mdp, least_delay=True, tol=tol))
     last = point(_end(mdp, least_delay=False, tol=tol))
     walked = None

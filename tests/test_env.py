@@ -173,22 +173,16 @@ def test_bad_constructor_arguments(kwargs: dict[str, object], text: str) -> None
 
 @pytest.mark.skipif(importlib.util.find_spec("sb3_contrib") is None,
                     reason="the sb3 extra is not installed (pip install 'qgreedyucb[sb3]')")
-def test_maskable_ppo_example_runs() -> None:
-    script = Path(__file__).parents[1] / "examples" / "maskable_ppo.py"
-    proc = subprocess.run([sys.executable, str(script), "--timesteps", "2048"],
-                          capture_output=True, text=True, timeout=600)
+@pytest.mark.parametrize(("script", "args", "says"), [
+    ("maskable_ppo.py", ["--timesteps", "2048"], ["exact optimum"]),
+    ("deep_rl.py", ["--steps", "600"], ["maskable_ppo after 600 steps", "dqn after"]),
+])
+def test_the_sb3_examples_run(script: str, args: list[str], says: list[str]) -> None:
+    path = Path(__file__).parents[1] / "examples" / script
+    proc = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stderr
-    assert "exact optimum" in proc.stdout
-
-
-@pytest.mark.skipif(importlib.util.find_spec("sb3_contrib") is None,
-                    reason="the sb3 extra is not installed (pip install 'qgreedyucb[sb3]')")
-def test_deep_rl_example_runs_and_its_policies_are_the_ones_played() -> None:
-    script = Path(__file__).parents[1] / "examples" / "deep_rl.py"
-    proc = subprocess.run([sys.executable, str(script), "--steps", "600"],
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    assert "maskable_ppo after 600 steps" in proc.stdout and "dqn after" in proc.stdout
+    assert all(text in proc.stdout for text in says)
 
 
 def test_learned_policy_reads_every_state_and_plays_valid_actions() -> None:

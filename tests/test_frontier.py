@@ -64,7 +64,8 @@ def test_the_shared_law_shortcut_gives_the_same_numbers(monkeypatch: pytest.Monk
         real = runner.make_advance
         with monkeypatch.context() as m:
             m.setattr(runner, "make_advance",
-                      lambda act, update, shared, gaps, real=real: real(act, update, False, gaps))
+                      lambda act, update, shared, gaps, recipe=None, real=real:
+                      real(act, update, False, gaps))
             slow = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
         np.testing.assert_array_equal(fast.coupled_regret, slow.coupled_regret)
         assert fast.final_coupled_regret != 0

@@ -291,3 +291,57 @@ def test_convergence_paper_system_1e7_steps() -> None:
         assert sum(_optimal(t) for t in traces) >= 6
         assert max(t.policy_regret[-1] for t in traces) <= 0.03
     assert np.mean([t.final_regret for t in ucb]) < np.mean([t.final_regret for t in ql])
+
+
+CACHED_RUN = """
+import json, sys
+from qgreedyucb import QueueSystem
+from qgreedyucb.learn import Run
+from qgreedyucb.learn.budget import BudgetSettings
+mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+out = []
+for budget in (None, BudgetSettings(power_budget=3.0)):
+    r = Run(mdp, "qlearning", steps=5000, seed=1, budget=budget)
+    trace = r.run().trace()
+    from qgreedyucb.learn.kernel import make_advance
+    loop = make_advance(r.act, r.update, True, False, recipe=r.recipe)
+    hits = sum(getattr(loop, "stats", None).cache_hits.values()) if hasattr(loop, "stats") \\
+        else 0
+    out.append([trace.regret.tolist(), trace.coupled_regret.tolist(), hits])
+print(json.dumps(out))
+"""
+
+
+def test_compiled_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: Path) -> None:
+    """A second process loads the loops from the disk cache (what makes Ray workers and the
+    next command start fast) and computes the same numbers as a loop compiled in memory."""
+    import os
+
+    def run(cache: str) -> list:
+        env = dict(os.environ, QGREEDYUCB_CACHE_DIR=cache)
+        proc = subprocess.run([sys.executable, "-c", CACHED_RUN], capture_output=True,
+                              text=True, env=env, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(proc.stdout.splitlines()[-1])
+
+    memory = run("")
+    first = run(str(tmp_path))
+    second = run(str(tmp_path))
+    assert [x[:2] for x in memory] == [x[:2] for x in first] == [x[:2] for x in second]
+    assert all(x[2] == 0 for x in first) and all(x[2] >= 1 for x in second)
+    assert len(list(tmp_path.glob("loops/*/loop_*.py"))) == 2
+
+
+def test_an_unwritable_cache_falls_back_to_compiling_with_one_warning() -> None:
+    import os
+
+    code = ("import warnings; warnings.simplefilter('always')\n"
+            "from qgreedyucb import QueueSystem; from qgreedyucb.learn import run\n"
+            "m = QueueSystem(6, 3, 3, 0.4).mdp()\n"
+            "print(run(m, 'qlearning', steps=1000, seed=0).regret[-1])\n"
+            "print(run(m, 'arl', steps=1000, seed=0).regret[-1])\n")
+    env = dict(os.environ, QGREEDYUCB_CACHE_DIR="/proc/no-such-folder")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("compiled loops are not cached on disk") == 1

@@ -449,8 +449,8 @@ def test_throughput_leaves_compilation_out(monkeypatch: pytest.MonkeyPatch) -> N
     events: list[object] = []
     real = runner.make_advance
 
-    def recording(act: object, update: object, *rest: object) -> object:
-        loop = real(act, update, *rest)
+    def recording(act: object, update: object, *rest: object, **kw: object) -> object:
+        loop = real(act, update, *rest, **kw)
 
         def wrapped(n: int, *args: object) -> object:
             events.append(("loop", n))

@@ -11,7 +11,12 @@ arrivals); the agent half only sees ``(s, a, r, s')``.
 from __future__ import annotations
 
 import functools
+import hashlib
+import importlib.util
+import os
+import sys
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,7 +27,7 @@ from .rng import uniform
 
 
 @functools.cache
-def loop_jit() -> Any:
+def loop_jit(cache: bool = False) -> Any:
     """``njit(_nrt=False)`` where this Numba accepts it, else plain ``njit`` (one warning).
 
     ``_nrt`` is a private Numba option (checked on the releases pinned in pyproject.toml);
@@ -36,8 +41,8 @@ def loop_jit() -> Any:
         warnings.warn(f"this Numba refuses _nrt=False ({type(exc).__name__}: {exc}); the "
                       "learner loop runs with reference counting, 2-3x slower",
                       QGreedyUCBWarning, stacklevel=3)
-        return njit
-    return functools.partial(njit, _nrt=False)
+        return functools.partial(njit, cache=cache)
+    return functools.partial(njit, _nrt=False, cache=cache)
 
 
 @njit(inline="always")
@@ -84,8 +89,8 @@ def has_gaps(next_prob: np.ndarray, valid: np.ndarray) -> bool:
 
 
 @functools.cache
-def make_advance(act: Any, update: Any, shared_law: bool = False, gaps: bool = False
-                 ) -> Any:
+def make_advance(act: Any, update: Any, shared_law: bool = False, gaps: bool = False,
+                 recipe: tuple[Any, ...] | None = None) -> Any:
     """The compiled loop specialised to one algorithm's ``act`` and ``update`` (cached).
 
     ``act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng) -> a`` and
@@ -104,40 +109,126 @@ def make_advance(act: Any, update: Any, shared_law: bool = False, gaps: bool = F
     the context moves with the outcome alone: :attr:`TabularMDP.exogenous`; the shadow and
     the learner start in the same context, so they stay in one) the shadow's outcome is the
     learner's, ``k``, and is not drawn again (the same number, found faster). ``gaps``: some
-    row has a zero-probability slot among positive ones (:func:`has_gaps`).
+    row has a zero-probability slot among positive ones (:func:`has_gaps`). ``recipe``:
+    how another process rebuilds ``act`` and ``update`` (:func:`.runner.recipe_kernels`);
+    with it the loop comes from the disk cache when it can (:func:`_cached_loop`).
     """
-    pick = successor_with_gaps if gaps else successor
+    if recipe is not None:
+        loop = _cached_loop(recipe, shared_law, gaps)
+        if loop is not None:
+            return loop
+    namespace: dict[str, Any] = {"act": act, "update": update, "uniform": uniform,
+                                 "pick": successor_with_gaps if gaps else successor,
+                                 "shared_law": shared_law}
+    exec(LOOP_SOURCE, namespace)  # the one definition of the loop, compiled in memory
+    return loop_jit()(namespace["advance"])
 
-    @loop_jit()
-    def advance(steps, t, s, s_shadow, next_state, next_prob, next_reward, valid, n_valid,
-                shadow_next, shadow_prob, shadow_reward, Q, table, counts, scalars, params,
-                work, agent_rng, env_rng):
-        """Run ``steps`` slots from global step ``t`` in state ``s`` (shadow in
-        ``s_shadow``). Arrays are updated in place. Returns the new
-        ``(t, s, s_shadow, sum of rewards, sum of shadow rewards)``.
-        """
-        total = 0.0
-        shadow_total = 0.0
-        for _ in range(steps):
-            t += 1
-            a = act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, agent_rng)
-            u = uniform(env_rng)
-            k = pick(next_prob, s, a, u)
-            s_next = next_state[s, a, k]
-            r = next_reward[s, a, k]
-            update(s, a, k, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-                   work, agent_rng)
-            total += r
-            s = s_next
-            if shared_law:
-                j = k
-            else:
-                j = pick(shadow_prob, s_shadow, 0, u)
-            shadow_total += shadow_reward[s_shadow, j]
-            s_shadow = shadow_next[s_shadow, j]
-        return t, s, s_shadow, total, shadow_total
 
-    return advance
+# The loop's source: compiled in memory by make_advance, or written into a module of its own
+# (_cached_loop) so that Numba can cache the machine code on disk.
+LOOP_SOURCE = '''
+def advance(steps, t, s, s_shadow, next_state, next_prob, next_reward, valid, n_valid,
+            shadow_next, shadow_prob, shadow_reward, Q, table, counts, scalars, params,
+            work, agent_rng, env_rng):
+    """Run ``steps`` slots from global step ``t`` in state ``s`` (shadow in
+    ``s_shadow``). Arrays are updated in place. Returns the new
+    ``(t, s, s_shadow, sum of rewards, sum of shadow rewards)``.
+    """
+    total = 0.0
+    shadow_total = 0.0
+    for _ in range(steps):
+        t += 1
+        a = act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, agent_rng)
+        u = uniform(env_rng)
+        k = pick(next_prob, s, a, u)
+        s_next = next_state[s, a, k]
+        r = next_reward[s, a, k]
+        update(s, a, k, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
+               work, agent_rng)
+        total += r
+        s = s_next
+        if shared_law:
+            j = k
+        else:
+            j = pick(shadow_prob, s_shadow, 0, u)
+        shadow_total += shadow_reward[s_shadow, j]
+        s_shadow = shadow_next[s_shadow, j]
+    return t, s, s_shadow, total, shadow_total
+'''
+
+CACHED_MODULE = '''# Generated by qgreedyucb: the loop of {recipe!r}, cached on disk by Numba.
+from qgreedyucb.learn.kernel import loop_jit, successor, successor_with_gaps
+from qgreedyucb.learn.rng import uniform
+from qgreedyucb.learn.runner import recipe_kernels
+
+act, update = recipe_kernels({recipe!r})
+pick = {pick}
+shared_law = {shared_law!r}
+{source}
+advance = loop_jit(cache=True)(advance)
+'''
+
+
+def cache_dir() -> Path | None:
+    """Where compiled loops are kept: ``$QGREEDYUCB_CACHE_DIR`` (empty: off) or
+    ``~/.cache/qgreedyucb``; one folder per version of the learners' code and of Numba."""
+    root = os.environ.get("QGREEDYUCB_CACHE_DIR")
+    if root == "":
+        return None
+    base = Path(root) if root else Path.home() / ".cache" / "qgreedyucb"
+    return base / "loops" / _code_key()
+
+
+@functools.cache
+def _code_key() -> str:
+    """A digest of the code a loop inlines (every module of ``learn/``), Numba and Python:
+    a cached loop is never used for other code."""
+    import numba
+
+    digest = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+@functools.cache
+def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
+    """The loop of ``recipe`` (see :func:`.runner.recipe_kernels`) from a generated module
+    whose machine code Numba caches on disk, so a new process (a Ray worker, the next
+    command) loads it instead of compiling; None where that cannot be done (the caller
+    compiles in memory)."""
+    folder = cache_dir()
+    if folder is None:
+        return None
+    text = CACHED_MODULE.format(recipe=recipe, shared_law=shared_law, source=LOOP_SOURCE,
+                                pick="successor_with_gaps" if gaps else "successor")
+    name = "loop_" + hashlib.sha256(text.encode()).hexdigest()[:20]
+    path = folder / f"{name}.py"
+    try:
+        if not path.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{name}.{os.getpid()}.tmp"
+            tmp.write_text(text)
+            os.replace(tmp, path)  # atomic: workers writing the same file agree
+        spec = importlib.util.spec_from_file_location(f"qgreedyucb_{name}", path)
+        if spec is None or spec.loader is None:
+            return None
+        module = importlib.util.module_from_spec(spec)
+        # registered before it runs: Numba finds a cached function's module by its name
+        sys.modules[spec.name] = module
+        spec.loader.exec_module(module)
+        return module.advance
+    except Exception as exc:  # a read-only home, a recipe that does not rebuild, ...
+        if not _CACHE_FAILED:
+            _CACHE_FAILED.append(exc)
+            warnings.warn(f"compiled loops are not cached on disk ({type(exc).__name__}: "
+                          f"{exc}); each process compiles its own (QGREEDYUCB_CACHE_DIR sets "
+                          "the folder, empty turns the cache off)", QGreedyUCBWarning,
+                          stacklevel=3)
+        return None
+
+
+_CACHE_FAILED: list[Exception] = []  # warn once a process
 
 
 def policy_rows(mdp: Any, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

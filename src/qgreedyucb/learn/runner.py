@@ -265,6 +265,7 @@ class Run:
         self.form: Form | None = None
         self.target: Target | None = None
         self.act, self.update = self.algo.act, self.algo.update
+        self.recipe: tuple[Any, ...] = ("plain", self.algo.name)  # see recipe_kernels
         self.grid_plans = np.zeros(0, dtype=np.int64)  # steps after which a form re-plans
         if budget is not None:
             if not isinstance(budget, BudgetSettings):
@@ -288,6 +289,7 @@ class Run:
                 mdp, budget.power_budget)
             mdp = self.target.lagrangian
             self.act, self.update = self.form.act, self.form.update
+            self.recipe = ("budget", self.algo.name)
             plans = self.form.plan_steps(self.steps)
             self.grid_plans = plans[plans <= self.steps]
         self.mdp = mdp
@@ -344,9 +346,12 @@ class Run:
                 base = self.algo.adapt_params(base)
             start = (0.0 if self.algo.start_value is None
                      else float(self.algo.start_value(self.settings)))
-            self.act, self.update = adaptive_kernels(
-                self.algo.act, self.algo.update, len(base), self.algo.acts_on == "table",
-                -1 if self.algo.outcome_counts is None else self.algo.outcome_counts, start)
+            adapt_args = (len(base), self.algo.acts_on == "table",
+                          -1 if self.algo.outcome_counts is None else self.algo.outcome_counts,
+                          start)
+            self.act, self.update = adaptive_kernels(self.algo.act, self.algo.update,
+                                                     *adapt_args)
+            self.recipe = ("adapt", self.algo.name, *adapt_args)
             self.params = np.concatenate([base, adapt.to_params()])
             work = (work, np.zeros(ADAPT_STATE_SIZE))  # type: ignore[assignment]
         self.valid, self.n_valid = valid_lists(mdp.valid)
@@ -380,7 +385,8 @@ class Run:
         mdp = self.mdp
         loop = make_advance(self.act, self.update, mdp.exogenous is not None,
                             any(has_gaps(m.next_prob, m.valid) for m in
-                                ([mdp] if not self.phases else [p.mdp for p in self.phases])))
+                                ([mdp] if not self.phases else [p.mdp for p in self.phases])),
+                            recipe=self.recipe)
         args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
                 mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],
                 st["table"], st["counts"], st["scalars"], self.params, st["work"],
@@ -652,6 +658,22 @@ def _one(args: tuple[Any, ...]) -> Trace:
     r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
             checkpoints_per_decade=per_decade, optimal=optimal, **extra)
     return r.run(tick).trace()
+
+
+def recipe_kernels(recipe: tuple[Any, ...]) -> tuple[Any, Any]:
+    """A learner's ``act`` and ``update`` from a recipe that any process can follow:
+    ``("plain", name)``, ``("budget", name)`` (its constrained form) or ``("adapt", name,
+    offset, relax_table, seen_index, table_start)`` (its adaptive form). The disk-cached
+    loops (:func:`.kernel._cached_loop`) are built around these."""
+    kind, algo = recipe[0], get_algorithm(recipe[1])
+    if kind == "plain":
+        return algo.act, algo.update
+    if kind == "budget":
+        form = form_of(algo)
+        return form.act, form.update
+    if kind == "adapt":
+        return adaptive_kernels(algo.act, algo.update, *recipe[2:])
+    raise QGreedyUCBError(f"recipe={recipe!r}: unknown kind; allowed: plain, budget, adapt")
 
 
 def warm_up(algorithm: str, budget: bool = False, adapt: bool = False) -> None:

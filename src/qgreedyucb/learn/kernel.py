@@ -171,12 +171,32 @@ advance = loop_jit(cache=True)(advance)
 
 def cache_dir() -> Path | None:
     """Where compiled loops are kept: ``$QGREEDYUCB_CACHE_DIR`` (empty: off) or
-    ``~/.cache/qgreedyucb``; one folder per version of the learners' code and of Numba."""
+    ``$XDG_CACHE_HOME/qgreedyucb`` (``~/.cache/qgreedyucb``); one folder per version of the
+    learners' code, Numba and Python (about 3 MB each; folders unused for 30 days are
+    removed when a new one is made)."""
     root = os.environ.get("QGREEDYUCB_CACHE_DIR")
     if root == "":
         return None
-    base = Path(root) if root else Path.home() / ".cache" / "qgreedyucb"
+    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    base = Path(root) if root else Path(xdg) / "qgreedyucb"
     return base / "loops" / _code_key()
+
+
+STALE_SECONDS = 30 * 86400
+
+
+def _prune(folder: Path) -> None:
+    """Remove the loops of other code versions that nothing has used for 30 days."""
+    import shutil
+    import time
+
+    for other in folder.parent.iterdir():
+        try:
+            if other != folder and other.is_dir() and \
+                    time.time() - other.stat().st_mtime > STALE_SECONDS:
+                shutil.rmtree(other, ignore_errors=True)
+        except OSError:
+            pass
 
 
 @functools.cache
@@ -206,7 +226,11 @@ def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
     path = folder / f"{name}.py"
     try:
         if not path.exists():
-            folder.mkdir(parents=True, exist_ok=True)
+            if not folder.exists():
+                folder.mkdir(parents=True, exist_ok=True)
+                _prune(folder)
+            else:
+                os.utime(folder)  # in use: not stale
             tmp = folder / f".{name}.{os.getpid()}.tmp"
             tmp.write_text(text)
             os.replace(tmp, path)  # atomic: workers writing the same file agree

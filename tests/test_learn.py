@@ -345,3 +345,20 @@ def test_an_unwritable_cache_falls_back_to_compiling_with_one_warning() -> None:
                           env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.count("compiled loops are not cached on disk") == 1
+
+
+def test_only_the_toolkits_own_learners_are_cached_on_disk() -> None:
+    """A learner defined outside qgreedyucb.learn is compiled in memory: the cache's key is a
+    digest of the toolkit's code, so an edit to outside code must never meet a stale loop."""
+    from dataclasses import replace
+
+    from qgreedyucb.learn import ALGORITHMS
+    from qgreedyucb.learn.runner import _ours
+
+    @njit(inline="always")
+    def outside_update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid,
+                       n_valid, params, work, rng) -> None:
+        counts[s, a] += 1
+
+    assert all(_ours(a) for a in ALGORITHMS.values())
+    assert not _ours(replace(ALGORITHMS["qlearning"], update=outside_update))

@@ -386,7 +386,7 @@ class Run:
         loop = make_advance(self.act, self.update, mdp.exogenous is not None,
                             any(has_gaps(m.next_prob, m.valid) for m in
                                 ([mdp] if not self.phases else [p.mdp for p in self.phases])),
-                            recipe=self.recipe)
+                            recipe=self.recipe if _ours(self.algo) else None)
         args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
                 mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],
                 st["table"], st["counts"], st["scalars"], self.params, st["work"],
@@ -658,6 +658,14 @@ def _one(args: tuple[Any, ...]) -> Trace:
     r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
             checkpoints_per_decade=per_decade, optimal=optimal, **extra)
     return r.run(tick).trace()
+
+
+def _ours(algo: Algorithm) -> bool:
+    """Whether a learner's kernels are the toolkit's own (``qgreedyucb.learn``): only those
+    loops are cached on disk, whose key is a digest of that code; a learner defined
+    elsewhere is compiled in memory, so an edit to it is never hidden by a cached loop."""
+    return all(getattr(getattr(f, "py_func", f), "__module__", "").startswith(
+        "qgreedyucb.learn.") for f in (algo.act, algo.update))
 
 
 def recipe_kernels(recipe: tuple[Any, ...]) -> tuple[Any, Any]:

@@ -2,7 +2,8 @@
 
 Every consumer of a system (exact solvers, compiled learners, the Gymnasium environment) reads
 the same arrays of a :class:`TabularMDP`. A valid state-action pair has at most ``K`` successors,
-stored padded in ``(S, A, K)`` arrays (the queue has ``K = 2``: no arrival, arrival), so memory is
+stored padded in ``(S, A, K)`` arrays (the paper's queue has ``K = 2``: no arrival, arrival; the
+general system one per batch size, next arrival state and next channel state), so memory is
 linear in the number of pairs; a dense ``(S, S, A)`` array is never built.
 """
 

@@ -156,21 +156,6 @@ def parse_gains(name: str, value: Any) -> tuple[float, ...]:
     return gains
 
 
-def closed_class_count(matrix: np.ndarray) -> int:
-    """How many closed communicating classes a chain has."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    n_comp, labels = connected_components(csr_matrix(matrix > 0), directed=True,
-                                          connection="strong")
-    leaves = 0
-    for c in range(n_comp):
-        members = labels == c
-        if not np.any(matrix[np.ix_(members, ~members)] > 0):
-            leaves += 1
-    return leaves
-
-
 def stationary(matrix: tuple[tuple[float, ...], ...]) -> np.ndarray:
     """The stationary distribution of a chain with one closed class ((1,) for one state)."""
     P = np.asarray(matrix, dtype=float)

@@ -300,7 +300,8 @@ def solve(system: QueueSystem, power_budget: float | None, method: str, as_json:
     mdp = system.mdp()
     sol = solve_mdp(mdp, method=method, power_budget=power_budget)
     method_used = "lp" if power_budget is not None else method
-    structure = policy_structure(system, mdp, sol.greedy, lam=sol.multiplier)
+    structure = policy_structure(system, mdp, sol.greedy, lam=sol.multiplier,
+                                 solution=sol if method_used == "pi" else None)
     if as_json:
         out: dict[str, Any] = {"system": system.as_dict(), "power_budget": power_budget}
         out.update(sol.to_dict())

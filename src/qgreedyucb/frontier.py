@@ -19,7 +19,6 @@ log-log figure per system to ``OUT/figures``.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 from typing import Any
 
@@ -27,10 +26,9 @@ import numpy as np
 
 from .errors import QGreedyUCBError
 from .experiments.figures import bands
-from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
-from .experiments.store import claim_output, load_results
-from .experiments.study import Study, interval_of, interval_text
+from .experiments.store import load_results
+from .experiments.study import Study, interval_of, interval_text, run_study
 from .io import atomic_path, write_json_atomic, write_text_atomic
 from .system import QueueSystem
 
@@ -187,17 +185,13 @@ def run_frontier(out: str | Path = "frontier", *, mode: str = "quick", steps: in
     for key in chosen:
         if key not in SYSTEMS:
             raise QGreedyUCBError(f"systems: {key!r} unknown; allowed: {', '.join(SYSTEMS)}")
-    start = time.perf_counter()
     n_steps = MODES[mode]["steps"] if steps is None else steps
     n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
     exps = experiments(n_steps, n_seeds, {k: SYSTEMS[k] for k in chosen}, learners)
-    root = Path(out)
-    with claim_output(root, force=force, kind="frontier"):
-        for exp in exps:
-            run_experiment(exp, root / "results", backend=backend, workers=workers,
-                           progress=progress)
-        rows, written = write_frontier(root, root / "results", exps, n_steps, n_seeds)
-    return Study(root, rows, written, time.perf_counter() - start, "frontier.md")
+    return run_study("frontier", out, exps,
+                     lambda root: write_frontier(root, root / "results", exps, n_steps, n_seeds),
+                     "frontier.md", force=force, backend=backend, workers=workers,
+                     progress=progress)
 
 
 def write_frontier(out: Path, results: Path, exps: list[Any], steps: int, seeds: int,

@@ -20,17 +20,15 @@ against t) to ``OUT/figures``.
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import QGreedyUCBError
-from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
-from .experiments.store import claim_output, load_results
-from .experiments.study import Study, interval_of, interval_text
+from .experiments.store import load_results
+from .experiments.study import Study, interval_of, interval_text, run_study
 from .io import atomic_path, write_json_atomic, write_text_atomic
 from .learn.budget import RULES
 from .system import QueueSystem
@@ -323,12 +321,8 @@ def run_budget(out: str | Path = "budget", *, mode: str = "quick", steps: int | 
     """
     if mode not in MODES:
         raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    start = time.perf_counter()
     exp = experiment(MODES[mode]["steps"] if steps is None else steps,
                      MODES[mode]["seeds"] if seeds is None else seeds, learners, rules)
-    root = Path(out)
-    with claim_output(root, force=force, kind="budget"):
-        run_experiment(exp, root / "results", backend=backend, workers=workers,
-                       progress=progress)
-        rows, written = write_budget(root, root / "results", exp)
-    return Study(root, rows, written, time.perf_counter() - start, "budget.md", verdict(rows))
+    return run_study("budget", out, [exp], lambda root: write_budget(root, root / "results", exp),
+                     "budget.md", verdict=verdict, force=force, backend=backend,
+                     workers=workers, progress=progress)

@@ -15,10 +15,12 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import chains
 from .errors import QGreedyUCBError
 from .mdp import Exogenous, TabularMDP
+from .solve.graph import closed_classes
 
 Overflow = Literal["error", "drop", "reject"]
 OVERFLOW_RULES: tuple[str, ...] = ("error", "drop", "reject")
@@ -212,6 +214,8 @@ class QueueSystem:
     gains: tuple[float, ...] = field(init=False, repr=False)
     channel_chain: tuple[tuple[float, ...], ...] = field(init=False, repr=False)
     mean_arrivals: float = field(init=False, repr=False, compare=False)
+    max_batch: int = field(init=False, repr=False, compare=False)  # M of Eq. 2: the largest
+    # batch of positive probability
 
     def __post_init__(self) -> None:
         buffer = _check_int("buffer", self.buffer, 2)
@@ -248,7 +252,7 @@ class QueueSystem:
             else:
                 arrival_chain = chains.parse_matrix("arrival_matrix", self.arrival_matrix,
                                                     len(pmfs))
-                n_closed = chains.closed_class_count(np.asarray(arrival_chain))
+                n_closed = len(closed_classes(sp.csr_matrix(np.asarray(arrival_chain) > 0)))
                 if n_closed > 1:
                     raise QGreedyUCBError(
                         f"arrival_matrix={self.arrival_matrix!r}: its chain has {n_closed} "
@@ -318,7 +322,7 @@ class QueueSystem:
             ("lam", lam), ("drop_penalty", drop_penalty),
             ("power_costs", tuple(float(x) for x in table)), ("batch_sizes", sizes),
             ("batch_pmfs", pmfs), ("arrival_chain", arrival_chain), ("gains", gains),
-            ("channel_chain", channel_chain), ("mean_arrivals", mu))
+            ("channel_chain", channel_chain), ("mean_arrivals", mu), ("max_batch", largest))
         for name, value in values:
             object.__setattr__(self, name, value)
         _check_costs(self, table)
@@ -339,12 +343,6 @@ class QueueSystem:
     def n_contexts(self) -> int:
         """K * Z: the exogenous states (channel and arrival) beside the queue."""
         return self.n_channel * self.n_arrival_states
-
-    @property
-    def max_batch(self) -> int:
-        """The largest batch that can arrive (M of Eq. 2)."""
-        return max(b for i, b in enumerate(self.batch_sizes)
-                   if any(p[i] > 0 for p in self.batch_pmfs))
 
     @property
     def general(self) -> bool:

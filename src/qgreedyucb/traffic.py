@@ -21,7 +21,6 @@ optimum) to ``OUT/figures``.
 from __future__ import annotations
 
 import json
-import time
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -31,10 +30,9 @@ import numpy as np
 
 from .errors import QGreedyUCBError
 from .experiments.figures import phase_figure
-from .experiments.run import run_experiment
 from .experiments.spec import parse_experiment
-from .experiments.store import claim_output, load_results
-from .experiments.study import Study, interval_of, interval_text
+from .experiments.store import load_results
+from .experiments.study import Study, interval_of, interval_text, run_study
 from .io import atomic_path, write_json_atomic, write_text_atomic
 
 FILE = "changing_traffic.toml"
@@ -228,12 +226,9 @@ def run_traffic(out: str | Path = "traffic", *, mode: str = "quick", seeds: int 
     """
     if mode not in MODES:
         raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    start = time.perf_counter()
     exp = experiment(MODES[mode]["seeds"] if seeds is None else seeds,
                      MODES[mode]["scale"], learners, variants)
-    root = Path(out)
-    with claim_output(root, force=force, kind="traffic"):
-        run_experiment(exp, root / "results", backend=backend, workers=workers,
-                       progress=progress)
-        rows, written = write_traffic(root, root / "results", exp)
-    return Study(root, rows, written, time.perf_counter() - start, "traffic.md", verdict(rows))
+    return run_study("traffic", out, [exp],
+                     lambda root: write_traffic(root, root / "results", exp), "traffic.md",
+                     verdict=verdict, force=force, backend=backend, workers=workers,
+                     progress=progress)

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .aggregate import bootstrap_ci
+from .run import run_experiment
+from .store import claim_output
 
 
 def interval_of(values: Any, confidence: float = 0.95) -> dict[str, float]:
@@ -48,3 +52,23 @@ class Study:
         if self.verdict is not None:
             out["verdict"] = self.verdict
         return out
+
+
+def run_study(kind: str, out: str | Path, experiments: list[Any],
+              write: Callable[[Path], tuple[list[dict[str, Any]], list[Path]]], table: str, *,
+              verdict: Callable[[list[dict[str, Any]]], str] | None = None,
+              force: bool = False, backend: str = "local", workers: int | None = None,
+              progress: bool = True) -> Study:
+    """Run a study: its experiments into ``out/results`` (a folder the toolkit owns, see
+    :func:`.store.claim_output`; finished runs are kept), then ``write(out)`` its table and
+    figures, which returns the table's rows and the files written; ``verdict`` reads the
+    rows against the study's claim."""
+    start = time.perf_counter()
+    root = Path(out)
+    with claim_output(root, force=force, kind=kind):
+        for exp in experiments:
+            run_experiment(exp, root / "results", backend=backend, workers=workers,
+                           progress=progress)
+        rows, written = write(root)
+    return Study(root, rows, written, time.perf_counter() - start, table,
+                 None if verdict is None else verdict(rows))

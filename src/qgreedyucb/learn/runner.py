@@ -371,6 +371,9 @@ class Run:
         if self.form is not None:
             self.records.update({"power_sum": [], "multiplier": [], "policy": []})
         self._compiled = False
+        # zero-probability outcomes between positive ones, in any of the run's systems
+        self._gaps = any(has_gaps(m.next_prob, m.valid)
+                         for m in ([mdp] if not self.phases else [p.mdp for p in self.phases]))
 
     @property
     def t(self) -> int:
@@ -383,9 +386,7 @@ class Run:
     def _advance(self, n: int) -> None:
         st = self.state
         mdp = self.mdp
-        loop = make_advance(self.act, self.update, mdp.exogenous is not None,
-                            any(has_gaps(m.next_prob, m.valid) for m in
-                                ([mdp] if not self.phases else [p.mdp for p in self.phases])),
+        loop = make_advance(self.act, self.update, mdp.exogenous is not None, self._gaps,
                             recipe=self.recipe if _ours(self.algo) else None)
         args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
                 mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],

@@ -95,12 +95,10 @@ def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, Cha
     return dist / dist.sum(), structure
 
 
-def poisson_bias(P: sp.csr_matrix, r: np.ndarray, reference: int) -> tuple[float, np.ndarray]:
-    """Gain and bias of a unichain policy: ``g + h = r + P h`` with ``h[reference] = 0``.
-
-    The column of ``h[reference]`` is replaced by the column of ``g``, which keeps the system
-    square and sparse.
-    """
+def poisson_matrix(P: sp.csr_matrix, reference: int) -> sp.csc_matrix:
+    """The matrix of the unichain Poisson system ``g + h = r + P h``, ``h[reference] = 0``,
+    in the unknowns ``h`` with ``h[reference]`` replaced by ``g``: the column of
+    ``h[reference]`` becomes the column of ``g``, which keeps the system square and sparse."""
     n = P.shape[0]
     coo = P.tocoo()
     keep = coo.col != reference
@@ -108,8 +106,13 @@ def poisson_bias(P: sp.csr_matrix, r: np.ndarray, reference: int) -> tuple[float
     cols = np.concatenate([np.arange(n), coo.col[keep], np.full(n, reference)])
     vals = np.concatenate([np.where(np.arange(n) == reference, 0.0, 1.0), -coo.data[keep],
                            np.ones(n)])
-    A = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
-    x = spla.spsolve(A, r)
+    return sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
+
+
+def poisson_bias(P: sp.csr_matrix, r: np.ndarray, reference: int) -> tuple[float, np.ndarray]:
+    """Gain and bias of a unichain policy: ``g + h = r + P h`` with ``h[reference] = 0``
+    (:func:`poisson_matrix`)."""
+    x = spla.spsolve(poisson_matrix(P, reference), r)
     x = np.atleast_1d(np.asarray(x, dtype=float))
     gain = float(x[reference])
     bias = x.copy()

@@ -29,6 +29,7 @@ import numpy as np
 from ..mdp import TabularMDP
 from .graph import reachable_states
 from .pi import policy_iteration
+from .result import Solution
 
 
 def optimal_action_sets(mdp: TabularMDP, bias: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -67,7 +68,7 @@ def _lines(system: Any) -> tuple[np.ndarray, np.ndarray]:
 
 def policy_structure(system: Any, mdp: TabularMDP | None = None,
                      policy: np.ndarray | None = None, lam: float | None = None,
-                     tol: float = 1e-9) -> dict[str, Any]:
+                     tol: float = 1e-9, solution: Solution | None = None) -> dict[str, Any]:
     """Monotonicity of the optimal policy of ``system`` (a :class:`QueueSystem`).
 
     Args:
@@ -75,6 +76,8 @@ def policy_structure(system: Any, mdp: TabularMDP | None = None,
         policy: (S,) the policy to report on (the solver's; default: policy iteration's).
         lam: solve at this weight of power instead of the MDP's (P1: its lambda*).
         tol: relative tolerance of "optimal action".
+        solution: policy iteration's solution of the same problem, when the caller has it
+            (its bias is used instead of solving again).
 
     Returns:
         A JSON-ready dict: ``monotone_in_queue`` and ``monotone_in_gain``, each with
@@ -85,7 +88,8 @@ def policy_structure(system: Any, mdp: TabularMDP | None = None,
     """
     mdp = system.mdp() if mdp is None else mdp
     model = mdp if lam is None else mdp.with_weights(lam)
-    sol = policy_iteration(model)
+    sol = solution if solution is not None and solution.bias is not None \
+        else policy_iteration(model)
     sets = optimal_action_sets(model, np.asarray(sol.bias), tol)
     reach = reachable_states(mdp)
     chosen = np.asarray(sol.greedy if policy is None else policy, dtype=np.int64)

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
-from .evaluate import evaluate
+from .evaluate import evaluate, poisson_matrix
 from .pi import policy_iteration
 from .result import Solution
 
@@ -130,26 +130,16 @@ class _Poisson:
     def __init__(self, mdp: TabularMDP, policy: np.ndarray, reference: int,
                  refactor: int = 40) -> None:
         self.mdp, self.ref, self.refactor = mdp, reference, refactor
-        self.drops = np.einsum("sak,sak->sa", mdp.next_prob, mdp.drops)
         self.costs = np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
-                               self.drops, mdp.power], axis=2)  # (S, A, 3)
+                               mdp.expected_drops(), mdp.power], axis=2)  # (S, A, 3)
         self._factor(np.asarray(policy, dtype=np.int64).copy())
 
     def _factor(self, policy: np.ndarray) -> None:
-        import scipy.sparse as sp
         import scipy.sparse.linalg as spla
 
-        mdp, ref = self.mdp, self.ref
-        S = mdp.n_states
-        rows = np.arange(S)
-        prob = mdp.next_prob[rows, policy]
-        succ = mdp.next_state[rows, policy]
-        keep = (prob > 0) & (succ != ref)
-        r = np.repeat(rows, prob.shape[1])[keep.ravel()]
-        A = sp.csc_matrix(
-            (np.concatenate([np.where(rows == ref, 0.0, 1.0), -prob[keep], np.ones(S)]),
-             (np.concatenate([rows, r, rows]),
-              np.concatenate([rows, succ[keep], np.full(S, ref)]))), shape=(S, S))
+        mdp = self.mdp
+        rows = np.arange(mdp.n_states)
+        A = poisson_matrix(mdp.transition_matrix(policy), self.ref)
         try:
             self.lu = spla.splu(A)
         except RuntimeError as exc:  # singular: several recurrent classes
@@ -158,7 +148,7 @@ class _Poisson:
         self.current = policy.copy()
         self.x0 = self.lu.solve(np.ascontiguousarray(self.costs[rows, policy]))
         self.index: dict[int, int] = {}  # switched state -> its column in z
-        self.z = np.zeros((S, 0))
+        self.z = np.zeros((mdp.n_states, 0))
         self.d_cols: list[np.ndarray] = []
         self.d_vals: list[np.ndarray] = []
         self.d_cost: list[np.ndarray] = []

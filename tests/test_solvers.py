@@ -310,3 +310,19 @@ def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None
         assert walk[i].cost == pytest.approx(dich[i].cost, rel=1e-9)
     with pytest.raises(QGreedyUCBError, match="method='newton': allowed: 'auto'"):
         tradeoff_curve(mdp, method="newton")
+
+
+def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> None:
+    """B=13, M=3, C=3, alpha=63/64, sending 1 packet: the queue drifts to the top and the
+    empty queue's stationary mass is about 1e-20, so pinning it makes the balance system
+    singular in floating point (it once gave delay 0). Found by the property test above."""
+    mdp = QueueSystem(13, 3, 3, 63 / 64, 0.0).mdp()
+    policy = np.array([0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sol = evaluate(mdp, policy)
+    P = mdp.transition_matrix(policy)
+    assert np.abs(P.T @ sol.distribution - sol.distribution).sum() < 1e-9
+    assert sol.delay > 4.0
+    best = max(-p.delay for p in threshold_policies(mdp))
+    assert best == pytest.approx(policy_iteration(mdp).gain, abs=1e-8)

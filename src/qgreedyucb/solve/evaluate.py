@@ -40,20 +40,51 @@ class ChainStructure:
 def _stationary(P: sp.csr_matrix) -> np.ndarray:
     """Stationary distribution of an irreducible chain.
 
-    With ``pi[0] = 1`` the balance equations of the other states are the sparse system
-    ``pi_rest (I - P_rest,rest) = P[0, rest]`` (nonsingular: the chain leaves ``rest`` for
-    state 0); then ``pi`` is normalised. (Replacing one balance equation by ``sum(pi) = 1``
-    instead adds a dense row, and the sparse LU fills in: 5-6x slower at B = 500.)
+    With ``pi[j] = 1`` for one state ``j`` the balance equations of the other states are the
+    sparse system ``pi_rest (I - P_rest,rest) = P[j, rest]`` (nonsingular: the chain leaves
+    ``rest`` for ``j``); then ``pi`` is normalised. (Replacing one balance equation by
+    ``sum(pi) = 1`` instead adds a dense row, and the sparse LU fills in: 5-6x slower at
+    B = 500.) ``j`` is state 0, unless its stationary mass is so small that the system is
+    singular in floating point (a queue that drifts to the top: B=13, M=3, C=3,
+    alpha=63/64 sending 1 packet) and the balance equations do not hold: then ``j`` is the
+    state where a few hundred steps of the chain put the most mass.
     """
     n = P.shape[0]
     if n == 1:
         return np.ones(1)
-    rest = P[1:, 1:]
-    A = (sp.identity(n - 1, format="csr") - rest).T.tocsc()
-    b = np.asarray(P[0, 1:].todense()).ravel()
-    x = np.atleast_1d(np.asarray(spla.spsolve(A, b), dtype=float))
-    pi = np.clip(np.concatenate([[1.0], x]), 0.0, None)
+    pi = _pinned(P, 0)
+    if _balanced(P, pi):
+        return pi
+    guess = np.full(n, 1.0 / n)
+    for _ in range(STATIONARY_STEPS):
+        guess = P.T @ guess
+    other = _pinned(P, int(np.argmax(guess)))
+    return other if _balanced(P, other) or not np.all(np.isfinite(pi)) else pi
+
+
+STATIONARY_STEPS = 500  # steps of the chain that locate its mass (fallback of _stationary)
+
+
+def _pinned(P: sp.csr_matrix, j: int) -> np.ndarray:
+    """:func:`_stationary` with ``pi[j] = 1`` (NaN where the solve is singular)."""
+    import warnings
+
+    n = P.shape[0]
+    rest = np.flatnonzero(np.arange(n) != j)
+    A = (sp.identity(n - 1, format="csr") - P[rest][:, rest]).T.tocsc()
+    b = np.asarray(P[j, rest].todense()).ravel()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", spla.MatrixRankWarning)
+        x = np.atleast_1d(np.asarray(spla.spsolve(A, b), dtype=float))
+    pi = np.empty(n)
+    pi[j], pi[rest] = 1.0, x
+    pi = np.clip(pi, 0.0, None)
     return pi / pi.sum()
+
+
+def _balanced(P: sp.csr_matrix, pi: np.ndarray, tol: float = 1e-9) -> bool:
+    """Whether ``pi`` is a distribution with ``pi P = pi`` (L1, within ``tol``)."""
+    return bool(np.all(np.isfinite(pi)) and np.abs(P.T @ pi - pi).sum() <= tol)
 
 
 def chain_structure(P: sp.csr_matrix) -> ChainStructure:

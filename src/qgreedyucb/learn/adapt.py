@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import QGreedyUCBError
-from .common import Settings, check_positive, check_unit, setting
+from .common import Settings, check_positive, check_unit, ix, setting
 from .rng import seed_streams, uniform
 
 ADAPT_RULES = ("none", "window", "restart")
@@ -198,10 +198,10 @@ def adaptive_kernels(act: Any, update: Any, offset: int, relax_table: bool,
         update(s, a, outcome, r, s_next, clock, Q, table, counts, scalars, valid, n_valid,
                params, base, rng)
         if mode == 1.0:
-            if counts[s, a] > window:
-                counts[s, a] = int(window)
-            if relax_table and table[s, a] < Q[s, a]:
-                table[s, a] += (Q[s, a] - table[s, a]) / window
+            if counts[ix(s), ix(a)] > window:
+                counts[ix(s), ix(a)] = int(window)
+            if relax_table and table[ix(s), ix(a)] < Q[ix(s), ix(a)]:
+                table[ix(s), ix(a)] += (Q[ix(s), ix(a)] - table[ix(s), ix(a)]) / window
         elif mode == 2.0:
             x = 1.0 if outcome > 0 else 0.0
             if detect(x, t, st, params[shift_], params[threshold_], params[warmup_]):

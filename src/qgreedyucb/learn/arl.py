@@ -25,6 +25,7 @@ from .common import (
     check_state,
     check_unit,
     epsilon_greedy_act,
+    ix,
     setting,
     step_size,
 )
@@ -81,15 +82,15 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     @njit(inline="always")
     def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                params, work, rng):
-        counts[s, a] += 1
+        counts[ix(s), ix(a)] += 1
         rule = params[RHO_RULE]
         # before the update
         greedy = rule == 0.0 or is_greedy(Q, s, a, valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
-        td = r - scalars[RATE] + future - Q[s, a]
+        td = r - scalars[RATE] + future - Q[ix(s), ix(a)]
         if params[PIN] == 1.0 or not (s == int(params[REFERENCE])
                                       and a == int(params[REF_ACTION])):
-            Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * td
+            Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * td
         if rule == 2.0:
             if greedy:
                 scalars[GREEDY_STEPS] += 1.0

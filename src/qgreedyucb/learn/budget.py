@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, check_positive, check_unit, setting
+from .common import Algorithm, Settings, check_positive, check_unit, ix, setting
 from .rng import randint, uniform
 
 if TYPE_CHECKING:
@@ -238,11 +238,11 @@ def start_state(budget: BudgetSettings, target: Target) -> np.ndarray:
 def _combined_max(T, U, lam, x, valid, n_valid):
     """The valid action of ``x`` with the largest ``T + lam U`` (lowest on ties) and that
     value."""
-    arg = valid[x, 0]
-    best = T[x, arg] + lam * U[x, arg]
-    for j in range(1, n_valid[x]):
-        a = valid[x, j]
-        v = T[x, a] + lam * U[x, a]
+    arg = valid[ix(x), 0]
+    best = T[ix(x), ix(arg)] + lam * U[ix(x), ix(arg)]
+    for j in range(1, n_valid[ix(x)]):
+        a = valid[ix(x), ix(j)]
+        v = T[ix(x), ix(a)] + lam * U[ix(x), ix(a)]
         if v > best:
             best = v
             arg = a
@@ -255,20 +255,20 @@ def combined_best(Q, x, valid, n_valid, work, which):
     tied actions have the same combined value, so the sum of both tables does not depend on
     which one is read)."""
     arg, _ = _combined_max(Q, work[0][which], work[1][LAMBDA], x, valid, n_valid)
-    return Q[x, arg]
+    return Q[ix(x), ix(arg)]
 
 
 @njit(inline="always")
 def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
     """The greedy valid action of ``x`` on the combined value (ties as argmax_valid)."""
     U, lam = work[0][which], work[1][LAMBDA]
-    n = n_valid[x]
-    arg = valid[x, 0]
-    best = table[x, arg] + lam * U[x, arg]
+    n = n_valid[ix(x)]
+    arg = valid[ix(x), 0]
+    best = table[ix(x), ix(arg)] + lam * U[ix(x), ix(arg)]
     count = 1
     for j in range(1, n):
-        a = valid[x, j]
-        v = table[x, a] + lam * U[x, a]
+        a = valid[ix(x), ix(j)]
+        v = table[ix(x), ix(a)] + lam * U[ix(x), ix(a)]
         if v > best:
             best = v
             arg = a
@@ -278,8 +278,8 @@ def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
     if count > 1 and random_ties:
         pick = randint(rng, count)
         for j in range(n):
-            a = valid[x, j]
-            if table[x, a] + lam * U[x, a] == best:
+            a = valid[ix(x), ix(j)]
+            if table[ix(x), ix(a)] + lam * U[ix(x), ix(a)] == best:
                 if pick == 0:
                     arg = a
                     break
@@ -292,7 +292,7 @@ def combined_is_greedy(Q, x, a, valid, n_valid, work, which):
     """Whether ``a`` maximises the combined value of ``x``."""
     U, lam = work[0][which], work[1][LAMBDA]
     _, best = _combined_max(Q, U, lam, x, valid, n_valid)
-    return Q[x, a] + lam * U[x, a] == best
+    return Q[ix(x), ix(a)] + lam * U[ix(x), ix(a)] == best
 
 
 COMBINED = (combined_best, combined_argmax, combined_is_greedy)
@@ -309,7 +309,7 @@ def recorded_best(Q, x, valid, n_valid, work, which):
     arg, _ = _combined_max(Q, work[0][which], work[1][LAMBDA], x, valid, n_valid)
     work[2][work[3][0]] = arg
     work[3][0] += 1
-    return Q[x, arg]
+    return Q[ix(x), ix(arg)]
 
 
 @njit(inline="always")
@@ -323,10 +323,10 @@ def recorded_is_greedy(Q, x, a, valid, n_valid, work, which):
 
 @njit(inline="always")
 def replayed_best(Q, x, valid, n_valid, work, which):
-    """``Q[x, a]`` at the action the delay update's read of the same turn found."""
+    """``Q[ix(x), ix(a)]`` at the action the delay update's read of the same turn found."""
     arg = work[2][work[3][0]]
     work[3][0] += 1
-    return Q[x, arg]
+    return Q[ix(x), ix(arg)]
 
 
 @njit(inline="always")
@@ -499,7 +499,7 @@ class LinearProgramForm(Form):
         @njit(inline="always")
         def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                    params, work, rng):
-            counts[s, a] += 1
+            counts[ix(s), ix(a)] += 1
             work[SEEN][work[LP_OFFSET][s] + outcome] += 1.0  # counts per context
             work[LP_STATE][POWER_SUM] += work[LP_POWER][s, a]
 

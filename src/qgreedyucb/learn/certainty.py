@@ -37,6 +37,7 @@ from .common import (
     check_positive,
     check_unit,
     follow_work_policy,
+    ix,
     setting,
 )
 from .planning import MAX_SWEEPS, TAU, value_iteration
@@ -144,10 +145,10 @@ def plan(valid, n_valid, params, work):
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
-    counts[s, a] += 1
+    counts[ix(s), ix(a)] += 1
     seen, planned, stats = work[SEEN], work[PLANNED], work[STATS]
-    base = work[OFFSET][s]
-    seen[base + outcome] += 1.0
+    base = work[OFFSET][ix(s)]
+    seen[ix(base + outcome)] += 1.0
     due = t >= stats[NEXT_PLAN]
     if params[SCHEDULE] == 1.0 and not due:  # "moved": compare with the planned law
         K = work[SUCC].shape[2]

@@ -26,13 +26,20 @@ if TYPE_CHECKING:
 
 TIES = ("random", "lowest")
 
+# The compiled loops index with ``ix(i)``: an unsigned index skips Numba's negative-index
+# wraparound (a compare and a select at every index), and every index here is non-negative.
+# It is a cast, free in machine code; in the loop it is worth about 25% (measured:
+# benchmarks/c_loop.py). Array indices written without it stay correct, only slower.
+ix = np.uintp
+
 
 @njit(inline="always")
 def max_valid(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarray) -> float:
     """``max_a table[s, a]`` over the valid actions of ``s``."""
-    best = table[s, valid[s, 0]]
-    for j in range(1, n_valid[s]):
-        v = table[s, valid[s, j]]
+    row = ix(s)
+    best = table[row, ix(valid[row, 0])]
+    for j in range(1, n_valid[row]):
+        v = table[row, ix(valid[row, ix(j)])]
         if v > best:
             best = v
     return best
@@ -43,24 +50,25 @@ def argmax_valid(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarr
                  random_ties: bool, rng: np.ndarray) -> int:
     """Greedy valid action of ``s``; ties broken uniformly at random (one draw) or lowest."""
     # One exit point: inlined early returns compile to much slower code here.
-    n = n_valid[s]
-    best = table[s, valid[s, 0]]
-    arg = valid[s, 0]
+    row = ix(s)
+    n = n_valid[row]
+    best = table[row, ix(valid[row, 0])]
+    arg = valid[row, 0]
     count = 1
     for j in range(1, n):
-        v = table[s, valid[s, j]]
+        v = table[row, ix(valid[row, ix(j)])]
         if v > best:
             best = v
-            arg = valid[s, j]
+            arg = valid[row, ix(j)]
             count = 1
         elif v == best:
             count += 1
     if count > 1 and random_ties:
         pick = randint(rng, count)
         for j in range(n):
-            if table[s, valid[s, j]] == best:
+            if table[row, ix(valid[row, ix(j)])] == best:
                 if pick == 0:
-                    arg = valid[s, j]
+                    arg = valid[row, ix(j)]
                     break
                 pick -= 1
     return arg
@@ -88,7 +96,7 @@ def plain_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
 @njit(inline="always")
 def plain_is_greedy(Q, x, a, valid, n_valid, work, which):
     """Whether ``a`` maximises ``Q[x, .]``."""
-    return Q[x, a] == max_valid(Q, x, valid, n_valid)
+    return Q[ix(x), ix(a)] == max_valid(Q, x, valid, n_valid)
 
 
 PLAIN = (plain_best, plain_argmax, plain_is_greedy)
@@ -105,7 +113,7 @@ def epsilon_greedy_act(epsilon_index: int, ties_index: int, readers: tuple[Any, 
     @njit(inline="always")
     def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
         if uniform(rng) < params[epsilon_index]:
-            a = valid[s, randint(rng, n_valid[s])]
+            a = valid[ix(s), ix(randint(rng, n_valid[ix(s)]))]
         else:
             a = argmax(Q, s, valid, n_valid, params[ties_index] == 0.0, rng, work, 0)
         return a
@@ -120,7 +128,7 @@ def follow_work_policy(index: int) -> tuple[Any, Callable[..., np.ndarray]]:
 
     @njit(inline="always")
     def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
-        return work[index][s]
+        return work[index][ix(s)]
 
     def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
         return np.asarray(state["work"][index])

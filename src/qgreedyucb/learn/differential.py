@@ -17,6 +17,7 @@ from .common import (
     EpsilonGreedySettings,
     check_positive,
     epsilon_greedy_act,
+    ix,
     setting,
     step_size,
 )
@@ -49,11 +50,11 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     @njit(inline="always")
     def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                params, work, rng):
-        counts[s, a] += 1
+        counts[ix(s), ix(a)] += 1
         future = best(Q, s_next, valid, n_valid, work, 0)
-        td = r - scalars[RBAR] + future - Q[s, a]
-        gamma = step_size(counts[s, a], params[PHI], params[THETA])
-        Q[s, a] += gamma * td
+        td = r - scalars[RBAR] + future - Q[ix(s), ix(a)]
+        gamma = step_size(counts[ix(s), ix(a)], params[PHI], params[THETA])
+        Q[ix(s), ix(a)] += gamma * td
         scalars[RBAR] += params[ETA] * gamma * td
 
     return epsilon_greedy_act(EPSILON, TIE, readers), update

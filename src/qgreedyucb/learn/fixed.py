@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, follow_work_policy, setting
+from .common import Algorithm, Settings, follow_work_policy, ix, setting
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -78,7 +78,7 @@ act, policy = follow_work_policy(ACTIONS)
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
-    counts[s, a] += 1
+    counts[ix(s), ix(a)] += 1
 
 
 ALGORITHM = Algorithm("fixed", FixedSettings, act, update, CITATION,

@@ -31,6 +31,7 @@ from .common import (
     check_positive,
     check_reward_range,
     check_unit,
+    ix,
     max_valid,
     setting,
 )
@@ -85,16 +86,16 @@ def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
     """``Q`` holds Q^ (the greedy table), ``table`` the plain Q."""
-    counts[s, a] += 1
-    n = counts[s, a]
+    counts[ix(s), ix(a)] += 1
+    n = counts[ix(s), ix(a)]
     constants = work[CONSTANTS]
     H = constants[HORIZON]
     step = (H + 1.0) / (H + n)
     target = 1.0 + r * constants[INV_SCALE] + params[GAMMA] * work[V_HAT][s_next] \
         + constants[BONUS] / math.sqrt(n)
-    table[s, a] = (1.0 - step) * table[s, a] + step * target
-    if table[s, a] < Q[s, a]:  # Q^ falls, and with it perhaps V^(s)
-        Q[s, a] = table[s, a]
+    table[ix(s), ix(a)] = (1.0 - step) * table[ix(s), ix(a)] + step * target
+    if table[ix(s), ix(a)] < Q[ix(s), ix(a)]:  # Q^ falls, and with it perhaps V^(s)
+        Q[ix(s), ix(a)] = table[ix(s), ix(a)]
         work[V_HAT][s] = max_valid(Q, s, valid, n_valid)
 
 

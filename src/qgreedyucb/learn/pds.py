@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, check_positive, setting, step_size
+from .common import Algorithm, Settings, check_positive, ix, setting, step_size
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -88,12 +88,13 @@ def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
 @njit(inline="always")
 def best_decision(s, valid, n_valid, post, pre, values):
     """``(argmax, max)`` of ``pre(s, a) + V(post(s, a))`` over valid ``a`` (lowest on ties)."""
-    a = valid[s, 0]
-    best = pre[s, a] + values[post[s, a]]
+    row = ix(s)
+    a = valid[row, 0]
+    best = pre[row, ix(a)] + values[ix(post[row, ix(a)])]
     arg = a
-    for j in range(1, n_valid[s]):
-        a = valid[s, j]
-        v = pre[s, a] + values[post[s, a]]
+    for j in range(1, n_valid[row]):
+        a = valid[row, ix(j)]
+        v = pre[row, ix(a)] + values[ix(post[row, ix(a)])]
         if v > best:
             best = v
             arg = a
@@ -109,7 +110,7 @@ def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
-    counts[s, a] += 1
+    counts[ix(s), ix(a)] += 1
     post, after, pre, post_reward, values, visits = (work[POST], work[AFTER], work[PRE],
                                                      work[POST_REWARD], work[V], work[VISITS])
     ref = int(params[REFERENCE])

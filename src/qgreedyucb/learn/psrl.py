@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from . import planning as pl
-from .common import Algorithm, Settings, check_positive, check_reward_range, setting
+from .common import Algorithm, Settings, check_positive, check_reward_range, ix, setting
 from .rng import gamma, normal
 
 if TYPE_CHECKING:
@@ -81,12 +81,12 @@ def plan(valid, n_valid, params, work, rng):
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
-    counts[s, a] += 1
+    counts[ix(s), ix(a)] += 1
     pl.observe(s, a, r, s_next, work)
     stats, episode = work[pl.STATS], work[pl.EPISODE]
     length = t - stats[pl.START] + 1.0
-    before = counts[s, a] - episode[s, a]
-    if length > stats[pl.PREVIOUS] or counts[s, a] > 2.0 * before:  # TSDE's two rules
+    before = counts[ix(s), ix(a)] - episode[s, a]
+    if length > stats[pl.PREVIOUS] or counts[ix(s), ix(a)] > 2.0 * before:  # TSDE's two rules
         stats[pl.PREVIOUS] = length
         stats[pl.START] = t + 1.0
         plan(valid, n_valid, params, work, rng)

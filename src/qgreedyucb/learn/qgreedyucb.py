@@ -27,6 +27,7 @@ from .common import (
     check_positive,
     check_state,
     check_unit,
+    ix,
     setting,
     step_size,
 )
@@ -85,8 +86,9 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     def update(s, a, outcome, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid,
                params, work, rng):
         """Algorithm 1, lines 6-9."""
-        counts[s, a] += 1
-        k = counts[s, a]
+        row, col = ix(s), ix(a)
+        counts[row, col] += 1
+        k = counts[row, col]
         offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
         if params[TARGET] == 1.0:
             future = best(Qhat, s_next, valid, n_valid, work, 1)
@@ -97,9 +99,9 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
             bonus = params[SIGMA] * math.sqrt(
                 math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k)
         gamma = step_size(k, params[PHI], params[THETA])
-        Q[s, a] = (1.0 - gamma) * Q[s, a] + gamma * (r + future - offset + bonus)
-        if Q[s, a] < Qhat[s, a]:
-            Qhat[s, a] = Q[s, a]
+        Q[row, col] = (1.0 - gamma) * Q[row, col] + gamma * (r + future - offset + bonus)
+        if Q[row, col] < Qhat[row, col]:
+            Qhat[row, col] = Q[row, col]
 
     return act, update
 

@@ -18,6 +18,7 @@ from .common import (
     Algorithm,
     EpsilonGreedySettings,
     epsilon_greedy_act,
+    ix,
     setting,
     step_size,
 )
@@ -45,11 +46,11 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     @njit(inline="always")
     def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                params, work, rng):
-        counts[s, a] += 1
+        counts[ix(s), ix(a)] += 1
         offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
-        Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
-            r + future - offset - Q[s, a])
+        Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * (
+            r + future - offset - Q[ix(s), ix(a)])
 
     return epsilon_greedy_act(EPSILON, TIE, readers), update
 

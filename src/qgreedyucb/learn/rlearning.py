@@ -20,6 +20,7 @@ from .common import (
     EpsilonGreedySettings,
     check_unit,
     epsilon_greedy_act,
+    ix,
     setting,
     step_size,
 )
@@ -52,12 +53,12 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     @njit(inline="always")
     def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                params, work, rng):
-        counts[s, a] += 1
+        counts[ix(s), ix(a)] += 1
         best_here = best(Q, s, valid, n_valid, work, 0)
         greedy = is_greedy(Q, s, a, valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
-        Q[s, a] += step_size(counts[s, a], params[PHI], params[THETA]) * (
-            r - scalars[RHO] + future - Q[s, a])
+        Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * (
+            r - scalars[RHO] + future - Q[ix(s), ix(a)])
         if greedy:
             scalars[RHO] += params[BETA] * (r - scalars[RHO] + future - best_here)
 

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from . import planning as pl
-from .common import Algorithm, Settings, check_reward_range, check_unit, setting
+from .common import Algorithm, Settings, check_reward_range, check_unit, ix, setting
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -79,10 +79,10 @@ def plan(t_k, valid, n_valid, params, work):
 @njit(inline="always")
 def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
            work, rng):
-    counts[s, a] += 1
+    counts[ix(s), ix(a)] += 1
     pl.observe(s, a, r, s_next, work)
     episode = work[pl.EPISODE]
-    before = counts[s, a] - episode[s, a]
+    before = counts[ix(s), ix(a)] - episode[s, a]
     if episode[s, a] >= max(1.0, before):  # the doubling criterion: a new episode
         plan(t + 1.0, valid, n_valid, params, work)
         for x in range(episode.shape[0]):

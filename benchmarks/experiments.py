@@ -6,8 +6,11 @@ The experiment is ``experiments/paper_b12.toml`` cut to ``--seeds`` seeds (5 lea
 = 40 runs of 10^7 steps by default). "direct" calls the learner for every run, one after the
 other in this process (``qgreedyucb.learn.Run``), and divides the total by the workers: the
 wall time of a perfect split with no machinery at all. "local" and "ray" run the experiment
-into a fresh results folder (figures off), including solving each system, writing every run
-and, for Ray, starting the local cluster. Wall times, one repeat each.
+into a fresh results folder (figures off), including solving each system and writing every
+run. "ray, new cluster" includes starting the local cluster; "ray, running cluster" is the
+next experiment of the same process, which joins the session the first one left up (as the
+experiments of ``reproduce --backend ray`` do, and as joining a cluster with ``--address``
+does). The session's shutdown is timed apart. Wall times, one repeat each.
 """
 
 from __future__ import annotations
@@ -47,20 +50,28 @@ def main() -> None:
         Run(mdp, spec.algorithm, make_settings(spec.algorithm, **spec.settings),
             steps=spec.steps, seed=spec.seed, optimal=(sol.gain, sol.greedy)).run().trace()
     times = {"direct": (time.perf_counter() - start) / args.workers}
-    for backend in ("local", "ray"):
-        if backend == "ray" and args.no_ray:
-            continue
+    ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
+    cases = [("local", "local")] + ([] if args.no_ray else [
+        ("ray", "ray, new cluster"), ("ray", "ray, running cluster")])
+    for backend, label in cases:
         out = Path(tempfile.mkdtemp(prefix="qbench"))
         try:
             start = time.perf_counter()
             run_experiment(exp, out, backend=backend, workers=args.workers, progress=False,
-                           temp_dir=tempfile.mkdtemp(prefix="qr", dir="/tmp")
-                           if backend == "ray" else None)
-            times[backend] = time.perf_counter() - start
+                           temp_dir=ray_tmp if backend == "ray" else None)
+            times[label] = time.perf_counter() - start
         finally:
             shutil.rmtree(out, ignore_errors=True)
+    shutdown = None
+    if not args.no_ray:
+        import ray
+
+        start = time.perf_counter()
+        ray.shutdown()
+        shutdown = time.perf_counter() - start
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     result = {"runs": len(exp.runs), "steps": int(args.steps), "workers": args.workers,
-              "seconds": times,
+              "seconds": times, "ray_shutdown_seconds": shutdown,
               "overhead": {k: v / times["direct"] - 1 for k, v in times.items()
                            if k != "direct"}}
     if args.json:
@@ -72,6 +83,8 @@ def main() -> None:
     for k, v in times.items():
         over = "—" if k == "direct" else f"{result['overhead'][k]:+.1%}"
         print(f"| {k} | {v:.1f} | {over} |")
+    if shutdown is not None:
+        print(f"then ray.shutdown(): {shutdown:.1f} s (at the end of the process)")
 
 
 if __name__ == "__main__":

@@ -199,13 +199,27 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
     run_experiment(exp, tmp_path / "two", workers=2, progress=False)
     pd.testing.assert_frame_equal(numbers(tmp_path / "one"), numbers(tmp_path / "two"))
     pytest.importorskip("ray")
+    import ray
+
     ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
     try:
         run_experiment(exp, tmp_path / "ray", backend="ray", workers=2, progress=False,
                        temp_dir=ray_tmp)
+        # the session stays up for the next experiment, which reuses it
+        assert ray.is_initialized()
+        session = ray.get_runtime_context().get_job_id()
+        run_experiment(exp, tmp_path / "ray2", backend="ray", workers=2, progress=False,
+                       temp_dir=ray_tmp)
+        assert ray.get_runtime_context().get_job_id() == session
+        # other settings: the session this toolkit started is replaced
+        run_experiment(exp, tmp_path / "ray1", backend="ray", workers=1, progress=False,
+                       temp_dir=ray_tmp)
+        assert ray.cluster_resources()["CPU"] == 1
     finally:
+        ray.shutdown()
         shutil.rmtree(ray_tmp, ignore_errors=True)
-    pd.testing.assert_frame_equal(numbers(tmp_path / "one"), numbers(tmp_path / "ray"))
+    for name in ("ray", "ray2", "ray1"):
+        pd.testing.assert_frame_equal(numbers(tmp_path / "one"), numbers(tmp_path / name))
 
 
 def test_missing_ray_extra_says_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:

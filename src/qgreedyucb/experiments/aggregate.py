@@ -15,7 +15,6 @@ import warnings
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 DESCRIBE = ["system", "algorithm", "variant", "settings", "steps"]  # readable group columns
 
@@ -30,6 +29,8 @@ def bootstrap_ci(values: Any, confidence: float = 0.95, n_resamples: int = 4999,
         >>> bootstrap_ci([1.0, 1.0, 1.0])
         (1.0, 1.0, 1.0)
     """
+    from scipy import stats  # here: a process that only runs learners never needs it
+
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]
     if x.size == 0:

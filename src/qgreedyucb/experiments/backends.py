@@ -80,6 +80,13 @@ def _ray_task(spec_json: dict[str, Any], optimal: Optimal) -> tuple[str, Trace, 
 class RayBackend:
     """Runs as Ray tasks, one CPU each.
 
+    The Ray session this backend starts (a local cluster, or the connection to ``address``)
+    stays up for the rest of the process, so the next experiment (``reproduce`` runs six)
+    reuses it instead of paying Ray's start-up and shutdown again (about 2.4 s and 1.1 s for
+    a local cluster on a 2-core machine); Ray stops it when the process exits, and
+    ``ray.shutdown()`` stops it sooner. A backend with other settings restarts the session
+    this module started; a session started by the caller is used as it is and never stopped.
+
     Args:
         address: a cluster to join (``ray.init(address=...)``); None starts a local one.
         workers: CPUs of the local cluster (ignored when joining one).
@@ -102,26 +109,40 @@ class RayBackend:
         self.workers = workers
         self.temp_dir = temp_dir
 
+    def init_kwargs(self) -> dict[str, Any]:
+        """The arguments of ``ray.init`` for this backend's session."""
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                  "configure_logging": False}
+        if self.address:
+            kwargs["address"] = self.address
+        else:
+            if self.workers is not None:
+                kwargs["num_cpus"] = self.workers
+            if self.temp_dir is not None:
+                kwargs["_temp_dir"] = self.temp_dir
+        return kwargs
+
+    def start(self) -> None:
+        """Start (or reuse) the Ray session of :meth:`init_kwargs`."""
+        ray = self.ray
+        kwargs = self.init_kwargs()
+        if ray.is_initialized() and _STARTED and _STARTED[0] != kwargs:
+            ray.shutdown()  # ours, for other settings
+        if not ray.is_initialized():
+            _STARTED.clear()
+            ray.init(**kwargs)
+            _STARTED.append(kwargs)
+
     def map(self, tasks: list[tuple[RunSpec, Optimal]],
             progress: Callable[[int], None] | None = None
             ) -> Iterator[tuple[str, Trace, float]]:
+        """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
         ray = self.ray
-        started = not ray.is_initialized()
-        if started:
-            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                      "configure_logging": False}
-            if self.address:
-                kwargs["address"] = self.address
-            else:
-                if self.workers is not None:
-                    kwargs["num_cpus"] = self.workers
-                if self.temp_dir is not None:
-                    kwargs["_temp_dir"] = self.temp_dir
-            ray.init(**kwargs)
+        self.start()
+        remote = ray.remote(num_cpus=1)(_ray_task)
+        steps = {spec.id: spec.steps for spec, _ in tasks}
+        pending = [remote.remote(spec.to_json(), optimal) for spec, optimal in tasks]
         try:
-            remote = ray.remote(num_cpus=1)(_ray_task)
-            steps = {spec.id: spec.steps for spec, _ in tasks}
-            pending = [remote.remote(spec.to_json(), optimal) for spec, optimal in tasks]
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 for ref in done:
@@ -130,8 +151,11 @@ class RayBackend:
                         progress(steps[run_id])
                     yield run_id, trace, wall
         finally:
-            if started:
-                ray.shutdown()
+            for ref in pending:  # stopped early (an error, Ctrl-C): nothing left running
+                ray.cancel(ref, force=True)
+
+
+_STARTED: list[dict[str, Any]] = []  # the ray.init arguments of the session this module started
 
 
 RAY_CONNECT_TIMEOUT = 10.0  # seconds to wait for a cluster's address to answer

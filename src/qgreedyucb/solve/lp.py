@@ -9,16 +9,29 @@ P2 maximises ``sum x R``; P1 minimises the delay ``sum x d`` subject to the powe
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import OptimizeResult, brentq, linprog
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
 from .evaluate import evaluate
 from .graph import reachable_states, route_to
 from .result import Solution
+
+if TYPE_CHECKING:
+    from scipy.optimize import OptimizeResult
+
+
+def linprog(*args: Any, **kwargs: Any) -> OptimizeResult:
+    """:func:`scipy.optimize.linprog`, imported on first use: scipy.optimize is a fifth of the
+    package's import time, and a process that only runs learners (a Ray worker) never needs
+    it."""
+    from scipy.optimize import linprog as highs
+
+    return highs(*args, **kwargs)
+
 
 _METHODS = ("highs", "highs-ipm", "highs-ds")
 # A budget this close to the least power (relative) is taken as the least power: the printed
@@ -96,6 +109,8 @@ def _meet_budget(mdp: TabularMDP, policy: np.ndarray, budget: float) -> np.ndarr
         out[s] = 0.0
         out[s, low], out[s, high] = 1.0 - p, p
         return out
+
+    from scipy.optimize import brentq
 
     def excess(p: float) -> float:
         return evaluate(mdp, mix(p)).power - budget

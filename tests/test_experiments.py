@@ -306,3 +306,19 @@ def test_parse_experiment_from_a_table() -> None:
                             "algorithms": [{"name": "arl", "beta": [0.01, 0.1]}],
                             "run": {"steps": 1e3, "seeds": 1}}, "inline")
     assert len(exp.runs) == 2 and exp.runs[0].steps == 1000
+
+
+def test_figures_do_not_depend_on_the_workers(tmp_path: Path) -> None:
+    from qgreedyucb.experiments import plot_results
+
+    exp = load_experiment(write(tmp_path, BASE))
+    run_experiment(exp, tmp_path / "r", workers=2, progress=False)
+    one = plot_results(tmp_path / "r", tmp_path / "one", workers=1)
+    two = plot_results(tmp_path / "r", tmp_path / "two", workers=2)
+    assert [p.name for p in one] == [p.name for p in two]
+    # two alphas: per system its figures, then the alpha sweep's
+    assert any(p.name.startswith("sweep_alpha_policy") for p in one)
+    assert len({p.name for p in one}) == len(one)
+    for a, b in zip(one, two, strict=True):
+        if a.suffix == ".png":
+            assert a.read_bytes() == b.read_bytes(), a.name

@@ -53,7 +53,16 @@ def save_figure(ax: Axes, stem: str | os.PathLike[str]) -> list[Path]:
     """Save the figure of ``ax`` as ``stem.png`` and ``stem.svg`` (atomically)."""
     stem = Path(stem)
     # labels hold dots: build the names by hand, not with with_suffix
-    return [save(ax, stem.parent / (stem.name + suffix)) for suffix in (".png", ".svg")]
+    paths = [save(ax, stem.parent / (stem.name + ".png"))]
+    # the PNG's draw laid the figure out; the SVG reuses that layout (a third of its time)
+    fig = _figure(ax)
+    engine = fig.get_layout_engine()
+    fig.set_layout_engine("none")
+    try:
+        paths.append(save(ax, stem.parent / (stem.name + ".svg")))
+    finally:
+        fig.set_layout_engine(engine)
+    return paths
 
 
 def tradeoff_plot(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from collections import Counter
 from pathlib import Path
@@ -11,6 +12,7 @@ import numpy as np
 
 from .. import plots
 from ..learn.registry import ALGORITHMS
+from ..parallel import map_unordered
 from ..solve import evaluate, threshold_policies, tradeoff_curve
 from ..solve.tradeoff import count_threshold_policies
 from ..system import QueueSystem
@@ -70,7 +72,8 @@ REGRET_LABELS = {"regret": "cumulative regret t g* - sum r",
 
 
 def plot_results(root: str | Path, out: str | Path | None = None,
-                 runs: Any = None, checkpoints: Any = None) -> list[Path]:
+                 runs: Any = None, checkpoints: Any = None, *,
+                 workers: int | None = None) -> list[Path]:
     """Draw every figure for the results in ``root`` into ``out`` (default ``root/figures``).
 
     Per system (and run length): average reward (Fig. 4), both regrets (``regret_*``:
@@ -80,6 +83,10 @@ def plot_results(root: str | Path, out: str | Path | None = None,
     policy. Per group of systems that differ only in alpha: the optimal policies and the
     learners' average reward curves for each alpha (Fig. 6).
 
+    The systems are drawn in parallel, one task per queue system (its labels share one
+    trade-off curve and one list of threshold policies), on ``workers`` processes (default:
+    every usable core); the files and their order do not depend on ``workers``.
+
     Returns:
         The files written (PNG and SVG of each figure).
     """
@@ -87,17 +94,38 @@ def plot_results(root: str | Path, out: str | Path | None = None,
     if runs is None or checkpoints is None:
         runs, checkpoints = load_results(root)
     out = Path(out) if out is not None else Path(root) / "figures"
-    written: list[Path] = []
     if runs.empty:
-        return written
+        return []
+    # one task per queue system, labels in the order they come; the alpha sweeps are one more
+    tasks: dict[str, list[tuple[str, Any]]] = {}
     for label, g in runs.groupby("system", sort=False):
         spec = store.spec(g["id"].iloc[0])
+        key = json.dumps(spec.queue().as_dict(), sort_keys=True, default=str)
+        tasks.setdefault(key, []).append((str(label), spec))
+    work: list[tuple[Any, ...]] = []
+    for labels in tasks.values():
+        g = runs[runs["system"].isin([label for label, _ in labels])]
+        work.append(("system", labels, g, checkpoints[checkpoints["id"].isin(g["id"])], out))
+    work.append(("sweeps", runs, checkpoints, out))
+    done = dict(map_unordered(_draw, work, workers=workers))
+    return [path for i in range(len(work)) for path in done[i]]
+
+
+def _draw(task: tuple[Any, ...]) -> list[Path]:
+    """One task of :func:`plot_results`."""
+    if task[0] == "sweeps":
+        return _alpha_sweeps(*task[1:])
+    _, labels, runs, checkpoints, out = task
+    written: list[Path] = []
+    curve: Any = None
+    for label, spec in labels:
+        g = runs[runs["system"] == label]
         system = spec.queue()
         if spec.schedule is not None:
             written += phase_figure(g, checkpoints, out)
             continue
         gain = float(g["optimal_gain"].iloc[0])
-        slug = _slug(str(label))
+        slug = _slug(label)
         title = system.title()
         written += plots.save_figure(plots.average_reward_plot(
             bands(checkpoints, g, "average_reward", with_seeds=True), optimal_gain=gain,
@@ -121,10 +149,10 @@ def plot_results(root: str | Path, out: str | Path | None = None,
                 common = Counter(tuple(p) for p in ga["greedy"]).most_common(1)[0][0]
                 sol = evaluate(mdp, np.asarray(common))
                 marked.append((f"{variant} final policy", sol.power, sol.cost))
-            ax = plots.tradeoff_plot(tradeoff_curve(mdp), threshold_policies(mdp),
-                                     title=title, marked=marked)
+            if curve is None:  # the same queue system for every label of the task
+                curve = (tradeoff_curve(mdp), threshold_policies(mdp))
+            ax = plots.tradeoff_plot(*curve, title=title, marked=marked)
             written += plots.save_figure(ax, out / f"tradeoff_{slug}")
-    written += _alpha_sweeps(runs, checkpoints, out)
     return written
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
-from .evaluate import evaluate, poisson_matrix
+from .evaluate import evaluate, long_run_distribution, poisson_matrix
 from .pi import policy_iteration
 from .result import Solution
 
@@ -410,10 +410,20 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
     options = [mdp.valid_actions(s) for s in range(S)]
     points: list[ThresholdPoint] = []
     policy = np.zeros(S, dtype=np.int64)
+    rows = np.arange(S)
+    drops_of = mdp.expected_drops()
+
+    def point() -> ThresholdPoint:
+        # evaluate(mdp, policy)'s figures (the same numbers), without its bias and checks
+        dist, _ = long_run_distribution(mdp.transition_matrix(policy), mdp.start_state)
+        delay = float(dist @ mdp.delay)
+        drops = float(dist @ drops_of[rows, policy])
+        return ThresholdPoint(float(dist @ mdp.power[rows, policy]), delay, drops,
+                              delay + mdp.drop_penalty * drops, tuple(policy.tolist()))
 
     def extend(s: int, floor: int) -> None:
         if s == S:
-            points.append(ThresholdPoint.of(evaluate(mdp, policy)))
+            points.append(point())
             return
         for a in options[s]:
             if a >= floor:

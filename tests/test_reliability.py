@@ -145,6 +145,26 @@ def test_two_runs_on_one_folder_wait_and_skip(tmp_path: Path) -> None:
     assert leftovers == []
 
 
+def test_a_folder_another_run_is_starting_in_is_not_someone_elses(tmp_path: Path) -> None:
+    # the moment between another process's write probe and its manifest: only our own
+    # files are there, and the folder is ours to wait for, not a stranger's
+    from qgreedyucb.experiments.store import LOCK, MANIFEST, claim_output
+    from qgreedyucb.io import WRITE_PROBE
+
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / LOCK).touch()
+    (out / f"{WRITE_PROBE}abc123").touch()
+    with claim_output(out):
+        assert (out / MANIFEST).exists()
+    (tmp_path / "theirs").mkdir()
+    (tmp_path / "theirs" / "notes.txt").write_text("mine")
+    with pytest.raises(QGreedyUCBError, match="not made by qgreedyucb"):
+        with claim_output(tmp_path / "theirs"):
+            pass
+    assert sorted(p.name for p in (tmp_path / "theirs").iterdir()) == ["notes.txt"]
+
+
 # --- 2. never mix what differs ---------------------------------------------------------------
 
 def test_systems_that_differ_in_power_costs_are_never_averaged(tmp_path: Path,

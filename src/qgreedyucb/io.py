@@ -49,6 +49,9 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True))
 
 
+WRITE_PROBE = ".write-test."  # the name check_writable's probe file starts with
+
+
 def check_writable(folder: str | os.PathLike[str]) -> Path:
     """Create ``folder`` if needed and prove it takes a file, before any work is done.
 
@@ -59,7 +62,7 @@ def check_writable(folder: str | os.PathLike[str]) -> Path:
     path = Path(folder)
     try:
         path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=path)
+        fd, probe = tempfile.mkstemp(prefix=WRITE_PROBE, dir=path)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
-from ..io import check_writable, write_json_atomic
+from ..io import WRITE_PROBE, check_writable, write_json_atomic
 from ..learn.runner import Trace
 from .spec import RunSpec
 
@@ -322,8 +322,9 @@ def claim_output(out: str | os.PathLike[str], *, force: bool = False,
             _HELD[key] = (fd, _HELD[key][1] - 1)
         return
     manifest = read_manifest(root) if root.is_dir() else None
+    # (another process of ours may be starting here: its lock and write probe are ours too)
     if root.is_dir() and manifest is None and not force and any(
-            p.name != LOCK for p in root.iterdir()):
+            p.name != LOCK and not p.name.startswith(WRITE_PROBE) for p in root.iterdir()):
         raise QGreedyUCBError(
             f"{root}: not empty and not made by qgreedyucb (no {MANIFEST}), so its files "
             "could be overwritten; choose a new or empty folder, or add --force to write "
@@ -337,6 +338,7 @@ def claim_output(out: str | os.PathLike[str], *, force: bool = False,
             warnings.warn(f"{root}: another qgreedyucb process is writing here; waiting for "
                           "it to finish", QGreedyUCBWarning, stacklevel=3)
             fcntl.flock(fd, fcntl.LOCK_EX)
+        manifest = read_manifest(root)  # again: a process that held the lock may have made it
         if manifest is None:
             write_json_atomic(root / MANIFEST, new_manifest(kind))
         _HELD[key] = (fd, 1)

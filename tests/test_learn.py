@@ -362,3 +362,31 @@ def test_only_the_toolkits_own_learners_are_cached_on_disk() -> None:
 
     assert all(_ours(a) for a in ALGORITHMS.values())
     assert not _ours(replace(ALGORITHMS["qlearning"], update=outside_update))
+
+
+def test_exact_figures_are_remembered_by_content_across_runs() -> None:
+    from qgreedyucb.learn.runner import PolicyFigures, mdp_key
+    from qgreedyucb.solve import evaluate, policy_iteration
+
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    assert mdp_key(QueueSystem(6, 3, 3, 0.4).mdp()) == mdp_key(mdp)  # a rebuilt system
+    assert mdp_key(QueueSystem(6, 3, 3, 0.5).mdp()) != mdp_key(mdp)
+    assert mdp_key(QueueSystem(6, 3, 3, 0.4, lam=2.0).mdp()) != mdp_key(mdp)
+    cache = PolicyFigures(max_bytes=1000)
+    key = mdp_key(mdp)
+    best = policy_iteration(mdp).greedy
+    sol = evaluate(mdp, best)
+    assert cache.figures(mdp, key, best) == (sol.gain, sol.cost, sol.power)
+    # a randomised policy is its own entry (its bytes are not actions)
+    S = mdp.n_states
+    low = np.array([mdp.valid_actions(s)[0] for s in range(S)])
+    high = np.array([mdp.valid_actions(s)[-1] for s in range(S)])
+    mixed = 0.5 * mdp.policy_matrix(low) + 0.5 * mdp.policy_matrix(high)
+    exact = evaluate(mdp, mixed)
+    assert cache.figures(mdp, key, mixed) == (exact.gain, exact.cost, exact.power)
+    assert len(cache.entries) == 2
+    # the oldest go first when the keys pass max_bytes
+    for policy in (low, high, best, low):
+        cache.figures(mdp, key, policy)
+    assert cache.bytes <= 1000 and len(cache.entries) < 5
+    assert next(reversed(cache.entries))[1].endswith(low.astype(np.int64).tobytes())

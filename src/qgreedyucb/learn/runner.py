@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -555,13 +557,10 @@ class Run:
         which = (np.searchsorted(self.phase_starts, t, side="left") - 1).clip(0) if staged \
             else np.zeros(len(t), dtype=np.int64)
         mdps = self.phase_mdps if staged else [self.mdp]
-        cache: dict[tuple[int, bytes], float] = {}
+        keys = [mdp_key(m) for m in mdps]
         gains = np.empty(len(t))
         for i, pol in enumerate(greedy):
-            key = (int(which[i]), pol.tobytes())
-            if key not in cache:
-                cache[key] = evaluate(mdps[key[0]], pol).gain
-            gains[i] = cache[key]
+            gains[i] = EXACT.figures(mdps[which[i]], keys[which[i]], pol)[0]
         best = (np.array([g for g, _ in self.phase_optima])[which] if staged
                 else np.full(len(t), self.optimal_gain))
         elapsed = self.state["elapsed"]
@@ -580,14 +579,10 @@ class Run:
             p0 = np.array([at[int(x)][1] for x in start])
             span = np.maximum(t - start, 1)
             delay = (-(sums - r0) - lam * (power - p0)) / span
-            exact: dict[tuple[int, bytes], tuple[float, float]] = {}
             pd_, pp_ = np.empty(len(t)), np.empty(len(t))
             for i, pol in enumerate(self.records["policy"]):
-                pkey = (int(which[i]), np.asarray(pol).tobytes())
-                if pkey not in exact:
-                    sol = evaluate(mdps[pkey[0]], np.asarray(pol))
-                    exact[pkey] = (sol.cost, sol.power)
-                pd_[i], pp_[i] = exact[pkey]
+                _, pd_[i], pp_[i] = EXACT.figures(mdps[which[i]], keys[which[i]],
+                                                  np.asarray(pol))
                 if self.form.randomised:
                     gains[i] = -(pd_[i] + lam[i] * pp_[i])
             first = targets[0]
@@ -634,6 +629,49 @@ class Run:
             steps_per_second=self.t / elapsed if elapsed > 0 else float("nan"),
             Q=self.state["Q"].copy(), **extra,
         )
+
+
+def mdp_key(mdp: TabularMDP) -> bytes:
+    """A digest of everything an evaluation of ``mdp`` reads: equal digests, equal MDPs."""
+    digest = hashlib.blake2b(digest_size=16)
+    for array in (mdp.valid, mdp.next_state, mdp.next_prob, mdp.delay, mdp.power, mdp.drops):
+        digest.update(np.ascontiguousarray(array).data)
+    digest.update(repr((mdp.lam, mdp.drop_penalty, mdp.start_state)).encode())
+    return digest.digest()
+
+
+class PolicyFigures:
+    """Exact ``(gain, cost, power)`` of policies, remembered across runs of this process.
+
+    The runs of one system (seeds, learners) record many of the same greedy policies, so a
+    worker that runs them evaluates each policy once, not once a run (about half the
+    evaluations of a reproduction). Keys are :func:`mdp_key` and the policy's bytes; the
+    oldest entries go when the keys pass ``max_bytes``."""
+
+    def __init__(self, max_bytes: int = 64 << 20) -> None:
+        self.max_bytes = max_bytes
+        self.entries: OrderedDict[tuple[bytes, bytes], tuple[float, float, float]] = \
+            OrderedDict()
+        self.bytes = 0
+
+    def figures(self, mdp: TabularMDP, key: bytes, policy: np.ndarray
+                ) -> tuple[float, float, float]:
+        arr = np.ascontiguousarray(policy)  # (S,) actions or (S, A) probabilities
+        entry = (key, f"{arr.dtype.str}{arr.shape}".encode() + arr.tobytes())
+        found = self.entries.get(entry)
+        if found is not None:
+            self.entries.move_to_end(entry)
+            return found
+        sol = evaluate(mdp, policy, bias=False)
+        found = self.entries[entry] = (sol.gain, sol.cost, sol.power)
+        self.bytes += len(entry[1]) + 100
+        while self.bytes > self.max_bytes and self.entries:
+            old, _ = self.entries.popitem(last=False)
+            self.bytes -= len(old[1]) + 100
+        return found
+
+
+EXACT = PolicyFigures()
 
 
 def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | None = None, *,

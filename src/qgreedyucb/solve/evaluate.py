@@ -157,6 +157,7 @@ def evaluate(
     *,
     reference: int = 0,
     method: str = "evaluate",
+    bias: bool = True,
     **fields: object,
 ) -> Solution:
     """Exact long-run figures of a stationary policy started from ``mdp.start_state``.
@@ -166,6 +167,7 @@ def evaluate(
         policy: (S,) deterministic actions or (S, A) probabilities.
         reference: state whose bias is pinned to 0.
         method, fields: passed on to the :class:`Solution` (solvers use this).
+        bias: False skips the bias (one sparse solve fewer; ``bias`` is then None).
 
     Returns:
         A :class:`Solution`; ``bias`` is None when the policy has several recurrent classes.
@@ -185,10 +187,10 @@ def evaluate(
     power = float(dist @ (pi * mdp.power).sum(axis=1))
     drops = float(dist @ (pi * mdp.expected_drops()).sum(axis=1))
     gain = float(dist @ reward)
-    bias = None
-    if structure.unichain:
-        _, bias = poisson_bias(P, reward, reference)
-    values: dict[str, object] = {"bias": bias}
+    h = None
+    if bias and structure.unichain:
+        _, h = poisson_bias(P, reward, reference)
+    values: dict[str, object] = {"bias": h}
     values.update(fields)
     return Solution(
         gain=gain,

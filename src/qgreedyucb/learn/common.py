@@ -11,10 +11,12 @@ Names: ``Q`` is a learner's (S, A) table of action values; ``q`` is always a que
 from __future__ import annotations
 
 import functools
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -29,8 +31,11 @@ TIES = ("random", "lowest")
 # The compiled loops index with ``ix(i)``: an unsigned index skips Numba's negative-index
 # wraparound (a compare and a select at every index), and every index here is non-negative.
 # It is a cast, free in machine code; in the loop it is worth about 25% (measured:
-# benchmarks/c_loop.py). Array indices written without it stay correct, only slower.
-ix = np.uintp
+# benchmarks/c_loop.py). Array indices written without it stay correct, only slower. With
+# Numba disabled (the plain-Python loop of ``bench``, coverage) it is the cheapest identity
+# on integers, so the interpreted loop pays no NumPy scalar for it.
+ix: Callable[[Any], Any] = (operator.index if numba.config.DISABLE_JIT  # type: ignore[attr-defined]
+                            else np.uintp)
 
 
 @njit(inline="always")

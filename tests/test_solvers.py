@@ -279,6 +279,14 @@ def test_tradeoff_curve_ends_break_ties_toward_the_curve() -> None:
     assert vertices[-1].delay == pytest.approx(2.5)
 
 
+@pytest.mark.parametrize("method", ["auto", "walk", "dichotomic"])
+def test_tradeoff_curve_of_a_system_that_is_not_communicating(method: str) -> None:
+    """alpha = 1 with C = M: the queue never shrinks, policy iteration hands the ends to the
+    LP (no bias to break ties with); the curve is the one policy that keeps the queue at M."""
+    vertices = tradeoff_curve(QueueSystem(6, 3, 3, 1.0).mdp(), method=method)
+    assert [(v.power, v.delay) for v in vertices] == [(pytest.approx(9.0), pytest.approx(1.0))]
+
+
 @pytest.mark.parametrize("system", [
     QueueSystem(12, 5, 5, 0.4), QueueSystem(6, 3, 3, 0.4), QueueSystem(100, 5, 8, 0.4),
     QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0), QueueSystem(8, 3, 3, 0.5),

@@ -180,7 +180,16 @@ def evaluate(
     """
     reference = mdp.check_state("reference", reference)
     pi = mdp.policy_matrix(policy)
-    P = mdp.transition_matrix(pi)
+    return evaluated(mdp, pi, mdp.transition_matrix(pi), None, reference=reference,
+                     method=method, bias=bias, **fields)
+
+
+def evaluated(mdp: TabularMDP, pi: np.ndarray, P: sp.csr_matrix,
+              known_bias: np.ndarray | None, *, reference: int, method: str,
+              bias: bool = True, **fields: object) -> Solution:
+    """:func:`evaluate` of the (S, A) policy ``pi`` whose transition matrix ``P`` the caller
+    has built (and, with ``known_bias``, whose unichain bias at ``reference`` it has solved:
+    policy iteration's last evaluation), so neither is computed again."""
     dist, structure = long_run_distribution(P, mdp.start_state)
     reward = (pi * mdp.reward).sum(axis=1)
     delay = float(dist @ mdp.delay)
@@ -189,7 +198,7 @@ def evaluate(
     gain = float(dist @ reward)
     h = None
     if bias and structure.unichain:
-        _, h = poisson_bias(P, reward, reference)
+        h = known_bias if known_bias is not None else poisson_bias(P, reward, reference)[1]
     values: dict[str, object] = {"bias": h}
     values.update(fields)
     return Solution(

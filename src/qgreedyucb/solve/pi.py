@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBWarning
 from ..mdp import TabularMDP
-from .evaluate import chain_structure, evaluate, poisson_bias
+from .evaluate import chain_structure, evaluate, evaluated, poisson_bias
 from .graph import NotCommunicating, closed_classes, route_to
 from .lp import linear_program
 from .result import Solution
@@ -85,6 +85,10 @@ def policy_iteration(
     if not converged:
         message += f"; stopped at max_iter={max_iter} before the policy was stable"
         warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
+    if converged:  # the policy of the last evaluation: its matrix and bias are known
+        return evaluated(mdp, mdp.policy_matrix(policy), P, bias, reference=reference,
+                         method="pi", converged=converged, iterations=iterations,
+                         message=message)
     return evaluate(
         mdp, policy, reference=reference, method="pi", converged=converged,
         iterations=iterations, message=message,

@@ -93,6 +93,8 @@ def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
 
     model = mdp.with_weights(0.0) if least_delay else mdp.with_weights(1.0, delay_weight=0.0)
     sol = policy_iteration(model)
+    if sol.bias is None:  # not communicating (the LP's answer from the start): no tie-break
+        return sol
     keep = optimal_action_sets(model, np.asarray(sol.bias), tol)
     if keep.sum() == mdp.valid.sum():
         return sol

@@ -207,18 +207,28 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
                        temp_dir=ray_tmp)
         # the session stays up for the next experiment, which reuses it
         assert ray.is_initialized()
-        session = ray.get_runtime_context().get_job_id()
+        context = ray.get_runtime_context
+        session = context().get_node_id(), context().get_job_id()
         run_experiment(exp, tmp_path / "ray2", backend="ray", workers=2, progress=False,
                        temp_dir=ray_tmp)
-        assert ray.get_runtime_context().get_job_id() == session
+        assert (context().get_node_id(), context().get_job_id()) == session
         # other settings: the session this toolkit started is replaced
         run_experiment(exp, tmp_path / "ray1", backend="ray", workers=1, progress=False,
                        temp_dir=ray_tmp)
         assert ray.cluster_resources()["CPU"] == 1
+        # a session the caller started is used as it is, never stopped or replaced
+        ray.shutdown()
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False, _temp_dir=ray_tmp)
+        theirs = context().get_node_id()
+        run_experiment(exp, tmp_path / "theirs", backend="ray", workers=2, progress=False,
+                       temp_dir=ray_tmp)
+        assert ray.is_initialized() and context().get_node_id() == theirs
+        assert ray.cluster_resources()["CPU"] == 1
     finally:
         ray.shutdown()
         shutil.rmtree(ray_tmp, ignore_errors=True)
-    for name in ("ray", "ray2", "ray1"):
+    for name in ("ray", "ray2", "ray1", "theirs"):
         pd.testing.assert_frame_equal(numbers(tmp_path / "one"), numbers(tmp_path / name))
 
 

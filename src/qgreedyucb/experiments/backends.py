@@ -81,7 +81,7 @@ class RayBackend:
     """Runs as Ray tasks, one CPU each.
 
     The Ray session this backend starts (a local cluster, or the connection to ``address``)
-    stays up for the rest of the process, so the next experiment (``reproduce`` runs six)
+    stays up for the rest of the process, so the next experiment (``reproduce`` runs seven)
     reuses it instead of paying Ray's start-up and shutdown again (about 2.4 s and 1.1 s for
     a local cluster on a 2-core machine); Ray stops it when the process exits, and
     ``ray.shutdown()`` stops it sooner. A backend with other settings restarts the session
@@ -126,12 +126,17 @@ class RayBackend:
         """Start (or reuse) the Ray session of :meth:`init_kwargs`."""
         ray = self.ray
         kwargs = self.init_kwargs()
-        if ray.is_initialized() and _STARTED and _STARTED[0] != kwargs:
+        if ray.is_initialized():
+            ours = bool(_STARTED) and _STARTED[0] == _session(ray)
+            if not ours:
+                _STARTED.clear()  # the caller's session: used as it is, never stopped
+                return
+            if _STARTED[1] == kwargs:
+                return
             ray.shutdown()  # ours, for other settings
-        if not ray.is_initialized():
-            _STARTED.clear()
-            ray.init(**kwargs)
-            _STARTED.append(kwargs)
+        _STARTED.clear()
+        ray.init(**kwargs)
+        _STARTED.extend([_session(ray), kwargs])
 
     def map(self, tasks: list[tuple[RunSpec, Optimal]],
             progress: Callable[[int], None] | None = None
@@ -155,7 +160,13 @@ class RayBackend:
                 ray.cancel(ref, force=True)
 
 
-_STARTED: list[dict[str, Any]] = []  # the ray.init arguments of the session this module started
+_STARTED: list[Any] = []  # the session this module started (_session) and its ray.init arguments
+
+
+def _session(ray: Any) -> tuple[str, str]:
+    """Which Ray session this process is in: its node (new with each local cluster) and job."""
+    context = ray.get_runtime_context()
+    return context.get_node_id(), context.get_job_id()
 
 
 RAY_CONNECT_TIMEOUT = 10.0  # seconds to wait for a cluster's address to answer

@@ -225,6 +225,12 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
                        temp_dir=ray_tmp)
         assert ray.is_initialized() and context().get_node_id() == theirs
         assert ray.cluster_resources()["CPU"] == 1
+        # with a Ray session up, process pools spawn instead of forking Ray's threads
+        from qgreedyucb.experiments import plot_results
+        from qgreedyucb.parallel import _context
+
+        assert _context().get_start_method() == "spawn"
+        assert plot_results(tmp_path / "theirs", workers=2)
     finally:
         ray.shutdown()
         shutil.rmtree(ray_tmp, ignore_errors=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
@@ -33,6 +34,16 @@ def check_workers(workers: int | None) -> int:
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise QGreedyUCBError(f"workers={workers!r}: must be an integer >= 1")
     return workers
+
+
+def _context() -> Any:
+    """Fork where it is safe (workers inherit what ``warm`` compiled); spawn when this process
+    holds a Ray session, whose threads a forked child must not inherit, or cannot fork."""
+    ray = sys.modules.get("ray")
+    ray_up = ray is not None and bool(getattr(ray, "is_initialized", lambda: False)())
+    if "fork" in mp.get_all_start_methods() and not ray_up:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
 
 
 def tick(n: int) -> None:
@@ -79,7 +90,7 @@ def map_unordered(fn: Callable[[Any], T], tasks: Sequence[Any], *, workers: int 
         return
     if warm is not None:
         warm()
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    ctx = _context()
     counter = ctx.Value("q", 0)
     with ProcessPoolExecutor(min(n_workers, len(tasks)), mp_context=ctx,
                              initializer=init_worker, initargs=(counter,)) as pool:

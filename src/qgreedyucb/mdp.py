@@ -347,22 +347,8 @@ class TabularMDP:
         S, A = self.valid.shape
         arr = np.asarray(policy)
         if arr.shape == (S,):
-            if not np.issubdtype(arr.dtype, np.integer):
-                if not np.all(np.equal(np.mod(arr, 1), 0)):
-                    raise QGreedyUCBError(
-                        f"policy: deterministic policies hold integers, got {arr}")
-                arr = arr.astype(np.int64)
-            if arr.min() < 0 or arr.max() >= A:
-                raise QGreedyUCBError(f"policy: actions must lie in 0..{A - 1}, got {arr.tolist()}")
-            bad = ~self.valid[np.arange(S), arr]
-            if bad.any():
-                s = int(np.flatnonzero(bad)[0])
-                raise QGreedyUCBError(
-                    f"policy: action {int(arr[s])} is not valid in state {s}; "
-                    f"valid actions there: {self.valid_actions(s).tolist()}"
-                )
             mat = np.zeros((S, A))
-            mat[np.arange(S), arr] = 1.0
+            mat[np.arange(S), self._actions(arr)] = 1.0
             return mat
         if arr.shape != (S, A):
             raise QGreedyUCBError(f"policy: expected shape ({S},) or ({S}, {A}), got {arr.shape}")
@@ -373,10 +359,38 @@ class TabularMDP:
             raise QGreedyUCBError("policy: each state's probabilities must sum to 1")
         return np.where(self.valid, np.clip(mat, 0.0, None), 0.0)
 
+    def _actions(self, arr: np.ndarray) -> np.ndarray:
+        """A deterministic (S,) policy as checked int64 actions."""
+        S, A = self.valid.shape
+        if not np.issubdtype(arr.dtype, np.integer):
+            if not np.all(np.equal(np.mod(arr, 1), 0)):
+                raise QGreedyUCBError(
+                    f"policy: deterministic policies hold integers, got {arr}")
+            arr = arr.astype(np.int64)
+        if arr.min() < 0 or arr.max() >= A:
+            raise QGreedyUCBError(f"policy: actions must lie in 0..{A - 1}, got {arr.tolist()}")
+        bad = ~self.valid[np.arange(S), arr]
+        if bad.any():
+            s = int(np.flatnonzero(bad)[0])
+            raise QGreedyUCBError(
+                f"policy: action {int(arr[s])} is not valid in state {s}; "
+                f"valid actions there: {self.valid_actions(s).tolist()}"
+            )
+        return arr
+
     def transition_matrix(self, policy: np.ndarray) -> sp.csr_matrix:
         """Sparse (S, S) transition matrix of a stationary policy."""
-        pi = self.policy_matrix(policy)
         S = self.n_states
+        arr = np.asarray(policy)
+        if arr.shape == (S,):  # deterministic: only the chosen pairs' rows are read
+            rows = np.arange(S)
+            actions = self._actions(arr)
+            prob = self.next_prob[rows, actions]
+            keep = prob > 0
+            return sp.csr_matrix(
+                (prob[keep], (np.broadcast_to(rows[:, None], prob.shape)[keep],
+                              self.next_state[rows, actions][keep])), shape=(S, S))
+        pi = self.policy_matrix(arr)
         weight = pi[:, :, None] * self.next_prob
         keep = weight > 0
         rows = np.broadcast_to(np.arange(S)[:, None, None], weight.shape)[keep]

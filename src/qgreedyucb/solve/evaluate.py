@@ -180,8 +180,10 @@ def evaluate(
     """
     reference = mdp.check_state("reference", reference)
     pi = mdp.policy_matrix(policy)
-    return evaluated(mdp, pi, mdp.transition_matrix(pi), None, reference=reference,
-                     method=method, bias=bias, **fields)
+    # a deterministic policy's matrix is built from its own pairs (the same matrix, faster)
+    P = mdp.transition_matrix(policy if np.ndim(policy) == 1 else pi)
+    return evaluated(mdp, pi, P, None, reference=reference, method=method, bias=bias,
+                     **fields)
 
 
 def evaluated(mdp: TabularMDP, pi: np.ndarray, P: sp.csr_matrix,

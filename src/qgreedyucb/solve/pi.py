@@ -82,13 +82,12 @@ def policy_iteration(
             break
         policy = np.where(improve, q.argmax(axis=1), policy)
     message = f"policy iteration: {iterations} iterations"
-    if not converged:
-        message += f"; stopped at max_iter={max_iter} before the policy was stable"
-        warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
     if converged:  # the policy of the last evaluation: its matrix and bias are known
         return evaluated(mdp, mdp.policy_matrix(policy), P, bias, reference=reference,
                          method="pi", converged=converged, iterations=iterations,
                          message=message)
+    message += f"; stopped at max_iter={max_iter} before the policy was stable"
+    warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
     return evaluate(
         mdp, policy, reference=reference, method="pi", converged=converged,
         iterations=iterations, message=message,

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
-from .evaluate import evaluate, long_run_distribution, poisson_matrix
+from .evaluate import evaluate, poisson_matrix
 from .pi import policy_iteration
 from .result import Solution
 
@@ -197,10 +197,7 @@ class _Poisson:
         except np.linalg.LinAlgError:
             self._factor(self.current)
             return self._result(self.x0)
-        x = self.x0 + self.z @ (d_cost - w)
-        if not np.all(np.isfinite(x)):
-            raise _WalkFailed("non-finite bias")
-        return self._result(x)
+        return self._result(self.x0 + self.z @ (d_cost - w))
 
     def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not np.all(np.isfinite(x)):
@@ -412,20 +409,10 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
     options = [mdp.valid_actions(s) for s in range(S)]
     points: list[ThresholdPoint] = []
     policy = np.zeros(S, dtype=np.int64)
-    rows = np.arange(S)
-    drops_of = mdp.expected_drops()
-
-    def point() -> ThresholdPoint:
-        # evaluate(mdp, policy)'s figures (the same numbers), without its bias and checks
-        dist, _ = long_run_distribution(mdp.transition_matrix(policy), mdp.start_state)
-        delay = float(dist @ mdp.delay)
-        drops = float(dist @ drops_of[rows, policy])
-        return ThresholdPoint(float(dist @ mdp.power[rows, policy]), delay, drops,
-                              delay + mdp.drop_penalty * drops, tuple(policy.tolist()))
 
     def extend(s: int, floor: int) -> None:
         if s == S:
-            points.append(point())
+            points.append(ThresholdPoint.of(evaluate(mdp, policy, bias=False)))
             return
         for a in options[s]:
             if a >= floor:

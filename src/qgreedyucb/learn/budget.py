@@ -323,7 +323,7 @@ def recorded_is_greedy(Q, x, a, valid, n_valid, work, which):
 
 @njit(inline="always")
 def replayed_best(Q, x, valid, n_valid, work, which):
-    """``Q[ix(x), ix(a)]`` at the action the delay update's read of the same turn found."""
+    """``Q[x, a]`` at the action the delay update's read of the same turn found."""
     arg = work[2][work[3][0]]
     work[3][0] += 1
     return Q[ix(x), ix(arg)]
@@ -500,8 +500,8 @@ class LinearProgramForm(Form):
         def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
                    params, work, rng):
             counts[ix(s), ix(a)] += 1
-            work[SEEN][work[LP_OFFSET][s] + outcome] += 1.0  # counts per context
-            work[LP_STATE][POWER_SUM] += work[LP_POWER][s, a]
+            work[SEEN][ix(work[LP_OFFSET][ix(s)] + outcome)] += 1.0  # counts per context
+            work[LP_STATE][POWER_SUM] += work[LP_POWER][ix(s), ix(a)]
 
         self.act, self.update = _lp_act, update
 

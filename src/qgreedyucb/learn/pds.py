@@ -118,14 +118,14 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
         gamma = step_size(t, params[PHI], params[THETA])
         offset = values[ref]
         contexts = work[POST_CONTEXT]
-        g = contexts[post[s, a]]
+        g = contexts[post[ix(s), ix(a)]]
         for p in range(after.shape[0]):  # every post-decision state sees the same outcome
             if contexts[p] != g:  # (that of its own context: channel and arrival state)
                 continue
             _, future = best_decision(after[p, outcome], valid, n_valid, post, pre, values)
             values[p] += gamma * (post_reward[p, outcome] + future - offset - values[p])
     else:
-        p = post[s, a]
+        p = post[ix(s), ix(a)]
         visits[p] += 1.0
         _, future = best_decision(s_next, valid, n_valid, post, pre, values)
         gamma = step_size(visits[p], params[PHI], params[THETA])

@@ -5,7 +5,10 @@
 Prints a table: solve time (median of repeats) of policy iteration, relative value iteration
 and the LP at B = 10, 100, 1000, 10000 with C = 5 and 50 (M = 5, alpha = 0.4, lam = 1), beside
 pymdptoolbox's RelativeValueIteration on the same system (sparse matrices, same tolerance), and
-the trade-off curve at B = 10, 100, 1000, and the general system: policy iteration (and the
+the trade-off curve at B = 10, 100, 1000 (and 10000 at C = 5) by each method: "auto" (the
+default), the corner walk, the dichotomic search, and that search with every solve by
+``policy_iteration`` on a re-weighted MDP (as it was before the search kept its corners'
+biases), and the general system: policy iteration (and the
 model's build) with a 4-state Markov channel, and with 2 arrival states besides, at
 B = 100, 1000, 10000. Each case runs in its own process with one BLAS thread.
 """
@@ -48,8 +51,15 @@ elif what == "lp":
     t, s = timed(lambda: linear_program(mdp)); res = dict(seconds=t, gain=s.gain, converged=s.converged)
 elif what.startswith("general"):
     t, s = timed(lambda: policy_iteration(mdp)); res = dict(seconds=t, build=build, states=mdp.n_states, gain=s.gain, iterations=s.iterations, converged=s.converged)
-elif what == "tradeoff":
-    t, v = timed(lambda: tradeoff_curve(mdp)); res = dict(seconds=t, vertices=len(v))
+elif what.startswith("tradeoff"):
+    method = what.split("-")[1]
+    if method == "pi":  # the search with its light solver disabled: policy_iteration per solve
+        from qgreedyucb.solve import tradeoff
+        def off(self, policy):
+            raise tradeoff._WalkFailed("benchmark: disabled")
+        tradeoff._Lean.evaluate = off
+    t, v = timed(lambda: tradeoff_curve(mdp, method="dichotomic" if method == "pi" else method))
+    res = dict(seconds=t, vertices=len(v))
 elif what == "mdptoolbox":
     import scipy.sparse as sp
     import mdptoolbox.mdp as mt
@@ -72,6 +82,10 @@ print(json.dumps(res))
 """
 
 
+TRADEOFF = {"auto": "auto (default)", "walk": "corner walk", "dichotomic": "search",
+            "pi": "search, PI per solve"}
+
+
 def run_case(what: str, B: int, C: int, repeats: int, budget: float, timeout: float) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     try:
@@ -90,10 +104,12 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="B up to 1000 only")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--only", choices=("solve", "tradeoff", "general"),
+                        help="run one of the three tables")
     args = parser.parse_args()
     sizes = [10, 100, 1000] if args.quick else [10, 100, 1000, 10000]
     rows = []
-    for C in (5, 50):
+    for C in (5, 50) if args.only in (None, "solve") else ():
         for B in sizes:
             row = {"B": B, "C": C}
             for what in ("pi", "rvi", "lp", "mdptoolbox"):
@@ -101,12 +117,17 @@ def main() -> None:
                 print(f"  B={B} C={C} {what}: {row[what]}", file=sys.stderr)
             rows.append(row)
     curve = []
-    for C in (5, 50):
-        for B in [10, 100, 1000]:
-            curve.append({"B": B, "C": C, **run_case("tradeoff", B, C, 3, 30.0, args.timeout)})
-            print(f"  tradeoff B={B} C={C}: {curve[-1]}", file=sys.stderr)
+    for C in (5, 50) if args.only in (None, "tradeoff") else ():
+        for B in [10, 100, 1000] + ([10000] if C == 5 and not args.quick else []):
+            row = {"B": B, "C": C}
+            for method in TRADEOFF:
+                if B == 10000 and method != "auto":
+                    continue  # only the default fits the timeout there
+                row[method] = run_case(f"tradeoff-{method}", B, C, 3, 30.0, args.timeout)
+                print(f"  tradeoff B={B} C={C} {method}: {row[method]}", file=sys.stderr)
+            curve.append(row)
     general = []
-    for what in ("general", "general-markov"):
+    for what in ("general", "general-markov") if args.only in (None, "general") else ():
         for B in ([100, 1000] if args.quick else [100, 1000, 10000]):
             general.append({"B": B, "C": 8, "what": what,
                             **run_case(what, B, 8, 3, 20.0, args.timeout)})
@@ -126,10 +147,14 @@ def main() -> None:
         print(f"| {r['B']} | {r['C']} | {fmt(r['pi'])} | {fmt(r['rvi'])} | {fmt(r['lp'])} | "
               f"{fmt(r['mdptoolbox'])} | {'—' if sp is None else f'{sp:.0f}×'} |")
     print()
-    print("| B | C | trade-off curve (s) | vertices |")
-    print("|---|---|---|---|")
+    print("| B | C | " + " | ".join(f"{TRADEOFF[m]} (s)" for m in TRADEOFF)
+          + " | vertices (auto / search / walk) |")
+    print("|---|---|" + "---|" * (len(TRADEOFF) + 1))
     for r in curve:
-        print(f"| {r['B']} | {r['C']} | {fmt(r)} | {r.get('vertices', '—')} |")
+        cells = " | ".join(fmt(r.get(m, {})) for m in TRADEOFF)
+        counts = " / ".join(str(r.get(m, {}).get("vertices", "—"))
+                            for m in ("auto", "dichotomic", "walk"))
+        print(f"| {r['B']} | {r['C']} | {cells} | {counts} |")
     print()
     print("| system | B | states | build (s) | PI (s) | PI iterations |")
     print("|---|---|---|---|---|---|")

@@ -320,6 +320,33 @@ def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None
         tradeoff_curve(mdp, method="newton")
 
 
+@pytest.mark.parametrize("system", [
+    QueueSystem(40, 5, 20, 0.4), QueueSystem(16, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
+    QueueSystem(12, 5, 12, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
+], ids=lambda s: s.label())
+def test_the_search_gives_the_corners_policy_iteration_gives(
+        system: QueueSystem, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The dichotomic search solves each lambda by a light policy iteration that keeps the
+    corners' biases (``_Lean``); with that disabled every solve is :func:`policy_iteration`
+    on the re-weighted MDP (the fallback). Both give the same corners: the same policies,
+    their figures within 1e-12."""
+    from qgreedyucb.solve import tradeoff
+
+    mdp = system.mdp()
+    lean = tradeoff_curve(mdp, method="dichotomic")
+
+    def fail(self: object, policy: np.ndarray) -> None:
+        raise tradeoff._WalkFailed("disabled")
+
+    monkeypatch.setattr(tradeoff._Lean, "evaluate", fail)
+    plain = tradeoff_curve(mdp, method="dichotomic")
+    assert len(lean) > 10
+    assert [v.policy for v in lean] == [v.policy for v in plain]
+    for a, b in zip(lean, plain, strict=True):
+        assert (a.power, a.delay, a.drops) == pytest.approx((b.power, b.delay, b.drops),
+                                                            rel=1e-12, abs=1e-12)
+
+
 def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> None:
     """B=13, M=3, C=3, alpha=63/64, sending 1 packet: the queue drifts to the top and the
     empty queue's stationary mass is about 1e-20, so pinning it makes the balance system

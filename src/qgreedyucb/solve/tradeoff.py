@@ -13,6 +13,8 @@ to find them:
 - parametric lambda by dichotomic search (Aneja and Nair 1979): between two known vertices,
   solve P2 at the lambda of the segment joining them; a strictly better policy (by more than
   ``tol``, relative) is a new vertex between them, otherwise the segment lies on the curve.
+  Policy iteration starts from the more-power vertex and its biases (kept from its own
+  solve), so a segment on the curve costs one improvement step and no linear solve.
 
 Collinear points are never kept, so the vertices are the corners. The search stops at
 improvements below ``tol``; the walk is exact and can keep corners closer together than that
@@ -111,8 +113,9 @@ def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
 
 # "auto" walks when states have at most this many valid actions on average: the walk's steps
 # grow with the pairs (a state steps through its actions), the search's solves with the
-# corners only (measured: the walk is 4x faster at C = 5 and C = 8, 4x slower at C = 50)
-WALK_ACTIONS = 12
+# corners only (measured at B = 1,000, M = 5, one core: walk 2.0 s, search 3.2 s at C = 5;
+# 4.2 s and 3.6 s at C = 8; 16.7 s and 4.8 s at C = 20)
+WALK_ACTIONS = 8
 
 
 class _WalkFailed(Exception):
@@ -274,6 +277,115 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
     raise QGreedyUCBError(f"tradeoff_curve: more than max_vertices={max_vertices}")
 
 
+class _Lean:
+    """Policy iteration on the family ``delay + drop cost + lam * power`` for the dichotomic
+    search, lighter than :func:`policy_iteration` on a re-weighted MDP: no new MDP per lambda;
+    one sparse LU a policy solves the Poisson system for the three costs at once, so a policy's
+    bias at any lambda, and its delay, drops and power (the gains), come from one evaluation;
+    a corner's evaluation is kept for the solves that start from it. A policy with several
+    recurrent classes (or a singular system) ends it: the search falls back to
+    :func:`policy_iteration` (:class:`_WalkFailed`)."""
+
+    def __init__(self, mdp: TabularMDP, tol: float = 1e-10) -> None:
+        self.mdp, self.tol = mdp, tol
+        self.rows = np.arange(mdp.n_states)
+        self.costs = np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
+                               mdp.expected_drops(), mdp.power], axis=2)  # (S, A, 3)
+        self.cost_axis = self.costs[:, :, 0] + mdp.drop_penalty * self.costs[:, :, 1]
+
+    def evaluate(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
+        import scipy.sparse.linalg as spla
+
+        from .graph import closed_classes
+
+        mdp = self.mdp
+        P = mdp.transition_matrix(policy)
+        if len(closed_classes(P)) > 1:
+            raise _WalkFailed("several recurrent classes")
+        ref = mdp.start_state
+        try:
+            lu = spla.splu(poisson_matrix(P, ref))
+        except RuntimeError as exc:
+            raise _WalkFailed(str(exc)) from None
+        x = lu.solve(np.ascontiguousarray(self.costs[self.rows, policy]))
+        if not np.all(np.isfinite(x)):
+            raise _WalkFailed("non-finite bias")
+        gains = x[ref].copy()
+        x[ref] = 0.0
+        return gains, x.T
+
+    def point(self, policy: np.ndarray, gains: np.ndarray) -> ThresholdPoint:
+        delay, drops, power = (float(g) for g in gains)
+        return ThresholdPoint(power, delay, drops, delay + self.mdp.drop_penalty * drops,
+                              tuple(policy.tolist()))
+
+    def solve(self, lam: float, policy: np.ndarray, bias: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Policy iteration at ``lam`` from ``policy`` with its (3, S) ``bias``: the optimal
+        policy, its gains (None when ``policy`` itself is optimal) and its bias. The
+        improvement test is :func:`policy_iteration`'s (keep the action unless another is
+        better by more than ``tol``, relative)."""
+        mdp, rows = self.mdp, self.rows
+        step = self.cost_axis + lam * mdp.power
+        gains = None
+        for _ in range(1000):
+            h = bias[0] + mdp.drop_penalty * bias[1] + lam * bias[2]
+            q = np.where(mdp.valid, step + mdp.expected(h), np.inf)
+            best = q.min(axis=1)
+            improve = q[rows, policy] > best + self.tol * (1.0 + np.abs(best))
+            if not improve.any():
+                return policy, gains, bias
+            policy = np.where(improve, q.argmin(axis=1), policy)
+            gains, bias = self.evaluate(policy)
+        raise _WalkFailed("policy iteration did not settle")
+
+
+def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: float,
+            max_vertices: int) -> list[ThresholdPoint]:
+    """The corners from ``first`` to ``last`` by dichotomic search (Aneja and Nair 1979): at
+    the lambda of a segment, policy iteration from the segment's more-power end; a strictly
+    better policy is a new corner between them, otherwise the segment is on the curve. Solved
+    by :class:`_Lean`, or by :func:`policy_iteration` where that stops."""
+    try:
+        lean: _Lean | None = _Lean(mdp)
+        start = np.asarray(first.policy, dtype=np.int64)
+        first_bias = lean.evaluate(start)[1]  # type: ignore[union-attr]
+    except _WalkFailed:
+        lean, first_bias = None, None
+    result = [first]
+    segments = [(first, first_bias, last)]
+    while segments:
+        left, left_bias, right = segments.pop()
+        lam = _slope(left, right)
+        cand, cand_bias = None, None
+        if lean is not None and left_bias is not None:
+            try:
+                policy, gains, cand_bias = lean.solve(
+                    lam, np.asarray(left.policy, dtype=np.int64), left_bias)
+                cand = left if gains is None else lean.point(policy, gains)
+            except _WalkFailed:
+                cand, cand_bias = None, None
+        if cand is None:
+            cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
+        line = left.cost + lam * left.power
+        value = cand.cost + lam * cand.power
+        # A candidate between the ends has more power than the right end and less than the
+        # left: one that rounding puts (almost) on an end's power would give a negative or
+        # infinite slope (it happened with -2e14): the segment is the curve.
+        distinct = cand.power not in (left.power, right.power) and all(
+            0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right))
+        ) if left.power > cand.power > right.power else False
+        if value < line - tol * max(1.0, abs(line)) and distinct:
+            segments.append((cand, cand_bias, right))
+            segments.append((left, left_bias, cand))  # popped first: corners come out in order
+        else:
+            result.append(right)
+        if len(result) > max_vertices:
+            raise RuntimeError(f"tradeoff_curve: more than max_vertices={max_vertices}")
+    return result
+
+
 def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 100_000,
                    method: str = "auto") -> list[Vertex]:
     """Vertices of the optimal delay-power curve, from least delay to least power.
@@ -285,8 +397,8 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         method: ``"walk"``: from the least-delay end, the exact lambda at which the next
             state changes its action (:func:`_walk`; a case it does not handle, such as a
             policy with several recurrent classes on the way, falls back to the search);
-            ``"dichotomic"``: the search between known corners, about two
-            policy-iteration solves a corner; ``"auto"`` (default): the walk where states
+            ``"dichotomic"``: the search between known corners, about three
+            policy evaluations a corner; ``"auto"`` (default): the walk where states
             have at most :data:`WALK_ACTIONS` valid actions on average, else the search.
 
     Returns:
@@ -322,28 +434,7 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
     elif abs(first.power - last.power) <= tol * max(1.0, abs(first.power)):
         corners = [first]
     else:
-        result = [first]
-        segments = [(first, last)]
-        while segments:
-            left, right = segments.pop()
-            lam = _slope(left, right)
-            cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
-            line = left.cost + lam * left.power
-            value = cand.cost + lam * cand.power
-            # A candidate between the ends has more power than the right end and less than
-            # the left: one that rounding puts (almost) on an end's power would give a
-            # negative or infinite slope (it happened with -2e14): the segment is the curve.
-            distinct = cand.power not in (left.power, right.power) and all(
-                0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right))
-            ) if left.power > cand.power > right.power else False
-            if value < line - tol * max(1.0, abs(line)) and distinct:
-                segments.append((cand, right))
-                segments.append((left, cand))  # popped first: corners come out in order
-            else:
-                result.append(right)
-            if len(result) > max_vertices:
-                raise RuntimeError(f"tradeoff_curve: more than max_vertices={max_vertices}")
-        corners = result
+        corners = _search(mdp, first, last, tol, max_vertices)
     corners = _lower_hull(corners, tol)
     vertices = []
     for i, c in enumerate(corners):

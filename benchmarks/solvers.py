@@ -139,25 +139,26 @@ def main() -> None:
     def fmt(r: dict) -> str:
         return "—" if r.get("seconds") is None else f"{r['seconds']:.4f}"
 
-    print("| B | C | PI (s) | RVI (s) | LP (s) | pymdptoolbox RVI (s) | PI speed-up |")
-    print("|---|---|---|---|---|---|---|")
+    if rows:
+        print("| B | C | PI (s) | RVI (s) | LP (s) | pymdptoolbox RVI (s) | PI speed-up |")
+        print("|---|---|---|---|---|---|---|")
     for r in rows:
         sp = (r["mdptoolbox"]["seconds"] / r["pi"]["seconds"]
               if r["mdptoolbox"].get("seconds") and r["pi"].get("seconds") else None)
         print(f"| {r['B']} | {r['C']} | {fmt(r['pi'])} | {fmt(r['rvi'])} | {fmt(r['lp'])} | "
               f"{fmt(r['mdptoolbox'])} | {'—' if sp is None else f'{sp:.0f}×'} |")
-    print()
-    print("| B | C | " + " | ".join(f"{TRADEOFF[m]} (s)" for m in TRADEOFF)
-          + " | vertices (auto / search / walk) |")
-    print("|---|---|" + "---|" * (len(TRADEOFF) + 1))
+    if curve:
+        print("\n| B | C | " + " | ".join(f"{TRADEOFF[m]} (s)" for m in TRADEOFF)
+              + " | vertices (auto / search / walk) |")
+        print("|---|---|" + "---|" * (len(TRADEOFF) + 1))
     for r in curve:
         cells = " | ".join(fmt(r.get(m, {})) for m in TRADEOFF)
         counts = " / ".join(str(r.get(m, {}).get("vertices", "—"))
                             for m in ("auto", "dichotomic", "walk"))
         print(f"| {r['B']} | {r['C']} | {cells} | {counts} |")
-    print()
-    print("| system | B | states | build (s) | PI (s) | PI iterations |")
-    print("|---|---|---|---|---|---|")
+    if general:
+        print("\n| system | B | states | build (s) | PI (s) | PI iterations |")
+        print("|---|---|---|---|---|---|")
     for r in general:
         name = ("4-state channel" if r["what"] == "general"
                 else "4-state channel, 2 arrival states")

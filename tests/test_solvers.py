@@ -347,6 +347,44 @@ def test_the_search_gives_the_corners_policy_iteration_gives(
                                                             rel=1e-12, abs=1e-12)
 
 
+@pytest.mark.parametrize("second_value, answer", [(1.0 + 1e-12, "start"), (1.0 - 1e-12, "second")])
+def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
+        second_value: float, answer: str) -> None:
+    """Rounding in the biases of a large chain can make policy iteration cycle (seen at
+    B = 10,000, C = 50): here the start's bias prefers action 1 in state 0, and the bias of
+    the policy that takes it prefers action 0 again. The solver notices the repeat and answers
+    the policy of least value among those seen (without it: 1,000 iterations, then a fall
+    back to policy_iteration, which cycles as well)."""
+    from types import SimpleNamespace
+
+    import scipy.sparse as sp
+
+    from qgreedyucb.solve import tradeoff
+
+    lean = object.__new__(tradeoff._Lean)
+    lean.mdp = SimpleNamespace(power=np.zeros((2, 2)), drop_penalty=0.0)
+    lean.tol, lean.rows = 1e-10, np.arange(2)
+    lean.cost_axis = np.array([[0.0, 0.0], [0.0, np.inf]])
+    # pairs (0,0) -> state 0, (0,1) -> state 1, (1,0) -> state 0
+    lean.successors = sp.csr_matrix(([1.0, 1.0, 1.0], ([0, 1, 2], [0, 1, 0])), shape=(4, 2))
+    prefers = {0: np.array([[0.0, 1.0], [0, 0], [0, 0]]),  # h(1) > h(0): action 0
+               1: np.array([[1.0, 0.0], [0, 0], [0, 0]])}  # h(0) > h(1): action 1
+    evaluated = []
+
+    def evaluate(policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        evaluated.append(policy.tolist())
+        return np.array([second_value, 0.0, 0.0]), prefers[0]
+
+    lean.evaluate = evaluate
+    start = np.array([0, 0])
+    policy, gains, bias = lean.solve(1.0, start, prefers[1], 1.0)
+    assert evaluated == [[1, 0]]
+    if answer == "start":
+        assert policy.tolist() == [0, 0] and gains is None and bias is prefers[1]
+    else:
+        assert policy.tolist() == [1, 0] and gains[0] == second_value and bias is prefers[0]
+
+
 def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> None:
     """B=13, M=3, C=3, alpha=63/64, sending 1 packet: the queue drifts to the top and the
     empty queue's stationary mass is about 1e-20, so pinning it makes the balance system

@@ -329,24 +329,36 @@ class _Lean:
         return ThresholdPoint(power, delay, drops, delay + self.mdp.drop_penalty * drops,
                               tuple(policy.tolist()))
 
-    def solve(self, lam: float, policy: np.ndarray, bias: np.ndarray
+    def solve(self, lam: float, policy: np.ndarray, bias: np.ndarray, value: float
               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-        """Policy iteration at ``lam`` from ``policy`` with its (3, S) ``bias``: the optimal
-        policy, its gains (None when ``policy`` itself is optimal) and its bias. The
-        improvement test is :func:`policy_iteration`'s (keep the action unless another is
-        better by more than ``tol``, relative)."""
+        """Policy iteration at ``lam`` from ``policy`` with its (3, S) ``bias`` and its
+        ``value`` at ``lam`` (delay + drop cost + lam * power): the optimal policy, its gains
+        (None when ``policy`` itself is optimal) and its bias. The improvement test is
+        :func:`policy_iteration`'s (keep the action unless another is better by more than
+        ``tol``, relative). Should a policy come back (rounding in the biases of a large,
+        slowly mixing chain can make iterations cycle among policies of the same value: seen
+        at B = 10,000, C = 50), the one of least value seen is the answer."""
         mdp, rows = self.mdp, self.rows
         step = self.cost_axis + lam * mdp.power
-        gains = None
+        gains: np.ndarray | None = None
+        best = (value, policy, gains, bias)
+        seen = {policy.tobytes()}
         for _ in range(1000):
             h = bias[0] + mdp.drop_penalty * bias[1] + lam * bias[2]
             q = step + (self.successors @ h).reshape(step.shape)
-            best = q.min(axis=1)
-            improve = q[rows, policy] > best + self.tol * (1.0 + np.abs(best))
+            least = q.min(axis=1)
+            improve = q[rows, policy] > least + self.tol * (1.0 + np.abs(least))
             if not improve.any():
                 return policy, gains, bias
             policy = np.where(improve, q.argmin(axis=1), policy)
+            key = policy.tobytes()
+            if key in seen:
+                return best[1], best[2], best[3]
+            seen.add(key)
             gains, bias = self.evaluate(policy)
+            value = float(gains[0] + mdp.drop_penalty * gains[1] + lam * gains[2])
+            if value < best[0]:
+                best = (value, policy, gains, bias)
         raise _WalkFailed("policy iteration did not settle")
 
 
@@ -371,12 +383,18 @@ def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: f
         if lean is not None and left_bias is not None:
             try:
                 policy, gains, cand_bias = lean.solve(
-                    lam, np.asarray(left.policy, dtype=np.int64), left_bias)
+                    lam, np.asarray(left.policy, dtype=np.int64), left_bias,
+                    left.cost + lam * left.power)
                 cand = left if gains is None else lean.point(policy, gains)
             except _WalkFailed:
                 cand, cand_bias = None, None
         if cand is None:
             cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
+            if lean is not None:  # the segments from cand go back to the light solver
+                try:
+                    cand_bias = lean.evaluate(np.asarray(cand.policy, dtype=np.int64))[1]
+                except _WalkFailed:
+                    cand_bias = None
         line = left.cost + lam * left.power
         value = cand.cost + lam * cand.power
         # A candidate between the ends has more power than the right end and less than the

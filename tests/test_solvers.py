@@ -21,7 +21,7 @@ from qgreedyucb import (
     threshold_policies,
     tradeoff_curve,
 )
-from qgreedyucb.errors import QGreedyUCBError
+from qgreedyucb.errors import QGreedyUCBError, QGreedyUCBWarning
 from qgreedyucb.solve import count_threshold_policies
 
 
@@ -349,12 +349,13 @@ def test_the_search_gives_the_corners_policy_iteration_gives(
 
 @pytest.mark.parametrize("second_value, answer", [(1.0 + 1e-12, "start"), (1.0 - 1e-12, "second")])
 def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
-        second_value: float, answer: str) -> None:
+        second_value: float, answer: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Rounding in the biases of a large chain can make policy iteration cycle (seen at
     B = 10,000, C = 50): here the start's bias prefers action 1 in state 0, and the bias of
     the policy that takes it prefers action 0 again. The solver notices the repeat and answers
     the policy of least value among those seen (without it: 1,000 iterations, then a fall
-    back to policy_iteration, which cycles as well)."""
+    back to policy_iteration, which cycles as well). At its iteration limit it answers the
+    same, with a warning (policy_iteration's behaviour at max_iter)."""
     from types import SimpleNamespace
 
     import scipy.sparse as sp
@@ -383,6 +384,11 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
         assert policy.tolist() == [0, 0] and gains is None and bias is prefers[1]
     else:
         assert policy.tolist() == [1, 0] and gains[0] == second_value and bias is prefers[0]
+    # at the iteration limit: a warning, and the same answer
+    monkeypatch.setattr(tradeoff, "MAX_ITER", 1)
+    with pytest.warns(QGreedyUCBWarning, match="stopped after 1 iterations"):
+        again = lean.solve(1.0, start, prefers[1], 1.0)
+    assert again[0].tolist() == policy.tolist() and again[2] is bias
 
 
 def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> None:

@@ -24,12 +24,13 @@ improvements below ``tol``; the walk is exact and can keep corners closer togeth
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import QGreedyUCBError
+from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
 from .evaluate import evaluate, poisson_matrix
 from .pi import policy_iteration
@@ -278,6 +279,9 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
     raise QGreedyUCBError(f"tradeoff_curve: more than max_vertices={max_vertices}")
 
 
+MAX_ITER = 1000  # policy iteration's steps at one lambda of the search (policy_iteration's)
+
+
 class _Lean:
     """Policy iteration on the family ``delay + drop cost + lam * power`` for the dichotomic
     search, lighter than :func:`policy_iteration` on a re-weighted MDP: no new MDP per lambda;
@@ -336,14 +340,15 @@ class _Lean:
         (None when ``policy`` itself is optimal) and its bias. The improvement test is
         :func:`policy_iteration`'s (keep the action unless another is better by more than
         ``tol``, relative). Should a policy come back (rounding in the biases of a large,
-        slowly mixing chain can make iterations cycle among policies of the same value: seen
-        at B = 10,000, C = 50), the one of least value seen is the answer."""
+        slowly mixing chain can make iterations cycle among policies of the same value), or
+        should it take :data:`MAX_ITER` iterations (a warning), the one of least value seen is
+        the answer."""
         mdp, rows = self.mdp, self.rows
         step = self.cost_axis + lam * mdp.power
         gains: np.ndarray | None = None
         best = (value, policy, gains, bias)
         seen = {policy.tobytes()}
-        for _ in range(1000):
+        for _ in range(MAX_ITER):
             h = bias[0] + mdp.drop_penalty * bias[1] + lam * bias[2]
             q = step + (self.successors @ h).reshape(step.shape)
             least = q.min(axis=1)
@@ -359,7 +364,14 @@ class _Lean:
             value = float(gains[0] + mdp.drop_penalty * gains[1] + lam * gains[2])
             if value < best[0]:
                 best = (value, policy, gains, bias)
-        raise _WalkFailed("policy iteration did not settle")
+        # as policy_iteration at its max_iter (where this solve would otherwise fall back
+        # to and run as long again)
+        warnings.warn(f"tradeoff_curve: policy iteration at lam={lam:.6g} stopped after "
+                      f"{MAX_ITER} iterations before the policy was stable (it changes "
+                      f"states the policy does not visit; seen at B = 10,000, C = 50); the "
+                      f"corner there is the policy of least value found",
+                      QGreedyUCBWarning, stacklevel=4)
+        return best[1], best[2], best[3]
 
 
 def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: float,

@@ -347,15 +347,17 @@ def test_the_search_gives_the_corners_policy_iteration_gives(
                                                             rel=1e-12, abs=1e-12)
 
 
-@pytest.mark.parametrize("second_value, answer", [(1.0 + 1e-12, "start"), (1.0 - 1e-12, "second")])
+@pytest.mark.parametrize("second_value, answer", [
+    (1.0 + 1e-9, "start"), (1.0 - 1e-12, "second"), (1.0 + 1e-13, "second")])
 def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
         second_value: float, answer: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Rounding in the biases of a large chain can make policy iteration cycle (seen at
     B = 10,000, C = 50): here the start's bias prefers action 1 in state 0, and the bias of
     the policy that takes it prefers action 0 again. The solver notices the repeat and answers
     the policy of least value among those seen (without it: 1,000 iterations, then a fall
-    back to policy_iteration, which cycles as well). At its iteration limit it answers the
-    same, with a warning (policy_iteration's behaviour at max_iter)."""
+    back to policy_iteration, which cycles as well); among equal values (within 1e-12) the
+    latest. At its iteration limit it answers the same, with a warning (policy_iteration's
+    behaviour at max_iter)."""
     from types import SimpleNamespace
 
     import scipy.sparse as sp

@@ -341,8 +341,8 @@ class _Lean:
         :func:`policy_iteration`'s (keep the action unless another is better by more than
         ``tol``, relative). Should a policy come back (rounding in the biases of a large,
         slowly mixing chain can make iterations cycle among policies of the same value), or
-        should it take :data:`MAX_ITER` iterations (a warning), the one of least value seen is
-        the answer."""
+        should it take :data:`MAX_ITER` iterations (a warning), the answer is the policy of
+        least value seen, the latest among equal values (within 1e-12, relative)."""
         mdp, rows = self.mdp, self.rows
         step = self.cost_axis + lam * mdp.power
         gains: np.ndarray | None = None
@@ -362,8 +362,10 @@ class _Lean:
             seen.add(key)
             gains, bias = self.evaluate(policy)
             value = float(gains[0] + mdp.drop_penalty * gains[1] + lam * gains[2])
-            if value < best[0]:
-                best = (value, policy, gains, bias)
+            # among equal values the latest: its states off the recurrent class have moved
+            # on (a solve that stops at the limit hands that progress to the next)
+            if value <= best[0] + 1e-12 * (1.0 + abs(best[0])):
+                best = (min(value, best[0]), policy, gains, bias)
         # as policy_iteration at its max_iter (where this solve would otherwise fall back
         # to and run as long again)
         warnings.warn(f"tradeoff_curve: policy iteration at lam={lam:.6g} stopped after "

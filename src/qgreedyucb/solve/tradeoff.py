@@ -33,6 +33,7 @@ import scipy.sparse as sp
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
 from .evaluate import evaluate, poisson_matrix
+from .graph import closed_classes
 from .pi import policy_iteration
 from .result import Solution
 
@@ -121,8 +122,9 @@ WALK_ACTIONS = 8
 
 
 class _WalkFailed(Exception):
-    """The corner walk met a case it does not handle (several recurrent classes, a
-    singular Poisson system, an end that disagrees): the dichotomic search takes over."""
+    """The corner walk, or the search's light solver (:class:`_Lean`), met a case it does
+    not handle (several recurrent classes, a singular Poisson system, an end that disagrees):
+    the dichotomic search, or :func:`policy_iteration`, takes over."""
 
 
 class _Poisson:
@@ -310,8 +312,6 @@ class _Lean:
         """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
         import scipy.sparse.linalg as spla
 
-        from .graph import closed_classes
-
         mdp = self.mdp
         P = mdp.transition_matrix(policy)
         if len(closed_classes(P)) > 1:
@@ -369,10 +369,8 @@ class _Lean:
         # as policy_iteration at its max_iter (where this solve would otherwise fall back
         # to and run as long again)
         warnings.warn(f"tradeoff_curve: policy iteration at lam={lam:.6g} stopped after "
-                      f"{MAX_ITER} iterations before the policy was stable (it changes "
-                      f"states the policy does not visit; seen at B = 10,000, C = 50); the "
-                      f"corner there is the policy of least value found",
-                      QGreedyUCBWarning, stacklevel=4)
+                      f"{MAX_ITER} iterations before the policy was stable; the corner there "
+                      "is the policy of least value it found", QGreedyUCBWarning, stacklevel=4)
         return best[1], best[2], best[3]
 
 

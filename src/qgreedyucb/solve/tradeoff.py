@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -127,6 +128,35 @@ class _WalkFailed(Exception):
     the dichotomic search, or :func:`policy_iteration`, takes over."""
 
 
+def _costs(mdp: TabularMDP) -> np.ndarray:
+    """(S, A, 3): each pair's delay, expected drops and power, the three costs whose gains
+    and biases the walk and the search solve together."""
+    return np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
+                     mdp.expected_drops(), mdp.power], axis=2)
+
+
+def _poisson_lu(P: sp.csr_matrix, reference: int) -> Any:
+    """Sparse LU of a policy's Poisson matrix (:func:`poisson_matrix`); singular (several
+    recurrent classes): :class:`_WalkFailed`."""
+    import scipy.sparse.linalg as spla
+
+    try:
+        return spla.splu(poisson_matrix(P, reference))
+    except RuntimeError as exc:
+        raise _WalkFailed(str(exc)) from None
+
+
+def _gains_biases(x: np.ndarray, reference: int) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) gains and (3, S) biases from an (S, 3) Poisson solution (``g`` in the
+    reference's row)."""
+    if not np.all(np.isfinite(x)):
+        raise _WalkFailed("non-finite bias")
+    gains = x[reference].copy()
+    bias = x.copy()
+    bias[reference] = 0.0
+    return gains, bias.T
+
+
 class _Poisson:
     """The unichain Poisson system ``g + h = c + P h`` (``h[reference] = 0``) of a policy for
     three costs at once (delay, drops, power), kept up to date as states switch actions.
@@ -139,20 +169,13 @@ class _Poisson:
     def __init__(self, mdp: TabularMDP, policy: np.ndarray, reference: int,
                  refactor: int = 40) -> None:
         self.mdp, self.ref, self.refactor = mdp, reference, refactor
-        self.costs = np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
-                               mdp.expected_drops(), mdp.power], axis=2)  # (S, A, 3)
+        self.costs = _costs(mdp)
         self._factor(np.asarray(policy, dtype=np.int64).copy())
 
     def _factor(self, policy: np.ndarray) -> None:
-        import scipy.sparse.linalg as spla
-
         mdp = self.mdp
         rows = np.arange(mdp.n_states)
-        A = poisson_matrix(mdp.transition_matrix(policy), self.ref)
-        try:
-            self.lu = spla.splu(A)
-        except RuntimeError as exc:  # singular: several recurrent classes
-            raise _WalkFailed(str(exc)) from None
+        self.lu = _poisson_lu(mdp.transition_matrix(policy), self.ref)
         self.base = policy.copy()
         self.current = policy.copy()
         self.x0 = self.lu.solve(np.ascontiguousarray(self.costs[rows, policy]))
@@ -207,16 +230,12 @@ class _Poisson:
         return self._result(self.x0 + self.z @ (d_cost - w))
 
     def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if not np.all(np.isfinite(x)):
-            raise _WalkFailed("non-finite bias")
-        gains = x[self.ref].copy()
-        bias = x.copy()
-        bias[self.ref] = 0.0
-        return gains, bias.T
+        return _gains_biases(x, self.ref)
 
 
 def _as_tuples(points: list[ThresholdPoint]) -> list[ThresholdPoint]:
-    """The walk keeps policies as arrays while it goes; the corners hold tuples."""
+    """The walk and the search keep policies as arrays while they go; the corners hold
+    tuples."""
     return [replace(p, policy=tuple(np.asarray(p.policy).tolist())) for p in points]
 
 
@@ -296,8 +315,7 @@ class _Lean:
     def __init__(self, mdp: TabularMDP, tol: float = 1e-10) -> None:
         self.mdp, self.tol = mdp, tol
         self.rows = np.arange(mdp.n_states)
-        self.costs = np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
-                               mdp.expected_drops(), mdp.power], axis=2)  # (S, A, 3)
+        self.costs = _costs(mdp)
         # inf on invalid pairs, so an improvement step needs no mask
         self.cost_axis = np.where(mdp.valid, self.costs[:, :, 0]
                                   + mdp.drop_penalty * self.costs[:, :, 1], np.inf)
@@ -310,28 +328,19 @@ class _Lean:
 
     def evaluate(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
-        import scipy.sparse.linalg as spla
-
-        mdp = self.mdp
-        P = mdp.transition_matrix(policy)
+        P = self.mdp.transition_matrix(policy)
         if len(closed_classes(P)) > 1:
             raise _WalkFailed("several recurrent classes")
-        ref = mdp.start_state
-        try:
-            lu = spla.splu(poisson_matrix(P, ref))
-        except RuntimeError as exc:
-            raise _WalkFailed(str(exc)) from None
-        x = lu.solve(np.ascontiguousarray(self.costs[self.rows, policy]))
-        if not np.all(np.isfinite(x)):
-            raise _WalkFailed("non-finite bias")
-        gains = x[ref].copy()
-        x[ref] = 0.0
-        return gains, x.T
+        ref = self.mdp.start_state
+        x = _poisson_lu(P, ref).solve(np.ascontiguousarray(self.costs[self.rows, policy]))
+        return _gains_biases(x, ref)
 
     def point(self, policy: np.ndarray, gains: np.ndarray) -> ThresholdPoint:
+        """The point of ``policy`` (kept as an array while the search goes; see
+        :func:`_as_tuples`)."""
         delay, drops, power = (float(g) for g in gains)
         return ThresholdPoint(power, delay, drops, delay + self.mdp.drop_penalty * drops,
-                              tuple(policy.tolist()))
+                              policy)  # type: ignore[arg-type]
 
     def solve(self, lam: float, policy: np.ndarray, bias: np.ndarray, value: float
               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
@@ -422,7 +431,7 @@ def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: f
             result.append(right)
         if len(result) > max_vertices:
             raise RuntimeError(f"tradeoff_curve: more than max_vertices={max_vertices}")
-    return result
+    return _as_tuples(result)
 
 
 def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 100_000,

@@ -319,12 +319,26 @@ def test_lp_retries_the_next_highs_method(monkeypatch: pytest.MonkeyPatch) -> No
     assert sol.gain == pytest.approx(-3.900885, abs=1e-6)
 
 
-def test_lp_failure_warns_and_says_converged_false(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_lp_failure_warns_and_is_answered_by_an_exact_method(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+    floor = lp_module.least_power(mdp)
     monkeypatch.setattr(lp_module, "linprog",
                         lambda *a, method, **k: _Result(4, f"Solve error ({method})"))
-    with pytest.warns(QGreedyUCBWarning, match="linear program failed: Solve error"):
-        sol = linear_program(QueueSystem(6, 3, 3, 0.4).mdp())
-    assert not sol.converged and "highs-ds" in sol.message
+    with pytest.warns(QGreedyUCBWarning, match=r"set aside \(linear program failed: Solve "
+                      r"error \(highs-ds\)\); answered by policy iteration"):
+        sol = linear_program(mdp)
+    assert sol.method == "pi" and sol.converged
+    assert sol.gain == pytest.approx(-3.900885, abs=1e-6)
+    # P1: the least power is an LP too, so only the budget's solve fails here
+    real = lp_module._solve
+    monkeypatch.undo()
+    monkeypatch.setattr(lp_module, "_solve", lambda c, A, b, A_ub=None, b_ub=None: real(
+        c, A, b, A_ub, b_ub) if A_ub is None else _Result(4, "Solve error"))
+    with pytest.warns(QGreedyUCBWarning, match="answered by the trade-off curve"):
+        p1 = linear_program(mdp, power_budget=floor + 0.5)
+    assert p1.method == "tradeoff" and p1.converged
+    assert p1.power == pytest.approx(floor + 0.5, rel=1e-12)
 
 
 def test_pi_and_rvi_non_convergence_warn_with_the_same_type() -> None:

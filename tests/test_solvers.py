@@ -407,3 +407,14 @@ def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> 
     assert sol.delay > 4.0
     best = max(-p.delay for p in threshold_policies(mdp))
     assert best == pytest.approx(policy_iteration(mdp).gain, abs=1e-8)
+
+
+@pytest.mark.xfail(strict=True, reason="known: the corner walk's figures drift by 1e-8 on an "
+                   "ill-conditioned chain (alpha = 31/32, powers 1e-9 apart); each corner's "
+                   "policy is right, its delay is not evaluate's to 1e-8")
+def test_the_walks_corner_figures_equal_evaluate_on_an_ill_conditioned_chain() -> None:
+    mdp = QueueSystem(7, 2, 2, 0.96875, 0.0).mdp()
+    for v in tradeoff_curve(mdp):
+        exact = evaluate(mdp, np.asarray(v.policy))
+        assert v.delay == pytest.approx(exact.delay, rel=1e-9)
+        assert v.power == pytest.approx(exact.power, rel=1e-12)

@@ -290,7 +290,9 @@ def cli() -> None:
 @click.option("--power-budget", type=float, default=None,
               help="Solve P1: least delay with average power <= this budget.")
 @click.option("--method", type=click.Choice(METHODS), default="pi", show_default=True,
-              help="Solver for P2 (P1 always uses the LP).")
+              help="Solver for P2 (P1 always uses the LP). Every answer is checked; an LP "
+                   "answer that fails is replaced by policy iteration (P2) or the trade-off "
+                   "curve (P1), with a warning.")
 @json_option
 def solve(system: QueueSystem, power_budget: float | None, method: str, as_json: bool) -> None:
     """The exact optimal scheduler (problem P2, or P1 with --power-budget)."""
@@ -299,9 +301,11 @@ def solve(system: QueueSystem, power_budget: float | None, method: str, as_json:
 
     mdp = system.mdp()
     sol = solve_mdp(mdp, method=method, power_budget=power_budget)
-    method_used = "lp" if power_budget is not None else method
+    method_used = sol.method  # the method that answered (the LP's may be set aside)
+    # P2 answers of PI and of the LP (completed by PI) solve the optimality equation
+    certified = power_budget is None and method_used in ("pi", "lp")
     structure = policy_structure(system, mdp, sol.greedy, lam=sol.multiplier,
-                                 solution=sol if method_used == "pi" else None)
+                                 solution=sol if certified else None)
     if as_json:
         out: dict[str, Any] = {"system": system.as_dict(), "power_budget": power_budget}
         out.update(sol.to_dict())

@@ -2,11 +2,11 @@
 
 from .evaluate import ChainStructure, chain_structure, evaluate, long_run_distribution
 from .graph import closed_classes, reachable_states, route_to
-from .lp import least_power, linear_program
+from .lp import least_power
 from .pi import policy_iteration
 from .result import Solution
 from .rvi import relative_value_iteration
-from .solve import METHODS, solve
+from .solve import METHODS, linear_program, solve
 from .tradeoff import (
     ThresholdPoint,
     Vertex,

@@ -8,17 +8,16 @@ P2 maximises ``sum x R``; P1 minimises the delay ``sum x d`` subject to the powe
 
 from __future__ import annotations
 
-import warnings
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import QGreedyUCBError, QGreedyUCBWarning
+from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from .evaluate import evaluate
 from .graph import reachable_states, route_to
-from .result import Solution
 
 if TYPE_CHECKING:
     from scipy.optimize import OptimizeResult
@@ -76,11 +75,27 @@ def _solve(c: np.ndarray, A_eq: sp.csr_matrix, b_eq: np.ndarray,
     return res
 
 
-def _policy_from_occupation(mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Policy (S, A) of an occupation measure; unvisited states are routed to the support."""
+# Occupation frequencies at or below this are not resolved by the solve: HiGHS meets the
+# balance equations to its feasibility tolerance (1e-10, below), and entries of that size are
+# noise, with any sign and on any action. Such a state's action is not the LP's; read as one,
+# it can make the LP's own chain transient (B = 200, C = 50, E = 4.1: noise entries serving 1
+# packet a slot above q = 150 drove the queue up into a new recurrent class, power 6.75 for a
+# budget of 4.1).
+RESOLVED = 1e-9
+
+
+def _policy_from_occupation(mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Policy (S, A) of an occupation measure, and the (S,) mask of its resolved states.
+
+    Pairs of frequency above :data:`RESOLVED` give the policy of their states. Every other
+    state is routed to those states (:func:`.graph.route_to`): each gets an action with a
+    successor nearer to them, so no new recurrent class can form among the routed states and
+    the chain keeps the LP's support.
+    """
     S, A = mdp.valid.shape
     occ = np.zeros((S, A))
-    x = np.where(x > 1e-10 * x.max(), x, 0.0)
+    x = np.where(x > RESOLVED, x, 0.0)
     occ[pairs[:, 0], pairs[:, 1]] = x
     mass = occ.sum(axis=1)
     support = np.flatnonzero(mass > 0)
@@ -88,10 +103,10 @@ def _policy_from_occupation(mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray) -
     policy = np.zeros((S, A))
     policy[np.arange(S), det] = 1.0
     policy[support] = occ[support] / mass[support, None]
-    return policy
+    return policy, mass > 0
 
 
-def _meet_budget(mdp: TabularMDP, policy: np.ndarray, budget: float) -> np.ndarray:
+def meet_budget(mdp: TabularMDP, policy: np.ndarray, budget: float) -> np.ndarray:
     """Set the one mixing probability of a P1 policy so its exact power equals the budget.
 
     The LP gives the structure of the optimum (which state mixes which two actions) to the
@@ -137,33 +152,50 @@ def least_power(mdp: TabularMDP) -> float:
     return float(res.fun)
 
 
-def linear_program(
-    mdp: TabularMDP, *, power_budget: float | None = None, reference: int = 0,
-    exact_budget: bool = True,
-) -> Solution:
+class LinearProgramFailed(Exception):
+    """HiGHS failed on every method (the message says how)."""
+
+
+@dataclass(frozen=True, eq=False)
+class OccupationAnswer:
+    """What the occupation LP says, before any check.
+
+    Attributes:
+        policy: (S, A) the policy read off the frequencies (:func:`_policy_from_occupation`).
+        objective: P2: the optimal gain (average reward); P1: the least cost D*(E).
+        resolved: (S,) bool, the states whose action the frequencies give (the others are
+            routed to them).
+        multiplier: P1: lambda*, the dual value of the power constraint; P2: None.
+        budget: P1: the budget solved for (a budget within :data:`BUDGET_TOLERANCE` of the
+            least power is the least power); P2: None.
+        iterations: HiGHS's iterations.
+        message: HiGHS's message.
+    """
+
+    policy: np.ndarray
+    objective: float
+    resolved: np.ndarray
+    multiplier: float | None
+    budget: float | None
+    iterations: int
+    message: str
+
+
+def occupation_program(mdp: TabularMDP, *, power_budget: float | None = None
+                       ) -> OccupationAnswer:
     """Solve P2 (``power_budget=None``) or P1 (least delay with power <= budget) as an LP.
 
-    Args:
-        mdp: the system (its ``lam`` is used by P2 only).
-        power_budget: E_th of problem P1; None solves P2.
-        reference: state whose bias is 0.
-        exact_budget: set the P1 policy's mixing probability by root finding on the exact
-            evaluation, so that it meets the budget to machine precision (False: as the LP
-            gives it, to HiGHS's tolerance, about 1e-9; four times faster, for learners that
-            re-plan often).
-
-    Returns:
-        A :class:`Solution` (method ``"lp"``). For P1 the policy randomises in at most one
-        state and ``multiplier`` is lambda*, read from the dual of the power constraint.
+    The answer is not checked: :func:`qgreedyucb.solve.linear_program` checks it and sets it
+    aside where it fails.
 
     Raises:
-        ValueError: a negative budget, or one below the least achievable power (the message
+        QGreedyUCBError: a bad budget, or one below the least achievable power (the message
             gives that least power).
+        LinearProgramFailed: HiGHS failed on every method.
     """
-    reference = mdp.check_state("reference", reference)
     pairs, A_eq, b_eq = _balance(mdp)
     s, a = pairs[:, 0], pairs[:, 1]
-    multiplier = None
+    multiplier = budget = None
     if power_budget is None:
         res = _solve(-mdp.reward[s, a], A_eq, b_eq)
     else:
@@ -183,13 +215,10 @@ def linear_program(
         if res.status == 0:
             multiplier = max(0.0, -float(res.ineqlin.marginals[0]))
     if res.status != 0:
-        message = f"linear program failed: {res.message}"
-        warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
-        return evaluate(mdp, np.argmax(mdp.valid, axis=1), method="lp", converged=False,
-                        message=message)
-    policy = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
-    if power_budget is not None and multiplier and exact_budget:
-        policy = _meet_budget(mdp, policy, budget)
-    message = f"HiGHS: {res.message}"
-    return evaluate(mdp, policy, reference=reference, method="lp", multiplier=multiplier,
-                    iterations=int(getattr(res, "nit", 0)), message=message)
+        raise LinearProgramFailed(f"linear program failed: {res.message}")
+    policy, resolved = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
+    objective = float(res.fun)
+    return OccupationAnswer(policy=policy, objective=-objective if budget is None else objective,
+                            resolved=resolved, multiplier=multiplier, budget=budget,
+                            iterations=int(getattr(res, "nit", 0)),
+                            message=f"HiGHS: {res.message}")

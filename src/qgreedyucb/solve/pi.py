@@ -11,13 +11,37 @@ from ..errors import QGreedyUCBWarning
 from ..mdp import TabularMDP
 from .evaluate import chain_structure, evaluate, evaluated, poisson_bias
 from .graph import NotCommunicating, closed_classes, route_to
-from .lp import linear_program
+from .lp import LinearProgramFailed, occupation_program
 from .result import Solution
 
 
 def initial_policy(mdp: TabularMDP) -> np.ndarray:
     """Send as much as allowed in every state: a unichain start that empties the queue."""
     return np.where(mdp.valid, np.arange(mdp.n_actions)[None, :], -1).max(axis=1)
+
+
+def _not_communicating(mdp: TabularMDP, policy: np.ndarray, reference: int) -> Solution:
+    """P2 of an MDP that is not communicating, by the occupation LP over the states reachable
+    from the start (exact for the gain from the start state), checked as every answer is:
+    its policy's exact gain equals the LP's objective."""
+    from .check import close
+
+    message = "policy iteration: the MDP is not communicating; solved by the linear program"
+    try:
+        answer = occupation_program(mdp)
+    except LinearProgramFailed as failed:
+        message += f", which failed ({failed}); the answer is the last policy, not optimal"
+        warnings.warn(message, QGreedyUCBWarning, stacklevel=3)
+        return evaluate(mdp, policy, reference=reference, method="pi", converged=False,
+                        message=message)
+    sol = evaluate(mdp, answer.policy, reference=reference, method="pi",
+                   iterations=answer.iterations, message=f"{message}. {answer.message}")
+    if close(sol.gain, answer.objective):
+        return sol
+    message += (f": its policy's exact gain {sol.gain!r} is not its objective "
+                f"{answer.objective!r}")
+    warnings.warn(message, QGreedyUCBWarning, stacklevel=3)
+    return replace(sol, converged=False, message=message)
 
 
 def policy_iteration(
@@ -65,10 +89,7 @@ def policy_iteration(
             try:
                 policy = route_to(mdp, policy, best)
             except NotCommunicating:
-                sol = linear_program(mdp, reference=reference)
-                return replace(sol, method="pi", message="policy iteration: the MDP is not "
-                               "communicating; solved by the linear program instead. "
-                               + sol.message)
+                return _not_communicating(mdp, policy, reference)
             P = mdp.transition_matrix(policy)
         r = mdp.reward[rows, policy]
         _gain, bias = poisson_bias(P, r, reference)

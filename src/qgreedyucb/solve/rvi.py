@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
+from .check import check_p2
 from .evaluate import evaluate
 from .result import Solution
 
@@ -36,7 +38,9 @@ def relative_value_iteration(
 
     Returns:
         The greedy policy of the final values, exactly evaluated (method ``"rvi"``); the
-        message gives the bracket on g*.
+        message gives the bracket on g*. ``converged`` is True when the span fell below
+        ``tol`` and the policy passed the check (:func:`.check.check_p2`: its exact gain in
+        the bracket, and no better action on its own bias).
     """
     if not 0.0 < tau <= 1.0:
         raise QGreedyUCBError(f"tau={tau!r}: must lie in (0, 1]")
@@ -60,5 +64,14 @@ def relative_value_iteration(
     if not converged:
         message += f"; stopped at max_iter={max_iter} before the span fell below tol"
         warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
-    return evaluate(mdp, policy, reference=reference, method="rvi", converged=converged,
+    sol = evaluate(mdp, policy, reference=reference, method="rvi", converged=converged,
                    iterations=iterations, message=message)
+    if not converged:
+        return sol
+    # checked as every answer: the exact gain in the bracket, no improving action
+    reason = check_p2(mdp, sol, min(max(sol.gain, lower), upper))
+    if reason:
+        message += f"; the greedy policy fails the check: {reason}"
+        warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
+        return replace(sol, converged=False, message=message)
+    return sol

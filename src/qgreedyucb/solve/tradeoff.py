@@ -33,6 +33,7 @@ import scipy.sparse as sp
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP
+from .check import check_p1
 from .evaluate import evaluate, poisson_matrix
 from .graph import closed_classes
 from .pi import policy_iteration
@@ -110,9 +111,17 @@ def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
                       name=mdp.name)
     # among the tied actions, the other objective alone
     second = tied.with_weights(1.0, delay_weight=0.0) if least_delay else tied.with_weights(0.0)
-    return policy_iteration(second, initial=np.where(keep[np.arange(mdp.n_states),
-                                                          sol.greedy], sol.greedy,
-                                                     keep.argmax(axis=1)))
+    broken = policy_iteration(second, initial=np.where(keep[np.arange(mdp.n_states),
+                                                            sol.greedy], sol.greedy,
+                                                       keep.argmax(axis=1)))
+    # ``tol`` is relative to the biases, which can dwarf the gain: near the least power of a
+    # slowly draining queue, policies 1.5e-8 apart in power passed as tied, and the end was
+    # not the least power. A tie-break never gives up the end's own objective.
+    first = evaluate(model, broken.greedy, bias=False).gain
+    return sol if first < sol.gain - TIE * max(1.0, abs(sol.gain)) else broken
+
+
+TIE = 1e-12  # how much of an end's own objective (relative) its tie-break may give up
 
 
 # "auto" walks when states have at most this many valid actions on average: the walk's steps
@@ -383,48 +392,65 @@ class _Lean:
         return best[1], best[2], best[3]
 
 
+def _light_solver(mdp: TabularMDP, first: ThresholdPoint) -> tuple[_Lean | None,
+                                                                     np.ndarray | None]:
+    """The light solver and ``first``'s biases, or (None, None) where ``first`` has several
+    recurrent classes (every solve then uses :func:`policy_iteration`)."""
+    try:
+        lean = _Lean(mdp)
+        return lean, lean.evaluate(np.asarray(first.policy, dtype=np.int64))[1]
+    except _WalkFailed:
+        return None, None
+
+
+def _split(mdp: TabularMDP, lean: _Lean | None, left: ThresholdPoint,
+           left_bias: np.ndarray | None, right: ThresholdPoint, tol: float
+           ) -> tuple[ThresholdPoint, np.ndarray | None, bool]:
+    """One step of the dichotomic search on the segment from ``left`` (more power) to
+    ``right``: policy iteration at the segment's lambda from ``left``. Returns the candidate,
+    its biases (None where unknown) and whether it is a new corner strictly below the
+    segment (otherwise the segment lies on the curve)."""
+    lam = _slope(left, right)
+    cand, cand_bias = None, None
+    if lean is not None and left_bias is not None:
+        try:
+            policy, gains, cand_bias = lean.solve(
+                lam, np.asarray(left.policy, dtype=np.int64), left_bias,
+                left.cost + lam * left.power)
+            cand = left if gains is None else lean.point(policy, gains)
+        except _WalkFailed:
+            cand, cand_bias = None, None
+    if cand is None:
+        cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
+        if lean is not None:  # the segments from cand go back to the light solver
+            try:
+                cand_bias = lean.evaluate(np.asarray(cand.policy, dtype=np.int64))[1]
+            except _WalkFailed:
+                cand_bias = None
+    line = left.cost + lam * left.power
+    value = cand.cost + lam * cand.power
+    # A candidate between the ends has more power than the right end and less than the
+    # left: one that rounding puts (almost) on an end's power would give a negative or
+    # infinite slope (it happened with -2e14): the segment is the curve.
+    distinct = cand.power not in (left.power, right.power) and all(
+        0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right))
+    ) if left.power > cand.power > right.power else False
+    return cand, cand_bias, bool(value < line - tol * max(1.0, abs(line)) and distinct)
+
+
 def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: float,
             max_vertices: int) -> list[ThresholdPoint]:
     """The corners from ``first`` to ``last`` by dichotomic search (Aneja and Nair 1979): at
     the lambda of a segment, policy iteration from the segment's more-power end; a strictly
     better policy is a new corner between them, otherwise the segment is on the curve. Solved
     by :class:`_Lean`, or by :func:`policy_iteration` where that stops."""
-    try:
-        lean: _Lean | None = _Lean(mdp)
-        start = np.asarray(first.policy, dtype=np.int64)
-        first_bias = lean.evaluate(start)[1]  # type: ignore[union-attr]
-    except _WalkFailed:
-        lean, first_bias = None, None
+    lean, first_bias = _light_solver(mdp, first)
     result = [first]
     segments = [(first, first_bias, last)]
     while segments:
         left, left_bias, right = segments.pop()
-        lam = _slope(left, right)
-        cand, cand_bias = None, None
-        if lean is not None and left_bias is not None:
-            try:
-                policy, gains, cand_bias = lean.solve(
-                    lam, np.asarray(left.policy, dtype=np.int64), left_bias,
-                    left.cost + lam * left.power)
-                cand = left if gains is None else lean.point(policy, gains)
-            except _WalkFailed:
-                cand, cand_bias = None, None
-        if cand is None:
-            cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
-            if lean is not None:  # the segments from cand go back to the light solver
-                try:
-                    cand_bias = lean.evaluate(np.asarray(cand.policy, dtype=np.int64))[1]
-                except _WalkFailed:
-                    cand_bias = None
-        line = left.cost + lam * left.power
-        value = cand.cost + lam * cand.power
-        # A candidate between the ends has more power than the right end and less than the
-        # left: one that rounding puts (almost) on an end's power would give a negative or
-        # infinite slope (it happened with -2e14): the segment is the curve.
-        distinct = cand.power not in (left.power, right.power) and all(
-            0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right))
-        ) if left.power > cand.power > right.power else False
-        if value < line - tol * max(1.0, abs(line)) and distinct:
+        cand, cand_bias, new = _split(mdp, lean, left, left_bias, right, tol)
+        if new:
             segments.append((cand, cand_bias, right))
             segments.append((left, left_bias, cand))  # popped first: corners come out in order
         else:
@@ -453,9 +479,6 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         Vertices sorted by decreasing power (increasing delay). Consecutive vertices' lambda
         intervals meet at the slope of the segment between them.
     """
-    def point(sol: Solution) -> ThresholdPoint:
-        return ThresholdPoint.of(evaluate(mdp, sol.greedy))  # on the original weights
-
     # Ends: least delay (lam = 0) and least power (lam = inf, i.e. delay weight 0). Each may
     # be one of several tied policies; a spurious end is removed below. Inside, a solve at
     # lambda keeps delay weight 1, so its delay and power are the original ones, and it starts
@@ -465,8 +488,7 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         raise QGreedyUCBError(f"method={method!r}: allowed: 'auto', 'walk', 'dichotomic'")
     if method == "auto":
         method = "walk" if mdp.n_pairs <= WALK_ACTIONS * mdp.n_states else "dichotomic"
-    first = point(_end(mdp, least_delay=True, tol=tol))
-    last = point(_end(mdp, least_delay=False, tol=tol))
+    first, last = _ends(mdp, tol)
     walked = None
     if method == "walk" and abs(first.power - last.power) > tol * max(1.0, abs(first.power)):
         try:
@@ -490,6 +512,144 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
         lam_max = math.inf if i == len(corners) - 1 else _slope(c, corners[i + 1])
         vertices.append(Vertex(c.power, c.delay, c.drops, c.cost, c.policy, lam_min, lam_max))
     return vertices
+
+
+def _ends(mdp: TabularMDP, tol: float) -> tuple[ThresholdPoint, ThresholdPoint]:
+    """The least-delay and the least-power corners, scored on the original weights."""
+    return tuple(ThresholdPoint.of(evaluate(mdp, _end(mdp, least_delay=end, tol=tol).greedy))
+                 for end in (True, False))  # type: ignore[return-value]
+
+
+def _bracket(mdp: TabularMDP, budget: float, tol: float
+             ) -> tuple[ThresholdPoint, ThresholdPoint | None]:
+    """The two adjacent corners of the curve around ``budget``: ``left`` with power > budget
+    and ``right`` with power <= budget (a budget at or below the least power gives the last
+    segment); ``right`` is None when the budget does not bind. The dichotomic search of
+    :func:`_search`, kept to the segment that holds ``budget``."""
+    first, last = _ends(mdp, tol)
+    if budget >= first.power:
+        return first, None
+    lean, left_bias = _light_solver(mdp, first)
+    left, right = first, last
+    for _ in range(MAX_ITER):
+        cand, cand_bias, new = _split(mdp, lean, left, left_bias, right, tol)
+        if not new:
+            break
+        if cand.power > budget:
+            left, left_bias = cand, cand_bias
+        else:
+            right = cand
+    # the search's figures come from its own solves; the answer's come from evaluate
+    return tuple(ThresholdPoint.of(evaluate(mdp, np.asarray(c.policy), bias=False))
+                 for c in (left, right))  # type: ignore[return-value]
+
+
+def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e-9
+                        ) -> Solution:
+    """Problem P1 from the trade-off curve: the corners around ``power_budget``, mixed in one
+    state (method ``"tradeoff"``).
+
+    The two corners ``left`` (power >= E) and ``right`` (power < E) are both optimal for P2 at
+    the slope lambda* of the segment between them. Their actions are first put on the
+    optimality equation's action sets at lambda* (policy iteration from ``left``): on a
+    policy's recurrent states they are there already, so neither point moves. Every policy
+    made of those actions is then optimal at lambda*, so its point lies on the segment.
+    Switching ``left``'s states to ``right``'s one at a time walks from one end of the
+    segment to the other; bisection finds the switch that crosses E, and that one state is
+    mixed so that the power is exactly E (root finding on the exact evaluation).
+
+    Args:
+        mdp: the system (its ``lam`` is ignored).
+        power_budget: E, at least the least power (:func:`.lp.least_power`).
+        tol: the curve's tolerance (:func:`tradeoff_curve`) and the ties' at lambda*.
+
+    Returns:
+        A :class:`Solution` whose ``multiplier`` is lambda* (0 when the budget does not bind).
+    """
+    from scipy.optimize import brentq
+
+    from .structure import optimal_action_sets
+
+    budget = float(power_budget)
+    left, right = _bracket(mdp, budget, tol)
+    if right is None:
+        return evaluate(mdp, np.asarray(left.policy), method="tradeoff", multiplier=0.0,
+                        message="the trade-off curve's least-delay corner (the budget does "
+                                "not bind)")
+    budget = max(budget, right.power)
+    # The search's corners are optimal to its tolerance; make both exactly optimal at the
+    # segment's lambda (policy iteration from each; a policy that moves replaces the end on
+    # its side of E, and lambda is that of the new segment), so that their actions tie.
+    for _ in range(MAX_ITER):
+        lam = _slope(left, right)
+        model = mdp.with_weights(lam)
+        for end in (left, right):
+            opt = policy_iteration(model, initial=np.asarray(end.policy))
+            if opt.greedy.tolist() != list(end.policy):
+                moved = ThresholdPoint.of(evaluate(mdp, opt.greedy, bias=False))
+                if moved.power > budget:
+                    left = moved
+                else:
+                    right = moved
+                break
+        else:
+            break
+    keep = optimal_action_sets(model, np.asarray(opt.bias), tol) if opt.bias is not None \
+        else mdp.valid
+    rows = np.arange(mdp.n_states)
+
+    def on_sets(policy: tuple[int, ...]) -> np.ndarray:
+        p = np.asarray(policy, dtype=np.int64)
+        return np.where(keep[rows, p], p, opt.greedy)
+
+    a, b = on_sets(left.policy), on_sets(right.policy)
+    differ = np.flatnonzero(a != b)
+    if differ.size == 0:  # cannot be for two distinct corners; evaluated, so checked
+        return evaluate(mdp, a, method="tradeoff", multiplier=lam)
+
+    def switched(k: int) -> np.ndarray:
+        out = a.copy()
+        out[differ[:k]] = b[differ[:k]]
+        return out
+
+    def power(policy: np.ndarray) -> float:
+        return evaluate(mdp, policy, bias=False).power
+
+    lo, hi = 0, len(differ)  # power(switched(lo)) >= E >= power(switched(hi))
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if power(switched(mid)) >= budget:
+            lo = mid
+        else:
+            hi = mid
+    s = int(differ[lo])
+    low, high = switched(lo), switched(hi)
+
+    def mixed(p: float) -> np.ndarray:
+        out = np.zeros(mdp.valid.shape)
+        out[rows, low] = 1.0
+        out[s] = 0.0
+        out[s, low[s]] += 1.0 - p
+        out[s, high[s]] += p
+        return out
+
+    def excess(p: float) -> float:
+        return evaluate(mdp, mixed(p), bias=False).power - budget
+
+    at_low, at_high = excess(0.0), excess(1.0)
+    p = 0.0 if at_low <= 0 else 1.0 if at_high >= 0 else brentq(
+        excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+    sol = evaluate(mdp, mixed(p), method="tradeoff", multiplier=lam,
+                   message=f"the trade-off curve's corners around E (lambda* = {lam:.10g}), "
+                           f"mixed in state {s}")
+    # checked as every answer: its point is on the segment between the corners, at E
+    line = left.cost + (left.power - budget) / (left.power - right.power) * (
+        right.cost - left.cost)
+    reason = check_p1(sol, budget, line, slope=lam)
+    if reason:
+        warnings.warn(f"constrained_optimum: {reason}", QGreedyUCBWarning, stacklevel=2)
+        return replace(sol, converged=False, message=f"{sol.message}; {reason}")
+    return sol
 
 
 def _slope(a: ThresholdPoint, b: ThresholdPoint) -> float:

@@ -41,8 +41,9 @@ def build() -> ctypes.CDLL | None:
         print("c_loop: no C compiler (cc, gcc, clang) found; skipped", file=sys.stderr)
         return None
     out = Path(tempfile.mkdtemp(prefix="qgreedyucb-c")) / "c_loop.so"
-    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(HERE / "c_loop.c"),
-                    "-lm"], check=True)
+    subprocess.run(
+        [cc, "-O2", "-shared", "-fPIC", "-o", str(out), str(HERE / "c_loop.c"), "-lm"], check=True
+    )
     lib = ctypes.CDLL(str(out))
     lib.advance.restype = ctypes.c_double
     return lib
@@ -56,8 +57,7 @@ class CRun:
     """One Q-greedyUCB run of the C loop, set up as :class:`qgreedyucb.learn.Run` sets up
     the compiled one (same arrays, same streams)."""
 
-    def __init__(self, lib: ctypes.CDLL, mdp, optimal: tuple[float, np.ndarray],
-                 seed: int) -> None:
+    def __init__(self, lib: ctypes.CDLL, mdp, optimal: tuple[float, np.ndarray], seed: int) -> None:
         self.lib = lib
         S, A = mdp.valid.shape
         self.S, self.A, self.K = S, A, mdp.next_state.shape[2]
@@ -81,14 +81,31 @@ class CRun:
     def run(self, steps: int) -> None:
         shadow = ctypes.c_double(0.0)
         total = self.lib.advance(
-            ctypes.c_long(steps), ctypes.c_long(self.t), ctypes.byref(self.s),
-            ctypes.byref(self.s_shadow), _ptr(self.next_state), _ptr(self.next_prob),
-            _ptr(self.next_reward), _ptr(self.valid), _ptr(self.n_valid),
-            _ptr(self.shadow_next), _ptr(self.shadow_reward), _ptr(self.Q), _ptr(self.Qhat),
-            _ptr(self.counts), ctypes.c_long(self.S), ctypes.c_long(self.A),
-            ctypes.c_long(self.K), ctypes.c_double(1.0), ctypes.c_double(0.01),
-            ctypes.c_double(1.0), ctypes.c_double(1.0), _ptr(self.agent_rng),
-            _ptr(self.env_rng), ctypes.byref(shadow))
+            ctypes.c_long(steps),
+            ctypes.c_long(self.t),
+            ctypes.byref(self.s),
+            ctypes.byref(self.s_shadow),
+            _ptr(self.next_state),
+            _ptr(self.next_prob),
+            _ptr(self.next_reward),
+            _ptr(self.valid),
+            _ptr(self.n_valid),
+            _ptr(self.shadow_next),
+            _ptr(self.shadow_reward),
+            _ptr(self.Q),
+            _ptr(self.Qhat),
+            _ptr(self.counts),
+            ctypes.c_long(self.S),
+            ctypes.c_long(self.A),
+            ctypes.c_long(self.K),
+            ctypes.c_double(1.0),
+            ctypes.c_double(0.01),
+            ctypes.c_double(1.0),
+            ctypes.c_double(1.0),
+            _ptr(self.agent_rng),
+            _ptr(self.env_rng),
+            ctypes.byref(shadow),
+        )
         self.t += steps
         self.reward_sum += total
         self.shadow_sum += shadow.value
@@ -112,9 +129,11 @@ def main() -> None:
     check._advance(10**5)
     c = CRun(lib, mdp, optimal, 3)
     c.run(10**5)
-    same = (check.state["reward_sum"] == c.reward_sum
-            and check.state["shadow_sum"] == c.shadow_sum
-            and np.array_equal(check.state["Q"], c.Q))
+    same = (
+        check.state["reward_sum"] == c.reward_sum
+        and check.state["shadow_sum"] == c.shadow_sum
+        and np.array_equal(check.state["Q"], c.Q)
+    )
     rates: dict[str, list[float]] = {"qgreedyucb": [], "c": []}
     Run(mdp, "qgreedyucb", steps=10, optimal=optimal).run()  # compile
     for rep in range(args.repeats):
@@ -127,15 +146,22 @@ def main() -> None:
         c.run(steps)
         rates["c"].append(steps / (time.perf_counter() - start))
     med = {k: statistics.median(v) for k, v in rates.items()}
-    result = {"steps": steps, "repeats": args.repeats, "same_numbers": bool(same),
-              "qgreedyucb_steps_per_second": med["qgreedyucb"],
-              "c_steps_per_second": med["c"], "ratio": med["qgreedyucb"] / med["c"]}
+    result = {
+        "steps": steps,
+        "repeats": args.repeats,
+        "same_numbers": bool(same),
+        "qgreedyucb_steps_per_second": med["qgreedyucb"],
+        "c_steps_per_second": med["c"],
+        "ratio": med["qgreedyucb"] / med["c"],
+    }
     if args.json:
         print(json.dumps(result))
         return
     print(f"same numbers from the same seed: {same}")
-    print(f"qgreedyucb {med['qgreedyucb'] / 1e6:.1f} M steps/s, plain C {med['c'] / 1e6:.1f} "
-          f"M steps/s (median of {args.repeats}): ratio {result['ratio']:.2f}")
+    print(
+        f"qgreedyucb {med['qgreedyucb'] / 1e6:.1f} M steps/s, plain C {med['c'] / 1e6:.1f} "
+        f"M steps/s (median of {args.repeats}): ratio {result['ratio']:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -23,8 +23,19 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1] / "src"
-LEARNERS = ("qgreedyucb", "qlearning", "arl", "rlearning", "differential", "fixed",
-            "certainty", "pds", "ucrl2", "psrl", "optimistic_q")
+LEARNERS = (
+    "qgreedyucb",
+    "qlearning",
+    "arl",
+    "rlearning",
+    "differential",
+    "fixed",
+    "certainty",
+    "pds",
+    "ucrl2",
+    "psrl",
+    "optimistic_q",
+)
 BUDGETED = ("qgreedyucb", "qlearning", "arl", "rlearning", "differential", "certainty")
 
 _ONE = r"""
@@ -47,11 +58,16 @@ print(json.dumps(rates))
 
 def rates(src: Path, name: str, steps: int, repeats: int, budget: bool) -> list[float]:
     """Steps per second of ``repeats`` runs of ``name`` with the package in ``src``."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(src), *filter(None, [os.environ.get("PYTHONPATH")])]))
-    proc = subprocess.run([sys.executable, "-c", _ONE, json.dumps([name, steps, repeats,
-                                                                    budget])],
-                          capture_output=True, text=True, env=env)
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join([str(src), *filter(None, [os.environ.get("PYTHONPATH")])]),
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", _ONE, json.dumps([name, steps, repeats, budget])],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     if proc.returncode != 0:
         raise SystemExit(f"compare: {name} with {src} failed:\n{proc.stderr.strip()}")
     return [float(x) for x in json.loads(proc.stdout)]
@@ -68,8 +84,10 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if not (args.other / "qgreedyucb").is_dir():
-        raise SystemExit(f"compare: {args.other}: no qgreedyucb package there (give the src "
-                         "folder of a checkout)")
+        raise SystemExit(
+            f"compare: {args.other}: no qgreedyucb package there (give the src "
+            "folder of a checkout)"
+        )
     names = args.learner or list(BUDGETED if args.budget else LEARNERS)
     steps = int(args.steps)
     out: dict[str, dict[str, float]] = {}
@@ -82,17 +100,28 @@ def main() -> None:
         if not args.json:
             print(f"  measured {name}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"steps": steps, "runs": args.rounds * args.repeats,
-                          "budget": args.budget, "other": str(args.other),
-                          "m_steps_per_second": out}))
+        print(
+            json.dumps(
+                {
+                    "steps": steps,
+                    "runs": args.rounds * args.repeats,
+                    "budget": args.budget,
+                    "other": str(args.other),
+                    "m_steps_per_second": out,
+                }
+            )
+        )
         return
-    print(f"M steps/s, median of {args.rounds * args.repeats} runs of {steps:,} steps each, "
-          f"interleaved{' (constrained forms, E = 6)' if args.budget else ''}")
+    print(
+        f"M steps/s, median of {args.rounds * args.repeats} runs of {steps:,} steps each, "
+        f"interleaved{' (constrained forms, E = 6)' if args.budget else ''}"
+    )
     print("| learner | other | this | change |")
     print("|---|---|---|---|")
     for name, r in out.items():
-        print(f"| {name} | {r['other']:.1f} | {r['this']:.1f} | "
-              f"{r['this'] / r['other'] - 1:+.0%} |")
+        print(
+            f"| {name} | {r['other']:.1f} | {r['this']:.1f} | {r['this'] / r['other'] - 1:+.0%} |"
+        )
 
 
 if __name__ == "__main__":

@@ -47,18 +47,31 @@ def main() -> None:
         Run(mdp, spec.algorithm, steps=10, optimal=(sol.gain, sol.greedy)).run()
     start = time.perf_counter()
     for spec in exp.runs:
-        Run(mdp, spec.algorithm, make_settings(spec.algorithm, **spec.settings),
-            steps=spec.steps, seed=spec.seed, optimal=(sol.gain, sol.greedy)).run().trace()
+        Run(
+            mdp,
+            spec.algorithm,
+            make_settings(spec.algorithm, **spec.settings),
+            steps=spec.steps,
+            seed=spec.seed,
+            optimal=(sol.gain, sol.greedy),
+        ).run().trace()
     times = {"direct": (time.perf_counter() - start) / args.workers}
     ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
-    cases = [("local", "local")] + ([] if args.no_ray else [
-        ("ray", "ray, new cluster"), ("ray", "ray, running cluster")])
+    cases = [("local", "local")] + (
+        [] if args.no_ray else [("ray", "ray, new cluster"), ("ray", "ray, running cluster")]
+    )
     for backend, label in cases:
         out = Path(tempfile.mkdtemp(prefix="qbench"))
         try:
             start = time.perf_counter()
-            run_experiment(exp, out, backend=backend, workers=args.workers, progress=False,
-                           temp_dir=ray_tmp if backend == "ray" else None)
+            run_experiment(
+                exp,
+                out,
+                backend=backend,
+                workers=args.workers,
+                progress=False,
+                temp_dir=ray_tmp if backend == "ray" else None,
+            )
             times[label] = time.perf_counter() - start
         finally:
             shutil.rmtree(out, ignore_errors=True)
@@ -70,10 +83,14 @@ def main() -> None:
         ray.shutdown()
         shutdown = time.perf_counter() - start
         shutil.rmtree(ray_tmp, ignore_errors=True)
-    result = {"runs": len(exp.runs), "steps": int(args.steps), "workers": args.workers,
-              "seconds": times, "ray_shutdown_seconds": shutdown,
-              "overhead": {k: v / times["direct"] - 1 for k, v in times.items()
-                           if k != "direct"}}
+    result = {
+        "runs": len(exp.runs),
+        "steps": int(args.steps),
+        "workers": args.workers,
+        "seconds": times,
+        "ray_shutdown_seconds": shutdown,
+        "overhead": {k: v / times["direct"] - 1 for k, v in times.items() if k != "direct"},
+    }
     if args.json:
         print(json.dumps(result))
         return

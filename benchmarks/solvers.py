@@ -82,16 +82,25 @@ print(json.dumps(res))
 """
 
 
-TRADEOFF = {"auto": "auto (default)", "walk": "corner walk", "dichotomic": "search",
-            "pi": "search, PI per solve"}
+TRADEOFF = {
+    "auto": "auto (default)",
+    "walk": "corner walk",
+    "dichotomic": "search",
+    "pi": "search, PI per solve",
+}
 
 
 def run_case(what: str, B: int, C: int, repeats: int, budget: float, timeout: float) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     try:
-        out = subprocess.run([sys.executable, "-c", CASE, what, str(B), str(C), str(repeats),
-                              str(budget)], capture_output=True, text=True, env=env,
-                             timeout=timeout, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", CASE, what, str(B), str(C), str(repeats), str(budget)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=timeout,
+            check=True,
+        )
     except subprocess.TimeoutExpired:
         return {"seconds": None, "note": f"over {timeout:.0f} s"}
     except subprocess.CalledProcessError as exc:
@@ -104,8 +113,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="B up to 1000 only")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--timeout", type=float, default=300.0)
-    parser.add_argument("--only", choices=("solve", "tradeoff", "general"),
-                        help="run one of the three tables")
+    parser.add_argument(
+        "--only", choices=("solve", "tradeoff", "general"), help="run one of the three tables"
+    )
     args = parser.parse_args()
     sizes = [10, 100, 1000] if args.quick else [10, 100, 1000, 10000]
     rows = []
@@ -128,9 +138,10 @@ def main() -> None:
             curve.append(row)
     general = []
     for what in ("general", "general-markov") if args.only in (None, "general") else ():
-        for B in ([100, 1000] if args.quick else [100, 1000, 10000]):
-            general.append({"B": B, "C": 8, "what": what,
-                            **run_case(what, B, 8, 3, 20.0, args.timeout)})
+        for B in [100, 1000] if args.quick else [100, 1000, 10000]:
+            general.append(
+                {"B": B, "C": 8, "what": what, **run_case(what, B, 8, 3, 20.0, args.timeout)}
+            )
             print(f"  {what} B={B}: {general[-1]}", file=sys.stderr)
     if args.json:
         print(json.dumps({"solve": rows, "tradeoff": curve, "general": general}))
@@ -143,28 +154,38 @@ def main() -> None:
         print("| B | C | PI (s) | RVI (s) | LP (s) | pymdptoolbox RVI (s) | PI speed-up |")
         print("|---|---|---|---|---|---|---|")
     for r in rows:
-        sp = (r["mdptoolbox"]["seconds"] / r["pi"]["seconds"]
-              if r["mdptoolbox"].get("seconds") and r["pi"].get("seconds") else None)
-        print(f"| {r['B']} | {r['C']} | {fmt(r['pi'])} | {fmt(r['rvi'])} | {fmt(r['lp'])} | "
-              f"{fmt(r['mdptoolbox'])} | {'—' if sp is None else f'{sp:.0f}×'} |")
+        sp = (
+            r["mdptoolbox"]["seconds"] / r["pi"]["seconds"]
+            if r["mdptoolbox"].get("seconds") and r["pi"].get("seconds")
+            else None
+        )
+        print(
+            f"| {r['B']} | {r['C']} | {fmt(r['pi'])} | {fmt(r['rvi'])} | {fmt(r['lp'])} | "
+            f"{fmt(r['mdptoolbox'])} | {'—' if sp is None else f'{sp:.0f}×'} |"
+        )
     if curve:
-        print("\n| B | C | " + " | ".join(f"{TRADEOFF[m]} (s)" for m in TRADEOFF)
-              + " | vertices (auto / search / walk) |")
+        print(
+            "\n| B | C | "
+            + " | ".join(f"{TRADEOFF[m]} (s)" for m in TRADEOFF)
+            + " | vertices (auto / search / walk) |"
+        )
         print("|---|---|" + "---|" * (len(TRADEOFF) + 1))
     for r in curve:
         cells = " | ".join(fmt(r.get(m, {})) for m in TRADEOFF)
-        counts = " / ".join(str(r.get(m, {}).get("vertices", "—"))
-                            for m in ("auto", "dichotomic", "walk"))
+        counts = " / ".join(
+            str(r.get(m, {}).get("vertices", "—")) for m in ("auto", "dichotomic", "walk")
+        )
         print(f"| {r['B']} | {r['C']} | {cells} | {counts} |")
     if general:
         print("\n| system | B | states | build (s) | PI (s) | PI iterations |")
         print("|---|---|---|---|---|---|")
     for r in general:
-        name = ("4-state channel" if r["what"] == "general"
-                else "4-state channel, 2 arrival states")
+        name = "4-state channel" if r["what"] == "general" else "4-state channel, 2 arrival states"
         build = "—" if r.get("build") is None else f"{r['build']:.3f}"
-        print(f"| {name} | {r['B']} | {r.get('states', '—')} | {build} | {fmt(r)} | "
-              f"{r.get('iterations', '—')} |")
+        print(
+            f"| {name} | {r['B']} | {r.get('states', '—')} | {build} | {fmt(r)} | "
+            f"{r.get('iterations', '—')} |"
+        )
 
 
 if __name__ == "__main__":

@@ -22,12 +22,20 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    system = QueueSystem(buffer=200, batch=5, max_tx=8, alpha=0.4, channel_gains="1,0.5",
-                         channel_matrix="0.9,0.1;0.2,0.8")
+    system = QueueSystem(
+        buffer=200,
+        batch=5,
+        max_tx=8,
+        alpha=0.4,
+        channel_gains="1,0.5",
+        channel_matrix="0.9,0.1;0.2,0.8",
+    )
     for agent in AGENTS:
         r = train(agent, system, args.steps, seed=args.seed)
-        print(f"{agent} after {args.steps} steps ({r.seconds:.0f} s): exact gain {r.gain:.4f}, "
-              f"optimum {r.optimal_gain:.4f}, gap {r.gap:.2%}")
+        print(
+            f"{agent} after {args.steps} steps ({r.seconds:.0f} s): exact gain {r.gain:.4f}, "
+            f"optimum {r.optimal_gain:.4f}, gap {r.gap:.2%}"
+        )
 
 
 if __name__ == "__main__":

@@ -49,7 +49,8 @@ def test_phases_switch_at_the_stated_steps() -> None:
     for p, (alpha, _) in zip(trace.phases, schedule, strict=True):
         assert p["alpha"] == alpha
         assert p["optimal_gain"] == pytest.approx(
-            policy_iteration(QueueSystem(12, 5, 5, alpha).mdp()).gain)
+            policy_iteration(QueueSystem(12, 5, 5, alpha).mdp()).gain
+        )
         # fixed follows the phase-wise optimum: it never loses to it, in any phase
         assert p["coupled_regret"] == 0.0
         assert p["recovered_after"] is not None
@@ -71,17 +72,34 @@ def test_environment_half_follows_the_schedule() -> None:
 def test_phase_runs_resume_and_agree_across_workers() -> None:
     phases = build_phases(B12, parse_schedule("0.3:30000,0.5:30000"))
     adapt = AdaptSettings(adapt="restart", detector_warmup=2000)
-    whole = Run(phases[0].mdp, "qgreedyucb", steps=60_000, seed=4, phases=phases,
-                adapt=adapt).run().trace()
+    whole = (
+        Run(phases[0].mdp, "qgreedyucb", steps=60_000, seed=4, phases=phases, adapt=adapt)
+        .run()
+        .trace()
+    )
     half = Run(phases[0].mdp, "qgreedyucb", steps=60_000, seed=4, phases=phases, adapt=adapt)
     half.run(until=int(half.grid[np.searchsorted(half.grid, 40_000)]))
     resumed = Run.restore(phases[0].mdp, half.snapshot(), phases=phases).run().trace()
     assert np.array_equal(whole.average_reward, resumed.average_reward)
     assert whole.phases == resumed.phases
-    one = run_seeds(phases[0].mdp, "certainty", steps=60_000, seeds=[0, 1], workers=1,
-                    phases=phases, adapt=adapt)
-    two = run_seeds(phases[0].mdp, "certainty", steps=60_000, seeds=[0, 1], workers=2,
-                    phases=phases, adapt=adapt)
+    one = run_seeds(
+        phases[0].mdp,
+        "certainty",
+        steps=60_000,
+        seeds=[0, 1],
+        workers=1,
+        phases=phases,
+        adapt=adapt,
+    )
+    two = run_seeds(
+        phases[0].mdp,
+        "certainty",
+        steps=60_000,
+        seeds=[0, 1],
+        workers=2,
+        phases=phases,
+        adapt=adapt,
+    )
     for a, b in zip(one, two, strict=True):
         assert np.array_equal(a.coupled_regret, b.coupled_regret) and a.phases == b.phases
 
@@ -94,8 +112,10 @@ def test_detector_fires_on_a_change_and_is_quiet_on_a_stationary_stream() -> Non
             assert out["false_alarms"] == 0
             assert out["delay"] is not None and out["delay"] < 5_000, (before, after, out)
     # stationary: the stated false-alarm rate is below 1e-8 per slot; 6e7 slots measured
-    alarms = sum(simulate_detector(p, p, 10**9, 2 * 10**7, seed=s)["alarms"]
-                 for p, s in ((0.3, 0), (0.4, 1), (0.5, 2)))
+    alarms = sum(
+        simulate_detector(p, p, 10**9, 2 * 10**7, seed=s)["alarms"]
+        for p, s in ((0.3, 0), (0.4, 1), (0.5, 2))
+    )
     assert alarms <= 2  # expected <= 0.6 at the stated rate
     # a lower threshold alarms often: the measurement can see false alarms
     eager = AdaptSettings(adapt="restart", detector_threshold=10.0)
@@ -105,8 +125,14 @@ def test_detector_fires_on_a_change_and_is_quiet_on_a_stationary_stream() -> Non
 def test_adaptive_certainty_recovers_and_plain_does_not() -> None:
     phases = build_phases(B12, parse_schedule("0.3:300000,0.5:300000"))
     plain = Run(phases[0].mdp, "certainty", steps=600_000, seed=0, phases=phases)
-    adaptive = Run(phases[0].mdp, "certainty", steps=600_000, seed=0, phases=phases,
-                   adapt=AdaptSettings(adapt="restart"))
+    adaptive = Run(
+        phases[0].mdp,
+        "certainty",
+        steps=600_000,
+        seed=0,
+        phases=phases,
+        adapt=AdaptSettings(adapt="restart"),
+    )
     p, a = plain.run().trace(), adaptive.run().trace()
     assert a.phases[1]["recovered_after"] is not None
     assert a.phases[1]["recovered_after"] <= 10**5
@@ -116,17 +142,23 @@ def test_adaptive_certainty_recovers_and_plain_does_not() -> None:
 
 def test_window_caps_visit_counts_and_relaxes_qhat() -> None:
     mdp = B12.mdp()
-    run = Run(mdp, "qgreedyucb", steps=50_000, seed=1,
-              adapt=AdaptSettings(adapt="window", window=100)).run()
+    run = Run(
+        mdp, "qgreedyucb", steps=50_000, seed=1, adapt=AdaptSettings(adapt="window", window=100)
+    ).run()
     assert run.state["counts"].max() <= 100
     plain = Run(mdp, "qgreedyucb", steps=50_000, seed=1).run()
     assert plain.state["counts"].max() > 100
 
 
 def test_bad_schedules_and_adapt_settings() -> None:
-    for text, where in [("0.3:3e6,1.5:1e6", "phase 2: alpha=1.5"), ("0.3:0", "phase 1: steps"),
-                        ("0.3:2.5", "phase 1: steps=2.5"), ("x:1", "phase 1: 'x:1'"),
-                        ("0.3", "phase 1: '0.3'"), ("", "alpha_schedule=''")]:
+    for text, where in [
+        ("0.3:3e6,1.5:1e6", "phase 2: alpha=1.5"),
+        ("0.3:0", "phase 1: steps"),
+        ("0.3:2.5", "phase 1: steps=2.5"),
+        ("x:1", "phase 1: 'x:1'"),
+        ("0.3", "phase 1: '0.3'"),
+        ("", "alpha_schedule=''"),
+    ]:
         with pytest.raises(QGreedyUCBError, match=where.replace("(", r"\(")):
             parse_schedule(text)
     with pytest.raises(QGreedyUCBError, match="phase 2"):
@@ -134,11 +166,12 @@ def test_bad_schedules_and_adapt_settings() -> None:
     phases = build_phases(B12, parse_schedule("0.3:100,0.5:100"))
     with pytest.raises(QGreedyUCBError, match="shorter than the alpha_schedule"):
         Run(phases[0].mdp, "qlearning", steps=150, phases=phases)
-    for values, text in [({"adapt": "window", "window": 0}, "window=0"),
-                         ({"adapt": "restart", "detector_shift": 0.0}, "detector_shift=0.0"),
-                         ({"adapt": "restart", "detector_threshold": -1.0},
-                          "detector_threshold=-1.0"),
-                         ({"adapt": "forget"}, "adapt='forget'")]:
+    for values, text in [
+        ({"adapt": "window", "window": 0}, "window=0"),
+        ({"adapt": "restart", "detector_shift": 0.0}, "detector_shift=0.0"),
+        ({"adapt": "restart", "detector_threshold": -1.0}, "detector_threshold=-1.0"),
+        ({"adapt": "forget"}, "adapt='forget'"),
+    ]:
         with pytest.raises(QGreedyUCBError, match=text):
             AdaptSettings(**values)
     with pytest.raises(QGreedyUCBError, match="needs adapt='window'"):
@@ -148,17 +181,50 @@ def test_bad_schedules_and_adapt_settings() -> None:
 
 
 def test_learn_command_with_a_schedule(capsys: pytest.CaptureFixture[str]) -> None:
-    base = ["learn", "-B", "12", "-M", "5", "-C", "5", "--seeds", "2", "--workers", "1",
-            "--no-progress"]
-    assert main([*base, "--alpha-schedule", "0.3:2e4,0.5:2e4", "--algo", "certainty",
-                 "--adapt", "restart", "--detector-warmup", "1000", "--json"]) == 0
+    base = [
+        "learn",
+        "-B",
+        "12",
+        "-M",
+        "5",
+        "-C",
+        "5",
+        "--seeds",
+        "2",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
+    assert (
+        main(
+            [
+                *base,
+                "--alpha-schedule",
+                "0.3:2e4,0.5:2e4",
+                "--algo",
+                "certainty",
+                "--adapt",
+                "restart",
+                "--detector-warmup",
+                "1000",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["alpha_schedule"] == [[0.3, 20000], [0.5, 20000]]
     assert out["steps"] == 40_000 and out["adapt"]["adapt"] == "restart"
     for run in out["runs"]:
         assert [p["alpha"] for p in run["phases"]] == [0.3, 0.5]
-        assert set(run["phases"][0]) >= {"alpha", "optimal_gain", "recovered_after",
-                                         "coupled_regret", "start", "steps"}
+        assert set(run["phases"][0]) >= {
+            "alpha",
+            "optimal_gain",
+            "recovered_after",
+            "coupled_regret",
+            "start",
+            "steps",
+        }
     assert main([*base, "--alpha-schedule", "0.3:2e4,0.5:2e4"]) == 0
     assert "recovered after" in capsys.readouterr().out
     assert main([*base, "--alpha-schedule", "0.3:2e4,1.2:1e4"]) == 2
@@ -170,19 +236,26 @@ def test_learn_command_with_a_schedule(capsys: pytest.CaptureFixture[str]) -> No
 
 
 def test_experiment_files_take_schedules_and_adapt(tmp_path) -> None:
-    data = {"system": {"buffer": 6, "batch": 3, "max_tx": 3,
-                       "alpha_schedule": [[0.3, 5000], [0.6, 5000]]},
-            "algorithms": [{"name": "qlearning", "adapt": ["none", "restart"]}],
-            "run": {"steps": 10_000, "seeds": 2}}
+    data = {
+        "system": {
+            "buffer": 6,
+            "batch": 3,
+            "max_tx": 3,
+            "alpha_schedule": [[0.3, 5000], [0.6, 5000]],
+        },
+        "algorithms": [{"name": "qlearning", "adapt": ["none", "restart"]}],
+        "run": {"steps": 10_000, "seeds": 2},
+    }
     exp = parse_experiment(data, "t.toml")
     assert len(exp.runs) == 4
     assert {r.settings.get("adapt") for r in exp.runs} == {None, "restart"}
     assert exp.runs[0].label == "B6-M3-C3-a0.3-0.6-lam1"
     plain = parse_experiment({**data, "algorithms": [{"name": "qlearning"}]}, "p.toml")
     assert plain.runs[0].id in {r.id for r in exp.runs}  # adapt='none' keeps the plain id
-    for bad, text in [({**data["system"], "alpha": 0.4}, "takes the place of alpha"),
-                      ({**data["system"], "alpha_schedule": "0.3:5000,2:10"},
-                       "phase 2: alpha=2.0")]:
+    for bad, text in [
+        ({**data["system"], "alpha": 0.4}, "takes the place of alpha"),
+        ({**data["system"], "alpha_schedule": "0.3:5000,2:10"}, "phase 2: alpha=2.0"),
+    ]:
         with pytest.raises(QGreedyUCBError, match=text):
             parse_experiment({**data, "system": bad}, "t.toml")
     with pytest.raises(QGreedyUCBError, match=r"shorter than the system\.alpha_schedule"):
@@ -223,13 +296,22 @@ def test_environments_take_a_schedule() -> None:
 def test_traffic_study_table_and_figure(tmp_path) -> None:
     from qgreedyucb import traffic
 
-    exp = traffic.experiment(seeds=2, scale=0.01, learners=["qlearning", "certainty"],
-                             variants=["none", "restart"])
+    exp = traffic.experiment(
+        seeds=2, scale=0.01, learners=["qlearning", "certainty"], variants=["none", "restart"]
+    )
     assert exp.runs[0].schedule == [(0.3, 30000), (0.5, 30000), (0.4, 30000)]
-    study = traffic.run_traffic(tmp_path / "t", seeds=2, learners=["certainty"],
-                                variants=["none", "restart"], workers=1, progress=False)
+    study = traffic.run_traffic(
+        tmp_path / "t",
+        seeds=2,
+        learners=["certainty"],
+        variants=["none", "restart"],
+        workers=1,
+        progress=False,
+    )
     assert [(r["learner"], r["adapt"]) for r in study.rows] == [
-        ("certainty", "none"), ("certainty", "restart")]
+        ("certainty", "none"),
+        ("certainty", "restart"),
+    ]
     restart = study.rows[1]
     assert restart["paired_seeds"] == 2 and 0 <= restart["lower_than_plain"] <= 2
     assert "back within 1e5" in (tmp_path / "t" / "traffic.md").read_text()
@@ -245,8 +327,11 @@ def test_the_budget_may_change_by_phase() -> None:
     assert schedule == [(0.4, 100000, 6.0), (0.4, 100000, 7.0)]
     phases = build_phases(B12, schedule)
     budget = BudgetSettings(power_budget=6.0, multiplier_rule="queue", v=1000.0)
-    trace = Run(phases[0].mdp, "qlearning", steps=200_000, seed=0, phases=phases,
-                budget=budget).run().trace()
+    trace = (
+        Run(phases[0].mdp, "qlearning", steps=200_000, seed=0, phases=phases, budget=budget)
+        .run()
+        .trace()
+    )
     for p, E in zip(trace.phases, (6.0, 7.0), strict=True):
         target = budget_target(B12.mdp(), E)
         assert p["power_budget"] == E
@@ -256,19 +341,46 @@ def test_the_budget_may_change_by_phase() -> None:
         assert p["power_excess"] == pytest.approx(p["power"] / E - 1)
     # one phase under a budget is the plain budget run, bit for bit
     one = build_phases(B12, parse_schedule("0.4:50000:7"))
-    staged = Run(one[0].mdp, "qgreedyucb", steps=50_000, seed=1, phases=one,
-                 budget=BudgetSettings(power_budget=7.0)).run().trace()
-    plain = Run(B12.mdp(), "qgreedyucb", steps=50_000, seed=1,
-                budget=BudgetSettings(power_budget=7.0)).run().trace()
+    staged = (
+        Run(
+            one[0].mdp,
+            "qgreedyucb",
+            steps=50_000,
+            seed=1,
+            phases=one,
+            budget=BudgetSettings(power_budget=7.0),
+        )
+        .run()
+        .trace()
+    )
+    plain = (
+        Run(B12.mdp(), "qgreedyucb", steps=50_000, seed=1, budget=BudgetSettings(power_budget=7.0))
+        .run()
+        .trace()
+    )
     for key in ("average_reward", "delay", "power", "multiplier", "coupled_regret"):
         assert np.array_equal(getattr(staged, key), getattr(plain, key)), key
-    lp = Run(phases[0].mdp, "certainty", steps=200_000, seed=0, phases=phases,
-             budget=BudgetSettings(power_budget=6.0)).run().trace()
+    lp = (
+        Run(
+            phases[0].mdp,
+            "certainty",
+            steps=200_000,
+            seed=0,
+            phases=phases,
+            budget=BudgetSettings(power_budget=6.0),
+        )
+        .run()
+        .trace()
+    )
     assert [p["power_budget"] for p in lp.phases] == [6.0, 7.0]
     assert abs(lp.phases[1]["power_excess"]) < 0.02  # it re-plans when told its new budget
     with pytest.raises(QGreedyUCBError, match=r"phase 2: power_budget=1\.0: infeasible"):
-        Run(phases[0].mdp, "qlearning", steps=200_000,
+        Run(
+            phases[0].mdp,
+            "qlearning",
+            steps=200_000,
             phases=build_phases(B12, parse_schedule("0.4:100000:6,0.4:100000:1")),
-            budget=budget)
+            budget=budget,
+        )
     with pytest.raises(QGreedyUCBError, match="phase 2: either every phase has a power"):
         parse_schedule("0.4:10:6,0.4:10")

@@ -78,23 +78,29 @@ def _rule_by_hand(budget: BudgetSettings, powers: np.ndarray) -> tuple[np.ndarra
             z = max(0.0, z + p - E)
             lam = z / budget.v
         elif budget.multiplier_rule == "dual":
-            lam = max(0.0, lam + budget.eta0 * t ** -budget.eta_exponent * (p - E))
+            lam = max(0.0, lam + budget.eta0 * t**-budget.eta_exponent * (p - E))
         elif budget.multiplier_rule == "pid":
             old = smooth
             smooth = old + budget.smoothing * (p - old)
             err = smooth - E
             integral = max(0.0, integral + err)
-            lam = max(0.0, budget.kp * err + budget.ki * integral
-                      + budget.kd * max(0.0, smooth - old))
+            lam = max(
+                0.0, budget.kp * err + budget.ki * integral + budget.kd * max(0.0, smooth - old)
+            )
         lams.append(lam)
         zs.append(z)
     return np.array(lams), np.array(zs)
 
 
-@pytest.mark.parametrize("rule, extra", [
-    ("queue", {"v": 50.0}), ("dual", {"eta0": 0.5, "eta_exponent": 0.7}),
-    ("pid", {"kp": 0.2, "ki": 0.01, "kd": 0.5, "smoothing": 0.1}),
-    ("queue", {"v": 20.0, "multiplier_start": 0.3})])
+@pytest.mark.parametrize(
+    "rule, extra",
+    [
+        ("queue", {"v": 50.0}),
+        ("dual", {"eta0": 0.5, "eta_exponent": 0.7}),
+        ("pid", {"kp": 0.2, "ki": 0.01, "kd": 0.5, "smoothing": 0.1}),
+        ("queue", {"v": 20.0, "multiplier_start": 0.3}),
+    ],
+)
 def test_multiplier_rules_step_by_step(b12, rule: str, extra: dict[str, float]) -> None:
     budget = BudgetSettings(power_budget=6.0, multiplier_rule=rule, **extra)
     run = Run(b12, "qlearning", steps=300, seed=5, budget=budget)
@@ -131,9 +137,19 @@ def test_run_reports_the_budget_figures(b12) -> None:
     assert trace.policy_delay[-1] == pytest.approx(sol_last.cost)
     assert trace.policy_power[-1] == pytest.approx(sol_last.power)
     summary = trace.summary()
-    for key in ("delay", "power", "delay_excess", "power_excess", "multiplier",
-                "policy_delay", "policy_power", "optimal_delay", "optimal_multiplier",
-                "power_budget", "slack"):
+    for key in (
+        "delay",
+        "power",
+        "delay_excess",
+        "power_excess",
+        "multiplier",
+        "policy_delay",
+        "policy_power",
+        "optimal_delay",
+        "optimal_multiplier",
+        "power_budget",
+        "slack",
+    ):
         assert key in summary, key
         if key not in ("optimal_delay", "optimal_multiplier", "power_budget", "slack"):
             assert len(summary["checkpoints"][key]) == len(trace.t)
@@ -184,13 +200,16 @@ def test_bad_budgets_and_rule_settings(b12) -> None:
     slack = budget_target(b12, 40.0)
     assert slack.slack and slack.multiplier == 0.0
     assert not budget_target(b12, 6.0).slack
-    for values, text in [({"v": 0.0}, "v=0.0"), ({"eta0": -1.0}, "eta0=-1.0"),
-                         ({"eta_exponent": 2.0}, "eta_exponent=2.0"),
-                         ({"kp": -0.1}, "kp=-0.1"), ({"smoothing": 0.0}, "smoothing=0.0"),
-                         ({"multiplier_rule": "pid", "kp": 0.0, "ki": 0.0, "kd": 0.0},
-                          "kp=0"),
-                         ({"multiplier_rule": "newton"}, "multiplier_rule='newton'"),
-                         ({"multiplier_start": math.inf}, "multiplier_start=inf")]:
+    for values, text in [
+        ({"v": 0.0}, "v=0.0"),
+        ({"eta0": -1.0}, "eta0=-1.0"),
+        ({"eta_exponent": 2.0}, "eta_exponent=2.0"),
+        ({"kp": -0.1}, "kp=-0.1"),
+        ({"smoothing": 0.0}, "smoothing=0.0"),
+        ({"multiplier_rule": "pid", "kp": 0.0, "ki": 0.0, "kd": 0.0}, "kp=0"),
+        ({"multiplier_rule": "newton"}, "multiplier_rule='newton'"),
+        ({"multiplier_start": math.inf}, "multiplier_start=inf"),
+    ]:
         with pytest.raises(QGreedyUCBError, match=text.replace("[", r"\[")):
             BudgetSettings(power_budget=6.0, **values)
     with pytest.raises(QGreedyUCBError, match="power_budget=-1"):
@@ -198,23 +217,53 @@ def test_bad_budgets_and_rule_settings(b12) -> None:
     with pytest.raises(QGreedyUCBError, match="pds has no constrained form"):
         Run(b12, "pds", steps=10, budget=BudgetSettings(power_budget=6.0))
     with pytest.raises(QGreedyUCBError, match="schedule='moved'"):
-        Run(b12, "certainty", make_settings("certainty", schedule="moved"), steps=10,
-            budget=BudgetSettings(power_budget=6.0))
+        Run(
+            b12,
+            "certainty",
+            make_settings("certainty", schedule="moved"),
+            steps=10,
+            budget=BudgetSettings(power_budget=6.0),
+        )
     with pytest.raises(QGreedyUCBError, match="needs a power_budget"):
         split_settings({"multiplier_rule": "dual"})
     assert "qgreedyucb" in constrained_learners() and "pds" not in constrained_learners()
 
 
 def test_learn_command_with_a_budget(capsys) -> None:
-    base = ["learn", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--steps", "2e4",
-            "--seeds", "2", "--workers", "1", "--no-progress"]
-    assert main([*base, "--power-budget", "3", "--multiplier-rule", "queue", "--v", "100",
-                 "--json"]) == 0
+    base = [
+        "learn",
+        "-B",
+        "6",
+        "-M",
+        "3",
+        "-C",
+        "3",
+        "--alpha",
+        "0.4",
+        "--steps",
+        "2e4",
+        "--seeds",
+        "2",
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
+    assert (
+        main([*base, "--power-budget", "3", "--multiplier-rule", "queue", "--v", "100", "--json"])
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["power_budget"] == 3.0 and out["optimal_multiplier"] > 0
     for run in out["runs"]:
-        for key in ("delay", "power", "delay_excess", "power_excess", "multiplier",
-                    "policy_delay", "policy_power"):
+        for key in (
+            "delay",
+            "power",
+            "delay_excess",
+            "power_excess",
+            "multiplier",
+            "policy_delay",
+            "policy_power",
+        ):
             assert isinstance(run[key], float), key
             assert len(run["checkpoints"][key]) == len(run["checkpoints"]["t"])
         assert run["budget"]["multiplier_rule"] == "queue" and run["budget"]["v"] == 100
@@ -230,18 +279,23 @@ def test_learn_command_with_a_budget(capsys) -> None:
 
 
 def test_experiment_files_cross_budgets(tmp_path) -> None:
-    data = {"system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
-            "algorithms": [{"name": "qlearning", "power_budget": [3.0, 4.0],
-                            "multiplier_rule": ["queue", "pid"]},
-                           {"name": "qlearning"}],
-            "run": {"steps": 1000, "seeds": 1}}
+    data = {
+        "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+        "algorithms": [
+            {"name": "qlearning", "power_budget": [3.0, 4.0], "multiplier_rule": ["queue", "pid"]},
+            {"name": "qlearning"},
+        ],
+        "run": {"steps": 1000, "seeds": 1},
+    }
     exp = parse_experiment(data, "budget.toml")
     budgets = [r.settings.get("power_budget") for r in exp.runs]
     assert sorted(b for b in budgets if b is not None) == [3.0, 3.0, 4.0, 4.0]
     assert budgets.count(None) == 1
     plain = next(r for r in exp.runs if "power_budget" not in r.settings)
-    assert plain.id == parse_experiment({**data, "algorithms": [{"name": "qlearning"}]},
-                                        "x.toml").runs[0].id  # plain runs keep their ids
+    assert (
+        plain.id
+        == parse_experiment({**data, "algorithms": [{"name": "qlearning"}]}, "x.toml").runs[0].id
+    )  # plain runs keep their ids
     bad = {**data, "algorithms": [{"name": "qlearning", "power_budget": 0.1}]}
     with pytest.raises(QGreedyUCBError, match=r"budget.toml: algorithms\[0\]\.power_budget"):
         parse_experiment(bad, "budget.toml")
@@ -264,14 +318,22 @@ def test_experiment_files_cross_budgets(tmp_path) -> None:
 def test_budget_study_table_and_figures(tmp_path) -> None:
     from qgreedyucb import powerbudget
 
-    study = powerbudget.run_budget(tmp_path / "b", steps=3000, seeds=2,
-                                   learners=["qlearning", "certainty"], rules=["pid"],
-                                   workers=1, progress=False)
+    study = powerbudget.run_budget(
+        tmp_path / "b",
+        steps=3000,
+        seeds=2,
+        learners=["qlearning", "certainty"],
+        rules=["pid"],
+        workers=1,
+        progress=False,
+    )
     assert [(r["power_budget"], r["learner"], r["rule"]) for r in study.rows] == [
-        (6.0, "qlearning", "pid"), (6.0, "certainty", "LP"),
-        (7.0, "qlearning", "pid"), (7.0, "certainty", "LP")]
-    assert {p.name for p in study.figures} >= {"budget_delay_power.png",
-                                                "budget_multiplier.png"}
+        (6.0, "qlearning", "pid"),
+        (6.0, "certainty", "LP"),
+        (7.0, "qlearning", "pid"),
+        (7.0, "certainty", "LP"),
+    ]
+    assert {p.name for p in study.figures} >= {"budget_delay_power.png", "budget_multiplier.png"}
     text = (tmp_path / "b" / "budget.md").read_text()
     assert "E = 6 (D* = 1.7470" in text and "| 7 | certainty | LP |" in text
     row = dict(study.rows[0])

@@ -32,16 +32,30 @@ def test_solve_json(capsys: pytest.CaptureFixture[str], method: str) -> None:
 
 
 def test_solve_readable_table(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run(capsys, "solve", "--buffer", "6", "--batch", "3", "--max-tx", "3",
-                       "--alpha", "0.4")
+    code, out, _ = run(
+        capsys, "solve", "--buffer", "6", "--batch", "3", "--max-tx", "3", "--alpha", "0.4"
+    )
     assert code == 0
     assert "gain  -3.900885" in out
     assert "  q  send  prob" in out
 
 
 def test_solve_power_budget(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run(capsys, "solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4",
-                       "--power-budget", "2.5", "--json")
+    code, out, _ = run(
+        capsys,
+        "solve",
+        "-B",
+        "6",
+        "-M",
+        "3",
+        "-C",
+        "3",
+        "--alpha",
+        "0.4",
+        "--power-budget",
+        "2.5",
+        "--json",
+    )
     data = json.loads(out)
     assert code == 0 and data["method"] == "lp"
     assert data["power"] == pytest.approx(2.5)
@@ -50,8 +64,21 @@ def test_solve_power_budget(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_tradeoff_json_and_plot(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     png = tmp_path / "fig2.png"
-    code, out, _ = run(capsys, "tradeoff", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4",
-                       "--plot", str(png), "--json")
+    code, out, _ = run(
+        capsys,
+        "tradeoff",
+        "-B",
+        "6",
+        "-M",
+        "3",
+        "-C",
+        "3",
+        "--alpha",
+        "0.4",
+        "--plot",
+        str(png),
+        "--json",
+    )
     assert code == 0
     data = json.loads(out)
     assert len(data["points"]) == 40
@@ -74,16 +101,21 @@ def test_tradeoff_json_and_plot(capsys: pytest.CaptureFixture[str], tmp_path: Pa
         (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--overflow", "x"], "overflow"),
         (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power", "0,3,4,5"], "convex"),
         (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power", "0,a"], "--power"),
-        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power-budget", "-1"],
-         "power_budget=-1.0"),
-        (["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power-budget", "1"],
-         "least achievable average power"),
+        (
+            ["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power-budget", "-1"],
+            "power_budget=-1.0",
+        ),
+        (
+            ["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--power-budget", "1"],
+            "least achievable average power",
+        ),
         (["-B", "10", "-M", "5", "-C", "4", "--alpha", "0.4"], "overflow='drop'"),
         (["-B", "six", "-M", "3", "-C", "3", "--alpha", "0.4"], "'six' is not a valid integer"),
     ],
 )
-def test_bad_input_one_line_exit_2(capsys: pytest.CaptureFixture[str], argv: list[str],
-                                   text: str) -> None:
+def test_bad_input_one_line_exit_2(
+    capsys: pytest.CaptureFixture[str], argv: list[str], text: str
+) -> None:
     code, out, err = run(capsys, "solve", *argv)
     assert code == 2
     assert out == ""

@@ -21,10 +21,12 @@ from qgreedyucb import (
     policy_iteration,
 )
 
-SYSTEMS = [dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0),
-           dict(buffer=6, batch=3, max_tx=3, alpha=0.4, lam=1.0),
-           dict(buffer=10, batch=5, max_tx=4, alpha=0.4, overflow="drop"),
-           dict(buffer=9, batch=2, max_tx=4, alpha=0.8, lam=0.3)]
+SYSTEMS = [
+    dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0),
+    dict(buffer=6, batch=3, max_tx=3, alpha=0.4, lam=1.0),
+    dict(buffer=10, batch=5, max_tx=4, alpha=0.4, overflow="drop"),
+    dict(buffer=9, batch=2, max_tx=4, alpha=0.8, lam=0.3),
+]
 
 
 @pytest.mark.parametrize("params", SYSTEMS)
@@ -66,8 +68,9 @@ def test_invalid_action_modes_in_every_state() -> None:
                     assert info["action_taken"] == a and not info["invalid_action"]
                     continue
                 if mode == "raise":
-                    with pytest.raises(ValueError, match=f"action={a}: not valid at queue "
-                                                         f"length {q}"):
+                    with pytest.raises(
+                        ValueError, match=f"action={a}: not valid at queue length {q}"
+                    ):
                         env.step(a)
                     continue
                 _, r, *_, info = env.step(a)
@@ -89,7 +92,7 @@ def _optimal_play(params: dict[str, object], steps: int, vector: bool) -> tuple[
         for t in range(steps // 64):
             obs, r, *_ = env.step(policy[obs])
             rewards[t] = r
-        per_env = rewards[rewards.shape[0] // 10:].mean(axis=0)  # drop the start-up
+        per_env = rewards[rewards.shape[0] // 10 :].mean(axis=0)  # drop the start-up
         return float(per_env.mean()), float(per_env.std(ddof=1) / np.sqrt(64))
     env1 = QueueSchedulingEnv(**params)  # type: ignore[arg-type]
     obs, _ = env1.reset(seed=3)
@@ -140,8 +143,16 @@ def test_determinism_under_reset_seed() -> None:
 
 
 def test_vector_env_by_id_and_truncation_autoreset() -> None:
-    envs = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
-                        buffer=6, batch=3, max_tx=3, alpha=0.9, max_episode_steps=5)
+    envs = gym.make_vec(
+        ENV_ID,
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        buffer=6,
+        batch=3,
+        max_tx=3,
+        alpha=0.9,
+        max_episode_steps=5,
+    )
     obs, info = envs.reset(seed=0)
     assert obs.shape == (3,) and info["action_mask"].shape == (3, 4)
     for t in range(5):
@@ -171,16 +182,22 @@ def test_bad_constructor_arguments(kwargs: dict[str, object], text: str) -> None
         assert text in str(info.value) and "\n" not in str(info.value)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("sb3_contrib") is None,
-                    reason="the sb3 extra is not installed (pip install 'qgreedyucb[sb3]')")
-@pytest.mark.parametrize(("script", "args", "says"), [
-    ("maskable_ppo.py", ["--timesteps", "2048"], ["exact optimum"]),
-    ("deep_rl.py", ["--steps", "600"], ["maskable_ppo after 600 steps", "dqn after"]),
-])
+@pytest.mark.skipif(
+    importlib.util.find_spec("sb3_contrib") is None,
+    reason="the sb3 extra is not installed (pip install 'qgreedyucb[sb3]')",
+)
+@pytest.mark.parametrize(
+    ("script", "args", "says"),
+    [
+        ("maskable_ppo.py", ["--timesteps", "2048"], ["exact optimum"]),
+        ("deep_rl.py", ["--steps", "600"], ["maskable_ppo after 600 steps", "dqn after"]),
+    ],
+)
 def test_the_sb3_examples_run(script: str, args: list[str], says: list[str]) -> None:
     path = Path(__file__).parents[1] / "examples" / script
-    proc = subprocess.run([sys.executable, str(path), *args], capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(path), *args], capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr
     assert all(text in proc.stdout for text in says)
 
@@ -188,12 +205,15 @@ def test_the_sb3_examples_run(script: str, args: list[str], says: list[str]) -> 
 def test_learned_policy_reads_every_state_and_plays_valid_actions() -> None:
     from qgreedyucb.deeprl import Features, features, learned_policy, make_env
 
-    system = QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5",
-                         channel_matrix="0.9,0.1;0.2,0.8")
+    system = QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.2,0.8")
 
     class Greedy:  # asks for C packets everywhere; the environment clips to valid
-        def predict(self, obs: np.ndarray, deterministic: bool = True,
-                    action_masks: np.ndarray | None = None) -> tuple[np.ndarray, None]:
+        def predict(
+            self,
+            obs: np.ndarray,
+            deterministic: bool = True,
+            action_masks: np.ndarray | None = None,
+        ) -> tuple[np.ndarray, None]:
             if action_masks is not None:
                 return np.where(action_masks, np.arange(6), -1).max(axis=1), None
             return np.full(len(obs), 5), None

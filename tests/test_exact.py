@@ -54,8 +54,9 @@ def solve_json(args: str) -> dict[str, Any]:
 
 
 PAPER = "-M 5 --alpha 0.4"
-GENERAL = ("-B 60 -C 6 --arrivals 0:0.5,2:0.3,5:0.2 --channel-gains 1,0.4 "
-           "--channel-matrix 0.8,0.2;0.3,0.7")
+GENERAL = (
+    "-B 60 -C 6 --arrivals 0:0.5,2:0.3,5:0.2 --channel-gains 1,0.4 --channel-matrix 0.8,0.2;0.3,0.7"
+)
 MARKOV = "-B 120 -C 8 --arrivals 0:0.9,5:0.1;0:0.4,5:0.6 --arrival-matrix 0.95,0.05;0.1,0.9"
 REJECT = "-B 150 -M 5 -C 12 --alpha 0.4 --overflow reject --drop-penalty 10"
 
@@ -145,8 +146,7 @@ def test_the_lp_frequencies_below_the_tolerance_do_not_steer() -> None:
     assert not answer.resolved[150:].any() and answer.resolved[:100].all()
 
 
-def test_a_failed_check_sets_the_lp_aside_with_a_warning(monkeypatch: pytest.MonkeyPatch
-                                                        ) -> None:
+def test_a_failed_check_sets_the_lp_aside_with_a_warning(monkeypatch: pytest.MonkeyPatch) -> None:
     from qgreedyucb.solve import lp as lp_module
 
     mdp = QueueSystem(buffer=40, batch=5, max_tx=10, alpha=0.4).mdp()
@@ -159,8 +159,9 @@ def test_a_failed_check_sets_the_lp_aside_with_a_warning(monkeypatch: pytest.Mon
         return replace(answer, objective=answer.objective * (1 + 1e-6))
 
     # the module, not the function of the same name that the package exports
-    monkeypatch.setattr(importlib.import_module("qgreedyucb.solve.solve"),
-                        "occupation_program", off)
+    monkeypatch.setattr(
+        importlib.import_module("qgreedyucb.solve.solve"), "occupation_program", off
+    )
     with pytest.warns(QGreedyUCBWarning, match="set aside .* answered by the trade-off"):
         p1 = linear_program(mdp, power_budget=4.5)
     assert p1.method == "tradeoff" and p1.converged
@@ -199,34 +200,60 @@ def test_constrained_optimum_at_the_ends_and_on_a_corner() -> None:
 
 # --- property tests: PI = RVI = LP on P2, and P1 = the curve at 10 budgets ----------------
 
+
 def systems(max_buffer: int, max_tx: int, max_lam: float) -> st.SearchStrategy[QueueSystem]:
     """The paper's system, batch laws, Markov arrivals and a Markov channel, up to the sizes
     given."""
     paper = st.builds(
-        lambda b, m, c, alpha, lam: QueueSystem(buffer=m + 1 + b, batch=m, max_tx=m + c,
-                                                alpha=alpha, lam=lam),
-        st.integers(0, max_buffer), st.integers(1, 5), st.integers(0, max_tx - 5),
-        st.floats(0.05, 0.9), st.floats(0.0, max_lam))
+        lambda b, m, c, alpha, lam: QueueSystem(
+            buffer=m + 1 + b, batch=m, max_tx=m + c, alpha=alpha, lam=lam
+        ),
+        st.integers(0, max_buffer),
+        st.integers(1, 5),
+        st.integers(0, max_tx - 5),
+        st.floats(0.05, 0.9),
+        st.floats(0.0, max_lam),
+    )
+
     def batch_law(p: float) -> str:  # sums to 1 exactly
         half = round(p / 2, 4)
         return f"0:{1 - 2 * half!r},2:{half!r},5:{half!r}"
 
     laws = st.builds(
-        lambda b, c, lam, p: QueueSystem(buffer=6 + b, max_tx=5 + c, lam=lam,
-                                         arrivals=batch_law(p)),
-        st.integers(0, max_buffer), st.integers(0, max_tx - 5), st.floats(0.0, max_lam),
-        st.floats(0.1, 0.8))
+        lambda b, c, lam, p: QueueSystem(
+            buffer=6 + b, max_tx=5 + c, lam=lam, arrivals=batch_law(p)
+        ),
+        st.integers(0, max_buffer),
+        st.integers(0, max_tx - 5),
+        st.floats(0.0, max_lam),
+        st.floats(0.1, 0.8),
+    )
     channel = st.builds(
         lambda b, c, lam, stay: QueueSystem(
-            buffer=6 + b, max_tx=5 + c, lam=lam, arrivals="0:0.5,1:0.3,4:0.2",
-            channel_gains="1,0.5", channel_matrix=f"{stay:.3f},{1 - stay:.3f};0.3,0.7"),
-        st.integers(0, max_buffer // 2), st.integers(0, max_tx - 5), st.floats(0.0, max_lam),
-        st.floats(0.2, 0.9))
+            buffer=6 + b,
+            max_tx=5 + c,
+            lam=lam,
+            arrivals="0:0.5,1:0.3,4:0.2",
+            channel_gains="1,0.5",
+            channel_matrix=f"{stay:.3f},{1 - stay:.3f};0.3,0.7",
+        ),
+        st.integers(0, max_buffer // 2),
+        st.integers(0, max_tx - 5),
+        st.floats(0.0, max_lam),
+        st.floats(0.2, 0.9),
+    )
     markov = st.builds(
         lambda b, c, lam: QueueSystem(
-            buffer=6 + b, max_tx=5 + c, lam=lam, arrivals="0:0.9,5:0.1;0:0.4,5:0.6",
-            arrival_matrix="0.95,0.05;0.1,0.9"),
-        st.integers(0, max_buffer // 2), st.integers(0, max_tx - 5), st.floats(0.0, max_lam))
+            buffer=6 + b,
+            max_tx=5 + c,
+            lam=lam,
+            arrivals="0:0.9,5:0.1;0:0.4,5:0.6",
+            arrival_matrix="0.95,0.05;0.1,0.9",
+        ),
+        st.integers(0, max_buffer // 2),
+        st.integers(0, max_tx - 5),
+        st.floats(0.0, max_lam),
+    )
     return st.one_of(paper, laws, channel, markov)
 
 
@@ -241,8 +268,10 @@ def check_p2_agree(system: QueueSystem) -> None:
     for other in (lp, rvi):
         assert other.gain == pytest.approx(pi.gain, rel=1e-9, abs=1e-9)
         # the same policy's figures: delay and power of the one optimum (ties aside)
-        assert other.delay + system.lam * other.power + system.drop_penalty * other.drops \
+        assert (
+            other.delay + system.lam * other.power + system.drop_penalty * other.drops
             == pytest.approx(-pi.gain, rel=1e-9, abs=1e-9)
+        )
 
 
 def check_p1_agree(system: QueueSystem, budgets: int) -> None:
@@ -261,8 +290,9 @@ def check_p1_agree(system: QueueSystem, budgets: int) -> None:
         assert E * (1 - 1e-9) <= sol.power <= E * (1 + 1e-9)
         # read at the answer's power (E to rounding: the slope near the least power is 1e7)
         assert sol.cost == pytest.approx(curve_value(mdp, sol.power), rel=1e-8, abs=1e-9)
-        assert sol.cost == pytest.approx(curve_value(mdp, E), rel=1e-8,
-                                         abs=1e-9 + 1e-14 * (sol.multiplier or 0.0) * E)
+        assert sol.cost == pytest.approx(
+            curve_value(mdp, E), rel=1e-8, abs=1e-9 + 1e-14 * (sol.multiplier or 0.0) * E
+        )
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -291,8 +321,9 @@ def test_p1_is_the_curve_at_ten_budgets_on_large_random_systems(system: QueueSys
     check_p1_agree(system, budgets=10)
 
 
-SCAN = [(B, C) for B, C in [(100, 20), (150, 30), (200, 20), (200, 50), (300, 10), (300, 30),
-                            (100, 50)]]
+SCAN = [
+    (B, C) for B, C in [(100, 20), (150, 30), (200, 20), (200, 50), (300, 10), (300, 30), (100, 50)]
+]
 
 
 @pytest.mark.slow

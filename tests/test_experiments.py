@@ -65,13 +65,22 @@ def test_expansion_and_content_ids(tmp_path: Path) -> None:
     exp = load_experiment(write(tmp_path, BASE))
     assert len(exp.runs) == 2 * (1 + 2) * 2  # alphas x (settings) x seeds
     assert len({r.id for r in exp.runs}) == len(exp.runs)
-    other = load_experiment(write(tmp_path, BASE.replace('name = "t"', 'name = "other"')
-                                  .replace("seeds = 2", "seeds = 3"), "b.toml"))
+    other = load_experiment(
+        write(
+            tmp_path,
+            BASE.replace('name = "t"', 'name = "other"').replace("seeds = 2", "seeds = 3"),
+            "b.toml",
+        )
+    )
     assert {r.id for r in exp.runs} <= {r.id for r in other.runs}
     # Defaults written out or left implicit give the same run.
-    explicit = load_experiment(write(tmp_path, BASE.replace('name = "qgreedyucb"',
-                                                            'name = "qgreedyucb"\nsigma = 1.0'),
-                                     "c.toml"))
+    explicit = load_experiment(
+        write(
+            tmp_path,
+            BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nsigma = 1.0'),
+            "c.toml",
+        )
+    )
     assert {r.id for r in explicit.runs} == {r.id for r in exp.runs}
     assert exp.runs[0].name == "B6-M3-C3-a0.3-lam1_qgreedyucb_seed0"
 
@@ -79,35 +88,54 @@ def test_expansion_and_content_ids(tmp_path: Path) -> None:
 BAD = [
     ("colour = 1\n" + BASE, "colour: unknown key"),
     (BASE.replace("buffer = 6", "buffer = 6\nbufer = 3"), "system.bufer: unknown key"),
-    (BASE.replace("buffer = 6", 'buffer = "six"'), "system.buffer: must be an integer >= 2, "
-                                                   "got 'six'"),
-    (BASE.replace("alpha = [0.3, 0.4]", "alpha = [0.3, 1.4]"), "system.alpha: must lie in "
-                                                               "(0, 1], got 1.4"),
-    (BASE.replace('epsilon = [0.01, 0.1]', 'epsilon = [0.01, 1.5]'),
-     "algorithms[1].epsilon: must lie in [0, 1], got 1.5"),
-    (BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nsigma = -1'),
-     "algorithms[0].sigma: must be a finite number > 0, got -1"),
-    (BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nsigmaa = 1'),
-     "algorithms[0].sigmaa: unknown setting of qgreedyucb"),
-    (BASE.replace('name = "qlearning"', 'name = "qlurning"'),
-     "algorithms[1].name: unknown algorithm 'qlurning'"),
-    (BASE.replace("steps = 20_000", "steps = 0"),
-     "run.steps: must be a whole number from 1 to 1e+12, got 0"),
+    (
+        BASE.replace("buffer = 6", 'buffer = "six"'),
+        "system.buffer: must be an integer >= 2, got 'six'",
+    ),
+    (
+        BASE.replace("alpha = [0.3, 0.4]", "alpha = [0.3, 1.4]"),
+        "system.alpha: must lie in (0, 1], got 1.4",
+    ),
+    (
+        BASE.replace("epsilon = [0.01, 0.1]", "epsilon = [0.01, 1.5]"),
+        "algorithms[1].epsilon: must lie in [0, 1], got 1.5",
+    ),
+    (
+        BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nsigma = -1'),
+        "algorithms[0].sigma: must be a finite number > 0, got -1",
+    ),
+    (
+        BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nsigmaa = 1'),
+        "algorithms[0].sigmaa: unknown setting of qgreedyucb",
+    ),
+    (
+        BASE.replace('name = "qlearning"', 'name = "qlurning"'),
+        "algorithms[1].name: unknown algorithm 'qlurning'",
+    ),
+    (
+        BASE.replace("steps = 20_000", "steps = 0"),
+        "run.steps: must be a whole number from 1 to 1e+12, got 0",
+    ),
     (BASE.replace("steps = 20_000", 'steps = "many"'), "run.steps: must be a whole number"),
     (BASE.replace("seeds = 2", "seeds = 2\nworkers = 4"), "run.workers: unknown key"),
-    (BASE.replace("alpha = [0.3, 0.4]", "alpha = []"),
-     "system.alpha: an empty list sweeps nothing"),
+    (
+        BASE.replace("alpha = [0.3, 0.4]", "alpha = []"),
+        "system.alpha: an empty list sweeps nothing",
+    ),
     (BASE.replace("[run]\nsteps = 20_000\nseeds = 2\n", ""), "run: missing"),
     (BASE.replace("max_tx = 3", "max_tx = 2"), "overflow='drop'"),
-    (BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nreference = 9'),
-     "algorithms[0].reference: must be a state of the system, 0..6, got 9"),
+    (
+        BASE.replace('name = "qgreedyucb"', 'name = "qgreedyucb"\nreference = 9'),
+        "algorithms[0].reference: must be a state of the system, 0..6, got 9",
+    ),
     (BASE + "\n[oops", "not valid TOML"),
 ]
 
 
 @pytest.mark.parametrize(("text", "message"), BAD)
 def test_bad_experiment_files_are_refused_with_their_key_path(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
     path = write(tmp_path, text)
     with pytest.raises(ExperimentError) as info:
         load_experiment(path)
@@ -162,18 +190,35 @@ def test_corrupt_or_truncated_folders_are_detected_and_recomputed(tmp_path: Path
     pd.testing.assert_frame_equal(reference, numbers(tmp_path / "r"))
 
 
-KILL = BASE.replace("alpha = [0.3, 0.4]", "alpha = 0.4").replace(
-    "steps = 20_000", "steps = 8_000_000").replace("seeds = 2", "seeds = 4")
+KILL = (
+    BASE.replace("alpha = [0.3, 0.4]", "alpha = 0.4")
+    .replace("steps = 20_000", "steps = 8_000_000")
+    .replace("seeds = 2", "seeds = 4")
+)
 
 
 def test_sigkill_leaves_no_partial_run_and_rerun_completes(tmp_path: Path) -> None:
     path = write(tmp_path, KILL)
     exp = load_experiment(path)
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "qgreedyucb.cli", "run", str(path),
-                             "--out", str(out), "--workers", "1", "--no-progress",
-                             "--no-plots"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "qgreedyucb.cli",
+            "run",
+            str(path),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--no-progress",
+            "--no-plots",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     store = ResultStore(out)
     deadline = time.time() + 120
     while time.time() < deadline and len(store.scan()[0]) < 2:
@@ -203,26 +248,35 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
 
     ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
     try:
-        run_experiment(exp, tmp_path / "ray", backend="ray", workers=2, progress=False,
-                       temp_dir=ray_tmp)
+        run_experiment(
+            exp, tmp_path / "ray", backend="ray", workers=2, progress=False, temp_dir=ray_tmp
+        )
         # the session stays up for the next experiment, which reuses it
         assert ray.is_initialized()
         context = ray.get_runtime_context
         session = context().get_node_id(), context().get_job_id()
-        run_experiment(exp, tmp_path / "ray2", backend="ray", workers=2, progress=False,
-                       temp_dir=ray_tmp)
+        run_experiment(
+            exp, tmp_path / "ray2", backend="ray", workers=2, progress=False, temp_dir=ray_tmp
+        )
         assert (context().get_node_id(), context().get_job_id()) == session
         # other settings: the session this toolkit started is replaced
-        run_experiment(exp, tmp_path / "ray1", backend="ray", workers=1, progress=False,
-                       temp_dir=ray_tmp)
+        run_experiment(
+            exp, tmp_path / "ray1", backend="ray", workers=1, progress=False, temp_dir=ray_tmp
+        )
         assert ray.cluster_resources()["CPU"] == 1
         # a session the caller started is used as it is, never stopped or replaced
         ray.shutdown()
-        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False, _temp_dir=ray_tmp)
+        ray.init(
+            num_cpus=1,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+            _temp_dir=ray_tmp,
+        )
         theirs = context().get_node_id()
-        run_experiment(exp, tmp_path / "theirs", backend="ray", workers=2, progress=False,
-                       temp_dir=ray_tmp)
+        run_experiment(
+            exp, tmp_path / "theirs", backend="ray", workers=2, progress=False, temp_dir=ray_tmp
+        )
         assert ray.is_initialized() and context().get_node_id() == theirs
         assert ray.cluster_resources()["CPU"] == 1
         # with a Ray session up, process pools spawn instead of forking Ray's threads
@@ -269,22 +323,31 @@ def test_bootstrap_interval_covers_the_mean() -> None:
 
 
 def test_summarize_and_paired_on_hand_made_results() -> None:
-    runs = pd.DataFrame({
-        "id": ["a0", "a1", "b0", "b1"], "system": "S", "settings": "{}",
-        "algorithm": ["qgreedyucb", "qgreedyucb", "qlearning", "qlearning"],
-        "variant": ["qgreedyucb", "qgreedyucb", "qlearning", "qlearning"],
-        "group": ["ga", "ga", "gb", "gb"], "pairing": "p",
-        "seed": [0, 1, 0, 1], "steps": 1000,
-        "final_average_reward": [-1.0, -3.0, -2.0, -2.0],
-        "policy_regret": [0.0, 0.5, 0.0, 0.0], "optimal": [True, False, True, True],
-        "converged_at": pd.array([100, None, 10, 1000], dtype="Int64"),
-        "optimal_gain": -1.0,
-    })
-    checkpoints = pd.DataFrame({
-        "id": ["a0", "a0", "a1", "a1", "b0", "b0", "b1", "b1"],
-        "t": [100, 1000] * 4,
-        "regret": [1.0, 2.0, 3.0, 4.0, 2.0, 4.0, 6.0, 8.0],
-    })
+    runs = pd.DataFrame(
+        {
+            "id": ["a0", "a1", "b0", "b1"],
+            "system": "S",
+            "settings": "{}",
+            "algorithm": ["qgreedyucb", "qgreedyucb", "qlearning", "qlearning"],
+            "variant": ["qgreedyucb", "qgreedyucb", "qlearning", "qlearning"],
+            "group": ["ga", "ga", "gb", "gb"],
+            "pairing": "p",
+            "seed": [0, 1, 0, 1],
+            "steps": 1000,
+            "final_average_reward": [-1.0, -3.0, -2.0, -2.0],
+            "policy_regret": [0.0, 0.5, 0.0, 0.0],
+            "optimal": [True, False, True, True],
+            "converged_at": pd.array([100, None, 10, 1000], dtype="Int64"),
+            "optimal_gain": -1.0,
+        }
+    )
+    checkpoints = pd.DataFrame(
+        {
+            "id": ["a0", "a0", "a1", "a1", "b0", "b0", "b1", "b1"],
+            "t": [100, 1000] * 4,
+            "regret": [1.0, 2.0, 3.0, 4.0, 2.0, 4.0, 6.0, 8.0],
+        }
+    )
     s = summarize(runs, checkpoints).set_index(["algorithm", "metric", "t"])
     assert s.loc[("qgreedyucb", "final_average_reward", 1000), "mean"] == -2.0
     assert s.loc[("qgreedyucb", "fraction_optimal", 1000), "mean"] == 0.5
@@ -318,9 +381,14 @@ def test_results_and_plot_commands(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 def test_parse_experiment_from_a_table() -> None:
-    exp = parse_experiment({"system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
-                            "algorithms": [{"name": "arl", "beta": [0.01, 0.1]}],
-                            "run": {"steps": 1e3, "seeds": 1}}, "inline")
+    exp = parse_experiment(
+        {
+            "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+            "algorithms": [{"name": "arl", "beta": [0.01, 0.1]}],
+            "run": {"steps": 1e3, "seeds": 1},
+        },
+        "inline",
+    )
     assert len(exp.runs) == 2 and exp.runs[0].steps == 1000
 
 

@@ -37,8 +37,9 @@ def test_coupled_regret_of_a_fixed_policy_grows_at_its_gain_gap() -> None:
     policy = [0, 1, 1, 1, 1, 1, 1, 2, 3, 4, 5, 5, 5]
     gap = policy_iteration(mdp).gain - evaluate(mdp, np.array(policy)).gain
     steps = 2_000_000
-    trace = run(mdp, "fixed", make_settings("fixed", policy=",".join(map(str, policy))),
-                steps=steps, seed=1)
+    trace = run(
+        mdp, "fixed", make_settings("fixed", policy=",".join(map(str, policy))), steps=steps, seed=1
+    )
     assert trace.final_coupled_regret / steps == pytest.approx(gap, rel=0.05)
     assert list(trace.greedy[-1]) == policy and trace.converged_at is None
 
@@ -47,8 +48,10 @@ def test_same_seed_same_arrivals_for_every_learner() -> None:
     """The shadow optimal policy sees the same arrivals whatever the learner does, so its
     reward sum does not depend on the learner."""
     mdp = B12.mdp()
-    sums = {name: Run(mdp, name, steps=50_000, seed=7).run().state["shadow_sum"]
-            for name in ("qgreedyucb", "qlearning", "fixed")}
+    sums = {
+        name: Run(mdp, name, steps=50_000, seed=7).run().state["shadow_sum"]
+        for name in ("qgreedyucb", "qlearning", "fixed")
+    }
     assert len(set(sums.values())) == 1
 
 
@@ -57,49 +60,106 @@ def test_the_shared_law_shortcut_gives_the_same_numbers(monkeypatch: pytest.Monk
 
     # the paper's system, and a general one whose rows have zero-probability outcomes
     # between positive ones (the channel never leaves state 0 for 1)
-    for mdp in (QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp(),
-                QueueSystem(10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5",
-                            channel_matrix="1,0;0.3,0.7").mdp()):
+    for mdp in (
+        QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp(),
+        QueueSystem(
+            10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5", channel_matrix="1,0;0.3,0.7"
+        ).mdp(),
+    ):
         fast = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
         real = runner.make_advance
         with monkeypatch.context() as m:
-            m.setattr(runner, "make_advance",
-                      lambda act, update, shared, gaps, recipe=None, real=real:
-                      real(act, update, False, gaps))
+            m.setattr(
+                runner,
+                "make_advance",
+                lambda act, update, shared, gaps, recipe=None, real=real: real(
+                    act, update, False, gaps
+                ),
+            )
             slow = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
         np.testing.assert_array_equal(fast.coupled_regret, slow.coupled_regret)
         assert fast.final_coupled_regret != 0
 
 
-@pytest.mark.parametrize(("policy", "message"), [
-    ("0,1,x", "policy='0,1,x': must be 'optimal' or integers separated by commas"),
-    ("0,1,2", "has 3 actions; the system has 13 states"),
-    ("5,1,2,2,2,2,3,3,3,3,4,4,5", "action 5 is not valid in state 0; allowed there: [0]"),
-])
+@pytest.mark.parametrize(
+    ("policy", "message"),
+    [
+        ("0,1,x", "policy='0,1,x': must be 'optimal' or integers separated by commas"),
+        ("0,1,2", "has 3 actions; the system has 13 states"),
+        ("5,1,2,2,2,2,3,3,3,3,4,4,5", "action 5 is not valid in state 0; allowed there: [0]"),
+    ],
+)
 def test_bad_fixed_policies_are_refused(policy: str, message: str) -> None:
     with pytest.raises(QGreedyUCBError, match=message.replace("[", r"\[").replace("]", r"\]")):
         Run(B12.mdp(), "fixed", make_settings("fixed", policy=policy), steps=10)
 
 
 def test_learn_json_has_coupled_regret_per_run_and_checkpoint(
-        capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["learn", "--algo", "fixed", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4",
-                 "--steps", "1e4", "--seeds", "2", "--no-progress", "--json"]) == 0
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert (
+        main(
+            [
+                "learn",
+                "--algo",
+                "fixed",
+                "-B",
+                "6",
+                "-M",
+                "3",
+                "-C",
+                "3",
+                "--alpha",
+                "0.4",
+                "--steps",
+                "1e4",
+                "--seeds",
+                "2",
+                "--no-progress",
+                "--json",
+            ]
+        )
+        == 0
+    )
     data = json.loads(capsys.readouterr().out)
     for r in data["runs"]:
         assert r["coupled_regret"] == 0.0
         assert r["checkpoints"]["coupled_regret"] == [0.0] * len(r["checkpoints"]["t"])
-    assert main(["learn", "--algo", "fixed", "--policy", "0,1,2", "-B", "6", "-M", "3", "-C",
-                 "3", "--alpha", "0.4", "--steps", "10"]) == 2
+    assert (
+        main(
+            [
+                "learn",
+                "--algo",
+                "fixed",
+                "--policy",
+                "0,1,2",
+                "-B",
+                "6",
+                "-M",
+                "3",
+                "-C",
+                "3",
+                "--alpha",
+                "0.4",
+                "--steps",
+                "10",
+            ]
+        )
+        == 2
+    )
 
 
 def test_store_summary_and_paired_comparisons_carry_both_regrets(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
-    path.write_text('name = "c"\n[system]\nbuffer = 6\nbatch = 3\nmax_tx = 3\nalpha = 0.4\n'
-                    '[[algorithms]]\nname = "qgreedyucb"\n[[algorithms]]\nname = "fixed"\n'
-                    '[run]\nsteps = 10_000\nseeds = 3\n')
-    assert main(["run", str(path), "--out", str(tmp_path / "r"), "--no-progress",
-                 "--workers", "1"]) == 0
+    path.write_text(
+        'name = "c"\n[system]\nbuffer = 6\nbatch = 3\nmax_tx = 3\nalpha = 0.4\n'
+        '[[algorithms]]\nname = "qgreedyucb"\n[[algorithms]]\nname = "fixed"\n'
+        "[run]\nsteps = 10_000\nseeds = 3\n"
+    )
+    assert (
+        main(["run", str(path), "--out", str(tmp_path / "r"), "--no-progress", "--workers", "1"])
+        == 0
+    )
     runs, checkpoints = load_results(tmp_path / "r")
     assert {"regret", "coupled_regret"} <= set(checkpoints.columns)
     assert (runs.loc[runs["algorithm"] == "fixed", "coupled_regret"] == 0).all()
@@ -118,9 +178,15 @@ def test_store_summary_and_paired_comparisons_carry_both_regrets(tmp_path: Path)
 
 
 def test_a_run_folder_from_before_coupled_regret_is_outdated_not_mixed(tmp_path: Path) -> None:
-    exp = parse_experiment({
-        "name": "c", "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
-        "algorithms": [{"name": "qlearning"}], "run": {"steps": 1000, "seeds": 1}}, "c.toml")
+    exp = parse_experiment(
+        {
+            "name": "c",
+            "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+            "algorithms": [{"name": "qlearning"}],
+            "run": {"steps": 1000, "seeds": 1},
+        },
+        "c.toml",
+    )
     run_experiment(exp, tmp_path / "r", workers=1, progress=False)
     folder = next((tmp_path / "r" / "runs").iterdir())
     summary = json.loads((folder / "summary.json").read_text())
@@ -163,29 +229,37 @@ def test_structure_learners_refuse_a_system_without_exogenous_outcomes() -> None
             Run(tiny_mdp(), name, steps=10)
 
 
-@pytest.mark.parametrize(("name", "values", "message"), [
-    ("certainty", {"prior": 0}, "prior=0: must be a finite number > 0"),
-    ("certainty", {"moved": 2.0}, r"moved=2.0: must lie in \(0, 1\]"),
-    ("certainty", {"delta": 1.0}, r"delta=1.0: must lie in \(0, 1\)"),
-    ("certainty", {"tol": 0.0}, "tol=0.0: must be a finite number > 0"),
-    ("certainty", {"optimism": "maybe"}, "optimism='maybe': allowed: 'none', 'pessimistic'"),
-    ("pds", {"phi": -1.0}, "phi=-1.0: must be a finite number > 0"),
-    ("pds", {"virtual": "yes"}, "virtual='yes': allowed: 'on', 'off'"),
-    ("pds", {"reference": -1}, "reference=-1: must be a post-decision state index >= 0"),
-])
-def test_bad_settings_of_new_learners_get_one_line_errors(name: str, values: dict,
-                                                          message: str) -> None:
+@pytest.mark.parametrize(
+    ("name", "values", "message"),
+    [
+        ("certainty", {"prior": 0}, "prior=0: must be a finite number > 0"),
+        ("certainty", {"moved": 2.0}, r"moved=2.0: must lie in \(0, 1\]"),
+        ("certainty", {"delta": 1.0}, r"delta=1.0: must lie in \(0, 1\)"),
+        ("certainty", {"tol": 0.0}, "tol=0.0: must be a finite number > 0"),
+        ("certainty", {"optimism": "maybe"}, "optimism='maybe': allowed: 'none', 'pessimistic'"),
+        ("pds", {"phi": -1.0}, "phi=-1.0: must be a finite number > 0"),
+        ("pds", {"virtual": "yes"}, "virtual='yes': allowed: 'on', 'off'"),
+        ("pds", {"reference": -1}, "reference=-1: must be a post-decision state index >= 0"),
+    ],
+)
+def test_bad_settings_of_new_learners_get_one_line_errors(
+    name: str, values: dict, message: str
+) -> None:
     with pytest.raises(QGreedyUCBError, match=message):
         make_settings(name, **values)
 
 
 def test_pds_reference_must_be_a_post_decision_state() -> None:
-    with pytest.raises(QGreedyUCBError, match=r"reference=9: must be a post-decision state "
-                                              r"of the system, 0..3"):
+    with pytest.raises(
+        QGreedyUCBError,
+        match=r"reference=9: must be a post-decision state "
+        r"of the system, 0..3",
+    ):
         Run(B6.mdp(), "pds", make_settings("pds", reference=9), steps=10)
 
 
 # --- the paper's ARL: reward-rate rules, by hand --------------------------------------------
+
 
 def test_arl_reward_rate_rules_three_steps_by_hand() -> None:
     from test_house import g, replay
@@ -200,16 +274,16 @@ def test_arl_reward_rate_rules_three_steps_by_hand() -> None:
     q01, rho = g(1) * td, rho + beta * td
     td = -2.0 - rho + 0.0 - 0.0
     rho += beta * td
-    q01 += g(2) * (-1.0 - rho + 0.0 - q01)        # not greedy: rho stays
+    q01 += g(2) * (-1.0 - rho + 0.0 - q01)  # not greedy: rho stays
     assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and sc[0] == pytest.approx(rho, rel=1e-14)
 
     Q, _, sc = replay("arl", rho="mean", **pinned)
     q01 = g(1) * (-1.0 - 0.0)
-    rho = -1.0                                     # mean of the greedy rewards: -1
-    rho = (-1.0 - 2.0) / 2                         # then -1 and -2
+    rho = -1.0  # mean of the greedy rewards: -1
+    rho = (-1.0 - 2.0) / 2  # then -1 and -2
     q01 += g(2) * (-1.0 - rho + 0.0 - q01)
     assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and sc[0] == pytest.approx(rho, rel=1e-14)
-    assert sc[1] == 2                              # two greedy steps counted
+    assert sc[1] == 2  # two greedy steps counted
 
     Q, _, sc = replay("arl", pin="off", **pinned)  # every step, and Q(1, 0) learns too
     rho = 0.0
@@ -225,6 +299,7 @@ def test_arl_reward_rate_rules_three_steps_by_hand() -> None:
 
 # --- generic learners with regret guarantees and their planner ------------------------------
 
+
 def test_value_iteration_on_the_true_model_finds_the_exact_optimum() -> None:
     from qgreedyucb.learn.kernel import valid_lists
     from qgreedyucb.learn.planning import value_iteration
@@ -234,17 +309,34 @@ def test_value_iteration_on_the_true_model_finds_the_exact_optimum() -> None:
         S, A = mdp.valid.shape
         dense = np.zeros((S, A, S))  # the same law over successor states (K = S)
         for k in range(mdp.next_state.shape[2]):
-            np.add.at(dense, (np.arange(S)[:, None], np.arange(A)[None, :],
-                              mdp.next_state[:, :, k]), mdp.next_prob[:, :, k])
+            np.add.at(
+                dense,
+                (np.arange(S)[:, None], np.arange(A)[None, :], mdp.next_state[:, :, k]),
+                mdp.next_prob[:, :, k],
+            )
         succ = np.broadcast_to(np.arange(S), (S, A, S)).copy()
         valid, n_valid = valid_lists(mdp.valid)
         policy = np.zeros(S, dtype=np.int64)
         for sign, identity in ((0, True), (1, True), (-1, False)):  # radius 0: all the same
             h = np.zeros(S)
-            gain, _ = value_iteration(succ, dense, mdp.reward, np.zeros((S, A)), sign,
-                                      identity, valid, n_valid, h, np.zeros(S),
-                                      np.zeros(S, dtype=np.int64), np.zeros(S), policy, 0.5,
-                                      1e-10, 100_000)
+            gain, _ = value_iteration(
+                succ,
+                dense,
+                mdp.reward,
+                np.zeros((S, A)),
+                sign,
+                identity,
+                valid,
+                n_valid,
+                h,
+                np.zeros(S),
+                np.zeros(S, dtype=np.int64),
+                np.zeros(S),
+                policy,
+                0.5,
+                1e-10,
+                100_000,
+            )
             exact = policy_iteration(mdp)
             assert gain == pytest.approx(exact.gain, abs=1e-8)
             assert evaluate(mdp, policy).gain == pytest.approx(exact.gain, abs=1e-9)
@@ -261,8 +353,9 @@ def test_optimism_moves_mass_to_the_best_successor_within_the_radius() -> None:
     best = _continuation(0, 0, h, succ, prob, 0.4, 1, True, order, np.zeros(3))
     assert best == pytest.approx(0.5 * 0 + 0.4 * 5 + 0.1 * -3)
     # pessimism: +0.2 on the worst (2), taken from the best first (1): (0.5, 0.0, 0.5)
-    worst = _continuation(0, 0, h, succ, prob, 0.4, -1, False, np.zeros(3, dtype=np.int64),
-                          np.zeros(3))
+    worst = _continuation(
+        0, 0, h, succ, prob, 0.4, -1, False, np.zeros(3, dtype=np.int64), np.zeros(3)
+    )
     assert worst == pytest.approx(0.5 * 0 + 0.0 * 5 + 0.5 * -3)
     # a radius of 2 or more: all the mass on the best successor
     assert _continuation(0, 0, h, succ, prob, 2.5, 1, True, order, np.zeros(3)) == 5.0
@@ -278,28 +371,47 @@ def test_generic_learners_run_and_improve_on_b6(name: str) -> None:
     assert late.greedy_gain[-1] >= policy_iteration(mdp).gain - 0.5
 
 
-@pytest.mark.parametrize(("name", "values", "message"), [
-    ("ucrl2", {"delta": 0.0}, r"delta=0.0: must lie in \(0, 1\)"),
-    ("ucrl2", {"reward_range": -1.0}, "reward_range=-1.0: must be a finite number >= 0"),
-    ("psrl", {"prior": 0.0}, "prior=0.0: must be a finite number > 0"),
-    ("psrl", {"tol": -1.0}, "tol=-1.0: must be a finite number > 0"),
-    ("optimistic_q", {"gamma": 1.0}, r"gamma=1.0: must lie in \(0, 1\)"),
-    ("optimistic_q", {"c": 0.0}, "c=0.0: must be a finite number > 0"),
-])
-def test_bad_settings_of_generic_learners_get_one_line_errors(name: str, values: dict,
-                                                              message: str) -> None:
+@pytest.mark.parametrize(
+    ("name", "values", "message"),
+    [
+        ("ucrl2", {"delta": 0.0}, r"delta=0.0: must lie in \(0, 1\)"),
+        ("ucrl2", {"reward_range": -1.0}, "reward_range=-1.0: must be a finite number >= 0"),
+        ("psrl", {"prior": 0.0}, "prior=0.0: must be a finite number > 0"),
+        ("psrl", {"tol": -1.0}, "tol=-1.0: must be a finite number > 0"),
+        ("optimistic_q", {"gamma": 1.0}, r"gamma=1.0: must lie in \(0, 1\)"),
+        ("optimistic_q", {"c": 0.0}, "c=0.0: must be a finite number > 0"),
+    ],
+)
+def test_bad_settings_of_generic_learners_get_one_line_errors(
+    name: str, values: dict, message: str
+) -> None:
     with pytest.raises(QGreedyUCBError, match=message):
         make_settings(name, **values)
 
 
 # --- the frontier command ---------------------------------------------------------------------
 
-def test_frontier_command_writes_its_table_and_resumes(tmp_path: Path,
-                                                       capsys: pytest.CaptureFixture[str]
-                                                       ) -> None:
-    args = ["frontier", "--out", str(tmp_path / "f"), "--steps", "1e3", "--seeds", "2",
-            "--system", "B12", "--learner", "qgreedyucb", "--learner", "certainty",
-            "--no-progress", "--json"]
+
+def test_frontier_command_writes_its_table_and_resumes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = [
+        "frontier",
+        "--out",
+        str(tmp_path / "f"),
+        "--steps",
+        "1e3",
+        "--seeds",
+        "2",
+        "--system",
+        "B12",
+        "--learner",
+        "qgreedyucb",
+        "--learner",
+        "certainty",
+        "--no-progress",
+        "--json",
+    ]
     assert main(args) == 0
     data = json.loads(capsys.readouterr().out)
     assert [r["learner"] for r in data["rows"]] == ["qgreedyucb", "certainty"]
@@ -329,14 +441,29 @@ def test_an_exogenous_structure_that_does_not_fit_the_arrays_is_refused() -> Non
 
     mdp = B6.mdp()
     assert mdp.exogenous is not None
-    fields = {k: getattr(mdp, k) for k in ("valid", "next_state", "next_prob", "delay", "power",
-                                           "drops", "lam", "drop_penalty", "start_state")}
+    fields = {
+        k: getattr(mdp, k)
+        for k in (
+            "valid",
+            "next_state",
+            "next_prob",
+            "delay",
+            "power",
+            "drops",
+            "lam",
+            "drop_penalty",
+            "start_state",
+        )
+    }
     post = mdp.exogenous.post.copy()
     post[3, 1] = 0  # q=3 sending 1 leaves 2, not 0
     with pytest.raises(QGreedyUCBError, match="post-decision state 0 disagree"):
         TabularMDP(**fields, exogenous=Exogenous(mdp.exogenous.law, post, ("a", "b")))
-    with pytest.raises(QGreedyUCBError, match=r"next_prob\[0, 0\] = \[0.6, 0.4\] is not the "
-                                              r"law \[0.5, 0.5\]"):
+    with pytest.raises(
+        QGreedyUCBError,
+        match=r"next_prob\[0, 0\] = \[0.6, 0.4\] is not the "
+        r"law \[0.5, 0.5\]",
+    ):
         TabularMDP(**fields, exogenous=dc_replace(mdp.exogenous, law=np.array([0.5, 0.5])))
 
 
@@ -346,10 +473,17 @@ def test_with_weights_keeps_the_post_decision_tables_right() -> None:
         fast = mdp.with_weights(lam, weight)
         from qgreedyucb.mdp import TabularMDP
 
-        checked = TabularMDP(valid=fast.valid, next_state=fast.next_state,
-                             next_prob=fast.next_prob, delay=fast.delay, power=fast.power,
-                             drops=fast.drops, lam=fast.lam, drop_penalty=fast.drop_penalty,
-                             exogenous=mdp.exogenous)
+        checked = TabularMDP(
+            valid=fast.valid,
+            next_state=fast.next_state,
+            next_prob=fast.next_prob,
+            delay=fast.delay,
+            power=fast.power,
+            drops=fast.drops,
+            lam=fast.lam,
+            drop_penalty=fast.drop_penalty,
+            exogenous=mdp.exogenous,
+        )
         for a, b in zip(fast.post_decision(), checked.post_decision(), strict=True):
             np.testing.assert_allclose(a, b)
 

@@ -28,14 +28,27 @@ from qgreedyucb.solve import (
 from qgreedyucb.solve.rvi import relative_value_iteration
 from qgreedyucb.solve.structure import optimal_action_sets, policy_structure
 
-MARKOV = dict(buffer=10, max_tx=6, arrivals="0:0.9,5:0.1;0:0.3,5:0.7",
-              arrival_matrix="0.95,0.05;0.1,0.9", channel_gains="1,0.5",
-              channel_matrix="0.9,0.1;0.3,0.7")
+MARKOV = dict(
+    buffer=10,
+    max_tx=6,
+    arrivals="0:0.9,5:0.1;0:0.3,5:0.7",
+    arrival_matrix="0.95,0.05;0.1,0.9",
+    channel_gains="1,0.5",
+    channel_matrix="0.9,0.1;0.3,0.7",
+)
 
 
-def dense_model(buffer: int, max_tx: int, sizes: list[int], pmfs: list[list[float]],
-                pz: list[list[float]], gains: list[float], ph: list[list[float]],
-                lam: float, overflow: str = "error") -> tuple[np.ndarray, ...]:
+def dense_model(
+    buffer: int,
+    max_tx: int,
+    sizes: list[int],
+    pmfs: list[list[float]],
+    pz: list[list[float]],
+    gains: list[float],
+    ph: list[list[float]],
+    lam: float,
+    overflow: str = "error",
+) -> tuple[np.ndarray, ...]:
     """P[s, c, s'] and cost[s, c] of the general system, slot by slot (the issue's text)."""
     Z, K = len(pmfs), len(gains)
     S, A = (buffer + 1) * K * Z, max_tx + 1
@@ -43,8 +56,7 @@ def dense_model(buffer: int, max_tx: int, sizes: list[int], pmfs: list[list[floa
     pi = np.ones(Z) / Z
     for _ in range(20000):
         pi = pi @ np.array(pz)
-    mu = sum(pi[z] * sum(b * p for b, p in zip(sizes, pmfs[z], strict=True))
-             for z in range(Z))
+    mu = sum(pi[z] * sum(b * p for b, p in zip(sizes, pmfs[z], strict=True)) for z in range(Z))
     top = max(b for i, b in enumerate(sizes) if any(pm[i] > 0 for pm in pmfs))
     P = np.zeros((S, A, S))
     cost = np.full((S, A), np.inf)
@@ -79,8 +91,16 @@ def dense_gain(P: np.ndarray, cost: np.ndarray, policy: np.ndarray) -> float:
 def test_the_model_matches_a_dense_build_slot_by_slot() -> None:
     system = QueueSystem(**MARKOV, lam=0.7)
     mdp = system.mdp()
-    P, cost = dense_model(10, 6, [0, 5], [[0.9, 0.1], [0.3, 0.7]], [[0.95, 0.05], [0.1, 0.9]],
-                          [1.0, 0.5], [[0.9, 0.1], [0.3, 0.7]], lam=0.7)
+    P, cost = dense_model(
+        10,
+        6,
+        [0, 5],
+        [[0.9, 0.1], [0.3, 0.7]],
+        [[0.95, 0.05], [0.1, 0.9]],
+        [1.0, 0.5],
+        [[0.9, 0.1], [0.3, 0.7]],
+        lam=0.7,
+    )
     S, A = mdp.valid.shape
     assert S == 11 * 2 * 2 and np.array_equal(mdp.valid, np.isfinite(cost))
     ours = np.zeros((S, A, S))
@@ -100,13 +120,22 @@ def test_the_papers_system_through_the_general_flags_is_bit_identical() -> None:
     old = QueueSystem(12, 5, 5, 0.4)
     new = QueueSystem(12, max_tx=5, arrivals="0:0.6,5:0.4")
     a, b = old.mdp(), new.mdp()
-    for name in ("valid", "next_state", "next_prob", "delay", "power", "drops",
-                 "next_reward", "reward"):
+    for name in (
+        "valid",
+        "next_state",
+        "next_prob",
+        "delay",
+        "power",
+        "drops",
+        "next_reward",
+        "reward",
+    ):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     for algo in ("qgreedyucb", "certainty", "pds", "qlearning"):
         ta, tb = run(a, algo, steps=20_000, seed=4), run(b, algo, steps=20_000, seed=4)
         assert np.array_equal(ta.regret, tb.regret) and np.array_equal(
-            ta.coupled_regret, tb.coupled_regret), algo
+            ta.coupled_regret, tb.coupled_regret
+        ), algo
     # a channel of one state of gain 1, given explicitly, is the fixed channel
     one = QueueSystem(12, 5, 5, 0.4, channel_gains=[1.0], channel_matrix=[[1.0]]).mdp()
     assert np.array_equal(one.next_reward, a.next_reward)
@@ -114,8 +143,9 @@ def test_the_papers_system_through_the_general_flags_is_bit_identical() -> None:
 
 def test_a_channel_whose_states_are_all_alike_gives_the_fixed_channel_answer() -> None:
     fixed = policy_iteration(QueueSystem(12, 5, 5, 0.4).mdp())
-    system = QueueSystem(12, 5, 5, 0.4, channel_gains="1,1,1",
-                         channel_matrix="0.2,0.5,0.3;0.6,0.2,0.2;0.1,0.1,0.8")
+    system = QueueSystem(
+        12, 5, 5, 0.4, channel_gains="1,1,1", channel_matrix="0.2,0.5,0.3;0.6,0.2,0.2;0.1,0.1,0.8"
+    )
     sol = policy_iteration(system.mdp())
     assert sol.gain == pytest.approx(fixed.gain, rel=1e-12)
     q, _, _ = system.state_parts(np.arange(system.n_states))
@@ -133,8 +163,7 @@ def test_every_solver_and_the_tradeoff_curve_work_on_the_general_system() -> Non
     curve = tradeoff_curve(mdp)
     assert len(curve) > 3
     for v in curve[1:-1:3]:  # each corner is the P1 optimum at its power
-        assert linear_program(mdp, power_budget=v.power).cost == pytest.approx(v.cost,
-                                                                               rel=1e-7)
+        assert linear_program(mdp, power_budget=v.power).cost == pytest.approx(v.cost, rel=1e-7)
 
 
 def test_every_learner_runs_on_the_general_system_and_certainty_learns_each_context() -> None:
@@ -156,7 +185,8 @@ def test_every_learner_runs_on_the_general_system_and_certainty_learns_each_cont
     fixed = run(mdp, "fixed", steps=50_000, seed=3)
     assert fixed.coupled_regret[-1] == 0.0
     assert run(mdp, "certainty", steps=200_000, seed=2).greedy_gain[-1] == pytest.approx(
-        policy_iteration(mdp).gain, rel=1e-3)
+        policy_iteration(mdp).gain, rel=1e-3
+    )
 
 
 def test_pds_applies_an_outcome_only_within_its_own_context() -> None:
@@ -172,8 +202,11 @@ def test_the_constrained_certainty_plans_on_each_contexts_law() -> None:
     system = QueueSystem(**{**MARKOV, "buffer": 20, "max_tx": 8})
     mdp = system.mdp()
     E = (least_power(mdp) + policy_iteration(mdp.with_weights(0.1)).power) / 2
-    trace = Run(mdp, "certainty", steps=1_000_000, seed=1,
-                budget=BudgetSettings(power_budget=E)).run().trace()
+    trace = (
+        Run(mdp, "certainty", steps=1_000_000, seed=1, budget=BudgetSettings(power_budget=E))
+        .run()
+        .trace()
+    )
     best = linear_program(mdp, power_budget=E)
     # the policy it follows at the end, evaluated exactly: on the budget, at the least delay
     # (10**6 slots; measured: within 0.5% and 0.8% on seeds 0-2)
@@ -183,8 +216,10 @@ def test_the_constrained_certainty_plans_on_each_contexts_law() -> None:
 
 def _walks(sets: np.ndarray) -> bool:
     """Brute force: some nondecreasing choice from the (n, A) sets exists."""
-    return any(all(x <= y for x, y in itertools.pairwise(choice))
-               for choice in itertools.product(*[np.flatnonzero(r) for r in sets]))
+    return any(
+        all(x <= y for x, y in itertools.pairwise(choice))
+        for choice in itertools.product(*[np.flatnonzero(r) for r in sets])
+    )
 
 
 def _random_system(rng: np.random.Generator) -> QueueSystem | None:
@@ -200,9 +235,13 @@ def _random_system(rng: np.random.Generator) -> QueueSystem | None:
         sizes = rng.choice(top + 1, size=min(top + 1, 3), replace=False)
         p = rng.dirichlet(np.ones(len(sizes)))
         pmfs.append([[int(b), float(x)] for b, x in zip(sizes, p / p.sum(), strict=True)])
-    kw: dict[str, object] = dict(buffer=B, max_tx=C, lam=float(rng.uniform(0.05, 3)),
-                                 arrivals=pmfs if Z > 1 else pmfs[0],
-                                 overflow="drop" if C < top else "error")
+    kw: dict[str, object] = dict(
+        buffer=B,
+        max_tx=C,
+        lam=float(rng.uniform(0.05, 3)),
+        arrivals=pmfs if Z > 1 else pmfs[0],
+        overflow="drop" if C < top else "error",
+    )
     if Z > 1:
         kw["arrival_matrix"] = stochastic(Z)
     if K > 1:
@@ -229,8 +268,9 @@ def test_structure_is_checked_exactly_on_random_small_systems() -> None:
         report = policy_structure(system, mdp)
         sets = optimal_action_sets(mdp, sol.bias)
         B, K, Z = system.buffer, system.n_channel, system.n_arrival_states
-        idx = system.state_index(*np.meshgrid(np.arange(B + 1), np.arange(K), np.arange(Z),
-                                              indexing="ij"))
+        idx = system.state_index(
+            *np.meshgrid(np.arange(B + 1), np.arange(K), np.arange(Z), indexing="ij")
+        )
         along_q = [idx[:, h, z] for h in range(K) for z in range(Z)]
         order = np.argsort(system.gains, kind="stable")
         along_g = [idx[q, order, z] for q in range(B + 1) for z in range(Z)]
@@ -252,15 +292,21 @@ def test_known_counterexamples_have_no_monotone_optimal_policy() -> None:
     rep = policy_structure(lumpy, mdp)["monotone_in_queue"]
     assert not rep["some_optimal_policy"] and rep["counterexample"]["at"]["queue"] == 3
     options = [mdp.valid_actions(s) for s in range(mdp.n_states)]
-    monotone = [p for p in itertools.product(*options)
-                if all(x <= y for x, y in itertools.pairwise(p))]
+    monotone = [
+        p for p in itertools.product(*options) if all(x <= y for x, y in itertools.pairwise(p))
+    ]
     assert max(evaluate(mdp, np.array(p)).gain for p in monotone) < best - 1e-6
 
     # channel state 2 (gain 0.77) mostly turns into the bad state 1 (gain 0.38): send more
     # there now than in the better state 0 (gain 0.84), whose future is good
-    channel = QueueSystem(3, max_tx=2, lam=1.99, arrivals="0:0.439,1:0.225,2:0.336",
-                          channel_gains="0.84,0.38,0.77",
-                          channel_matrix="0.753,0.065,0.182;0.064,0.906,0.03;0.039,0.635,0.326")
+    channel = QueueSystem(
+        3,
+        max_tx=2,
+        lam=1.99,
+        arrivals="0:0.439,1:0.225,2:0.336",
+        channel_gains="0.84,0.38,0.77",
+        channel_matrix="0.753,0.065,0.182;0.064,0.906,0.03;0.039,0.635,0.326",
+    )
     mdp = channel.mdp()
     best = policy_iteration(mdp).gain
     rep = policy_structure(channel, mdp)["monotone_in_gain"]
@@ -271,9 +317,13 @@ def test_known_counterexamples_have_no_monotone_optimal_policy() -> None:
     per_q = []
     for q in range(channel.buffer + 1):
         states = channel.state_index(q, order)
-        per_q.append([dict(zip(states.tolist(), c, strict=True)) for c in itertools.product(
-            *[mdp.valid_actions(int(s)) for s in states]) if all(
-            x <= y for x, y in itertools.pairwise(c))])
+        per_q.append(
+            [
+                dict(zip(states.tolist(), c, strict=True))
+                for c in itertools.product(*[mdp.valid_actions(int(s)) for s in states])
+                if all(x <= y for x, y in itertools.pairwise(c))
+            ]
+        )
     gains = []
     for combo in itertools.product(*per_q):
         policy = np.zeros(mdp.n_states, dtype=np.int64)
@@ -285,9 +335,22 @@ def test_known_counterexamples_have_no_monotone_optimal_policy() -> None:
 
 
 def test_solve_reports_structure_in_json(capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["solve", "-B", "10", "-C", "6", "--arrivals", MARKOV["arrivals"],
-            "--arrival-matrix", MARKOV["arrival_matrix"], "--channel-gains", "1,0.5",
-            "--channel-matrix", MARKOV["channel_matrix"], "--json"]
+    args = [
+        "solve",
+        "-B",
+        "10",
+        "-C",
+        "6",
+        "--arrivals",
+        MARKOV["arrivals"],
+        "--arrival-matrix",
+        MARKOV["arrival_matrix"],
+        "--channel-gains",
+        "1,0.5",
+        "--channel-matrix",
+        MARKOV["channel_matrix"],
+        "--json",
+    ]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["structure"]["monotone_in_queue"]["some_optimal_policy"] is True
@@ -305,42 +368,80 @@ def test_solve_reports_structure_in_json(capsys: pytest.CaptureFixture[str]) -> 
         assert general[key] == paper[key]
 
 
-@pytest.mark.parametrize(("flags", "text"), [
-    (["--arrivals", "0:0.6,5:0.3"], "arrivals='0:0.6,5:0.3': probabilities sum to 0.9"),
-    (["--arrivals", "0:0.5,-2:0.5"], "batch size '-2': must be an integer >= 0"),
-    (["--arrivals", "0:0.5,2.5:0.5"], "batch size '2.5': must be an integer >= 0"),
-    (["--arrivals", "0:0.5,5"], "'5' is not size:probability"),
-    (["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7"], "arrival_matrix: missing"),
-    (["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7", "--arrival-matrix", "0.9,0.1;0.3"],
-     "arrival_matrix='0.9,0.1;0.3': must be square"),
-    (["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7", "--arrival-matrix", "0.9,0.2;0.3,0.7"],
-     "row 0 sums to 1.1"),
-    (["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7", "--arrival-matrix", "1,0;0,1"],
-     "closed classes"),
-    (["--arrivals", "0:0.6,5:0.4", "-M", "5"], "batch=5: arrivals takes the place of"),
-    (["-M", "5", "--alpha", "0.4", "--channel-gains", "1,0"], "gains must be > 0"),
-    (["-M", "5", "--alpha", "0.4", "--channel-gains", "1,0.5"], "channel_matrix: missing"),
-    (["-M", "5", "--alpha", "0.4", "--channel-gains", "1,0.5", "--channel-matrix",
-      "0.5,0.5;0.5,0.5;0.5,0.5"], "must be square"),
-    (["-M", "5", "--alpha", "0.4", "--channel-gains", "1,0.5,0.2", "--channel-matrix",
-      "0.5,0.5;0.5,0.5"], "must be 3 x 3"),
-    (["-M", "5", "--alpha", "0.4", "--channel-matrix", "1"], "needs channel_gains"),
-    (["-M", "5"], "--alpha: missing"),
-])
+@pytest.mark.parametrize(
+    ("flags", "text"),
+    [
+        (["--arrivals", "0:0.6,5:0.3"], "arrivals='0:0.6,5:0.3': probabilities sum to 0.9"),
+        (["--arrivals", "0:0.5,-2:0.5"], "batch size '-2': must be an integer >= 0"),
+        (["--arrivals", "0:0.5,2.5:0.5"], "batch size '2.5': must be an integer >= 0"),
+        (["--arrivals", "0:0.5,5"], "'5' is not size:probability"),
+        (["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7"], "arrival_matrix: missing"),
+        (
+            ["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7", "--arrival-matrix", "0.9,0.1;0.3"],
+            "arrival_matrix='0.9,0.1;0.3': must be square",
+        ),
+        (
+            ["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7", "--arrival-matrix", "0.9,0.2;0.3,0.7"],
+            "row 0 sums to 1.1",
+        ),
+        (
+            ["--arrivals", "0:0.9,5:0.1;0:0.3,5:0.7", "--arrival-matrix", "1,0;0,1"],
+            "closed classes",
+        ),
+        (["--arrivals", "0:0.6,5:0.4", "-M", "5"], "batch=5: arrivals takes the place of"),
+        (["-M", "5", "--alpha", "0.4", "--channel-gains", "1,0"], "gains must be > 0"),
+        (["-M", "5", "--alpha", "0.4", "--channel-gains", "1,0.5"], "channel_matrix: missing"),
+        (
+            [
+                "-M",
+                "5",
+                "--alpha",
+                "0.4",
+                "--channel-gains",
+                "1,0.5",
+                "--channel-matrix",
+                "0.5,0.5;0.5,0.5;0.5,0.5",
+            ],
+            "must be square",
+        ),
+        (
+            [
+                "-M",
+                "5",
+                "--alpha",
+                "0.4",
+                "--channel-gains",
+                "1,0.5,0.2",
+                "--channel-matrix",
+                "0.5,0.5;0.5,0.5",
+            ],
+            "must be 3 x 3",
+        ),
+        (["-M", "5", "--alpha", "0.4", "--channel-matrix", "1"], "needs channel_gains"),
+        (["-M", "5"], "--alpha: missing"),
+    ],
+)
 def test_bad_input_is_one_line_naming_the_flag_and_value(
-        flags: list[str], text: str, capsys: pytest.CaptureFixture[str]) -> None:
+    flags: list[str], text: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["solve", "-B", "12", "-C", "5", *flags]) == 2
     err = capsys.readouterr().err
     assert text in err and err.count("\n") == 1
 
 
 def test_experiment_files_take_the_general_keys_and_sweep_texts() -> None:
-    data = {"system": {"buffer": 10, "max_tx": 6,
-                       "arrivals": [[[0, 0.9], [5, 0.1]], [[0, 0.3], [5, 0.7]]],
-                       "arrival_matrix": [[0.95, 0.05], [0.1, 0.9]],
-                       "channel_gains": [1.0, 0.5],
-                       "channel_matrix": ["0.9,0.1;0.3,0.7", "0.5,0.5;0.5,0.5"]},
-            "algorithms": [{"name": "certainty"}], "run": {"steps": 1000, "seeds": 1}}
+    data = {
+        "system": {
+            "buffer": 10,
+            "max_tx": 6,
+            "arrivals": [[[0, 0.9], [5, 0.1]], [[0, 0.3], [5, 0.7]]],
+            "arrival_matrix": [[0.95, 0.05], [0.1, 0.9]],
+            "channel_gains": [1.0, 0.5],
+            "channel_matrix": ["0.9,0.1;0.3,0.7", "0.5,0.5;0.5,0.5"],
+        },
+        "algorithms": [{"name": "certainty"}],
+        "run": {"steps": 1000, "seeds": 1},
+    }
     exp = parse_experiment(data)
     assert len(exp.runs) == 2
     assert exp.runs[0].queue() == QueueSystem(**MARKOV)
@@ -371,9 +472,14 @@ def test_environment_samples_the_general_law_and_observes_index_or_dict() -> Non
 
 
 def test_large_buffer_with_a_four_state_channel_solves() -> None:
-    system = QueueSystem(2000, 5, 8, 0.4, channel_gains="1,0.8,0.5,0.3",
-                         channel_matrix="0.7,0.1,0.1,0.1;0.1,0.7,0.1,0.1;0.1,0.1,0.7,0.1;"
-                                        "0.1,0.1,0.1,0.7")
+    system = QueueSystem(
+        2000,
+        5,
+        8,
+        0.4,
+        channel_gains="1,0.8,0.5,0.3",
+        channel_matrix="0.7,0.1,0.1,0.1;0.1,0.7,0.1,0.1;0.1,0.1,0.7,0.1;0.1,0.1,0.1,0.7",
+    )
     sol = policy_iteration(system.mdp())
     assert sol.converged and system.n_states == 2001 * 4
 
@@ -382,12 +488,14 @@ def test_zero_probability_outcomes_between_positive_ones_are_never_drawn() -> No
     from qgreedyucb.learn.kernel import has_gaps
 
     # channel state 0 never moves to 1: in context h=0, outcome (b, h'=1) has probability 0
-    system = QueueSystem(10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5",
-                         channel_matrix="1,0;0.3,0.7")
+    system = QueueSystem(
+        10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5", channel_matrix="1,0;0.3,0.7"
+    )
     mdp = system.mdp()
     assert has_gaps(mdp.next_prob, mdp.valid)
-    assert not has_gaps(QueueSystem(12, 5, 5, 0.4).mdp().next_prob,
-                        QueueSystem(12, 5, 5, 0.4).mdp().valid)
+    assert not has_gaps(
+        QueueSystem(12, 5, 5, 0.4).mdp().next_prob, QueueSystem(12, 5, 5, 0.4).mdp().valid
+    )
     r = Run(mdp, "certainty", steps=50_000, seed=0).run()
     from qgreedyucb.learn import certainty
 

@@ -31,6 +31,7 @@ PACKAGE = ROOT / "src" / "qgreedyucb"
 
 # --- imports ---------------------------------------------------------------------------------
 
+
 def _module_name(path: Path) -> str:
     parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -65,10 +66,14 @@ def import_graph() -> dict[str, set[str]]:
                 base = package
                 for _ in range(node.level - 1):
                     base = base.rpartition(".")[0]
-                base = (f"{base}.{node.module}" if node.module else base) if node.level \
+                base = (
+                    (f"{base}.{node.module}" if node.module else base)
+                    if node.level
                     else (node.module or "")
-                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base
-                           for a in node.names]
+                )
+                targets = [
+                    f"{base}.{a.name}" if f"{base}.{a.name}" in files else base for a in node.names
+                ]
             graph[module] |= {t for t in targets if t in files and t != module}
     return graph
 
@@ -84,7 +89,7 @@ def test_the_import_graph_has_no_cycle() -> None:
         path.append(m)
         for n in sorted(graph[m]):
             if state.get(n) == 1:
-                cycle = [*path[path.index(n):], n]
+                cycle = [*path[path.index(n) :], n]
                 pytest.fail("import cycle: " + " -> ".join(cycle))
             if n not in state:
                 dfs(n)
@@ -106,6 +111,7 @@ def test_plots_and_library_code_import_no_statistics_and_no_pyplot() -> None:
 
 
 # --- settings --------------------------------------------------------------------------------
+
 
 def test_kernel_indices_are_the_settings_field_order() -> None:
     for module in MODULES:
@@ -146,11 +152,25 @@ def test_every_setting_has_help_and_reaches_the_cli() -> None:
 def test_environments_take_every_system_key_from_queue_system() -> None:
     from qgreedyucb.env import QueueSchedulingEnv, QueueSchedulingVectorEnv
 
-    params: dict[str, Any] = {"buffer": 6, "batch": 3, "max_tx": 2, "alpha": 0.5, "lam": 2.0,
-              "power": [0.0, 1.0, 3.0], "overflow": "drop", "drop_penalty": 4.0,
-              "channel_gains": [1.0, 0.5], "channel_matrix": "0.9,0.1;0.3,0.7"}
-    general = {**params, "batch": None, "alpha": None, "arrivals": "0:0.5,3:0.5;0:0.9,2:0.1",
-               "arrival_matrix": [[0.9, 0.1], [0.2, 0.8]]}
+    params: dict[str, Any] = {
+        "buffer": 6,
+        "batch": 3,
+        "max_tx": 2,
+        "alpha": 0.5,
+        "lam": 2.0,
+        "power": [0.0, 1.0, 3.0],
+        "overflow": "drop",
+        "drop_penalty": 4.0,
+        "channel_gains": [1.0, 0.5],
+        "channel_matrix": "0.9,0.1;0.3,0.7",
+    }
+    general = {
+        **params,
+        "batch": None,
+        "alpha": None,
+        "arrivals": "0:0.5,3:0.5;0:0.9,2:0.1",
+        "arrival_matrix": [[0.9, 0.1], [0.2, 0.8]],
+    }
     assert set(general) == set(QueueSystem.keys())  # a new system key must reach the envs
     for values in (params, general):
         want = QueueSystem(**values)
@@ -184,8 +204,23 @@ def replay(name: str, **settings: object) -> tuple[np.ndarray, np.ndarray, np.nd
     params = algo.params(make_settings(name, phi=PHI, theta=THETA, **settings), 2, 2)
     work = algo.workspace(make_settings(name), tiny_mdp(), np.zeros(2, dtype=np.int64))
     for s, a, r, s_next, t in STEPS:
-        algo.update(s, a, 0, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-                    work, seed_streams(0)[1])
+        algo.update(
+            s,
+            a,
+            0,
+            r,
+            s_next,
+            t,
+            Q,
+            table,
+            counts,
+            scalars,
+            valid,
+            n_valid,
+            params,
+            work,
+            seed_streams(0)[1],
+        )
     return Q, table, scalars
 
 
@@ -200,7 +235,7 @@ def test_qgreedyucb_three_steps_by_hand() -> None:
         return sigma * math.sqrt(math.log(2 * 2 * k * t / delta) / k)
 
     Q, Qhat, _ = replay("qgreedyucb", sigma=sigma, delta=delta)
-    q01 = g(1) * (-1.0 + 0.0 - 0.0 + bonus(1, 1))           # future Q(1,0)=0, offset 0
+    q01 = g(1) * (-1.0 + 0.0 - 0.0 + bonus(1, 1))  # future Q(1,0)=0, offset 0
     q10 = g(1) * (-2.0 + max(0.0, q01) - max(0.0, q01) + bonus(1, 2))
     q01 = (1 - g(2)) * q01 + g(2) * (-1.0 + q10 - max(0.0, q01) + bonus(2, 3))
     assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and Q[1, 0] == pytest.approx(q10, rel=1e-14)
@@ -208,7 +243,7 @@ def test_qgreedyucb_three_steps_by_hand() -> None:
 
 
 def test_qlearning_three_steps_by_hand() -> None:
-    Q, _, _ = replay("qlearning", reference=1)   # f(Q) = Q(1, 0)
+    Q, _, _ = replay("qlearning", reference=1)  # f(Q) = Q(1, 0)
     q01 = g(1) * (-1.0 + 0.0 - 0.0)
     q10 = g(1) * (-2.0 + max(0.0, q01) - 0.0)
     q01 = q01 + g(2) * (-1.0 + q10 - q10 - q01)
@@ -221,7 +256,7 @@ def test_arl_three_steps_by_hand() -> None:
     rho = 0.0
     td = -1.0 - rho + 0.0 - 0.0
     q01, rho = g(1) * td, rho + beta * td
-    td = -2.0 - rho + max(0.0, q01) - 0.0           # the pinned pair: rho moves, Q does not
+    td = -2.0 - rho + max(0.0, q01) - 0.0  # the pinned pair: rho moves, Q does not
     rho += beta * td
     td = -1.0 - rho + 0.0 - q01
     q01, rho = q01 + g(2) * td, rho + beta * td
@@ -236,7 +271,7 @@ def test_rlearning_three_steps_by_hand() -> None:
     # step 1: (0,1) ties with (0,0) at 0, so it is greedy
     q01 = g(1) * (-1.0 - rho + 0.0 - 0.0)
     rho += beta * (-1.0 - rho + 0.0 - 0.0)
-    q10 = g(1) * (-2.0 - rho + 0.0 - 0.0)         # (1,0) is the only action: greedy
+    q10 = g(1) * (-2.0 - rho + 0.0 - 0.0)  # (1,0) is the only action: greedy
     rho += beta * (-2.0 - rho + 0.0 - 0.0)
     # step 3: Q(0,1) < Q(0,0) = 0, not greedy: rho stays
     q01 = q01 + g(2) * (-1.0 - rho + q10 - q01)
@@ -259,6 +294,7 @@ def test_differential_three_steps_by_hand() -> None:
 
 
 # --- plots take an ax and return it; without one they make a Figure of their own ------------
+
 
 def _band(n: int = 5) -> tuple[np.ndarray, ...]:
     t = np.logspace(0, 3, n)
@@ -299,6 +335,7 @@ def test_tradeoff_plot_on_a_given_ax() -> None:
 
 # --- the LP reports failure like PI and RVI, and retries HiGHS methods -----------------------
 
+
 class _Result:
     def __init__(self, status: int, message: str) -> None:
         self.status, self.message = status, message
@@ -310,8 +347,9 @@ def test_lp_retries_the_next_highs_method(monkeypatch: pytest.MonkeyPatch) -> No
 
     def flaky(*args: object, method: str, **kwargs: object) -> object:
         methods.append(method)
-        return _Result(4, "Solve error") if method == "highs" else real(
-            *args, method=method, **kwargs)
+        return (
+            _Result(4, "Solve error") if method == "highs" else real(*args, method=method, **kwargs)
+        )
 
     monkeypatch.setattr(lp_module, "linprog", flaky)
     sol = linear_program(QueueSystem(6, 3, 3, 0.4).mdp())
@@ -320,21 +358,31 @@ def test_lp_retries_the_next_highs_method(monkeypatch: pytest.MonkeyPatch) -> No
 
 
 def test_lp_failure_warns_and_is_answered_by_an_exact_method(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     mdp = QueueSystem(6, 3, 3, 0.4).mdp()
     floor = lp_module.least_power(mdp)
-    monkeypatch.setattr(lp_module, "linprog",
-                        lambda *a, method, **k: _Result(4, f"Solve error ({method})"))
-    with pytest.warns(QGreedyUCBWarning, match=r"set aside \(linear program failed: Solve "
-                      r"error \(highs-ds\)\); answered by policy iteration"):
+    monkeypatch.setattr(
+        lp_module, "linprog", lambda *a, method, **k: _Result(4, f"Solve error ({method})")
+    )
+    with pytest.warns(
+        QGreedyUCBWarning,
+        match=r"set aside \(linear program failed: Solve "
+        r"error \(highs-ds\)\); answered by policy iteration",
+    ):
         sol = linear_program(mdp)
     assert sol.method == "pi" and sol.converged
     assert sol.gain == pytest.approx(-3.900885, abs=1e-6)
     # P1: the least power is an LP too, so only the budget's solve fails here
     real = lp_module._solve
     monkeypatch.undo()
-    monkeypatch.setattr(lp_module, "_solve", lambda c, A, b, A_ub=None, b_ub=None: real(
-        c, A, b, A_ub, b_ub) if A_ub is None else _Result(4, "Solve error"))
+    monkeypatch.setattr(
+        lp_module,
+        "_solve",
+        lambda c, A, b, A_ub=None, b_ub=None: (
+            real(c, A, b, A_ub, b_ub) if A_ub is None else _Result(4, "Solve error")
+        ),
+    )
     with pytest.warns(QGreedyUCBWarning, match="answered by the trade-off curve"):
         p1 = linear_program(mdp, power_budget=floor + 0.5)
     assert p1.method == "tradeoff" and p1.converged
@@ -352,8 +400,10 @@ def test_pi_and_rvi_non_convergence_warn_with_the_same_type() -> None:
 
 # --- errors: bad input is QGreedyUCBError, a bug is not --------------------------------------
 
-def test_cli_turns_only_user_errors_into_one_line(capsys: pytest.CaptureFixture[str],
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+
+def test_cli_turns_only_user_errors_into_one_line(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     from qgreedyucb import cli
 
     assert cli.main(["solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "2"]) == 2
@@ -372,13 +422,19 @@ def test_cli_turns_only_user_errors_into_one_line(capsys: pytest.CaptureFixture[
 
 # --- CI runs exactly the README's test line --------------------------------------------------
 
+
 def test_ci_extracts_and_runs_the_readme_test_line() -> None:
     from test_readme import quick_start
 
     ci = (ROOT / ".ci" / "run").read_text()
     line = next(x for x in ci.splitlines() if x.startswith("test_line="))
-    out = subprocess.run(["bash", "-c", f'{line}\nprintf %s "$test_line"'], cwd=ROOT,
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        ["bash", "-c", f'{line}\nprintf %s "$test_line"'],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert out == quick_start()[1]
     assert 'eval "$test_line"' in ci.splitlines()[-1]
     assert "set -euo pipefail" in ci and "|| true" not in ci, "a failure is never hidden"

@@ -27,26 +27,44 @@ from qgreedyucb.mdp import TabularMDP
 
 SYSTEM = dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0)
 CASES = [
-    ("qgreedyucb", {}), ("qgreedyucb", {"sigma": 0.3, "delta": 0.2, "phi": 0.7, "theta": 2.0}),
+    ("qgreedyucb", {}),
+    ("qgreedyucb", {"sigma": 0.3, "delta": 0.2, "phi": 0.7, "theta": 2.0}),
     ("qgreedyucb", {"ties": "lowest", "epsilon": 0.05, "target": "qhat", "reference": 2}),
     ("qgreedyucb", {"n_states": 50, "n_actions": 7}),
-    ("qlearning", {}), ("qlearning", {"epsilon": 0.2, "phi": 0.5, "theta": 3.0,
-                                      "reference": 1, "ties": "lowest"}),
-    ("arl", {}), ("arl", {"epsilon": 0.1, "beta": 0.2, "reference": 5, "ref_action": 2,
-                          "ties": "lowest", "phi": 2.0, "theta": 4.0}),
-    ("arl", {"rho": "mean", "pin": "off"}), ("arl", {"rho": "greedy", "epsilon": 0.2}),
-    ("rlearning", {}), ("rlearning", {"epsilon": 0.3, "beta": 0.05, "ties": "lowest",
-                                      "phi": 0.5, "theta": 0.5}),
-    ("differential", {}), ("differential", {"eta": 0.5, "epsilon": 0.2, "ties": "lowest",
-                                            "phi": 0.9, "theta": 1.5}),
-    ("fixed", {}), ("fixed", {"policy": "0,1,1,1,1,1,1,2,3,4,5,5,5"}),
-    ("certainty", {}), ("certainty", {"schedule": "moved", "optimism": "pessimistic",
-                                      "prior": 2.0, "moved": 0.05}),
+    ("qlearning", {}),
+    ("qlearning", {"epsilon": 0.2, "phi": 0.5, "theta": 3.0, "reference": 1, "ties": "lowest"}),
+    ("arl", {}),
+    (
+        "arl",
+        {
+            "epsilon": 0.1,
+            "beta": 0.2,
+            "reference": 5,
+            "ref_action": 2,
+            "ties": "lowest",
+            "phi": 2.0,
+            "theta": 4.0,
+        },
+    ),
+    ("arl", {"rho": "mean", "pin": "off"}),
+    ("arl", {"rho": "greedy", "epsilon": 0.2}),
+    ("rlearning", {}),
+    ("rlearning", {"epsilon": 0.3, "beta": 0.05, "ties": "lowest", "phi": 0.5, "theta": 0.5}),
+    ("differential", {}),
+    ("differential", {"eta": 0.5, "epsilon": 0.2, "ties": "lowest", "phi": 0.9, "theta": 1.5}),
+    ("fixed", {}),
+    ("fixed", {"policy": "0,1,1,1,1,1,1,2,3,4,5,5,5"}),
+    ("certainty", {}),
+    ("certainty", {"schedule": "moved", "optimism": "pessimistic", "prior": 2.0, "moved": 0.05}),
     ("certainty", {"optimism": "optimistic", "delta": 0.2, "tol": 1e-6}),
-    ("pds", {}), ("pds", {"virtual": "off", "phi": 0.5, "theta": 2.0, "reference": 1}),
-    ("ucrl2", {}), ("ucrl2", {"delta": 0.2, "reward_range": 40.0}),
-    ("psrl", {}), ("psrl", {"prior": 0.5, "tol": 1e-3}),
-    ("optimistic_q", {}), ("optimistic_q", {"gamma": 0.9, "c": 0.5, "reward_range": 50.0}),
+    ("pds", {}),
+    ("pds", {"virtual": "off", "phi": 0.5, "theta": 2.0, "reference": 1}),
+    ("ucrl2", {}),
+    ("ucrl2", {"delta": 0.2, "reward_range": 40.0}),
+    ("psrl", {}),
+    ("psrl", {"prior": 0.5, "tol": 1e-3}),
+    ("optimistic_q", {}),
+    ("optimistic_q", {"gamma": 0.9, "c": 0.5, "reward_range": 50.0}),
 ]
 
 
@@ -58,15 +76,17 @@ def test_compiled_equals_interpreted_step_for_step() -> None:
     steps, seed = 4000, 11
     cases = [[name, settings, SYSTEM, steps, seed] for name, settings in CASES]
     script = Path(__file__).with_name("_interpreted.py")
-    proc = subprocess.run([sys.executable, str(script), json.dumps(cases)], capture_output=True,
-                          text=True, check=True)
+    proc = subprocess.run(
+        [sys.executable, str(script), json.dumps(cases)], capture_output=True, text=True, check=True
+    )
     interpreted = json.loads(proc.stdout)
     mdp = QueueSystem(**SYSTEM).mdp()
     for (name, settings), ref in zip(CASES, interpreted, strict=True):
         r = Run(mdp, name, make_settings(name, **settings), steps=steps, seed=seed).run()
         for key in ("Q", "table", "counts", "scalars"):
-            np.testing.assert_array_equal(r.state[key], np.array(ref[key]), err_msg=f"{name} "
-                                          f"{settings} {key}")
+            np.testing.assert_array_equal(
+                r.state[key], np.array(ref[key]), err_msg=f"{name} {settings} {key}"
+            )
         for mine, theirs in zip(r.state["work"], ref["work"], strict=True):
             np.testing.assert_array_equal(mine, np.array(theirs), err_msg=f"{name} work")
         for key in ("reward_sum", "s", "shadow_sum", "s_shadow"):
@@ -78,15 +98,30 @@ def tiny_mdp() -> TabularMDP:
     valid = np.array([[True, True], [True, False]])
     next_state = np.array([[[0, 0], [0, 1]], [[0, 1], [1, 1]]])
     next_prob = np.array([[[1.0, 0.0], [0.5, 0.5]], [[0.5, 0.5], [1.0, 0.0]]])
-    return TabularMDP(valid=valid, next_state=next_state, next_prob=next_prob,
-                      delay=np.array([0.0, 2.0]), power=np.array([[0.0, 1.0], [0.0, 0.0]]),
-                      drops=np.zeros((2, 2, 2)), lam=1.0)
+    return TabularMDP(
+        valid=valid,
+        next_state=next_state,
+        next_prob=next_prob,
+        delay=np.array([0.0, 2.0]),
+        power=np.array([[0.0, 1.0], [0.0, 0.0]]),
+        drops=np.zeros((2, 2, 2)),
+        lam=1.0,
+    )
 
 
-def one_update(name: str, settings: dict[str, object], s: int, a: int, r: float, s_next: int,
-               t: int, q: np.ndarray, table: np.ndarray | None = None,
-               scalars: np.ndarray | None = None, counts: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def one_update(
+    name: str,
+    settings: dict[str, object],
+    s: int,
+    a: int,
+    r: float,
+    s_next: int,
+    t: int,
+    q: np.ndarray,
+    table: np.ndarray | None = None,
+    scalars: np.ndarray | None = None,
+    counts: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     algo = ALGORITHMS[name]
     mdp = tiny_mdp()
     valid, n_valid = valid_lists(mdp.valid)
@@ -96,8 +131,23 @@ def one_update(name: str, settings: dict[str, object], s: int, a: int, r: float,
     scalars = np.zeros(4) if scalars is None else scalars.copy()
     params = algo.params(make_settings(name, **settings), 2, 2)
     work = algo.workspace(make_settings(name, **settings), mdp, np.zeros(2, dtype=np.int64))
-    algo.update(s, a, 0, r, s_next, t, q, table, counts, scalars, valid, n_valid, params, work,
-                seed_streams(0)[1])
+    algo.update(
+        s,
+        a,
+        0,
+        r,
+        s_next,
+        t,
+        q,
+        table,
+        counts,
+        scalars,
+        valid,
+        n_valid,
+        params,
+        work,
+        seed_streams(0)[1],
+    )
     return q, table, scalars
 
 
@@ -114,8 +164,9 @@ def test_known_answer_qgreedyucb_eq3() -> None:
     assert new_hat[0, 1] == pytest.approx(min(-0.5, expected), rel=1e-15)
     assert new_q[[0, 1, 1], [0, 0, 1]].tolist() == [-1.0, -3.0, 0.0]
     # target = "qhat" takes the next state's value from Q-hat.
-    new_q, _, _ = one_update("qgreedyucb", {"target": "qhat"}, 0, 1, -4.0, 0, 7, q, qhat,
-                             counts=counts)
+    new_q, _, _ = one_update(
+        "qgreedyucb", {"target": "qhat"}, 0, 1, -4.0, 0, 7, q, qhat, counts=counts
+    )
     assert new_q[0, 1] == pytest.approx(0.75 * -2.0 + 0.25 * (-4.0 - 0.5 + 1.0 + bonus))
 
 
@@ -143,8 +194,11 @@ def test_known_answer_baselines() -> None:
 def test_learners_only_take_valid_actions() -> None:
     mdp = QueueSystem(10, 5, 4, 0.4, overflow="drop").mdp()
     for name in ALGORITHMS:
-        explore = {"epsilon": 0.5} if "epsilon" in ALGORITHMS[name].settings().as_dict() \
-            and name != "qgreedyucb" else {}
+        explore = (
+            {"epsilon": 0.5}
+            if "epsilon" in ALGORITHMS[name].settings().as_dict() and name != "qgreedyucb"
+            else {}
+        )
         r = Run(mdp, name, make_settings(name, **explore), steps=20_000).run()
         assert not r.state["counts"][~mdp.valid].any()
 
@@ -180,8 +234,9 @@ def test_checkpoint_and_resume_equals_uninterrupted() -> None:
 def test_same_seed_same_arrivals_for_every_algorithm() -> None:
     # All learners consume exactly one environment draw per step.
     mdp = QueueSystem(12, 5, 5, 0.4).mdp()
-    streams = {name: Run(mdp, name, steps=5000, seed=4).run().state["env_rng"]
-               for name in ALGORITHMS}
+    streams = {
+        name: Run(mdp, name, steps=5000, seed=4).run().state["env_rng"] for name in ALGORITHMS
+    }
     first = next(iter(streams.values()))
     for s in streams.values():
         np.testing.assert_array_equal(s, first)
@@ -193,8 +248,23 @@ def _uniform_act(s, t, q, table, counts, scalars, valid, n_valid, params, work, 
 
 
 @njit
-def _record(s, a, outcome, r, s_next, t, q, table, counts, scalars, valid, n_valid, params,  # type: ignore[no-untyped-def]
-            work, rng):
+def _record(
+    s,
+    a,
+    outcome,
+    r,
+    s_next,
+    t,
+    q,
+    table,
+    counts,
+    scalars,
+    valid,
+    n_valid,
+    params,  # type: ignore[no-untyped-def]
+    work,
+    rng,
+):
     counts[s, a] += 1
     q[s, a] += r  # reward sum of the pair
     if s_next != s - a:  # an arrival
@@ -211,9 +281,26 @@ def test_environment_half_matches_transition_law() -> None:
     env, agent = seed_streams(123)
     work = (np.zeros(1),)
     shadow = policy_rows(mdp, mdp.greedy(mdp.reward))
-    make_advance(_uniform_act, _record)(400_000, 0, 0, 0, mdp.next_state, mdp.next_prob,
-            mdp.next_reward, valid, n_valid, *shadow, q, table, counts, np.zeros(4),
-            np.zeros(1), work, agent, env)
+    make_advance(_uniform_act, _record)(
+        400_000,
+        0,
+        0,
+        0,
+        mdp.next_state,
+        mdp.next_prob,
+        mdp.next_reward,
+        valid,
+        n_valid,
+        *shadow,
+        q,
+        table,
+        counts,
+        np.zeros(4),
+        np.zeros(1),
+        work,
+        agent,
+        env,
+    )
     assert work[0][0] == table.sum()
     seen = counts > 0
     n = counts[seen]
@@ -319,8 +406,9 @@ def test_compiled_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: P
 
     def run(cache: str) -> list:
         env = dict(os.environ, QGREEDYUCB_CACHE_DIR=cache)
-        proc = subprocess.run([sys.executable, "-c", CACHED_RUN], capture_output=True,
-                              text=True, env=env, timeout=600)
+        proc = subprocess.run(
+            [sys.executable, "-c", CACHED_RUN], capture_output=True, text=True, env=env, timeout=600
+        )
         assert proc.returncode == 0, proc.stderr
         return json.loads(proc.stdout.splitlines()[-1])
 
@@ -335,14 +423,17 @@ def test_compiled_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: P
 def test_an_unwritable_cache_falls_back_to_compiling_with_one_warning() -> None:
     import os
 
-    code = ("import warnings; warnings.simplefilter('always')\n"
-            "from qgreedyucb import QueueSystem; from qgreedyucb.learn import run\n"
-            "m = QueueSystem(6, 3, 3, 0.4).mdp()\n"
-            "print(run(m, 'qlearning', steps=1000, seed=0).regret[-1])\n"
-            "print(run(m, 'arl', steps=1000, seed=0).regret[-1])\n")
+    code = (
+        "import warnings; warnings.simplefilter('always')\n"
+        "from qgreedyucb import QueueSystem; from qgreedyucb.learn import run\n"
+        "m = QueueSystem(6, 3, 3, 0.4).mdp()\n"
+        "print(run(m, 'qlearning', steps=1000, seed=0).regret[-1])\n"
+        "print(run(m, 'arl', steps=1000, seed=0).regret[-1])\n"
+    )
     env = dict(os.environ, QGREEDYUCB_CACHE_DIR="/proc/no-such-folder")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=env, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.count("compiled loops are not cached on disk") == 1
 
@@ -356,8 +447,9 @@ def test_only_the_toolkits_own_learners_are_cached_on_disk() -> None:
     from qgreedyucb.learn.runner import _ours
 
     @njit(inline="always")
-    def outside_update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid,
-                       n_valid, params, work, rng) -> None:
+    def outside_update(
+        s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+    ) -> None:
         counts[s, a] += 1
 
     assert all(_ours(a) for a in ALGORITHMS.values())

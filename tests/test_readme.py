@@ -21,5 +21,3 @@ def test_quick_start_has_install_and_test_lines() -> None:
     assert len(lines) == 2
     assert "pip install" in lines[0] and "qgreedyucb " in lines[0]
     assert "pytest" in lines[1]
-
-

@@ -49,8 +49,10 @@ def toml(tmp_path: Path, text: str, name: str = "exp.toml") -> str:
 
 # --- 1. the output folder: the user's files are the user's ----------------------------------
 
+
 def test_a_folder_not_made_by_the_toolkit_is_refused_and_left_alone(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     exp = toml(tmp_path, SMALL.format(steps=1000))
     mine = tmp_path / "mine"
     (mine / "figures").mkdir(parents=True)
@@ -60,18 +62,22 @@ def test_a_folder_not_made_by_the_toolkit_is_refused_and_left_alone(
         code, _, err = run_cli(capsys, *argv, "--no-progress")
         assert code == 2 and "not made by qgreedyucb" in err and "--force" in err
         assert err.count("\n") == 1
-    assert all((mine / n).read_text() == "the user's own"
-               for n in ("report.md", "summary.csv", "figures/fig2_tradeoff.png"))
+    assert all(
+        (mine / n).read_text() == "the user's own"
+        for n in ("report.md", "summary.csv", "figures/fig2_tradeoff.png")
+    )
     assert not (mine / "runs").exists()
-    code, _, _ = run_cli(capsys, "run", exp, "--out", str(mine), "--force", "--no-progress",
-                         "--no-plots")
+    code, _, _ = run_cli(
+        capsys, "run", exp, "--out", str(mine), "--force", "--no-progress", "--no-plots"
+    )
     assert code == 0 and (mine / "manifest.json").exists()
     # now it is ours: a second run needs no --force
     assert run_cli(capsys, "run", exp, "--out", str(mine), "--no-progress", "--no-plots")[0] == 0
 
 
 def test_only_provably_dead_temporaries_of_ours_are_removed(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     exp = toml(tmp_path, SMALL.format(steps=1000))
     out = tmp_path / "r"
     assert run_cli(capsys, "run", exp, "--out", str(out), "--no-progress", "--no-plots")[0] == 0
@@ -81,18 +87,35 @@ def test_only_provably_dead_temporaries_of_ours_are_removed(
     (backup / "precious").write_text("x")
     dead = runs / ".tmp-0123-dead"
     dead.mkdir()
-    (dead / ".writer").write_text(json.dumps({"created_by": "qgreedyucb", "pid": 2**22 + 12345,
-                                              "host": os.uname().nodename, "token": "ab"}))
+    (dead / ".writer").write_text(
+        json.dumps(
+            {
+                "created_by": "qgreedyucb",
+                "pid": 2**22 + 12345,
+                "host": os.uname().nodename,
+                "token": "ab",
+            }
+        )
+    )
     alive = runs / ".tmp-0123-alive"
     alive.mkdir()
-    (alive / ".writer").write_text(json.dumps({"created_by": "qgreedyucb", "pid": os.getpid(),
-                                               "host": os.uname().nodename, "token": "cd"}))
+    (alive / ".writer").write_text(
+        json.dumps(
+            {
+                "created_by": "qgreedyucb",
+                "pid": os.getpid(),
+                "host": os.uname().nodename,
+                "token": "cd",
+            }
+        )
+    )
     assert ResultStore(out).clean_temporary() == 1
     assert (backup / "precious").exists() and alive.exists() and not dead.exists()
 
 
-def test_a_broken_manifest_is_reported_and_kept(tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_broken_manifest_is_reported_and_kept(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     exp = toml(tmp_path, SMALL.format(steps=1000))
     out = tmp_path / "r"
     out.mkdir()
@@ -103,17 +126,31 @@ def test_a_broken_manifest_is_reported_and_kept(tmp_path: Path,
 
 
 def test_unusable_output_paths_are_refused_before_computing(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     exp = toml(tmp_path, SMALL.format(steps=10**7))  # would take seconds if it ran
     afile = tmp_path / "afile"
     afile.write_text("")
     start = time.perf_counter()
-    for argv in (["run", exp, "--out", str(afile / "sub")], ["run", exp, "--out", str(afile)],
-                 ["reproduce", "--out", str(afile / "sub")],
-                 ["tradeoff", "-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4", "--plot",
-                  str(afile / "fig.png")]):
-        code, _, err = run_cli(capsys, *argv, *(["--no-progress"] if argv[0] != "tradeoff"
-                                                 else []))
+    for argv in (
+        ["run", exp, "--out", str(afile / "sub")],
+        ["run", exp, "--out", str(afile)],
+        ["reproduce", "--out", str(afile / "sub")],
+        [
+            "tradeoff",
+            "-B",
+            "6",
+            "-M",
+            "3",
+            "-C",
+            "3",
+            "--alpha",
+            "0.4",
+            "--plot",
+            str(afile / "fig.png"),
+        ],
+    ):
+        code, _, err = run_cli(capsys, *argv, *(["--no-progress"] if argv[0] != "tradeoff" else []))
         assert code == 2 and str(afile) in err and "Traceback" not in err, argv
         assert err.count("\n") == 1
     assert time.perf_counter() - start < 5, "refused before computing"
@@ -121,7 +158,8 @@ def test_unusable_output_paths_are_refused_before_computing(
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_a_read_only_folder_is_refused_before_computing(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     exp = toml(tmp_path, SMALL.format(steps=10**7))
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -133,10 +171,24 @@ def test_a_read_only_folder_is_refused_before_computing(
 def test_two_runs_on_one_folder_wait_and_skip(tmp_path: Path) -> None:
     exp = toml(tmp_path, SMALL.format(steps=300_000))
     out = tmp_path / "r"
-    cmd = [sys.executable, "-m", "qgreedyucb.cli", "run", exp, "--out", str(out),
-           "--no-progress", "--no-plots", "--json", "--workers", "1"]
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(2)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "qgreedyucb.cli",
+        "run",
+        exp,
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+        "--json",
+        "--workers",
+        "1",
+    ]
+    procs = [
+        subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
     results = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [r[1] for r in results]
     computed = sorted(json.loads(r[0])["computed"] for r in results)
@@ -167,14 +219,20 @@ def test_a_folder_another_run_is_starting_in_is_not_someone_elses(tmp_path: Path
 
 # --- 2. never mix what differs ---------------------------------------------------------------
 
-def test_systems_that_differ_in_power_costs_are_never_averaged(tmp_path: Path,
-                                                               capsys: pytest.CaptureFixture[str]
-                                                               ) -> None:
-    text = SMALL.format(steps=2000).replace("alpha = 0.4", "alpha = 0.4\npower = [[0, 1, 4, 9], "
-                                            "[0, 2, 4, 6]]")
+
+def test_systems_that_differ_in_power_costs_are_never_averaged(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = SMALL.format(steps=2000).replace(
+        "alpha = 0.4", "alpha = 0.4\npower = [[0, 1, 4, 9], [0, 2, 4, 6]]"
+    )
     out = tmp_path / "r"
-    assert run_cli(capsys, "run", toml(tmp_path, text), "--out", str(out), "--no-progress",
-                   "--no-plots")[0] == 0
+    assert (
+        run_cli(
+            capsys, "run", toml(tmp_path, text), "--out", str(out), "--no-progress", "--no-plots"
+        )[0]
+        == 0
+    )
     summary = pd.read_csv(out / "summary.csv")
     far = summary[summary["metric"] == "final_average_reward"]
     assert len(far) == 2 and far["n"].tolist() == [2, 2]
@@ -182,13 +240,20 @@ def test_systems_that_differ_in_power_costs_are_never_averaged(tmp_path: Path,
     assert pd.read_csv(out / "paired_regret.csv").empty
 
 
-def test_two_lengths_in_one_folder_stay_apart(tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_two_lengths_in_one_folder_stay_apart(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "r"
     for steps in (10**3, 10**4):
-        code, stdout, _ = run_cli(capsys, "run", toml(tmp_path, SMALL.format(steps=steps),
-                                                      f"e{steps}.toml"),
-                                  "--out", str(out), "--no-progress", "--no-plots")
+        code, stdout, _ = run_cli(
+            capsys,
+            "run",
+            toml(tmp_path, SMALL.format(steps=steps), f"e{steps}.toml"),
+            "--out",
+            str(out),
+            "--no-progress",
+            "--no-plots",
+        )
         assert code == 0
         lines = [x for x in stdout.splitlines() if "qlearning" in x and "runs;" not in x]
         assert len(lines) == 1 and f"{steps:.0e}" in lines[0] and "     2  " in lines[0]
@@ -202,19 +267,28 @@ def test_two_lengths_in_one_folder_stay_apart(tmp_path: Path,
     assert runs["system"].nunique() == 2, "one label per run length"
 
 
-def test_a_run_asked_for_twice_is_computed_once(tmp_path: Path,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_run_asked_for_twice_is_computed_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     text = SMALL.format(steps=1000).replace("[run]", '[[algorithms]]\nname = "qlearning"\n[run]')
     exp = load_experiment(toml(tmp_path, text))
     assert len(exp.runs) == 2 and exp.duplicates == 2
-    code, out, _ = run_cli(capsys, "run", toml(tmp_path, text), "--out", str(tmp_path / "r"),
-                           "--no-progress", "--no-plots")
+    code, out, _ = run_cli(
+        capsys,
+        "run",
+        toml(tmp_path, text),
+        "--out",
+        str(tmp_path / "r"),
+        "--no-progress",
+        "--no-plots",
+    )
     assert code == 0 and "computed 2" in out and "asked for twice and computed once 2" in out
     assert not list((tmp_path / "r" / "runs").glob(".corrupt-*"))
 
 
 def test_a_summary_missing_a_key_is_corrupt_and_recomputed(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     exp = toml(tmp_path, SMALL.format(steps=1000))
     out = tmp_path / "r"
     assert run_cli(capsys, "run", exp, "--out", str(out), "--no-progress", "--no-plots")[0] == 0
@@ -225,17 +299,30 @@ def test_a_summary_missing_a_key_is_corrupt_and_recomputed(
     assert ResultStore(out).check(victim.parent.name) == "summary.json lacks policy_regret"
     for argv in (["results", str(out)], ["plot", str(out), "--out", str(tmp_path / "f")]):
         assert run_cli(capsys, *argv)[0] == 0
-    code, stdout, err = run_cli(capsys, "run", exp, "--out", str(out), "--no-progress",
-                                "--no-plots")
+    code, stdout, err = run_cli(
+        capsys, "run", exp, "--out", str(out), "--no-progress", "--no-plots"
+    )
     assert code == 0 and "corrupt and redone 1" in stdout and "lacks policy_regret" in err
 
 
 # --- 3. a verdict needs evidence -------------------------------------------------------------
 
-def test_too_little_data_gives_no_learning_verdict(tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run_cli(capsys, "reproduce", "--out", str(tmp_path / "rep"), "--steps", "10",
-                           "--seeds", "1", "--no-progress", "--json")
+
+def test_too_little_data_gives_no_learning_verdict(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = run_cli(
+        capsys,
+        "reproduce",
+        "--out",
+        str(tmp_path / "rep"),
+        "--steps",
+        "10",
+        "--seeds",
+        "1",
+        "--no-progress",
+        "--json",
+    )
     assert code == 0
     claims = {c["claim"]: c for c in json.loads(out)["claims"]}
     learning = [c for name, c in claims.items() if "regret" in name or "overlap" in name]
@@ -252,36 +339,47 @@ def test_too_little_data_gives_no_learning_verdict(tmp_path: Path,
 PAPER6 = ["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4"]
 
 
-@pytest.mark.parametrize(("argv", "text"), [
-    (["learn", *PAPER6, "--steps", "1e20"], "steps='1e20': allowed: a whole number from 1"),
-    (["learn", *PAPER6, "--steps", "1e19"], "steps='1e19'"),
-    (["learn", *PAPER6, "--checkpoints-per-decade", "100000000"],
-     "checkpoints_per_decade=100000000: must be an integer from 1 to 1000"),
-    (["learn", *PAPER6, "--seeds", "0"], "seeds=0"),
-    (["solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "5e-324"],
-     "alpha=5e-324: the delay cost q/(alpha M) reaches inf"),
-    (["solve", *PAPER6, "--lam", "1e308"], "lam=1e+308: lam * e(C)"),
-    (["solve", *PAPER6, "--lam", "1e308", "--method", "lp"], "allowed: lam <="),
-    (["tradeoff", *PAPER6, "--limit", "-1"], "-1 is not in the range x>=0"),
-    (["tradeoff", *PAPER6, "--points", "--limit", "3"], "--points: this system has 40"),
-    (["run", "/nonexistent/file.toml"], "no such file"),
-])
-def test_out_of_bounds_input_is_one_line(capsys: pytest.CaptureFixture[str], argv: list[str],
-                                         text: str) -> None:
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (["learn", *PAPER6, "--steps", "1e20"], "steps='1e20': allowed: a whole number from 1"),
+        (["learn", *PAPER6, "--steps", "1e19"], "steps='1e19'"),
+        (
+            ["learn", *PAPER6, "--checkpoints-per-decade", "100000000"],
+            "checkpoints_per_decade=100000000: must be an integer from 1 to 1000",
+        ),
+        (["learn", *PAPER6, "--seeds", "0"], "seeds=0"),
+        (
+            ["solve", "-B", "6", "-M", "3", "-C", "3", "--alpha", "5e-324"],
+            "alpha=5e-324: the delay cost q/(alpha M) reaches inf",
+        ),
+        (["solve", *PAPER6, "--lam", "1e308"], "lam=1e+308: lam * e(C)"),
+        (["solve", *PAPER6, "--lam", "1e308", "--method", "lp"], "allowed: lam <="),
+        (["tradeoff", *PAPER6, "--limit", "-1"], "-1 is not in the range x>=0"),
+        (["tradeoff", *PAPER6, "--points", "--limit", "3"], "--points: this system has 40"),
+        (["run", "/nonexistent/file.toml"], "no such file"),
+    ],
+)
+def test_out_of_bounds_input_is_one_line(
+    capsys: pytest.CaptureFixture[str], argv: list[str], text: str
+) -> None:
     code, out, err = run_cli(capsys, *argv, "--no-progress" if argv[0] == "learn" else "--json")
     assert code == 2 and out == "" and text in err, err
     assert err.count("\n") == 1 and "Traceback" not in err
 
 
 def test_huge_values_in_files_are_refused_with_their_key(tmp_path: Path) -> None:
-    for text, key in ((SMALL.format(steps="100000000000000000000"), "run.steps"),
-                      (SMALL.format(steps=1000).replace("seeds = 2", "seeds = 100000000"),
-                       "run.seeds"),
-                      (SMALL.format(steps=1000).replace(
-                          "alpha = 0.4", "alpha = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]")
-                       .replace("seeds = 2", "seeds = 100000")
-                       .replace('name = "qlearning"', 'name = "qlearning"\nepsilon = [0.1, 0.2]'),
-                       "asks for 1,600,000 runs")):
+    for text, key in (
+        (SMALL.format(steps="100000000000000000000"), "run.steps"),
+        (SMALL.format(steps=1000).replace("seeds = 2", "seeds = 100000000"), "run.seeds"),
+        (
+            SMALL.format(steps=1000)
+            .replace("alpha = 0.4", "alpha = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]")
+            .replace("seeds = 2", "seeds = 100000")
+            .replace('name = "qlearning"', 'name = "qlearning"\nepsilon = [0.1, 0.2]'),
+            "asks for 1,600,000 runs",
+        ),
+    ):
         start = time.perf_counter()
         with pytest.raises(QGreedyUCBError, match=key):
             load_experiment(toml(tmp_path, text, "big.toml"))
@@ -289,21 +387,31 @@ def test_huge_values_in_files_are_refused_with_their_key(tmp_path: Path) -> None
 
 
 def test_large_tradeoff_needs_no_enumeration(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run_cli(capsys, "tradeoff", "-B", "30", "-M", "3", "-C", "3", "--alpha",
-                           "0.4", "--json")
+    code, out, _ = run_cli(
+        capsys, "tradeoff", "-B", "30", "-M", "3", "-C", "3", "--alpha", "0.4", "--json"
+    )
     data = json.loads(out)
     assert code == 0 and data["points"] == [] and data["threshold_policies"] > 2000
     assert data["vertices"][-1]["lam_max"] is None
 
 
-def test_an_unreachable_ray_address_is_one_line_at_once(tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture[str]
-                                                        ) -> None:
+def test_an_unreachable_ray_address_is_one_line_at_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     pytest.importorskip("ray")
     start = time.perf_counter()
-    code, _, err = run_cli(capsys, "run", toml(tmp_path, SMALL.format(steps=1000)), "--out",
-                           str(tmp_path / "r"), "--backend", "ray", "--address", "127.0.0.1:1",
-                           "--no-progress")
+    code, _, err = run_cli(
+        capsys,
+        "run",
+        toml(tmp_path, SMALL.format(steps=1000)),
+        "--out",
+        str(tmp_path / "r"),
+        "--backend",
+        "ray",
+        "--address",
+        "127.0.0.1:1",
+        "--no-progress",
+    )
     assert code == 2 and "address='127.0.0.1:1': no Ray cluster answers there" in err
     assert time.perf_counter() - start < 15
 
@@ -318,21 +426,27 @@ def test_the_printed_least_power_is_accepted(capsys: pytest.CaptureFixture[str])
 
 # --- 5. the Python API checks what it is given -----------------------------------------------
 
+
 def _arrays() -> dict[str, object]:
     mdp = QueueSystem(6, 3, 3, 0.4).mdp()
-    return {k: np.array(getattr(mdp, k)) for k in
-            ("valid", "next_state", "next_prob", "delay", "power", "drops")}
+    return {
+        k: np.array(getattr(mdp, k))
+        for k in ("valid", "next_state", "next_prob", "delay", "power", "drops")
+    }
 
 
-@pytest.mark.parametrize(("change", "text"), [
-    ({"next_prob": lambda p: p * 0.9}, "next_prob[0, 0] sums to 0.9"),
-    ({"next_prob": lambda p: np.where(p > 0.5, 1.2, p - 0.2)}, "must be finite and >= 0"),
-    ({"start_state": lambda _: 9}, "start_state=9: must be a state, 0..6"),
-    ({"delay": lambda d: d * np.nan}, "delay: costs must be finite"),
-    ({"power": lambda p: p[:, :2]}, "power: must have shape (7, 4)"),
-    ({"next_state": lambda s: s + 10}, "next_state: holds"),
-    ({"valid": lambda v: np.zeros_like(v)}, "valid: state 0 has no valid action"),
-])
+@pytest.mark.parametrize(
+    ("change", "text"),
+    [
+        ({"next_prob": lambda p: p * 0.9}, "next_prob[0, 0] sums to 0.9"),
+        ({"next_prob": lambda p: np.where(p > 0.5, 1.2, p - 0.2)}, "must be finite and >= 0"),
+        ({"start_state": lambda _: 9}, "start_state=9: must be a state, 0..6"),
+        ({"delay": lambda d: d * np.nan}, "delay: costs must be finite"),
+        ({"power": lambda p: p[:, :2]}, "power: must have shape (7, 4)"),
+        ({"next_state": lambda s: s + 10}, "next_state: holds"),
+        ({"valid": lambda v: np.zeros_like(v)}, "valid: state 0 has no valid action"),
+    ],
+)
 def test_tabular_mdp_refuses_what_is_not_an_mdp(change: dict[str, object], text: str) -> None:
     arrays = _arrays()
     kwargs: dict[str, object] = dict(arrays)
@@ -350,26 +464,41 @@ def test_solvers_check_the_reference_state() -> None:
 
 # --- 6. messages -------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("argv", "text"), [
-    (["solve", *PAPER6, "--power", "0,1,4"], "power=[0.0, 1.0, 4.0]: needs max_tx + 1 = 4"),
-    (["tradeoff", *PAPER6, "--plot", "figure"], "the file name has no extension; allowed: .png"),
-    (["tradeoff", *PAPER6, "--plot", "figure.xyz"], "unknown figure format 'xyz'"),
-    (["sovle"], "(see 'qgreedyucb --help')"),
-    (["solve", "--bogus"], "(see 'qgreedyucb solve --help')"),
-])
-def test_messages_name_what_was_wrong(capsys: pytest.CaptureFixture[str], argv: list[str],
-                                      text: str) -> None:
+
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (["solve", *PAPER6, "--power", "0,1,4"], "power=[0.0, 1.0, 4.0]: needs max_tx + 1 = 4"),
+        (
+            ["tradeoff", *PAPER6, "--plot", "figure"],
+            "the file name has no extension; allowed: .png",
+        ),
+        (["tradeoff", *PAPER6, "--plot", "figure.xyz"], "unknown figure format 'xyz'"),
+        (["sovle"], "(see 'qgreedyucb --help')"),
+        (["solve", "--bogus"], "(see 'qgreedyucb solve --help')"),
+    ],
+)
+def test_messages_name_what_was_wrong(
+    capsys: pytest.CaptureFixture[str], argv: list[str], text: str
+) -> None:
     code, _, err = run_cli(capsys, *argv)
     assert code == 2 and text in err and "np.float64" not in err, err
     assert "qgreedyucb qgreedyucb" not in err
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    (SMALL.format(steps=100).replace("alpha = 0.4", 'alpha = 0.4\npower = "c^2"'),
-     "system.power: must be a list of C+1 numbers"),
-    (SMALL.format(steps=100).replace('name = "qlearning"', 'name = "arl"\nref_action = 3'),
-     "algorithms[0].ref_action: must be a valid action of state 0"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            SMALL.format(steps=100).replace("alpha = 0.4", 'alpha = 0.4\npower = "c^2"'),
+            "system.power: must be a list of C+1 numbers",
+        ),
+        (
+            SMALL.format(steps=100).replace('name = "qlearning"', 'name = "arl"\nref_action = 3'),
+            "algorithms[0].ref_action: must be a valid action of state 0",
+        ),
+    ],
+)
 def test_file_errors_name_the_key_path(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(QGreedyUCBError) as info:
         load_experiment(toml(tmp_path, text))
@@ -383,33 +512,41 @@ def test_non_utf8_file_names_the_file(tmp_path: Path) -> None:
         load_experiment(path)
 
 
-def test_rvi_non_convergence_is_warned_once_in_one_line(capsys: pytest.CaptureFixture[str],
-                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_rvi_non_convergence_is_warned_once_in_one_line(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     from qgreedyucb.solve import rvi
 
     real = rvi.relative_value_iteration
-    monkeypatch.setattr(sys.modules["qgreedyucb.solve.solve"], "relative_value_iteration",
-                        lambda mdp: real(mdp, max_iter=2))
+    monkeypatch.setattr(
+        sys.modules["qgreedyucb.solve.solve"],
+        "relative_value_iteration",
+        lambda mdp: real(mdp, max_iter=2),
+    )
     code, _, err = run_cli(capsys, "solve", *PAPER6, "--method", "rvi")
     assert code == 0 and err.count("stopped at max_iter=2") == 1 and err.count("\n") == 1
     assert err.startswith("warning: relative value iteration")
 
 
-def test_plot_on_an_empty_folder_says_so(tmp_path: Path,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_plot_on_an_empty_folder_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     code, out, err = run_cli(capsys, "plot", str(tmp_path))
     assert code == 2 and out == "" and "nothing to plot" in err
 
 
 def test_parse_experiment_counts_duplicates() -> None:
-    data = {"system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
-            "algorithms": [{"name": "qlearning", "epsilon": [0.1, 0.1]}],
-            "run": {"steps": 10, "seeds": 3}}
+    data = {
+        "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+        "algorithms": [{"name": "qlearning", "epsilon": [0.1, 0.1]}],
+        "run": {"steps": 10, "seeds": 3},
+    }
     exp = parse_experiment(data)
     assert len(exp.runs) == 3 and exp.duplicates == 3
 
 
 # --- 7. Gymnasium ----------------------------------------------------------------------------
+
 
 def test_action_masks_through_wrappers_and_sb3_contrib() -> None:
     import gymnasium as gym
@@ -423,8 +560,9 @@ def test_action_masks_through_wrappers_and_sb3_contrib() -> None:
     from sb3_contrib.common.maskable.utils import get_action_masks
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    vec = DummyVecEnv([lambda: gym.make("qgreedyucb/QueueScheduling-v0", buffer=6, batch=3,
-                                        max_tx=3, alpha=0.4)])
+    vec = DummyVecEnv(
+        [lambda: gym.make("qgreedyucb/QueueScheduling-v0", buffer=6, batch=3, max_tx=3, alpha=0.4)]
+    )
     vec.reset()
     assert np.array_equal(get_action_masks(vec), expected[None, :])
 
@@ -435,9 +573,12 @@ def test_reset_options_are_documented_ones_only() -> None:
     env = QueueSchedulingEnv(6, 3, 3, 0.4)
     obs, info = env.reset(seed=1, options={"queue": 4})
     assert obs == 4 and info["action_mask"].tolist() == [0, 1, 1, 1]
-    for options, text in (({"qeue": 2}, "unknown key 'qeue'; allowed: queue"),
-                          ({"queue": 7}, "options['queue']=7: must be a queue length"),
-                          ({"queue": 1.5}, "integer in 0..6"), ("queue", "must be a dict")):
+    for options, text in (
+        ({"qeue": 2}, "unknown key 'qeue'; allowed: queue"),
+        ({"queue": 7}, "options['queue']=7: must be a queue length"),
+        ({"queue": 1.5}, "integer in 0..6"),
+        ("queue", "must be a dict"),
+    ):
         with pytest.raises(QGreedyUCBError, match=text.replace("[", r"\[").replace("]", r"\]")):
             env.reset(options=options)  # type: ignore[arg-type]
     venv = QueueSchedulingVectorEnv(3, 6, 3, 3, 0.4)
@@ -463,6 +604,7 @@ def test_vector_autoreset_steps_play_no_slot() -> None:
 
 # --- 8. figures that are true ------------------------------------------------------------------
 
+
 def test_throughput_leaves_compilation_out(monkeypatch: pytest.MonkeyPatch) -> None:
     from qgreedyucb.learn import Run, runner
 
@@ -480,8 +622,9 @@ def test_throughput_leaves_compilation_out(monkeypatch: pytest.MonkeyPatch) -> N
 
     clock = iter(range(1000))
     monkeypatch.setattr(runner, "make_advance", recording)
-    monkeypatch.setattr(runner.time, "perf_counter", lambda: events.append("clock")
-                        or float(next(clock)))
+    monkeypatch.setattr(
+        runner.time, "perf_counter", lambda: events.append("clock") or float(next(clock))
+    )
     r = Run(QueueSystem(6, 3, 3, 0.4).mdp(), "qlearning", steps=100).run()
     assert events[:4] == [("loop", 0), "clock", ("loop", 1), "clock"]
     assert ("loop", 0) not in events[1:]

@@ -26,23 +26,40 @@ CLAIMS = [
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("repro")
-    code = main(["reproduce", "--out", str(out), "--steps", "2e6", "--seeds", "2",
-                 "--no-progress", "--json"])
+    code = main(
+        [
+            "reproduce",
+            "--out",
+            str(out),
+            "--steps",
+            "2e6",
+            "--seeds",
+            "2",
+            "--no-progress",
+            "--json",
+        ]
+    )
     assert code == 0
     return out, {}
 
 
 def test_tiny_reproduction_writes_every_figure_and_claim(
-        tiny: tuple[Path, dict], capsys: pytest.CaptureFixture[str]) -> None:
+    tiny: tuple[Path, dict], capsys: pytest.CaptureFixture[str]
+) -> None:
     out, _ = tiny
     report = (out / "report.md").read_text()
     html = (out / "report.html").read_text()
     for claim in CLAIMS:
         assert claim in report, claim
-    for fig in ["fig2_tradeoff", "average_reward_B12-M5-C5-a0.4-lam1",
-                "regret_B12-M5-C5-a0.4-lam1", "policy_B12-M5-C5-a0.4-lam1",
-                "average_reward_B10-M5-C4-a0.4-lam1-drop", "sweep_alpha_policy_B10-M5-C4-lam1",
-                "sweep_alpha_reward_qgreedyucb_B10-M5-C4-lam1"]:
+    for fig in [
+        "fig2_tradeoff",
+        "average_reward_B12-M5-C5-a0.4-lam1",
+        "regret_B12-M5-C5-a0.4-lam1",
+        "policy_B12-M5-C5-a0.4-lam1",
+        "average_reward_B10-M5-C4-a0.4-lam1-drop",
+        "sweep_alpha_policy_B10-M5-C4-lam1",
+        "sweep_alpha_reward_qgreedyucb_B10-M5-C4-lam1",
+    ]:
         assert (out / "figures" / f"{fig}.png").stat().st_size > 5000, fig
         assert f"figures/{fig}.png" in report
     assert html.count("data:image/png;base64,") >= 10, "figures embedded"
@@ -54,10 +71,16 @@ def test_report_numbers_are_the_results_store_numbers(tiny: tuple[Path, dict]) -
     claims = json.loads((out / "claims.json").read_text())
     runs, checkpoints = load_results(out / "results")
     paired = paired_regret(runs, checkpoints)
-    row = next(c for c in claims if c["claim"].startswith("Q-greedyUCB's regret is lower")
-               and "B12" in c["claim"])
-    p = paired[(paired["system"] == "B12-M5-C5-a0.4-lam1") & (paired["baseline"] == "qlearning")
-               & (paired["measure"] == "coupled_regret")]  # the measure this verdict reads
+    row = next(
+        c
+        for c in claims
+        if c["claim"].startswith("Q-greedyUCB's regret is lower") and "B12" in c["claim"]
+    )
+    p = paired[
+        (paired["system"] == "B12-M5-C5-a0.4-lam1")
+        & (paired["baseline"] == "qlearning")
+        & (paired["measure"] == "coupled_regret")
+    ]  # the measure this verdict reads
     end = p[p["t"] == p["t"].max()].iloc[0]
     assert f"{100 * end['reduction']:+.1f}%" in row["measured"]
     overlap = next(c for c in claims if c["claim"].startswith("Learned policies overlap"))
@@ -75,8 +98,9 @@ def test_claims_take_exact_numbers_from_the_solvers(tiny: tuple[Path, dict]) -> 
     first = claims[0]
     assert "-1.234567" in first.measured and first.verdict == "not reproduced"
     source = Path(__file__).parents[1] / "src" / "qgreedyucb" / "report.py"
-    assert not re.search(r"7\.645|5\.627|7\.370|6\.803", source.read_text()), \
+    assert not re.search(r"7\.645|5\.627|7\.370|6\.803", source.read_text()), (
         "no solver output is written into the report code"
+    )
 
 
 def test_paper_files_ship_with_the_package() -> None:
@@ -91,10 +115,17 @@ def test_report_says_where_qgreedyucb_stands(tiny: tuple[Path, dict]) -> None:
     text = (out / "report.md").read_text()
     assert "## Where Q-greedyUCB stands" in text
     rows = json.loads((out / "frontier.json").read_text())["rows"]
-    assert {r["learner"] for r in rows} >= {"qgreedyucb", "certainty", "pds", "ucrl2", "psrl",
-                                            "optimistic_q"}
-    certainty = next(r for r in rows if r["learner"] == "certainty"
-                     and r["system"].startswith("B12"))
+    assert {r["learner"] for r in rows} >= {
+        "qgreedyucb",
+        "certainty",
+        "pds",
+        "ucrl2",
+        "psrl",
+        "optimistic_q",
+    }
+    certainty = next(
+        r for r in rows if r["learner"] == "certainty" and r["system"].startswith("B12")
+    )
     cell = certainty["R@1e+06"]
     assert f"{cell['mean']:.3g} [{cell['low']:.3g}, {cell['high']:.3g}]" in text
     assert (out / "figures" / "frontier_B12-M5-C5-a0.4-lam1.png").exists()
@@ -119,7 +150,8 @@ def test_report_has_the_budget_section(tiny: tuple[Path, dict]) -> None:
     assert "## Learning under a power budget" in text
     rows = json.loads((out / "budget.json").read_text())["rows"]
     assert {(r["power_budget"], r["learner"]) for r in rows} == {
-        (E, n) for E in (6.0, 7.0) for n in ("qgreedyucb", "qlearning", "arl", "certainty")}
+        (E, n) for E in (6.0, 7.0) for n in ("qgreedyucb", "qlearning", "arl", "certainty")
+    }
     q6 = next(r for r in rows if r["learner"] == "qgreedyucb" and r["power_budget"] == 6.0)
     assert f"{q6['delay_excess']['mean']:+.2%}" in text  # the table reads the store
     claims = json.loads((out / "claims.json").read_text())
@@ -137,8 +169,10 @@ def test_report_has_the_changing_traffic_section(tiny: tuple[Path, dict]) -> Non
     assert "## Changing traffic" in text
     rows = json.loads((out / "traffic.json").read_text())["rows"]
     assert {(r["learner"], r["adapt"]) for r in rows} == {
-        (n, a) for n in ("qgreedyucb", "qlearning", "arl", "rlearning", "differential",
-                         "certainty") for a in ("none", "window", "restart")}
+        (n, a)
+        for n in ("qgreedyucb", "qlearning", "arl", "rlearning", "differential", "certainty")
+        for a in ("none", "window", "restart")
+    }
     assert all(r["seeds"] == 2 for r in rows)
     claims = json.loads((out / "claims.json").read_text())
     claim = next(c for c in claims if c["claim"] == "Q-greedyUCB adapts to changing traffic")

@@ -82,8 +82,11 @@ def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:
 
 system_strategy = st.builds(
     lambda room, m, extra, alpha, lam: QueueSystem(m + 1 + room, m, m + extra, alpha, lam),
-    st.integers(0, 10), st.integers(1, 4), st.integers(0, 3),
-    st.floats(0.05, 0.99), st.floats(0.0, 5.0),
+    st.integers(0, 10),
+    st.integers(1, 4),
+    st.integers(0, 3),
+    st.floats(0.05, 0.99),
+    st.floats(0.0, 5.0),
 )
 
 
@@ -239,13 +242,17 @@ def test_tradeoff_curve_against_every_deterministic_policy() -> None:
                 assert sol.delay >= np.interp(sol.power, pw, dl) - 1e-9
 
 
-@pytest.mark.parametrize("system", [
-    QueueSystem(12, 5, 5, 0.4),
-    QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
-    QueueSystem(30, 3, 6, 0.5, power=[0, 1, 3, 6, 10, 15, 21]),
-])
-def test_every_corner_is_optimal_on_its_lambda_interval_by_a_cold_solve(system: QueueSystem
-                                                                        ) -> None:
+@pytest.mark.parametrize(
+    "system",
+    [
+        QueueSystem(12, 5, 5, 0.4),
+        QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
+        QueueSystem(30, 3, 6, 0.5, power=[0, 1, 3, 6, 10, 15, 21]),
+    ],
+)
+def test_every_corner_is_optimal_on_its_lambda_interval_by_a_cold_solve(
+    system: QueueSystem,
+) -> None:
     """The curve warm-starts each solve from a neighbouring corner; a solve from the default
     start at the middle of each corner's lambda interval must find the same value."""
     mdp = system.mdp()
@@ -256,7 +263,8 @@ def test_every_corner_is_optimal_on_its_lambda_interval_by_a_cold_solve(system: 
         cold = policy_iteration(mdp.with_weights(lam))
         assert cold.cost + lam * cold.power == pytest.approx(v.cost + lam * v.power, rel=1e-9)
         assert tuple(int(a) for a in cold.greedy) == v.policy or math.isclose(
-            cold.power, v.power, rel_tol=1e-9)
+            cold.power, v.power, rel_tol=1e-9
+        )
 
 
 def test_tradeoff_curve_where_two_candidates_have_almost_the_same_power() -> None:
@@ -293,13 +301,20 @@ def test_tradeoff_curve_of_a_system_that_is_not_communicating(method: str) -> No
     assert [(v.power, v.delay) for v in vertices] == [(pytest.approx(9.0), pytest.approx(1.0))]
 
 
-@pytest.mark.parametrize("system", [
-    QueueSystem(12, 5, 5, 0.4), QueueSystem(6, 3, 3, 0.4), QueueSystem(100, 5, 8, 0.4),
-    QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0), QueueSystem(8, 3, 3, 0.5),
-    QueueSystem(30, 3, 6, 0.3, power=[0, 1, 2.5, 4.5, 7, 10, 13.5]),
-    QueueSystem(10, 5, 4, 0.3, overflow="reject"),
-    QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
-], ids=lambda s: s.label())
+@pytest.mark.parametrize(
+    "system",
+    [
+        QueueSystem(12, 5, 5, 0.4),
+        QueueSystem(6, 3, 3, 0.4),
+        QueueSystem(100, 5, 8, 0.4),
+        QueueSystem(10, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
+        QueueSystem(8, 3, 3, 0.5),
+        QueueSystem(30, 3, 6, 0.3, power=[0, 1, 2.5, 4.5, 7, 10, 13.5]),
+        QueueSystem(10, 5, 4, 0.3, overflow="reject"),
+        QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
+    ],
+    ids=lambda s: s.label(),
+)
 def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None:
     """The walk (one LU a corner) and the dichotomic search (two PI solves a corner) draw
     the same curve: every corner the search finds lies on the walk's curve within 1e-9, and
@@ -311,8 +326,10 @@ def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None
     dich = tradeoff_curve(mdp, method="dichotomic")
 
     def curve(vertices: list) -> tuple[np.ndarray, np.ndarray]:
-        return (np.array([v.power for v in vertices])[::-1],
-                np.array([v.cost for v in vertices])[::-1])
+        return (
+            np.array([v.power for v in vertices])[::-1],
+            np.array([v.cost for v in vertices])[::-1],
+        )
 
     for v in dich:
         assert v.cost == pytest.approx(np.interp(v.power, *curve(walk)), rel=1e-9, abs=1e-9)
@@ -326,12 +343,18 @@ def test_the_corner_walk_gives_the_dichotomic_curve(system: QueueSystem) -> None
         tradeoff_curve(mdp, method="newton")
 
 
-@pytest.mark.parametrize("system", [
-    QueueSystem(40, 5, 20, 0.4), QueueSystem(16, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
-    QueueSystem(12, 5, 12, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
-], ids=lambda s: s.label())
+@pytest.mark.parametrize(
+    "system",
+    [
+        QueueSystem(40, 5, 20, 0.4),
+        QueueSystem(16, 5, 4, 0.4, overflow="drop", drop_penalty=2.0),
+        QueueSystem(12, 5, 12, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
+    ],
+    ids=lambda s: s.label(),
+)
 def test_the_search_gives_the_corners_policy_iteration_gives(
-        system: QueueSystem, monkeypatch: pytest.MonkeyPatch) -> None:
+    system: QueueSystem, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The dichotomic search solves each lambda by a light policy iteration that keeps the
     corners' biases (``_Lean``); with that disabled every solve is :func:`policy_iteration`
     on the re-weighted MDP (the fallback). Both give the same corners: the same policies,
@@ -349,14 +372,18 @@ def test_the_search_gives_the_corners_policy_iteration_gives(
     assert len(lean) > 10
     assert [v.policy for v in lean] == [v.policy for v in plain]
     for a, b in zip(lean, plain, strict=True):
-        assert (a.power, a.delay, a.drops) == pytest.approx((b.power, b.delay, b.drops),
-                                                            rel=1e-12, abs=1e-12)
+        assert (a.power, a.delay, a.drops) == pytest.approx(
+            (b.power, b.delay, b.drops), rel=1e-12, abs=1e-12
+        )
 
 
-@pytest.mark.parametrize("second_value, answer", [
-    (1.0 + 1e-9, "start"), (1.0 - 1e-12, "second"), (1.0 + 1e-13, "second")])
+@pytest.mark.parametrize(
+    "second_value, answer",
+    [(1.0 + 1e-9, "start"), (1.0 - 1e-12, "second"), (1.0 + 1e-13, "second")],
+)
 def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
-        second_value: float, answer: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    second_value: float, answer: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Rounding in the biases of a large chain can make policy iteration cycle (seen at
     B = 10,000, C = 50): here the start's bias prefers action 1 in state 0, and the bias of
     the policy that takes it prefers action 0 again. The solver notices the repeat and answers
@@ -376,8 +403,10 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
     lean.cost_axis = np.array([[0.0, 0.0], [0.0, np.inf]])
     # pairs (0,0) -> state 0, (0,1) -> state 1, (1,0) -> state 0
     lean.successors = sp.csr_matrix(([1.0, 1.0, 1.0], ([0, 1, 2], [0, 1, 0])), shape=(4, 2))
-    prefers = {0: np.array([[0.0, 1.0], [0, 0], [0, 0]]),  # h(1) > h(0): action 0
-               1: np.array([[1.0, 0.0], [0, 0], [0, 0]])}  # h(0) > h(1): action 1
+    prefers = {
+        0: np.array([[0.0, 1.0], [0, 0], [0, 0]]),  # h(1) > h(0): action 0
+        1: np.array([[1.0, 0.0], [0, 0], [0, 0]]),
+    }  # h(0) > h(1): action 1
     evaluated = []
 
     def evaluate(policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -413,4 +442,3 @@ def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> 
     assert sol.delay > 4.0
     best = max(-p.delay for p in threshold_policies(mdp))
     assert best == pytest.approx(policy_iteration(mdp).gain, abs=1e-8)
-

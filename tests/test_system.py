@@ -45,7 +45,7 @@ def test_overflow_rules_at_full_buffer() -> None:
 
 
 def test_power_function_and_table() -> None:
-    sys_f = QueueSystem(6, 3, 3, 0.4, power=lambda c: 2 ** c - 1)
+    sys_f = QueueSystem(6, 3, 3, 0.4, power=lambda c: 2**c - 1)
     assert sys_f.power_costs == (0.0, 1.0, 3.0, 7.0)
     sys_t = QueueSystem(6, 3, 3, 0.4, power=[0, 1, 3, 7])
     assert sys_t == sys_f

@@ -77,8 +77,9 @@ def parse_pmfs(name: str, value: Any) -> tuple[tuple[int, ...], tuple[tuple[floa
             for item in row:
                 size, sep, prob = item.partition(":")
                 if not sep:
-                    raise _fail(name, value, f"{item.strip()!r} is not size:probability "
-                                             "(e.g. 0:0.6,5:0.4)")
+                    raise _fail(
+                        name, value, f"{item.strip()!r} is not size:probability (e.g. 0:0.6,5:0.4)"
+                    )
                 pairs.append((size.strip(), prob.strip()))
             states.append(pairs)
     elif isinstance(value, dict):
@@ -86,15 +87,20 @@ def parse_pmfs(name: str, value: Any) -> tuple[tuple[int, ...], tuple[tuple[floa
     elif isinstance(value, list | tuple) and value:
         many = all(isinstance(v, dict) for v in value) or all(
             isinstance(v, list | tuple) and v and all(isinstance(p, list | tuple) for p in v)
-            for v in value)
-        for state in (value if many else [value]):
+            for v in value
+        )
+        for state in value if many else [value]:
             items = list(state.items()) if isinstance(state, dict) else list(state)
             if not all(isinstance(p, list | tuple) and len(p) == 2 for p in items):
                 raise _fail(name, value, "must list [size, probability] pairs")
             states.append([tuple(p) for p in items])
     else:
-        raise _fail(name, value, "must be text such as '0:0.6,5:0.4', a table {size: "
-                                 "probability}, or a list of [size, probability] pairs")
+        raise _fail(
+            name,
+            value,
+            "must be text such as '0:0.6,5:0.4', a table {size: "
+            "probability}, or a list of [size, probability] pairs",
+        )
     laws: list[dict[int, float]] = []
     for pairs in states:
         law: dict[int, float] = {}
@@ -110,8 +116,11 @@ def parse_pmfs(name: str, value: Any) -> tuple[tuple[int, ...], tuple[tuple[floa
             law[int(size)] = prob
         total = math.fsum(law.values())
         if abs(total - 1.0) > TOLERANCE:
-            raise _fail(name, value, f"probabilities sum to {total:.12g}; allowed: a pmf that "
-                                     "sums to 1 (within 1e-9)")
+            raise _fail(
+                name,
+                value,
+                f"probabilities sum to {total:.12g}; allowed: a pmf that sums to 1 (within 1e-9)",
+            )
         laws.append(law)
     sizes = tuple(sorted(set().union(*laws)))
     return sizes, tuple(tuple(law.get(b, 0.0) for b in sizes) for law in laws)
@@ -130,18 +139,26 @@ def parse_matrix(name: str, value: Any, n: int | None = None) -> tuple[tuple[flo
     rows = [[_real(name, value, x) for x in row] for row in _rows(name, value)]
     size = len(rows)
     if any(len(r) != size for r in rows):
-        raise _fail(name, value, f"must be square: {size} rows of {size} numbers, got rows "
-                                 f"of {sorted({len(r) for r in rows})}")
+        raise _fail(
+            name,
+            value,
+            f"must be square: {size} rows of {size} numbers, got rows "
+            f"of {sorted({len(r) for r in rows})}",
+        )
     if n is not None and size != n:
-        raise _fail(name, value, f"must be {n} x {n}, one row and column per state, got "
-                                 f"{size} x {size}")
+        raise _fail(
+            name, value, f"must be {n} x {n}, one row and column per state, got {size} x {size}"
+        )
     for i, row in enumerate(rows):
         if min(row) < 0 or max(row) > 1:
             raise _fail(name, value, f"row {i}: entries must lie in [0, 1]")
         total = math.fsum(row)
         if abs(total - 1.0) > TOLERANCE:
-            raise _fail(name, value, f"row {i} sums to {total:.12g}; allowed: rows that sum "
-                                     "to 1 (within 1e-9)")
+            raise _fail(
+                name,
+                value,
+                f"row {i} sums to {total:.12g}; allowed: rows that sum to 1 (within 1e-9)",
+            )
     return tuple(tuple(r) for r in rows)
 
 

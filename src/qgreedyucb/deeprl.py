@@ -48,8 +48,12 @@ class Features(gym.ObservationWrapper):
         self.observation_space = gym.spaces.Box(0.0, 1.0, (n,), np.float32)
 
     def observation(self, observation: dict[str, Any]) -> np.ndarray:
-        return features(self.system, int(observation["queue"]), int(observation["channel"]),
-                        int(observation["arrival_state"]))
+        return features(
+            self.system,
+            int(observation["queue"]),
+            int(observation["channel"]),
+            int(observation["arrival_state"]),
+        )
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = super().step(action)
@@ -68,15 +72,22 @@ def features(system: QueueSystem, queue: int, channel: int, arrival_state: int) 
     return out
 
 
-def make_env(system: QueueSystem, episode_steps: int, invalid_action: str = "clip",
-             reward_scale: float = 1.0) -> Features:
+def make_env(
+    system: QueueSystem, episode_steps: int, invalid_action: str = "clip", reward_scale: float = 1.0
+) -> Features:
     """The environment of ``system`` with :class:`Features` observations."""
     from .env import QueueSchedulingEnv
 
     params = {k: getattr(system, k) for k in QueueSystem.keys()}
-    return Features(QueueSchedulingEnv(**params, observation="dict",
-                                       invalid_action=invalid_action,
-                                       max_episode_steps=episode_steps), reward_scale)
+    return Features(
+        QueueSchedulingEnv(
+            **params,
+            observation="dict",
+            invalid_action=invalid_action,
+            max_episode_steps=episode_steps,
+        ),
+        reward_scale,
+    )
 
 
 def learned_policy(model: Any, system: QueueSystem, masked: bool) -> np.ndarray:
@@ -85,8 +96,9 @@ def learned_policy(model: Any, system: QueueSystem, masked: bool) -> np.ndarray:
 
     mdp = system.mdp()
     q, h, z = system.state_parts(np.arange(mdp.n_states))
-    obs = np.stack([features(system, int(a), int(b), int(c)) for a, b, c in
-                    zip(q, h, z, strict=True)])
+    obs = np.stack(
+        [features(system, int(a), int(b), int(c)) for a, b, c in zip(q, h, z, strict=True)]
+    )
     if masked:
         acts = model.predict(obs, action_masks=mdp.valid, deterministic=True)[0]
     else:
@@ -113,9 +125,15 @@ class Trained:
         return (self.optimal_gain - self.gain) / abs(self.optimal_gain)
 
 
-def train(agent: str, system: QueueSystem, steps: int, seed: int = 0,
-          episode_steps: int = 1000, gamma: float = 0.99, reward_scale: float = 1.0
-          ) -> Trained:
+def train(
+    agent: str,
+    system: QueueSystem,
+    steps: int,
+    seed: int = 0,
+    episode_steps: int = 1000,
+    gamma: float = 0.99,
+    reward_scale: float = 1.0,
+) -> Trained:
     """Train ``agent`` (``"maskable_ppo"`` or ``"dqn"``) for ``steps`` slots with its
     library's default settings (besides ``gamma``; rewards multiplied by ``reward_scale``
     during training), on one CPU thread, and score it."""
@@ -126,8 +144,9 @@ def train(agent: str, system: QueueSystem, steps: int, seed: int = 0,
         from sb3_contrib import MaskablePPO
         from stable_baselines3 import DQN
     except ImportError:
-        raise QGreedyUCBError("deep RL needs the sb3 extra: pip install 'qgreedyucb[sb3]'"
-                              ) from None
+        raise QGreedyUCBError(
+            "deep RL needs the sb3 extra: pip install 'qgreedyucb[sb3]'"
+        ) from None
     from .solve import evaluate, policy_iteration
 
     torch.set_num_threads(1)
@@ -142,5 +161,6 @@ def train(agent: str, system: QueueSystem, steps: int, seed: int = 0,
     seconds = time.perf_counter() - start
     mdp = system.mdp()
     policy = learned_policy(model, system, masked=agent == "maskable_ppo")
-    return Trained(agent, seed, steps, seconds, evaluate(mdp, policy).gain,
-                   policy_iteration(mdp).gain, policy)
+    return Trained(
+        agent, seed, steps, seconds, evaluate(mdp, policy).gain, policy_iteration(mdp).gain, policy
+    )

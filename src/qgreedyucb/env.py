@@ -32,8 +32,7 @@ INVALID_ACTION_MODES = ("clip", "raise", "penalty")
 # arrival rate a (in place of the constructor's alpha or alpha_schedule)
 # {"channel": h, "arrival_state": z} start the general system in that channel / arrival state
 RESET_OPTIONS = ("queue", "alpha", "channel", "arrival_state")
-SLOT_FIELDS = ("action_taken", "invalid_action", "delay", "power", "arrival", "batch",
-               "drops")
+SLOT_FIELDS = ("action_taken", "invalid_action", "delay", "power", "arrival", "batch", "drops")
 OBSERVATIONS = ("index", "dict")
 
 
@@ -51,14 +50,21 @@ def _nearest_valid(valid: np.ndarray) -> np.ndarray:
 class _QueueModel:
     """What both environments share: the validated system and its arrays."""
 
-    def _build(self, system: QueueSystem, invalid_action: str, invalid_penalty: float,
-               max_episode_steps: int | None, alpha_schedule: Any = None,
-               observation: str = "index") -> None:
+    def _build(
+        self,
+        system: QueueSystem,
+        invalid_action: str,
+        invalid_penalty: float,
+        max_episode_steps: int | None,
+        alpha_schedule: Any = None,
+        observation: str = "index",
+    ) -> None:
         from .learn.phases import build_phases, parse_schedule
 
         if observation not in OBSERVATIONS:
-            raise QGreedyUCBError(f"observation={observation!r}: allowed: "
-                                  + ", ".join(repr(m) for m in OBSERVATIONS))
+            raise QGreedyUCBError(
+                f"observation={observation!r}: allowed: " + ", ".join(repr(m) for m in OBSERVATIONS)
+            )
         self.observation = observation
 
         if alpha_schedule is not None:
@@ -71,17 +77,26 @@ class _QueueModel:
         self._phase = 0
         self.system = system
         if invalid_action not in INVALID_ACTION_MODES:
-            raise QGreedyUCBError(f"invalid_action={invalid_action!r}: allowed: "
-                             + ", ".join(repr(m) for m in INVALID_ACTION_MODES))
-        if not (isinstance(invalid_penalty, int | float) and np.isfinite(invalid_penalty)
-                and invalid_penalty >= 0):
-            raise QGreedyUCBError(f"invalid_penalty={invalid_penalty!r}: must be a finite "
-                             "number >= 0")
+            raise QGreedyUCBError(
+                f"invalid_action={invalid_action!r}: allowed: "
+                + ", ".join(repr(m) for m in INVALID_ACTION_MODES)
+            )
+        if not (
+            isinstance(invalid_penalty, int | float)
+            and np.isfinite(invalid_penalty)
+            and invalid_penalty >= 0
+        ):
+            raise QGreedyUCBError(
+                f"invalid_penalty={invalid_penalty!r}: must be a finite number >= 0"
+            )
         if max_episode_steps is not None and (
-                isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int)
-                or max_episode_steps < 1):
-            raise QGreedyUCBError(f"max_episode_steps={max_episode_steps!r}: must be an integer "
-                             ">= 1 or None")
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, int)
+            or max_episode_steps < 1
+        ):
+            raise QGreedyUCBError(
+                f"max_episode_steps={max_episode_steps!r}: must be an integer >= 1 or None"
+            )
         self.invalid_action = invalid_action
         self.invalid_penalty = float(invalid_penalty)
         self.max_episode_steps = max_episode_steps
@@ -97,18 +112,24 @@ class _QueueModel:
         """One queue's observation space: the flat state index, or a Dict of its parts."""
         if self.observation == "index":
             return spaces.Discrete(self.mdp.n_states)
-        return spaces.Dict({"queue": spaces.Discrete(self.system.buffer + 1),
-                            "channel": spaces.Discrete(self.system.n_channel),
-                            "arrival_state": spaces.Discrete(self.system.n_arrival_states)})
+        return spaces.Dict(
+            {
+                "queue": spaces.Discrete(self.system.buffer + 1),
+                "channel": spaces.Discrete(self.system.n_channel),
+                "arrival_state": spaces.Discrete(self.system.n_arrival_states),
+            }
+        )
 
     def _observe(self, s: Any) -> Any:
         """The observation of state(s) ``s``."""
         if self.observation == "index":
             return np.int64(s) if np.ndim(s) == 0 else np.asarray(s).copy()
         q, h, z = self._parts[:, s]
-        return {"queue": np.int64(q) if np.ndim(s) == 0 else q,
-                "channel": np.int64(h) if np.ndim(s) == 0 else h,
-                "arrival_state": np.int64(z) if np.ndim(s) == 0 else z}
+        return {
+            "queue": np.int64(q) if np.ndim(s) == 0 else q,
+            "channel": np.int64(h) if np.ndim(s) == 0 else h,
+            "arrival_state": np.int64(z) if np.ndim(s) == 0 else z,
+        }
 
     def _use(self, mdp: Any) -> None:
         """Play the slots on ``mdp`` (a phase's, or the episode's alpha)."""
@@ -122,8 +143,11 @@ class _QueueModel:
 
     def _outcome(self, s: Any, a: Any, u: Any) -> Any:
         """The outcome index the uniform(s) ``u`` pick for pair(s) ``(s, a)``."""
-        k = (u[..., None] >= self._cum[s, a]).sum(axis=-1) if np.ndim(u) else int(
-            (u >= self._cum[s, a]).sum())
+        k = (
+            (u[..., None] >= self._cum[s, a]).sum(axis=-1)
+            if np.ndim(u)
+            else int((u >= self._cum[s, a]).sum())
+        )
         return np.minimum(k, self._last[s, a])
 
     def _traffic_at(self, slots: int) -> None:
@@ -152,26 +176,36 @@ class _QueueModel:
         if options is None:
             return self.mdp.start_state
         if not isinstance(options, dict):
-            raise QGreedyUCBError(f"options={options!r}: must be a dict; allowed keys: "
-                                  + ", ".join(RESET_OPTIONS))
+            raise QGreedyUCBError(
+                f"options={options!r}: must be a dict; allowed keys: " + ", ".join(RESET_OPTIONS)
+            )
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
-            raise QGreedyUCBError(f"options: unknown key {unknown[0]!r}; allowed: "
-                                  + ", ".join(RESET_OPTIONS))
+            raise QGreedyUCBError(
+                f"options: unknown key {unknown[0]!r}; allowed: " + ", ".join(RESET_OPTIONS)
+            )
         parts: list[Any] = []
-        for key, top in (("queue", self.system.buffer), ("channel", self.system.n_channel - 1),
-                         ("arrival_state", self.system.n_arrival_states - 1)):
+        for key, top in (
+            ("queue", self.system.buffer),
+            ("channel", self.system.n_channel - 1),
+            ("arrival_state", self.system.n_arrival_states - 1),
+        ):
             if key not in options:
                 parts.append(0)
                 continue
             q = np.asarray(options[key])
             shape_ok = q.shape == () or (n is not None and q.shape == (n,))
-            if not shape_ok or not np.issubdtype(q.dtype, np.integer) or q.min() < 0 \
-                    or q.max() > top:
+            if (
+                not shape_ok
+                or not np.issubdtype(q.dtype, np.integer)
+                or q.min() < 0
+                or q.max() > top
+            ):
                 what = "a queue length" if key == "queue" else f"a {key.replace('_', ' ')}"
-                raise QGreedyUCBError(f"options[{key!r}]={options[key]!r}: must be {what}, "
-                                      f"an integer in 0..{top}"
-                                      + (f" (or {n} of them)" if n is not None else ""))
+                raise QGreedyUCBError(
+                    f"options[{key!r}]={options[key]!r}: must be {what}, "
+                    f"an integer in 0..{top}" + (f" (or {n} of them)" if n is not None else "")
+                )
             parts.append(q)
         if all(key not in options for key in ("queue", "channel", "arrival_state")):
             return self.mdp.start_state
@@ -185,7 +219,8 @@ class _QueueModel:
             q = int(self._parts[0, s[i]])
             raise QGreedyUCBError(
                 f"action={int(a[i])}: not valid at queue length {q}; valid actions: "
-                f"{self.mdp.valid_actions(int(s[i])).tolist()} (invalid_action='raise')")
+                f"{self.mdp.valid_actions(int(s[i])).tolist()} (invalid_action='raise')"
+            )
         return self._nearest[s, a], changed
 
 
@@ -257,13 +292,24 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium convention
 
-    def __init__(self, *system_args: Any, invalid_action: str = "clip",
-                 invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
-                 alpha_schedule: Any = None, observation: str = "index", **system: Any
-                 ) -> None:
-        self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
-                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule,
-                    observation)
+    def __init__(
+        self,
+        *system_args: Any,
+        invalid_action: str = "clip",
+        invalid_penalty: float = 10.0,
+        max_episode_steps: int | None = None,
+        alpha_schedule: Any = None,
+        observation: str = "index",
+        **system: Any,
+    ) -> None:
+        self._build(
+            QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
+            invalid_action,
+            invalid_penalty,
+            max_episode_steps,
+            alpha_schedule,
+            observation,
+        )
         self.observation_space = self._space()
         self.action_space = spaces.Discrete(self.mdp.n_actions)
         self._s = 0
@@ -273,8 +319,9 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         """Valid actions of the current state, as sb3-contrib's MaskablePPO reads them."""
         return self._mask[self._s].astype(bool)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.int64, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.int64, dict[str, Any]]:
         super().reset(seed=seed)
         self._s = int(self._start(options))
         self._t = 0
@@ -298,10 +345,16 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         self._s = s_next
         self._t += 1
         truncated = self.max_episode_steps is not None and self._t >= self.max_episode_steps
-        info = {"action_mask": self._mask[s_next].copy(), "action_taken": a,
-                "invalid_action": bool(changed[0]), "delay": float(self.mdp.delay[s]),
-                "power": float(self.mdp.power[s, a]), "arrival": batch > 0, "batch": batch,
-                "drops": float(self.mdp.drops[s, a, k])}
+        info = {
+            "action_mask": self._mask[s_next].copy(),
+            "action_taken": a,
+            "invalid_action": bool(changed[0]),
+            "delay": float(self.mdp.delay[s]),
+            "power": float(self.mdp.power[s, a]),
+            "arrival": batch > 0,
+            "batch": batch,
+            "drops": float(self.mdp.drops[s, a, k]),
+        }
         return self._observe(s_next), reward, False, truncated, info
 
 
@@ -317,18 +370,32 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
     ``reset(options={"queue": q})`` takes one queue length or N of them.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [],  # noqa: RUF012 - Gymnasium convention
-                                "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: dict[str, Any] = {  # noqa: RUF012 - Gymnasium convention
+        "render_modes": [],
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
 
-    def __init__(self, num_envs: int = 1, *system_args: Any, invalid_action: str = "clip",
-                 invalid_penalty: float = 10.0, max_episode_steps: int | None = None,
-                 alpha_schedule: Any = None, observation: str = "index", **system: Any
-                 ) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *system_args: Any,
+        invalid_action: str = "clip",
+        invalid_penalty: float = 10.0,
+        max_episode_steps: int | None = None,
+        alpha_schedule: Any = None,
+        observation: str = "index",
+        **system: Any,
+    ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
-        self._build(QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
-                    invalid_action, invalid_penalty, max_episode_steps, alpha_schedule,
-                    observation)
+        self._build(
+            QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
+            invalid_action,
+            invalid_penalty,
+            max_episode_steps,
+            alpha_schedule,
+            observation,
+        )
         self._slots = 0  # slots since the last reset(): the traffic's clock
         self.num_envs = num_envs
         self.single_observation_space = self._space()
@@ -350,8 +417,9 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         """(N, C+1) bool valid actions of every queue's current state."""
         return self._mask[self._s].astype(bool)
 
-    def reset(self, *, seed: int | None = None,
-              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._s[:] = self._start(options, self.num_envs)
         self._t[:] = 0
@@ -360,18 +428,19 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         self._reset_traffic(options)
         return self._observe(self._s), {"action_mask": self._mask[self._s]}
 
-    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                          dict[str, Any]]:
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         acts = np.asarray(actions)
         allowed = f"need {self.num_envs} integers in 0..{self._A - 1}"
         if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
-            raise QGreedyUCBError(f"actions: {allowed}, got shape {acts.shape} dtype "
-                                  f"{acts.dtype}")
+            raise QGreedyUCBError(f"actions: {allowed}, got shape {acts.shape} dtype {acts.dtype}")
         bad = np.flatnonzero((acts < 0) | (acts >= self._A))
         if bad.size:
             shown = ", ".join(f"actions[{i}]={int(acts[i])}" for i in bad[:5])
-            raise QGreedyUCBError(f"actions: {shown}" + (" ..." if bad.size > 5 else "")
-                                  + f"; {allowed}")
+            raise QGreedyUCBError(
+                f"actions: {shown}" + (" ..." if bad.size > 5 else "") + f"; {allowed}"
+            )
         s = self._s
         self._traffic_at(self._slots)
         self._slots += 1
@@ -383,9 +452,15 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         reward = self._flat_reward[flat]
         if self.invalid_action == "penalty":
             reward = reward - self.invalid_penalty * changed
-        info = {"action_taken": sent, "invalid_action": changed, "delay": self.mdp.delay[s],
-                "power": self.mdp.power[s, sent], "arrival": batch > 0, "batch": batch,
-                "drops": self.mdp.drops.reshape(-1)[flat]}
+        info = {
+            "action_taken": sent,
+            "invalid_action": changed,
+            "delay": self.mdp.delay[s],
+            "power": self.mdp.power[s, sent],
+            "arrival": batch > 0,
+            "batch": batch,
+            "drops": self.mdp.drops.reshape(-1)[flat],
+        }
         r = self._needs_reset
         info["autoreset"] = r.copy()
         if r.any():
@@ -406,14 +481,16 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
             truncated = np.zeros(self.num_envs, dtype=bool)
         self._needs_reset = truncated.copy()
         info["action_mask"] = self._mask[s_next]
-        return (self._observe(s_next), reward, np.zeros(self.num_envs, dtype=bool), truncated,
-                info)
+        return (self._observe(s_next), reward, np.zeros(self.num_envs, dtype=bool), truncated, info)
 
 
 def register() -> None:
     """Register the environment id with Gymnasium (done on import of the package)."""
     if ENV_ID in gym.registry:
         return
-    gym.register(id=ENV_ID, entry_point="qgreedyucb.env:QueueSchedulingEnv",
-                 vector_entry_point="qgreedyucb.env:QueueSchedulingVectorEnv",
-                 max_episode_steps=DEFAULT_MAX_EPISODE_STEPS)
+    gym.register(
+        id=ENV_ID,
+        entry_point="qgreedyucb.env:QueueSchedulingEnv",
+        vector_entry_point="qgreedyucb.env:QueueSchedulingVectorEnv",
+        max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
+    )

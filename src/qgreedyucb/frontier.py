@@ -34,16 +34,27 @@ from .system import QueueSystem
 
 # Each learner with its family (the table's grouping), in the table's order.
 LEARNERS: dict[str, str] = {
-    "qgreedyucb": "paper", "qlearning": "paper", "arl": "paper",
-    "rlearning": "average-reward baseline", "differential": "average-reward baseline",
-    "certainty": "uses the known structure", "pds": "uses the known structure",
-    "ucrl2": "generic, regret guarantee", "psrl": "generic, regret guarantee",
+    "qgreedyucb": "paper",
+    "qlearning": "paper",
+    "arl": "paper",
+    "rlearning": "average-reward baseline",
+    "differential": "average-reward baseline",
+    "certainty": "uses the known structure",
+    "pds": "uses the known structure",
+    "ucrl2": "generic, regret guarantee",
+    "psrl": "generic, regret guarantee",
     "optimistic_q": "generic, regret guarantee",
 }
 SYSTEMS: dict[str, dict[str, Any]] = {
     "B12": {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0},
-    "B10-drop": {"buffer": 10, "batch": 5, "max_tx": 4, "alpha": 0.4, "lam": 1.0,
-                 "overflow": "drop"},
+    "B10-drop": {
+        "buffer": 10,
+        "batch": 5,
+        "max_tx": 4,
+        "alpha": 0.4,
+        "lam": 1.0,
+        "overflow": "drop",
+    },
     "B50": {"buffer": 50, "batch": 5, "max_tx": 8, "alpha": 0.5, "lam": 1.0},
 }
 MODES = {"quick": {"steps": 10**6, "seeds": 5}, "full": {"steps": 10**7, "seeds": 20}}
@@ -51,21 +62,33 @@ SLOPE_DECADES = 2  # the slope is read over the last two decades of the run
 FIGURE_FLOOR = 10.0  # the figures' symlog axis shows coupled regret down to -10
 
 
-def experiments(steps: int, seeds: int, systems: dict[str, dict[str, Any]] | None = None,
-                learners: list[str] | None = None) -> list[Any]:
+def experiments(
+    steps: int,
+    seeds: int,
+    systems: dict[str, dict[str, Any]] | None = None,
+    learners: list[str] | None = None,
+) -> list[Any]:
     """One experiment per system, every learner with its default settings."""
     names = list(LEARNERS) if learners is None else learners
     unknown = [n for n in names if n not in LEARNERS]
     if unknown:
-        raise QGreedyUCBError(f"learners: {unknown[0]!r} is not on the frontier; allowed: "
-                              + ", ".join(LEARNERS))
+        raise QGreedyUCBError(
+            f"learners: {unknown[0]!r} is not on the frontier; allowed: " + ", ".join(LEARNERS)
+        )
     out = []
     for key, system in (SYSTEMS if systems is None else systems).items():
-        out.append(parse_experiment({
-            "name": f"frontier_{key}", "description": f"frontier on {key}",
-            "system": dict(system), "algorithms": [{"name": n} for n in names],
-            "run": {"steps": steps, "seeds": seeds, "checkpoints_per_decade": 20}},
-            f"frontier:{key}"))
+        out.append(
+            parse_experiment(
+                {
+                    "name": f"frontier_{key}",
+                    "description": f"frontier on {key}",
+                    "system": dict(system),
+                    "algorithms": [{"name": n} for n in names],
+                    "run": {"steps": steps, "seeds": seeds, "checkpoints_per_decade": 20},
+                },
+                f"frontier:{key}",
+            )
+        )
     return out
 
 
@@ -85,13 +108,18 @@ def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[st
         steps = int(g["steps"].min())
         cp = checkpoints[checkpoints["id"].isin(g["id"])]
         decades = [10**k for k in range(4, int(math.log10(steps)) + 1)]
-        row: dict[str, Any] = {"system": system, "learner": algorithm,
-                               "family": LEARNERS.get(algorithm, ""), "seeds": len(g),
-                               "steps": steps}
+        row: dict[str, Any] = {
+            "system": system,
+            "learner": algorithm,
+            "family": LEARNERS.get(algorithm, ""),
+            "seeds": len(g),
+            "steps": steps,
+        }
         at: dict[int, np.ndarray] = {}
         for t in decades:
-            values = (cp[cp["t"] == t].set_index("id")["coupled_regret"]
-                      .reindex(g["id"]).to_numpy(float))
+            values = (
+                cp[cp["t"] == t].set_index("id")["coupled_regret"].reindex(g["id"]).to_numpy(float)
+            )
             at[t] = values
             row[f"R@{t:.0e}"] = interval_of(values, confidence)
         if len(decades) > SLOPE_DECADES:
@@ -103,10 +131,14 @@ def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[st
                 ratio = at[t1][idx].mean(axis=1) / at[t0][idx].mean(axis=1)
                 boots = np.log(ratio[(ratio > 0) & np.isfinite(ratio)]) / math.log(t1 / t0)
             tail = (1 - confidence) / 2
-            low, high = (np.quantile(boots, [tail, 1 - tail]) if boots.size
-                         else (math.nan, math.nan))
-            row["slope"] = {"mean": value, "low": float(low), "high": float(high),
-                            "from": t0, "to": t1}
+            low, high = np.quantile(boots, [tail, 1 - tail]) if boots.size else (math.nan, math.nan)
+            row["slope"] = {
+                "mean": value,
+                "low": float(low),
+                "high": float(high),
+                "from": t0,
+                "to": t1,
+            }
         row["optimal"] = float(g["optimal"].mean())
         row["steps_per_second"] = float(g["steps_per_second"].median())
         rows.append(row)
@@ -123,13 +155,19 @@ def system_tables(rows: list[dict[str, Any]]) -> list[tuple[str, list[str], list
     for system in dict.fromkeys(r["system"] for r in rows):
         mine = [r for r in rows if r["system"] == system]
         decades = [k for k in mine[0] if k.startswith("R@")]
-        head = (["learner", "family"] + [f"coupled regret at {k[2:]}" for k in decades]
-                + ["slope", "optimal", "M steps/s"])
+        head = (
+            ["learner", "family"]
+            + [f"coupled regret at {k[2:]}" for k in decades]
+            + ["slope", "optimal", "M steps/s"]
+        )
         cells = []
         for r in mine:
             line = [r["learner"], r["family"]] + [interval_text(r[k]) for k in decades]
-            line += [interval_text(r["slope"], "{:.2f}") if "slope" in r else "n/a",
-                     f"{r['optimal']:.0%}", f"{r['steps_per_second'] / 1e6:.3g}"]
+            line += [
+                interval_text(r["slope"], "{:.2f}") if "slope" in r else "n/a",
+                f"{r['optimal']:.0%}",
+                f"{r['steps_per_second'] / 1e6:.3g}",
+            ]
             cells.append(line)
         title = f"{system} ({mine[0]['seeds']} seeds, {mine[0]['steps']:.0e} steps)"
         out.append((title, head, cells))
@@ -156,8 +194,12 @@ def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
     written: list[Path] = []
     for system, g in runs.groupby("system", sort=False):
         curves = bands(checkpoints, g, "coupled_regret")
-        ax = plots.regret_plot(curves, loglog=True, title=f"{system}: where Q-greedyUCB stands",
-                               ylabel="coupled regret (optimal policy, same arrivals)")
+        ax = plots.regret_plot(
+            curves,
+            loglog=True,
+            title=f"{system}: where Q-greedyUCB stands",
+            ylabel="coupled regret (optimal policy, same arrivals)",
+        )
         low, high = ax.get_ylim()
         ax.set_ylim(max(low, -FIGURE_FLOOR), high)  # early luck below 0 is not the story
         ax.legend(loc="upper left", fontsize=7)
@@ -165,11 +207,19 @@ def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
     return written
 
 
-def run_frontier(out: str | Path = "frontier", *, mode: str = "quick", steps: int | None = None,
-                 seeds: int | None = None, systems: list[str] | None = None,
-                 learners: list[str] | None = None, backend: str = "local",
-                 workers: int | None = None, progress: bool = True,
-                 force: bool = False) -> Frontier:
+def run_frontier(
+    out: str | Path = "frontier",
+    *,
+    mode: str = "quick",
+    steps: int | None = None,
+    seeds: int | None = None,
+    systems: list[str] | None = None,
+    learners: list[str] | None = None,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+    force: bool = False,
+) -> Frontier:
     """Run the frontier into ``out`` (resumable: finished runs are kept) and write its table
     and figures.
 
@@ -188,25 +238,40 @@ def run_frontier(out: str | Path = "frontier", *, mode: str = "quick", steps: in
     n_steps = MODES[mode]["steps"] if steps is None else steps
     n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
     exps = experiments(n_steps, n_seeds, {k: SYSTEMS[k] for k in chosen}, learners)
-    return run_study("frontier", out, exps,
-                     lambda root: write_frontier(root, root / "results", exps, n_steps, n_seeds),
-                     "frontier.md", force=force, backend=backend, workers=workers,
-                     progress=progress)
+    return run_study(
+        "frontier",
+        out,
+        exps,
+        lambda root: write_frontier(root, root / "results", exps, n_steps, n_seeds),
+        "frontier.md",
+        force=force,
+        backend=backend,
+        workers=workers,
+        progress=progress,
+    )
 
 
-def write_frontier(out: Path, results: Path, exps: list[Any], steps: int, seeds: int,
-                   figure_dir: Path | None = None) -> tuple[list[dict[str, Any]], list[Path]]:
+def write_frontier(
+    out: Path,
+    results: Path,
+    exps: list[Any],
+    steps: int,
+    seeds: int,
+    figure_dir: Path | None = None,
+) -> tuple[list[dict[str, Any]], list[Path]]:
     """The table (``frontier.md``, ``.csv``, ``.json`` in ``out``) and figures of the runs of
     ``exps`` found in ``results``."""
     import pandas as pd
 
     runs, checkpoints = load_results(results, ids=[r.id for e in exps for r in e.runs])
     rows = table(runs, checkpoints)
-    text = ("# The frontier: coupled regret of every learner\n\n"
-            f"{steps:.0e} steps, {seeds} seeds, default settings; coupled regret = rewards of "
-            "the exact optimal policy on the same arrivals minus the learner's; mean [95% "
-            "bootstrap interval over seeds]; slope = d log R / d log t over the last "
-            f"{SLOPE_DECADES} decades.\n\n" + to_markdown(rows))
+    text = (
+        "# The frontier: coupled regret of every learner\n\n"
+        f"{steps:.0e} steps, {seeds} seeds, default settings; coupled regret = rewards of "
+        "the exact optimal policy on the same arrivals minus the learner's; mean [95% "
+        "bootstrap interval over seeds]; slope = d log R / d log t over the last "
+        f"{SLOPE_DECADES} decades.\n\n" + to_markdown(rows)
+    )
     write_text_atomic(out / "frontier.md", text)
     write_json_atomic(out / "frontier.json", {"steps": steps, "seeds": seeds, "rows": rows})
     with atomic_path(out / "frontier.csv") as tmp:

@@ -132,27 +132,41 @@ class TabularMDP:
 
         S, _, K = self.next_state.shape
         law, post = np.atleast_2d(np.asarray(exo.law, dtype=float)), np.asarray(exo.post)
-        if law.ndim != 2 or law.shape[1] != K or law.min() < 0 or np.any(
-                np.abs(law.sum(axis=1) - 1.0) > 1e-9):
-            fail(f"law: must be {K} probabilities summing to 1 (one row per context), got "
-                 f"{law.tolist()}")
+        if (
+            law.ndim != 2
+            or law.shape[1] != K
+            or law.min() < 0
+            or np.any(np.abs(law.sum(axis=1) - 1.0) > 1e-9)
+        ):
+            fail(
+                f"law: must be {K} probabilities summing to 1 (one row per context), got "
+                f"{law.tolist()}"
+            )
         G = law.shape[0]
         context = exo.contexts(S)
         if context.shape != (S,) or context.min() < 0 or context.max() >= G:
             fail(f"context: must be an (S,) = ({S},) array of contexts 0..{G - 1}")
-        if post.shape != self.valid.shape or not np.issubdtype(post.dtype, np.integer) \
-                or post.min() < 0:
-            fail(f"post: must be an (S, A) array of post-decision states >= 0, got shape "
-                 f"{post.shape}")
+        if (
+            post.shape != self.valid.shape
+            or not np.issubdtype(post.dtype, np.integer)
+            or post.min() < 0
+        ):
+            fail(
+                f"post: must be an (S, A) array of post-decision states >= 0, got shape "
+                f"{post.shape}"
+            )
         if len(exo.names) != K:
             fail(f"names: need {K}, one per outcome, got {len(exo.names)}")
         v = self.valid
-        bad = np.argwhere(v & np.any(np.abs(self.next_prob - law[context][:, None, :])
-                                     > 1e-12, axis=2))
+        bad = np.argwhere(
+            v & np.any(np.abs(self.next_prob - law[context][:, None, :]) > 1e-12, axis=2)
+        )
         if bad.size:
             s, a = (int(x) for x in bad[0])
-            fail(f"next_prob[{s}, {a}] = {self.next_prob[s, a].tolist()} is not the law "
-                 f"{law[context[s]].tolist()} of its context {int(context[s])}")
+            fail(
+                f"next_prob[{s}, {a}] = {self.next_prob[s, a].tolist()} is not the law "
+                f"{law[context[s]].tolist()} of its context {int(context[s])}"
+            )
         P = int(post.max()) + 1
         pairs = np.argwhere(v)
         ps = post[pairs[:, 0], pairs[:, 1]]
@@ -166,12 +180,16 @@ class TabularMDP:
         part = np.zeros((P, K))
         after[seen] = succ[first[seen]]
         part[seen] = part_of[first[seen]]
-        wrong = np.flatnonzero(np.any(succ != after[ps], axis=1) | np.any(
-            np.abs(part_of - part[ps]) > 1e-9 * (1 + np.abs(part_of)), axis=1))
+        wrong = np.flatnonzero(
+            np.any(succ != after[ps], axis=1)
+            | np.any(np.abs(part_of - part[ps]) > 1e-9 * (1 + np.abs(part_of)), axis=1)
+        )
         if wrong.size:
             s_, a_ = (int(x) for x in pairs[wrong[0]])
-            fail(f"pairs with post-decision state {int(ps[wrong[0]])} disagree on their "
-                 f"successors or the outcome's reward (at state {s_}, action {a_})")
+            fail(
+                f"pairs with post-decision state {int(ps[wrong[0]])} disagree on their "
+                f"successors or the outcome's reward (at state {s_}, action {a_})"
+            )
         post_context = np.zeros(P, dtype=np.int64)
         post_context[ps] = context[pairs[:, 0]]
         if np.any(post_context[ps] != context[pairs[:, 0]]):
@@ -181,8 +199,10 @@ class TabularMDP:
         for g, k in zip(g_of.tolist(), k_of.tolist(), strict=True):
             nxt = context[after[seen & (post_context == g), k]]
             if nxt.size and np.any(nxt != nxt[0]):
-                fail(f"outcome {k} leads from context {g} to different contexts; the next "
-                     "context must depend on the context and the outcome only")
+                fail(
+                    f"outcome {k} leads from context {g} to different contexts; the next "
+                    "context must depend on the context and the outcome only"
+                )
         object.__setattr__(self, "_post_after", after)
         object.__setattr__(self, "_post_reward", part)
         object.__setattr__(self, "_post_context", post_context)
@@ -200,12 +220,18 @@ class TabularMDP:
             QGreedyUCBError: the MDP has no exogenous structure.
         """
         if self.exogenous is None:
-            raise QGreedyUCBError(f"{self.name}: has no exogenous outcome structure "
-                                  "(TabularMDP.exogenous is None); learners that use it "
-                                  "need a system built by QueueSystem")
+            raise QGreedyUCBError(
+                f"{self.name}: has no exogenous outcome structure "
+                "(TabularMDP.exogenous is None); learners that use it "
+                "need a system built by QueueSystem"
+            )
         post = np.where(self.valid, self.exogenous.post, 0).astype(np.int64)
-        return (post, self._post_after.copy(), self.next_reward[:, :, 0].copy(),
-                self._post_reward.copy())
+        return (
+            post,
+            self._post_after.copy(),
+            self.next_reward[:, :, 0].copy(),
+            self._post_reward.copy(),
+        )
 
     def contexts(self) -> tuple[np.ndarray, np.ndarray]:
         """The context of each state and of each post-decision state: (S,) and (P,) int64
@@ -220,61 +246,87 @@ class TabularMDP:
 
     def _validate(self) -> None:
         """Refuse arrays that do not describe an MDP, with one line naming the array."""
+
         def fail(text: str) -> None:
             raise QGreedyUCBError(f"TabularMDP: {text}")
 
         valid = np.asarray(self.valid)
         if valid.ndim != 2 or valid.dtype != bool or 0 in valid.shape:
-            fail(f"valid: must be a non-empty (S, A) bool array, got shape {valid.shape} "
-                 f"dtype {valid.dtype}")
+            fail(
+                f"valid: must be a non-empty (S, A) bool array, got shape {valid.shape} "
+                f"dtype {valid.dtype}"
+            )
         S, A = valid.shape
         empty = np.flatnonzero(~valid.any(axis=1))
         if empty.size:
             fail(f"valid: state {int(empty[0])} has no valid action")
         ns, p = np.asarray(self.next_state), np.asarray(self.next_prob)
         if ns.ndim != 3 or ns.shape[:2] != (S, A) or not np.issubdtype(ns.dtype, np.integer):
-            fail(f"next_state: must be an (S, A, K) = ({S}, {A}, K) integer array, got shape "
-                 f"{ns.shape} dtype {ns.dtype}")
+            fail(
+                f"next_state: must be an (S, A, K) = ({S}, {A}, K) integer array, got shape "
+                f"{ns.shape} dtype {ns.dtype}"
+            )
         if p.shape != ns.shape or not np.issubdtype(p.dtype, np.floating):
-            fail(f"next_prob: must be a float array of next_state's shape {ns.shape}, got "
-                 f"{p.shape} dtype {p.dtype}")
+            fail(
+                f"next_prob: must be a float array of next_state's shape {ns.shape}, got "
+                f"{p.shape} dtype {p.dtype}"
+            )
         if ns.min() < 0 or ns.max() >= S:
-            fail(f"next_state: holds {int(ns.min())}..{int(ns.max())}; allowed: states "
-                 f"0..{S - 1}")
+            fail(f"next_state: holds {int(ns.min())}..{int(ns.max())}; allowed: states 0..{S - 1}")
         if not np.all(np.isfinite(p)) or p.min() < 0:
             fail("next_prob: probabilities must be finite and >= 0")
         sums = p.sum(axis=2)
         bad = np.argwhere(valid & (np.abs(sums - 1.0) > 1e-9))
         if bad.size:
             s, a = (int(x) for x in bad[0])
-            fail(f"next_prob[{s}, {a}] sums to {float(sums[s, a]):.12g}; allowed: rows that "
-                 "sum to 1 (within 1e-9) on valid pairs")
-        for name, arr, shape in (("delay", self.delay, (S,)), ("power", self.power, (S, A)),
-                                 ("drops", self.drops, ns.shape)):
+            fail(
+                f"next_prob[{s}, {a}] sums to {float(sums[s, a]):.12g}; allowed: rows that "
+                "sum to 1 (within 1e-9) on valid pairs"
+            )
+        for name, arr, shape in (
+            ("delay", self.delay, (S,)),
+            ("power", self.power, (S, A)),
+            ("drops", self.drops, ns.shape),
+        ):
             arr = np.asarray(arr)
             if arr.shape != shape:
                 fail(f"{name}: must have shape {shape}, got {arr.shape}")
             if not np.all(np.isfinite(arr)):
                 fail(f"{name}: costs must be finite")
         for name, value in (("lam", self.lam), ("drop_penalty", self.drop_penalty)):
-            if not (isinstance(value, int | float | np.number) and math.isfinite(value)
-                    and value >= 0):
+            if not (
+                isinstance(value, int | float | np.number) and math.isfinite(value) and value >= 0
+            ):
                 fail(f"{name}={value!r}: must be a finite number >= 0")
         start = self.start_state
-        if isinstance(start, bool) or not isinstance(start, int | np.integer) or not (
-                0 <= start < S):
+        if (
+            isinstance(start, bool)
+            or not isinstance(start, int | np.integer)
+            or not (0 <= start < S)
+        ):
             fail(f"start_state={start!r}: must be a state, 0..{S - 1}")
 
     def check_state(self, name: str, value: object) -> int:
         """``value`` as a state index of this MDP, or a one-line error naming ``name``."""
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or not (
-                0 <= value < self.n_states):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | np.integer)
+            or not (0 <= value < self.n_states)
+        ):
             raise QGreedyUCBError(f"{name}={value!r}: must be a state, 0..{self.n_states - 1}")
         return int(value)
 
     def _freeze(self) -> None:
-        for arr in (self.valid, self.next_state, self.next_prob, self.delay, self.power,
-                    self.drops, self.next_reward, self.reward):
+        for arr in (
+            self.valid,
+            self.next_state,
+            self.next_prob,
+            self.delay,
+            self.power,
+            self.drops,
+            self.next_reward,
+            self.reward,
+        ):
             arr.setflags(write=False)
 
     def __setstate__(self, state: dict[str, object]) -> None:
@@ -364,8 +416,7 @@ class TabularMDP:
         S, A = self.valid.shape
         if not np.issubdtype(arr.dtype, np.integer):
             if not np.all(np.equal(np.mod(arr, 1), 0)):
-                raise QGreedyUCBError(
-                    f"policy: deterministic policies hold integers, got {arr}")
+                raise QGreedyUCBError(f"policy: deterministic policies hold integers, got {arr}")
             arr = arr.astype(np.int64)
         if arr.min() < 0 or arr.max() >= A:
             raise QGreedyUCBError(f"policy: actions must lie in 0..{A - 1}, got {arr.tolist()}")
@@ -388,8 +439,15 @@ class TabularMDP:
             prob = self.next_prob[rows, actions]
             keep = prob > 0
             return sp.csr_matrix(
-                (prob[keep], (np.broadcast_to(rows[:, None], prob.shape)[keep],
-                              self.next_state[rows, actions][keep])), shape=(S, S))
+                (
+                    prob[keep],
+                    (
+                        np.broadcast_to(rows[:, None], prob.shape)[keep],
+                        self.next_state[rows, actions][keep],
+                    ),
+                ),
+                shape=(S, S),
+            )
         pi = self.policy_matrix(arr)
         weight = pi[:, :, None] * self.next_prob
         keep = weight > 0

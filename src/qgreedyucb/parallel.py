@@ -23,8 +23,9 @@ _REPORT: Callable[[int], None] | None = None
 
 def default_workers() -> int:
     """The cores this process may use."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
-        os.cpu_count() or 1)
+    return (
+        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    )
 
 
 def check_workers(workers: int | None) -> int:
@@ -70,9 +71,14 @@ def init_worker(counter: Any) -> None:
         pass
 
 
-def map_unordered(fn: Callable[[Any], T], tasks: Sequence[Any], *, workers: int | None = None,
-                  progress: Callable[[int], None] | None = None,
-                  warm: Callable[[], None] | None = None) -> Iterator[tuple[int, T]]:
+def map_unordered(
+    fn: Callable[[Any], T],
+    tasks: Sequence[Any],
+    *,
+    workers: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    warm: Callable[[], None] | None = None,
+) -> Iterator[tuple[int, T]]:
     """Yield ``(index, fn(tasks[index]))`` as the tasks finish.
 
     One worker (or one task) runs in this process; more fork a pool (``warm`` is called
@@ -92,8 +98,9 @@ def map_unordered(fn: Callable[[Any], T], tasks: Sequence[Any], *, workers: int 
         warm()
     ctx = _context()
     counter = ctx.Value("q", 0)
-    with ProcessPoolExecutor(min(n_workers, len(tasks)), mp_context=ctx,
-                             initializer=init_worker, initargs=(counter,)) as pool:
+    with ProcessPoolExecutor(
+        min(n_workers, len(tasks)), mp_context=ctx, initializer=init_worker, initargs=(counter,)
+    ) as pool:
         futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
         pending = set(futures)
         reported = 0

@@ -84,10 +84,25 @@ def tradeoff_plot(
     """
     ax = _axes(ax)
     if points:
-        ax.plot([p.power for p in points], [p.cost for p in points], "o", mfc="none",
-                color="0.45", ms=5, label="threshold policies")
-    ax.plot([v.power for v in vertices], [v.cost for v in vertices], "-", color="C3", lw=2,
-            marker="s", ms=4, label="optimal trade-off")
+        ax.plot(
+            [p.power for p in points],
+            [p.cost for p in points],
+            "o",
+            mfc="none",
+            color="0.45",
+            ms=5,
+            label="threshold policies",
+        )
+    ax.plot(
+        [v.power for v in vertices],
+        [v.cost for v in vertices],
+        "-",
+        color="C3",
+        lw=2,
+        marker="s",
+        ms=4,
+        label="optimal trade-off",
+    )
     for label, power, delay in marked:
         ax.plot([power], [delay], "*", ms=12, label=label)
     ax.set_xlabel("average power")
@@ -99,9 +114,16 @@ def tradeoff_plot(
     return ax
 
 
-def curves_plot(curves: Mapping[str, Band], *, xlabel: str = "time slot t",
-                ylabel: str = "", logx: bool = True, symlogy: bool = False,
-                title: str | None = None, ax: Axes | None = None) -> Axes:
+def curves_plot(
+    curves: Mapping[str, Band],
+    *,
+    xlabel: str = "time slot t",
+    ylabel: str = "",
+    logx: bool = True,
+    symlogy: bool = False,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
     """One line per label with its shaded band."""
     ax = _axes(ax)
     for i, (label, (t, mean, low, high)) in enumerate(curves.items()):
@@ -121,28 +143,42 @@ def curves_plot(curves: Mapping[str, Band], *, xlabel: str = "time slot t",
     return ax
 
 
-def average_reward_plot(curves: Mapping[str, Band], *, optimal_gain: float | None = None,
-                        title: str | None = None, ax: Axes | None = None) -> Axes:
+def average_reward_plot(
+    curves: Mapping[str, Band],
+    *,
+    optimal_gain: float | None = None,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
     """Running average reward against time (log axis) per learner, and the exact optimal gain
     (paper Fig. 4)."""
     ax = curves_plot(curves, ylabel="average reward", title=title, ax=ax)
     if optimal_gain is not None:
-        ax.axhline(optimal_gain, color="k", ls="--", lw=1,
-                   label=f"optimal (PI) {optimal_gain:.4f}")
+        ax.axhline(optimal_gain, color="k", ls="--", lw=1, label=f"optimal (PI) {optimal_gain:.4f}")
         ax.set_ylim(optimal_gain * 1.6, optimal_gain * 0.9)
         ax.legend(fontsize=8)
     return ax
 
 
-def regret_plot(curves: Mapping[str, Band], *, loglog: bool = False,
-                ylabel: str = "cumulative regret", title: str | None = None,
-                ax: Axes | None = None) -> Axes:
+def regret_plot(
+    curves: Mapping[str, Band],
+    *,
+    loglog: bool = False,
+    ylabel: str = "cumulative regret",
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
     """Cumulative regret against time per learner; linear axes (paper Fig. 5) or log-log."""
     return curves_plot(curves, ylabel=ylabel, logx=loglog, symlogy=loglog, title=title, ax=ax)
 
 
-def phase_plot(curves: Mapping[str, Band], phases: Sequence[Mapping[str, Any]], *,
-               title: str | None = None, ax: Axes | None = None) -> Axes:
+def phase_plot(
+    curves: Mapping[str, Band],
+    phases: Sequence[Mapping[str, Any]],
+    *,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
     """Traffic in phases: one band per label (the average reward since the phase began),
     each phase shaded and its optimal gain drawn as a dashed segment."""
     ax = _axes(ax)
@@ -150,10 +186,22 @@ def phase_plot(curves: Mapping[str, Band], phases: Sequence[Mapping[str, Any]], 
         start, end = p["start"], p["start"] + p["steps"]
         if i % 2:
             ax.axvspan(start, end, color="0.92", lw=0)
-        ax.hlines(p["optimal_gain"], start, end, colors="k", linestyles="--", lw=1,
-                  label="phase optimum" if i == 0 else "_nolegend_")
-        ax.annotate(f"α = {p['alpha']:g}", (start, p["optimal_gain"]),
-                    textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.hlines(
+            p["optimal_gain"],
+            start,
+            end,
+            colors="k",
+            linestyles="--",
+            lw=1,
+            label="phase optimum" if i == 0 else "_nolegend_",
+        )
+        ax.annotate(
+            f"α = {p['alpha']:g}",
+            (start, p["optimal_gain"]),
+            textcoords="offset points",
+            xytext=(4, 4),
+            fontsize=8,
+        )
     import numpy as np
 
     boundaries = [p["start"] for p in phases[1:]]
@@ -174,20 +222,36 @@ def phase_plot(curves: Mapping[str, Band], phases: Sequence[Mapping[str, Any]], 
     return ax
 
 
-def policy_plot(policies: Mapping[str, Sequence[int]], *,
-                optimal_policy: Sequence[int] | None = None, title: str | None = None,
-                ax: Axes | None = None) -> Axes:
+def policy_plot(
+    policies: Mapping[str, Sequence[int]],
+    *,
+    optimal_policy: Sequence[int] | None = None,
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
     """Policies as staircases beside the exact optimum (paper Fig. 3); ``policies`` maps a
     label (e.g. "qgreedyucb: 4/5 seeds") to a policy, drawn slightly offset."""
     import numpy as np
 
     ax = _axes(ax)
     if optimal_policy is not None:
-        ax.step(np.arange(len(optimal_policy)), optimal_policy, where="mid", color="k", lw=4,
-                alpha=0.35, label="policy iteration (exact)")
+        ax.step(
+            np.arange(len(optimal_policy)),
+            optimal_policy,
+            where="mid",
+            color="k",
+            lw=4,
+            alpha=0.35,
+            label="policy iteration (exact)",
+        )
     for i, (label, policy) in enumerate(policies.items()):
-        ax.step(np.arange(len(policy)), np.asarray(policy) + 0.04 * (i + 1), where="mid",
-                color=f"C{i}", label=label)
+        ax.step(
+            np.arange(len(policy)),
+            np.asarray(policy) + 0.04 * (i + 1),
+            where="mid",
+            color=f"C{i}",
+            label=label,
+        )
     ax.set_xlabel("queue length q")
     ax.set_ylabel("packets sent c(q)")
     if title:
@@ -197,21 +261,28 @@ def policy_plot(policies: Mapping[str, Sequence[int]], *,
     return ax
 
 
-def sweep_policy_plot(policies: Mapping[float, Sequence[int]], *, parameter: str = "α",
-                      ax: Axes | None = None) -> Axes:
+def sweep_policy_plot(
+    policies: Mapping[float, Sequence[int]], *, parameter: str = "α", ax: Axes | None = None
+) -> Axes:
     """Optimal policies for each value of a swept parameter (paper Fig. 6a)."""
-    return policy_plot({f"{parameter} = {v:g}": p for v, p in sorted(policies.items())},
-                       ax=ax)
+    return policy_plot({f"{parameter} = {v:g}": p for v, p in sorted(policies.items())}, ax=ax)
 
 
-def sweep_reward_plot(curves: Mapping[float, tuple[Any, Any, Any, Any, float]], *,
-                      parameter: str = "α", algorithm: str = "qgreedyucb",
-                      ax: Axes | None = None) -> Axes:
+def sweep_reward_plot(
+    curves: Mapping[float, tuple[Any, Any, Any, Any, float]],
+    *,
+    parameter: str = "α",
+    algorithm: str = "qgreedyucb",
+    ax: Axes | None = None,
+) -> Axes:
     """Average reward curves of one learner for each value of a swept parameter, with each
     exact optimal gain dashed (paper Fig. 6b). ``curves[value] = (t, mean, low, high, g*)``."""
     ordered = sorted(curves.items())
-    ax = curves_plot({f"{parameter} = {v:g} (g* = {c[4]:.3f})": c[:4] for v, c in ordered},
-                     ylabel=f"average reward of {algorithm}", ax=ax)
+    ax = curves_plot(
+        {f"{parameter} = {v:g} (g* = {c[4]:.3f})": c[:4] for v, c in ordered},
+        ylabel=f"average reward of {algorithm}",
+        ax=ax,
+    )
     for i, (_, c) in enumerate(ordered):
         ax.axhline(c[4], color=f"C{i}", ls="--", lw=0.8)
     return ax

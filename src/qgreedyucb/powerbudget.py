@@ -43,38 +43,51 @@ MODEL_FREE_TARGET = (0.02, 0.005, 0.01)
 CERTAINTY_TARGET = (0.005, 0.001, None)
 
 
-def experiment(steps: int, seeds: int, learners: list[str] | None = None,
-               rules: list[str] | None = None, budgets: tuple[float, ...] = BUDGETS,
-               name: str = "budget") -> Any:
+def experiment(
+    steps: int,
+    seeds: int,
+    learners: list[str] | None = None,
+    rules: list[str] | None = None,
+    budgets: tuple[float, ...] = BUDGETS,
+    name: str = "budget",
+) -> Any:
     """The budget study as one experiment: each model-free learner under each rule, and
     ``certainty``, at every budget."""
     names = [*MODEL_FREE, "certainty"] if learners is None else learners
     allowed = (*MODEL_FREE, "certainty")
     for n in names:
         if n not in allowed:
-            raise QGreedyUCBError(f"learners: {n!r} is not in the budget study; allowed: "
-                                  + ", ".join(allowed))
+            raise QGreedyUCBError(
+                f"learners: {n!r} is not in the budget study; allowed: " + ", ".join(allowed)
+            )
     chosen_rules = list(LEARNING_RULES) if rules is None else rules
     for r in chosen_rules:
         if r not in LEARNING_RULES:
-            raise QGreedyUCBError(f"rules: {r!r} unknown; allowed: "
-                                  + ", ".join(LEARNING_RULES))
+            raise QGreedyUCBError(f"rules: {r!r} unknown; allowed: " + ", ".join(LEARNING_RULES))
     tables: list[dict[str, Any]] = []
     for n in names:
         table: dict[str, Any] = {"name": n, "power_budget": list(budgets)}
         if n != "certainty":
             table["multiplier_rule"] = chosen_rules
         tables.append(table)
-    return parse_experiment({
-        "name": name, "description": "learning under a power budget (problem P1)",
-        "system": dict(SYSTEM), "algorithms": tables,
-        "run": {"steps": steps, "seeds": seeds, "checkpoints_per_decade": 20}}, name)
+    return parse_experiment(
+        {
+            "name": name,
+            "description": "learning under a power budget (problem P1)",
+            "system": dict(SYSTEM),
+            "algorithms": tables,
+            "run": {"steps": steps, "seeds": seeds, "checkpoints_per_decade": 20},
+        },
+        name,
+    )
 
 
 def rule_column(runs: Any) -> list[str]:
     """Each run's multiplier rule ("LP" for certainty, which has none)."""
-    return ["LP" if a == "certainty" else json.loads(s)["multiplier_rule"]
-            for a, s in zip(runs["algorithm"], runs["settings"], strict=True)]
+    return [
+        "LP" if a == "certainty" else json.loads(s)["multiplier_rule"]
+        for a, s in zip(runs["algorithm"], runs["settings"], strict=True)
+    ]
 
 
 # What the reproduction runs: the paper's learners and certainty, each under the default
@@ -82,8 +95,7 @@ def rule_column(runs: Any) -> list[str]:
 REPORT_LEARNERS = ["qgreedyucb", "qlearning", "arl", "certainty"]
 
 
-def claim_rows(rows: list[dict[str, Any]], learner: str = "qgreedyucb"
-               ) -> list[dict[str, Any]]:
+def claim_rows(rows: list[dict[str, Any]], learner: str = "qgreedyucb") -> list[dict[str, Any]]:
     """The rows of ``learner`` under the default rule, one per budget."""
     from .learn.budget import BudgetSettings
 
@@ -96,26 +108,35 @@ def table(runs: Any) -> list[dict[str, Any]]:
     runs = runs[runs["power_budget"].notna()].copy()
     runs["rule"] = rule_column(runs)
     rows = []
-    for (E, algorithm, rule), g in runs.groupby(["power_budget", "algorithm", "rule"],
-                                               sort=False):
+    for (E, algorithm, rule), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
         de = g["delay_excess"].to_numpy(float)
         pe = g["power_excess"].to_numpy(float)
-        rows.append({
-            "power_budget": float(E), "learner": algorithm, "rule": rule, "seeds": len(g),
-            "steps": int(g["steps"].min()),
-            "optimal_delay": float(g["optimal_delay"].iloc[0]),
-            "optimal_multiplier": float(g["optimal_multiplier"].iloc[0]),
-            "delay_excess": {**interval_of(de), "worst": float(de[np.argmax(np.abs(de))])},
-            "power_excess": {**interval_of(pe), "worst": float(pe[np.argmax(np.abs(pe))])},
-            "multiplier": float(g["multiplier"].mean()),
-            "policy_delay": float(g["policy_delay"].mean()),
-            "policy_power": float(g["policy_power"].mean()),
-            "steps_per_second": float(g["steps_per_second"].median()),
-        })
+        rows.append(
+            {
+                "power_budget": float(E),
+                "learner": algorithm,
+                "rule": rule,
+                "seeds": len(g),
+                "steps": int(g["steps"].min()),
+                "optimal_delay": float(g["optimal_delay"].iloc[0]),
+                "optimal_multiplier": float(g["optimal_multiplier"].iloc[0]),
+                "delay_excess": {**interval_of(de), "worst": float(de[np.argmax(np.abs(de))])},
+                "power_excess": {**interval_of(pe), "worst": float(pe[np.argmax(np.abs(pe))])},
+                "multiplier": float(g["multiplier"].mean()),
+                "policy_delay": float(g["policy_delay"].mean()),
+                "policy_power": float(g["policy_power"].mean()),
+                "steps_per_second": float(g["steps_per_second"].median()),
+            }
+        )
     order = {n: i for i, n in enumerate((*MODEL_FREE, "certainty"))}
     rule_order = {r: i for i, r in enumerate((*LEARNING_RULES, "LP"))}
-    rows.sort(key=lambda r: (r["power_budget"], order.get(r["learner"], 99),
-                             rule_order.get(r["rule"], 99)))
+    rows.sort(
+        key=lambda r: (
+            r["power_budget"],
+            order.get(r["learner"], 99),
+            rule_order.get(r["rule"], 99),
+        )
+    )
     for r in rows:
         r["meets"] = meets(r)
     return rows
@@ -123,10 +144,10 @@ def table(runs: Any) -> list[dict[str, Any]]:
 
 def meets(row: dict[str, Any]) -> bool:
     """Whether a row meets its target (model-free or certainty, see the module text)."""
-    delay, power, seed_power = (CERTAINTY_TARGET if row["learner"] == "certainty"
-                                else MODEL_FREE_TARGET)
-    ok = (abs(row["delay_excess"]["mean"]) <= delay
-          and abs(row["power_excess"]["mean"]) <= power)
+    delay, power, seed_power = (
+        CERTAINTY_TARGET if row["learner"] == "certainty" else MODEL_FREE_TARGET
+    )
+    ok = abs(row["delay_excess"]["mean"]) <= delay and abs(row["power_excess"]["mean"]) <= power
     if seed_power is not None:
         ok = ok and abs(row["power_excess"]["worst"]) <= seed_power
     return bool(ok)
@@ -142,8 +163,11 @@ def best_rules(rows: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
             continue
         power_ok = [r for r in mine if abs(r["power_excess"]["mean"]) <= MODEL_FREE_TARGET[1]]
         pool = power_ok or mine
-        key = (lambda r: abs(r["delay_excess"]["mean"])) if power_ok else (
-            lambda r: abs(r["power_excess"]["mean"]))
+        key = (
+            (lambda r: abs(r["delay_excess"]["mean"]))
+            if power_ok
+            else (lambda r: abs(r["power_excess"]["mean"]))
+        )
         out[E] = min(pool, key=key)
     return out
 
@@ -153,19 +177,39 @@ def percent(cell: dict[str, float]) -> str:
     return interval_text(cell, "{:+.2%}")
 
 
-HEADER = ["E", "learner", "rule", "delay excess [95% CI]", "worst seed", "power excess "
-          "[95% CI]", "worst seed", "λ_t (λ*)", "policy delay, power", "M steps/s", "target"]
+HEADER = [
+    "E",
+    "learner",
+    "rule",
+    "delay excess [95% CI]",
+    "worst seed",
+    "power excess [95% CI]",
+    "worst seed",
+    "λ_t (λ*)",
+    "policy delay, power",
+    "M steps/s",
+    "target",
+]
 
 
 def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
     """The table's cells, one line per row."""
-    return [[f"{r['power_budget']:g}", r["learner"], r["rule"], percent(r["delay_excess"]),
-             f"{r['delay_excess']['worst']:+.2%}", percent(r["power_excess"]),
-             f"{r['power_excess']['worst']:+.2%}",
-             f"{r['multiplier']:.3f} ({r['optimal_multiplier']:.3f})",
-             f"{r['policy_delay']:.3f}, {r['policy_power']:.3f}",
-             f"{r['steps_per_second'] / 1e6:.3g}", "yes" if r["meets"] else "no"]
-            for r in rows]
+    return [
+        [
+            f"{r['power_budget']:g}",
+            r["learner"],
+            r["rule"],
+            percent(r["delay_excess"]),
+            f"{r['delay_excess']['worst']:+.2%}",
+            percent(r["power_excess"]),
+            f"{r['power_excess']['worst']:+.2%}",
+            f"{r['multiplier']:.3f} ({r['optimal_multiplier']:.3f})",
+            f"{r['policy_delay']:.3f}, {r['policy_power']:.3f}",
+            f"{r['steps_per_second'] / 1e6:.3g}",
+            "yes" if r["meets"] else "no",
+        ]
+        for r in rows
+    ]
 
 
 def to_markdown(rows: list[dict[str, Any]]) -> str:
@@ -181,26 +225,37 @@ def verdict(rows: list[dict[str, Any]]) -> str:
     for E, best in best_rules(rows).items():
         q = [r for r in rows if r["power_budget"] == E and r["learner"] == "qgreedyucb"]
         c = [r for r in rows if r["power_budget"] == E and r["learner"] == "certainty"]
-        text = (f"E = {E:g} (D* = {best['optimal_delay']:.4f}, λ* = "
-                f"{best['optimal_multiplier']:.4f}): the best model-free rule is "
-                f"{best['learner']} with {best['rule']}, delay {percent(best['delay_excess'])} "
-                f"and power {percent(best['power_excess'])} off the optimum "
-                f"({'meets' if best['meets'] else 'misses'} the 2% / 0.5% target)")
+        text = (
+            f"E = {E:g} (D* = {best['optimal_delay']:.4f}, λ* = "
+            f"{best['optimal_multiplier']:.4f}): the best model-free rule is "
+            f"{best['learner']} with {best['rule']}, delay {percent(best['delay_excess'])} "
+            f"and power {percent(best['power_excess'])} off the optimum "
+            f"({'meets' if best['meets'] else 'misses'} the 2% / 0.5% target)"
+        )
         if q:
             qb = min(q, key=lambda r: (not r["meets"], abs(r["delay_excess"]["mean"])))
-            text += (f"; Q-greedyUCB's best rule is {qb['rule']} with delay "
-                     f"{percent(qb['delay_excess'])} and power {percent(qb['power_excess'])} "
-                     f"({'meets' if qb['meets'] else 'misses'} it)")
+            text += (
+                f"; Q-greedyUCB's best rule is {qb['rule']} with delay "
+                f"{percent(qb['delay_excess'])} and power {percent(qb['power_excess'])} "
+                f"({'meets' if qb['meets'] else 'misses'} it)"
+            )
         if c:
-            text += (f"; certainty (LP on its estimate): delay {percent(c[0]['delay_excess'])}, "
-                     f"power {percent(c[0]['power_excess'])} "
-                     f"({'meets' if c[0]['meets'] else 'misses'} the 0.5% / 0.1% target)")
+            text += (
+                f"; certainty (LP on its estimate): delay {percent(c[0]['delay_excess'])}, "
+                f"power {percent(c[0]['power_excess'])} "
+                f"({'meets' if c[0]['meets'] else 'misses'} the 0.5% / 0.1% target)"
+            )
         parts.append(text + ".")
     return " ".join(parts)
 
 
-def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None,
-            rows: list[dict[str, Any]] | None = None) -> list[Path]:
+def figures(
+    runs: Any,
+    checkpoints: Any,
+    out: Path,
+    rule: str | None = None,
+    rows: list[dict[str, Any]] | None = None,
+) -> list[Path]:
     """The delay-power plane (exact curve, targets, the learners' running paths, mean over
     seeds) and lambda_t against t with lambda* marked; ``rule``: draw the model-free
     learners under this rule only (default: each learner's best)."""
@@ -220,8 +275,7 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None,
             if rule is not None and learner != "certainty":
                 mine = [r for r in mine if r["rule"] == rule] or mine
             if mine:
-                pick = min(mine, key=lambda r: (not r["meets"],
-                                                abs(r["delay_excess"]["mean"])))
+                pick = min(mine, key=lambda r: (not r["meets"], abs(r["delay_excess"]["mean"])))
                 keep.add((E, learner, pick["rule"]))
     system = QueueSystem(**SYSTEM)
     mdp = system.mdp()
@@ -231,25 +285,29 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None,
     colour = {n: palette[i % len(palette)] for i, n in enumerate(learners)}
 
     ax = plots.new_axes((7.0, 5.0))
-    plots.tradeoff_plot(tradeoff_curve(mdp), ax=ax, title=f"{system.title()}: learning "
-                        "under a power budget")
+    plots.tradeoff_plot(
+        tradeoff_curve(mdp), ax=ax, title=f"{system.title()}: learning under a power budget"
+    )
     for (E, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
         if (E, learner, r) not in keep:
             continue
         cp = checkpoints[checkpoints["id"].isin(g["id"]) & (checkpoints["t"] >= 1000)]
         mean = cp.groupby("t")[["power", "delay"]].mean()
         label = f"{learner} ({r})" if E == min(BUDGETS) else None
-        ax.plot(mean["power"], mean["delay"], "-", color=colour[learner], lw=1, alpha=0.8,
-                label=label)
-        ax.plot(mean["power"].iloc[-1:], mean["delay"].iloc[-1:], "o", ms=4,
-                color=colour[learner])
+        ax.plot(
+            mean["power"], mean["delay"], "-", color=colour[learner], lw=1, alpha=0.8, label=label
+        )
+        ax.plot(mean["power"].iloc[-1:], mean["delay"].iloc[-1:], "o", ms=4, color=colour[learner])
     for r in rows:
         if r["learner"] == learners[0]:
-            ax.plot([r["power_budget"]], [r["optimal_delay"]], "*", ms=14, color="k",
-                    zorder=5)
-            ax.annotate(f"E={r['power_budget']:g}, D*={r['optimal_delay']:.3f}",
-                        (r["power_budget"], r["optimal_delay"]), textcoords="offset points",
-                        xytext=(6, 6), fontsize=8)
+            ax.plot([r["power_budget"]], [r["optimal_delay"]], "*", ms=14, color="k", zorder=5)
+            ax.annotate(
+                f"E={r['power_budget']:g}, D*={r['optimal_delay']:.3f}",
+                (r["power_budget"], r["optimal_delay"]),
+                textcoords="offset points",
+                xytext=(6, 6),
+                fontsize=8,
+            )
     ax.set_xlim(min(BUDGETS) - 1.0, max(BUDGETS) + 1.0)
     ax.set_ylim(1.0, 2.6)
     ax.legend(fontsize=7, loc="upper right")
@@ -262,14 +320,14 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None,
     axes = fig.subplots(1, len(budgets), squeeze=False)[0]
     for ax_e, E in zip(axes, budgets, strict=True):
         lam_star = next(r["optimal_multiplier"] for r in rows if r["power_budget"] == E)
-        for (E_, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"],
-                                                sort=False):
+        for (E_, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
             if E_ != E or (E_, learner, r) not in keep:
                 continue
             cp = checkpoints[checkpoints["id"].isin(g["id"])]
             mean = cp.groupby("t")["multiplier"].mean()
-            ax_e.plot(mean.index, mean.to_numpy(), color=colour[learner], lw=1,
-                      label=f"{learner} ({r})")
+            ax_e.plot(
+                mean.index, mean.to_numpy(), color=colour[learner], lw=1, label=f"{learner} ({r})"
+            )
         ax_e.axhline(lam_star, color="k", lw=1, ls=":", label=f"λ* = {lam_star:.3f}")
         ax_e.set_xscale("log")
         ax_e.set_ylim(0.0, 3.0 * lam_star)
@@ -283,8 +341,9 @@ def figures(runs: Any, checkpoints: Any, out: Path, rule: str | None = None,
     return written
 
 
-def write_budget(out: Path, results: Path, exp: Any, figure_dir: Path | None = None
-                 ) -> tuple[list[dict[str, Any]], list[Path]]:
+def write_budget(
+    out: Path, results: Path, exp: Any, figure_dir: Path | None = None
+) -> tuple[list[dict[str, Any]], list[Path]]:
     """The table (``budget.md``, ``.csv``, ``.json`` in ``out``) and figures of the runs of
     ``exp`` found in ``results``."""
     import pandas as pd
@@ -292,25 +351,40 @@ def write_budget(out: Path, results: Path, exp: Any, figure_dir: Path | None = N
     runs, checkpoints = load_results(results, ids=[r.id for r in exp.runs])
     rows = table(runs)
     steps, seeds = rows[0]["steps"], rows[0]["seeds"]
-    text = ("# Learning under a power budget\n\n"
-            f"{QueueSystem(**SYSTEM).title()}; {steps:.0e} steps, {seeds} seeds; excess = "
-            "average / optimum − 1 at the end of the runs, mean [95% bootstrap interval over "
-            "seeds]; the optimum D*(E), λ* from the P1 linear program.\n\n"
-            + to_markdown(rows) + "\n" + verdict(rows) + "\n")
+    text = (
+        "# Learning under a power budget\n\n"
+        f"{QueueSystem(**SYSTEM).title()}; {steps:.0e} steps, {seeds} seeds; excess = "
+        "average / optimum − 1 at the end of the runs, mean [95% bootstrap interval over "
+        "seeds]; the optimum D*(E), λ* from the P1 linear program.\n\n"
+        + to_markdown(rows)
+        + "\n"
+        + verdict(rows)
+        + "\n"
+    )
     write_text_atomic(out / "budget.md", text)
-    write_json_atomic(out / "budget.json", {"steps": steps, "seeds": seeds, "rows": rows,
-                                            "verdict": verdict(rows)})
+    write_json_atomic(
+        out / "budget.json",
+        {"steps": steps, "seeds": seeds, "rows": rows, "verdict": verdict(rows)},
+    )
     with atomic_path(out / "budget.csv") as tmp:
         pd.json_normalize(rows).to_csv(tmp, index=False)
     written = figures(runs, checkpoints, figure_dir or out / "figures", rows=rows)
     return rows, written
 
 
-def run_budget(out: str | Path = "budget", *, mode: str = "quick", steps: int | None = None,
-               seeds: int | None = None, learners: list[str] | None = None,
-               rules: list[str] | None = None, backend: str = "local",
-               workers: int | None = None, progress: bool = True,
-               force: bool = False) -> Study:
+def run_budget(
+    out: str | Path = "budget",
+    *,
+    mode: str = "quick",
+    steps: int | None = None,
+    seeds: int | None = None,
+    learners: list[str] | None = None,
+    rules: list[str] | None = None,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+    force: bool = False,
+) -> Study:
     """Run the budget study into ``out`` (resumable) and write its table and figures.
 
     Args:
@@ -321,8 +395,21 @@ def run_budget(out: str | Path = "budget", *, mode: str = "quick", steps: int | 
     """
     if mode not in MODES:
         raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    exp = experiment(MODES[mode]["steps"] if steps is None else steps,
-                     MODES[mode]["seeds"] if seeds is None else seeds, learners, rules)
-    return run_study("budget", out, [exp], lambda root: write_budget(root, root / "results", exp),
-                     "budget.md", verdict=verdict, force=force, backend=backend,
-                     workers=workers, progress=progress)
+    exp = experiment(
+        MODES[mode]["steps"] if steps is None else steps,
+        MODES[mode]["seeds"] if seeds is None else seeds,
+        learners,
+        rules,
+    )
+    return run_study(
+        "budget",
+        out,
+        [exp],
+        lambda root: write_budget(root, root / "results", exp),
+        "budget.md",
+        verdict=verdict,
+        force=force,
+        backend=backend,
+        workers=workers,
+        progress=progress,
+    )

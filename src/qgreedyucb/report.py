@@ -65,13 +65,21 @@ def paper_experiment(name: str, steps: int | None = None, seeds: int | None = No
 
 # --- exact answers ---------------------------------------------------------------------------
 
+
 def exact_answers() -> dict[str, Any]:
     """Every exact number the report quotes, from the solvers."""
+
     def solved(**kw: Any) -> dict[str, Any]:
         system = QueueSystem(alpha=kw.pop("alpha", 0.4), lam=1.0, **kw)
         sol = policy_iteration(system.mdp())
-        return {"system": system.label(), "gain": sol.gain, "policy": sol.greedy.tolist(),
-                "delay": sol.delay, "power": sol.power, "drops": sol.drops}
+        return {
+            "system": system.label(),
+            "gain": sol.gain,
+            "policy": sol.greedy.tolist(),
+            "delay": sol.delay,
+            "power": sol.power,
+            "drops": sol.drops,
+        }
 
     out: dict[str, Any] = {
         "b12": solved(buffer=12, batch=5, max_tx=5),
@@ -85,8 +93,10 @@ def exact_answers() -> dict[str, Any]:
         out["b10_error"] = "accepted"
     except ValueError as exc:
         out["b10_error"] = str(exc)
-    out["alpha_sweep"] = {f"{a:g}": solved(buffer=10, batch=5, max_tx=4, overflow="drop",
-                                           alpha=a) for a in (0.3, 0.4, 0.5, 0.6, 0.7)}
+    out["alpha_sweep"] = {
+        f"{a:g}": solved(buffer=10, batch=5, max_tx=4, overflow="drop", alpha=a)
+        for a in (0.3, 0.4, 0.5, 0.6, 0.7)
+    }
     return out
 
 
@@ -94,13 +104,13 @@ def exact_answers() -> dict[str, Any]:
 #
 # Each claim of the paper is one function below; its verdict thresholds are these constants.
 
-GAIN_TOLERANCE = 0.01      # the paper prints gains to two decimals (and truncates)
-B10_MATCH = 0.05           # an overflow rule "gives" -5.6 if within this: half a printed digit
+GAIN_TOLERANCE = 0.01  # the paper prints gains to two decimals (and truncates)
+B10_MATCH = 0.05  # an overflow rule "gives" -5.6 if within this: half a printed digit
 MIN_OPTIMAL_FRACTION = 0.8  # "overlap": at least 4 of 5 seeds end on an optimal policy
-MAX_FLAT_GROWTH = 0.25     # "almost flat": regret grows by at most a quarter after 10^6
-UP_TO_FROM = 10**4         # "up to 12%" is read from 10^4 on (earlier: the untried-action phase)
-MIN_SEEDS = 5              # fewer seeds cannot carry a 95% interval worth a verdict
-MIN_STEPS = 10**6          # the paper's learning claims are about 10^6 to 10^7 steps
+MAX_FLAT_GROWTH = 0.25  # "almost flat": regret grows by at most a quarter after 10^6
+UP_TO_FROM = 10**4  # "up to 12%" is read from 10^4 on (earlier: the untried-action phase)
+MIN_SEEDS = 5  # fewer seeds cannot carry a 95% interval worth a verdict
+MIN_STEPS = 10**6  # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
 FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the paper's
 TRAFFIC_STEPS = 9_000_000  # the shipped schedule's length; shorter reproductions scale it
@@ -114,7 +124,8 @@ CHANGING_TRAFFIC = (
     "1e5': seeds whose greedy policy is the phase's optimum for good within 10⁵ slots of the "
     "change (median recovered_after in brackets); coupled regret against the phase-wise "
     "optimal policy on the same arrivals; 'below plain': seeds on which the variant's total is "
-    "below the plain learner's. The same study with 10 seeds: `qgreedyucb traffic --full`.")
+    "below the plain learner's. The same study with 10 seeds: `qgreedyucb traffic --full`."
+)
 UNDER_A_BUDGET = (
     "Problem P1 online: each learner is given the power budget E, not λ, on B=12, M=5, C=5, "
     "α=0.4, and runs in its constrained form (`learn --power-budget E`): the model-free "
@@ -123,7 +134,8 @@ UNDER_A_BUDGET = (
     "program of its estimate of α at steps 1, 2, 4, ... and follows its randomised policy. "
     "Excess = average / optimum − 1 at the end of the runs, against D*(E) and λ* of the exact "
     "LP. The whole study, every rule and every model-free learner, 10 seeds of 10⁷ steps: "
-    "`qgreedyucb budget --full`.")
+    "`qgreedyucb budget --full`."
+)
 WHERE_IT_STANDS = (
     "Every learner with its default settings on the paper's two systems, by coupled regret "
     "(the rewards of the exact optimal policy on the same arrivals minus the learner's), "
@@ -131,7 +143,8 @@ WHERE_IT_STANDS = (
     "decades (1: linear regret, 0: bounded). 'uses the known structure': learners told the "
     "queue update and the costs, learning only the arrival law (certainty equivalence, "
     "post-decision states); 'generic': learners with regret guarantees that, like the "
-    "paper's, see only (s, a, r, s'). `qgreedyucb frontier --full` adds B=50.")
+    "paper's, see only (s, a, r, s'). `qgreedyucb frontier --full` adds B=50."
+)
 ARL_MATCH = 0.02  # "extremely similar": final average rewards within what Fig. 4 can show
 # Which regret a verdict reads. t g* - sum r (the paper's definition) carries the arrivals' own
 # noise: the optimal policy itself scores about +-3e4 on it after 1e7 steps on B=12. The
@@ -165,14 +178,20 @@ class Evidence:
     seeds: int
 
     @classmethod
-    def of(cls, runs: Any, checkpoints: Any, summary: Any = None, paired: Any = None
-           ) -> Evidence:
+    def of(cls, runs: Any, checkpoints: Any, summary: Any = None, paired: Any = None) -> Evidence:
         summary = summarize(runs, checkpoints) if summary is None else summary
         paired = paired_regret(runs, checkpoints) if paired is None else paired
         steps = int(runs["steps"].min()) if len(runs) else 0
         seeds = int(runs.groupby("group")["seed"].nunique().min()) if len(runs) else 0
-        return cls(runs, checkpoints, summary, paired,
-                   paired_regret(runs, area_regret(checkpoints, runs)), steps, seeds)
+        return cls(
+            runs,
+            checkpoints,
+            summary,
+            paired,
+            paired_regret(runs, area_regret(checkpoints, runs)),
+            steps,
+            seeds,
+        )
 
     @property
     def shortfall(self) -> str | None:
@@ -180,8 +199,10 @@ class Evidence:
         if self.seeds < MIN_SEEDS:
             return f"{self.seeds} seeds per learner; a verdict needs at least {MIN_SEEDS}"
         if self.steps < MIN_STEPS:
-            return (f"{self.steps:.0e} steps per run; the paper's claims are about "
-                    f"{MIN_STEPS:.0e} steps and more")
+            return (
+                f"{self.steps:.0e} steps per run; the paper's claims are about "
+                f"{MIN_STEPS:.0e} steps and more"
+            )
         return None
 
     def pairs(self, measure: str, frame: Any = None) -> Any:
@@ -189,13 +210,15 @@ class Evidence:
         p = self.paired if frame is None else frame
         return p[p["measure"] == measure]
 
-    def metric(self, system: str, algorithm: str, metric: str, variant: str | None = None
-               ) -> Any:
+    def metric(self, system: str, algorithm: str, metric: str, variant: str | None = None) -> Any:
         """One metric of one learner on one system; with its default settings unless
         ``variant`` names another (a variant's label, as in the results)."""
         s = self.summary
-        return s[(s["system"] == system) & (s["variant"] == (variant or algorithm))
-                 & (s["metric"] == metric)].set_index("t")
+        return s[
+            (s["system"] == system)
+            & (s["variant"] == (variant or algorithm))
+            & (s["metric"] == metric)
+        ].set_index("t")
 
     @property
     def systems(self) -> list[str]:
@@ -246,27 +269,39 @@ def claim_optimum_b12(exact: dict[str, Any]) -> Claim:
     g12 = exact["b12"]["gain"]
     ok = abs(g12 - PAPER["gain_b12"]) < GAIN_TOLERANCE
     return Claim(
-        "Optimal average reward, B=12, M=5, C=5", f"{PAPER['gain_b12']}",
+        "Optimal average reward, B=12, M=5, C=5",
+        f"{PAPER['gain_b12']}",
         f"{g12:.6f} (policy iteration; policy {','.join(map(str, exact['b12']['policy']))})",
         "reproduced" if ok else "not reproduced",
-        "agrees to the paper's two decimals (the paper truncates)" if ok else
-        "differs beyond the paper's rounding")
+        "agrees to the paper's two decimals (the paper truncates)"
+        if ok
+        else "differs beyond the paper's rounding",
+    )
 
 
 def claim_optimum_b10(exact: dict[str, Any]) -> Claim:
-    g10d, g10r, g10m4 = (exact["b10_drop"]["gain"], exact["b10_reject"]["gain"],
-                         exact["b10_m4"]["gain"])
-    near = [name for name, g in (("drop", g10d), ("reject", g10r))
-            if abs(g - PAPER["gain_b10"]) < B10_MATCH]
+    g10d, g10r, g10m4 = (
+        exact["b10_drop"]["gain"],
+        exact["b10_reject"]["gain"],
+        exact["b10_m4"]["gain"],
+    )
+    near = [
+        name
+        for name, g in (("drop", g10d), ("reject", g10r))
+        if abs(g - PAPER["gain_b10"]) < B10_MATCH
+    ]
     return Claim(
-        "Optimal average reward, B=10, M=5, C=4", f"{PAPER['gain_b10']}",
+        "Optimal average reward, B=10, M=5, C=4",
+        f"{PAPER['gain_b10']}",
         f"not defined under Eq. (2) (C < M: no valid action at q=10); overflow='drop' "
         f"{g10d:.4f}, 'reject' {g10r:.4f}; the nearest valid system B=10, M=4, C=4 gives "
         f"{g10m4:.4f}",
         "reproduced" if near else "not reproduced",
-        f"matched by overflow={near[0]!r}" if near else
-        "no overflow rule gives the printed value; B=10, M=4, C=4 is within "
-        f"{abs(g10m4 - PAPER['gain_b10']):.3f} of it, which suggests a typo in M")
+        f"matched by overflow={near[0]!r}"
+        if near
+        else "no overflow rule gives the printed value; B=10, M=4, C=4 is within "
+        f"{abs(g10m4 - PAPER['gain_b10']):.3f} of it, which suggests a typo in M",
+    )
 
 
 def claim_policies_overlap(ev: Evidence) -> Claim:
@@ -277,19 +312,33 @@ def claim_policies_overlap(ev: Evidence) -> Claim:
             if frac.empty:
                 continue
             sub = ev.runs[(ev.runs["system"] == system) & (ev.runs["variant"] == algo)]
-            identical = float(np.mean([list(p) == list(o) for p, o in
-                                       zip(sub["greedy"], sub["optimal_policy"], strict=True)]))
+            identical = float(
+                np.mean(
+                    [
+                        list(p) == list(o)
+                        for p, o in zip(sub["greedy"], sub["optimal_policy"], strict=True)
+                    ]
+                )
+            )
             share = float(frac["mean"].iloc[0])
             lines.append(f"{system} {algo}: {share:.0%} optimal ({identical:.0%} identical)")
             all_ok &= share >= MIN_OPTIMAL_FRACTION
     verdict, why = _judged(
-        ev, all_ok, "share of seeds whose final greedy policy has the optimal gain (and "
-                    f"is identical); verdict: at least {MIN_OPTIMAL_FRACTION:.0%} for every "
-                    "learner",
+        ev,
+        all_ok,
+        "share of seeds whose final greedy policy has the optimal gain (and "
+        f"is identical); verdict: at least {MIN_OPTIMAL_FRACTION:.0%} for every "
+        "learner",
         f"some learner ends on a suboptimal policy in more than "
-        f"{1 - MIN_OPTIMAL_FRACTION:.0%} of seeds")
-    return Claim("Learned policies overlap policy iteration's (Fig. 3)",
-                 "all three learners, both systems", "; ".join(lines), verdict, why)
+        f"{1 - MIN_OPTIMAL_FRACTION:.0%} of seeds",
+    )
+    return Claim(
+        "Learned policies overlap policy iteration's (Fig. 3)",
+        "all three learners, both systems",
+        "; ".join(lines),
+        verdict,
+        why,
+    )
 
 
 def claim_regret_flat(ev: Evidence, system: str) -> Claim | None:
@@ -301,23 +350,37 @@ def claim_regret_flat(ev: Evidence, system: str) -> Claim | None:
     growth = (r2 - r1) / abs(r1) if r1 else math.inf
     ql = ev.metric(system, "qlearning", FLAT_MEASURE)
     noisy = ev.metric(system, "qgreedyucb", "regret")
-    ql_growth = ((ql.loc[last, "mean"] - ql.loc[flat, "mean"]) / abs(ql.loc[flat, "mean"])
-                 if flat in ql.index and last in ql.index else math.nan)
+    ql_growth = (
+        (ql.loc[last, "mean"] - ql.loc[flat, "mean"]) / abs(ql.loc[flat, "mean"])
+        if flat in ql.index and last in ql.index
+        else math.nan
+    )
     ok = growth <= MAX_FLAT_GROWTH
-    verdict, why = _judged(ev, ok, f"verdict: the coupled regret grows by at most "
-                                   f"{MAX_FLAT_GROWTH:.0%} between 10^6 and the end",
-                           "the coupled regret keeps growing after 10^6 steps")
-    why += (" (read on the coupled regret, against the optimal policy on the same arrivals: "
-            "t g* - sum r carries the arrivals' noise, about +-3e4 at 1e7 steps on B=12)")
+    verdict, why = _judged(
+        ev,
+        ok,
+        f"verdict: the coupled regret grows by at most "
+        f"{MAX_FLAT_GROWTH:.0%} between 10^6 and the end",
+        "the coupled regret keeps growing after 10^6 steps",
+    )
+    why += (
+        " (read on the coupled regret, against the optimal policy on the same arrivals: "
+        "t g* - sum r carries the arrivals' noise, about +-3e4 at 1e7 steps on B=12)"
+    )
     extra = ""
     if flat in noisy.index and last in noisy.index:
-        extra = (f"; t g* - sum r {noisy.loc[flat, 'mean']:.4g} at 10^6, "
-                 f"{noisy.loc[last, 'mean']:.4g} at {last:.0e}")
+        extra = (
+            f"; t g* - sum r {noisy.loc[flat, 'mean']:.4g} at 10^6, "
+            f"{noisy.loc[last, 'mean']:.4g} at {last:.0e}"
+        )
     return Claim(
         f"Q-greedyUCB's regret is almost flat after about 10^6 steps ({system})",
         "regret ~ 0 after 10^6 (Fig. 5)",
         f"coupled regret {r1:.4g} at 10^6, {r2:.4g} at {last:.0e}: growth {growth:+.0%} "
-        f"(Q-learning {ql_growth:+.0%}){extra}", verdict, why)
+        f"(Q-learning {ql_growth:+.0%}){extra}",
+        verdict,
+        why,
+    )
 
 
 def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
@@ -328,56 +391,83 @@ def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
         if p.empty:
             continue
         end = p[p["t"] == p["t"].max()].iloc[0]
-        rows.append(f"vs {base} at t={int(end['t']):.0e}: "
-                    + _pct(end["reduction"], end["reduction_low"], end["reduction_high"]))
+        rows.append(
+            f"vs {base} at t={int(end['t']):.0e}: "
+            + _pct(end["reduction"], end["reduction_low"], end["reduction_high"])
+        )
         ok &= bool(end["reduction_low"] > 0)
     if not rows:
         return None
     verdict, why = _judged(
-        ev, ok, "relative reduction of the coupled regret 1 - R_ucb/R_baseline over the "
-                "same seeds, 95% paired bootstrap interval above 0 (the coupled regret: its "
-                "denominator has no arrival noise)",
-        "the interval of some reduction reaches 0 or below")
-    return Claim(f"Q-greedyUCB's regret is lower than Q-learning's and ARL's ({system})",
-                 "lower (Figs. 4-5)", "; ".join(rows), verdict, why)
+        ev,
+        ok,
+        "relative reduction of the coupled regret 1 - R_ucb/R_baseline over the "
+        "same seeds, 95% paired bootstrap interval above 0 (the coupled regret: its "
+        "denominator has no arrival noise)",
+        "the interval of some reduction reaches 0 or below",
+    )
+    return Claim(
+        f"Q-greedyUCB's regret is lower than Q-learning's and ARL's ({system})",
+        "lower (Figs. 4-5)",
+        "; ".join(rows),
+        verdict,
+        why,
+    )
 
 
 def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
     detail, contains = [], []
     for base in ("qlearning", "arl"):
-        for label, frame in (("t g* - sum r", ev.pairs("regret")),
-                             ("coupled", ev.pairs("coupled_regret")),
-                             ("area", ev.pairs("regret", ev.paired_area))):
-            p = frame[(frame["system"] == system) & (frame["baseline"] == base)
-                      & (frame["t"] >= UP_TO_FROM)]
+        for label, frame in (
+            ("t g* - sum r", ev.pairs("regret")),
+            ("coupled", ev.pairs("coupled_regret")),
+            ("area", ev.pairs("regret", ev.paired_area)),
+        ):
+            p = frame[
+                (frame["system"] == system)
+                & (frame["baseline"] == base)
+                & (frame["t"] >= UP_TO_FROM)
+            ]
             if p.empty:
                 continue
-            detail.append(f"{base}, {label}: " + ", ".join(
-                f"t={int(r['t']):.0e} " + _pct(r["reduction"], r["reduction_low"],
-                                               r["reduction_high"])
-                for _, r in p.iterrows()))
+            detail.append(
+                f"{base}, {label}: "
+                + ", ".join(
+                    f"t={int(r['t']):.0e} "
+                    + _pct(r["reduction"], r["reduction_low"], r["reduction_high"])
+                    for _, r in p.iterrows()
+                )
+            )
             if label == MEASURE_LABELS[TWELVE_MEASURE]:
                 top = p.loc[p["reduction"].idxmax()]  # "up to": the largest reduction
-                contains.append(bool(top["reduction_low"] <= PAPER["reduction"]
-                                     <= top["reduction_high"]))
+                contains.append(
+                    bool(top["reduction_low"] <= PAPER["reduction"] <= top["reduction_high"])
+                )
     if not detail:
         return None
     if ev.shortfall:
         verdict, why = NOT_ENOUGH, ev.shortfall
     elif all(contains):
-        verdict, why = "reproduced", ("the largest reduction against each baseline has 12% "
-                                      "inside its interval")
+        verdict, why = (
+            "reproduced",
+            ("the largest reduction against each baseline has 12% inside its interval"),
+        )
     elif not any(contains):
-        verdict, why = "not reproduced", (
-            "the largest reduction against each baseline excludes 12%; the paper does not "
-            "define the figure: Fig. 5 shades the area between the running average reward "
-            "and g* ('area' rows, log-time axis), the text defines regret as t g* minus the "
-            "reward sum (the verdict reads that one; 'coupled' rows: against the optimal "
-            "policy on the same arrivals)")
+        verdict, why = (
+            "not reproduced",
+            (
+                "the largest reduction against each baseline excludes 12%; the paper does not "
+                "define the figure: Fig. 5 shades the area between the running average reward "
+                "and g* ('area' rows, log-time axis), the text defines regret as t g* minus the "
+                "reward sum (the verdict reads that one; 'coupled' rows: against the optimal "
+                "policy on the same arrivals)"
+            ),
+        )
     else:
         verdict, why = "ambiguous", "12% is inside the interval against one baseline only"
-    return Claim(f"Regret reduced \"by up to 12%\" ({system})", "up to 12%",
-                 "; ".join(detail), verdict, why)
+    return Claim(
+        f'Regret reduced "by up to 12%" ({system})', "up to 12%", "; ".join(detail), verdict, why
+    )
 
 
 def claim_arl_like_qlearning(ev: Evidence, system: str) -> Claim | None:
@@ -385,8 +475,9 @@ def claim_arl_like_qlearning(ev: Evidence, system: str) -> Claim | None:
     results (its reward-rate rule ``rho`` and ``pin``) is set against Q-learning's final
     average reward; the closest is named."""
     ql = ev.metric(system, "qlearning", "final_average_reward")
-    variants = ev.runs.loc[(ev.runs["system"] == system) & (ev.runs["algorithm"] == "arl"),
-                           "variant"].unique()
+    variants = ev.runs.loc[
+        (ev.runs["system"] == system) & (ev.runs["algorithm"] == "arl"), "variant"
+    ].unique()
     if ql.empty or len(variants) == 0:
         return None
     target = float(ql["mean"].iloc[0])
@@ -396,17 +487,25 @@ def claim_arl_like_qlearning(ev: Evidence, system: str) -> Claim | None:
         rows.append((abs(float(m["mean"]) - target), str(v), m))
     rows.sort(key=lambda x: x[0])
     gap, best, _ = rows[0]
-    detail = "; ".join(f"{v}: {_ci(m['mean'], m['low'], m['high'], '{:.4f}')} (gap {g:.3f})"
-                       for g, v, m in rows)
+    detail = "; ".join(
+        f"{v}: {_ci(m['mean'], m['low'], m['high'], '{:.4f}')} (gap {g:.3f})" for g, v, m in rows
+    )
     verdict, why = _judged(
-        ev, gap <= ARL_MATCH,
+        ev,
+        gap <= ARL_MATCH,
         f"closest to Q-learning's final average reward {target:.4f}: {best}, within "
         f"{ARL_MATCH} (the resolution of the paper's Fig. 4)",
         f"closest to Q-learning's final average reward {target:.4f}: {best}, {gap:.3f} away "
         f"(more than {ARL_MATCH}, the resolution of the paper's Fig. 4); no ARL variant tried "
-        "(reward-rate rule, pinned pair) gives the paper's ARL curve")
-    return Claim(f"ARL's curves are extremely similar to Q-learning's ({system})",
-                 "extremely similar (Fig. 4)", detail, verdict, why)
+        "(reward-rate rule, pinned pair) gives the paper's ARL curve",
+    )
+    return Claim(
+        f"ARL's curves are extremely similar to Q-learning's ({system})",
+        "extremely similar (Fig. 4)",
+        detail,
+        verdict,
+        why,
+    )
 
 
 def claim_alpha_sweep(exact: dict[str, Any]) -> Claim:
@@ -417,11 +516,14 @@ def claim_alpha_sweep(exact: dict[str, Any]) -> Claim:
     rate_up = bool(np.all(np.diff(pols, axis=0) >= 0))
     cost_up = bool(np.all(np.diff(gains) < 0))
     return Claim(
-        "Optimal rate and average cost rise with alpha (Fig. 6)", "both rise",
-        "gains " + ", ".join(f"α={a}: {sweep[a]['gain']:.3f}" for a in alphas)
+        "Optimal rate and average cost rise with alpha (Fig. 6)",
+        "both rise",
+        "gains "
+        + ", ".join(f"α={a}: {sweep[a]['gain']:.3f}" for a in alphas)
         + f"; policies pointwise nondecreasing in α: {rate_up}",
         "reproduced" if rate_up and cost_up else "not reproduced",
-        "exact solutions of B=10, M=5, C=4 under overflow='drop'")
+        "exact solutions of B=10, M=5, C=4 under overflow='drop'",
+    )
 
 
 def claim_budget(rows: list[dict[str, Any]] | None) -> Claim | None:
@@ -436,20 +538,33 @@ def claim_budget(rows: list[dict[str, Any]] | None) -> Claim | None:
     measured = "; ".join(
         f"E={r['power_budget']:g}: delay {powerbudget.percent(r['delay_excess'])}, power "
         f"{powerbudget.percent(r['power_excess'])} (worst seed {r['power_excess']['worst']:+.2%})"
-        for r in mine)
+        for r in mine
+    )
     seeds, steps = min(r["seeds"] for r in mine), min(r["steps"] for r in mine)
     if seeds < MIN_SEEDS or steps < MIN_STEPS:
-        return Claim("Q-greedyUCB learns the least-delay policy under a power budget",
-                     BUDGET_PAPER, measured, NOT_ENOUGH,
-                     f"{seeds} seeds of {steps:.0e} steps; a verdict needs {MIN_SEEDS} "
-                     f"seeds of {MIN_STEPS:.0e}")
+        return Claim(
+            "Q-greedyUCB learns the least-delay policy under a power budget",
+            BUDGET_PAPER,
+            measured,
+            NOT_ENOUGH,
+            f"{seeds} seeds of {steps:.0e} steps; a verdict needs {MIN_SEEDS} "
+            f"seeds of {MIN_STEPS:.0e}",
+        )
     ok = all(r["meets"] for r in mine)
     rule = mine[0]["rule"]
-    why = (f"its constrained form (two tables, λ by the {rule} rule) ends within 2% of "
-           "D*(E) and 0.5% of E at every budget" if ok else
-           "at least one budget misses the 2% delay / 0.5% power target")
-    return Claim("Q-greedyUCB learns the least-delay policy under a power budget",
-                 BUDGET_PAPER, measured, "reproduced" if ok else "not reproduced", why)
+    why = (
+        f"its constrained form (two tables, λ by the {rule} rule) ends within 2% of "
+        "D*(E) and 0.5% of E at every budget"
+        if ok
+        else "at least one budget misses the 2% delay / 0.5% power target"
+    )
+    return Claim(
+        "Q-greedyUCB learns the least-delay policy under a power budget",
+        BUDGET_PAPER,
+        measured,
+        "reproduced" if ok else "not reproduced",
+        why,
+    )
 
 
 ADAPT_SHARE = 0.8  # "adapts": back on every phase's optimum for good in this share of seeds
@@ -460,43 +575,59 @@ def claim_adapts(rows: list[dict[str, Any]] | None) -> Claim | None:
     """The journal version's claim that Q-greedyUCB adapts to changes, read on plain
     Q-greedyUCB under the shipped schedule: back on each phase's optimal policy for good by
     the phase's end in at least 80% of seeds."""
-    plain = next((r for r in rows or [] if r["learner"] == "qgreedyucb"
-                  and r["adapt"] == "none"), None)
+    plain = next(
+        (r for r in rows or [] if r["learner"] == "qgreedyucb" and r["adapt"] == "none"), None
+    )
     if plain is None:
         return None
     seeds = plain["seeds"]
     measured = "; ".join(
         f"α={p['alpha']:g}: back for good in {p['recovered']}/{seeds} seeds "
-        f"({p['within']} within 10⁵ slots)" for p in plain["phases"])
+        f"({p['within']} within 10⁵ slots)"
+        for p in plain["phases"]
+    )
     measured += f"; total coupled regret {interval_text(plain['coupled_regret'])}"
     text = "Q-greedyUCB adapts to changing traffic"
     if seeds < MIN_SEEDS:
-        return Claim(text, ADAPT_PAPER, measured, NOT_ENOUGH,
-                     f"{seeds} seeds; a verdict needs {MIN_SEEDS}")
+        return Claim(
+            text, ADAPT_PAPER, measured, NOT_ENOUGH, f"{seeds} seeds; a verdict needs {MIN_SEEDS}"
+        )
     ok = all(p["recovered"] >= ADAPT_SHARE * seeds for p in plain["phases"])
-    why = (f"its greedy policy returns to each phase's optimum in at least "
-           f"{ADAPT_SHARE:.0%} of seeds" if ok else
-           f"in some phase fewer than {ADAPT_SHARE:.0%} of seeds return to the phase's "
-           "optimal policy for good (its running minimum Q-hat cannot rise and its bonuses "
-           "have shrunk); see 'Changing traffic' for the adaptive variants")
+    why = (
+        f"its greedy policy returns to each phase's optimum in at least {ADAPT_SHARE:.0%} of seeds"
+        if ok
+        else f"in some phase fewer than {ADAPT_SHARE:.0%} of seeds return to the phase's "
+        "optimal policy for good (its running minimum Q-hat cannot rise and its bonuses "
+        "have shrunk); see 'Changing traffic' for the adaptive variants"
+    )
     return Claim(text, ADAPT_PAPER, measured, "reproduced" if ok else "not reproduced", why)
 
 
-BUDGET_PAPER = ("learns the optimal scheduling policy under an average power constraint "
-                "(journal version; Lagrangian relaxation, λ not given)")
+BUDGET_PAPER = (
+    "learns the optimal scheduling policy under an average power constraint "
+    "(journal version; Lagrangian relaxation, λ not given)"
+)
 
 
-def build_claims(exact: dict[str, Any], runs: Any, checkpoints: Any,
-                 evidence: Evidence | None = None,
-                 budget_rows: list[dict[str, Any]] | None = None,
-                 traffic_rows: list[dict[str, Any]] | None = None) -> list[Claim]:
+def build_claims(
+    exact: dict[str, Any],
+    runs: Any,
+    checkpoints: Any,
+    evidence: Evidence | None = None,
+    budget_rows: list[dict[str, Any]] | None = None,
+    traffic_rows: list[dict[str, Any]] | None = None,
+) -> list[Claim]:
     """The claims table. Pure: exact numbers from ``exact``, learned ones from the results
     (``evidence``, when given, holds their statistics already computed)."""
     ev = Evidence.of(runs, checkpoints) if evidence is None else evidence
     claims = [claim_optimum_b12(exact), claim_optimum_b10(exact), claim_policies_overlap(ev)]
     for system in ev.systems:
-        for claim in (claim_regret_flat, claim_regret_lower, claim_up_to_12,
-                      claim_arl_like_qlearning):
+        for claim in (
+            claim_regret_flat,
+            claim_regret_lower,
+            claim_up_to_12,
+            claim_arl_like_qlearning,
+        ):
             found = claim(ev, system)
             if found is not None:
                 claims.append(found)
@@ -550,18 +681,23 @@ def to_html(blocks: list[Block], title: str) -> str:
         elif kind == "table":
             header, rows = rest
             head = "".join(f"<th>{esc(str(h))}</th>" for h in header)
-            body = "".join("<tr>" + "".join(f"<td>{esc(str(c))}</td>" for c in r) + "</tr>"
-                           for r in rows)
+            body = "".join(
+                "<tr>" + "".join(f"<td>{esc(str(c))}</td>" for c in r) + "</tr>" for r in rows
+            )
             parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
         elif kind == "img":
             name, path = rest
             data = base64.b64encode(Path(path).read_bytes()).decode()
             parts.append(f'<img alt="{esc(name)}" src="data:image/png;base64,{data}">')
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
-             "padding:4px 8px;vertical-align:top;font-size:90%}img{max-width:100%}")
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(title)}</title>"
-            f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+        "padding:4px 8px;vertical-align:top;font-size:90%}img{max-width:100%}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(title)}</title>"
+        f"<style>{style}</style></head><body>{''.join(parts)}</body></html>"
+    )
 
 
 @dataclass
@@ -587,9 +723,16 @@ def claims_rows(claims: list[Claim]) -> list[list[str]]:
 CLAIM_HEADER = ["claim", "paper", "measured here (mean [95% CI] over seeds)", "verdict"]
 
 
-def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
-              steps: int | None = None, seeds: int | None = None, backend: str = "local",
-              workers: int | None = None, progress: bool = True) -> Reproduction:
+def reproduce(
+    out: str | Path = "reproduction",
+    *,
+    mode: str = "quick",
+    steps: int | None = None,
+    seeds: int | None = None,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+) -> Reproduction:
     """Run the paper's experiments into ``out`` and write the report.
 
     Args:
@@ -603,40 +746,47 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
     out = Path(out)
     n_steps = MODES[mode]["steps"] if steps is None else steps
     n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
-    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) \
-        else "custom"
+    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) else "custom"
     experiments = [paper_experiment(name, n_steps, n_seeds) for name in PAPER_FILES]
     with claim_output(out, kind="reproduction"):
         results = out / "results"
         for exp in experiments:
             run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
         frontier_exps = frontier.experiments(
-            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS})
+            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS}
+        )
         for exp in frontier_exps:
             run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
         budget_exp = powerbudget.experiment(
-            n_steps, n_seeds, powerbudget.REPORT_LEARNERS,
-            [BudgetSettings(power_budget=1.0).multiplier_rule], name="budget")
-        run_experiment(budget_exp, results, backend=backend, workers=workers,
-                       progress=progress)
-        traffic_exp = traffic.experiment(n_seeds, min(1.0, n_steps / TRAFFIC_STEPS),
-                                         name="changing_traffic")
-        run_experiment(traffic_exp, results, backend=backend, workers=workers,
-                       progress=progress)
-        runs, checkpoints = load_results(results, ids=[r.id for e in experiments
-                                                       for r in e.runs])
+            n_steps,
+            n_seeds,
+            powerbudget.REPORT_LEARNERS,
+            [BudgetSettings(power_budget=1.0).multiplier_rule],
+            name="budget",
+        )
+        run_experiment(budget_exp, results, backend=backend, workers=workers, progress=progress)
+        traffic_exp = traffic.experiment(
+            n_seeds, min(1.0, n_steps / TRAFFIC_STEPS), name="changing_traffic"
+        )
+        run_experiment(traffic_exp, results, backend=backend, workers=workers, progress=progress)
+        runs, checkpoints = load_results(results, ids=[r.id for e in experiments for r in e.runs])
         summary, paired = write_tables(out, runs, checkpoints)
         exact = exact_answers()
         main = runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])
         main_runs = runs[main]
         main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
-        evidence = Evidence.of(main_runs, main_cp,
-                               summary[summary["group"].isin(main_runs["group"])],
-                               paired[paired["system"].isin(main_runs["system"])])
-        budget_rows, budget_figures = powerbudget.write_budget(out, results, budget_exp,
-                                                               out / "figures")
-        traffic_rows, traffic_figures = traffic.write_traffic(out, results, traffic_exp,
-                                                              out / "figures")
+        evidence = Evidence.of(
+            main_runs,
+            main_cp,
+            summary[summary["group"].isin(main_runs["group"])],
+            paired[paired["system"].isin(main_runs["system"])],
+        )
+        budget_rows, budget_figures = powerbudget.write_budget(
+            out, results, budget_exp, out / "figures"
+        )
+        traffic_rows, traffic_figures = traffic.write_traffic(
+            out, results, traffic_exp, out / "figures"
+        )
         claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
 
         figdir = out / "figures"
@@ -644,42 +794,81 @@ def reproduce(out: str | Path = "reproduction", *, mode: str = "quick",
         b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
         b6 = b6_system.mdp()
         opt6 = evaluate(b6, exact["b6"]["policy"])
-        ax = plots.tradeoff_plot(tradeoff_curve(b6), threshold_policies(b6),
-                                 title=b6_system.title(),
-                                 marked=[("λ = 1 optimum", opt6.power, opt6.cost)])
+        ax = plots.tradeoff_plot(
+            tradeoff_curve(b6),
+            threshold_policies(b6),
+            title=b6_system.title(),
+            marked=[("λ = 1 optimum", opt6.power, opt6.cost)],
+        )
         figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
         for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
             if path.suffix == ".png":
                 figures[path.stem] = path
-        rows, frontier_figures = frontier.write_frontier(out, results, frontier_exps, n_steps,
-                                                         n_seeds, figdir)
+        rows, frontier_figures = frontier.write_frontier(
+            out, results, frontier_exps, n_steps, n_seeds, figdir
+        )
         for path in [*frontier_figures, *budget_figures, *traffic_figures]:
             if path.suffix == ".png":
                 figures[path.stem] = path
         rep = Reproduction(out, claims, figures, time.perf_counter() - start)
-        blocks = report_blocks(rep, exact, experiments, label, n_steps, n_seeds, summary,
-                               rows, budget_rows, traffic_rows)
+        blocks = report_blocks(
+            rep,
+            exact,
+            experiments,
+            label,
+            n_steps,
+            n_seeds,
+            summary,
+            rows,
+            budget_rows,
+            traffic_rows,
+        )
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
         write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
     return rep
 
 
-def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[Any],
-                  label: str, steps: int, seeds: int, summary: Any,
-                  frontier_rows: list[dict[str, Any]] | None = None,
-                  budget_rows: list[dict[str, Any]] | None = None,
-                  traffic_rows: list[dict[str, Any]] | None = None) -> list[Block]:
+def report_blocks(
+    rep: Reproduction,
+    exact: dict[str, Any],
+    experiments: list[Any],
+    label: str,
+    steps: int,
+    seeds: int,
+    summary: Any,
+    frontier_rows: list[dict[str, Any]] | None = None,
+    budget_rows: list[dict[str, Any]] | None = None,
+    traffic_rows: list[dict[str, Any]] | None = None,
+) -> list[Block]:
     """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
-    exact_rows = [[k, v["system"], f"{v['gain']:.6f}", ",".join(map(str, v["policy"])),
-                   f"{v['delay']:.4f}", f"{v['power']:.4f}"]
-                  for k, v in exact.items() if isinstance(v, dict) and "gain" in v]
+    exact_rows = [
+        [
+            k,
+            v["system"],
+            f"{v['gain']:.6f}",
+            ",".join(map(str, v["policy"])),
+            f"{v['delay']:.4f}",
+            f"{v['power']:.4f}",
+        ]
+        for k, v in exact.items()
+        if isinstance(v, dict) and "gain" in v
+    ]
     last = summary["t"] == summary["steps"]
-    stats = summary[summary["metric"].isin(["final_average_reward", "fraction_optimal",
-                                            "policy_regret"])
-                    | (summary["metric"].isin(["regret", "coupled_regret"]) & last)]
-    stat_rows = [[r["system"], r["variant"], r["metric"], str(r["n"]),
-                  _ci(r["mean"], r["low"], r["high"], "{:.4g}")] for _, r in stats.iterrows()]
+    stats = summary[
+        summary["metric"].isin(["final_average_reward", "fraction_optimal", "policy_regret"])
+        | (summary["metric"].isin(["regret", "coupled_regret"]) & last)
+    ]
+    stat_rows = [
+        [
+            r["system"],
+            r["variant"],
+            r["metric"],
+            str(r["n"]),
+            _ci(r["mean"], r["low"], r["high"], "{:.4g}"),
+        ]
+        for _, r in stats.iterrows()
+    ]
     notes = [
         "Two regrets: `t·g* − Σ rewards` (the paper's, realised; g* from policy iteration) "
         "and the coupled regret, the rewards of the exact optimal policy run on the same "
@@ -699,10 +888,15 @@ def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[An
     again = "" if label == "custom" else f" Regenerate with `qgreedyucb reproduce --{label}`."
     blocks: list[Block] = [
         ("h1", f"Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({label})"),
-        ("p", f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
-              f"{rep.seconds:.0f} s.{again}"),
-        ("h2", "Claims"), ("table", CLAIM_HEADER, claims_rows(rep.claims)),
-        ("h2", "Notes"), ("ul", notes),
+        (
+            "p",
+            f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
+            f"{rep.seconds:.0f} s.{again}",
+        ),
+        ("h2", "Claims"),
+        ("table", CLAIM_HEADER, claims_rows(rep.claims)),
+        ("h2", "Notes"),
+        ("ul", notes),
         ("h2", "Exact solutions (policy iteration)"),
         ("table", ["case", "system", "gain", "policy", "delay", "power"], exact_rows),
         ("h2", "Learned results"),
@@ -716,28 +910,40 @@ def report_blocks(rep: Reproduction, exact: dict[str, Any], experiments: list[An
             if key in rep.figures:
                 blocks.append(("img", key, rep.figures[key]))
     if budget_rows:
-        blocks += [("h2", "Learning under a power budget"), ("p", UNDER_A_BUDGET),
-                   ("table", powerbudget.HEADER, powerbudget.cells(budget_rows)),
-                   ("p", powerbudget.verdict(budget_rows))]
+        blocks += [
+            ("h2", "Learning under a power budget"),
+            ("p", UNDER_A_BUDGET),
+            ("table", powerbudget.HEADER, powerbudget.cells(budget_rows)),
+            ("p", powerbudget.verdict(budget_rows)),
+        ]
         for key in ("budget_delay_power", "budget_multiplier"):
             if key in rep.figures:
                 blocks.append(("img", key, rep.figures[key]))
     if traffic_rows:
-        blocks += [("h2", "Changing traffic"), ("p", CHANGING_TRAFFIC),
-                   ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
-                   ("p", traffic.verdict(traffic_rows))]
+        blocks += [
+            ("h2", "Changing traffic"),
+            ("p", CHANGING_TRAFFIC),
+            ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
+            ("p", traffic.verdict(traffic_rows)),
+        ]
         for key in rep.figures:
             if key.startswith("phases_"):
                 blocks.append(("img", key, rep.figures[key]))
     blocks.append(("h2", "Figures"))
-    shown = {"fig2_tradeoff", *(k for k in rep.figures if k.startswith(("frontier_",
-                                                                       "budget_",
-                                                                       "phases_")))}
+    shown = {
+        "fig2_tradeoff",
+        *(k for k in rep.figures if k.startswith(("frontier_", "budget_", "phases_"))),
+    }
     for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
         blocks += [("h3", key), ("img", key, rep.figures[key])]
-    blocks += [("h2", "Experiments"),
-               ("table", ["file", "description", "runs"],
-                [[e.name, e.description, str(len(e.runs))] for e in experiments]),
-               ("h2", "Software"),
-               ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()])]
+    blocks += [
+        ("h2", "Experiments"),
+        (
+            "table",
+            ["file", "description", "runs"],
+            [[e.name, e.description, str(len(e.runs))] for e in experiments],
+        ),
+        ("h2", "Software"),
+        ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()]),
+    ]
     return blocks

@@ -82,9 +82,7 @@ def power_table(power: PowerSpec, max_tx: int) -> np.ndarray:
     steps = np.diff(table)
     scale = max(1.0, float(np.abs(table).max()))
     if max_tx >= 1 and np.any(steps <= 0):
-        raise QGreedyUCBError(
-            f"power={table.tolist()}: must be strictly increasing on 0..{max_tx}"
-        )
+        raise QGreedyUCBError(f"power={table.tolist()}: must be strictly increasing on 0..{max_tx}")
     if max_tx >= 2 and np.any(np.diff(steps) < -1e-12 * scale):
         raise QGreedyUCBError(f"power={table.tolist()}: must be convex on 0..{max_tx}")
     return table
@@ -99,23 +97,27 @@ def _check_costs(system: QueueSystem, table: np.ndarray) -> None:
         if system.arrivals is None:
             raise QGreedyUCBError(
                 f"alpha={system.alpha!r}: the delay cost q/(alpha M) reaches {buffer / mu:.3g} "
-                f"at q=B; allowed: alpha >= {buffer / (system.max_batch * MAX_COST):.3g} ({bound})")
+                f"at q=B; allowed: alpha >= {buffer / (system.max_batch * MAX_COST):.3g} ({bound})"
+            )
         raise QGreedyUCBError(
             f"arrivals={system.arrivals!r}: the delay cost q/mu reaches {buffer / mu:.3g} at "
             f"q=B (mu = {mu:.3g} packets per slot); allowed: mu >= {buffer / MAX_COST:.3g} "
-            f"({bound})")
+            f"({bound})"
+        )
     if not top <= MAX_COST:
         raise QGreedyUCBError(f"power={table.tolist()}: e(C)/g = {top:.3g}; allowed: {bound}")
     if not lam * top <= MAX_COST:
         raise QGreedyUCBError(
             f"lam={lam!r}: lam * e(C)/g = {lam * top:.3g}; allowed: lam <= "
-            f"{MAX_COST / top:.6g} ({bound})")
+            f"{MAX_COST / top:.6g} ({bound})"
+        )
     largest = system.max_batch
     if not system.drop_penalty * largest <= MAX_COST:
         raise QGreedyUCBError(
             f"drop_penalty={system.drop_penalty!r}: a lost batch costs "
             f"{system.drop_penalty * largest:.3g}; allowed: drop_penalty <= "
-            f"{MAX_COST / largest:.6g} ({bound})")
+            f"{MAX_COST / largest:.6g} ({bound})"
+        )
 
 
 def _row_text(rows: tuple[tuple[float, ...], ...]) -> str:
@@ -179,34 +181,74 @@ class QueueSystem:
     """
 
     buffer: int = field(metadata={"help": "Buffer size B.", "short": "-B"})
-    batch: int | None = field(default=None, metadata={
-        "help": "Packets per arrival M (with --alpha; or give --arrivals).", "short": "-M",
-        "type": "int"})
-    max_tx: int = field(default=None, metadata={  # type: ignore[assignment]
-        "help": "Most packets sent per slot C.", "short": "-C", "required": True,
-        "type": "int"})
-    alpha: float | None = field(default=None, metadata={
-        "help": "Arrival probability per slot, in (0, 1] (with -M).", "type": "float"})
-    lam: float = field(default=1.0, metadata={
-        "help": "Weight of power against delay (Lagrange multiplier), >= 0."})
-    power: PowerSpec = field(default=None, compare=False, metadata={
-        "help": "Power of sending 0..C packets, comma-separated [default: c**2]."})
-    overflow: str = field(default="error", metadata={
-        "help": "Rule where no action keeps 0 <= q-c <= B-M.", "choices": OVERFLOW_RULES})
-    drop_penalty: float = field(default=0.0, metadata={
-        "help": "Cost per lost packet (overflow drop or reject), >= 0."})
-    arrivals: Any = field(default=None, compare=False, metadata={
-        "help": "Batch-size pmf in place of -M/--alpha, size:prob,... (e.g. 0:0.6,5:0.4); "
-                "one per arrival state, separated by ';'."})
-    arrival_matrix: Any = field(default=None, compare=False, metadata={
-        "help": "Transition matrix of the arrival states, rows separated by ';' (e.g. "
-                "0.95,0.05;0.1,0.9)."})
-    channel_gains: Any = field(default=None, compare=False, metadata={
-        "help": "Gains g_h > 0 of the channel states, comma-separated; power is e(c)/g_h "
-                "[default: one state, gain 1]."})
-    channel_matrix: Any = field(default=None, compare=False, metadata={
-        "help": "Transition matrix of the channel states, rows separated by ';' (e.g. "
-                "0.9,0.1;0.3,0.7)."})
+    batch: int | None = field(
+        default=None,
+        metadata={
+            "help": "Packets per arrival M (with --alpha; or give --arrivals).",
+            "short": "-M",
+            "type": "int",
+        },
+    )
+    max_tx: int = field(
+        default=None,
+        metadata={  # type: ignore[assignment]
+            "help": "Most packets sent per slot C.",
+            "short": "-C",
+            "required": True,
+            "type": "int",
+        },
+    )
+    alpha: float | None = field(
+        default=None,
+        metadata={"help": "Arrival probability per slot, in (0, 1] (with -M).", "type": "float"},
+    )
+    lam: float = field(
+        default=1.0, metadata={"help": "Weight of power against delay (Lagrange multiplier), >= 0."}
+    )
+    power: PowerSpec = field(
+        default=None,
+        compare=False,
+        metadata={"help": "Power of sending 0..C packets, comma-separated [default: c**2]."},
+    )
+    overflow: str = field(
+        default="error",
+        metadata={"help": "Rule where no action keeps 0 <= q-c <= B-M.", "choices": OVERFLOW_RULES},
+    )
+    drop_penalty: float = field(
+        default=0.0, metadata={"help": "Cost per lost packet (overflow drop or reject), >= 0."}
+    )
+    arrivals: Any = field(
+        default=None,
+        compare=False,
+        metadata={
+            "help": "Batch-size pmf in place of -M/--alpha, size:prob,... (e.g. 0:0.6,5:0.4); "
+            "one per arrival state, separated by ';'."
+        },
+    )
+    arrival_matrix: Any = field(
+        default=None,
+        compare=False,
+        metadata={
+            "help": "Transition matrix of the arrival states, rows separated by ';' (e.g. "
+            "0.95,0.05;0.1,0.9)."
+        },
+    )
+    channel_gains: Any = field(
+        default=None,
+        compare=False,
+        metadata={
+            "help": "Gains g_h > 0 of the channel states, comma-separated; power is e(c)/g_h "
+            "[default: one state, gain 1]."
+        },
+    )
+    channel_matrix: Any = field(
+        default=None,
+        compare=False,
+        metadata={
+            "help": "Transition matrix of the channel states, rows separated by ';' (e.g. "
+            "0.9,0.1;0.3,0.7)."
+        },
+    )
     power_costs: tuple[float, ...] = field(init=False, repr=False)
     batch_sizes: tuple[int, ...] = field(init=False, repr=False)
     batch_pmfs: tuple[tuple[float, ...], ...] = field(init=False, repr=False)
@@ -220,8 +262,9 @@ class QueueSystem:
     def __post_init__(self) -> None:
         buffer = _check_int("buffer", self.buffer, 2)
         if self.max_tx is None:
-            raise QGreedyUCBError("max_tx: missing; give C, the most packets sent per slot "
-                                  "(an integer >= 1)")
+            raise QGreedyUCBError(
+                "max_tx: missing; give C, the most packets sent per slot (an integer >= 1)"
+            )
         max_tx = _check_int("max_tx", self.max_tx, 1)
         lam = _check_real("lam", self.lam)
         if lam < 0:
@@ -241,31 +284,38 @@ class QueueSystem:
                     raise QGreedyUCBError(
                         f"{name}={value!r}: arrivals takes the place of batch and alpha "
                         "(the paper's Bernoulli batch of M is arrivals='0:1-alpha,M:alpha'); "
-                        "give one or the other")
+                        "give one or the other"
+                    )
             sizes, pmfs = chains.parse_pmfs("arrivals", self.arrivals)
             if self.arrival_matrix is None:
                 if len(pmfs) > 1:
                     raise QGreedyUCBError(
                         f"arrival_matrix: missing; arrivals gives {len(pmfs)} pmfs, one per "
-                        "arrival state, so their transition matrix is needed")
+                        "arrival state, so their transition matrix is needed"
+                    )
                 arrival_chain: tuple[tuple[float, ...], ...] = ((1.0,),)
             else:
-                arrival_chain = chains.parse_matrix("arrival_matrix", self.arrival_matrix,
-                                                    len(pmfs))
+                arrival_chain = chains.parse_matrix(
+                    "arrival_matrix", self.arrival_matrix, len(pmfs)
+                )
                 n_closed = len(closed_classes(sp.csr_matrix(np.asarray(arrival_chain) > 0)))
                 if n_closed > 1:
                     raise QGreedyUCBError(
                         f"arrival_matrix={self.arrival_matrix!r}: its chain has {n_closed} "
                         "closed classes, so the long-run arrival rate would depend on the "
-                        "start; allowed: a chain with one closed class")
+                        "start; allowed: a chain with one closed class"
+                    )
         else:
             if self.arrival_matrix is not None:
-                raise QGreedyUCBError(f"arrival_matrix={self.arrival_matrix!r}: needs "
-                                      "arrivals, one batch-size pmf per arrival state")
+                raise QGreedyUCBError(
+                    f"arrival_matrix={self.arrival_matrix!r}: needs "
+                    "arrivals, one batch-size pmf per arrival state"
+                )
             if batch is None or alpha is None:
                 missing = "batch" if batch is None else "alpha"
-                raise QGreedyUCBError(f"{missing}: missing; give batch (M) and alpha, or "
-                                      "arrivals (a batch-size pmf)")
+                raise QGreedyUCBError(
+                    f"{missing}: missing; give batch (M) and alpha, or arrivals (a batch-size pmf)"
+                )
             batch = _check_int("batch", batch, 1)
             alpha = _check_real("alpha", alpha)
             if not 0.0 < alpha <= 1.0:
@@ -275,22 +325,28 @@ class QueueSystem:
         largest = max(possible)
         if largest >= buffer:
             if self.arrivals is None:
-                raise QGreedyUCBError(f"batch={batch}: must be smaller than buffer={buffer} "
-                                      "(the paper needs B > M)")
+                raise QGreedyUCBError(
+                    f"batch={batch}: must be smaller than buffer={buffer} (the paper needs B > M)"
+                )
             raise QGreedyUCBError(
                 f"arrivals={self.arrivals!r}: the largest batch {largest} must be smaller "
-                f"than buffer={buffer} (the paper needs B > M)")
+                f"than buffer={buffer} (the paper needs B > M)"
+            )
         pi = chains.stationary(arrival_chain)
         mu = 0.0
         for z, pmf in enumerate(pmfs):
             mu += float(pi[z]) * sum(b * p for b, p in zip(sizes, pmf, strict=True))
         if not mu > 0:
-            raise QGreedyUCBError(f"arrivals={self.arrivals!r}: no packet ever arrives (mean "
-                                  "0 per slot); allowed: a law with some arrivals")
+            raise QGreedyUCBError(
+                f"arrivals={self.arrivals!r}: no packet ever arrives (mean "
+                "0 per slot); allowed: a law with some arrivals"
+            )
         if self.channel_gains is None:
             if self.channel_matrix is not None:
-                raise QGreedyUCBError(f"channel_matrix={self.channel_matrix!r}: needs "
-                                      "channel_gains, one gain per channel state")
+                raise QGreedyUCBError(
+                    f"channel_matrix={self.channel_matrix!r}: needs "
+                    "channel_gains, one gain per channel state"
+                )
             gains: tuple[float, ...] = (1.0,)
             channel_chain: tuple[tuple[float, ...], ...] = ((1.0,),)
         else:
@@ -299,16 +355,17 @@ class QueueSystem:
                 if len(gains) > 1:
                     raise QGreedyUCBError(
                         f"channel_matrix: missing; channel_gains gives {len(gains)} states, "
-                        "so their transition matrix is needed")
+                        "so their transition matrix is needed"
+                    )
                 channel_chain = ((1.0,),)
             else:
-                channel_chain = chains.parse_matrix("channel_matrix", self.channel_matrix,
-                                                    len(gains))
+                channel_chain = chains.parse_matrix(
+                    "channel_matrix", self.channel_matrix, len(gains)
+                )
         if max_tx < largest and self.overflow == "error":
             q = buffer - largest + max_tx + 1
             where = f"queue length {q} is" if q == buffer else f"queue lengths {q}..{buffer} are"
-            m_text = f"batch={largest}" if self.arrivals is None else f"the largest batch "\
-                f"{largest}"
+            m_text = f"batch={largest}" if self.arrivals is None else f"the largest batch {largest}"
             raise QGreedyUCBError(
                 f"max_tx={max_tx}: with max_tx < {m_text}, {where} reachable and "
                 f"{'has' if q == buffer else 'have'} no action keeping 0 <= q - c <= B - M "
@@ -318,11 +375,21 @@ class QueueSystem:
             )
         table = power_table(self.power, max_tx)
         values: tuple[tuple[str, Any], ...] = (
-            ("buffer", buffer), ("batch", batch), ("max_tx", max_tx), ("alpha", alpha),
-            ("lam", lam), ("drop_penalty", drop_penalty),
-            ("power_costs", tuple(float(x) for x in table)), ("batch_sizes", sizes),
-            ("batch_pmfs", pmfs), ("arrival_chain", arrival_chain), ("gains", gains),
-            ("channel_chain", channel_chain), ("mean_arrivals", mu), ("max_batch", largest))
+            ("buffer", buffer),
+            ("batch", batch),
+            ("max_tx", max_tx),
+            ("alpha", alpha),
+            ("lam", lam),
+            ("drop_penalty", drop_penalty),
+            ("power_costs", tuple(float(x) for x in table)),
+            ("batch_sizes", sizes),
+            ("batch_pmfs", pmfs),
+            ("arrival_chain", arrival_chain),
+            ("gains", gains),
+            ("channel_chain", channel_chain),
+            ("mean_arrivals", mu),
+            ("max_batch", largest),
+        )
         for name, value in values:
             object.__setattr__(self, name, value)
         _check_costs(self, table)
@@ -359,8 +426,9 @@ class QueueSystem:
 
     def state_index(self, queue: Any, channel: Any = 0, arrival_state: Any = 0) -> Any:
         """The flat state index of ``(q, h, z)``: ``(q * K + h) * Z + z``."""
-        return (np.asarray(queue) * self.n_channel + channel) * self.n_arrival_states \
-            + arrival_state
+        return (
+            np.asarray(queue) * self.n_channel + channel
+        ) * self.n_arrival_states + arrival_state
 
     def state_parts(self, s: Any) -> tuple[Any, Any, Any]:
         """``(q, h, z)`` of flat state index(es) ``s``."""
@@ -384,26 +452,25 @@ class QueueSystem:
         """The exogenous outcomes ``k = (i * Z + z') * K + h'``: the batch size, the next
         arrival state and the next channel state of each, three (n_outcomes,) arrays."""
         Z, K = self.n_arrival_states, self.n_channel
-        i, z, h = np.meshgrid(np.arange(len(self.batch_sizes)), np.arange(Z), np.arange(K),
-                              indexing="ij")
+        i, z, h = np.meshgrid(
+            np.arange(len(self.batch_sizes)), np.arange(Z), np.arange(K), indexing="ij"
+        )
         return np.asarray(self.batch_sizes)[i.ravel()], z.ravel(), h.ravel()
 
     def outcome_law(self) -> np.ndarray:
         """(G, n_outcomes) probability of each outcome in each context ``g = h * Z + z``:
         ``pmf_z(b) * P_arrival[z, z'] * P_channel[h, h']``."""
         Z, K = self.n_arrival_states, self.n_channel
-        pmfs, pz, ph = (np.asarray(x) for x in (self.batch_pmfs, self.arrival_chain,
-                                                self.channel_chain))
+        pmfs, pz, ph = (
+            np.asarray(x) for x in (self.batch_pmfs, self.arrival_chain, self.channel_chain)
+        )
         law = np.zeros((K, Z, len(self.batch_sizes), Z, K))
         for h in range(K):
             for z in range(Z):
-                law[h, z] = pmfs[z][:, None, None] * pz[z][None, :, None] \
-                    * ph[h][None, None, :]
+                law[h, z] = pmfs[z][:, None, None] * pz[z][None, :, None] * ph[h][None, None, :]
         return law.reshape(K * Z, -1)
 
-    def transitions(
-        self, q: np.ndarray, c: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def transitions(self, q: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The queue update, Eq. (4), with the overflow rule: the one place it is written.
 
         Args:
@@ -469,11 +536,12 @@ class QueueSystem:
             drop_penalty=self.drop_penalty,
             start_state=0,
             name=self.label(),
-            exogenous=Exogenous(law=law,
-                                post=np.where(valid, (q - c) * G + g_of[:, None], 0).astype(
-                                    np.int64),
-                                names=self.outcome_names(),
-                                context=g_of.astype(np.int64)),
+            exogenous=Exogenous(
+                law=law,
+                post=np.where(valid, (q - c) * G + g_of[:, None], 0).astype(np.int64),
+                names=self.outcome_names(),
+                context=g_of.astype(np.int64),
+            ),
         )
 
     def outcome_names(self) -> tuple[str, ...]:
@@ -481,9 +549,12 @@ class QueueSystem:
         if not self.general:
             return ("no batch", "batch")
         size, z, h = self.outcomes()
-        return tuple(f"b={b}" + (f",z={zz}" if self.n_arrival_states > 1 else "")
-                     + (f",h={hh}" if self.n_channel > 1 else "")
-                     for b, zz, hh in zip(size.tolist(), z.tolist(), h.tolist(), strict=True))
+        return tuple(
+            f"b={b}"
+            + (f",z={zz}" if self.n_arrival_states > 1 else "")
+            + (f",h={hh}" if self.n_channel > 1 else "")
+            for b, zz, hh in zip(size.tolist(), z.tolist(), h.tolist(), strict=True)
+        )
 
     @classmethod
     def keys(cls) -> tuple[str, ...]:
@@ -491,8 +562,9 @@ class QueueSystem:
         return tuple(f.name for f in fields(cls) if f.init)
 
     @classmethod
-    def from_arguments(cls, args: Sequence[Any], kwargs: dict[str, Any],
-                       defaults: dict[str, Any] | None = None) -> QueueSystem:
+    def from_arguments(
+        cls, args: Sequence[Any], kwargs: dict[str, Any], defaults: dict[str, Any] | None = None
+    ) -> QueueSystem:
         """A system from positional and keyword arguments in the order of :meth:`keys`.
 
         For constructors that take a system's parameters beside their own (the Gymnasium
@@ -505,12 +577,16 @@ class QueueSystem:
         """
         keys = cls.keys()
         if len(args) > len(keys):
-            raise QGreedyUCBError(f"{len(args)} positional system parameters given; at most "
-                                  f"{len(keys)} allowed: " + ", ".join(keys))
+            raise QGreedyUCBError(
+                f"{len(args)} positional system parameters given; at most "
+                f"{len(keys)} allowed: " + ", ".join(keys)
+            )
         unknown = sorted(set(kwargs) - set(keys))
         if unknown:
-            raise QGreedyUCBError(f"{unknown[0]}={kwargs[unknown[0]]!r}: unknown parameter; "
-                                  "allowed: " + ", ".join(keys))
+            raise QGreedyUCBError(
+                f"{unknown[0]}={kwargs[unknown[0]]!r}: unknown parameter; "
+                "allowed: " + ", ".join(keys)
+            )
         given = dict(zip(keys, args, strict=False))
         twice = sorted(set(given) & set(kwargs))
         if twice:
@@ -523,9 +599,12 @@ class QueueSystem:
         return cls(**{**base, **values})
 
     def _arrivals_text(self, sep: str, row: str) -> str:
-        return row.join(",".join(f"{b}{sep}{_num(p)}" for b, p in
-                                 zip(self.batch_sizes, pmf, strict=True) if p > 0)
-                        for pmf in self.batch_pmfs)
+        return row.join(
+            ",".join(
+                f"{b}{sep}{_num(p)}" for b, p in zip(self.batch_sizes, pmf, strict=True) if p > 0
+            )
+            for pmf in self.batch_pmfs
+        )
 
     def label(self, power_budget: float | None = None) -> str:
         """Short readable name that tells apart any two different systems, e.g.
@@ -536,8 +615,7 @@ class QueueSystem:
         their transition matrix) and its channel (``-g1,0.5-h0.9,0.1+0.3,0.7``)."""
         weight = f"lam{_num(self.lam)}" if power_budget is None else f"E{_num(power_budget)}"
         if self.arrivals is None:
-            text = (f"B{self.buffer}-M{self.batch}-C{self.max_tx}-a{_num(self.alpha or 0)}-"
-                    f"{weight}")
+            text = f"B{self.buffer}-M{self.batch}-C{self.max_tx}-a{_num(self.alpha or 0)}-{weight}"
         else:
             text = f"B{self.buffer}-C{self.max_tx}-b{self._arrivals_text('=', '+')}"
             if self.n_arrival_states > 1:
@@ -581,8 +659,10 @@ class QueueSystem:
             "drop_penalty": self.drop_penalty,
         }
         if self.arrivals is not None:
-            out["arrivals"] = [[[b, p] for b, p in zip(self.batch_sizes, pmf, strict=True)]
-                               for pmf in self.batch_pmfs]
+            out["arrivals"] = [
+                [[b, p] for b, p in zip(self.batch_sizes, pmf, strict=True)]
+                for pmf in self.batch_pmfs
+            ]
             out["arrival_matrix"] = [list(r) for r in self.arrival_chain]
         if self.channel_gains is not None:
             out["channel_gains"] = list(self.gains)

@@ -19,8 +19,9 @@ import numpy as np
 DESCRIBE = ["system", "algorithm", "variant", "settings", "steps"]  # readable group columns
 
 
-def bootstrap_ci(values: Any, confidence: float = 0.95, n_resamples: int = 4999,
-                 seed: int = 0) -> tuple[float, float, float]:
+def bootstrap_ci(
+    values: Any, confidence: float = 0.95, n_resamples: int = 4999, seed: int = 0
+) -> tuple[float, float, float]:
     """Mean and a bootstrap confidence interval (BCa, percentile if BCa is undefined).
 
     A single value or identical values give a zero-width interval at the mean.
@@ -43,17 +44,23 @@ def bootstrap_ci(values: Any, confidence: float = 0.95, n_resamples: int = 4999,
             # BCa is undefined for some resamples of few distinct values; the percentile
             # fallback below handles that case.
             warnings.simplefilter("ignore", stats.DegenerateDataWarning)
-            res = stats.bootstrap((x,), np.mean, confidence_level=confidence,
-                                  n_resamples=n_resamples, method=method,
-                                  rng=np.random.default_rng(seed))
+            res = stats.bootstrap(
+                (x,),
+                np.mean,
+                confidence_level=confidence,
+                n_resamples=n_resamples,
+                method=method,
+                rng=np.random.default_rng(seed),
+            )
         low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
         if math.isfinite(low) and math.isfinite(high):
             return mean, low, high
     return mean, math.nan, math.nan
 
 
-def bootstrap_band(matrix: Any, confidence: float = 0.95, n_resamples: int = 999,
-                   seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def bootstrap_band(
+    matrix: Any, confidence: float = 0.95, n_resamples: int = 999, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Column means of a (seeds, T) matrix with percentile bootstrap bands, vectorised."""
     m = np.asarray(matrix, dtype=float)
     mean = m.mean(axis=0)
@@ -74,7 +81,7 @@ REGRETS = ("regret", "coupled_regret")
 
 def decades(steps: int) -> list[int]:
     """Powers of ten up to ``steps``, from 10**2, and ``steps`` itself."""
-    out = [10 ** k for k in range(2, int(math.log10(steps)) + 1)]
+    out = [10**k for k in range(2, int(math.log10(steps)) + 1)]
     return out if out and out[-1] == steps else [*out, steps]
 
 
@@ -100,8 +107,9 @@ def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
         def add(metric: str, t: int, values: Any, head: dict[str, Any] = head) -> None:
             mean, low, high = bootstrap_ci(values, confidence)
             n = int(np.isfinite(np.asarray(values, dtype=float)).sum())
-            rows.append({**head, "metric": metric, "t": t, "n": n, "mean": mean, "low": low,
-                         "high": high})
+            rows.append(
+                {**head, "metric": metric, "t": t, "n": n, "mean": mean, "low": low, "high": high}
+            )
 
         add("final_average_reward", steps, g["final_average_reward"])
         add("policy_regret", steps, g["policy_regret"])
@@ -118,8 +126,13 @@ def summarize(runs: Any, checkpoints: Any, confidence: float = 0.95) -> Any:
     return pd.DataFrame(rows, columns=columns)
 
 
-def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
-                  confidence: float = 0.95, measures: tuple[str, ...] = REGRETS) -> Any:
+def paired_regret(
+    runs: Any,
+    checkpoints: Any,
+    target: str = "qgreedyucb",
+    confidence: float = 0.95,
+    measures: tuple[str, ...] = REGRETS,
+) -> Any:
     """Regret of ``target`` against each other algorithm on the same systems and seeds.
 
     For each regret measure of ``measures`` found in ``checkpoints`` and every decade t:
@@ -147,19 +160,45 @@ def paired_regret(runs: Any, checkpoints: Any, target: str = "qgreedyucb",
             for target_variant, mine in mine_all.groupby("variant", sort=False):
                 others = g[g["algorithm"] != target]
                 for baseline, other in others.groupby("variant", sort=False):
-                    rows += _paired_rows(system, str(target_variant), str(baseline), mine,
-                                         other, checkpoints, confidence, measure)
+                    rows += _paired_rows(
+                        system,
+                        str(target_variant),
+                        str(baseline),
+                        mine,
+                        other,
+                        checkpoints,
+                        confidence,
+                        measure,
+                    )
     return pd.DataFrame(rows, columns=PAIRED_COLUMNS)
 
 
-PAIRED_COLUMNS = ["system", "target", "baseline", "measure", "t", "n", "reduction",
-                  "reduction_low", "reduction_high", "difference", "difference_low",
-                  "difference_high"]
+PAIRED_COLUMNS = [
+    "system",
+    "target",
+    "baseline",
+    "measure",
+    "t",
+    "n",
+    "reduction",
+    "reduction_low",
+    "reduction_high",
+    "difference",
+    "difference_low",
+    "difference_high",
+]
 
 
-def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,
-                 checkpoints: Any, confidence: float, measure: str = "regret"
-                 ) -> list[dict[str, Any]]:
+def _paired_rows(
+    system: str,
+    target: str,
+    baseline: str,
+    mine: Any,
+    other: Any,
+    checkpoints: Any,
+    confidence: float,
+    measure: str = "regret",
+) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     seeds = sorted(set(mine["seed"]) & set(other["seed"]))
     if not seeds:
@@ -177,16 +216,28 @@ def _paired_rows(system: str, target: str, baseline: str, mine: Any, other: Any,
             continue
         red, red_lo, red_hi = paired_ratio_ci(r_t, r_b, confidence)
         diff, diff_lo, diff_hi = bootstrap_ci(r_b - r_t, confidence)
-        rows.append({"system": system, "target": target, "baseline": baseline,
-                     "measure": measure, "t": t,
-                     "n": int(r_t.size), "reduction": red, "reduction_low": red_lo,
-                     "reduction_high": red_hi, "difference": diff,
-                     "difference_low": diff_lo, "difference_high": diff_hi})
+        rows.append(
+            {
+                "system": system,
+                "target": target,
+                "baseline": baseline,
+                "measure": measure,
+                "t": t,
+                "n": int(r_t.size),
+                "reduction": red,
+                "reduction_low": red_lo,
+                "reduction_high": red_hi,
+                "difference": diff,
+                "difference_low": diff_lo,
+                "difference_high": diff_hi,
+            }
+        )
     return rows
 
 
-def paired_ratio_ci(a: Any, b: Any, confidence: float = 0.95, n_resamples: int = 4999,
-                    seed: int = 0) -> tuple[float, float, float]:
+def paired_ratio_ci(
+    a: Any, b: Any, confidence: float = 0.95, n_resamples: int = 4999, seed: int = 0
+) -> tuple[float, float, float]:
     """``1 - mean(a) / mean(b)`` and a paired percentile bootstrap interval over samples."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)

@@ -22,18 +22,26 @@ Optimal = tuple[float, list[int]]
 BACKENDS = ("local", "ray")
 
 
-def execute(spec: RunSpec, optimal: Optimal,
-            progress: Callable[[int], None] | None = None) -> tuple[Trace, float]:
+def execute(
+    spec: RunSpec, optimal: Optimal, progress: Callable[[int], None] | None = None
+) -> tuple[Trace, float]:
     """Compute one run; returns its trace and wall time in seconds."""
     start = time.perf_counter()
     mdp = spec.queue().mdp()
     settings, budget = spec.learner()
     phases = spec.phases()
-    run = Run(mdp if phases is None else phases[0].mdp, spec.algorithm, settings,
-              steps=spec.steps, seed=spec.seed,
-              checkpoints_per_decade=spec.checkpoints_per_decade,
-              optimal=(optimal[0], np.asarray(optimal[1])), budget=budget,
-              adapt=spec.adapt(), phases=phases)
+    run = Run(
+        mdp if phases is None else phases[0].mdp,
+        spec.algorithm,
+        settings,
+        steps=spec.steps,
+        seed=spec.seed,
+        checkpoints_per_decade=spec.checkpoints_per_decade,
+        optimal=(optimal[0], np.asarray(optimal[1])),
+        budget=budget,
+        adapt=spec.adapt(),
+        phases=phases,
+    )
     run.run(progress)
     return run.trace(), time.perf_counter() - start
 
@@ -56,18 +64,23 @@ class LocalBackend:
     def __init__(self, workers: int | None = None) -> None:
         self.workers = check_workers(workers)
 
-    def map(self, tasks: list[tuple[RunSpec, Optimal]],
-            progress: Callable[[int], None] | None = None
-            ) -> Iterator[tuple[str, Trace, float]]:
+    def map(
+        self, tasks: list[tuple[RunSpec, Optimal]], progress: Callable[[int], None] | None = None
+    ) -> Iterator[tuple[str, Trace, float]]:
         """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
+
         def warm() -> None:
-            for name, budget, adapt in sorted({(spec.algorithm, spec.learner()[1] is not None,
-                                                spec.adapt() is not None)
-                                               for spec, _ in tasks}):
+            for name, budget, adapt in sorted(
+                {
+                    (spec.algorithm, spec.learner()[1] is not None, spec.adapt() is not None)
+                    for spec, _ in tasks
+                }
+            ):
                 warm_up(name, budget, adapt)  # compiled before the fork, inherited
 
-        for _, result in map_unordered(_local_task, tasks, workers=self.workers,
-                                       progress=progress, warm=warm):
+        for _, result in map_unordered(
+            _local_task, tasks, workers=self.workers, progress=progress, warm=warm
+        ):
             yield result
 
 
@@ -95,13 +108,15 @@ class RayBackend:
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, workers: int | None = None,
-                 temp_dir: str | None = None) -> None:
+    def __init__(
+        self, address: str | None = None, workers: int | None = None, temp_dir: str | None = None
+    ) -> None:
         try:
             import ray
         except ImportError:
             raise QGreedyUCBError(
-                "backend='ray' needs Ray: pip install 'qgreedyucb[ray]'") from None
+                "backend='ray' needs Ray: pip install 'qgreedyucb[ray]'"
+            ) from None
         self.ray = ray
         if address is not None and address != "auto":
             _check_reachable(address)
@@ -111,8 +126,11 @@ class RayBackend:
 
     def init_kwargs(self) -> dict[str, Any]:
         """The arguments of ``ray.init`` for this backend's session."""
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                  "configure_logging": False}
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "configure_logging": False,
+        }
         if self.address:
             kwargs["address"] = self.address
         else:
@@ -138,9 +156,9 @@ class RayBackend:
         ray.init(**kwargs)
         _STARTED.extend([_session(ray), kwargs])
 
-    def map(self, tasks: list[tuple[RunSpec, Optimal]],
-            progress: Callable[[int], None] | None = None
-            ) -> Iterator[tuple[str, Trace, float]]:
+    def map(
+        self, tasks: list[tuple[RunSpec, Optimal]], progress: Callable[[int], None] | None = None
+    ) -> Iterator[tuple[str, Trace, float]]:
         """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
         ray = self.ray
         self.start()
@@ -180,19 +198,25 @@ def _check_reachable(address: str) -> None:
     hostport = address.split("://", 1)[-1]
     host, sep, port = hostport.rpartition(":")
     if not sep or not port.isdigit() or not host:
-        raise QGreedyUCBError(f"address={address!r}: must be HOST:PORT (or ray://HOST:PORT, "
-                              "or 'auto')")
+        raise QGreedyUCBError(
+            f"address={address!r}: must be HOST:PORT (or ray://HOST:PORT, or 'auto')"
+        )
     try:
-        socket.create_connection((host.strip("[]"), int(port)),
-                                 timeout=RAY_CONNECT_TIMEOUT).close()
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT).close()
     except OSError as exc:
         raise QGreedyUCBError(
             f"address={address!r}: no Ray cluster answers there within "
-            f"{RAY_CONNECT_TIMEOUT:g} s ({exc.strerror or exc})") from None
+            f"{RAY_CONNECT_TIMEOUT:g} s ({exc.strerror or exc})"
+        ) from None
 
 
-def make_backend(name: str, *, workers: int | None = None, address: str | None = None,
-                 temp_dir: str | None = None) -> LocalBackend | RayBackend:
+def make_backend(
+    name: str,
+    *,
+    workers: int | None = None,
+    address: str | None = None,
+    temp_dir: str | None = None,
+) -> LocalBackend | RayBackend:
     if name == "local":
         if address is not None:
             raise QGreedyUCBError("address: only the ray backend joins a cluster")
@@ -200,5 +224,3 @@ def make_backend(name: str, *, workers: int | None = None, address: str | None =
     if name == "ray":
         return RayBackend(address, workers, temp_dir)
     raise QGreedyUCBError(f"backend={name!r}: unknown; allowed: {', '.join(BACKENDS)}")
-
-

@@ -37,13 +37,20 @@ def _groups(runs: Any) -> list[tuple[str, Any]]:
     """Runs per learner variant, the paper's learners first, in the registry's order."""
     order = list(ALGORITHMS)
     groups = [(str(k), g) for k, g in runs.groupby("variant", sort=False)]
-    return sorted(groups, key=lambda kg: (order.index(kg[1]["algorithm"].iloc[0])
-                                          if kg[1]["algorithm"].iloc[0] in order
-                                          else len(order), kg[0]))
+    return sorted(
+        groups,
+        key=lambda kg: (
+            order.index(kg[1]["algorithm"].iloc[0])
+            if kg[1]["algorithm"].iloc[0] in order
+            else len(order),
+            kg[0],
+        ),
+    )
 
 
-def bands(checkpoints: Any, runs: Any, column: str, *, with_seeds: bool = False
-          ) -> dict[str, plots.Band]:
+def bands(
+    checkpoints: Any, runs: Any, column: str, *, with_seeds: bool = False
+) -> dict[str, plots.Band]:
     """Per learner variant: the mean of ``column`` over seeds at every checkpoint and its 95%
     bootstrap band, as :func:`plots.curves_plot` draws them."""
     out: dict[str, plots.Band] = {}
@@ -67,13 +74,20 @@ def final_policies(runs: Any) -> dict[str, list[int]]:
 
 
 # The regret figures: file prefix (the checkpoint column) and y-axis label.
-REGRET_LABELS = {"regret": "cumulative regret t g* - sum r",
-                 "coupled_regret": "coupled regret (optimal policy, same arrivals)"}
+REGRET_LABELS = {
+    "regret": "cumulative regret t g* - sum r",
+    "coupled_regret": "coupled regret (optimal policy, same arrivals)",
+}
 
 
-def plot_results(root: str | Path, out: str | Path | None = None,
-                 runs: Any = None, checkpoints: Any = None, *,
-                 workers: int | None = None) -> list[Path]:
+def plot_results(
+    root: str | Path,
+    out: str | Path | None = None,
+    runs: Any = None,
+    checkpoints: Any = None,
+    *,
+    workers: int | None = None,
+) -> list[Path]:
     """Draw every figure for the results in ``root`` into ``out`` (default ``root/figures``).
 
     Per system (and run length): average reward (Fig. 4), both regrets (``regret_*``:
@@ -127,21 +141,31 @@ def _draw(task: tuple[Any, ...]) -> list[Path]:
         gain = float(g["optimal_gain"].iloc[0])
         slug = _slug(label)
         title = system.title()
-        written += plots.save_figure(plots.average_reward_plot(
-            bands(checkpoints, g, "average_reward", with_seeds=True), optimal_gain=gain,
-            title=title), out / f"average_reward_{slug}")
+        written += plots.save_figure(
+            plots.average_reward_plot(
+                bands(checkpoints, g, "average_reward", with_seeds=True),
+                optimal_gain=gain,
+                title=title,
+            ),
+            out / f"average_reward_{slug}",
+        )
         for measure, ylabel in REGRET_LABELS.items():
             if measure not in checkpoints.columns:
                 continue
             regret = bands(checkpoints, g, measure)
-            written += plots.save_figure(plots.regret_plot(regret, ylabel=ylabel, title=title),
-                                         out / f"{measure}_{slug}")
+            written += plots.save_figure(
+                plots.regret_plot(regret, ylabel=ylabel, title=title), out / f"{measure}_{slug}"
+            )
             written += plots.save_figure(
                 plots.regret_plot(regret, loglog=True, ylabel=ylabel, title=title),
-                out / f"{measure}_loglog_{slug}")
-        written += plots.save_figure(plots.policy_plot(
-            final_policies(g), optimal_policy=list(g["optimal_policy"].iloc[0]), title=title),
-            out / f"policy_{slug}")
+                out / f"{measure}_loglog_{slug}",
+            )
+        written += plots.save_figure(
+            plots.policy_plot(
+                final_policies(g), optimal_policy=list(g["optimal_policy"].iloc[0]), title=title
+            ),
+            out / f"policy_{slug}",
+        )
         mdp = system.mdp()
         if count_threshold_policies(mdp) <= MAX_MARKED_POLICIES:
             marked = []
@@ -159,8 +183,7 @@ def _draw(task: tuple[Any, ...]) -> list[Path]:
 PHASE_FIGURE_FROM = 1000  # the phase figure starts each phase's curves this many slots in
 
 
-def phase_figure(runs: Any, checkpoints: Any, out: Path, title: str | None = None
-                 ) -> list[Path]:
+def phase_figure(runs: Any, checkpoints: Any, out: Path, title: str | None = None) -> list[Path]:
     """Traffic in phases (runs of one system label): each learner's average reward since
     the current phase began (mean over seeds, 95% band), against each phase's optimal gain,
     the phases shaded."""
@@ -184,8 +207,12 @@ def phase_figure(runs: Any, checkpoints: Any, out: Path, title: str | None = Non
             rows.append(pd.DataFrame({"t": t[keep], "value": (since / (t - begin))[keep]}))
         stats = pd.concat(rows).groupby("t")["value"].agg(["mean", "std", "count"])
         half = 1.96 * stats["std"].fillna(0.0) / np.sqrt(stats["count"])
-        curves[variant] = (stats.index.to_numpy(), stats["mean"].to_numpy(),
-                           (stats["mean"] - half).to_numpy(), (stats["mean"] + half).to_numpy())
+        curves[variant] = (
+            stats.index.to_numpy(),
+            stats["mean"].to_numpy(),
+            (stats["mean"] - half).to_numpy(),
+            (stats["mean"] + half).to_numpy(),
+        )
     ax = plots.phase_plot(curves, phases, title=title or f"{label}: traffic in phases")
     return plots.save_figure(ax, out / f"phases_{_slug(label)}")
 
@@ -201,23 +228,28 @@ def _alpha_sweeps(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
         if len(alphas) < 2:
             continue
         first = g.iloc[0]
-        slug = _slug(f"B{first['system.buffer']}-M{first['system.batch']}-"
-                     f"C{first['system.max_tx']}-lam{first['system.lam']:g}")
-        policies = {float(a): list(g[g["system.alpha"] == a].iloc[0]["optimal_policy"])
-                    for a in alphas}
-        written += plots.save_figure(plots.sweep_policy_plot(policies),
-                                     out / f"sweep_alpha_policy_{slug}")
+        slug = _slug(
+            f"B{first['system.buffer']}-M{first['system.batch']}-"
+            f"C{first['system.max_tx']}-lam{first['system.lam']:g}"
+        )
+        policies = {
+            float(a): list(g[g["system.alpha"] == a].iloc[0]["optimal_policy"]) for a in alphas
+        }
+        written += plots.save_figure(
+            plots.sweep_policy_plot(policies), out / f"sweep_alpha_policy_{slug}"
+        )
         for variant, ga in _groups(g):
             curves = {}
             for a in alphas:
                 sub = ga[ga["system.alpha"] == a]
                 if sub.empty:
                     continue
-                (t, *band), = bands(checkpoints, sub, "average_reward").values()
+                ((t, *band),) = bands(checkpoints, sub, "average_reward").values()
                 curves[float(a)] = (t, *band, float(sub["optimal_gain"].iloc[0]))
             if len(curves) < 2:
                 continue
             written += plots.save_figure(
                 plots.sweep_reward_plot(curves, algorithm=variant),
-                out / f"sweep_alpha_reward_{_slug(variant)}_{slug}")
+                out / f"sweep_alpha_reward_{_slug(variant)}_{slug}",
+            )
     return written

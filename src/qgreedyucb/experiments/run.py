@@ -28,9 +28,12 @@ class ExperimentReport:
     corrupt: list[Problem] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"out": str(self.out), "computed": len(self.computed),
-                "skipped": len(self.skipped),
-                "corrupt": [{"id": p.run_id, "reason": p.reason} for p in self.corrupt]}
+        return {
+            "out": str(self.out),
+            "computed": len(self.computed),
+            "skipped": len(self.skipped),
+            "corrupt": [{"id": p.run_id, "reason": p.reason} for p in self.corrupt],
+        }
 
 
 def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any]:
@@ -44,8 +47,10 @@ def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any
     for name, frame in (("summary", summary), ("paired_regret", paired)):
         with atomic_path(root / f"{name}.csv") as tmp:
             frame.to_csv(tmp, index=False)
-    write_json_atomic(root / "summary.json", {"summary": summary.to_dict("records"),
-                                              "paired_regret": paired.to_dict("records")})
+    write_json_atomic(
+        root / "summary.json",
+        {"summary": summary.to_dict("records"), "paired_regret": paired.to_dict("records")},
+    )
     return summary, paired
 
 
@@ -70,10 +75,17 @@ def optimal_key(spec: RunSpec) -> str:
     return json.dumps([spec.system, spec.settings.get("power_budget")], sort_keys=True)
 
 
-def run_experiment(experiment: Experiment, out: str | Path, *, backend: str = "local",
-                   workers: int | None = None, address: str | None = None,
-                   force: bool = False, progress: bool = True,
-                   temp_dir: str | None = None) -> ExperimentReport:
+def run_experiment(
+    experiment: Experiment,
+    out: str | Path,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    force: bool = False,
+    progress: bool = True,
+    temp_dir: str | None = None,
+) -> ExperimentReport:
     """Run every run of ``experiment`` not already complete in ``out``.
 
     Complete runs are skipped (``force`` recomputes them, and lets ``out`` be a folder the
@@ -83,14 +95,29 @@ def run_experiment(experiment: Experiment, out: str | Path, *, backend: str = "l
     process on the same folder waits, then finds the runs done.
     """
     with claim_output(out, force=force):
-        return _run_experiment(experiment, out, backend=backend, workers=workers,
-                               address=address, force=force, progress=progress,
-                               temp_dir=temp_dir)
+        return _run_experiment(
+            experiment,
+            out,
+            backend=backend,
+            workers=workers,
+            address=address,
+            force=force,
+            progress=progress,
+            temp_dir=temp_dir,
+        )
 
 
-def _run_experiment(experiment: Experiment, out: str | Path, *, backend: str,
-                    workers: int | None, address: str | None, force: bool, progress: bool,
-                    temp_dir: str | None) -> ExperimentReport:
+def _run_experiment(
+    experiment: Experiment,
+    out: str | Path,
+    *,
+    backend: str,
+    workers: int | None,
+    address: str | None,
+    force: bool,
+    progress: bool,
+    temp_dir: str | None,
+) -> ExperimentReport:
     runner = make_backend(backend, workers=workers, address=address, temp_dir=temp_dir)
     store = ResultStore(out)
     store.clean_temporary()
@@ -103,8 +130,11 @@ def _run_experiment(experiment: Experiment, out: str | Path, *, backend: str,
             continue
         if reason not in (None, "missing"):
             report.corrupt.append(Problem(spec.id, reason))
-            warnings.warn(f"{store.path(spec.id)}: {reason}; set aside and recomputed",
-                          QGreedyUCBWarning, stacklevel=3)
+            warnings.warn(
+                f"{store.path(spec.id)}: {reason}; set aside and recomputed",
+                QGreedyUCBWarning,
+                stacklevel=3,
+            )
             store.discard(spec.id)
         todo.append(spec)
     optimal = optimal_for(todo)
@@ -112,9 +142,15 @@ def _run_experiment(experiment: Experiment, out: str | Path, *, backend: str,
     by_id = {spec.id: spec for spec in todo}
     from tqdm import tqdm
 
-    bar = tqdm(total=sum(s.steps for s in todo), unit="step", unit_scale=True,
-               desc=experiment.name, file=sys.stderr, disable=not progress or not todo,
-               dynamic_ncols=True)
+    bar = tqdm(
+        total=sum(s.steps for s in todo),
+        unit="step",
+        unit_scale=True,
+        desc=experiment.name,
+        file=sys.stderr,
+        disable=not progress or not todo,
+        dynamic_ncols=True,
+    )
     try:
         for run_id, trace, wall in runner.map(tasks, progress=bar.update):
             store.write(by_id[run_id], trace, wall)

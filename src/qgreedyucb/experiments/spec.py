@@ -103,9 +103,14 @@ class RunSpec:
         object.__setattr__(self, "id", _digest(self.content()))
 
     def content(self) -> dict[str, Any]:
-        return {"system": self.system, "algorithm": self.algorithm, "settings": self.settings,
-                "steps": self.steps, "seed": self.seed,
-                "checkpoints_per_decade": self.checkpoints_per_decade}
+        return {
+            "system": self.system,
+            "algorithm": self.algorithm,
+            "settings": self.settings,
+            "steps": self.steps,
+            "seed": self.seed,
+            "checkpoints_per_decade": self.checkpoints_per_decade,
+        }
 
     def queue(self) -> QueueSystem:
         """The system (with traffic in phases: the first phase's)."""
@@ -119,8 +124,11 @@ class RunSpec:
     def schedule(self) -> list[tuple[Any, ...]] | None:
         """The traffic's phases ``(alpha, steps)``, or None for a fixed alpha."""
         value = self.system.get(SCHEDULE_KEY)
-        return None if value is None else [
-            (float(p[0]), int(p[1]), *([float(p[2])] if len(p) > 2 else [])) for p in value]
+        return (
+            None
+            if value is None
+            else [(float(p[0]), int(p[1]), *([float(p[2])] if len(p) > 2 else [])) for p in value]
+        )
 
     def phases(self) -> list[Any] | None:
         """The phases' systems (:func:`.learn.phases.build_phases`), or None."""
@@ -131,8 +139,10 @@ class RunSpec:
         """The learner's settings and its budget settings (None without a budget)."""
         plain, budget = split_settings(self.settings)
         plain, _ = split_adapt(plain)
-        return (make_settings(self.algorithm, **plain),
-                None if budget is None else BudgetSettings(**budget))
+        return (
+            make_settings(self.algorithm, **plain),
+            None if budget is None else BudgetSettings(**budget),
+        )
 
     def adapt(self) -> Any:
         """The learner's adapt settings (None when it does not adapt)."""
@@ -154,11 +164,11 @@ class RunSpec:
         schedule = self.schedule
         if schedule is not None:
             first = f"-a{self.queue().label().split('-a', 1)[1].split('-', 1)[0]}-"
-            text = text.replace(first, "-a" + "-".join(f"{p[0]:g}" for p in schedule) + "-",
-                                1)
+            text = text.replace(first, "-a" + "-".join(f"{p[0]:g}" for p in schedule) + "-", 1)
             if budget is not None and has_budgets(schedule):
-                text = text.replace(f"-E{budget:g}", "-E" + "-".join(
-                    f"{p[2]:g}" for p in schedule), 1)
+                text = text.replace(
+                    f"-E{budget:g}", "-E" + "-".join(f"{p[2]:g}" for p in schedule), 1
+                )
         return text
 
     @property
@@ -173,8 +183,11 @@ class RunSpec:
         """Hash of the system, steps and checkpoints (and the power budget, which sets what a
         reward is): runs with the same pairing and seed see the same arrivals and are scored
         alike, so learners can be compared seed by seed."""
-        content: dict[str, Any] = {"system": self.system, "steps": self.steps,
-                                   "checkpoints_per_decade": self.checkpoints_per_decade}
+        content: dict[str, Any] = {
+            "system": self.system,
+            "steps": self.steps,
+            "checkpoints_per_decade": self.checkpoints_per_decade,
+        }
         if "power_budget" in self.settings:
             content["power_budget"] = self.settings["power_budget"]
         return _digest(content)
@@ -184,9 +197,14 @@ class RunSpec:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> RunSpec:
-        spec = cls(system=data["system"], algorithm=data["algorithm"],
-                   settings=data["settings"], steps=int(data["steps"]), seed=int(data["seed"]),
-                   checkpoints_per_decade=int(data["checkpoints_per_decade"]))
+        spec = cls(
+            system=data["system"],
+            algorithm=data["algorithm"],
+            settings=data["settings"],
+            steps=int(data["steps"]),
+            seed=int(data["seed"]),
+            checkpoints_per_decade=int(data["checkpoints_per_decade"]),
+        )
         if "id" in data and data["id"] != spec.id:
             raise QGreedyUCBError(f"spec id {data['id']!r} does not match its content ({spec.id})")
         return spec
@@ -210,8 +228,12 @@ class Experiment:
         return list(seen.values())
 
 
-def _cross(table: dict[str, Any], where: str, list_valued: tuple[str, ...] = (),
-           text_swept: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+def _cross(
+    table: dict[str, Any],
+    where: str,
+    list_valued: tuple[str, ...] = (),
+    text_swept: tuple[str, ...] = (),
+) -> list[dict[str, Any]]:
     """All combinations of a table whose values may be lists (keys in ``list_valued`` take a
     list as a single value unless it is a list of lists; keys in ``text_swept`` take any
     value as a single value unless it is a list of texts)."""
@@ -238,8 +260,11 @@ def _number(value: Any) -> bool:
 
 def _count(path: str, value: Any, minimum: int, maximum: int) -> int:
     allowed = f"must be a whole number from {minimum} to {maximum:.6g}, got {value!r}"
-    if isinstance(value, bool) or not isinstance(value, int | float) or (
-            isinstance(value, float) and not (math.isfinite(value) and value.is_integer())):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or (isinstance(value, float) and not (math.isfinite(value) and value.is_integer()))
+    ):
         raise ExperimentError(f"{path}: {allowed}")
     if not minimum <= value <= maximum:
         raise ExperimentError(f"{path}: {allowed}")
@@ -285,22 +310,29 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         if key not in SYSTEM_KEYS:
             raise ExperimentError(f"system.{key}: unknown key; allowed: {', '.join(SYSTEM_KEYS)}")
     power = system.get("power", [])
-    if not (isinstance(power, list) and all(
-            _number(v) or (isinstance(v, list) and all(map(_number, v))) for v in power)):
-        raise ExperimentError(f"system.power: must be a list of C+1 numbers (the cost of "
-                              f"sending 0..C packets) or a list of such lists, got "
-                              f"{system['power']!r}")
+    if not (
+        isinstance(power, list)
+        and all(_number(v) or (isinstance(v, list) and all(map(_number, v))) for v in power)
+    ):
+        raise ExperimentError(
+            f"system.power: must be a list of C+1 numbers (the cost of "
+            f"sending 0..C packets) or a list of such lists, got "
+            f"{system['power']!r}"
+        )
     schedules: list[list[tuple[Any, ...]] | None] = [None]
     if SCHEDULE_KEY in system:
         system = dict(system)
         value = system.pop(SCHEDULE_KEY)
         if "alpha" in system:
-            raise ExperimentError(f"system.{SCHEDULE_KEY}: takes the place of alpha; give "
-                                  "one of them")
+            raise ExperimentError(
+                f"system.{SCHEDULE_KEY}: takes the place of alpha; give one of them"
+            )
         if "arrivals" in system:
-            raise ExperimentError(f"system.{SCHEDULE_KEY}: changes alpha, the rate of the "
-                                  "paper's Bernoulli batches; allowed with batch and alpha, "
-                                  "not with arrivals")
+            raise ExperimentError(
+                f"system.{SCHEDULE_KEY}: changes alpha, the rate of the "
+                "paper's Bernoulli batches; allowed with batch and alpha, "
+                "not with arrivals"
+            )
         many = isinstance(value, list) and value and all(isinstance(v, str) for v in value)
         try:
             schedules = [parse_schedule(v) for v in (value if many else [value])]
@@ -328,8 +360,9 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         if algo is None:
             raise ExperimentError(f"{where}.name: missing; allowed: {', '.join(ALGORITHMS)}")
         if algo not in ALGORITHMS:
-            raise ExperimentError(f"{where}.name: unknown algorithm {algo!r}; allowed: "
-                                  + ", ".join(ALGORITHMS))
+            raise ExperimentError(
+                f"{where}.name: unknown algorithm {algo!r}; allowed: " + ", ".join(ALGORITHMS)
+            )
         values = {k: v for k, v in table.items() if k != "name"}
         known = setting_names(algo)
         if algo in constrained_learners():
@@ -338,8 +371,9 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             known = known + list(ADAPT_KEYS)
         for key in values:
             if key not in known:
-                raise ExperimentError(f"{where}.{key}: unknown setting of {algo}; allowed: "
-                                      + ", ".join(known))
+                raise ExperimentError(
+                    f"{where}.{key}: unknown setting of {algo}; allowed: " + ", ".join(known)
+                )
         for combo in _cross(values, where):
             try:
                 plain, budget = split_settings(combo)
@@ -364,13 +398,19 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
     steps = _count("run.steps", run["steps"], 1, MAX_STEPS)
     seeds = _count("run.seeds", run.get("seeds", 1), 1, MAX_SEEDS)
     seed0 = _count("run.seed", run.get("seed", 0), 0, 2**63 - 1 - seeds)
-    per_decade = _count("run.checkpoints_per_decade", run.get("checkpoints_per_decade", 20), 1,
-                        MAX_CHECKPOINTS_PER_DECADE)
+    per_decade = _count(
+        "run.checkpoints_per_decade",
+        run.get("checkpoints_per_decade", 20),
+        1,
+        MAX_CHECKPOINTS_PER_DECADE,
+    )
     total = len(systems) * len(algorithm_runs) * seeds
     if total > MAX_RUNS:
-        raise ExperimentError(f"the file asks for {total:,} runs ({len(systems)} systems x "
-                              f"{len(algorithm_runs)} learner settings x {seeds} seeds); "
-                              f"allowed: at most {MAX_RUNS:,}")
+        raise ExperimentError(
+            f"the file asks for {total:,} runs ({len(systems)} systems x "
+            f"{len(algorithm_runs)} learner settings x {seeds} seeds); "
+            f"allowed: at most {MAX_RUNS:,}"
+        )
 
     runs: dict[str, RunSpec] = {}
     asked = 0
@@ -380,9 +420,11 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         if schedule is not None:
             total = schedule_steps(schedule)
             if steps < total:
-                raise ExperimentError(f"run.steps: {steps} is shorter than the "
-                                      f"system.{SCHEDULE_KEY} ({total} steps); allowed: "
-                                      f">= {total}")
+                raise ExperimentError(
+                    f"run.steps: {steps} is shorter than the "
+                    f"system.{SCHEDULE_KEY} ({total} steps); allowed: "
+                    f">= {total}"
+                )
         for i, algo, chosen in algorithm_runs:
             try:
                 plain, budget = split_settings(chosen)
@@ -390,14 +432,18 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                 learner = make_settings(algo, **plain)
                 learner.check_mdp(mdp)
                 if adapt is not None and budget is not None:
-                    raise QGreedyUCBError("adapt: a learner under a power budget cannot "
-                                          "adapt yet; allowed: adapt='none' with "
-                                          "power_budget")
+                    raise QGreedyUCBError(
+                        "adapt: a learner under a power budget cannot "
+                        "adapt yet; allowed: adapt='none' with "
+                        "power_budget"
+                    )
                 if has_budgets(schedule) and budget is None:
-                    raise QGreedyUCBError("power_budget: the alpha_schedule's phases have "
-                                          "power budgets; the learner needs power_budget "
-                                          "(any value: each phase's own is used) and its "
-                                          "multiplier settings")
+                    raise QGreedyUCBError(
+                        "power_budget: the alpha_schedule's phases have "
+                        "power budgets; the learner needs power_budget "
+                        "(any value: each phase's own is used) and its "
+                        "multiplier settings"
+                    )
                 if budget is not None:
                     form_of(ALGORITHMS[algo]).check(learner)
                     checks = [(mdp, budget["power_budget"])]
@@ -414,12 +460,23 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                 del described["alpha"]
                 described[SCHEDULE_KEY] = [list(p) for p in schedule]
             for seed in range(seed0, seed0 + seeds):
-                spec = RunSpec(system=described, algorithm=algo, settings=chosen,
-                               steps=steps, seed=seed, checkpoints_per_decade=per_decade)
+                spec = RunSpec(
+                    system=described,
+                    algorithm=algo,
+                    settings=chosen,
+                    steps=steps,
+                    seed=seed,
+                    checkpoints_per_decade=per_decade,
+                )
                 runs.setdefault(spec.id, spec)
                 asked += 1
-    return Experiment(name=name, description=description, runs=tuple(runs.values()),
-                      source=source, duplicates=asked - len(runs))
+    return Experiment(
+        name=name,
+        description=description,
+        runs=tuple(runs.values()),
+        source=source,
+        duplicates=asked - len(runs),
+    )
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -437,8 +494,9 @@ def load_experiment(path: str | Path) -> Experiment:
     except IsADirectoryError:
         raise ExperimentError(f"{path}: is a folder, not an experiment file") from None
     except UnicodeDecodeError as exc:
-        raise ExperimentError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
-                              "TOML files are UTF-8") from None
+        raise ExperimentError(
+            f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); TOML files are UTF-8"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{path}: not valid TOML: {exc}") from None
     return parse_experiment(data, str(path))

@@ -44,15 +44,40 @@ from ..learn.runner import Trace
 from .spec import RunSpec
 
 # Every key of summary.json that a reader uses: a folder missing one is corrupt.
-SUMMARY_KEYS = ("id", "name", "algorithm", "seed", "steps", "final_average_reward", "regret",
-                "coupled_regret", "greedy", "greedy_gain", "policy_regret", "converged_at",
-                "optimal_gain", "optimal_policy", "steps_per_second", "wall_seconds", "sha256")
+SUMMARY_KEYS = (
+    "id",
+    "name",
+    "algorithm",
+    "seed",
+    "steps",
+    "final_average_reward",
+    "regret",
+    "coupled_regret",
+    "greedy",
+    "greedy_gain",
+    "policy_regret",
+    "converged_at",
+    "optimal_gain",
+    "optimal_policy",
+    "steps_per_second",
+    "wall_seconds",
+    "sha256",
+)
 MANIFEST = "manifest.json"
 LOCK = ".qgreedyucb.lock"
 WRITER = ".writer"  # the token inside a temporary run folder that proves it is ours
 MARK = "qgreedyucb"  # manifest.json["created_by"]
-PACKAGES = ("qgreedyucb", "numpy", "scipy", "numba", "pyarrow", "pandas", "gymnasium",
-            "matplotlib", "ray")
+PACKAGES = (
+    "qgreedyucb",
+    "numpy",
+    "scipy",
+    "numba",
+    "pyarrow",
+    "pandas",
+    "gymnasium",
+    "matplotlib",
+    "ray",
+)
 
 
 def _sha256(path: Path) -> str:
@@ -102,28 +127,43 @@ class ResultStore:
         self.runs_dir.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{spec.id}-", dir=self.runs_dir))
         try:
-            (tmp / WRITER).write_text(json.dumps({
-                "created_by": MARK, "pid": os.getpid(), "host": socket.gethostname(),
-                "token": secrets.token_hex(8)}))
-            (tmp / "spec.json").write_text(json.dumps(spec.to_json(), indent=1,
-                                                      sort_keys=True))
-            table = pa.table({
-                "t": pa.array(trace.t, pa.int64()),
-                "average_reward": pa.array(trace.average_reward, pa.float64()),
-                "regret": pa.array(trace.regret, pa.float64()),
-                "coupled_regret": pa.array(trace.coupled_regret, pa.float64()),
-                "greedy_gain": pa.array(trace.greedy_gain, pa.float64()),
-                "greedy": pa.array([row.tolist() for row in trace.greedy],
-                                   pa.list_(pa.int64())),
-                **{k: pa.array(v, pa.float64()) for k, v in trace.budget_columns().items()},
-            })
+            (tmp / WRITER).write_text(
+                json.dumps(
+                    {
+                        "created_by": MARK,
+                        "pid": os.getpid(),
+                        "host": socket.gethostname(),
+                        "token": secrets.token_hex(8),
+                    }
+                )
+            )
+            (tmp / "spec.json").write_text(json.dumps(spec.to_json(), indent=1, sort_keys=True))
+            table = pa.table(
+                {
+                    "t": pa.array(trace.t, pa.int64()),
+                    "average_reward": pa.array(trace.average_reward, pa.float64()),
+                    "regret": pa.array(trace.regret, pa.float64()),
+                    "coupled_regret": pa.array(trace.coupled_regret, pa.float64()),
+                    "greedy_gain": pa.array(trace.greedy_gain, pa.float64()),
+                    "greedy": pa.array(
+                        [row.tolist() for row in trace.greedy], pa.list_(pa.int64())
+                    ),
+                    **{k: pa.array(v, pa.float64()) for k, v in trace.budget_columns().items()},
+                }
+            )
             pq.write_table(table, tmp / "trace.parquet")
             summary = {
-                "id": spec.id, "name": spec.name, "algorithm": spec.algorithm,
-                "steps": spec.steps, **trace.summary(checkpoints=False),
-                "wall_seconds": wall_seconds, "checkpoints": len(trace.t),
-                "sha256": {"spec.json": _sha256(tmp / "spec.json"),
-                           "trace.parquet": _sha256(tmp / "trace.parquet")},
+                "id": spec.id,
+                "name": spec.name,
+                "algorithm": spec.algorithm,
+                "steps": spec.steps,
+                **trace.summary(checkpoints=False),
+                "wall_seconds": wall_seconds,
+                "checkpoints": len(trace.t),
+                "sha256": {
+                    "spec.json": _sha256(tmp / "spec.json"),
+                    "trace.parquet": _sha256(tmp / "trace.parquet"),
+                },
             }
             (tmp / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
             (tmp / WRITER).unlink()
@@ -144,7 +184,10 @@ class ResultStore:
         data = read_manifest(self.root) or new_manifest("results")
         data["versions"] = versions()
         data.setdefault("experiments", {})[experiment_name] = {
-            "source": source, "runs": n_runs, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+            "source": source,
+            "runs": n_runs,
+            "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
         write_json_atomic(self.root / MANIFEST, data)
 
     def _set_aside(self, folder: Path) -> Path:
@@ -172,8 +215,7 @@ class ResultStore:
             return "summary.json is not a JSON object"
         missing = [k for k in SUMMARY_KEYS if k not in summary]
         if missing == ["coupled_regret"]:
-            return ("outdated: written before runs recorded coupled_regret; set aside and "
-                    "run again")
+            return "outdated: written before runs recorded coupled_regret; set aside and run again"
         if missing:
             return f"summary.json lacks {missing[0]}"
         if not isinstance(summary["sha256"], dict):
@@ -222,8 +264,12 @@ class ResultStore:
         for folder in self.runs_dir.glob(".tmp-*"):
             try:
                 writer = json.loads((folder / WRITER).read_text())
-                ours = (isinstance(writer, dict) and writer.get("created_by") == MARK
-                        and isinstance(writer.get("pid"), int) and writer.get("token"))
+                ours = (
+                    isinstance(writer, dict)
+                    and writer.get("created_by") == MARK
+                    and isinstance(writer.get("pid"), int)
+                    and writer.get("token")
+                )
             except (OSError, ValueError):
                 continue
             if not ours or writer.get("host") != socket.gethostname():
@@ -285,11 +331,15 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any] | None:
     try:
         data = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise QGreedyUCBError(f"{path}: not valid JSON ({exc}); it is left as it is: move it "
-                              "away or choose another folder") from None
+        raise QGreedyUCBError(
+            f"{path}: not valid JSON ({exc}); it is left as it is: move it "
+            "away or choose another folder"
+        ) from None
     if not isinstance(data, dict) or not (data.get("created_by") == MARK or "versions" in data):
-        raise QGreedyUCBError(f"{path}: not a qgreedyucb manifest; this folder was not made "
-                              "by the toolkit: choose another folder")
+        raise QGreedyUCBError(
+            f"{path}: not a qgreedyucb manifest; this folder was not made "
+            "by the toolkit: choose another folder"
+        )
     return data
 
 
@@ -297,8 +347,9 @@ _HELD: dict[Path, tuple[int, int]] = {}  # folder -> (file descriptor, depth) of
 
 
 @contextlib.contextmanager
-def claim_output(out: str | os.PathLike[str], *, force: bool = False,
-                 kind: str = "results") -> Iterator[Path]:
+def claim_output(
+    out: str | os.PathLike[str], *, force: bool = False, kind: str = "results"
+) -> Iterator[Path]:
     """Make ``out`` the toolkit's to write into, for the duration of the block.
 
     The folder may be new, empty, or one the toolkit made (it has our ``manifest.json``);
@@ -323,20 +374,28 @@ def claim_output(out: str | os.PathLike[str], *, force: bool = False,
         return
     manifest = read_manifest(root) if root.is_dir() else None
     # (another process of ours may be starting here: its lock and write probe are ours too)
-    if root.is_dir() and manifest is None and not force and any(
-            p.name != LOCK and not p.name.startswith(WRITE_PROBE) for p in root.iterdir()):
+    if (
+        root.is_dir()
+        and manifest is None
+        and not force
+        and any(p.name != LOCK and not p.name.startswith(WRITE_PROBE) for p in root.iterdir())
+    ):
         raise QGreedyUCBError(
             f"{root}: not empty and not made by qgreedyucb (no {MANIFEST}), so its files "
             "could be overwritten; choose a new or empty folder, or add --force to write "
-            "into it")
+            "into it"
+        )
     check_writable(root)
     fd = os.open(root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            warnings.warn(f"{root}: another qgreedyucb process is writing here; waiting for "
-                          "it to finish", QGreedyUCBWarning, stacklevel=3)
+            warnings.warn(
+                f"{root}: another qgreedyucb process is writing here; waiting for it to finish",
+                QGreedyUCBWarning,
+                stacklevel=3,
+            )
             fcntl.flock(fd, fcntl.LOCK_EX)
         manifest = read_manifest(root)  # again: a process that held the lock may have made it
         if manifest is None:
@@ -363,22 +422,32 @@ def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     if "power_budget" in settings:  # the budget is always named, its rule when not default
         defaults.update(BudgetSettings(power_budget=settings["power_budget"]).as_dict())
         defaults.pop("power_budget")
-    changed = [f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-               for k, v in settings.items() if defaults.get(k) != v]
+    changed = [
+        f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+        for k, v in settings.items()
+        if defaults.get(k) != v
+    ]
     return f"{algorithm}({', '.join(changed)})" if changed else algorithm
 
 
 TRACE_COLUMNS = ("t", "average_reward", "regret", "coupled_regret", "greedy_gain", "greedy")
 # What a run under a power budget adds: per checkpoint in trace.parquet, and at the end (with
 # the target) in summary.json; None / missing for runs without a budget.
-BUDGET_COLUMNS = ("delay", "power", "delay_excess", "power_excess", "multiplier",
-                  "policy_delay", "policy_power")
-BUDGET_SUMMARY = ("power_budget", "optimal_delay", "optimal_multiplier", "slack",
-                  *BUDGET_COLUMNS)
+BUDGET_COLUMNS = (
+    "delay",
+    "power",
+    "delay_excess",
+    "power_excess",
+    "multiplier",
+    "policy_delay",
+    "policy_power",
+)
+BUDGET_SUMMARY = ("power_budget", "optimal_delay", "optimal_multiplier", "slack", *BUDGET_COLUMNS)
 
 
-def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None, *,
-                 warn: bool = True) -> tuple[Any, Any]:
+def load_results(
+    root: str | os.PathLike[str], ids: Iterable[str] | None = None, *, warn: bool = True
+) -> tuple[Any, Any]:
     """Everything in a results folder (or only the runs ``ids``) as two pandas DataFrames.
 
     Returns:
@@ -400,8 +469,9 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
         bad = [p for p in bad if p.run_id in wanted]
     if warn:
         for p in bad:
-            warnings.warn(f"{store.path(p.run_id)}: skipped, {p.reason}", QGreedyUCBWarning,
-                          stacklevel=2)
+            warnings.warn(
+                f"{store.path(p.run_id)}: skipped, {p.reason}", QGreedyUCBWarning, stacklevel=2
+            )
     rows, parts = [], []
     for run_id in good:
         spec = store.spec(run_id)
@@ -410,35 +480,63 @@ def load_results(root: str | os.PathLike[str], ids: Iterable[str] | None = None,
         missing = [c for c in TRACE_COLUMNS if c not in table.columns]
         if missing:
             if warn:
-                warnings.warn(f"{store.path(run_id)}: skipped, trace.parquet lacks "
-                              f"{missing[0]}", QGreedyUCBWarning, stacklevel=2)
+                warnings.warn(
+                    f"{store.path(run_id)}: skipped, trace.parquet lacks {missing[0]}",
+                    QGreedyUCBWarning,
+                    stacklevel=2,
+                )
             continue
-        row = {"id": run_id, "name": spec.name, "group": spec.group_id,
-               "pairing": spec.pairing_id, "system": spec.label,
-               "algorithm": spec.algorithm,
-               "variant": variant_label(spec.algorithm, spec.settings),
-               "settings": json.dumps(spec.settings, sort_keys=True),
-               "seed": spec.seed, "steps": spec.steps,
-               "checkpoints_per_decade": spec.checkpoints_per_decade}
-        row.update({f"system.{k}": json.dumps(v) if isinstance(v, list) else v
-                    for k, v in spec.system.items() if k != "power"})  # text: groupable
-        row.update({k: summary[k] for k in ("final_average_reward", "regret",
-                                            "coupled_regret", "greedy_gain",
-                                            "policy_regret", "converged_at", "optimal_gain",
-                                            "steps_per_second", "wall_seconds")})
+        row = {
+            "id": run_id,
+            "name": spec.name,
+            "group": spec.group_id,
+            "pairing": spec.pairing_id,
+            "system": spec.label,
+            "algorithm": spec.algorithm,
+            "variant": variant_label(spec.algorithm, spec.settings),
+            "settings": json.dumps(spec.settings, sort_keys=True),
+            "seed": spec.seed,
+            "steps": spec.steps,
+            "checkpoints_per_decade": spec.checkpoints_per_decade,
+        }
+        row.update(
+            {
+                f"system.{k}": json.dumps(v) if isinstance(v, list) else v
+                for k, v in spec.system.items()
+                if k != "power"
+            }
+        )  # text: groupable
+        row.update(
+            {
+                k: summary[k]
+                for k in (
+                    "final_average_reward",
+                    "regret",
+                    "coupled_regret",
+                    "greedy_gain",
+                    "policy_regret",
+                    "converged_at",
+                    "optimal_gain",
+                    "steps_per_second",
+                    "wall_seconds",
+                )
+            }
+        )
         row.update({k: summary.get(k) for k in BUDGET_SUMMARY})
         row["phases"] = summary.get("phases")
         row["greedy"] = summary["greedy"]
         row["optimal_policy"] = summary["optimal_policy"]
-        row["optimal"] = bool(summary["policy_regret"]
-                              <= 1e-9 * (1 + abs(summary["optimal_gain"])))
+        row["optimal"] = bool(summary["policy_regret"] <= 1e-9 * (1 + abs(summary["optimal_gain"])))
         rows.append(row)
         table.insert(0, "id", run_id)
         table["policy_regret"] = summary["optimal_gain"] - table["greedy_gain"]
         parts.append(table)
     runs = pd.DataFrame(rows)
-    checkpoints = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(
-        columns=["id", *TRACE_COLUMNS, "policy_regret"])
+    checkpoints = (
+        pd.concat(parts, ignore_index=True)
+        if parts
+        else pd.DataFrame(columns=["id", *TRACE_COLUMNS, "policy_regret"])
+    )
     if len(runs):
         runs["converged_at"] = runs["converged_at"].astype("Int64")
         _unique_labels(runs)
@@ -457,4 +555,5 @@ def _unique_labels(runs: Any) -> None:
                 first = sub.iloc[0]
                 runs.loc[sub.index, column] = (
                     f"{first[column]} [steps={first['steps']:.0e}, "
-                    f"cp={first['checkpoints_per_decade']}, {str(k)[:6]}]")
+                    f"cp={first['checkpoints_per_decade']}, {str(k)[:6]}]"
+                )

@@ -28,8 +28,10 @@ def interval_text(cell: dict[str, float], digits: str = "{:.3g}") -> str:
         return "n/a"
     if cell["low"] == cell["high"]:
         return digits.format(cell["mean"])
-    return (f"{digits.format(cell['mean'])} [{digits.format(cell['low'])}, "
-            f"{digits.format(cell['high'])}]")
+    return (
+        f"{digits.format(cell['mean'])} [{digits.format(cell['low'])}, "
+        f"{digits.format(cell['high'])}]"
+    )
 
 
 @dataclass
@@ -45,20 +47,31 @@ class Study:
     verdict: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"out": str(self.out), "rows": self.rows,
-                               "seconds": self.seconds,
-                               "figures": [str(p) for p in self.figures],
-                               "table": str(self.out / self.table)}
+        out: dict[str, Any] = {
+            "out": str(self.out),
+            "rows": self.rows,
+            "seconds": self.seconds,
+            "figures": [str(p) for p in self.figures],
+            "table": str(self.out / self.table),
+        }
         if self.verdict is not None:
             out["verdict"] = self.verdict
         return out
 
 
-def run_study(kind: str, out: str | Path, experiments: list[Any],
-              write: Callable[[Path], tuple[list[dict[str, Any]], list[Path]]], table: str, *,
-              verdict: Callable[[list[dict[str, Any]]], str] | None = None,
-              force: bool = False, backend: str = "local", workers: int | None = None,
-              progress: bool = True) -> Study:
+def run_study(
+    kind: str,
+    out: str | Path,
+    experiments: list[Any],
+    write: Callable[[Path], tuple[list[dict[str, Any]], list[Path]]],
+    table: str,
+    *,
+    verdict: Callable[[list[dict[str, Any]]], str] | None = None,
+    force: bool = False,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+) -> Study:
     """Run a study: its experiments into ``out/results`` (a folder the toolkit owns, see
     :func:`.store.claim_output`; finished runs are kept), then ``write(out)`` its table and
     figures, which returns the table's rows and the files written; ``verdict`` reads the
@@ -67,8 +80,15 @@ def run_study(kind: str, out: str | Path, experiments: list[Any],
     root = Path(out)
     with claim_output(root, force=force, kind=kind):
         for exp in experiments:
-            run_experiment(exp, root / "results", backend=backend, workers=workers,
-                           progress=progress)
+            run_experiment(
+                exp, root / "results", backend=backend, workers=workers, progress=progress
+            )
         rows, written = write(root)
-    return Study(root, rows, written, time.perf_counter() - start, table,
-                 None if verdict is None else verdict(rows))
+    return Study(
+        root,
+        rows,
+        written,
+        time.perf_counter() - start,
+        table,
+        None if verdict is None else verdict(rows),
+    )

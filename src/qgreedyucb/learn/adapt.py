@@ -55,16 +55,26 @@ class AdaptSettings(Settings):
     """How a learner adapts to changing traffic (see the module text). In files and JSON
     these sit beside the learner's settings, and only when ``adapt`` is not ``"none"``."""
 
-    adapt: str = setting("none", "adapt to changing traffic: 'window' (forget) or "
-                                 "'restart' (on a detected change)", choices=ADAPT_RULES)
-    window: int = setting(10_000, "adapt='window': the visit-count cap and the forgetting "
-                                   "horizon in slots, >= 1")
-    detector_shift: float = setting(0.1, "adapt='restart': the change of the arrival "
-                                         "probability the CUSUM looks for, in (0, 1]")
-    detector_threshold: float = setting(50.0, "adapt='restart': CUSUM alarm threshold, > 0 "
-                                              "(larger: fewer false alarms, later alarms)")
-    detector_warmup: int = setting(10_000, "adapt='restart': slots that fix the reference "
-                                           "arrival rate after a start or an alarm, >= 1")
+    adapt: str = setting(
+        "none",
+        "adapt to changing traffic: 'window' (forget) or 'restart' (on a detected change)",
+        choices=ADAPT_RULES,
+    )
+    window: int = setting(
+        10_000, "adapt='window': the visit-count cap and the forgetting horizon in slots, >= 1"
+    )
+    detector_shift: float = setting(
+        0.1, "adapt='restart': the change of the arrival probability the CUSUM looks for, in (0, 1]"
+    )
+    detector_threshold: float = setting(
+        50.0,
+        "adapt='restart': CUSUM alarm threshold, > 0 (larger: fewer false alarms, later alarms)",
+    )
+    detector_warmup: int = setting(
+        10_000,
+        "adapt='restart': slots that fix the reference "
+        "arrival rate after a start or an alarm, >= 1",
+    )
 
     def validate(self) -> None:
         _check_count("window", self.window)
@@ -84,8 +94,10 @@ def split_adapt(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] 
     if adapt.get("adapt", "none") == "none":
         extra = sorted(k for k in adapt if k != "adapt")
         if extra:
-            raise QGreedyUCBError(f"{extra[0]}={adapt[extra[0]]!r}: an adapt setting needs "
-                                  "adapt='window' or adapt='restart'")
+            raise QGreedyUCBError(
+                f"{extra[0]}={adapt[extra[0]]!r}: an adapt setting needs "
+                "adapt='window' or adapt='restart'"
+            )
         return rest, None
     return rest, adapt
 
@@ -139,9 +151,14 @@ def _detector_stream(p_before, p_after, change_at, steps, shift, threshold, warm
     return alarms_before, first_after, int(st[ALARMS])
 
 
-def simulate_detector(p_before: float, p_after: float, change_at: int, steps: int,
-                      seed: int = 0, settings: AdaptSettings | None = None
-                      ) -> dict[str, Any]:
+def simulate_detector(
+    p_before: float,
+    p_after: float,
+    change_at: int,
+    steps: int,
+    seed: int = 0,
+    settings: AdaptSettings | None = None,
+) -> dict[str, Any]:
     """The detector alone on a Bernoulli arrival stream that changes from ``p_before`` to
     ``p_after`` after slot ``change_at`` (``change_at >= steps``: a stationary stream).
 
@@ -151,17 +168,27 @@ def simulate_detector(p_before: float, p_after: float, change_at: int, steps: in
     """
     s = settings if settings is not None else AdaptSettings(adapt="restart")
     rng = seed_streams(seed, 1)[0]
-    before, first, total = _detector_stream(float(p_before), float(p_after), int(change_at),
-                                            int(steps), s.detector_shift,
-                                            s.detector_threshold, float(s.detector_warmup),
-                                            rng)
-    return {"false_alarms": int(before), "alarms": int(total),
-            "delay": None if first < 0 else int(first - change_at)}
+    before, first, total = _detector_stream(
+        float(p_before),
+        float(p_after),
+        int(change_at),
+        int(steps),
+        s.detector_shift,
+        s.detector_threshold,
+        float(s.detector_warmup),
+        rng,
+    )
+    return {
+        "false_alarms": int(before),
+        "alarms": int(total),
+        "delay": None if first < 0 else int(first - change_at),
+    }
 
 
 @functools.cache
-def adaptive_kernels(act: Any, update: Any, offset: int, relax_table: bool,
-                     seen_index: int, table_start: float = 0.0) -> tuple[Any, Any]:
+def adaptive_kernels(
+    act: Any, update: Any, offset: int, relax_table: bool, seen_index: int, table_start: float = 0.0
+) -> tuple[Any, Any]:
     """The adaptive form of a learner's ``act`` and ``update``: its own kernels on its own
     ``work`` (``work[0]``), plus the forgetting or the detector (state ``work[1]``; the adapt
     parameters start at ``offset``). ``relax_table``: the learner acts on a running minimum
@@ -184,8 +211,9 @@ def adaptive_kernels(act: Any, update: Any, offset: int, relax_table: bool,
         return act(s, t, Q, table, counts, scalars, valid, n_valid, params, work[0], rng)
 
     @njit(inline="always")
-    def adaptive_update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid,
-                        n_valid, params, work, rng):
+    def adaptive_update(
+        s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+    ):
         base, st = work[0], work[1]
         mode = params[mode_]
         window = params[window_]
@@ -195,8 +223,23 @@ def adaptive_kernels(act: Any, update: Any, offset: int, relax_table: bool,
             for k in range(seen.shape[0]):
                 seen[k] *= keep
         clock = t - int(st[LAST_ALARM]) if restart_clock else t
-        update(s, a, outcome, r, s_next, clock, Q, table, counts, scalars, valid, n_valid,
-               params, base, rng)
+        update(
+            s,
+            a,
+            outcome,
+            r,
+            s_next,
+            clock,
+            Q,
+            table,
+            counts,
+            scalars,
+            valid,
+            n_valid,
+            params,
+            base,
+            rng,
+        )
         if mode == 1.0:
             if counts[ix(s), ix(a)] > window:
                 counts[ix(s), ix(a)] = int(window)

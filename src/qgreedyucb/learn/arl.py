@@ -33,8 +33,10 @@ from .common import (
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
 
-CITATION = ("Singh (1994), Reinforcement learning algorithms for average-payoff Markovian "
-            "decision processes, AAAI, Algorithm 3")
+CITATION = (
+    "Singh (1994), Reinforcement learning algorithms for average-payoff Markovian "
+    "decision processes, AAAI, Algorithm 3"
+)
 RATE = 0  # scalars[RATE]: the reward-rate estimate rho
 GREEDY_STEPS = 1  # scalars[GREEDY_STEPS]: greedy steps so far (rho="mean")
 # The reward-rate rules found in the literature: every step with the TD error (Wan, Naik,
@@ -49,13 +51,20 @@ class ARLSettings(EpsilonGreedySettings):
 
     beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
     reference: int = setting(0, "state of the pair pinned to Q = 0", state=True)
-    ref_action: int = setting(0, "action of the pair pinned to Q = 0 (valid in the "
-                                 "reference state)")
-    pin: str = setting("on", "pin the reference pair to Q = 0 ('off': no pinned pair, rho "
-                             "alone fixes the level)", choices=("on", "off"))
-    rho: str = setting("every", "reward-rate rule: 'every' step by the TD error, only after "
-                                "'greedy' actions, or the 'mean' reward of greedy steps",
-                       choices=RHO_RULES)
+    ref_action: int = setting(
+        0, "action of the pair pinned to Q = 0 (valid in the reference state)"
+    )
+    pin: str = setting(
+        "on",
+        "pin the reference pair to Q = 0 ('off': no pinned pair, rho alone fixes the level)",
+        choices=("on", "off"),
+    )
+    rho: str = setting(
+        "every",
+        "reward-rate rule: 'every' step by the TD error, only after "
+        "'greedy' actions, or the 'mean' reward of greedy steps",
+        choices=RHO_RULES,
+    )
 
     def validate(self) -> None:
         super().validate()
@@ -66,12 +75,15 @@ class ARLSettings(EpsilonGreedySettings):
         super().check_mdp(mdp)
         s, a = self.reference, self.ref_action
         if a >= mdp.n_actions or not mdp.valid[s, a]:
-            raise QGreedyUCBError(f"ref_action={a!r}: must be a valid action of state {s}; "
-                                  f"allowed: {mdp.valid_actions(s).tolist()}")
+            raise QGreedyUCBError(
+                f"ref_action={a!r}: must be a valid action of state {s}; "
+                f"allowed: {mdp.valid_actions(s).tolist()}"
+            )
 
 
 EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettings.index(
-    "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties", "pin", "rho")
+    "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties", "pin", "rho"
+)
 
 
 @functools.cache
@@ -80,16 +92,16 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     best, is_greedy = readers[0], readers[2]
 
     @njit(inline="always")
-    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
-               params, work, rng):
+    def update(
+        s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+    ):
         counts[ix(s), ix(a)] += 1
         rule = params[RHO_RULE]
         # before the update
         greedy = rule == 0.0 or is_greedy(Q, s, a, valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
         td = r - scalars[RATE] + future - Q[ix(s), ix(a)]
-        if params[PIN] == 1.0 or not (s == int(params[REFERENCE])
-                                      and a == int(params[REF_ACTION])):
+        if params[PIN] == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
             Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * td
         if rule == 2.0:
             if greedy:
@@ -102,5 +114,4 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
 
 
 act, update = kernels()
-ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True,
-                      kernels=kernels)
+ALGORITHM = Algorithm("arl", ARLSettings, act, update, CITATION, in_paper=True, kernels=kernels)

@@ -48,7 +48,11 @@ def plain_python_rates(names: list[str], steps: int, repeats: int = 3) -> dict[s
     """Steps per second of the same learners with Numba disabled (a child process)."""
     proc = subprocess.run(
         [sys.executable, "-c", _PLAIN, json.dumps([PAPER, names, steps, repeats, BUDGET])],
-        capture_output=True, text=True, check=True, env=dict(os.environ))
+        capture_output=True,
+        text=True,
+        check=True,
+        env=dict(os.environ),
+    )
     return {k: float(v) for k, v in json.loads(proc.stdout).items()}
 
 
@@ -66,8 +70,7 @@ def compiled_rate(name: str, steps: int, repeats: int = 3, budget: bool = False)
     b = BudgetSettings(**BUDGET) if budget else None
     rates = []
     for rep in range(repeats):
-        run = Run(mdp, name, steps=steps, seed=rep, optimal=(0.0, mdp.greedy(mdp.reward)),
-                  budget=b)
+        run = Run(mdp, name, steps=steps, seed=rep, optimal=(0.0, mdp.greedy(mdp.reward)), budget=b)
         start = time.perf_counter()
         run.run()
         rates.append(steps / (time.perf_counter() - start))
@@ -85,8 +88,9 @@ def parallel_rates(name: str, steps: int, workers: int = 2) -> dict[str, float]:
     return out
 
 
-def bench(steps: int = 10_000_000, python_steps: int = 20_000, repeats: int = 3,
-          progress: Any = None) -> dict[str, Any]:
+def bench(
+    steps: int = 10_000_000, python_steps: int = 20_000, repeats: int = 3, progress: Any = None
+) -> dict[str, Any]:
     """Measure every learner; returns ``{"algorithms": [...], "parallel": {...}}``."""
     names = list(ALGORITHMS)
     constrained = constrained_learners()
@@ -96,15 +100,26 @@ def bench(steps: int = 10_000_000, python_steps: int = 20_000, repeats: int = 3,
     for name, budget in [(n, False) for n in names] + [(n, True) for n in constrained]:
         label = budget_label(name) if budget else name
         rate = compiled_rate(name, steps, repeats, budget)
-        rows.append({"algorithm": label, "steps_per_second": rate,
-                     "python_steps_per_second": plain[label],
-                     "speedup": rate / plain[label], "steps": steps,
-                     "python_steps": python_steps,
-                     "budget": {**BUDGET, "multiplier_rule": BudgetSettings(
-                         **BUDGET).multiplier_rule} if budget else None})
+        rows.append(
+            {
+                "algorithm": label,
+                "steps_per_second": rate,
+                "python_steps_per_second": plain[label],
+                "speedup": rate / plain[label],
+                "steps": steps,
+                "python_steps": python_steps,
+                "budget": {**BUDGET, "multiplier_rule": BudgetSettings(**BUDGET).multiplier_rule}
+                if budget
+                else None,
+            }
+        )
         if progress is not None:
             progress(label)
     parallel = parallel_rates("qgreedyucb", steps)
     parallel["speedup"] = parallel["workers_2"] / parallel["workers_1"]
-    return {"system": PAPER, "repeats": repeats, "algorithms": rows,
-            "parallel": {"algorithm": "qgreedyucb", **parallel}}
+    return {
+        "system": PAPER,
+        "repeats": repeats,
+        "algorithms": rows,
+        "parallel": {"algorithm": "qgreedyucb", **parallel},
+    }

@@ -57,8 +57,11 @@ STATE_SIZE = 6
 
 
 def _check_nonnegative(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (
-            math.isfinite(value) and value >= 0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not (math.isfinite(value) and value >= 0)
+    ):
         raise QGreedyUCBError(f"{name}={value!r}: must be a finite number >= 0")
 
 
@@ -71,23 +74,33 @@ class BudgetSettings(Settings):
     cross like any value.
     """
 
-    power_budget: float = field(metadata={"help": "average power budget E of problem P1, "
-                                                  ">= the least power of the system",
-                                          "choices": None, "state": False, "kernel": True})
-    multiplier_rule: str = setting("pid", "how lambda_t is learned (pid: the closest to the "
-                                          "optimum in the budget study)", choices=RULES)
-    v: float = setting(1e4, "queue: lambda = Z / V, V > 0 (larger: smoother lambda, "
-                              "slower to meet the budget)")
+    power_budget: float = field(
+        metadata={
+            "help": "average power budget E of problem P1, >= the least power of the system",
+            "choices": None,
+            "state": False,
+            "kernel": True,
+        }
+    )
+    multiplier_rule: str = setting(
+        "pid",
+        "how lambda_t is learned (pid: the closest to the optimum in the budget study)",
+        choices=RULES,
+    )
+    v: float = setting(
+        1e4, "queue: lambda = Z / V, V > 0 (larger: smoother lambda, slower to meet the budget)"
+    )
     eta0: float = setting(0.1, "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0")
-    eta_exponent: float = setting(0.6, "dual: exponent of the step, in [0, 1] (0: a "
-                                       "constant step)")
+    eta_exponent: float = setting(0.6, "dual: exponent of the step, in [0, 1] (0: a constant step)")
     kp: float = setting(0.05, "pid: proportional gain, >= 0")
     ki: float = setting(1e-5, "pid: integral gain, >= 0")
     kd: float = setting(0.0, "pid: derivative gain, >= 0")
-    smoothing: float = setting(1e-3, "pid: weight of the newest slot in the running power, "
-                                     "in (0, 1]")
-    multiplier_start: float = setting(0.0, "lambda at the start, >= 0 (the held value of "
-                                           "multiplier_rule='fixed')")
+    smoothing: float = setting(
+        1e-3, "pid: weight of the newest slot in the running power, in (0, 1]"
+    )
+    multiplier_start: float = setting(
+        0.0, "lambda at the start, >= 0 (the held value of multiplier_rule='fixed')"
+    )
 
     def validate(self) -> None:
         _check_nonnegative("power_budget", self.power_budget)
@@ -111,12 +124,12 @@ def split_settings(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     rest = {k: v for k, v in values.items() if k not in BUDGET_KEYS}
     if budget and "power_budget" not in budget:
         key = sorted(budget)[0]
-        raise QGreedyUCBError(f"{key}={budget[key]!r}: a multiplier setting needs a "
-                              "power_budget")
+        raise QGreedyUCBError(f"{key}={budget[key]!r}: a multiplier setting needs a power_budget")
     return rest, (budget or None)
 
 
 # --- what the budget asks for ----------------------------------------------------------------
+
 
 @dataclass(frozen=True, eq=False)
 class Target:
@@ -144,9 +157,14 @@ class Target:
     lagrangian: TabularMDP
 
     def to_dict(self) -> dict[str, Any]:
-        return {"power_budget": self.power_budget, "optimal_delay": self.delay,
-                "optimal_multiplier": self.multiplier, "optimal_power": self.power,
-                "least_power": self.least_power, "slack": self.slack}
+        return {
+            "power_budget": self.power_budget,
+            "optimal_delay": self.delay,
+            "optimal_multiplier": self.multiplier,
+            "optimal_power": self.power,
+            "least_power": self.least_power,
+            "slack": self.slack,
+        }
 
 
 def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
@@ -161,12 +179,20 @@ def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
     slack = bool(power_budget >= fastest.power - 1e-12 * max(1.0, fastest.power))
     if slack:
         lam = 0.0
-    return Target(power_budget=float(power_budget), delay=float(sol.cost), multiplier=lam,
-                  power=float(sol.power), least_power=least_power(mdp), slack=slack,
-                  solution=sol, lagrangian=mdp.with_weights(lam))
+    return Target(
+        power_budget=float(power_budget),
+        delay=float(sol.cost),
+        multiplier=lam,
+        power=float(sol.power),
+        least_power=least_power(mdp),
+        slack=slack,
+        solution=sol,
+        lagrangian=mdp.with_weights(lam),
+    )
 
 
 # --- the multiplier rules --------------------------------------------------------------------
+
 
 def multiplier_update(offset: int) -> Any:
     """The compiled rule ``(p, t, state, params) -> lambda`` for budget parameters that start
@@ -174,8 +200,13 @@ def multiplier_update(offset: int) -> Any:
     the running power, the power sum) but not ``state[LAMBDA]``, which the caller writes: the
     tables' updates of the same step read the old lambda, so the processor computes the rule
     beside them instead of after them (measured: 3-4 ns a step)."""
-    e_, rule_, v_, eta0_, kappa_ = offset + E, offset + RULE, offset + V, offset + ETA0, \
-        offset + KAPPA
+    e_, rule_, v_, eta0_, kappa_ = (
+        offset + E,
+        offset + RULE,
+        offset + V,
+        offset + ETA0,
+        offset + KAPPA,
+    )
     kp_, ki_, kd_, smooth_ = offset + KP, offset + KI, offset + KD, offset + SMOOTHING
 
     @njit(inline="always")
@@ -233,6 +264,7 @@ def start_state(budget: BudgetSettings, target: Target) -> np.ndarray:
 # a partner ``U`` (the same table of the power cost): ``work = ((U for Q, U for table), state,
 # ...)`` with ``state[LAMBDA]`` the multiplier, and the combined value of (x, a) is
 # ``T[x, a] + lambda U[x, a]``, delay + lambda * power.
+
 
 @njit(inline="always")
 def _combined_max(T, U, lam, x, valid, n_valid):
@@ -342,6 +374,7 @@ REPLAYED = (replayed_best, combined_argmax, replayed_is_greedy)
 
 # --- the forms ----------------------------------------------------------------------------------
 
+
 class Form:
     """A learner's constrained form: the kernels the loop inlines and how to read a run.
 
@@ -361,9 +394,15 @@ class Form:
         """The kernel parameters: the learner's, then the budget's."""
         return np.concatenate([params, budget.to_params()])
 
-    def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
-                  mdp: TabularMDP, target: Target, params: np.ndarray
-                  ) -> tuple[np.ndarray, ...]:
+    def workspace(
+        self,
+        algo: Algorithm,
+        settings: Settings,
+        budget: BudgetSettings,
+        mdp: TabularMDP,
+        target: Target,
+        params: np.ndarray,
+    ) -> tuple[np.ndarray, ...]:
         raise NotImplementedError
 
     def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
@@ -374,8 +413,9 @@ class Form:
         """Steps after which :meth:`replan` runs (none unless the form plans in Python)."""
         return np.zeros(0, dtype=np.int64)
 
-    def replan(self, state: dict[str, Any], mdp: TabularMDP, settings: Settings,
-               budget: BudgetSettings) -> None:
+    def replan(
+        self, state: dict[str, Any], mdp: TabularMDP, settings: Settings, budget: BudgetSettings
+    ) -> None:
         """Re-plan between chunks of the loop (the forms that plan in Python)."""
 
     @staticmethod
@@ -423,41 +463,108 @@ class ModelFreeForm(Form):
         def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
             Qp = work[QP]
             partners = (Qp, Qp) if minimum else (Qp, work[TP])
-            return base_act(s, t, Q, table, counts, scalars, valid, n_valid, params,
-                            (partners, work[STATE]), rng)
+            return base_act(
+                s,
+                t,
+                Q,
+                table,
+                counts,
+                scalars,
+                valid,
+                n_valid,
+                params,
+                (partners, work[STATE]),
+                rng,
+            )
 
         @njit(inline="always")
-        def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
-                   params, work, rng):
+        def update(
+            s,
+            a,
+            outcome,
+            r,
+            s_next,
+            t,
+            Q,
+            table,
+            counts,
+            scalars,
+            valid,
+            n_valid,
+            params,
+            work,
+            rng,
+        ):
             Qp, st, reads, count = work[QP], work[STATE], work[READS], work[COUNT]
             Tp = Qp if minimum else work[TP]
             p = work[POWER][s, a]
             lam = rule(p, t, st, params)  # kept aside: this step's updates read the old one
             count[0] = 0
-            delay_update(s, a, outcome, r + st[LAGRANGE] * p, s_next, t, Q, table, counts,
-                         scalars, valid, n_valid, params,
-                         ((Qp, Tp), st, reads, count), rng)
+            delay_update(
+                s,
+                a,
+                outcome,
+                r + st[LAGRANGE] * p,
+                s_next,
+                t,
+                Q,
+                table,
+                counts,
+                scalars,
+                valid,
+                n_valid,
+                params,
+                ((Qp, Tp), st, reads, count),
+                rng,
+            )
             count[0] = 0  # the power update replays the delay update's reads
-            power_update(s, a, outcome, -p, s_next, t, Qp, Tp, work[COUNTS_P],
-                         work[SCALARS_P], valid, n_valid, work[PARAMS_P],
-                         ((Q, table), st, reads, count), rng)
+            power_update(
+                s,
+                a,
+                outcome,
+                -p,
+                s_next,
+                t,
+                Qp,
+                Tp,
+                work[COUNTS_P],
+                work[SCALARS_P],
+                valid,
+                n_valid,
+                work[PARAMS_P],
+                ((Q, table), st, reads, count),
+                rng,
+            )
             st[LAMBDA] = lam
 
         self.act, self.update = act, update
 
-    def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
-                  mdp: TabularMDP, target: Target, params: np.ndarray
-                  ) -> tuple[np.ndarray, ...]:
+    def workspace(
+        self,
+        algo: Algorithm,
+        settings: Settings,
+        budget: BudgetSettings,
+        mdp: TabularMDP,
+        target: Target,
+        params: np.ndarray,
+    ) -> tuple[np.ndarray, ...]:
         S, A = mdp.valid.shape
         n_base = len(fields(algo.settings))
         base = params[:n_base]
         Qp, Tp = algo.start_tables(settings, S, A)
         st = start_state(budget, target)
         power_params = algo.power_params(base) if algo.power_params else base.copy()
-        return (Qp, Tp, np.zeros((S, A), dtype=np.int64), np.zeros(4),
-                np.ascontiguousarray(mdp.power, dtype=np.float64),
-                np.ascontiguousarray(power_params), np.zeros(8, dtype=np.int64),
-                np.zeros(1, dtype=np.int64), st)
+        return (
+            Qp,
+            Tp,
+            np.zeros((S, A), dtype=np.int64),
+            np.zeros(4),
+            np.ascontiguousarray(mdp.power, dtype=np.float64),
+            np.ascontiguousarray(power_params),
+            np.zeros(8, dtype=np.int64),
+            np.zeros(1, dtype=np.int64),
+            st,
+        )
 
     def values(self, state: dict[str, Any]) -> np.ndarray:
         """The combined table the policy is greedy on, ``delay + lambda * power``."""
@@ -497,8 +604,23 @@ class LinearProgramForm(Form):
 
     def __init__(self) -> None:
         @njit(inline="always")
-        def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
-                   params, work, rng):
+        def update(
+            s,
+            a,
+            outcome,
+            r,
+            s_next,
+            t,
+            Q,
+            table,
+            counts,
+            scalars,
+            valid,
+            n_valid,
+            params,
+            work,
+            rng,
+        ):
             counts[ix(s), ix(a)] += 1
             work[SEEN][ix(work[LP_OFFSET][ix(s)] + outcome)] += 1.0  # counts per context
             work[LP_STATE][POWER_SUM] += work[LP_POWER][ix(s), ix(a)]
@@ -509,20 +631,35 @@ class LinearProgramForm(Form):
         for name, plain in (("schedule", "doubling"), ("optimism", "none")):
             value = getattr(settings, name)
             if value != plain:
-                raise QGreedyUCBError(f"{name}={value!r}: with a power budget, certainty "
-                                      f"plans the P1 linear program at steps 1, 2, 4, ...; "
-                                      f"allowed: {name}={plain!r}")
+                raise QGreedyUCBError(
+                    f"{name}={value!r}: with a power budget, certainty "
+                    f"plans the P1 linear program at steps 1, 2, 4, ...; "
+                    f"allowed: {name}={plain!r}"
+                )
 
-    def workspace(self, algo: Algorithm, settings: Settings, budget: BudgetSettings,
-                  mdp: TabularMDP, target: Target, params: np.ndarray
-                  ) -> tuple[np.ndarray, ...]:
+    def workspace(
+        self,
+        algo: Algorithm,
+        settings: Settings,
+        budget: BudgetSettings,
+        mdp: TabularMDP,
+        target: Target,
+        params: np.ndarray,
+    ) -> tuple[np.ndarray, ...]:
         context, _ = mdp.contexts()  # refuses a system without exogenous outcomes
         S, _, K = mdp.next_state.shape
         first_valid = mdp.greedy(np.zeros(mdp.valid.shape))
         st = start_state(budget, target)
         st[LAMBDA] = 0.0
-        return (np.zeros((int(context.max()) + 1) * K), first_valid, first_valid.copy(),
-                np.zeros(S), np.ascontiguousarray(mdp.power, dtype=np.float64), context * K, st)
+        return (
+            np.zeros((int(context.max()) + 1) * K),
+            first_valid,
+            first_valid.copy(),
+            np.zeros(S),
+            np.ascontiguousarray(mdp.power, dtype=np.float64),
+            context * K,
+            st,
+        )
 
     def plan_steps(self, steps: int) -> np.ndarray:
         return 2 ** np.arange(0, int(math.log2(steps)) + 1, dtype=np.int64)
@@ -534,15 +671,23 @@ class LinearProgramForm(Form):
         K = mdp.next_state.shape[2]
         seen = state["work"][SEEN].reshape(-1, K)  # one row per context
         law = (seen + prior) / (seen.sum(axis=1, keepdims=True) + K * prior)
-        prob = np.where(mdp.valid[:, :, None], law[state["work"][LP_OFFSET] // K][:, None, :],
-                        0.0)
-        return TabularMDP(valid=mdp.valid, next_state=mdp.next_state, next_prob=prob,
-                          delay=mdp.delay, power=mdp.power, drops=mdp.drops, lam=0.0,
-                          drop_penalty=mdp.drop_penalty, start_state=mdp.start_state,
-                          name=f"{mdp.name} (estimate)")
+        prob = np.where(mdp.valid[:, :, None], law[state["work"][LP_OFFSET] // K][:, None, :], 0.0)
+        return TabularMDP(
+            valid=mdp.valid,
+            next_state=mdp.next_state,
+            next_prob=prob,
+            delay=mdp.delay,
+            power=mdp.power,
+            drops=mdp.drops,
+            lam=0.0,
+            drop_penalty=mdp.drop_penalty,
+            start_state=mdp.start_state,
+            name=f"{mdp.name} (estimate)",
+        )
 
-    def replan(self, state: dict[str, Any], mdp: TabularMDP, settings: Settings,
-               budget: BudgetSettings) -> None:
+    def replan(
+        self, state: dict[str, Any], mdp: TabularMDP, settings: Settings, budget: BudgetSettings
+    ) -> None:
         from ..solve import linear_program
         from ..solve.lp import least_power
 

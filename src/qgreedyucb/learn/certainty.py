@@ -45,12 +45,28 @@ from .planning import MAX_SWEEPS, TAU, value_iteration
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
 
-CITATION = ("certainty equivalence with a known post-decision map (e.g. Kumar, Varaiya 1986, "
-            "Stochastic Systems, Ch. 12); the arrival law estimated from counts")
+CITATION = (
+    "certainty equivalence with a known post-decision map (e.g. Kumar, Varaiya 1986, "
+    "Stochastic Systems, Ch. 12); the arrival law estimated from counts"
+)
 OPTIMISM_RULES = ("none", "pessimistic", "optimistic")
 # work[...]: the learner's arrays, in this order (see workspace())
-(SUCC, NEXT_REWARD, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, SEEN, PLANNED,
- STATS, OFFSET) = range(14)  # OFFSET: a state's context times K, its counts' start in SEEN
+(
+    SUCC,
+    NEXT_REWARD,
+    PROB,
+    REWARD,
+    RADIUS,
+    H,
+    W,
+    ORDER,
+    TMP,
+    POLICY,
+    SEEN,
+    PLANNED,
+    STATS,
+    OFFSET,
+) = range(14)  # OFFSET: a state's context times K, its counts' start in SEEN
 NEXT_PLAN, PLANS, SWEEPS, GAIN = range(4)  # work[STATS][...]
 
 
@@ -59,12 +75,21 @@ class CertaintySettings(Settings):
     """Settings of certainty equivalence."""
 
     prior: float = setting(1.0, "Dirichlet (Beta) prior count per outcome, > 0 (1: uniform)")
-    schedule: str = setting("doubling", "when to re-plan: at steps 1, 2, 4, ... or when the "
-                                        "estimate has moved", choices=("doubling", "moved"))
-    moved: float = setting(0.01, "schedule='moved': re-plan when an outcome's estimated "
-                                 "probability moved by more than this, in (0, 1]")
-    optimism: str = setting("none", "plan on the estimate, or on the worst or best law in its "
-                                    "L1 confidence ball", choices=OPTIMISM_RULES)
+    schedule: str = setting(
+        "doubling",
+        "when to re-plan: at steps 1, 2, 4, ... or when the estimate has moved",
+        choices=("doubling", "moved"),
+    )
+    moved: float = setting(
+        0.01,
+        "schedule='moved': re-plan when an outcome's estimated "
+        "probability moved by more than this, in (0, 1]",
+    )
+    optimism: str = setting(
+        "none",
+        "plan on the estimate, or on the worst or best law in its L1 confidence ball",
+        choices=OPTIMISM_RULES,
+    )
     delta: float = setting(0.05, "confidence of the L1 ball of optimism, in (0, 1)")
     tol: float = setting(1e-9, "span tolerance of value iteration, > 0")
 
@@ -76,11 +101,13 @@ class CertaintySettings(Settings):
 
 
 PRIOR, SCHEDULE, MOVED, OPTIMISM, DELTA, TOL = CertaintySettings.index(
-    "prior", "schedule", "moved", "optimism", "delta", "tol")
+    "prior", "schedule", "moved", "optimism", "delta", "tol"
+)
 
 
-def workspace(settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.ndarray
-              ) -> tuple[np.ndarray, ...]:
+def workspace(
+    settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.ndarray
+) -> tuple[np.ndarray, ...]:
     """What the scheduler knows (successors and rewards per outcome) and room to plan."""
     context, _ = mdp.contexts()  # refuses a system without exogenous outcomes
     S, A, K = mdp.next_state.shape
@@ -88,10 +115,22 @@ def workspace(settings: CertaintySettings, mdp: TabularMDP, optimal_policy: np.n
     first_valid = mdp.greedy(np.zeros(mdp.valid.shape))  # lowest valid action: plan 0
     stats = np.zeros(4)
     stats[NEXT_PLAN] = 1.0
-    return (np.array(mdp.next_state, dtype=np.int64), np.array(mdp.next_reward),
-            np.zeros((S, A, K)), np.zeros((S, A)), np.zeros((S, A)), np.zeros(S),
-            np.zeros(S), np.zeros(max(S, K), dtype=np.int64), np.zeros(max(K, G)), first_valid,
-            np.zeros(G * K), np.zeros(G * K), stats, context * K)
+    return (
+        np.array(mdp.next_state, dtype=np.int64),
+        np.array(mdp.next_reward),
+        np.zeros((S, A, K)),
+        np.zeros((S, A)),
+        np.zeros((S, A)),
+        np.zeros(S),
+        np.zeros(S),
+        np.zeros(max(S, K), dtype=np.int64),
+        np.zeros(max(K, G)),
+        first_valid,
+        np.zeros(G * K),
+        np.zeros(G * K),
+        stats,
+        context * K,
+    )
 
 
 act, policy = follow_work_policy(POLICY)
@@ -100,8 +139,13 @@ act, policy = follow_work_policy(POLICY)
 @njit(inline="always")
 def plan(valid, n_valid, params, work):
     """Re-plan on the current estimate of the outcome law."""
-    succ, next_reward, prob, reward, radius = (work[SUCC], work[NEXT_REWARD], work[PROB],
-                                               work[REWARD], work[RADIUS])
+    succ, next_reward, prob, reward, radius = (
+        work[SUCC],
+        work[NEXT_REWARD],
+        work[PROB],
+        work[REWARD],
+        work[RADIUS],
+    )
     seen, planned, stats, offset = work[SEEN], work[PLANNED], work[STATS], work[OFFSET]
     S, _, K = succ.shape
     prior = params[PRIOR]
@@ -116,8 +160,7 @@ def plan(valid, n_valid, params, work):
             planned[k] = (seen[k] + prior) / (total + K * prior)
         width = 0.0
         if sign != 0:
-            width = math.sqrt(2.0 * math.log((2.0 ** K - 2.0) / params[DELTA])
-                              / max(total, 1.0))
+            width = math.sqrt(2.0 * math.log((2.0**K - 2.0) / params[DELTA]) / max(total, 1.0))
             least = 1.0
             for k in range(g * K, g * K + K):
                 least = min(least, planned[k])
@@ -134,17 +177,33 @@ def plan(valid, n_valid, params, work):
                 r += planned[base + k] * next_reward[s, a, k]
             reward[s, a] = r
             radius[s, a] = width
-    gain, sweeps = value_iteration(succ, prob, reward, radius, sign, False, valid, n_valid,
-                                   work[H], work[W], work[ORDER], work[TMP], work[POLICY],
-                                   TAU, params[TOL], MAX_SWEEPS)
+    gain, sweeps = value_iteration(
+        succ,
+        prob,
+        reward,
+        radius,
+        sign,
+        False,
+        valid,
+        n_valid,
+        work[H],
+        work[W],
+        work[ORDER],
+        work[TMP],
+        work[POLICY],
+        TAU,
+        params[TOL],
+        MAX_SWEEPS,
+    )
     stats[PLANS] += 1.0
     stats[SWEEPS] += sweeps
     stats[GAIN] = gain
 
 
 @njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
+def update(
+    s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+):
     counts[ix(s), ix(a)] += 1
     seen, planned, stats = work[SEEN], work[PLANNED], work[STATS]
     base = work[OFFSET][ix(s)]
@@ -175,8 +234,7 @@ def constrained() -> Any:
     return LinearProgramForm()
 
 
-def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray
-             ) -> None:
+def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray) -> None:
     """A new traffic phase: its costs (the delay term q/(alpha M) has the phase's alpha,
     which one observed reward gives away) replace the old; the law is still learned."""
     work[NEXT_REWARD][:] = mdp.next_reward
@@ -189,6 +247,16 @@ def adapt_params(params: np.ndarray) -> np.ndarray:
     return out
 
 
-ALGORITHM = Algorithm("certainty", CertaintySettings, act, update, CITATION,
-                      make_workspace=workspace, policy=policy, constrained=constrained,
-                      outcome_counts=SEEN, adapt_params=adapt_params, on_phase=on_phase)
+ALGORITHM = Algorithm(
+    "certainty",
+    CertaintySettings,
+    act,
+    update,
+    CITATION,
+    make_workspace=workspace,
+    policy=policy,
+    constrained=constrained,
+    outcome_counts=SEEN,
+    adapt_params=adapt_params,
+    on_phase=on_phase,
+)

@@ -34,8 +34,11 @@ TIES = ("random", "lowest")
 # benchmarks/c_loop.py). Array indices written without it stay correct, only slower. With
 # Numba disabled (the plain-Python loop of ``bench``, coverage) it is the cheapest identity
 # on integers, so the interpreted loop pays no NumPy scalar for it.
-ix: Callable[[Any], Any] = (operator.index if numba.config.DISABLE_JIT  # type: ignore[attr-defined]
-                            else np.uintp)
+ix: Callable[[Any], Any] = (
+    operator.index
+    if numba.config.DISABLE_JIT  # type: ignore[attr-defined]
+    else np.uintp
+)
 
 
 @njit(inline="always")
@@ -51,8 +54,14 @@ def max_valid(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarray)
 
 
 @njit(inline="always")
-def argmax_valid(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarray,
-                 random_ties: bool, rng: np.ndarray) -> int:
+def argmax_valid(
+    table: np.ndarray,
+    s: int,
+    valid: np.ndarray,
+    n_valid: np.ndarray,
+    random_ties: bool,
+    rng: np.ndarray,
+) -> int:
     """Greedy valid action of ``s``; ties broken uniformly at random (one draw) or lowest."""
     # One exit point: inlined early returns compile to much slower code here.
     row = ix(s)
@@ -86,6 +95,7 @@ def argmax_valid(table: np.ndarray, s: int, valid: np.ndarray, n_valid: np.ndarr
 # reader needs besides the table (unused here) and ``which`` says which of the learner's two
 # tables is read (0: ``Q``, 1: ``table``).
 
+
 @njit(inline="always")
 def plain_best(Q, x, valid, n_valid, work, which):
     """``max_a Q[x, a]`` over the valid actions of ``x``."""
@@ -108,8 +118,9 @@ PLAIN = (plain_best, plain_argmax, plain_is_greedy)
 
 
 @functools.cache
-def epsilon_greedy_act(epsilon_index: int, ties_index: int, readers: tuple[Any, ...] = PLAIN
-                       ) -> Any:
+def epsilon_greedy_act(
+    epsilon_index: int, ties_index: int, readers: tuple[Any, ...] = PLAIN
+) -> Any:
     """The ``act`` of an epsilon-greedy learner whose settings hold epsilon and the tie rule
     (0 = random) at these kernel indices (learners with the same layout share one function,
     and so one compiled loop per update); ``readers`` as in :data:`PLAIN`."""
@@ -147,14 +158,22 @@ def step_size(k: int, phi: float, theta: float) -> float:
     return phi / (k + theta)
 
 
-def setting(default: Any, help: str, *, choices: tuple[str, ...] | None = None,
-            state: bool = False, kernel: bool = True) -> Any:
+def setting(
+    default: Any,
+    help: str,
+    *,
+    choices: tuple[str, ...] | None = None,
+    state: bool = False,
+    kernel: bool = True,
+) -> Any:
     """Declare one learner setting: its default, its help text (shown by ``--help``) and,
     for a string setting, its allowed values; ``state=True`` marks a state index (checked
     against the MDP); ``kernel=False`` a setting the kernel does not read from its
     parameters (such as a policy, turned into arrays by the learner's workspace)."""
-    return field(default=default, metadata={"help": help, "choices": choices,
-                                            "state": state, "kernel": kernel})
+    return field(
+        default=default,
+        metadata={"help": help, "choices": choices, "state": state, "kernel": kernel},
+    )
 
 
 @dataclass(frozen=True)
@@ -211,7 +230,8 @@ class Settings:
             value = getattr(self, f.name)
             if f.metadata.get("state") and value >= S:
                 raise QGreedyUCBError(
-                    f"{f.name}={value!r}: must be a state of the system, 0..{S - 1}")
+                    f"{f.name}={value!r}: must be a state of the system, 0..{S - 1}"
+                )
 
 
 @dataclass(frozen=True)
@@ -271,14 +291,16 @@ class Algorithm:
             return self.prepare(settings, n_states, n_actions)
         return settings.to_params()
 
-    def start_tables(self, settings: Settings, n_states: int, n_actions: int
-                     ) -> tuple[np.ndarray, np.ndarray]:
+    def start_tables(
+        self, settings: Settings, n_states: int, n_actions: int
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``Q`` and ``table`` as a run starts them: (S, A) each."""
         value = 0.0 if self.start_value is None else float(self.start_value(settings))
         return (np.full((n_states, n_actions), value), np.full((n_states, n_actions), value))
 
-    def workspace(self, settings: Settings, mdp: TabularMDP,
-                  optimal_policy: np.ndarray) -> tuple[np.ndarray, ...]:
+    def workspace(
+        self, settings: Settings, mdp: TabularMDP, optimal_policy: np.ndarray
+    ) -> tuple[np.ndarray, ...]:
         """The learner's own arrays (the ``work`` tuple its kernels get), built from the
         settings and what the learner may know of the MDP (default: one unused array)."""
         if self.make_workspace is not None:
@@ -297,8 +319,9 @@ class EpsilonGreedySettings(Settings):
     """The settings every epsilon-greedy learner with visit-count step sizes shares; a
     learner's own settings follow these four."""
 
-    epsilon: float = setting(0.01, "exploration probability, in [0, 1] (the paper's "
-                                   "baselines: 0.01)")
+    epsilon: float = setting(
+        0.01, "exploration probability, in [0, 1] (the paper's baselines: 0.01)"
+    )
     phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
     theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
     ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
@@ -315,21 +338,26 @@ def check_exploration(settings: Settings) -> None:
 
 
 def check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and not isinstance(value, bool)) or not value > 0 \
-            or value != value or value == float("inf"):
+    if (
+        not (isinstance(value, int | float) and not isinstance(value, bool))
+        or not value > 0
+        or value != value
+        or value == float("inf")
+    ):
         raise QGreedyUCBError(f"{name}={value!r}: must be a finite number > 0")
 
 
 def check_reward_range(value: float) -> None:
     """``reward_range`` of a learner that scales rewards to [0, 1]: finite and >= 0."""
-    if isinstance(value, bool) or not (isinstance(value, int | float) and value >= 0
-                                       and value < float("inf")):
-        raise QGreedyUCBError(f"reward_range={value!r}: must be a finite number >= 0 (0: from "
-                              "the system's costs)")
+    if isinstance(value, bool) or not (
+        isinstance(value, int | float) and value >= 0 and value < float("inf")
+    ):
+        raise QGreedyUCBError(
+            f"reward_range={value!r}: must be a finite number >= 0 (0: from the system's costs)"
+        )
 
 
-def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bool = False
-               ) -> None:
+def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bool = False) -> None:
     ok = isinstance(value, int | float) and not isinstance(value, bool) and value == value
     if ok:
         ok = (value > 0 if open_low else value >= 0) and (value < 1 if open_high else value <= 1)

@@ -1,6 +1,6 @@
 """Differential Q-learning (Wan, Naik, Sutton 2021), no reference state.
 
-    d = r - Rbar + max_a' Q(s',a') - Q(s,a);  Q(s,a) += g_k d;  Rbar += eta g_k d.
+d = r - Rbar + max_a' Q(s',a') - Q(s,a);  Q(s,a) += g_k d;  Rbar += eta g_k d.
 """
 
 from __future__ import annotations
@@ -22,8 +22,10 @@ from .common import (
     step_size,
 )
 
-CITATION = ("Wan, Naik, Sutton (2021), Learning and planning in average-reward Markov "
-            "decision processes, ICML")
+CITATION = (
+    "Wan, Naik, Sutton (2021), Learning and planning in average-reward Markov "
+    "decision processes, ICML"
+)
 RBAR = 0  # scalars[RBAR]: the reward-rate estimate
 
 
@@ -38,8 +40,7 @@ class DifferentialSettings(EpsilonGreedySettings):
         check_positive("eta", self.eta)
 
 
-EPSILON, PHI, THETA, ETA, TIE = DifferentialSettings.index("epsilon", "phi", "theta", "eta",
-                                                            "ties")
+EPSILON, PHI, THETA, ETA, TIE = DifferentialSettings.index("epsilon", "phi", "theta", "eta", "ties")
 
 
 @functools.cache
@@ -48,8 +49,9 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     best = readers[0]
 
     @njit(inline="always")
-    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
-               params, work, rng):
+    def update(
+        s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+    ):
         counts[ix(s), ix(a)] += 1
         future = best(Q, s_next, valid, n_valid, work, 0)
         td = r - scalars[RBAR] + future - Q[ix(s), ix(a)]
@@ -61,5 +63,4 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
 
 
 act, update = kernels()
-ALGORITHM = Algorithm("differential", DifferentialSettings, act, update, CITATION,
-                      kernels=kernels)
+ALGORITHM = Algorithm("differential", DifferentialSettings, act, update, CITATION, kernels=kernels)

@@ -27,8 +27,11 @@ ACTIONS = 0  # work[ACTIONS]: the action of each state
 class FixedSettings(Settings):
     """Settings of the fixed policy."""
 
-    policy: str = setting("optimal", "'optimal' (the exact optimum) or one action per state, "
-                                     "comma-separated, e.g. 0,1,2,2", kernel=False)
+    policy: str = setting(
+        "optimal",
+        "'optimal' (the exact optimum) or one action per state, comma-separated, e.g. 0,1,2,2",
+        kernel=False,
+    )
 
     def validate(self) -> None:
         if self.policy != "optimal":
@@ -38,8 +41,10 @@ class FixedSettings(Settings):
         """The given actions, one per state (for ``policy`` other than 'optimal')."""
         parts = self.policy.split(",") if isinstance(self.policy, str) else []
         if not parts or not all(p.strip().isdigit() for p in parts):
-            raise QGreedyUCBError(f"policy={self.policy!r}: must be 'optimal' or integers "
-                                  "separated by commas, one action per state (e.g. 0,1,2,2)")
+            raise QGreedyUCBError(
+                f"policy={self.policy!r}: must be 'optimal' or integers "
+                "separated by commas, one action per state (e.g. 0,1,2,2)"
+            )
         return [int(p) for p in parts]
 
     def check_mdp(self, mdp: TabularMDP) -> None:
@@ -48,24 +53,27 @@ class FixedSettings(Settings):
             return
         actions = self.actions()
         if len(actions) != mdp.n_states:
-            raise QGreedyUCBError(f"policy={self.policy!r}: has {len(actions)} actions; the "
-                                  f"system has {mdp.n_states} states, one action each")
+            raise QGreedyUCBError(
+                f"policy={self.policy!r}: has {len(actions)} actions; the "
+                f"system has {mdp.n_states} states, one action each"
+            )
         for s, a in enumerate(actions):
             if a >= mdp.n_actions or not mdp.valid[s, a]:
                 raise QGreedyUCBError(
                     f"policy={self.policy!r}: action {a} is not valid in state {s}; "
-                    f"allowed there: {mdp.valid_actions(s).tolist()}")
+                    f"allowed there: {mdp.valid_actions(s).tolist()}"
+                )
 
 
-def workspace(settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarray
-              ) -> tuple[np.ndarray, ...]:
+def workspace(
+    settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarray
+) -> tuple[np.ndarray, ...]:
     if settings.policy == "optimal":
         return (np.array(optimal_policy, dtype=np.int64), np.ones(1))
     return (np.array(settings.actions(), dtype=np.int64), np.zeros(1))
 
 
-def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray
-             ) -> None:
+def on_phase(work: tuple[np.ndarray, ...], mdp: TabularMDP, optimal_policy: np.ndarray) -> None:
     """Traffic in phases: ``policy='optimal'`` follows each phase's optimum (an oracle that
     knows the change); a given policy stays."""
     if work[1][0] == 1.0:
@@ -76,10 +84,19 @@ act, policy = follow_work_policy(ACTIONS)
 
 
 @njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
+def update(
+    s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+):
     counts[ix(s), ix(a)] += 1
 
 
-ALGORITHM = Algorithm("fixed", FixedSettings, act, update, CITATION,
-                      make_workspace=workspace, policy=policy, on_phase=on_phase)
+ALGORITHM = Algorithm(
+    "fixed",
+    FixedSettings,
+    act,
+    update,
+    CITATION,
+    make_workspace=workspace,
+    policy=policy,
+    on_phase=on_phase,
+)

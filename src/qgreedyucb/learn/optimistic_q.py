@@ -40,8 +40,10 @@ from .planning import reward_scale
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
 
-CITATION = ("Wei, Jafarnia-Jahromi, Luo, Sharma, Jain (2020), ICML, Algorithm 1 (optimistic "
-            "discounted Q-learning)")
+CITATION = (
+    "Wei, Jafarnia-Jahromi, Luo, Sharma, Jain (2020), ICML, Algorithm 1 (optimistic "
+    "discounted Q-learning)"
+)
 V_HAT, CONSTANTS = 0, 1  # work[...]
 HORIZON, BONUS, INV_SCALE = 0, 1, 2  # work[CONSTANTS][...]: H, c sqrt(H), 1 / w
 
@@ -52,8 +54,11 @@ class OptimisticQSettings(Settings):
 
     gamma: float = setting(0.99, "discount factor, in (0, 1) (code: 0.99)")
     c: float = setting(1.0, "bonus scale of c sqrt(H/n), > 0 (code: 1)")
-    reward_range: float = setting(0.0, "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "
-                                       "0 for the system's largest per-slot cost")
+    reward_range: float = setting(
+        0.0,
+        "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "
+        "0 for the system's largest per-slot cost",
+    )
 
     def validate(self) -> None:
         check_unit("gamma", self.gamma, open_low=True, open_high=True)
@@ -64,11 +69,13 @@ class OptimisticQSettings(Settings):
 GAMMA, C, REWARD_RANGE = OptimisticQSettings.index("gamma", "c", "reward_range")
 
 
-def workspace(settings: OptimisticQSettings, mdp: TabularMDP, optimal_policy: np.ndarray
-              ) -> tuple[np.ndarray, ...]:
+def workspace(
+    settings: OptimisticQSettings, mdp: TabularMDP, optimal_policy: np.ndarray
+) -> tuple[np.ndarray, ...]:
     H = horizon(settings)
-    constants = np.array([H, settings.c * math.sqrt(H),
-                          1.0 / reward_scale(settings.reward_range, mdp)])
+    constants = np.array(
+        [H, settings.c * math.sqrt(H), 1.0 / reward_scale(settings.reward_range, mdp)]
+    )
     return (np.full(mdp.n_states, H), constants)
 
 
@@ -83,21 +90,33 @@ def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
 
 
 @njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
+def update(
+    s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+):
     """``Q`` holds Q^ (the greedy table), ``table`` the plain Q."""
     counts[ix(s), ix(a)] += 1
     n = counts[ix(s), ix(a)]
     constants = work[CONSTANTS]
     H = constants[HORIZON]
     step = (H + 1.0) / (H + n)
-    target = 1.0 + r * constants[INV_SCALE] + params[GAMMA] * work[V_HAT][s_next] \
+    target = (
+        1.0
+        + r * constants[INV_SCALE]
+        + params[GAMMA] * work[V_HAT][s_next]
         + constants[BONUS] / math.sqrt(n)
+    )
     table[ix(s), ix(a)] = (1.0 - step) * table[ix(s), ix(a)] + step * target
     if table[ix(s), ix(a)] < Q[ix(s), ix(a)]:  # Q^ falls, and with it perhaps V^(s)
         Q[ix(s), ix(a)] = table[ix(s), ix(a)]
         work[V_HAT][s] = max_valid(Q, s, valid, n_valid)
 
 
-ALGORITHM = Algorithm("optimistic_q", OptimisticQSettings, act, update, CITATION,
-                      make_workspace=workspace, start_value=horizon)
+ALGORITHM = Algorithm(
+    "optimistic_q",
+    OptimisticQSettings,
+    act,
+    update,
+    CITATION,
+    make_workspace=workspace,
+    start_value=horizon,
+)

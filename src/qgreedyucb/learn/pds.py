@@ -37,8 +37,10 @@ from .common import Algorithm, Settings, check_positive, ix, setting, step_size
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
 
-CITATION = ("Salodkar, Bhorkar, Karandikar, Borkar (2008), IEEE JSAC 26(4); Mastronarde, "
-            "van der Schaar (2011), IEEE TSP 59(12)")
+CITATION = (
+    "Salodkar, Bhorkar, Karandikar, Borkar (2008), IEEE JSAC 26(4); Mastronarde, "
+    "van der Schaar (2011), IEEE TSP 59(12)"
+)
 POST, AFTER, PRE, POST_REWARD, V, VISITS, POST_CONTEXT = range(7)  # work[...]
 
 
@@ -49,31 +51,42 @@ class PDSSettings(Settings):
     phi: float = setting(1.0, "step size phi/(n+theta): phi > 0")
     theta: float = setting(1.0, "step size phi/(n+theta): theta > 0")
     reference: int = setting(0, "reference post-decision state of V(ref)")
-    virtual: str = setting("on", "apply each observed outcome to every post-decision state "
-                                 "(virtual experience; 'off': only to the one visited, which "
-                                 "can lock in without exploration)", choices=("on", "off"))
+    virtual: str = setting(
+        "on",
+        "apply each observed outcome to every post-decision state "
+        "(virtual experience; 'off': only to the one visited, which "
+        "can lock in without exploration)",
+        choices=("on", "off"),
+    )
 
     def validate(self) -> None:
         check_positive("phi", self.phi)
         check_positive("theta", self.theta)
-        if isinstance(self.reference, bool) or not isinstance(self.reference, int) \
-                or self.reference < 0:
-            raise QGreedyUCBError(f"reference={self.reference!r}: must be a post-decision "
-                                  "state index >= 0")
+        if (
+            isinstance(self.reference, bool)
+            or not isinstance(self.reference, int)
+            or self.reference < 0
+        ):
+            raise QGreedyUCBError(
+                f"reference={self.reference!r}: must be a post-decision state index >= 0"
+            )
 
     def check_mdp(self, mdp: TabularMDP) -> None:
         super().check_mdp(mdp)
         P = mdp.post_decision()[1].shape[0]
         if self.reference >= P:
-            raise QGreedyUCBError(f"reference={self.reference!r}: must be a post-decision "
-                                  f"state of the system, 0..{P - 1}")
+            raise QGreedyUCBError(
+                f"reference={self.reference!r}: must be a post-decision "
+                f"state of the system, 0..{P - 1}"
+            )
 
 
 PHI, THETA, REFERENCE, VIRTUAL = PDSSettings.index("phi", "theta", "reference", "virtual")
 
 
-def workspace(settings: PDSSettings, mdp: TabularMDP, optimal_policy: np.ndarray
-              ) -> tuple[np.ndarray, ...]:
+def workspace(
+    settings: PDSSettings, mdp: TabularMDP, optimal_policy: np.ndarray
+) -> tuple[np.ndarray, ...]:
     post, after, pre, post_reward = mdp.post_decision()
     P = after.shape[0]
     return (post, after, pre, post_reward, np.zeros(P), np.zeros(P), mdp.contexts()[1])
@@ -108,11 +121,18 @@ def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
 
 
 @njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
+def update(
+    s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+):
     counts[ix(s), ix(a)] += 1
-    post, after, pre, post_reward, values, visits = (work[POST], work[AFTER], work[PRE],
-                                                     work[POST_REWARD], work[V], work[VISITS])
+    post, after, pre, post_reward, values, visits = (
+        work[POST],
+        work[AFTER],
+        work[PRE],
+        work[POST_REWARD],
+        work[V],
+        work[VISITS],
+    )
     ref = int(params[REFERENCE])
     if params[VIRTUAL] == 0.0:
         gamma = step_size(t, params[PHI], params[THETA])
@@ -132,5 +152,6 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
         values[p] += gamma * (post_reward[p, outcome] + future - values[ref] - values[p])
 
 
-ALGORITHM = Algorithm("pds", PDSSettings, act, update, CITATION, make_workspace=workspace,
-                      policy=policy)
+ALGORITHM = Algorithm(
+    "pds", PDSSettings, act, update, CITATION, make_workspace=workspace, policy=policy
+)

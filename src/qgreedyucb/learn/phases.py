@@ -51,16 +51,25 @@ def _phase_error(i: int, text: str) -> QGreedyUCBError:
 def check_phase(i: int, alpha: Any, steps: Any, budget: Any = None) -> tuple[Any, ...]:
     """One phase as ``(alpha, steps)`` or ``(alpha, steps, power_budget)``, or a one-line
     error naming it and its value."""
-    if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not (
-            math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+    if (
+        isinstance(alpha, bool)
+        or not isinstance(alpha, int | float)
+        or not (math.isfinite(alpha) and 0.0 < alpha <= 1.0)
+    ):
         raise _phase_error(i, f"alpha={alpha!r}: must lie in (0, 1]")
-    if isinstance(steps, bool) or not isinstance(steps, int | float) or not (
-            math.isfinite(steps) and float(steps).is_integer() and steps >= 1):
+    if (
+        isinstance(steps, bool)
+        or not isinstance(steps, int | float)
+        or not (math.isfinite(steps) and float(steps).is_integer() and steps >= 1)
+    ):
         raise _phase_error(i, f"steps={steps!r}: must be a whole number >= 1")
     if budget is None:
         return float(alpha), int(steps)
-    if isinstance(budget, bool) or not isinstance(budget, int | float) or not (
-            math.isfinite(budget) and budget >= 0):
+    if (
+        isinstance(budget, bool)
+        or not isinstance(budget, int | float)
+        or not (math.isfinite(budget) and budget >= 0)
+    ):
         raise _phase_error(i, f"power_budget={budget!r}: must be a finite number >= 0")
     return float(alpha), int(steps), float(budget)
 
@@ -74,39 +83,49 @@ def parse_schedule(value: Any) -> list[tuple[Any, ...]]:
     if isinstance(value, str):
         parts = [p.strip() for p in value.split(",")]
         if not value.strip() or not parts:
-            raise QGreedyUCBError(f"alpha_schedule={value!r}: give phases alpha:steps "
-                                  "separated by commas, e.g. 0.3:3e6,0.5:3e6")
+            raise QGreedyUCBError(
+                f"alpha_schedule={value!r}: give phases alpha:steps "
+                "separated by commas, e.g. 0.3:3e6,0.5:3e6"
+            )
         for i, part in enumerate(parts):
             fields_ = part.split(":")
             if len(fields_) not in (2, 3):
-                raise _phase_error(i, f"{part!r}: must be alpha:steps (or "
-                                      "alpha:steps:power_budget), e.g. 0.3:3e6")
+                raise _phase_error(
+                    i, f"{part!r}: must be alpha:steps (or alpha:steps:power_budget), e.g. 0.3:3e6"
+                )
             try:
                 numbers = [float(x) for x in fields_]
             except ValueError:
-                raise _phase_error(i, f"{part!r}: alpha and steps must be numbers, e.g. "
-                                      "0.3:3e6") from None
+                raise _phase_error(
+                    i, f"{part!r}: alpha and steps must be numbers, e.g. 0.3:3e6"
+                ) from None
             phases.append(check_phase(i, *numbers))
     elif isinstance(value, list | tuple) and value:
         for i, item in enumerate(value):
             if isinstance(item, dict):
                 keys = set(item)
                 if not {"alpha", "steps"} <= keys <= {"alpha", "steps", "power_budget"}:
-                    raise _phase_error(i, f"{item!r}: a phase has the keys alpha and steps "
-                                          "(and power_budget)")
-                phases.append(check_phase(i, item["alpha"], item["steps"],
-                                          item.get("power_budget")))
+                    raise _phase_error(
+                        i, f"{item!r}: a phase has the keys alpha and steps (and power_budget)"
+                    )
+                phases.append(
+                    check_phase(i, item["alpha"], item["steps"], item.get("power_budget"))
+                )
             elif isinstance(item, list | tuple) and len(item) in (2, 3):
                 phases.append(check_phase(i, *item))
             else:
-                raise _phase_error(i, f"{item!r}: must be [alpha, steps] or [alpha, steps, "
-                                      "power_budget]")
+                raise _phase_error(
+                    i, f"{item!r}: must be [alpha, steps] or [alpha, steps, power_budget]"
+                )
     else:
-        raise QGreedyUCBError(f"alpha_schedule={value!r}: must be a list of [alpha, steps] "
-                              "phases or a string like '0.3:3e6,0.5:3e6'")
+        raise QGreedyUCBError(
+            f"alpha_schedule={value!r}: must be a list of [alpha, steps] "
+            "phases or a string like '0.3:3e6,0.5:3e6'"
+        )
     if len(phases) > MAX_PHASES:
-        raise QGreedyUCBError(f"alpha_schedule: {len(phases)} phases; allowed: at most "
-                              f"{MAX_PHASES}")
+        raise QGreedyUCBError(
+            f"alpha_schedule: {len(phases)} phases; allowed: at most {MAX_PHASES}"
+        )
     if len({len(p) for p in phases}) > 1:
         i = next(i for i, p in enumerate(phases) if len(p) != len(phases[0]))
         raise _phase_error(i, "either every phase has a power budget or none has")
@@ -127,9 +146,11 @@ def build_phases(system: QueueSystem, schedule: list[tuple[Any, ...]]) -> list[P
     """The phases of ``system`` under ``schedule`` (each the system with the phase's alpha;
     an alpha the system refuses is reported with its phase)."""
     if system.arrivals is not None:
-        raise QGreedyUCBError("alpha_schedule: changes alpha, the rate of the paper's "
-                              "Bernoulli batches; allowed with batch (M) and alpha, not with "
-                              "arrivals")
+        raise QGreedyUCBError(
+            "alpha_schedule: changes alpha, the rate of the paper's "
+            "Bernoulli batches; allowed with batch (M) and alpha, not with "
+            "arrivals"
+        )
     out = []
     for i, phase in enumerate(schedule):
         alpha, steps = phase[0], phase[1]
@@ -150,6 +171,8 @@ def check_steps(steps: int, schedule: list[tuple[Any, ...]]) -> None:
     """Refuse a run shorter than its schedule (a longer one stays in the last phase)."""
     total = schedule_steps(schedule)
     if steps < total:
-        raise QGreedyUCBError(f"steps={steps!r}: shorter than the alpha_schedule "
-                              f"({total:,} steps in {len(schedule)} phases); allowed: steps "
-                              f">= {total}")
+        raise QGreedyUCBError(
+            f"steps={steps!r}: shorter than the alpha_schedule "
+            f"({total:,} steps in {len(schedule)} phases); allowed: steps "
+            f">= {total}"
+        )

@@ -50,9 +50,18 @@ def _sort_states(h: np.ndarray, order: np.ndarray) -> None:
 
 
 @njit(inline="always")
-def _continuation(s: int, a: int, h: np.ndarray, succ: np.ndarray, prob: np.ndarray,
-                  radius: float, sign: int, identity: bool, order: np.ndarray,
-                  tmp: np.ndarray) -> float:
+def _continuation(
+    s: int,
+    a: int,
+    h: np.ndarray,
+    succ: np.ndarray,
+    prob: np.ndarray,
+    radius: float,
+    sign: int,
+    identity: bool,
+    order: np.ndarray,
+    tmp: np.ndarray,
+) -> float:
     """``sum_k p_k h[succ[s, a, k]]`` for the law ``p`` the radius and sign allow."""
     K = succ.shape[2]
     if radius <= 0.0 or sign == 0:
@@ -97,11 +106,24 @@ def _continuation(s: int, a: int, h: np.ndarray, succ: np.ndarray, prob: np.ndar
 
 
 @njit(inline="always")
-def value_iteration(succ: np.ndarray, prob: np.ndarray, reward: np.ndarray,
-                    radius: np.ndarray, sign: int, identity: bool, valid: np.ndarray,
-                    n_valid: np.ndarray, h: np.ndarray, w: np.ndarray, order: np.ndarray,
-                    tmp: np.ndarray, policy: np.ndarray, tau: float, tol: float,
-                    max_sweeps: int) -> tuple[float, int]:
+def value_iteration(
+    succ: np.ndarray,
+    prob: np.ndarray,
+    reward: np.ndarray,
+    radius: np.ndarray,
+    sign: int,
+    identity: bool,
+    valid: np.ndarray,
+    n_valid: np.ndarray,
+    h: np.ndarray,
+    w: np.ndarray,
+    order: np.ndarray,
+    tmp: np.ndarray,
+    policy: np.ndarray,
+    tau: float,
+    tol: float,
+    max_sweeps: int,
+) -> tuple[float, int]:
     """Relative value iteration on the model, warm-started from ``h``.
 
     Args:
@@ -134,8 +156,9 @@ def value_iteration(succ: np.ndarray, prob: np.ndarray, reward: np.ndarray,
             arg = valid[s, 0]
             for j in range(n_valid[s]):
                 a = valid[s, j]
-                v = reward[s, a] + _continuation(s, a, h, succ, prob, radius[s, a], sign,
-                                                 identity, order, tmp)
+                v = reward[s, a] + _continuation(
+                    s, a, h, succ, prob, radius[s, a], sign, identity, order, tmp
+                )
                 if v > best:
                     best = v
                     arg = a
@@ -156,8 +179,7 @@ def value_iteration(succ: np.ndarray, prob: np.ndarray, reward: np.ndarray,
 # --- the workspace of a learner that models (s, a) -> s' from what it sees ---------------------
 
 # work[...] of ucrl2 and psrl, in this order (see model_workspace)
-(SUCC, SEEN, REWARD_SUM, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, EPISODE,
- STATS) = range(13)
+(SUCC, SEEN, REWARD_SUM, PROB, REWARD, RADIUS, H, W, ORDER, TMP, POLICY, EPISODE, STATS) = range(13)
 START, EPISODES, SWEEPS, PREVIOUS, SCALE = range(5)  # work[STATS][...]
 TAU = 0.5  # the aperiodic transform of value iteration
 MAX_SWEEPS = 100_000  # a plan stops at its tolerance long before (warm-started: 10-1000)
@@ -184,9 +206,21 @@ def model_workspace(mdp: Any, scale: float) -> tuple[np.ndarray, ...]:
     stats[START] = 1.0
     stats[SCALE] = scale
     first_valid = mdp.greedy(np.zeros(mdp.valid.shape))  # lowest valid action: plan 0
-    return (succ, np.zeros((S, A, S)), np.zeros((S, A)), np.zeros((S, A, S)),
-            np.zeros((S, A)), np.zeros((S, A)), np.zeros(S), np.zeros(S),
-            np.zeros(S, dtype=np.int64), np.zeros(S), first_valid, np.zeros((S, A)), stats)
+    return (
+        succ,
+        np.zeros((S, A, S)),
+        np.zeros((S, A)),
+        np.zeros((S, A, S)),
+        np.zeros((S, A)),
+        np.zeros((S, A)),
+        np.zeros(S),
+        np.zeros(S),
+        np.zeros(S, dtype=np.int64),
+        np.zeros(S),
+        first_valid,
+        np.zeros((S, A)),
+        stats,
+    )
 
 
 @njit(inline="always")
@@ -198,12 +232,26 @@ def observe(s: int, a: int, r: float, s_next: int, work: Any) -> None:
 
 
 @njit(inline="always")
-def plan_model(work: Any, valid: np.ndarray, n_valid: np.ndarray, sign: int, tol: float
-               ) -> None:
+def plan_model(work: Any, valid: np.ndarray, n_valid: np.ndarray, sign: int, tol: float) -> None:
     """Value iteration on the workspace's model (``PROB``, ``REWARD``, ``RADIUS``) into its
     ``POLICY``, counting the episode and the sweeps."""
-    _, sweeps = value_iteration(work[SUCC], work[PROB], work[REWARD], work[RADIUS], sign,
-                                True, valid, n_valid, work[H], work[W], work[ORDER],
-                                work[TMP], work[POLICY], TAU, tol, MAX_SWEEPS)
+    _, sweeps = value_iteration(
+        work[SUCC],
+        work[PROB],
+        work[REWARD],
+        work[RADIUS],
+        sign,
+        True,
+        valid,
+        n_valid,
+        work[H],
+        work[W],
+        work[ORDER],
+        work[TMP],
+        work[POLICY],
+        TAU,
+        tol,
+        MAX_SWEEPS,
+    )
     work[STATS][SWEEPS] += sweeps
     work[STATS][EPISODES] += 1.0

@@ -35,10 +35,14 @@ class PSRLSettings(Settings):
     """Settings of posterior sampling."""
 
     prior: float = setting(1.0, "Dirichlet prior count per successor state, > 0")
-    tol: float = setting(1e-4, "span tolerance of value iteration on the drawn model "
-                               "(rewards in [0, 1]), > 0")
-    reward_range: float = setting(0.0, "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "
-                                       "0 for the system's largest per-slot cost")
+    tol: float = setting(
+        1e-4, "span tolerance of value iteration on the drawn model (rewards in [0, 1]), > 0"
+    )
+    reward_range: float = setting(
+        0.0,
+        "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "
+        "0 for the system's largest per-slot cost",
+    )
 
     def validate(self) -> None:
         check_positive("prior", self.prior)
@@ -49,8 +53,9 @@ class PSRLSettings(Settings):
 PRIOR, TOL, REWARD_RANGE = PSRLSettings.index("prior", "tol", "reward_range")
 
 
-def workspace(settings: PSRLSettings, mdp: TabularMDP, optimal_policy: np.ndarray
-              ) -> tuple[np.ndarray, ...]:
+def workspace(
+    settings: PSRLSettings, mdp: TabularMDP, optimal_policy: np.ndarray
+) -> tuple[np.ndarray, ...]:
     return pl.model_workspace(mdp, pl.reward_scale(settings.reward_range, mdp))
 
 
@@ -79,8 +84,9 @@ def plan(valid, n_valid, params, work, rng):
 
 
 @njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
+def update(
+    s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+):
     counts[ix(s), ix(a)] += 1
     pl.observe(s, a, r, s_next, work)
     stats, episode = work[pl.STATS], work[pl.EPISODE]
@@ -95,5 +101,12 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
                 episode[x, y] = 0.0
 
 
-ALGORITHM = Algorithm("psrl", PSRLSettings, pl.model_act, update, CITATION,
-                      make_workspace=workspace, policy=pl.model_policy)
+ALGORITHM = Algorithm(
+    "psrl",
+    PSRLSettings,
+    pl.model_act,
+    update,
+    CITATION,
+    make_workspace=workspace,
+    policy=pl.model_policy,
+)

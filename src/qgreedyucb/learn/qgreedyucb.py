@@ -41,17 +41,21 @@ class QGreedyUCBSettings(Settings):
     """Settings of Q-greedyUCB; each of the paper's ambiguities is one of them."""
 
     sigma: float = setting(1.0, "exploration weight of the bonus, > 0 (paper: 1)")
-    delta: float = setting(0.01, "confidence parameter in ln(SAkt/delta), in (0, 1) "
-                                 "(paper: 0.01)")
+    delta: float = setting(0.01, "confidence parameter in ln(SAkt/delta), in (0, 1) (paper: 0.01)")
     phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
     theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
-    reference: int = setting(0, "reference state i of max_v Q(i, v) (0 keeps the Q-hat = 0 "
-                                "start optimistic)", state=True)
+    reference: int = setting(
+        0, "reference state i of max_v Q(i, v) (0 keeps the Q-hat = 0 start optimistic)", state=True
+    )
     ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
-    epsilon: float = setting(0.0, "probability of a uniform valid action instead (the "
-                                  "journal variant's mix; 0 as in Algorithm 1)")
-    target: str = setting("q", "next-state value from Q (Eq. 3 as printed) or Q-hat",
-                          choices=("q", "qhat"))
+    epsilon: float = setting(
+        0.0,
+        "probability of a uniform valid action instead (the "
+        "journal variant's mix; 0 as in Algorithm 1)",
+    )
+    target: str = setting(
+        "q", "next-state value from Q (Eq. 3 as printed) or Q-hat", choices=("q", "qhat")
+    )
     n_states: int = setting(0, "S inside the log factor; 0 means the MDP's own")
     n_actions: int = setting(0, "A inside the log factor; 0 means the MDP's own")
 
@@ -63,9 +67,20 @@ class QGreedyUCBSettings(Settings):
         check_state("n_actions", self.n_actions)
 
 
-(SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES,
- N_ACTIONS) = QGreedyUCBSettings.index("sigma", "delta", "phi", "theta", "reference", "ties",
-                                       "epsilon", "target", "n_states", "n_actions")
+(SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES, N_ACTIONS) = (
+    QGreedyUCBSettings.index(
+        "sigma",
+        "delta",
+        "phi",
+        "theta",
+        "reference",
+        "ties",
+        "epsilon",
+        "target",
+        "n_states",
+        "n_actions",
+    )
+)
 
 
 @functools.cache
@@ -83,8 +98,9 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         return a
 
     @njit(inline="always")
-    def update(s, a, outcome, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid,
-               params, work, rng):
+    def update(
+        s, a, outcome, r, s_next, t, Q, Qhat, counts, scalars, valid, n_valid, params, work, rng
+    ):
         """Algorithm 1, lines 6-9."""
         row, col = ix(s), ix(a)
         counts[row, col] += 1
@@ -97,7 +113,8 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         bonus = 0.0
         if params[SIGMA] > 0.0:
             bonus = params[SIGMA] * math.sqrt(
-                math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k)
+                math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k
+            )
         gamma = step_size(k, params[PHI], params[THETA])
         Q[row, col] = (1.0 - gamma) * Q[row, col] + gamma * (r + future - offset + bonus)
         if Q[row, col] < Qhat[row, col]:
@@ -125,6 +142,15 @@ def power_params(params: np.ndarray) -> np.ndarray:
     return out
 
 
-ALGORITHM = Algorithm("qgreedyucb", QGreedyUCBSettings, act, update, CITATION, in_paper=True,
-                      prepare=prepare, kernels=kernels, acts_on="table",
-                      power_params=power_params)
+ALGORITHM = Algorithm(
+    "qgreedyucb",
+    QGreedyUCBSettings,
+    act,
+    update,
+    CITATION,
+    in_paper=True,
+    prepare=prepare,
+    kernels=kernels,
+    acts_on="table",
+    power_params=power_params,
+)

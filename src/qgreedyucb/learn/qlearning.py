@@ -23,8 +23,10 @@ from .common import (
     step_size,
 )
 
-CITATION = ("Abounadi, Bertsekas, Borkar (2001), Learning algorithms for Markov decision "
-            "processes with average cost, SIAM J. Control Optim. 40(3)")
+CITATION = (
+    "Abounadi, Bertsekas, Borkar (2001), Learning algorithms for Markov decision "
+    "processes with average cost, SIAM J. Control Optim. 40(3)"
+)
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,8 @@ class QLearningSettings(EpsilonGreedySettings):
 
 
 EPSILON, PHI, THETA, REFERENCE, TIE = QLearningSettings.index(
-    "epsilon", "phi", "theta", "reference", "ties")
+    "epsilon", "phi", "theta", "reference", "ties"
+)
 
 
 @functools.cache
@@ -44,17 +47,20 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     best = readers[0]
 
     @njit(inline="always")
-    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
-               params, work, rng):
+    def update(
+        s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+    ):
         counts[ix(s), ix(a)] += 1
         offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
         Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * (
-            r + future - offset - Q[ix(s), ix(a)])
+            r + future - offset - Q[ix(s), ix(a)]
+        )
 
     return epsilon_greedy_act(EPSILON, TIE, readers), update
 
 
 act, update = kernels()
-ALGORITHM = Algorithm("qlearning", QLearningSettings, act, update, CITATION, in_paper=True,
-                      kernels=kernels)
+ALGORITHM = Algorithm(
+    "qlearning", QLearningSettings, act, update, CITATION, in_paper=True, kernels=kernels
+)

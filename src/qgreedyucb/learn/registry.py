@@ -28,8 +28,19 @@ from . import (
 )
 from .common import Algorithm, Settings
 
-MODULES = (qgreedyucb, qlearning, arl, rlearning, differential, fixed, certainty, pds, ucrl2,
-           psrl, optimistic_q)
+MODULES = (
+    qgreedyucb,
+    qlearning,
+    arl,
+    rlearning,
+    differential,
+    fixed,
+    certainty,
+    pds,
+    ucrl2,
+    psrl,
+    optimistic_q,
+)
 ALGORITHMS: dict[str, Algorithm] = {m.ALGORITHM.name: m.ALGORITHM for m in MODULES}
 
 # Settings renamed so that one idea has one name; the old name is still read, with a warning.
@@ -42,7 +53,8 @@ def get_algorithm(name: str) -> Algorithm:
         return ALGORITHMS[name]
     except KeyError:
         raise QGreedyUCBError(
-            f"algorithm={name!r}: unknown; allowed: {', '.join(ALGORITHMS)}") from None
+            f"algorithm={name!r}: unknown; allowed: {', '.join(ALGORITHMS)}"
+        ) from None
 
 
 def form_of(algo: Algorithm) -> Any:
@@ -53,20 +65,22 @@ def form_of(algo: Algorithm) -> Any:
         return model_free_form(algo)
     if algo.constrained is not None:
         return algo.constrained()
-    raise QGreedyUCBError(f"power_budget: {algo.name} has no constrained form; allowed "
-                          f"with a budget: {', '.join(constrained_learners())}")
+    raise QGreedyUCBError(
+        f"power_budget: {algo.name} has no constrained form; allowed "
+        f"with a budget: {', '.join(constrained_learners())}"
+    )
 
 
 def constrained_learners() -> list[str]:
     """Names of the learners that can run under a power budget."""
-    return [n for n, a in ALGORITHMS.items()
-            if a.kernels is not None or a.constrained is not None]
+    return [n for n, a in ALGORITHMS.items() if a.kernels is not None or a.constrained is not None]
 
 
 def adaptive_learners() -> list[str]:
     """Names of the learners with an adaptive form (``adapt`` other than 'none')."""
-    return [n for n, a in ALGORITHMS.items()
-            if a.kernels is not None or a.outcome_counts is not None]
+    return [
+        n for n, a in ALGORITHMS.items() if a.kernels is not None or a.outcome_counts is not None
+    ]
 
 
 def setting_names(name: str) -> list[str]:
@@ -80,11 +94,13 @@ def make_settings(name: str, **values: Any) -> Settings:
     known = setting_names(name)
     for old, new in RENAMED.items():
         if old in values and new in known and new not in values:
-            warnings.warn(f"{name}: setting {old!r} is now called {new!r}",
-                          QGreedyUCBWarning, stacklevel=2)
+            warnings.warn(
+                f"{name}: setting {old!r} is now called {new!r}", QGreedyUCBWarning, stacklevel=2
+            )
             values[new] = values.pop(old)
     unknown = sorted(set(values) - set(known))
     if unknown:
-        raise QGreedyUCBError(f"{name}: unknown setting {unknown[0]!r}; allowed: "
-                              + ", ".join(sorted(known)))
+        raise QGreedyUCBError(
+            f"{name}: unknown setting {unknown[0]!r}; allowed: " + ", ".join(sorted(known))
+        )
     return algo.settings(**values)

@@ -25,8 +25,9 @@ from .common import (
     step_size,
 )
 
-CITATION = ("Schwartz (1993), A reinforcement learning method for maximizing undiscounted "
-            "rewards, ICML")
+CITATION = (
+    "Schwartz (1993), A reinforcement learning method for maximizing undiscounted rewards, ICML"
+)
 RHO = 0  # scalars[RHO]: the reward-rate estimate
 
 
@@ -41,8 +42,7 @@ class RLearningSettings(EpsilonGreedySettings):
         check_unit("beta", self.beta, open_low=True)
 
 
-EPSILON, PHI, THETA, BETA, TIE = RLearningSettings.index("epsilon", "phi", "theta", "beta",
-                                                          "ties")
+EPSILON, PHI, THETA, BETA, TIE = RLearningSettings.index("epsilon", "phi", "theta", "beta", "ties")
 
 
 @functools.cache
@@ -51,14 +51,16 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     best, is_greedy = readers[0], readers[2]
 
     @njit(inline="always")
-    def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid,
-               params, work, rng):
+    def update(
+        s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+    ):
         counts[ix(s), ix(a)] += 1
         best_here = best(Q, s, valid, n_valid, work, 0)
         greedy = is_greedy(Q, s, a, valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
         Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * (
-            r - scalars[RHO] + future - Q[ix(s), ix(a)])
+            r - scalars[RHO] + future - Q[ix(s), ix(a)]
+        )
         if greedy:
             scalars[RHO] += params[BETA] * (r - scalars[RHO] + future - best_here)
 

@@ -38,10 +38,15 @@ MAX_CHECKPOINTS_PER_DECADE = 1000
 def checkpoint_grid(steps: int, per_decade: int = 20) -> np.ndarray:
     """Log-spaced steps ``round(10**(j/per_decade))`` up to ``steps``, every power of ten
     included, and ``steps`` itself: (n,) int64, increasing."""
-    if isinstance(per_decade, bool) or not isinstance(per_decade, int | np.integer) or not (
-            1 <= per_decade <= MAX_CHECKPOINTS_PER_DECADE):
-        raise QGreedyUCBError(f"checkpoints_per_decade={per_decade!r}: must be an integer "
-                              f"from 1 to {MAX_CHECKPOINTS_PER_DECADE}")
+    if (
+        isinstance(per_decade, bool)
+        or not isinstance(per_decade, int | np.integer)
+        or not (1 <= per_decade <= MAX_CHECKPOINTS_PER_DECADE)
+    ):
+        raise QGreedyUCBError(
+            f"checkpoints_per_decade={per_decade!r}: must be an integer "
+            f"from 1 to {MAX_CHECKPOINTS_PER_DECADE}"
+        )
     top = math.log10(steps)
     grid = np.round(10.0 ** (np.arange(0, math.floor(top * per_decade) + 1) / per_decade))
     powers = 10 ** np.arange(0, math.floor(top) + 1)
@@ -54,8 +59,10 @@ def phase_grid(starts: np.ndarray, steps: int, per_decade: int) -> np.ndarray:
     the steps just after a change are seen as closely as the run's start), and every phase
     boundary."""
     ends = [*starts[1:], steps]
-    parts = [start + checkpoint_grid(int(end - start), per_decade)
-             for start, end in zip(starts, ends, strict=True)]
+    parts = [
+        start + checkpoint_grid(int(end - start), per_decade)
+        for start, end in zip(starts, ends, strict=True)
+    ]
     return np.unique(np.concatenate(parts).astype(np.int64))
 
 
@@ -126,8 +133,9 @@ class Trace:
         began and against the phase's D*(E))."""
         if self.budget is None or self.delay is None:
             return None
-        best = self.budget["optimal_delay"] if self.optimal_delay_at is None \
-            else self.optimal_delay_at
+        best = (
+            self.budget["optimal_delay"] if self.optimal_delay_at is None else self.optimal_delay_at
+        )
         return self.delay / best - 1.0
 
     @property
@@ -136,17 +144,24 @@ class Trace:
         phase began and against the phase's budget)."""
         if self.budget is None or self.power is None:
             return None
-        budget = self.budget["power_budget"] if self.power_budget_at is None \
-            else self.power_budget_at
+        budget = (
+            self.budget["power_budget"] if self.power_budget_at is None else self.power_budget_at
+        )
         return self.power / budget - 1.0
 
     def budget_columns(self) -> dict[str, Any]:
         """The per-checkpoint figures of a run under a budget (empty without one)."""
         if self.budget is None:
             return {}
-        return {"delay": self.delay, "power": self.power, "delay_excess": self.delay_excess,
-                "power_excess": self.power_excess, "multiplier": self.multiplier,
-                "policy_delay": self.policy_delay, "policy_power": self.policy_power}
+        return {
+            "delay": self.delay,
+            "power": self.power,
+            "delay_excess": self.delay_excess,
+            "power_excess": self.power_excess,
+            "multiplier": self.multiplier,
+            "policy_delay": self.policy_delay,
+            "policy_power": self.policy_power,
+        }
 
     @property
     def final_average_reward(self) -> float:
@@ -187,8 +202,12 @@ class Trace:
             out["phases"] = self.phases
         if self.budget is not None:
             out["budget"] = self.budget
-            out.update({k: self.budget[k] for k in ("power_budget", "optimal_delay",
-                                                    "optimal_multiplier", "slack")})
+            out.update(
+                {
+                    k: self.budget[k]
+                    for k in ("power_budget", "optimal_delay", "optimal_multiplier", "slack")
+                }
+            )
             out.update({k: float(v[-1]) for k, v in columns.items()})
         if checkpoints:
             out["checkpoints"] = {
@@ -237,21 +256,35 @@ class Run:
         phase_optima: the exact optimum of each phase, if already known.
     """
 
-    def __init__(self, mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
-                 steps: int, seed: int = 0, checkpoints_per_decade: int = 20,
-                 optimal: tuple[float, np.ndarray] | None = None,
-                 budget: BudgetSettings | None = None, target: Target | None = None,
-                 adapt: AdaptSettings | None = None, phases: Sequence[Phase] | None = None,
-                 phase_optima: Sequence[tuple[float, np.ndarray]] | None = None) -> None:
+    def __init__(
+        self,
+        mdp: TabularMDP,
+        algorithm: str,
+        settings: Settings | None = None,
+        *,
+        steps: int,
+        seed: int = 0,
+        checkpoints_per_decade: int = 20,
+        optimal: tuple[float, np.ndarray] | None = None,
+        budget: BudgetSettings | None = None,
+        target: Target | None = None,
+        adapt: AdaptSettings | None = None,
+        phases: Sequence[Phase] | None = None,
+        phase_optima: Sequence[tuple[float, np.ndarray]] | None = None,
+    ) -> None:
         self.algo: Algorithm = get_algorithm(algorithm)
         self.settings = settings if settings is not None else self.algo.settings()
         if not isinstance(self.settings, self.algo.settings):
-            raise QGreedyUCBError(f"settings: expected {self.algo.settings.__name__} for "
-                             f"{algorithm!r}, got {type(self.settings).__name__}")
-        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or not (
-                1 <= steps <= MAX_STEPS):
-            raise QGreedyUCBError(f"steps={steps!r}: must be an integer from 1 to "
-                                  f"{MAX_STEPS:.0e}")
+            raise QGreedyUCBError(
+                f"settings: expected {self.algo.settings.__name__} for "
+                f"{algorithm!r}, got {type(self.settings).__name__}"
+            )
+        if (
+            isinstance(steps, bool)
+            or not isinstance(steps, int | np.integer)
+            or not (1 <= steps <= MAX_STEPS)
+        ):
+            raise QGreedyUCBError(f"steps={steps!r}: must be an integer from 1 to {MAX_STEPS:.0e}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise QGreedyUCBError(f"seed={seed!r}: must be an integer >= 0")
         self.steps = int(steps)
@@ -271,24 +304,26 @@ class Run:
         self.grid_plans = np.zeros(0, dtype=np.int64)  # steps after which a form re-plans
         if budget is not None:
             if not isinstance(budget, BudgetSettings):
-                raise QGreedyUCBError(f"budget: expected BudgetSettings, got "
-                                      f"{type(budget).__name__}")
+                raise QGreedyUCBError(
+                    f"budget: expected BudgetSettings, got {type(budget).__name__}"
+                )
             self.form = form_of(self.algo)
             self.form.check(self.settings)
             if self.phases is not None:  # each phase its own budget (or the run's) and P1
                 self.phase_targets = []
                 for i, p in enumerate(self.phases):
                     try:
-                        self.phase_targets.append(budget_target(
-                            p.mdp, budget.power_budget if p.power_budget is None
-                            else p.power_budget))
+                        self.phase_targets.append(
+                            budget_target(
+                                p.mdp,
+                                budget.power_budget if p.power_budget is None else p.power_budget,
+                            )
+                        )
                     except QGreedyUCBError as exc:
-                        raise QGreedyUCBError(f"alpha_schedule: phase {i + 1}: {exc}") \
-                            from None
+                        raise QGreedyUCBError(f"alpha_schedule: phase {i + 1}: {exc}") from None
                 target = self.phase_targets[0]
                 self.budget = budget = replace(budget, power_budget=target.power_budget)
-            self.target = target if target is not None else budget_target(
-                mdp, budget.power_budget)
+            self.target = target if target is not None else budget_target(mdp, budget.power_budget)
             mdp = self.target.lagrangian
             self.act, self.update = self.form.act, self.form.update
             self.recipe = ("budget", self.algo.name)
@@ -298,14 +333,19 @@ class Run:
         # the systems the loop runs on, phase by phase (under a budget: the Lagrangian ones)
         self.phase_mdps: list[TabularMDP] = []
         if self.phases is not None:
-            self.phase_mdps = ([t.lagrangian for t in self.phase_targets] if budget is not None
-                               else [p.mdp for p in self.phases])
+            self.phase_mdps = (
+                [t.lagrangian for t in self.phase_targets]
+                if budget is not None
+                else [p.mdp for p in self.phases]
+            )
         if self.phases is not None and len(self.phases) > 1:
             if phase_optima is None:
-                phase_optima = [(s.gain, s.greedy) for s in
-                                (policy_iteration(m) for m in self.phase_mdps)]
-            self.phase_optima = [(float(g), np.ascontiguousarray(p, dtype=np.int64))
-                                 for g, p in phase_optima]
+                phase_optima = [
+                    (s.gain, s.greedy) for s in (policy_iteration(m) for m in self.phase_mdps)
+                ]
+            self.phase_optima = [
+                (float(g), np.ascontiguousarray(p, dtype=np.int64)) for g, p in phase_optima
+            ]
             self.phase_starts = np.cumsum([0] + [p.steps for p in self.phases[:-1]])
             self.grid = phase_grid(self.phase_starts, self.steps, checkpoints_per_decade)
             optimal = self.phase_optima[0]
@@ -321,38 +361,49 @@ class Run:
         if self.form is not None and budget is not None and self.target is not None:
             base_params = self.params
             self.params = self.form.params(base_params, budget)
-            work = self.form.workspace(self.algo, self.settings, budget, mdp, self.target,
-                                       base_params)
+            work = self.form.workspace(
+                self.algo, self.settings, budget, mdp, self.target, base_params
+            )
         else:
             work = self.algo.workspace(self.settings, mdp, self.optimal_policy)
         if adapt is not None:
             if not isinstance(adapt, AdaptSettings):
-                raise QGreedyUCBError(f"adapt: expected AdaptSettings, got "
-                                      f"{type(adapt).__name__}")
+                raise QGreedyUCBError(f"adapt: expected AdaptSettings, got {type(adapt).__name__}")
             if budget is not None:
-                raise QGreedyUCBError("adapt: a learner under a power budget cannot adapt "
-                                      "yet; allowed: adapt='none' with power_budget")
+                raise QGreedyUCBError(
+                    "adapt: a learner under a power budget cannot adapt "
+                    "yet; allowed: adapt='none' with power_budget"
+                )
             if self.algo.kernels is None and self.algo.outcome_counts is None:
-                raise QGreedyUCBError(f"adapt={adapt.adapt!r}: {self.algo.name} has no "
-                                      f"adaptive form; allowed with adapt: "
-                                      f"{', '.join(adaptive_learners())}")
+                raise QGreedyUCBError(
+                    f"adapt={adapt.adapt!r}: {self.algo.name} has no "
+                    f"adaptive form; allowed with adapt: "
+                    f"{', '.join(adaptive_learners())}"
+                )
             exo = mdp.exogenous
-            if adapt.adapt == "restart" and (exo is None or exo.n_contexts > 1
-                                             or mdp.next_state.shape[2] != 2):
+            if adapt.adapt == "restart" and (
+                exo is None or exo.n_contexts > 1 or mdp.next_state.shape[2] != 2
+            ):
                 raise QGreedyUCBError(
                     "adapt='restart': its detector watches whether a batch arrived, which "
                     "needs the paper's Bernoulli arrivals and a fixed channel; allowed on "
-                    "this system: adapt='window' or 'none'")
+                    "this system: adapt='window' or 'none'"
+                )
             base = self.params
             if self.algo.adapt_params is not None:
                 base = self.algo.adapt_params(base)
-            start = (0.0 if self.algo.start_value is None
-                     else float(self.algo.start_value(self.settings)))
-            adapt_args = (len(base), self.algo.acts_on == "table",
-                          -1 if self.algo.outcome_counts is None else self.algo.outcome_counts,
-                          start)
-            self.act, self.update = adaptive_kernels(self.algo.act, self.algo.update,
-                                                     *adapt_args)
+            start = (
+                0.0
+                if self.algo.start_value is None
+                else float(self.algo.start_value(self.settings))
+            )
+            adapt_args = (
+                len(base),
+                self.algo.acts_on == "table",
+                -1 if self.algo.outcome_counts is None else self.algo.outcome_counts,
+                start,
+            )
+            self.act, self.update = adaptive_kernels(self.algo.act, self.algo.update, *adapt_args)
             self.recipe = ("adapt", self.algo.name, *adapt_args)
             self.params = np.concatenate([base, adapt.to_params()])
             work = (work, np.zeros(ADAPT_STATE_SIZE))  # type: ignore[assignment]
@@ -360,22 +411,34 @@ class Run:
         self.shadow = policy_rows(mdp, self.optimal_policy)
         env_rng, agent_rng = seed_streams(self.seed)
         self.state: dict[str, Any] = {
-            "t": 0, "s": int(mdp.start_state), "reward_sum": 0.0,
-            "s_shadow": int(mdp.start_state), "shadow_sum": 0.0,
-            **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A),
-                       strict=True)),
-            "counts": np.zeros((S, A), dtype=np.int64), "scalars": np.zeros(4),
-            "work": work, "phase": 0,
-            "agent_rng": agent_rng, "env_rng": env_rng, "elapsed": 0.0,
+            "t": 0,
+            "s": int(mdp.start_state),
+            "reward_sum": 0.0,
+            "s_shadow": int(mdp.start_state),
+            "shadow_sum": 0.0,
+            **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A), strict=True)),
+            "counts": np.zeros((S, A), dtype=np.int64),
+            "scalars": np.zeros(4),
+            "work": work,
+            "phase": 0,
+            "agent_rng": agent_rng,
+            "env_rng": env_rng,
+            "elapsed": 0.0,
         }
-        self.records: dict[str, list[Any]] = {"t": [], "reward_sum": [], "shadow_sum": [],
-                                              "greedy": []}
+        self.records: dict[str, list[Any]] = {
+            "t": [],
+            "reward_sum": [],
+            "shadow_sum": [],
+            "greedy": [],
+        }
         if self.form is not None:
             self.records.update({"power_sum": [], "multiplier": [], "policy": []})
         self._compiled = False
         # zero-probability outcomes between positive ones, in any of the run's systems
-        self._gaps = any(has_gaps(m.next_prob, m.valid)
-                         for m in ([mdp] if not self.phases else [p.mdp for p in self.phases]))
+        self._gaps = any(
+            has_gaps(m.next_prob, m.valid)
+            for m in ([mdp] if not self.phases else [p.mdp for p in self.phases])
+        )
 
     @property
     def t(self) -> int:
@@ -388,12 +451,32 @@ class Run:
     def _advance(self, n: int) -> None:
         st = self.state
         mdp = self.mdp
-        loop = make_advance(self.act, self.update, mdp.exogenous is not None, self._gaps,
-                            recipe=self.recipe if _ours(self.algo) else None)
-        args = (st["t"], st["s"], st["s_shadow"], mdp.next_state, mdp.next_prob,
-                mdp.next_reward, self.valid, self.n_valid, *self.shadow, st["Q"],
-                st["table"], st["counts"], st["scalars"], self.params, st["work"],
-                st["agent_rng"], st["env_rng"])
+        loop = make_advance(
+            self.act,
+            self.update,
+            mdp.exogenous is not None,
+            self._gaps,
+            recipe=self.recipe if _ours(self.algo) else None,
+        )
+        args = (
+            st["t"],
+            st["s"],
+            st["s_shadow"],
+            mdp.next_state,
+            mdp.next_prob,
+            mdp.next_reward,
+            self.valid,
+            self.n_valid,
+            *self.shadow,
+            st["Q"],
+            st["table"],
+            st["counts"],
+            st["scalars"],
+            self.params,
+            st["work"],
+            st["agent_rng"],
+            st["env_rng"],
+        )
         if not self._compiled:
             loop(0, *args)  # compiles (zero steps change nothing): kept out of the timing
             self._compiled = True
@@ -456,8 +539,7 @@ class Run:
         if self.budget is not None and self.form is not None:  # the phase's budget and P1
             self.target = self.phase_targets[i]
             self.budget = replace(self.budget, power_budget=self.target.power_budget)
-            self.params[len(self.params) - len(BUDGET_KEYS) + E_INDEX] = \
-                self.target.power_budget
+            self.params[len(self.params) - len(BUDGET_KEYS) + E_INDEX] = self.target.power_budget
             work = self.state["work"]
             if isinstance(work[-1], np.ndarray) and work[-1].shape == (BUDGET_STATE_SIZE,):
                 work[-1][LAGRANGE] = self.target.multiplier
@@ -468,8 +550,7 @@ class Run:
             work = self.state["work"] if self.adapt is None else self.state["work"][0]
             self.algo.on_phase(work, self.mdp, self.optimal_policy)
 
-    def run(self, progress: Callable[[int], None] | None = None,
-            until: int | None = None) -> Run:
+    def run(self, progress: Callable[[int], None] | None = None, until: int | None = None) -> Run:
         """Advance to the end (or to step ``until``), calling ``progress(steps)`` per chunk."""
         stop = self.steps if until is None else min(until, self.steps)
         while self.t < stop:
@@ -481,29 +562,44 @@ class Run:
     def snapshot(self) -> dict[str, Any]:
         """Everything needed to resume: plain values and copies of arrays."""
         return {
-            "algorithm": self.algo.name, "settings": self.settings.as_dict(),
-            "steps": self.steps, "seed": self.seed, "grid": self.grid.copy(),
-            "optimal_gain": self.optimal_gain, "optimal_policy": self.optimal_policy.copy(),
+            "algorithm": self.algo.name,
+            "settings": self.settings.as_dict(),
+            "steps": self.steps,
+            "seed": self.seed,
+            "grid": self.grid.copy(),
+            "optimal_gain": self.optimal_gain,
+            "optimal_policy": self.optimal_policy.copy(),
             "budget": None if self.budget is None else self.budget.as_dict(),
             "adapt": None if self.adapt is None else self.adapt.as_dict(),
-            "phase_optima": (None if self.phases is None or len(self.phases) < 2 else
-                             [(g, p.copy()) for g, p in self.phase_optima]),
+            "phase_optima": (
+                None
+                if self.phases is None or len(self.phases) < 2
+                else [(g, p.copy()) for g, p in self.phase_optima]
+            ),
             "state": {k: _copy(v) for k, v in self.state.items()},
             "records": {k: list(v) for k, v in self.records.items()},
         }
 
     @classmethod
-    def restore(cls, mdp: TabularMDP, snap: dict[str, Any],
-                phases: Sequence[Phase] | None = None) -> Run:
+    def restore(
+        cls, mdp: TabularMDP, snap: dict[str, Any], phases: Sequence[Phase] | None = None
+    ) -> Run:
         """Rebuild a run from :meth:`snapshot` (on the same MDP, or the same phases)."""
         settings = make_settings(snap["algorithm"], **snap["settings"])
         budget, adapt = snap.get("budget"), snap.get("adapt")
         optima = snap.get("phase_optima")
-        run = cls(mdp, snap["algorithm"], settings, steps=snap["steps"], seed=snap["seed"],
-                  optimal=None if optima else (snap["optimal_gain"], snap["optimal_policy"]),
-                  budget=None if budget is None else BudgetSettings(**budget),
-                  adapt=None if adapt is None else AdaptSettings(**adapt), phases=phases,
-                  phase_optima=optima)
+        run = cls(
+            mdp,
+            snap["algorithm"],
+            settings,
+            steps=snap["steps"],
+            seed=snap["seed"],
+            optimal=None if optima else (snap["optimal_gain"], snap["optimal_policy"]),
+            budget=None if budget is None else BudgetSettings(**budget),
+            adapt=None if adapt is None else AdaptSettings(**adapt),
+            phases=phases,
+            phase_optima=optima,
+        )
         run.grid = np.asarray(snap["grid"])
         run.state = {k: _copy(v) for k, v in snap["state"].items()}
         run.records = {k: list(v) for k, v in snap["records"].items()}
@@ -521,8 +617,9 @@ class Run:
             out += gains[i] * np.clip(np.minimum(t, end) - start, 0, None)
         return out
 
-    def _phase_summaries(self, t: np.ndarray, which: np.ndarray, optimal: np.ndarray,
-                         coupled: np.ndarray) -> list[dict[str, Any]]:
+    def _phase_summaries(
+        self, t: np.ndarray, which: np.ndarray, optimal: np.ndarray, coupled: np.ndarray
+    ) -> list[dict[str, Any]]:
         """Per phase: alpha, start, steps, optimal gain and policy, recovered_after (steps
         from the phase's start until the greedy policy is the phase's optimum and stays so
         to its end; None if it never does, or the phase is not over) and the coupled regret
@@ -541,9 +638,17 @@ class Run:
             before = coupled[mine[0] - 1] if mine.size and mine[0] > 0 else 0.0
             within = float(coupled[mine[-1]] - before) if mine.size else float("nan")
             gain, policy = self.phase_optima[i]
-            out.append({"alpha": phase.alpha, "start": start, "steps": end - start,
-                        "optimal_gain": gain, "optimal_policy": policy.tolist(),
-                        "recovered_after": recovered, "coupled_regret": within})
+            out.append(
+                {
+                    "alpha": phase.alpha,
+                    "start": start,
+                    "steps": end - start,
+                    "optimal_gain": gain,
+                    "optimal_policy": policy.tolist(),
+                    "recovered_after": recovered,
+                    "coupled_regret": within,
+                }
+            )
         return out
 
     def trace(self, tol: float = 1e-9) -> Trace:
@@ -554,15 +659,21 @@ class Run:
         greedy = np.asarray(self.records["greedy"], dtype=np.int64).reshape(len(t), -1)
         staged = self.phases is not None and len(self.phases) > 1
         # the phase of each checkpoint: phase i holds the steps start_i + 1 .. start_{i+1}
-        which = (np.searchsorted(self.phase_starts, t, side="left") - 1).clip(0) if staged \
+        which = (
+            (np.searchsorted(self.phase_starts, t, side="left") - 1).clip(0)
+            if staged
             else np.zeros(len(t), dtype=np.int64)
+        )
         mdps = self.phase_mdps if staged else [self.mdp]
         keys = [mdp_key(m) for m in mdps]
         gains = np.empty(len(t))
         for i, pol in enumerate(greedy):
             gains[i] = EXACT.figures(mdps[which[i]], keys[which[i]], pol)[0]
-        best = (np.array([g for g, _ in self.phase_optima])[which] if staged
-                else np.full(len(t), self.optimal_gain))
+        best = (
+            np.array([g for g, _ in self.phase_optima])[which]
+            if staged
+            else np.full(len(t), self.optimal_gain)
+        )
         elapsed = self.state["elapsed"]
         extra: dict[str, Any] = {}
         if self.form is not None:
@@ -573,28 +684,35 @@ class Run:
             # Since the phase began (the run, without phases): reward = -(delay + lambda*
             # power), so the delay sum follows from the two sums.
             start = self.phase_starts[which] if staged else np.zeros(len(t), dtype=np.int64)
-            at = {0: (0.0, 0.0), **{int(x): (float(r), float(p))
-                                    for x, r, p in zip(t, sums, power, strict=True)}}
+            at = {
+                0: (0.0, 0.0),
+                **{int(x): (float(r), float(p)) for x, r, p in zip(t, sums, power, strict=True)},
+            }
             r0 = np.array([at[int(x)][0] for x in start])
             p0 = np.array([at[int(x)][1] for x in start])
             span = np.maximum(t - start, 1)
             delay = (-(sums - r0) - lam * (power - p0)) / span
             pd_, pp_ = np.empty(len(t)), np.empty(len(t))
             for i, pol in enumerate(self.records["policy"]):
-                _, pd_[i], pp_[i] = EXACT.figures(mdps[which[i]], keys[which[i]],
-                                                  np.asarray(pol))
+                _, pd_[i], pp_[i] = EXACT.figures(mdps[which[i]], keys[which[i]], np.asarray(pol))
                 if self.form.randomised:
                     gains[i] = -(pd_[i] + lam[i] * pp_[i])
             first = targets[0]
-            extra = {"budget": {**self.budget.as_dict(), **first.to_dict(),
-                                "power_budget": first.power_budget},
-                     "delay": delay, "power": (power - p0) / span,
-                     "multiplier": np.asarray(self.records["multiplier"], dtype=float),
-                     "policy_delay": pd_, "policy_power": pp_}
+            extra = {
+                "budget": {
+                    **self.budget.as_dict(),
+                    **first.to_dict(),
+                    "power_budget": first.power_budget,
+                },
+                "delay": delay,
+                "power": (power - p0) / span,
+                "multiplier": np.asarray(self.records["multiplier"], dtype=float),
+                "policy_delay": pd_,
+                "policy_power": pp_,
+            }
             if staged:
                 extra["optimal_delay_at"] = np.array([tg.delay for tg in targets])[which]
-                extra["power_budget_at"] = np.array([tg.power_budget
-                                                     for tg in targets])[which]
+                extra["power_budget_at"] = np.array([tg.power_budget for tg in targets])[which]
         optimal = gains >= best - tol * (1.0 + np.abs(best))
         converged_at = None
         if len(t) and optimal[-1]:
@@ -613,21 +731,32 @@ class Run:
                     summary.update(tg.to_dict())
                     if last.size:
                         j = last[-1]
-                        summary.update({
-                            "delay": float(extra["delay"][j]),
-                            "power": float(extra["power"][j]),
-                            "delay_excess": float(extra["delay"][j] / tg.delay - 1.0),
-                            "power_excess": float(extra["power"][j] / tg.power_budget - 1.0),
-                            "multiplier": float(extra["multiplier"][j])})
+                        summary.update(
+                            {
+                                "delay": float(extra["delay"][j]),
+                                "power": float(extra["power"][j]),
+                                "delay_excess": float(extra["delay"][j] / tg.delay - 1.0),
+                                "power_excess": float(extra["power"][j] / tg.power_budget - 1.0),
+                                "multiplier": float(extra["multiplier"][j]),
+                            }
+                        )
         return Trace(
-            algorithm=self.algo.name, settings=self.settings.as_dict(), seed=self.seed,
-            steps=self.steps, t=t, average_reward=sums / np.maximum(t, 1),
-            regret=expected - sums, coupled_regret=coupled, greedy=greedy,
+            algorithm=self.algo.name,
+            settings=self.settings.as_dict(),
+            seed=self.seed,
+            steps=self.steps,
+            t=t,
+            average_reward=sums / np.maximum(t, 1),
+            regret=expected - sums,
+            coupled_regret=coupled,
+            greedy=greedy,
             greedy_gain=gains,
-            optimal_gain=self.optimal_gain, optimal_policy=self.optimal_policy,
+            optimal_gain=self.optimal_gain,
+            optimal_policy=self.optimal_policy,
             converged_at=converged_at,
             steps_per_second=self.t / elapsed if elapsed > 0 else float("nan"),
-            Q=self.state["Q"].copy(), **extra,
+            Q=self.state["Q"].copy(),
+            **extra,
         )
 
 
@@ -650,12 +779,12 @@ class PolicyFigures:
 
     def __init__(self, max_bytes: int = 64 << 20) -> None:
         self.max_bytes = max_bytes
-        self.entries: OrderedDict[tuple[bytes, bytes], tuple[float, float, float]] = \
-            OrderedDict()
+        self.entries: OrderedDict[tuple[bytes, bytes], tuple[float, float, float]] = OrderedDict()
         self.bytes = 0
 
-    def figures(self, mdp: TabularMDP, key: bytes, policy: np.ndarray
-                ) -> tuple[float, float, float]:
+    def figures(
+        self, mdp: TabularMDP, key: bytes, policy: np.ndarray
+    ) -> tuple[float, float, float]:
         arr = np.ascontiguousarray(policy)  # (S,) actions or (S, A) probabilities
         entry = (key, f"{arr.dtype.str}{arr.shape}".encode() + arr.tobytes())
         found = self.entries.get(entry)
@@ -674,9 +803,16 @@ class PolicyFigures:
 EXACT = PolicyFigures()
 
 
-def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | None = None, *,
-        steps: int, seed: int = 0, checkpoints_per_decade: int = 20,
-        progress: Callable[[int], None] | None = None) -> Trace:
+def run(
+    mdp: TabularMDP,
+    algorithm: str = "qgreedyucb",
+    settings: Settings | None = None,
+    *,
+    steps: int,
+    seed: int = 0,
+    checkpoints_per_decade: int = 20,
+    progress: Callable[[int], None] | None = None,
+) -> Trace:
     """Run one learner for ``steps`` slots and return its :class:`Trace`.
 
     Example:
@@ -685,17 +821,32 @@ def run(mdp: TabularMDP, algorithm: str = "qgreedyucb", settings: Settings | Non
         >>> int(trace.t[-1])
         10000
     """
-    r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
-            checkpoints_per_decade=checkpoints_per_decade)
+    r = Run(
+        mdp,
+        algorithm,
+        settings,
+        steps=steps,
+        seed=seed,
+        checkpoints_per_decade=checkpoints_per_decade,
+    )
     return r.run(progress).trace()
 
 
 # --- many seeds on many cores -------------------------------------------------------------
 
+
 def _one(args: tuple[Any, ...]) -> Trace:
     mdp, algorithm, settings, steps, seed, per_decade, optimal, extra = args
-    r = Run(mdp, algorithm, settings, steps=steps, seed=seed,
-            checkpoints_per_decade=per_decade, optimal=optimal, **extra)
+    r = Run(
+        mdp,
+        algorithm,
+        settings,
+        steps=steps,
+        seed=seed,
+        checkpoints_per_decade=per_decade,
+        optimal=optimal,
+        **extra,
+    )
     return r.run(tick).trace()
 
 
@@ -703,8 +854,10 @@ def _ours(algo: Algorithm) -> bool:
     """Whether a learner's kernels are the toolkit's own (``qgreedyucb.learn``): only those
     loops are cached on disk, whose key is a digest of that code; a learner defined
     elsewhere is compiled in memory, so an edit to it is never hidden by a cached loop."""
-    return all(getattr(getattr(f, "py_func", f), "__module__", "").startswith(
-        "qgreedyucb.learn.") for f in (algo.act, algo.update))
+    return all(
+        getattr(getattr(f, "py_func", f), "__module__", "").startswith("qgreedyucb.learn.")
+        for f in (algo.act, algo.update)
+    )
 
 
 def recipe_kernels(recipe: tuple[Any, ...]) -> tuple[Any, Any]:
@@ -729,17 +882,30 @@ def warm_up(algorithm: str, budget: bool = False, adapt: bool = False) -> None:
     from ..system import QueueSystem
 
     mdp = QueueSystem(3, 1, 1, 0.5).mdp()
-    Run(mdp, algorithm, steps=2, optimal=(0.0, np.zeros(4, dtype=np.int64)),
+    Run(
+        mdp,
+        algorithm,
+        steps=2,
+        optimal=(0.0, np.zeros(4, dtype=np.int64)),
         budget=BudgetSettings(power_budget=1.0) if budget else None,
-        adapt=AdaptSettings(adapt="restart") if adapt else None).run()
+        adapt=AdaptSettings(adapt="restart") if adapt else None,
+    ).run()
 
 
-def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None, *,
-              steps: int, seeds: Sequence[int], workers: int | None = None,
-              checkpoints_per_decade: int = 20,
-              progress: Callable[[int], None] | None = None,
-              budget: BudgetSettings | None = None, adapt: AdaptSettings | None = None,
-              phases: Sequence[Phase] | None = None) -> list[Trace]:
+def run_seeds(
+    mdp: TabularMDP,
+    algorithm: str,
+    settings: Settings | None = None,
+    *,
+    steps: int,
+    seeds: Sequence[int],
+    workers: int | None = None,
+    checkpoints_per_decade: int = 20,
+    progress: Callable[[int], None] | None = None,
+    budget: BudgetSettings | None = None,
+    adapt: AdaptSettings | None = None,
+    phases: Sequence[Phase] | None = None,
+) -> list[Trace]:
     """Run one learner from several seeds, in parallel over ``workers`` processes
     (``budget``: its constrained form under that power budget; ``adapt``: its adaptive
     form; ``phases``: traffic in phases, ``mdp`` their first; see :class:`Run`).
@@ -760,13 +926,23 @@ def run_seeds(mdp: TabularMDP, algorithm: str, settings: Settings | None = None,
     if phases is not None:
         extra["phases"] = list(phases)
         if budget is None:  # under a budget each run solves its phases' Lagrangian systems
-            extra["phase_optima"] = [(s.gain, s.greedy) for s in
-                                     (policy_iteration(p.mdp) for p in phases)]
-    Run(mdp, algorithm, settings, steps=steps, optimal=optimal,
-        **extra)  # refuse bad input up front
-    tasks = [(mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal, extra)
-             for s in seeds]
-    results = dict(map_unordered(
-        _one, tasks, workers=workers, progress=progress,
-        warm=lambda: warm_up(algorithm, budget is not None, adapt is not None)))
+            extra["phase_optima"] = [
+                (s.gain, s.greedy) for s in (policy_iteration(p.mdp) for p in phases)
+            ]
+    Run(
+        mdp, algorithm, settings, steps=steps, optimal=optimal, **extra
+    )  # refuse bad input up front
+    tasks = [
+        (mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal, extra)
+        for s in seeds
+    ]
+    results = dict(
+        map_unordered(
+            _one,
+            tasks,
+            workers=workers,
+            progress=progress,
+            warm=lambda: warm_up(algorithm, budget is not None, adapt is not None),
+        )
+    )
     return [results[i] for i in range(len(tasks))]

@@ -37,8 +37,11 @@ class UCRL2Settings(Settings):
     """Settings of UCRL2."""
 
     delta: float = setting(0.05, "confidence parameter of the model set, in (0, 1)")
-    reward_range: float = setting(0.0, "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "
-                                       "0 for the system's largest per-slot cost")
+    reward_range: float = setting(
+        0.0,
+        "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "
+        "0 for the system's largest per-slot cost",
+    )
 
     def validate(self) -> None:
         check_unit("delta", self.delta, open_low=True, open_high=True)
@@ -48,16 +51,22 @@ class UCRL2Settings(Settings):
 DELTA, REWARD_RANGE = UCRL2Settings.index("delta", "reward_range")
 
 
-def workspace(settings: UCRL2Settings, mdp: TabularMDP, optimal_policy: np.ndarray
-              ) -> tuple[np.ndarray, ...]:
+def workspace(
+    settings: UCRL2Settings, mdp: TabularMDP, optimal_policy: np.ndarray
+) -> tuple[np.ndarray, ...]:
     return pl.model_workspace(mdp, pl.reward_scale(settings.reward_range, mdp))
 
 
 @njit(inline="always")
 def plan(t_k, valid, n_valid, params, work):
     """Extended value iteration on the confidence set at the start of episode ``t_k``."""
-    seen, reward_sum, prob, reward, radius = (work[pl.SEEN], work[pl.REWARD_SUM], work[pl.PROB],
-                                              work[pl.REWARD], work[pl.RADIUS])
+    seen, reward_sum, prob, reward, radius = (
+        work[pl.SEEN],
+        work[pl.REWARD_SUM],
+        work[pl.PROB],
+        work[pl.REWARD],
+        work[pl.RADIUS],
+    )
     S, A, _ = seen.shape
     delta = params[DELTA]
     log_r = math.log(2.0 * S * A * t_k / delta)
@@ -77,8 +86,9 @@ def plan(t_k, valid, n_valid, params, work):
 
 
 @njit(inline="always")
-def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params,
-           work, rng):
+def update(
+    s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
+):
     counts[ix(s), ix(a)] += 1
     pl.observe(s, a, r, s_next, work)
     episode = work[pl.EPISODE]
@@ -90,5 +100,12 @@ def update(s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_vali
                 episode[x, y] = 0.0
 
 
-ALGORITHM = Algorithm("ucrl2", UCRL2Settings, pl.model_act, update, CITATION,
-                      make_workspace=workspace, policy=pl.model_policy)
+ALGORITHM = Algorithm(
+    "ucrl2",
+    UCRL2Settings,
+    pl.model_act,
+    update,
+    CITATION,
+    make_workspace=workspace,
+    policy=pl.model_policy,
+)

@@ -30,8 +30,9 @@ def close(value: float, target: float, rel: float = RELATIVE) -> bool:
     return bool(abs(value - target) <= rel * max(1.0, abs(target)))
 
 
-def improvable(mdp: TabularMDP, policy: np.ndarray, bias: np.ndarray,
-               tol: float = IMPROVEMENT) -> np.ndarray:
+def improvable(
+    mdp: TabularMDP, policy: np.ndarray, bias: np.ndarray, tol: float = IMPROVEMENT
+) -> np.ndarray:
     """States where policy iteration's improvement step, on ``bias``, finds an action better
     than ``policy`` ((S, A) probabilities) by more than ``tol`` (relative): (n,) int."""
     q = np.where(mdp.valid, mdp.reward + mdp.expected(bias), -np.inf)
@@ -43,18 +44,20 @@ def improvable(mdp: TabularMDP, policy: np.ndarray, bias: np.ndarray,
 def check_p2(mdp: TabularMDP, sol: Solution, objective: float, rel: float = RELATIVE) -> str:
     """Why ``sol`` is not P2's answer with optimal gain ``objective``, or "" when it is."""
     if not close(sol.gain, objective, rel):
-        return (f"the policy's exact gain {sol.gain!r} is not the solver's objective "
-                f"{objective!r}")
+        return f"the policy's exact gain {sol.gain!r} is not the solver's objective {objective!r}"
     if sol.bias is not None:
         better = improvable(mdp, sol.policy, sol.bias)
         if better.size:
-            return (f"policy iteration's improvement step finds a better action in "
-                    f"{better.size} states (first: {int(better[0])})")
+            return (
+                f"policy iteration's improvement step finds a better action in "
+                f"{better.size} states (first: {int(better[0])})"
+            )
     return ""
 
 
-def check_p1(sol: Solution, power_budget: float, objective: float, rel: float = RELATIVE,
-             slope: float = 0.0) -> str:
+def check_p1(
+    sol: Solution, power_budget: float, objective: float, rel: float = RELATIVE, slope: float = 0.0
+) -> str:
     """Why ``sol`` is not P1's answer at ``power_budget`` with least cost ``objective``, or
     "" when it is.
 
@@ -66,6 +69,8 @@ def check_p1(sol: Solution, power_budget: float, objective: float, rel: float = 
         return f"the policy's exact power {sol.power!r} is over the budget {power_budget!r}"
     allowed = rel * max(1.0, abs(objective)) + abs(slope) * POWER_ROUNDING * abs(sol.power)
     if abs(sol.cost - objective) > allowed:
-        return (f"the policy's exact delay (with the drop cost) {sol.cost!r} is not the "
-                f"solver's objective {objective!r}")
+        return (
+            f"the policy's exact delay (with the drop cost) {sol.cost!r} is not the "
+            f"solver's objective {objective!r}"
+        )
     return ""

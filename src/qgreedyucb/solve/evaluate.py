@@ -135,8 +135,9 @@ def poisson_matrix(P: sp.csr_matrix, reference: int) -> sp.csc_matrix:
     keep = coo.col != reference
     rows = np.concatenate([np.arange(n), coo.row[keep], np.arange(n)])
     cols = np.concatenate([np.arange(n), coo.col[keep], np.full(n, reference)])
-    vals = np.concatenate([np.where(np.arange(n) == reference, 0.0, 1.0), -coo.data[keep],
-                           np.ones(n)])
+    vals = np.concatenate(
+        [np.where(np.arange(n) == reference, 0.0, 1.0), -coo.data[keep], np.ones(n)]
+    )
     return sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
 
 
@@ -182,13 +183,20 @@ def evaluate(
     pi = mdp.policy_matrix(policy)
     # a deterministic policy's matrix is built from its own pairs (the same matrix, faster)
     P = mdp.transition_matrix(policy if np.ndim(policy) == 1 else pi)
-    return evaluated(mdp, pi, P, None, reference=reference, method=method, bias=bias,
-                     **fields)
+    return evaluated(mdp, pi, P, None, reference=reference, method=method, bias=bias, **fields)
 
 
-def evaluated(mdp: TabularMDP, pi: np.ndarray, P: sp.csr_matrix,
-              known_bias: np.ndarray | None, *, reference: int, method: str,
-              bias: bool = True, **fields: object) -> Solution:
+def evaluated(
+    mdp: TabularMDP,
+    pi: np.ndarray,
+    P: sp.csr_matrix,
+    known_bias: np.ndarray | None,
+    *,
+    reference: int,
+    method: str,
+    bias: bool = True,
+    **fields: object,
+) -> Solution:
     """:func:`evaluate` of the (S, A) policy ``pi`` whose transition matrix ``P`` the caller
     has built (and, with ``known_bias``, whose unichain bias at ``reference`` it has solved:
     policy iteration's last evaluation), so neither is computed again."""

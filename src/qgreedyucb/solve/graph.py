@@ -27,8 +27,9 @@ class NotCommunicating(Exception):
     """Some state cannot reach the target set under any policy."""
 
 
-def route_to(mdp: TabularMDP, policy: np.ndarray, target: np.ndarray, *, strict: bool = True
-             ) -> np.ndarray:
+def route_to(
+    mdp: TabularMDP, policy: np.ndarray, target: np.ndarray, *, strict: bool = True
+) -> np.ndarray:
     """Keep ``policy`` on ``target`` states and send every other state towards them.
 
     States outside ``target`` get, layer by layer, an action with a successor already routed,

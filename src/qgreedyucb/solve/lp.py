@@ -63,13 +63,26 @@ def _balance(mdp: TabularMDP) -> tuple[np.ndarray, sp.csr_matrix, np.ndarray]:
     return pairs, A, b
 
 
-def _solve(c: np.ndarray, A_eq: sp.csr_matrix, b_eq: np.ndarray,
-           A_ub: np.ndarray | None = None, b_ub: np.ndarray | None = None) -> OptimizeResult:
+def _solve(
+    c: np.ndarray,
+    A_eq: sp.csr_matrix,
+    b_eq: np.ndarray,
+    A_ub: np.ndarray | None = None,
+    b_ub: np.ndarray | None = None,
+) -> OptimizeResult:
     """HiGHS, retrying other HiGHS methods on a solve error (seen near infeasibility); the
     last method's result when none succeeds."""
     for method in _METHODS:
-        res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=(0, None),
-                      method=method, options=_TOLERANCES)
+        res = linprog(
+            c,
+            A_ub=A_ub,
+            b_ub=b_ub,
+            A_eq=A_eq,
+            b_eq=b_eq,
+            bounds=(0, None),
+            method=method,
+            options=_TOLERANCES,
+        )
         if res.status in (0, 2):  # solved, or proven infeasible
             break
     return res
@@ -84,8 +97,9 @@ def _solve(c: np.ndarray, A_eq: sp.csr_matrix, b_eq: np.ndarray,
 RESOLVED = 1e-9
 
 
-def _policy_from_occupation(mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray
-                            ) -> tuple[np.ndarray, np.ndarray]:
+def _policy_from_occupation(
+    mdp: TabularMDP, pairs: np.ndarray, x: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Policy (S, A) of an occupation measure, and the (S,) mask of its resolved states.
 
     Pairs of frequency above :data:`RESOLVED` give the policy of their states. Every other
@@ -181,8 +195,7 @@ class OccupationAnswer:
     message: str
 
 
-def occupation_program(mdp: TabularMDP, *, power_budget: float | None = None
-                       ) -> OccupationAnswer:
+def occupation_program(mdp: TabularMDP, *, power_budget: float | None = None) -> OccupationAnswer:
     """Solve P2 (``power_budget=None``) or P1 (least delay with power <= budget) as an LP.
 
     The answer is not checked: :func:`qgreedyucb.solve.linear_program` checks it and sets it
@@ -208,17 +221,28 @@ def occupation_program(mdp: TabularMDP, *, power_budget: float | None = None
                 f"power_budget={power_budget!r}: infeasible; the least achievable average "
                 f"power of this system is {floor:.10g}, allowed: power_budget >= "
                 f"{floor:.10g} (budgets within {BUDGET_TOLERANCE:g} of it, relative, count "
-                "as the least power)")
+                "as the least power)"
+            )
         budget = max(budget, floor)
-        res = _solve(_delay_cost(mdp)[s, a], A_eq, b_eq,
-                     A_ub=mdp.power[s, a][None, :], b_ub=np.array([budget]))
+        res = _solve(
+            _delay_cost(mdp)[s, a],
+            A_eq,
+            b_eq,
+            A_ub=mdp.power[s, a][None, :],
+            b_ub=np.array([budget]),
+        )
         if res.status == 0:
             multiplier = max(0.0, -float(res.ineqlin.marginals[0]))
     if res.status != 0:
         raise LinearProgramFailed(f"linear program failed: {res.message}")
     policy, resolved = _policy_from_occupation(mdp, pairs, np.asarray(res.x))
     objective = float(res.fun)
-    return OccupationAnswer(policy=policy, objective=-objective if budget is None else objective,
-                            resolved=resolved, multiplier=multiplier, budget=budget,
-                            iterations=int(getattr(res, "nit", 0)),
-                            message=f"HiGHS: {res.message}")
+    return OccupationAnswer(
+        policy=policy,
+        objective=-objective if budget is None else objective,
+        resolved=resolved,
+        multiplier=multiplier,
+        budget=budget,
+        iterations=int(getattr(res, "nit", 0)),
+        message=f"HiGHS: {res.message}",
+    )

@@ -32,14 +32,20 @@ def _not_communicating(mdp: TabularMDP, policy: np.ndarray, reference: int) -> S
     except LinearProgramFailed as failed:
         message += f", which failed ({failed}); the answer is the last policy, not optimal"
         warnings.warn(message, QGreedyUCBWarning, stacklevel=3)
-        return evaluate(mdp, policy, reference=reference, method="pi", converged=False,
-                        message=message)
-    sol = evaluate(mdp, answer.policy, reference=reference, method="pi",
-                   iterations=answer.iterations, message=f"{message}. {answer.message}")
+        return evaluate(
+            mdp, policy, reference=reference, method="pi", converged=False, message=message
+        )
+    sol = evaluate(
+        mdp,
+        answer.policy,
+        reference=reference,
+        method="pi",
+        iterations=answer.iterations,
+        message=f"{message}. {answer.message}",
+    )
     if close(sol.gain, answer.objective):
         return sol
-    message += (f": its policy's exact gain {sol.gain!r} is not its objective "
-                f"{answer.objective!r}")
+    message += f": its policy's exact gain {sol.gain!r} is not its objective {answer.objective!r}"
     warnings.warn(message, QGreedyUCBWarning, stacklevel=3)
     return replace(sol, converged=False, message=message)
 
@@ -83,8 +89,10 @@ def policy_iteration(
         P = mdp.transition_matrix(policy)
         if len(closed_classes(P)) > 1:
             structure = chain_structure(P)
-            gains = [float(pi_k @ mdp.reward[cls, policy[cls]])
-                     for cls, pi_k in zip(structure.classes, structure.stationary, strict=True)]
+            gains = [
+                float(pi_k @ mdp.reward[cls, policy[cls]])
+                for cls, pi_k in zip(structure.classes, structure.stationary, strict=True)
+            ]
             best = structure.classes[int(np.argmax(gains))]
             try:
                 policy = route_to(mdp, policy, best)
@@ -104,12 +112,25 @@ def policy_iteration(
         policy = np.where(improve, q.argmax(axis=1), policy)
     message = f"policy iteration: {iterations} iterations"
     if converged:  # the policy of the last evaluation: its matrix and bias are known
-        return evaluated(mdp, mdp.policy_matrix(policy), P, bias, reference=reference,
-                         method="pi", converged=converged, iterations=iterations,
-                         message=message)
+        return evaluated(
+            mdp,
+            mdp.policy_matrix(policy),
+            P,
+            bias,
+            reference=reference,
+            method="pi",
+            converged=converged,
+            iterations=iterations,
+            message=message,
+        )
     message += f"; stopped at max_iter={max_iter} before the policy was stable"
     warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
     return evaluate(
-        mdp, policy, reference=reference, method="pi", converged=converged,
-        iterations=iterations, message=message,
+        mdp,
+        policy,
+        reference=reference,
+        method="pi",
+        converged=converged,
+        iterations=iterations,
+        message=message,
     )

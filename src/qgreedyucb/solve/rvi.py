@@ -64,8 +64,15 @@ def relative_value_iteration(
     if not converged:
         message += f"; stopped at max_iter={max_iter} before the span fell below tol"
         warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
-    sol = evaluate(mdp, policy, reference=reference, method="rvi", converged=converged,
-                   iterations=iterations, message=message)
+    sol = evaluate(
+        mdp,
+        policy,
+        reference=reference,
+        method="rvi",
+        converged=converged,
+        iterations=iterations,
+        message=message,
+    )
     if not converged:
         return sol
     # checked as every answer: the exact gain in the bracket, no improving action

@@ -35,8 +35,7 @@ METHODS: tuple[str, ...] = ("pi", "rvi", "lp")
 LOOSE = 1e-6
 
 
-def solve(mdp: TabularMDP, *, method: str = "pi", power_budget: float | None = None
-          ) -> Solution:
+def solve(mdp: TabularMDP, *, method: str = "pi", power_budget: float | None = None) -> Solution:
     """Solve P2 with ``method`` or, given ``power_budget``, P1 (by the LP, checked).
 
     Raises:
@@ -54,7 +53,10 @@ def solve(mdp: TabularMDP, *, method: str = "pi", power_budget: float | None = N
 
 
 def linear_program(
-    mdp: TabularMDP, *, power_budget: float | None = None, reference: int = 0,
+    mdp: TabularMDP,
+    *,
+    power_budget: float | None = None,
+    reference: int = 0,
     exact_budget: bool = True,
 ) -> Solution:
     """Solve P2 (``power_budget=None``) or P1 (least delay with power <= budget) by the
@@ -86,17 +88,20 @@ def linear_program(
         answer, reason = None, str(failed)
     if power_budget is None:
         return _p2(mdp, answer, reason if answer is None else "", reference)
-    return _p1(mdp, answer, reason if answer is None else "", float(power_budget), reference,
-               exact_budget)
+    return _p1(
+        mdp, answer, reason if answer is None else "", float(power_budget), reference, exact_budget
+    )
 
 
 def _set_aside(reason: str, instead: str) -> None:
-    warnings.warn(f"linear program set aside ({reason}); answered by {instead}",
-                  QGreedyUCBWarning, stacklevel=4)
+    warnings.warn(
+        f"linear program set aside ({reason}); answered by {instead}",
+        QGreedyUCBWarning,
+        stacklevel=4,
+    )
 
 
-def _p2(mdp: TabularMDP, answer: OccupationAnswer | None, failed: str, reference: int
-        ) -> Solution:
+def _p2(mdp: TabularMDP, answer: OccupationAnswer | None, failed: str, reference: int) -> Solution:
     """The LP's P2 answer completed by policy iteration from its policy (the states it leaves
     open get their optimal actions; a right answer takes one or two improvement steps), and
     checked: the completed policy's gain must be the LP's objective."""
@@ -109,12 +114,19 @@ def _p2(mdp: TabularMDP, answer: OccupationAnswer | None, failed: str, reference
     if reason:
         _set_aside(reason, "policy iteration")
         return sol
-    return replace(sol, method="lp", message=f"{answer.message}; completed and checked by "
-                                             f"{sol.message}")
+    return replace(
+        sol, method="lp", message=f"{answer.message}; completed and checked by {sol.message}"
+    )
 
 
-def _p1(mdp: TabularMDP, answer: OccupationAnswer | None, failed: str, budget: float,
-        reference: int, exact_budget: bool) -> Solution:
+def _p1(
+    mdp: TabularMDP,
+    answer: OccupationAnswer | None,
+    failed: str,
+    budget: float,
+    reference: int,
+    exact_budget: bool,
+) -> Solution:
     """The LP's P1 answer with its unresolved states completed, checked; else the curve's."""
     reason = failed
     if answer is not None:
@@ -122,11 +134,22 @@ def _p1(mdp: TabularMDP, answer: OccupationAnswer | None, failed: str, budget: f
         assert answer.budget is not None
         if exact_budget and answer.multiplier:
             policy = meet_budget(mdp, policy, answer.budget)
-        sol = evaluate(mdp, policy, reference=reference, method="lp",
-                       multiplier=answer.multiplier, iterations=answer.iterations,
-                       message=answer.message)
-        reason = check_p1(sol, answer.budget, answer.objective,
-                          RELATIVE if exact_budget else LOOSE, slope=answer.multiplier or 0.0)
+        sol = evaluate(
+            mdp,
+            policy,
+            reference=reference,
+            method="lp",
+            multiplier=answer.multiplier,
+            iterations=answer.iterations,
+            message=answer.message,
+        )
+        reason = check_p1(
+            sol,
+            answer.budget,
+            answer.objective,
+            RELATIVE if exact_budget else LOOSE,
+            slope=answer.multiplier or 0.0,
+        )
         if not reason:
             return sol
         budget = answer.budget
@@ -148,10 +171,18 @@ def _complete(mdp: TabularMDP, answer: OccupationAnswer) -> np.ndarray:
     lowest = (policy > 0).argmax(axis=1)
     keep = np.where(open_[:, None], mdp.valid, False)
     keep[rows[~open_], lowest[~open_]] = True
-    fixed = TabularMDP(valid=keep, next_state=mdp.next_state, next_prob=mdp.next_prob,
-                       delay=mdp.delay, power=mdp.power, drops=mdp.drops,
-                       lam=answer.multiplier, drop_penalty=mdp.drop_penalty,
-                       start_state=mdp.start_state, name=mdp.name)
+    fixed = TabularMDP(
+        valid=keep,
+        next_state=mdp.next_state,
+        next_prob=mdp.next_prob,
+        delay=mdp.delay,
+        power=mdp.power,
+        drops=mdp.drops,
+        lam=answer.multiplier,
+        drop_penalty=mdp.drop_penalty,
+        start_state=mdp.start_state,
+        name=mdp.name,
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", QGreedyUCBWarning)  # the check below judges it
         done = policy_iteration(fixed, initial=lowest)

@@ -66,9 +66,14 @@ def _lines(system: Any) -> tuple[np.ndarray, np.ndarray]:
     return by_queue, by_gain
 
 
-def policy_structure(system: Any, mdp: TabularMDP | None = None,
-                     policy: np.ndarray | None = None, lam: float | None = None,
-                     tol: float = 1e-9, solution: Solution | None = None) -> dict[str, Any]:
+def policy_structure(
+    system: Any,
+    mdp: TabularMDP | None = None,
+    policy: np.ndarray | None = None,
+    lam: float | None = None,
+    tol: float = 1e-9,
+    solution: Solution | None = None,
+) -> dict[str, Any]:
     """Monotonicity of the optimal policy of ``system`` (a :class:`QueueSystem`).
 
     Args:
@@ -88,8 +93,9 @@ def policy_structure(system: Any, mdp: TabularMDP | None = None,
     """
     mdp = system.mdp() if mdp is None else mdp
     model = mdp if lam is None else mdp.with_weights(lam)
-    sol = solution if solution is not None and solution.bias is not None \
-        else policy_iteration(model)
+    sol = (
+        solution if solution is not None and solution.bias is not None else policy_iteration(model)
+    )
     sets = optimal_action_sets(model, np.asarray(sol.bias), tol)
     reach = reachable_states(mdp)
     chosen = np.asarray(sol.greedy if policy is None else policy, dtype=np.int64)
@@ -97,8 +103,12 @@ def policy_structure(system: Any, mdp: TabularMDP | None = None,
     q_of, h_of, z_of = system.state_parts(np.arange(mdp.n_states))
 
     def where(s: int) -> dict[str, Any]:
-        return {"queue": int(q_of[s]), "channel": int(h_of[s]), "arrival_state": int(z_of[s]),
-                "optimal_actions": np.flatnonzero(sets[s]).tolist()}
+        return {
+            "queue": int(q_of[s]),
+            "channel": int(h_of[s]),
+            "arrival_state": int(z_of[s]),
+            "optimal_actions": np.flatnonzero(sets[s]).tolist(),
+        }
 
     def check(lines: np.ndarray, along: str) -> dict[str, Any]:
         flat = lines.reshape(-1, lines.shape[-1])
@@ -109,32 +119,48 @@ def policy_structure(system: Any, mdp: TabularMDP | None = None,
             stuck = _walk(sets[line], reach[line])
             if stuck >= 0 and counter is None:
                 before = [int(s) for s in line[:stuck] if reach[s]]
-                counter = {"at": where(int(line[stuck])),
-                           "before": where(before[-1]) if before else None, "along": along}
-        return {"policy": follows, "some_optimal_policy": counter is None,
-                "counterexample": counter}
+                counter = {
+                    "at": where(int(line[stuck])),
+                    "before": where(before[-1]) if before else None,
+                    "along": along,
+                }
+        return {
+            "policy": follows,
+            "some_optimal_policy": counter is None,
+            "counterexample": counter,
+        }
 
     gains = np.asarray(system.gains)
     gain_result = check(by_gain, "gain")
     if len(set(gains.tolist())) < len(gains):
         gain_result["note"] = "channel states of equal gain are taken in their index order"
-    return {"monotone_in_queue": check(by_queue, "queue"), "monotone_in_gain": gain_result,
-            "reachable_states": int(reach.sum()), "tolerance": tol}
+    return {
+        "monotone_in_queue": check(by_queue, "queue"),
+        "monotone_in_gain": gain_result,
+        "reachable_states": int(reach.sum()),
+        "tolerance": tol,
+    }
 
 
 def structure_text(structure: dict[str, Any]) -> str:
     """Two lines for the terminal."""
     out = []
-    for key, what in (("monotone_in_queue", "in the queue length"),
-                      ("monotone_in_gain", "in the channel gain")):
+    for key, what in (
+        ("monotone_in_queue", "in the queue length"),
+        ("monotone_in_gain", "in the channel gain"),
+    ):
         part = structure[key]
-        text = f"monotone {what}: this policy {'yes' if part['policy'] else 'no'}, some " \
-               f"optimal policy {'yes' if part['some_optimal_policy'] else 'no'}"
+        text = (
+            f"monotone {what}: this policy {'yes' if part['policy'] else 'no'}, some "
+            f"optimal policy {'yes' if part['some_optimal_policy'] else 'no'}"
+        )
         c = part["counterexample"]
         if c is not None:
             at = c["at"]
-            text += (f" (stuck at q={at['queue']}, h={at['channel']}, z={at['arrival_state']}:"
-                     f" optimal actions {at['optimal_actions']}")
+            text += (
+                f" (stuck at q={at['queue']}, h={at['channel']}, z={at['arrival_state']}:"
+                f" optimal actions {at['optimal_actions']}"
+            )
             if c["before"] is not None:
                 text += f", before it {c['before']['optimal_actions']}"
             text += ")"

@@ -60,12 +60,16 @@ class ThresholdPoint:
 
     @classmethod
     def of(cls, sol: Solution) -> ThresholdPoint:
-        return cls(sol.power, sol.delay, sol.drops, sol.cost,
-                   tuple(int(a) for a in sol.greedy))
+        return cls(sol.power, sol.delay, sol.drops, sol.cost, tuple(int(a) for a in sol.greedy))
 
     def to_dict(self) -> dict[str, object]:
-        return {"power": self.power, "delay": self.delay, "drops": self.drops,
-                "cost": self.cost, "policy": list(self.policy)}
+        return {
+            "power": self.power,
+            "delay": self.delay,
+            "drops": self.drops,
+            "cost": self.cost,
+            "policy": list(self.policy),
+        }
 
 
 @dataclass(frozen=True)
@@ -81,12 +85,16 @@ class Vertex(ThresholdPoint):
     lam_max: float = math.inf
 
     def to_dict(self) -> dict[str, object]:
-        return {**super().to_dict(), "lam_min": self.lam_min,
-                "lam_max": None if math.isinf(self.lam_max) else self.lam_max}
+        return {
+            **super().to_dict(),
+            "lam_min": self.lam_min,
+            "lam_max": None if math.isinf(self.lam_max) else self.lam_max,
+        }
 
 
-def _solve_at(mdp: TabularMDP, lam: float, delay_weight: float = 1.0,
-              initial: tuple[int, ...] | None = None) -> Solution:
+def _solve_at(
+    mdp: TabularMDP, lam: float, delay_weight: float = 1.0, initial: tuple[int, ...] | None = None
+) -> Solution:
     start = None if initial is None else np.asarray(initial, dtype=np.int64)
     return policy_iteration(mdp.with_weights(lam, delay_weight), initial=start)
 
@@ -105,15 +113,26 @@ def _end(mdp: TabularMDP, least_delay: bool, tol: float) -> Solution:
     keep = optimal_action_sets(model, np.asarray(sol.bias), tol)
     if keep.sum() == mdp.valid.sum():
         return sol
-    tied = TabularMDP(valid=keep, next_state=mdp.next_state, next_prob=mdp.next_prob,
-                      delay=mdp.delay, power=mdp.power, drops=mdp.drops, lam=1.0,
-                      drop_penalty=mdp.drop_penalty, start_state=mdp.start_state,
-                      name=mdp.name)
+    tied = TabularMDP(
+        valid=keep,
+        next_state=mdp.next_state,
+        next_prob=mdp.next_prob,
+        delay=mdp.delay,
+        power=mdp.power,
+        drops=mdp.drops,
+        lam=1.0,
+        drop_penalty=mdp.drop_penalty,
+        start_state=mdp.start_state,
+        name=mdp.name,
+    )
     # among the tied actions, the other objective alone
     second = tied.with_weights(1.0, delay_weight=0.0) if least_delay else tied.with_weights(0.0)
-    broken = policy_iteration(second, initial=np.where(keep[np.arange(mdp.n_states),
-                                                            sol.greedy], sol.greedy,
-                                                       keep.argmax(axis=1)))
+    broken = policy_iteration(
+        second,
+        initial=np.where(
+            keep[np.arange(mdp.n_states), sol.greedy], sol.greedy, keep.argmax(axis=1)
+        ),
+    )
     # ``tol`` is relative to the biases, which can dwarf the gain: near the least power of a
     # slowly draining queue, policies 1.5e-8 apart in power passed as tied, and the end was
     # not the least power. A tie-break never gives up the end's own objective.
@@ -140,8 +159,10 @@ class _WalkFailed(Exception):
 def _costs(mdp: TabularMDP) -> np.ndarray:
     """(S, A, 3): each pair's delay, expected drops and power, the three costs whose gains
     and biases the walk and the search solve together."""
-    return np.stack([np.broadcast_to(mdp.delay[:, None], mdp.valid.shape),
-                     mdp.expected_drops(), mdp.power], axis=2)
+    return np.stack(
+        [np.broadcast_to(mdp.delay[:, None], mdp.valid.shape), mdp.expected_drops(), mdp.power],
+        axis=2,
+    )
 
 
 def _poisson_lu(P: sp.csr_matrix, reference: int) -> Any:
@@ -175,8 +196,9 @@ class _Poisson:
     solve per switched state. After ``refactor`` switched states the current policy becomes
     the base (a new LU)."""
 
-    def __init__(self, mdp: TabularMDP, policy: np.ndarray, reference: int,
-                 refactor: int = 40) -> None:
+    def __init__(
+        self, mdp: TabularMDP, policy: np.ndarray, reference: int, refactor: int = 40
+    ) -> None:
         self.mdp, self.ref, self.refactor = mdp, reference, refactor
         self.costs = _costs(mdp)
         self._factor(np.asarray(policy, dtype=np.int64).copy())
@@ -248,8 +270,9 @@ def _as_tuples(points: list[ThresholdPoint]) -> list[ThresholdPoint]:
     return [replace(p, policy=tuple(np.asarray(p.policy).tolist())) for p in points]
 
 
-def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
-          ) -> list[ThresholdPoint]:
+def _walk(
+    mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
+) -> list[ThresholdPoint]:
     """The corners from least delay to least power by a parametric walk (Chen, Chen, Lee,
     Shroff 2017): a corner's policy stays optimal while lambda grows until some state's
     other action ties with it; that lambda is found exactly from the policy's delay and
@@ -272,8 +295,11 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
         gains, bias = system.solve(policy)
         delay, drops, power = (float(g) for g in gains)
         point = ThresholdPoint(power, delay, drops, delay + dp * drops, policy)  # type: ignore[arg-type]
-        if corners and abs(corners[-1].power - power) <= tol * max(1.0, abs(power)) \
-                and abs(corners[-1].cost - point.cost) <= tol * max(1.0, abs(point.cost)):
+        if (
+            corners
+            and abs(corners[-1].power - power) <= tol * max(1.0, abs(power))
+            and abs(corners[-1].cost - point.cost) <= tol * max(1.0, abs(point.cost))
+        ):
             corners[-1] = point  # the same point: keep the latest policy
         else:
             corners.append(point)
@@ -299,8 +325,11 @@ def _walk(mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
             return _as_tuples(corners)
         # the switches at nxt: every (s, a) whose crossing ties with it; in a state, the
         # action whose power-to-go falls fastest (the one optimal just above nxt)
-        tied = cand & (alpha + nxt * beta >= -tol * scale[:, None]) \
+        tied = (
+            cand
+            & (alpha + nxt * beta >= -tol * scale[:, None])
             & (cross <= nxt + tol * (1.0 + nxt))
+        )
         states = np.flatnonzero(tied.any(axis=1))
         pick = np.where(tied, beta, -np.inf).argmax(axis=1)
         policy = policy.copy()
@@ -326,14 +355,16 @@ class _Lean:
         self.rows = np.arange(mdp.n_states)
         self.costs = _costs(mdp)
         # inf on invalid pairs, so an improvement step needs no mask
-        self.cost_axis = np.where(mdp.valid, self.costs[:, :, 0]
-                                  + mdp.drop_penalty * self.costs[:, :, 1], np.inf)
+        self.cost_axis = np.where(
+            mdp.valid, self.costs[:, :, 0] + mdp.drop_penalty * self.costs[:, :, 1], np.inf
+        )
         # E[h(next) | s, a] as one sparse (S*A, S) product: ~4x faster than mdp.expected
         S, A, _K = mdp.next_state.shape
         keep = mdp.valid[:, :, None] & (mdp.next_prob > 0)
         pair = np.broadcast_to(np.arange(S * A).reshape(S, A, 1), keep.shape)
         self.successors = sp.csr_matrix(
-            (mdp.next_prob[keep], (pair[keep], mdp.next_state[keep])), shape=(S * A, S))
+            (mdp.next_prob[keep], (pair[keep], mdp.next_state[keep])), shape=(S * A, S)
+        )
 
     def evaluate(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
@@ -348,11 +379,11 @@ class _Lean:
         """The point of ``policy`` (kept as an array while the search goes; see
         :func:`_as_tuples`)."""
         delay, drops, power = (float(g) for g in gains)
-        return ThresholdPoint(power, delay, drops, delay + self.mdp.drop_penalty * drops,
-                              policy)  # type: ignore[arg-type]
+        return ThresholdPoint(power, delay, drops, delay + self.mdp.drop_penalty * drops, policy)  # type: ignore[arg-type]
 
-    def solve(self, lam: float, policy: np.ndarray, bias: np.ndarray, value: float
-              ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    def solve(
+        self, lam: float, policy: np.ndarray, bias: np.ndarray, value: float
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Policy iteration at ``lam`` from ``policy`` with its (3, S) ``bias`` and its
         ``value`` at ``lam`` (delay + drop cost + lam * power): the optimal policy, its gains
         (None when ``policy`` itself is optimal) and its bias. The improvement test is
@@ -386,14 +417,17 @@ class _Lean:
                 best = (min(value, best[0]), policy, gains, bias)
         # as policy_iteration at its max_iter (where this solve would otherwise fall back
         # to and run as long again)
-        warnings.warn(f"tradeoff_curve: policy iteration at lam={lam:.6g} stopped after "
-                      f"{MAX_ITER} iterations before the policy was stable; the corner there "
-                      "is the policy of least value it found", QGreedyUCBWarning, stacklevel=4)
+        warnings.warn(
+            f"tradeoff_curve: policy iteration at lam={lam:.6g} stopped after "
+            f"{MAX_ITER} iterations before the policy was stable; the corner there "
+            "is the policy of least value it found",
+            QGreedyUCBWarning,
+            stacklevel=4,
+        )
         return best[1], best[2], best[3]
 
 
-def _light_solver(mdp: TabularMDP, first: ThresholdPoint) -> tuple[_Lean | None,
-                                                                     np.ndarray | None]:
+def _light_solver(mdp: TabularMDP, first: ThresholdPoint) -> tuple[_Lean | None, np.ndarray | None]:
     """The light solver and ``first``'s biases, or (None, None) where ``first`` has several
     recurrent classes (every solve then uses :func:`policy_iteration`)."""
     try:
@@ -403,9 +437,14 @@ def _light_solver(mdp: TabularMDP, first: ThresholdPoint) -> tuple[_Lean | None,
         return None, None
 
 
-def _split(mdp: TabularMDP, lean: _Lean | None, left: ThresholdPoint,
-           left_bias: np.ndarray | None, right: ThresholdPoint, tol: float
-           ) -> tuple[ThresholdPoint, np.ndarray | None, bool]:
+def _split(
+    mdp: TabularMDP,
+    lean: _Lean | None,
+    left: ThresholdPoint,
+    left_bias: np.ndarray | None,
+    right: ThresholdPoint,
+    tol: float,
+) -> tuple[ThresholdPoint, np.ndarray | None, bool]:
     """One step of the dichotomic search on the segment from ``left`` (more power) to
     ``right``: policy iteration at the segment's lambda from ``left``. Returns the candidate,
     its biases (None where unknown) and whether it is a new corner strictly below the
@@ -415,8 +454,11 @@ def _split(mdp: TabularMDP, lean: _Lean | None, left: ThresholdPoint,
     if lean is not None and left_bias is not None:
         try:
             policy, gains, cand_bias = lean.solve(
-                lam, np.asarray(left.policy, dtype=np.int64), left_bias,
-                left.cost + lam * left.power)
+                lam,
+                np.asarray(left.policy, dtype=np.int64),
+                left_bias,
+                left.cost + lam * left.power,
+            )
             cand = left if gains is None else lean.point(policy, gains)
         except _WalkFailed:
             cand, cand_bias = None, None
@@ -432,14 +474,18 @@ def _split(mdp: TabularMDP, lean: _Lean | None, left: ThresholdPoint,
     # A candidate between the ends has more power than the right end and less than the
     # left: one that rounding puts (almost) on an end's power would give a negative or
     # infinite slope (it happened with -2e14): the segment is the curve.
-    distinct = cand.power not in (left.power, right.power) and all(
-        0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right))
-    ) if left.power > cand.power > right.power else False
+    distinct = (
+        cand.power not in (left.power, right.power)
+        and all(0.0 <= s < math.inf for s in (_slope(left, cand), _slope(cand, right)))
+        if left.power > cand.power > right.power
+        else False
+    )
     return cand, cand_bias, bool(value < line - tol * max(1.0, abs(line)) and distinct)
 
 
-def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: float,
-            max_vertices: int) -> list[ThresholdPoint]:
+def _search(
+    mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: float, max_vertices: int
+) -> list[ThresholdPoint]:
     """The corners from ``first`` to ``last`` by dichotomic search (Aneja and Nair 1979): at
     the lambda of a segment, policy iteration from the segment's more-power end; a strictly
     better policy is a new corner between them, otherwise the segment is on the curve. Solved
@@ -460,8 +506,9 @@ def _search(mdp: TabularMDP, first: ThresholdPoint, last: ThresholdPoint, tol: f
     return _as_tuples(result)
 
 
-def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 100_000,
-                   method: str = "auto") -> list[Vertex]:
+def tradeoff_curve(
+    mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 100_000, method: str = "auto"
+) -> list[Vertex]:
     """Vertices of the optimal delay-power curve, from least delay to least power.
 
     Args:
@@ -495,7 +542,8 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
             walked = _walk(mdp, first, tol, max_vertices)
             end = walked[-1]
             if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)) or abs(
-                    end.cost - last.cost) > 1e-7 * max(1.0, abs(last.cost)):
+                end.cost - last.cost
+            ) > 1e-7 * max(1.0, abs(last.cost)):
                 raise _WalkFailed("the walk ended away from the least-power end")
         except _WalkFailed:
             walked = None
@@ -516,12 +564,15 @@ def tradeoff_curve(mdp: TabularMDP, *, tol: float = 1e-9, max_vertices: int = 10
 
 def _ends(mdp: TabularMDP, tol: float) -> tuple[ThresholdPoint, ThresholdPoint]:
     """The least-delay and the least-power corners, scored on the original weights."""
-    return tuple(ThresholdPoint.of(evaluate(mdp, _end(mdp, least_delay=end, tol=tol).greedy))
-                 for end in (True, False))  # type: ignore[return-value]
+    return tuple(
+        ThresholdPoint.of(evaluate(mdp, _end(mdp, least_delay=end, tol=tol).greedy))
+        for end in (True, False)
+    )  # type: ignore[return-value]
 
 
-def _bracket(mdp: TabularMDP, budget: float, tol: float
-             ) -> tuple[ThresholdPoint, ThresholdPoint | None]:
+def _bracket(
+    mdp: TabularMDP, budget: float, tol: float
+) -> tuple[ThresholdPoint, ThresholdPoint | None]:
     """The two adjacent corners of the curve around ``budget``: ``left`` with power > budget
     and ``right`` with power <= budget (a budget at or below the least power gives the last
     segment); ``right`` is None when the budget does not bind. The dichotomic search of
@@ -540,12 +591,12 @@ def _bracket(mdp: TabularMDP, budget: float, tol: float
         else:
             right = cand
     # the search's figures come from its own solves; the answer's come from evaluate
-    return tuple(ThresholdPoint.of(evaluate(mdp, np.asarray(c.policy), bias=False))
-                 for c in (left, right))  # type: ignore[return-value]
+    return tuple(
+        ThresholdPoint.of(evaluate(mdp, np.asarray(c.policy), bias=False)) for c in (left, right)
+    )  # type: ignore[return-value]
 
 
-def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e-9
-                        ) -> Solution:
+def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e-9) -> Solution:
     """Problem P1 from the trade-off curve: the corners around ``power_budget``, mixed in one
     state (method ``"tradeoff"``).
 
@@ -573,9 +624,13 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
     budget = float(power_budget)
     left, right = _bracket(mdp, budget, tol)
     if right is None:
-        return evaluate(mdp, np.asarray(left.policy), method="tradeoff", multiplier=0.0,
-                        message="the trade-off curve's least-delay corner (the budget does "
-                                "not bind)")
+        return evaluate(
+            mdp,
+            np.asarray(left.policy),
+            method="tradeoff",
+            multiplier=0.0,
+            message="the trade-off curve's least-delay corner (the budget does not bind)",
+        )
     budget = max(budget, right.power)
     # The search's corners are optimal to its tolerance; make both exactly optimal at the
     # segment's lambda (policy iteration from each; a policy that moves replaces the end on
@@ -594,8 +649,9 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
                 break
         else:
             break
-    keep = optimal_action_sets(model, np.asarray(opt.bias), tol) if opt.bias is not None \
-        else mdp.valid
+    keep = (
+        optimal_action_sets(model, np.asarray(opt.bias), tol) if opt.bias is not None else mdp.valid
+    )
     rows = np.arange(mdp.n_states)
 
     def on_sets(policy: tuple[int, ...]) -> np.ndarray:
@@ -637,14 +693,23 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
         return evaluate(mdp, mixed(p), bias=False).power - budget
 
     at_low, at_high = excess(0.0), excess(1.0)
-    p = 0.0 if at_low <= 0 else 1.0 if at_high >= 0 else brentq(
-        excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps)
-    sol = evaluate(mdp, mixed(p), method="tradeoff", multiplier=lam,
-                   message=f"the trade-off curve's corners around E (lambda* = {lam:.10g}), "
-                           f"mixed in state {s}")
+    p = (
+        0.0
+        if at_low <= 0
+        else 1.0
+        if at_high >= 0
+        else brentq(excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+    )
+    sol = evaluate(
+        mdp,
+        mixed(p),
+        method="tradeoff",
+        multiplier=lam,
+        message=f"the trade-off curve's corners around E (lambda* = {lam:.10g}), "
+        f"mixed in state {s}",
+    )
     # checked as every answer: its point is on the segment between the corners, at E
-    line = left.cost + (left.power - budget) / (left.power - right.power) * (
-        right.cost - left.cost)
+    line = left.cost + (left.power - budget) / (left.power - right.power) * (right.cost - left.cost)
     reason = check_p1(sol, budget, line, slope=lam)
     if reason:
         warnings.warn(f"constrained_optimum: {reason}", QGreedyUCBWarning, stacklevel=2)
@@ -703,7 +768,8 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
     if count > limit:
         raise QGreedyUCBError(
             f"limit={limit}: this system has {count} threshold (monotone) policies, more "
-            "than the limit; use a smaller system or raise the limit")
+            "than the limit; use a smaller system or raise the limit"
+        )
     S = mdp.n_states
     options = [mdp.valid_actions(s) for s in range(S)]
     points: list[ThresholdPoint] = []

@@ -1,6 +1,7 @@
 """Gymnasium environments over the same :class:`TabularMDP` the solvers and learners use.
 
-Registered on import of :mod:`qgreedyucb` as ``qgreedyucb/QueueScheduling-v0``::
+Registered on import of this module (and of :mod:`qgreedyucb` once Gymnasium is loaded) as
+``qgreedyucb/QueueScheduling-v0``::
 
     env = gymnasium.make("qgreedyucb/QueueScheduling-v0", buffer=12, batch=5, max_tx=5,
                          alpha=0.4, lam=1.0)
@@ -485,7 +486,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
 
 
 def register() -> None:
-    """Register the environment id with Gymnasium (done on import of the package)."""
+    """Register the environment id with Gymnasium (done on import of this module)."""
     if ENV_ID in gym.registry:
         return
     gym.register(
@@ -494,3 +495,6 @@ def register() -> None:
         vector_entry_point="qgreedyucb.env:QueueSchedulingVectorEnv",
         max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
     )
+
+
+register()

@@ -42,7 +42,7 @@ _ONE = r"""
 import json, sys, time
 from qgreedyucb import QueueSystem
 from qgreedyucb.learn import Run
-from qgreedyucb.learn.budget import BudgetSettings
+from qgreedyucb.learn.constrained import BudgetSettings
 name, steps, repeats, budget = json.loads(sys.argv[1])
 mdp = QueueSystem(12, 5, 5, 0.4).mdp()
 b = BudgetSettings(power_budget=6.0) if budget else None

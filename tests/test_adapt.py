@@ -321,7 +321,7 @@ def test_traffic_study_table_and_figure(tmp_path) -> None:
 
 
 def test_the_budget_may_change_by_phase() -> None:
-    from qgreedyucb.learn.budget import BudgetSettings, budget_target
+    from qgreedyucb.learn.constrained import BudgetSettings, budget_target
 
     schedule = parse_schedule("0.4:100000:6,0.4:100000:7")
     assert schedule == [(0.4, 100000, 6.0), (0.4, 100000, 7.0)]

@@ -13,12 +13,12 @@ from qgreedyucb.cli import main
 from qgreedyucb.errors import QGreedyUCBError
 from qgreedyucb.experiments import parse_experiment
 from qgreedyucb.learn import make_settings
-from qgreedyucb.learn.budget import (
-    LAMBDA,
-    POWER_SUM,
+from qgreedyucb.learn.constrained import (
+    S_LAMBDA,
+    S_POWER_SUM,
+    S_QUEUE,
     STATE,
     BudgetSettings,
-    Z,
     budget_target,
     split_settings,
 )
@@ -108,9 +108,9 @@ def test_multiplier_rules_step_by_step(b12, rule: str, extra: dict[str, float]) 
     for t in range(1, 301):
         run.run(until=t)
         st = run.state["work"][STATE]
-        sums.append(st[POWER_SUM])
-        lams.append(st[LAMBDA])
-        zs.append(st[Z])
+        sums.append(st[S_POWER_SUM])
+        lams.append(st[S_LAMBDA])
+        zs.append(st[S_QUEUE])
     powers = np.diff(sums)
     assert set(np.round(powers, 9)) <= set(np.round(b12.power[b12.valid], 9))
     want_lam, want_z = _rule_by_hand(budget, powers)

@@ -197,7 +197,7 @@ def test_pds_applies_an_outcome_only_within_its_own_context() -> None:
 
 
 def test_the_constrained_certainty_plans_on_each_contexts_law() -> None:
-    from qgreedyucb.learn.budget import BudgetSettings
+    from qgreedyucb.learn.constrained import BudgetSettings
 
     system = QueueSystem(**{**MARKOV, "buffer": 20, "max_tx": 8})
     mdp = system.mdp()

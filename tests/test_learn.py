@@ -384,7 +384,7 @@ CACHED_RUN = """
 import json, sys
 from qgreedyucb import QueueSystem
 from qgreedyucb.learn import Run
-from qgreedyucb.learn.budget import BudgetSettings
+from qgreedyucb.learn.constrained import BudgetSettings
 mdp = QueueSystem(6, 3, 3, 0.4).mdp()
 out = []
 for budget in (None, BudgetSettings(power_budget=3.0)):

@@ -211,9 +211,9 @@ def adapt_options(func: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def budget_options(func: Callable[..., Any]) -> Callable[..., Any]:
-    """One option per field of :class:`~.learn.budget.BudgetSettings` (``--power-budget``,
+    """One option per field of :class:`~.learn.constrained.BudgetSettings` (``--power-budget``,
     ``--multiplier-rule``, ...), read as ``budget_values``."""
-    from .learn.budget import BudgetSettings
+    from .learn.constrained import BudgetSettings
 
     names = []
     options = []
@@ -564,7 +564,7 @@ def learn(
     """
     from .learn import make_settings, run_seeds
     from .learn.adapt import AdaptSettings, split_adapt
-    from .learn.budget import BudgetSettings, split_settings
+    from .learn.constrained import BudgetSettings, split_settings
     from .learn.phases import build_phases, check_steps, has_budgets, schedule_steps
     from .learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 

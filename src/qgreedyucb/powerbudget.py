@@ -30,7 +30,7 @@ from .experiments.spec import parse_experiment
 from .experiments.store import load_results
 from .experiments.study import Study, interval_of, interval_text, run_study
 from .io import atomic_path, write_json_atomic, write_text_atomic
-from .learn.budget import RULES
+from .learn.constrained import RULES
 from .system import QueueSystem
 
 SYSTEM: dict[str, Any] = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0}
@@ -97,7 +97,7 @@ REPORT_LEARNERS = ["qgreedyucb", "qlearning", "arl", "certainty"]
 
 def claim_rows(rows: list[dict[str, Any]], learner: str = "qgreedyucb") -> list[dict[str, Any]]:
     """The rows of ``learner`` under the default rule, one per budget."""
-    from .learn.budget import BudgetSettings
+    from .learn.constrained import BudgetSettings
 
     rule = "LP" if learner == "certainty" else BudgetSettings(power_budget=1.0).multiplier_rule
     return [r for r in rows if r["learner"] == learner and r["rule"] == rule]

@@ -35,7 +35,7 @@ from .experiments.run import write_tables
 from .experiments.store import claim_output, versions
 from .experiments.study import interval_text
 from .io import write_json_atomic, write_text_atomic
-from .learn.budget import BudgetSettings
+from .learn.constrained import BudgetSettings
 from .solve import evaluate, policy_iteration, threshold_policies, tradeoff_curve
 from .system import QueueSystem
 

@@ -11,7 +11,7 @@ from typing import Any
 
 from ..errors import QGreedyUCBWarning
 from ..io import atomic_path, write_json_atomic
-from ..learn.budget import budget_target
+from ..learn.constrained import budget_target
 from ..solve import policy_iteration
 from .backends import Optimal, make_backend
 from .spec import Experiment, RunSpec

@@ -23,7 +23,7 @@ An experiment file has three tables::
     [[algorithms]]
     name = "qlearning"
     power_budget = [6, 7]                # problem P1: the learner's constrained form
-    multiplier_rule = "pid"              # and the other budget settings (budget.py)
+    multiplier_rule = "pid"              # and the other budget settings (learn/constrained.py)
 
     [[algorithms]]
     name = "certainty"
@@ -51,17 +51,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import QGreedyUCBError
-from ..learn.adapt import ADAPT_KEYS, AdaptSettings, split_adapt
-from ..learn.budget import BUDGET_KEYS, BudgetSettings, budget_target, split_settings
+from ..learn.config import LearnerConfig, known_keys
+from ..learn.constrained import budget_target
 from ..learn.phases import build_phases, has_budgets, parse_schedule, schedule_steps
-from ..learn.registry import (
-    ALGORITHMS,
-    adaptive_learners,
-    constrained_learners,
-    form_of,
-    make_settings,
-    setting_names,
-)
+from ..learn.registry import ALGORITHMS
 from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
 
@@ -135,19 +128,18 @@ class RunSpec:
         schedule = self.schedule
         return None if schedule is None else build_phases(self.queue(), schedule)
 
+    def config(self) -> LearnerConfig:
+        """The learner's whole configuration (settings, budget, adaptation)."""
+        return LearnerConfig.from_flat(self.algorithm, self.settings)
+
     def learner(self) -> tuple[Any, Any]:
         """The learner's settings and its budget settings (None without a budget)."""
-        plain, budget = split_settings(self.settings)
-        plain, _ = split_adapt(plain)
-        return (
-            make_settings(self.algorithm, **plain),
-            None if budget is None else BudgetSettings(**budget),
-        )
+        config = self.config()
+        return config.settings, config.budget
 
     def adapt(self) -> Any:
         """The learner's adapt settings (None when it does not adapt)."""
-        _, adapt = split_adapt(split_settings(self.settings)[0])
-        return None if adapt is None else AdaptSettings(**adapt)
+        return self.config().adapt
 
     @property
     def name(self) -> str:
@@ -290,6 +282,42 @@ def parse_experiment(data: dict[str, Any], source: str = "<experiment>") -> Expe
 
 
 def _parse(data: dict[str, Any], source: str) -> Experiment:
+    name, description = _head(data, source)
+    systems = _systems(data["system"])
+    learners = _learners(data["algorithms"])
+    steps, seeds, seed0, per_decade = _run_table(data["run"], len(systems), len(learners))
+    runs: dict[str, RunSpec] = {}
+    asked = 0
+    targets: dict[tuple[str, float], Any] = {}  # budgets checked once per system
+    for q, schedule in systems:
+        _check_pairs(q, schedule, learners, steps, targets)
+        described = q.as_dict()
+        if schedule is not None:
+            del described["alpha"]
+            described[SCHEDULE_KEY] = [list(p) for p in schedule]
+        for _, config in learners:
+            for seed in range(seed0, seed0 + seeds):
+                spec = RunSpec(
+                    system=described,
+                    algorithm=config.algorithm,
+                    settings=config.to_flat(),
+                    steps=steps,
+                    seed=seed,
+                    checkpoints_per_decade=per_decade,
+                )
+                runs.setdefault(spec.id, spec)
+                asked += 1
+    return Experiment(
+        name=name,
+        description=description,
+        runs=tuple(runs.values()),
+        source=source,
+        duplicates=asked - len(runs),
+    )
+
+
+def _head(data: dict[str, Any], source: str) -> tuple[str, str]:
+    """The file's top keys checked; its name and description."""
     for key in data:
         if key not in TOP_KEYS:
             raise ExperimentError(f"{key}: unknown key; allowed: {', '.join(TOP_KEYS)}")
@@ -302,8 +330,31 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ExperimentError(f"description: must be a string, got {description!r}")
+    return name, description
 
-    system = data["system"]
+
+def _schedules(system: dict[str, Any]) -> list[list[tuple[Any, ...]] | None]:
+    """The ``alpha_schedule`` values of the system table (taken out of it), or ``[None]``."""
+    if SCHEDULE_KEY not in system:
+        return [None]
+    value = system.pop(SCHEDULE_KEY)
+    if "alpha" in system:
+        raise ExperimentError(f"system.{SCHEDULE_KEY}: takes the place of alpha; give one of them")
+    if "arrivals" in system:
+        raise ExperimentError(
+            f"system.{SCHEDULE_KEY}: changes alpha, the rate of the "
+            "paper's Bernoulli batches; allowed with batch and alpha, "
+            "not with arrivals"
+        )
+    many = isinstance(value, list) and value and all(isinstance(v, str) for v in value)
+    try:
+        return [parse_schedule(v) for v in (value if many else [value])]
+    except QGreedyUCBError as exc:
+        raise ExperimentError(f"system.{exc}") from None
+
+
+def _systems(system: Any) -> list[tuple[QueueSystem, list[tuple[Any, ...]] | None]]:
+    """The system table checked and crossed: every system, with its traffic schedule."""
     if not isinstance(system, dict):
         raise ExperimentError("system: must be a table")
     for key in system:
@@ -319,25 +370,9 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             f"sending 0..C packets) or a list of such lists, got "
             f"{system['power']!r}"
         )
-    schedules: list[list[tuple[Any, ...]] | None] = [None]
-    if SCHEDULE_KEY in system:
-        system = dict(system)
-        value = system.pop(SCHEDULE_KEY)
-        if "alpha" in system:
-            raise ExperimentError(
-                f"system.{SCHEDULE_KEY}: takes the place of alpha; give one of them"
-            )
-        if "arrivals" in system:
-            raise ExperimentError(
-                f"system.{SCHEDULE_KEY}: changes alpha, the rate of the "
-                "paper's Bernoulli batches; allowed with batch and alpha, "
-                "not with arrivals"
-            )
-        many = isinstance(value, list) and value and all(isinstance(v, str) for v in value)
-        try:
-            schedules = [parse_schedule(v) for v in (value if many else [value])]
-        except QGreedyUCBError as exc:
-            raise ExperimentError(f"system.{exc}") from None
+    system = dict(system)
+    schedules = _schedules(system)
+    if schedules != [None]:
         system["alpha"] = 1.0  # checked per phase below
     systems: list[tuple[QueueSystem, list[tuple[Any, ...]] | None]] = []
     for combo in _cross(system, "system", list_valued=("power",), text_swept=GENERAL_KEYS):
@@ -349,11 +384,15 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             except (TypeError, ValueError) as exc:
                 raise _fail("system", "", ValueError(str(exc))) from None
             systems.append((q, schedule))
+    return systems
 
-    algos = data["algorithms"]
+
+def _learners(algos: Any) -> list[tuple[int, LearnerConfig]]:
+    """The ``[[algorithms]]`` tables checked and crossed: every learner configuration, with
+    the index of its table."""
     if not isinstance(algos, list) or not algos or not all(isinstance(a, dict) for a in algos):
         raise ExperimentError("algorithms: must be one or more [[algorithms]] tables")
-    algorithm_runs: list[tuple[int, str, dict[str, Any]]] = []
+    out: list[tuple[int, LearnerConfig]] = []
     for i, table in enumerate(algos):
         where = f"algorithms[{i}]"
         algo = table.get("name")
@@ -364,11 +403,7 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                 f"{where}.name: unknown algorithm {algo!r}; allowed: " + ", ".join(ALGORITHMS)
             )
         values = {k: v for k, v in table.items() if k != "name"}
-        known = setting_names(algo)
-        if algo in constrained_learners():
-            known = known + list(BUDGET_KEYS)
-        if algo in adaptive_learners():
-            known = known + list(ADAPT_KEYS)
+        known = known_keys(algo)
         for key in values:
             if key not in known:
                 raise ExperimentError(
@@ -376,18 +411,15 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
                 )
         for combo in _cross(values, where):
             try:
-                plain, budget = split_settings(combo)
-                plain, adapt = split_adapt(plain)
-                settings = make_settings(algo, **plain).as_dict()
-                if budget is not None:
-                    settings.update(BudgetSettings(**budget).as_dict())
-                if adapt is not None:
-                    settings.update(AdaptSettings(**adapt).as_dict())
+                out.append((i, LearnerConfig.from_flat(algo, combo)))
             except (TypeError, ValueError) as exc:
                 raise _fail(where, "", ValueError(str(exc))) from None
-            algorithm_runs.append((i, algo, settings))
+    return out
 
-    run = data["run"]
+
+def _run_table(run: Any, n_systems: int, n_learners: int) -> tuple[int, int, int, int]:
+    """The ``[run]`` table checked: steps, seeds, the first seed, checkpoints per decade (and
+    the number of runs the file expands to, at most :data:`MAX_RUNS`)."""
     if not isinstance(run, dict):
         raise ExperimentError("run: must be a table")
     for key in run:
@@ -404,79 +436,55 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
         1,
         MAX_CHECKPOINTS_PER_DECADE,
     )
-    total = len(systems) * len(algorithm_runs) * seeds
+    total = n_systems * n_learners * seeds
     if total > MAX_RUNS:
         raise ExperimentError(
-            f"the file asks for {total:,} runs ({len(systems)} systems x "
-            f"{len(algorithm_runs)} learner settings x {seeds} seeds); "
+            f"the file asks for {total:,} runs ({n_systems} systems x "
+            f"{n_learners} learner settings x {seeds} seeds); "
             f"allowed: at most {MAX_RUNS:,}"
         )
+    return steps, seeds, seed0, per_decade
 
-    runs: dict[str, RunSpec] = {}
-    asked = 0
-    targets: dict[tuple[str, float], Any] = {}  # budgets checked once per system
-    for q, schedule in systems:
-        mdp = q.mdp()
-        if schedule is not None:
-            total = schedule_steps(schedule)
-            if steps < total:
-                raise ExperimentError(
-                    f"run.steps: {steps} is shorter than the "
-                    f"system.{SCHEDULE_KEY} ({total} steps); allowed: "
-                    f">= {total}"
+
+def _check_pairs(
+    q: QueueSystem,
+    schedule: list[tuple[Any, ...]] | None,
+    learners: list[tuple[int, LearnerConfig]],
+    steps: int,
+    targets: dict[tuple[str, float], Any],
+) -> None:
+    """Every learner configuration against one system: its state settings, its budget (each
+    budget solved once per system, in ``targets``) and the schedule's length and budgets."""
+    mdp = q.mdp()
+    if schedule is not None:
+        total = schedule_steps(schedule)
+        if steps < total:
+            raise ExperimentError(
+                f"run.steps: {steps} is shorter than the "
+                f"system.{SCHEDULE_KEY} ({total} steps); allowed: "
+                f">= {total}"
+            )
+    for i, config in learners:
+        try:
+            config.check_system(mdp)
+            if has_budgets(schedule) and config.budget is None:
+                raise QGreedyUCBError(
+                    "power_budget: the alpha_schedule's phases have "
+                    "power budgets; the learner needs power_budget "
+                    "(any value: each phase's own is used) and its "
+                    "multiplier settings"
                 )
-        for i, algo, chosen in algorithm_runs:
-            try:
-                plain, budget = split_settings(chosen)
-                plain, adapt = split_adapt(plain)
-                learner = make_settings(algo, **plain)
-                learner.check_mdp(mdp)
-                if adapt is not None and budget is not None:
-                    raise QGreedyUCBError(
-                        "adapt: a learner under a power budget cannot "
-                        "adapt yet; allowed: adapt='none' with "
-                        "power_budget"
-                    )
-                if has_budgets(schedule) and budget is None:
-                    raise QGreedyUCBError(
-                        "power_budget: the alpha_schedule's phases have "
-                        "power budgets; the learner needs power_budget "
-                        "(any value: each phase's own is used) and its "
-                        "multiplier settings"
-                    )
-                if budget is not None:
-                    form_of(ALGORITHMS[algo]).check(learner)
-                    checks = [(mdp, budget["power_budget"])]
-                    if schedule is not None and has_budgets(schedule):
-                        checks = [(p.mdp, p.power_budget) for p in build_phases(q, schedule)]
-                    for phase_mdp, E in checks:
-                        which = (phase_mdp.name, float(E))  # the name says the system
-                        if which not in targets:
-                            targets[which] = budget_target(phase_mdp, E)
-            except ValueError as exc:
-                raise _fail(f"algorithms[{i}]", "", exc) from None
-            described = q.as_dict()
-            if schedule is not None:
-                del described["alpha"]
-                described[SCHEDULE_KEY] = [list(p) for p in schedule]
-            for seed in range(seed0, seed0 + seeds):
-                spec = RunSpec(
-                    system=described,
-                    algorithm=algo,
-                    settings=chosen,
-                    steps=steps,
-                    seed=seed,
-                    checkpoints_per_decade=per_decade,
-                )
-                runs.setdefault(spec.id, spec)
-                asked += 1
-    return Experiment(
-        name=name,
-        description=description,
-        runs=tuple(runs.values()),
-        source=source,
-        duplicates=asked - len(runs),
-    )
+            if config.budget is None:
+                continue
+            checks: list[tuple[Any, Any]] = [(mdp, config.budget.power_budget)]
+            if schedule is not None and has_budgets(schedule):
+                checks = [(p.mdp, p.power_budget) for p in build_phases(q, schedule)]
+            for phase_mdp, E in checks:
+                which = (phase_mdp.name, float(E))  # the name says the system
+                if which not in targets:
+                    targets[which] = budget_target(phase_mdp, E)
+        except ValueError as exc:
+            raise _fail(f"algorithms[{i}]", "", exc) from None
 
 
 def load_experiment(path: str | Path) -> Experiment:

@@ -412,7 +412,7 @@ def claim_output(
 def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
     """``algorithm`` or, with non-default settings, e.g. ``qlearning(epsilon=0.1)``."""
     from ..learn.adapt import AdaptSettings
-    from ..learn.budget import BudgetSettings
+    from ..learn.constrained import BudgetSettings
     from ..learn.registry import ALGORITHMS
 
     defaults = ALGORITHMS[algorithm].settings().as_dict()

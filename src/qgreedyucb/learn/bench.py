@@ -11,7 +11,7 @@ import time
 from typing import Any
 
 from ..system import QueueSystem
-from .budget import BudgetSettings
+from .constrained import BudgetSettings
 from .registry import ALGORITHMS, constrained_learners
 from .runner import Run, run_seeds, warm_up
 
@@ -24,7 +24,7 @@ os.environ["NUMBA_DISABLE_JIT"] = "1"
 import numpy as np
 from qgreedyucb import QueueSystem
 from qgreedyucb.learn import Run
-from qgreedyucb.learn.budget import BudgetSettings
+from qgreedyucb.learn.constrained import BudgetSettings
 system, names, steps, repeats, budget = json.loads(sys.argv[1])
 mdp = QueueSystem(**system).mdp()
 out = {}

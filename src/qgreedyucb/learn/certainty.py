@@ -228,8 +228,8 @@ def update(
 
 @functools.cache
 def constrained() -> Any:
-    """Under a power budget: the P1 linear program of the estimate (budget.py)."""
-    from .budget import LinearProgramForm
+    """Under a power budget: the P1 linear program of the estimate (learn/constrained.py)."""
+    from .constrained import LinearProgramForm
 
     return LinearProgramForm()
 

@@ -252,7 +252,7 @@ class Algorithm:
         start_value: the value ``Q`` and ``table`` start from (default 0).
         kernels: for a model-free learner, ``kernels(readers) -> (act, update)`` builds its
             kernels around the table readers (:data:`PLAIN` gives ``act`` and ``update``);
-            a learner with it has a constrained form (:mod:`.budget`).
+            a learner with it has a constrained form (:mod:`.constrained`).
         acts_on: which table the learner is greedy on, ``"Q"`` or ``"table"``.
         power_params: the kernel parameters of the learner's power table in its
             constrained form, from its own (default: the same; Q-greedyUCB adds its bonus to

@@ -58,8 +58,8 @@ def get_algorithm(name: str) -> Algorithm:
 
 
 def form_of(algo: Algorithm) -> Any:
-    """The constrained form of a learner (:mod:`.budget`; one per learner, built once)."""
-    from .budget import model_free_form
+    """The constrained form of a learner (:mod:`.constrained`; one per learner, built once)."""
+    from .constrained import model_free_form
 
     if algo.kernels is not None:
         return model_free_form(algo)

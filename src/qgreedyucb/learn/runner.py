@@ -18,10 +18,17 @@ from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .adapt import STATE_SIZE as ADAPT_STATE_SIZE
 from .adapt import AdaptSettings, adaptive_kernels
-from .budget import BUDGET_KEYS, LAGRANGE, BudgetSettings, Form, Target, budget_target
-from .budget import STATE_SIZE as BUDGET_STATE_SIZE
-from .budget import E as E_INDEX
 from .common import Settings
+from .constrained import (
+    BUDGET_KEYS,
+    P_POWER_BUDGET,
+    S_LAGRANGE,
+    BudgetSettings,
+    Form,
+    Target,
+    budget_target,
+)
+from .constrained import STATE_SIZE as BUDGET_STATE_SIZE
 from .kernel import has_gaps, make_advance, policy_rows, valid_lists
 from .phases import Phase, check_steps
 from .registry import Algorithm, adaptive_learners, form_of, get_algorithm, make_settings
@@ -93,7 +100,7 @@ class Trace:
             each checkpoint's phase (regret and coupled regret are then against the
             phase-wise optimum).
         budget: with a power budget (problem P1), the budget's settings and the exact
-            target (:meth:`.budget.Target.to_dict`), else None; then also, at each
+            target (:meth:`.constrained.Target.to_dict`), else None; then also, at each
             checkpoint: ``delay`` and ``power`` the running averages, ``multiplier`` the
             learner's lambda_t, ``policy_delay`` and ``policy_power`` the exact long-run
             delay and power of the policy it follows (rewards, regrets and gains are then
@@ -230,6 +237,236 @@ def _copy(value: Any) -> Any:
     return value
 
 
+@dataclass(eq=False)
+class RunPlan:
+    """What a run does, built once and checked by :func:`plan_run`: the same for every seed.
+
+    It holds the learner (its settings, kernels, parameters and recipe), the loop's system
+    and its exact optimum, the checkpoints, the budget (its form, target and re-planning
+    steps), the phases (their systems, optima and starts) and the adaptation. A :class:`Run`
+    takes a plan and a seed and holds only what changes as it advances."""
+
+    algo: Algorithm
+    settings: Settings
+    steps: int
+    grid: np.ndarray
+    mdp: TabularMDP  # the loop's system (under a budget: the Lagrangian one at lambda*)
+    optimal_gain: float
+    optimal_policy: np.ndarray
+    act: Any
+    update: Any
+    recipe: tuple[Any, ...]  # see recipe_kernels
+    params: np.ndarray
+    budget: BudgetSettings | None = None
+    form: Form | None = None
+    target: Target | None = None
+    adapt: AdaptSettings | None = None
+    grid_plans: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    phases: list[Phase] | None = None
+    phase_targets: list[Target] = field(default_factory=list)
+    phase_mdps: list[TabularMDP] = field(default_factory=list)
+    phase_optima: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    phase_starts: np.ndarray = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
+    base_params: np.ndarray | None = None  # the learner's own, before a form's or adapt's
+    gaps: bool = False  # zero-probability outcomes between positive ones, in any system
+
+    def workspace(self) -> Any:
+        """A new learner's workspace for a run of this plan (each run has its own)."""
+        if self.form is not None and self.budget is not None and self.target is not None:
+            assert self.base_params is not None
+            work = self.form.workspace(
+                self.algo, self.settings, self.budget, self.mdp, self.target, self.base_params
+            )
+        else:
+            work = self.algo.workspace(self.settings, self.mdp, self.optimal_policy)
+        if self.adapt is not None:
+            return (work, np.zeros(ADAPT_STATE_SIZE))
+        return work
+
+
+def _checked_learner(algorithm: str, settings: Settings | None, steps: int) -> tuple[Any, ...]:
+    algo: Algorithm = get_algorithm(algorithm)
+    settings = settings if settings is not None else algo.settings()
+    if not isinstance(settings, algo.settings):
+        raise QGreedyUCBError(
+            f"settings: expected {algo.settings.__name__} for "
+            f"{algorithm!r}, got {type(settings).__name__}"
+        )
+    if (
+        isinstance(steps, bool)
+        or not isinstance(steps, int | np.integer)
+        or not (1 <= steps <= MAX_STEPS)
+    ):
+        raise QGreedyUCBError(f"steps={steps!r}: must be an integer from 1 to {MAX_STEPS:.0e}")
+    return algo, settings, int(steps)
+
+
+def _constrained(
+    plan: dict[str, Any], budget: BudgetSettings, target: Target | None
+) -> dict[str, Any]:
+    """A plan's budget part: the form, its target(s), kernels and re-planning steps."""
+    if not isinstance(budget, BudgetSettings):
+        raise QGreedyUCBError(f"budget: expected BudgetSettings, got {type(budget).__name__}")
+    algo, phases = plan["algo"], plan["phases"]
+    form = form_of(algo)
+    form.check(plan["settings"])
+    out: dict[str, Any] = {"form": form}
+    if phases is not None:  # each phase its own budget (or the run's) and P1
+        targets = []
+        for i, p in enumerate(phases):
+            try:
+                E = budget.power_budget if p.power_budget is None else p.power_budget
+                targets.append(budget_target(p.mdp, E))
+            except QGreedyUCBError as exc:
+                raise QGreedyUCBError(f"alpha_schedule: phase {i + 1}: {exc}") from None
+        out["phase_targets"] = targets
+        target = targets[0]
+        budget = replace(budget, power_budget=target.power_budget)
+    out["budget"] = budget
+    out["target"] = target = (
+        target if target is not None else budget_target(plan["mdp"], budget.power_budget)
+    )
+    out["mdp"] = target.lagrangian
+    out["act"], out["update"] = form.act, form.update
+    out["recipe"] = ("budget", algo.name)
+    plans = form.plan_steps(plan["steps"])
+    out["grid_plans"] = plans[plans <= plan["steps"]]
+    return out
+
+
+def _staged(
+    plan: dict[str, Any],
+    per_decade: int,
+    optimal: tuple[float, np.ndarray] | None,
+    phase_optima: Sequence[tuple[float, np.ndarray]] | None,
+) -> tuple[dict[str, Any], tuple[float, np.ndarray] | None]:
+    """A plan's phase part: the loop's system in each phase (under a budget: the Lagrangian
+    ones), their optima, their starts and their checkpoints; and the first phase's optimum."""
+    phases = plan["phases"]
+    out: dict[str, Any] = {}
+    if phases is not None:
+        out["phase_mdps"] = (
+            [t.lagrangian for t in plan["phase_targets"]]
+            if plan.get("form") is not None
+            else [p.mdp for p in phases]
+        )
+    if phases is not None and len(phases) > 1:
+        if phase_optima is None:
+            phase_optima = [
+                (s.gain, s.greedy) for s in (policy_iteration(m) for m in out["phase_mdps"])
+            ]
+        out["phase_optima"] = [
+            (float(g), np.ascontiguousarray(p, dtype=np.int64)) for g, p in phase_optima
+        ]
+        out["phase_starts"] = np.cumsum([0] + [p.steps for p in phases[:-1]])
+        out["grid"] = phase_grid(out["phase_starts"], plan["steps"], per_decade)
+        optimal = out["phase_optima"][0]
+    elif phase_optima is not None and optimal is None:
+        optimal = phase_optima[0]
+    return out, optimal
+
+
+def _adaptive(plan: dict[str, Any], adapt: AdaptSettings) -> dict[str, Any]:
+    """A plan's adapt part: the adaptive kernels, their recipe and parameters (refused where
+    the learner or the system has no adaptive form)."""
+    algo, mdp = plan["algo"], plan["mdp"]
+    if not isinstance(adapt, AdaptSettings):
+        raise QGreedyUCBError(f"adapt: expected AdaptSettings, got {type(adapt).__name__}")
+    if plan.get("budget") is not None:
+        raise QGreedyUCBError(
+            "adapt: a learner under a power budget cannot adapt "
+            "yet; allowed: adapt='none' with power_budget"
+        )
+    if algo.kernels is None and algo.outcome_counts is None:
+        raise QGreedyUCBError(
+            f"adapt={adapt.adapt!r}: {algo.name} has no "
+            f"adaptive form; allowed with adapt: "
+            f"{', '.join(adaptive_learners())}"
+        )
+    exo = mdp.exogenous
+    if adapt.adapt == "restart" and (
+        exo is None or exo.n_contexts > 1 or mdp.next_state.shape[2] != 2
+    ):
+        raise QGreedyUCBError(
+            "adapt='restart': its detector watches whether a batch arrived, which "
+            "needs the paper's Bernoulli arrivals and a fixed channel; allowed on "
+            "this system: adapt='window' or 'none'"
+        )
+    base = plan["params"]
+    if algo.adapt_params is not None:
+        base = algo.adapt_params(base)
+    start = 0.0 if algo.start_value is None else float(algo.start_value(plan["settings"]))
+    args = (
+        len(base),
+        algo.acts_on == "table",
+        -1 if algo.outcome_counts is None else algo.outcome_counts,
+        start,
+    )
+    act, update = adaptive_kernels(algo.act, algo.update, *args)
+    return {
+        "adapt": adapt,
+        "act": act,
+        "update": update,
+        "recipe": ("adapt", algo.name, *args),
+        "params": np.concatenate([base, adapt.to_params()]),
+    }
+
+
+def plan_run(
+    mdp: TabularMDP,
+    algorithm: str,
+    settings: Settings | None = None,
+    *,
+    steps: int,
+    checkpoints_per_decade: int = 20,
+    optimal: tuple[float, np.ndarray] | None = None,
+    budget: BudgetSettings | None = None,
+    target: Target | None = None,
+    adapt: AdaptSettings | None = None,
+    phases: Sequence[Phase] | None = None,
+    phase_optima: Sequence[tuple[float, np.ndarray]] | None = None,
+) -> RunPlan:
+    """Check a run's arguments and build its :class:`RunPlan` (the arguments of
+    :class:`Run`, but the seed). Bad input is refused here, before any step."""
+    algo, settings, steps = _checked_learner(algorithm, settings, steps)
+    phases = list(phases) if phases else None
+    if phases is not None:
+        mdp = phases[0].mdp
+        check_steps(steps, [(p.alpha, p.steps) for p in phases])
+    settings.check_mdp(mdp)
+    gaps = any(
+        has_gaps(m.next_prob, m.valid) for m in ([mdp] if not phases else [p.mdp for p in phases])
+    )
+    plan: dict[str, Any] = {
+        "algo": algo,
+        "settings": settings,
+        "steps": steps,
+        "phases": phases,
+        "mdp": mdp,
+        "grid": checkpoint_grid(steps, checkpoints_per_decade),
+        "act": algo.act,
+        "update": algo.update,
+        "recipe": ("plain", algo.name),
+        "gaps": gaps,
+    }
+    if budget is not None:
+        plan.update(_constrained(plan, budget, target))
+    staged, optimal = _staged(plan, checkpoints_per_decade, optimal, phase_optima)
+    plan.update(staged)
+    if optimal is None:
+        sol = policy_iteration(plan["mdp"])
+        optimal = (sol.gain, sol.greedy)
+    plan["optimal_gain"] = float(optimal[0])
+    plan["optimal_policy"] = np.ascontiguousarray(optimal[1], dtype=np.int64)
+    S, A = plan["mdp"].valid.shape
+    plan["params"] = plan["base_params"] = algo.params(settings, S, A)
+    if plan.get("form") is not None:
+        plan["params"] = plan["form"].params(plan["base_params"], plan["budget"])
+    if adapt is not None:
+        plan.update(_adaptive(plan, adapt))
+    return RunPlan(**plan)
+
+
 class Run:
     """One learner on one MDP from one seed, advanced in chunks.
 
@@ -248,8 +485,8 @@ class Run:
         optimal: the exact optimum, if already known (saves a solve); with a budget, the
             optimum of the Lagrangian system at lambda* (``target.lagrangian``).
         budget: run the learner's constrained form under this power budget (problem P1,
-            :mod:`.budget`); None runs it on ``mdp`` as it is (problem P2).
-        target: the budget's exact answer, if already known (:func:`.budget.budget_target`).
+            :mod:`.constrained`); None runs it on ``mdp`` as it is (problem P2).
+        target: the budget's exact answer, if already known (:func:`.constrained.budget_target`).
         adapt: run the learner's adaptive form (:mod:`.adapt`); None: the learner as it is.
         phases: traffic that changes (:mod:`.phases`): the run follows these phases (``mdp``
             is the first one's system); the last phase lasts to ``steps``.
@@ -271,142 +508,49 @@ class Run:
         adapt: AdaptSettings | None = None,
         phases: Sequence[Phase] | None = None,
         phase_optima: Sequence[tuple[float, np.ndarray]] | None = None,
+        plan: RunPlan | None = None,
     ) -> None:
-        self.algo: Algorithm = get_algorithm(algorithm)
-        self.settings = settings if settings is not None else self.algo.settings()
-        if not isinstance(self.settings, self.algo.settings):
-            raise QGreedyUCBError(
-                f"settings: expected {self.algo.settings.__name__} for "
-                f"{algorithm!r}, got {type(self.settings).__name__}"
-            )
-        if (
-            isinstance(steps, bool)
-            or not isinstance(steps, int | np.integer)
-            or not (1 <= steps <= MAX_STEPS)
-        ):
-            raise QGreedyUCBError(f"steps={steps!r}: must be an integer from 1 to {MAX_STEPS:.0e}")
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise QGreedyUCBError(f"seed={seed!r}: must be an integer >= 0")
-        self.steps = int(steps)
+        if plan is None:
+            plan = plan_run(
+                mdp,
+                algorithm,
+                settings,
+                steps=steps,
+                checkpoints_per_decade=checkpoints_per_decade,
+                optimal=optimal,
+                budget=budget,
+                target=target,
+                adapt=adapt,
+                phases=phases,
+                phase_optima=phase_optima,
+            )
+        self.plan = plan
         self.seed = int(seed)
-        self.phases = list(phases) if phases else None
-        if self.phases is not None:
-            mdp = self.phases[0].mdp
-            check_steps(self.steps, [(p.alpha, p.steps) for p in self.phases])
-        self.settings.check_mdp(mdp)
-        self.grid = checkpoint_grid(self.steps, checkpoints_per_decade)
-        self.budget = budget
-        self.adapt = adapt
-        self.form: Form | None = None
-        self.target: Target | None = None
-        self.act, self.update = self.algo.act, self.algo.update
-        self.recipe: tuple[Any, ...] = ("plain", self.algo.name)  # see recipe_kernels
-        self.grid_plans = np.zeros(0, dtype=np.int64)  # steps after which a form re-plans
-        if budget is not None:
-            if not isinstance(budget, BudgetSettings):
-                raise QGreedyUCBError(
-                    f"budget: expected BudgetSettings, got {type(budget).__name__}"
-                )
-            self.form = form_of(self.algo)
-            self.form.check(self.settings)
-            if self.phases is not None:  # each phase its own budget (or the run's) and P1
-                self.phase_targets = []
-                for i, p in enumerate(self.phases):
-                    try:
-                        self.phase_targets.append(
-                            budget_target(
-                                p.mdp,
-                                budget.power_budget if p.power_budget is None else p.power_budget,
-                            )
-                        )
-                    except QGreedyUCBError as exc:
-                        raise QGreedyUCBError(f"alpha_schedule: phase {i + 1}: {exc}") from None
-                target = self.phase_targets[0]
-                self.budget = budget = replace(budget, power_budget=target.power_budget)
-            self.target = target if target is not None else budget_target(mdp, budget.power_budget)
-            mdp = self.target.lagrangian
-            self.act, self.update = self.form.act, self.form.update
-            self.recipe = ("budget", self.algo.name)
-            plans = self.form.plan_steps(self.steps)
-            self.grid_plans = plans[plans <= self.steps]
-        self.mdp = mdp
-        # the systems the loop runs on, phase by phase (under a budget: the Lagrangian ones)
-        self.phase_mdps: list[TabularMDP] = []
-        if self.phases is not None:
-            self.phase_mdps = (
-                [t.lagrangian for t in self.phase_targets]
-                if budget is not None
-                else [p.mdp for p in self.phases]
-            )
-        if self.phases is not None and len(self.phases) > 1:
-            if phase_optima is None:
-                phase_optima = [
-                    (s.gain, s.greedy) for s in (policy_iteration(m) for m in self.phase_mdps)
-                ]
-            self.phase_optima = [
-                (float(g), np.ascontiguousarray(p, dtype=np.int64)) for g, p in phase_optima
-            ]
-            self.phase_starts = np.cumsum([0] + [p.steps for p in self.phases[:-1]])
-            self.grid = phase_grid(self.phase_starts, self.steps, checkpoints_per_decade)
-            optimal = self.phase_optima[0]
-        elif phase_optima is not None and optimal is None:
-            optimal = phase_optima[0]
-        if optimal is None:
-            sol = policy_iteration(mdp)
-            optimal = (sol.gain, sol.greedy)
-        self.optimal_gain = float(optimal[0])
-        self.optimal_policy = np.ascontiguousarray(optimal[1], dtype=np.int64)
+        self._start()
+
+    @classmethod
+    def from_plan(cls, plan: RunPlan, seed: int = 0) -> Run:
+        """A run of ``plan`` from ``seed`` (the plan is shared, not copied)."""
+        return cls(plan.mdp, plan.algo.name, steps=plan.steps, seed=seed, plan=plan)
+
+    def _start(self) -> None:
+        """The run's own state at step 0: the plan's values it may change (the phase's
+        system, optimum, budget and parameters), the tables, both streams, no records."""
+        plan = self.plan
+        self.algo, self.settings, self.steps = plan.algo, plan.settings, plan.steps
+        self.grid, self.grid_plans, self.recipe = plan.grid.copy(), plan.grid_plans, plan.recipe
+        self.act, self.update, self.form, self.adapt = plan.act, plan.update, plan.form, plan.adapt
+        self.budget, self.target, self.mdp = plan.budget, plan.target, plan.mdp
+        self.phases, self.phase_targets = plan.phases, plan.phase_targets
+        self.phase_mdps, self.phase_optima = plan.phase_mdps, plan.phase_optima
+        self.phase_starts = plan.phase_starts
+        self.optimal_gain, self.optimal_policy = plan.optimal_gain, plan.optimal_policy
+        self.params = plan.params.copy()
+        self._gaps = plan.gaps
+        mdp = self.mdp
         S, A = mdp.valid.shape
-        self.params = self.algo.params(self.settings, S, A)
-        if self.form is not None and budget is not None and self.target is not None:
-            base_params = self.params
-            self.params = self.form.params(base_params, budget)
-            work = self.form.workspace(
-                self.algo, self.settings, budget, mdp, self.target, base_params
-            )
-        else:
-            work = self.algo.workspace(self.settings, mdp, self.optimal_policy)
-        if adapt is not None:
-            if not isinstance(adapt, AdaptSettings):
-                raise QGreedyUCBError(f"adapt: expected AdaptSettings, got {type(adapt).__name__}")
-            if budget is not None:
-                raise QGreedyUCBError(
-                    "adapt: a learner under a power budget cannot adapt "
-                    "yet; allowed: adapt='none' with power_budget"
-                )
-            if self.algo.kernels is None and self.algo.outcome_counts is None:
-                raise QGreedyUCBError(
-                    f"adapt={adapt.adapt!r}: {self.algo.name} has no "
-                    f"adaptive form; allowed with adapt: "
-                    f"{', '.join(adaptive_learners())}"
-                )
-            exo = mdp.exogenous
-            if adapt.adapt == "restart" and (
-                exo is None or exo.n_contexts > 1 or mdp.next_state.shape[2] != 2
-            ):
-                raise QGreedyUCBError(
-                    "adapt='restart': its detector watches whether a batch arrived, which "
-                    "needs the paper's Bernoulli arrivals and a fixed channel; allowed on "
-                    "this system: adapt='window' or 'none'"
-                )
-            base = self.params
-            if self.algo.adapt_params is not None:
-                base = self.algo.adapt_params(base)
-            start = (
-                0.0
-                if self.algo.start_value is None
-                else float(self.algo.start_value(self.settings))
-            )
-            adapt_args = (
-                len(base),
-                self.algo.acts_on == "table",
-                -1 if self.algo.outcome_counts is None else self.algo.outcome_counts,
-                start,
-            )
-            self.act, self.update = adaptive_kernels(self.algo.act, self.algo.update, *adapt_args)
-            self.recipe = ("adapt", self.algo.name, *adapt_args)
-            self.params = np.concatenate([base, adapt.to_params()])
-            work = (work, np.zeros(ADAPT_STATE_SIZE))  # type: ignore[assignment]
         self.valid, self.n_valid = valid_lists(mdp.valid)
         self.shadow = policy_rows(mdp, self.optimal_policy)
         env_rng, agent_rng = seed_streams(self.seed)
@@ -419,7 +563,7 @@ class Run:
             **dict(zip(("Q", "table"), self.algo.start_tables(self.settings, S, A), strict=True)),
             "counts": np.zeros((S, A), dtype=np.int64),
             "scalars": np.zeros(4),
-            "work": work,
+            "work": plan.workspace(),
             "phase": 0,
             "agent_rng": agent_rng,
             "env_rng": env_rng,
@@ -434,11 +578,6 @@ class Run:
         if self.form is not None:
             self.records.update({"power_sum": [], "multiplier": [], "policy": []})
         self._compiled = False
-        # zero-probability outcomes between positive ones, in any of the run's systems
-        self._gaps = any(
-            has_gaps(m.next_prob, m.valid)
-            for m in ([mdp] if not self.phases else [p.mdp for p in self.phases])
-        )
 
     @property
     def t(self) -> int:
@@ -539,10 +678,12 @@ class Run:
         if self.budget is not None and self.form is not None:  # the phase's budget and P1
             self.target = self.phase_targets[i]
             self.budget = replace(self.budget, power_budget=self.target.power_budget)
-            self.params[len(self.params) - len(BUDGET_KEYS) + E_INDEX] = self.target.power_budget
+            self.params[len(self.params) - len(BUDGET_KEYS) + P_POWER_BUDGET] = (
+                self.target.power_budget
+            )
             work = self.state["work"]
             if isinstance(work[-1], np.ndarray) and work[-1].shape == (BUDGET_STATE_SIZE,):
-                work[-1][LAGRANGE] = self.target.multiplier
+                work[-1][S_LAGRANGE] = self.target.multiplier
             if enter:  # the scheduler is told its new budget: a planner plans for it now
                 self.form.replan(self.state, self.mdp, self.settings, self.budget)
         # (a constrained form holds its own arrays and reads the phase's costs from self.mdp)
@@ -651,6 +792,75 @@ class Run:
             )
         return out
 
+    def _budget_curves(
+        self,
+        t: np.ndarray,
+        sums: np.ndarray,
+        which: np.ndarray,
+        gains: np.ndarray,
+        mdps: list[TabularMDP],
+        keys: list[bytes],
+    ) -> dict[str, Any]:
+        """What a budget run's trace adds: the target, the delay and power since the phase
+        began, the multiplier, and the exact delay and power of each recorded policy (a
+        randomised form's ``gains`` become its policies' Lagrangian gains, in place)."""
+        assert self.form is not None and self.target is not None and self.budget is not None
+        staged = self.phases is not None and len(self.phases) > 1
+        targets = self.phase_targets if staged else [self.target]
+        lam = np.array([tg.multiplier for tg in targets])[which]
+        power = np.asarray(self.records["power_sum"], dtype=float)
+        # Since the phase began (the run, without phases): reward = -(delay + lambda*
+        # power), so the delay sum follows from the two sums.
+        start = self.phase_starts[which] if staged else np.zeros(len(t), dtype=np.int64)
+        at = {
+            0: (0.0, 0.0),
+            **{int(x): (float(r), float(p)) for x, r, p in zip(t, sums, power, strict=True)},
+        }
+        r0 = np.array([at[int(x)][0] for x in start])
+        p0 = np.array([at[int(x)][1] for x in start])
+        span = np.maximum(t - start, 1)
+        delay = (-(sums - r0) - lam * (power - p0)) / span
+        pd_, pp_ = np.empty(len(t)), np.empty(len(t))
+        for i, pol in enumerate(self.records["policy"]):
+            _, pd_[i], pp_[i] = EXACT.figures(mdps[which[i]], keys[which[i]], np.asarray(pol))
+            if self.form.randomised:
+                gains[i] = -(pd_[i] + lam[i] * pp_[i])
+        first = targets[0]
+        extra = {
+            "budget": {
+                **self.budget.as_dict(),
+                **first.to_dict(),
+                "power_budget": first.power_budget,
+            },
+            "delay": delay,
+            "power": (power - p0) / span,
+            "multiplier": np.asarray(self.records["multiplier"], dtype=float),
+            "policy_delay": pd_,
+            "policy_power": pp_,
+        }
+        if staged:
+            extra["optimal_delay_at"] = np.array([tg.delay for tg in targets])[which]
+            extra["power_budget_at"] = np.array([tg.power_budget for tg in targets])[which]
+        return extra
+
+    def _phase_budgets(self, extra: dict[str, Any], which: np.ndarray) -> None:
+        """Each phase's summary in ``extra`` gets its target and where the run ended it."""
+        for i, summary in enumerate(extra["phases"]):
+            tg = self.phase_targets[i]
+            last = np.flatnonzero(which == i)
+            summary.update(tg.to_dict())
+            if last.size:
+                j = last[-1]
+                summary.update(
+                    {
+                        "delay": float(extra["delay"][j]),
+                        "power": float(extra["power"][j]),
+                        "delay_excess": float(extra["delay"][j] / tg.delay - 1.0),
+                        "power_excess": float(extra["power"][j] / tg.power_budget - 1.0),
+                        "multiplier": float(extra["multiplier"][j]),
+                    }
+                )
+
     def trace(self, tol: float = 1e-9) -> Trace:
         """The learning curve so far, with the exact gain of every recorded greedy policy."""
         t = np.asarray(self.records["t"], dtype=np.int64)
@@ -677,42 +887,7 @@ class Run:
         elapsed = self.state["elapsed"]
         extra: dict[str, Any] = {}
         if self.form is not None:
-            assert self.target is not None and self.budget is not None
-            targets = self.phase_targets if staged else [self.target]
-            lam = np.array([tg.multiplier for tg in targets])[which]
-            power = np.asarray(self.records["power_sum"], dtype=float)
-            # Since the phase began (the run, without phases): reward = -(delay + lambda*
-            # power), so the delay sum follows from the two sums.
-            start = self.phase_starts[which] if staged else np.zeros(len(t), dtype=np.int64)
-            at = {
-                0: (0.0, 0.0),
-                **{int(x): (float(r), float(p)) for x, r, p in zip(t, sums, power, strict=True)},
-            }
-            r0 = np.array([at[int(x)][0] for x in start])
-            p0 = np.array([at[int(x)][1] for x in start])
-            span = np.maximum(t - start, 1)
-            delay = (-(sums - r0) - lam * (power - p0)) / span
-            pd_, pp_ = np.empty(len(t)), np.empty(len(t))
-            for i, pol in enumerate(self.records["policy"]):
-                _, pd_[i], pp_[i] = EXACT.figures(mdps[which[i]], keys[which[i]], np.asarray(pol))
-                if self.form.randomised:
-                    gains[i] = -(pd_[i] + lam[i] * pp_[i])
-            first = targets[0]
-            extra = {
-                "budget": {
-                    **self.budget.as_dict(),
-                    **first.to_dict(),
-                    "power_budget": first.power_budget,
-                },
-                "delay": delay,
-                "power": (power - p0) / span,
-                "multiplier": np.asarray(self.records["multiplier"], dtype=float),
-                "policy_delay": pd_,
-                "policy_power": pp_,
-            }
-            if staged:
-                extra["optimal_delay_at"] = np.array([tg.delay for tg in targets])[which]
-                extra["power_budget_at"] = np.array([tg.power_budget for tg in targets])[which]
+            extra = self._budget_curves(t, sums, which, gains, mdps, keys)
         optimal = gains >= best - tol * (1.0 + np.abs(best))
         converged_at = None
         if len(t) and optimal[-1]:
@@ -725,21 +900,7 @@ class Run:
             expected = self._expected_reward(t)
             extra["phases"] = self._phase_summaries(t, which, optimal, coupled)
             if self.form is not None:
-                for i, summary in enumerate(extra["phases"]):
-                    tg = self.phase_targets[i]
-                    last = np.flatnonzero(which == i)
-                    summary.update(tg.to_dict())
-                    if last.size:
-                        j = last[-1]
-                        summary.update(
-                            {
-                                "delay": float(extra["delay"][j]),
-                                "power": float(extra["power"][j]),
-                                "delay_excess": float(extra["delay"][j] / tg.delay - 1.0),
-                                "power_excess": float(extra["power"][j] / tg.power_budget - 1.0),
-                                "multiplier": float(extra["multiplier"][j]),
-                            }
-                        )
+                self._phase_budgets(extra, which)
         return Trace(
             algorithm=self.algo.name,
             settings=self.settings.as_dict(),
@@ -929,9 +1090,7 @@ def run_seeds(
             extra["phase_optima"] = [
                 (s.gain, s.greedy) for s in (policy_iteration(p.mdp) for p in phases)
             ]
-    Run(
-        mdp, algorithm, settings, steps=steps, optimal=optimal, **extra
-    )  # refuse bad input up front
+    plan_run(mdp, algorithm, settings, steps=steps, optimal=optimal, **extra)  # refuse bad input
     tasks = [
         (mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal, extra)
         for s in seeds

@@ -52,7 +52,8 @@ if TYPE_CHECKING:
 
 RULES = ("queue", "dual", "pid", "fixed")
 # work[STATE][...] of every constrained form
-LAMBDA, Z, POWER_SUM, LAGRANGE, INTEGRAL, SMOOTHED = range(6)
+# the rule's state (a float array of STATE_SIZE): S_ names a slot of it
+S_LAMBDA, S_QUEUE, S_POWER_SUM, S_LAGRANGE, S_INTEGRAL, S_SMOOTHED = range(6)
 STATE_SIZE = 6
 
 
@@ -115,7 +116,20 @@ class BudgetSettings(Settings):
 
 
 BUDGET_KEYS = tuple(f.name for f in fields(BudgetSettings))
-(E, RULE, V, ETA0, KAPPA, KP, KI, KD, SMOOTHING, START) = BudgetSettings.index(*BUDGET_KEYS)
+# where each budget setting sits in the kernel parameters (after the learner's own): P_ names
+# the parameter of the setting of the same name
+(
+    P_POWER_BUDGET,
+    P_RULE,
+    P_V,
+    P_ETA0,
+    P_ETA_EXPONENT,
+    P_KP,
+    P_KI,
+    P_KD,
+    P_SMOOTHING,
+    P_START,
+) = BudgetSettings.index(*BUDGET_KEYS)
 
 
 def split_settings(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
@@ -197,41 +211,41 @@ def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
 def multiplier_update(offset: int) -> Any:
     """The compiled rule ``(p, t, state, params) -> lambda`` for budget parameters that start
     at ``offset`` in the kernel parameters. It updates the rule's own state (Z, the integral,
-    the running power, the power sum) but not ``state[LAMBDA]``, which the caller writes: the
+    the running power, the power sum) but not ``state[S_LAMBDA]``, which the caller writes: the
     tables' updates of the same step read the old lambda, so the processor computes the rule
     beside them instead of after them (measured: 3-4 ns a step)."""
     e_, rule_, v_, eta0_, kappa_ = (
-        offset + E,
-        offset + RULE,
-        offset + V,
-        offset + ETA0,
-        offset + KAPPA,
+        offset + P_POWER_BUDGET,
+        offset + P_RULE,
+        offset + P_V,
+        offset + P_ETA0,
+        offset + P_ETA_EXPONENT,
     )
-    kp_, ki_, kd_, smooth_ = offset + KP, offset + KI, offset + KD, offset + SMOOTHING
+    kp_, ki_, kd_, smooth_ = offset + P_KP, offset + P_KI, offset + P_KD, offset + P_SMOOTHING
 
     @njit(inline="always")
     def update(p, t, st, params):
         rule = params[rule_]
         error = p - params[e_]
         if rule == 0.0:  # queue
-            z = st[Z] + error
+            z = st[S_QUEUE] + error
             if z < 0.0:
                 z = 0.0
-            st[Z] = z
+            st[S_QUEUE] = z
             lam = z / params[v_]
         elif rule == 1.0:  # dual
-            lam = st[LAMBDA] + params[eta0_] * math.exp(-params[kappa_] * math.log(t)) * error
+            lam = st[S_LAMBDA] + params[eta0_] * math.exp(-params[kappa_] * math.log(t)) * error
             if lam < 0.0:
                 lam = 0.0
         elif rule == 2.0:  # pid
-            old = st[SMOOTHED]
+            old = st[S_SMOOTHED]
             new = old + params[smooth_] * (p - old)
-            st[SMOOTHED] = new
+            st[S_SMOOTHED] = new
             err = new - params[e_]
-            integral = st[INTEGRAL] + err
+            integral = st[S_INTEGRAL] + err
             if integral < 0.0:
                 integral = 0.0
-            st[INTEGRAL] = integral
+            st[S_INTEGRAL] = integral
             rise = new - old
             if rise < 0.0:
                 rise = 0.0
@@ -239,8 +253,8 @@ def multiplier_update(offset: int) -> Any:
             if lam < 0.0:
                 lam = 0.0
         else:  # fixed
-            lam = st[LAMBDA]
-        st[POWER_SUM] += p
+            lam = st[S_LAMBDA]
+        st[S_POWER_SUM] += p
         return lam
 
     return update
@@ -251,18 +265,18 @@ def start_state(budget: BudgetSettings, target: Target) -> np.ndarray:
     ``multiplier_start``; the running power starts at the budget."""
     st = np.zeros(STATE_SIZE)
     lam0 = float(budget.multiplier_start)
-    st[LAMBDA] = lam0
-    st[Z] = lam0 * budget.v
-    st[INTEGRAL] = lam0 / budget.ki if budget.ki > 0 else 0.0
-    st[SMOOTHED] = budget.power_budget
-    st[LAGRANGE] = target.multiplier
+    st[S_LAMBDA] = lam0
+    st[S_QUEUE] = lam0 * budget.v
+    st[S_INTEGRAL] = lam0 / budget.ki if budget.ki > 0 else 0.0
+    st[S_SMOOTHED] = budget.power_budget
+    st[S_LAGRANGE] = target.multiplier
     return st
 
 
 # --- two tables read as one -------------------------------------------------------------------
 # The readers of common.PLAIN, for a learner whose table ``T`` (its Q or its second table) has
 # a partner ``U`` (the same table of the power cost): ``work = ((U for Q, U for table), state,
-# ...)`` with ``state[LAMBDA]`` the multiplier, and the combined value of (x, a) is
+# ...)`` with ``state[S_LAMBDA]`` the multiplier, and the combined value of (x, a) is
 # ``T[x, a] + lambda U[x, a]``, delay + lambda * power.
 
 
@@ -286,14 +300,14 @@ def combined_best(Q, x, valid, n_valid, work, which):
     """``Q[x, a*]`` at the action ``a*`` maximising the combined value (lowest on ties:
     tied actions have the same combined value, so the sum of both tables does not depend on
     which one is read)."""
-    arg, _ = _combined_max(Q, work[0][which], work[1][LAMBDA], x, valid, n_valid)
+    arg, _ = _combined_max(Q, work[0][which], work[1][S_LAMBDA], x, valid, n_valid)
     return Q[ix(x), ix(arg)]
 
 
 @njit(inline="always")
 def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
     """The greedy valid action of ``x`` on the combined value (ties as argmax_valid)."""
-    U, lam = work[0][which], work[1][LAMBDA]
+    U, lam = work[0][which], work[1][S_LAMBDA]
     n = n_valid[ix(x)]
     arg = valid[ix(x), 0]
     best = table[ix(x), ix(arg)] + lam * U[ix(x), ix(arg)]
@@ -322,7 +336,7 @@ def combined_argmax(table, x, valid, n_valid, random_ties, rng, work, which):
 @njit(inline="always")
 def combined_is_greedy(Q, x, a, valid, n_valid, work, which):
     """Whether ``a`` maximises the combined value of ``x``."""
-    U, lam = work[0][which], work[1][LAMBDA]
+    U, lam = work[0][which], work[1][S_LAMBDA]
     _, best = _combined_max(Q, U, lam, x, valid, n_valid)
     return Q[ix(x), ix(a)] + lam * U[ix(x), ix(a)] == best
 
@@ -338,7 +352,7 @@ COMBINED = (combined_best, combined_argmax, combined_is_greedy)
 @njit(inline="always")
 def recorded_best(Q, x, valid, n_valid, work, which):
     """:func:`combined_best`, recording the action it read."""
-    arg, _ = _combined_max(Q, work[0][which], work[1][LAMBDA], x, valid, n_valid)
+    arg, _ = _combined_max(Q, work[0][which], work[1][S_LAMBDA], x, valid, n_valid)
     work[2][work[3][0]] = arg
     work[3][0] += 1
     return Q[ix(x), ix(arg)]
@@ -420,11 +434,11 @@ class Form:
 
     @staticmethod
     def multiplier(state: dict[str, Any]) -> float:
-        return float(state["work"][-1][LAMBDA])
+        return float(state["work"][-1][S_LAMBDA])
 
     @staticmethod
     def power_sum(state: dict[str, Any]) -> float:
-        return float(state["work"][-1][POWER_SUM])
+        return float(state["work"][-1][S_POWER_SUM])
 
 
 # work[...] of ModelFreeForm; STATE is always last
@@ -504,7 +518,7 @@ class ModelFreeForm(Form):
                 s,
                 a,
                 outcome,
-                r + st[LAGRANGE] * p,
+                r + st[S_LAGRANGE] * p,
                 s_next,
                 t,
                 Q,
@@ -535,7 +549,7 @@ class ModelFreeForm(Form):
                 ((Q, table), st, reads, count),
                 rng,
             )
-            st[LAMBDA] = lam
+            st[S_LAMBDA] = lam
 
         self.act, self.update = act, update
 
@@ -569,7 +583,7 @@ class ModelFreeForm(Form):
     def values(self, state: dict[str, Any]) -> np.ndarray:
         """The combined table the policy is greedy on, ``delay + lambda * power``."""
         work = state["work"]
-        lam = work[STATE][LAMBDA]
+        lam = work[STATE][S_LAMBDA]
         if self.acts_on == "table":
             return state["table"] + lam * work[QP]
         return state["Q"] + lam * work[QP]
@@ -623,7 +637,7 @@ class LinearProgramForm(Form):
         ):
             counts[ix(s), ix(a)] += 1
             work[SEEN][ix(work[LP_OFFSET][ix(s)] + outcome)] += 1.0  # counts per context
-            work[LP_STATE][POWER_SUM] += work[LP_POWER][ix(s), ix(a)]
+            work[LP_STATE][S_POWER_SUM] += work[LP_POWER][ix(s), ix(a)]
 
         self.act, self.update = _lp_act, update
 
@@ -650,7 +664,7 @@ class LinearProgramForm(Form):
         S, _, K = mdp.next_state.shape
         first_valid = mdp.greedy(np.zeros(mdp.valid.shape))
         st = start_state(budget, target)
-        st[LAMBDA] = 0.0
+        st[S_LAMBDA] = 0.0
         return (
             np.zeros((int(context.max()) + 1) * K),
             first_valid,
@@ -707,7 +721,7 @@ class LinearProgramForm(Form):
         work[BASE][:] = base
         work[ALT][:] = alt
         work[MIX][:] = mix
-        work[LP_STATE][LAMBDA] = float(sol.multiplier or 0.0)
+        work[LP_STATE][S_LAMBDA] = float(sol.multiplier or 0.0)
 
     def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
         work = state["work"]

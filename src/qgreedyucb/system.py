@@ -260,119 +260,11 @@ class QueueSystem:
     # batch of positive probability
 
     def __post_init__(self) -> None:
-        buffer = _check_int("buffer", self.buffer, 2)
-        if self.max_tx is None:
-            raise QGreedyUCBError(
-                "max_tx: missing; give C, the most packets sent per slot (an integer >= 1)"
-            )
-        max_tx = _check_int("max_tx", self.max_tx, 1)
-        lam = _check_real("lam", self.lam)
-        if lam < 0:
-            raise QGreedyUCBError(f"lam={self.lam!r}: must be >= 0")
-        drop_penalty = _check_real("drop_penalty", self.drop_penalty)
-        if drop_penalty < 0:
-            raise QGreedyUCBError(f"drop_penalty={self.drop_penalty!r}: must be >= 0")
-        if self.overflow not in OVERFLOW_RULES:
-            raise QGreedyUCBError(
-                f"overflow={self.overflow!r}: unknown rule; allowed: "
-                + ", ".join(repr(r) for r in OVERFLOW_RULES)
-            )
-        batch, alpha = self.batch, self.alpha
-        if self.arrivals is not None:
-            for name, value in (("batch", batch), ("alpha", alpha)):
-                if value is not None:
-                    raise QGreedyUCBError(
-                        f"{name}={value!r}: arrivals takes the place of batch and alpha "
-                        "(the paper's Bernoulli batch of M is arrivals='0:1-alpha,M:alpha'); "
-                        "give one or the other"
-                    )
-            sizes, pmfs = chains.parse_pmfs("arrivals", self.arrivals)
-            if self.arrival_matrix is None:
-                if len(pmfs) > 1:
-                    raise QGreedyUCBError(
-                        f"arrival_matrix: missing; arrivals gives {len(pmfs)} pmfs, one per "
-                        "arrival state, so their transition matrix is needed"
-                    )
-                arrival_chain: tuple[tuple[float, ...], ...] = ((1.0,),)
-            else:
-                arrival_chain = chains.parse_matrix(
-                    "arrival_matrix", self.arrival_matrix, len(pmfs)
-                )
-                n_closed = len(closed_classes(sp.csr_matrix(np.asarray(arrival_chain) > 0)))
-                if n_closed > 1:
-                    raise QGreedyUCBError(
-                        f"arrival_matrix={self.arrival_matrix!r}: its chain has {n_closed} "
-                        "closed classes, so the long-run arrival rate would depend on the "
-                        "start; allowed: a chain with one closed class"
-                    )
-        else:
-            if self.arrival_matrix is not None:
-                raise QGreedyUCBError(
-                    f"arrival_matrix={self.arrival_matrix!r}: needs "
-                    "arrivals, one batch-size pmf per arrival state"
-                )
-            if batch is None or alpha is None:
-                missing = "batch" if batch is None else "alpha"
-                raise QGreedyUCBError(
-                    f"{missing}: missing; give batch (M) and alpha, or arrivals (a batch-size pmf)"
-                )
-            batch = _check_int("batch", batch, 1)
-            alpha = _check_real("alpha", alpha)
-            if not 0.0 < alpha <= 1.0:
-                raise QGreedyUCBError(f"alpha={self.alpha!r}: must lie in (0, 1]")
-            sizes, pmfs, arrival_chain = (0, batch), ((1.0 - alpha, alpha),), ((1.0,),)
-        possible = [b for i, b in enumerate(sizes) if any(p[i] > 0 for p in pmfs)]
-        largest = max(possible)
-        if largest >= buffer:
-            if self.arrivals is None:
-                raise QGreedyUCBError(
-                    f"batch={batch}: must be smaller than buffer={buffer} (the paper needs B > M)"
-                )
-            raise QGreedyUCBError(
-                f"arrivals={self.arrivals!r}: the largest batch {largest} must be smaller "
-                f"than buffer={buffer} (the paper needs B > M)"
-            )
-        pi = chains.stationary(arrival_chain)
-        mu = 0.0
-        for z, pmf in enumerate(pmfs):
-            mu += float(pi[z]) * sum(b * p for b, p in zip(sizes, pmf, strict=True))
-        if not mu > 0:
-            raise QGreedyUCBError(
-                f"arrivals={self.arrivals!r}: no packet ever arrives (mean "
-                "0 per slot); allowed: a law with some arrivals"
-            )
-        if self.channel_gains is None:
-            if self.channel_matrix is not None:
-                raise QGreedyUCBError(
-                    f"channel_matrix={self.channel_matrix!r}: needs "
-                    "channel_gains, one gain per channel state"
-                )
-            gains: tuple[float, ...] = (1.0,)
-            channel_chain: tuple[tuple[float, ...], ...] = ((1.0,),)
-        else:
-            gains = chains.parse_gains("channel_gains", self.channel_gains)
-            if self.channel_matrix is None:
-                if len(gains) > 1:
-                    raise QGreedyUCBError(
-                        f"channel_matrix: missing; channel_gains gives {len(gains)} states, "
-                        "so their transition matrix is needed"
-                    )
-                channel_chain = ((1.0,),)
-            else:
-                channel_chain = chains.parse_matrix(
-                    "channel_matrix", self.channel_matrix, len(gains)
-                )
-        if max_tx < largest and self.overflow == "error":
-            q = buffer - largest + max_tx + 1
-            where = f"queue length {q} is" if q == buffer else f"queue lengths {q}..{buffer} are"
-            m_text = f"batch={largest}" if self.arrivals is None else f"the largest batch {largest}"
-            raise QGreedyUCBError(
-                f"max_tx={max_tx}: with max_tx < {m_text}, {where} reachable and "
-                f"{'has' if q == buffer else 'have'} no action keeping 0 <= q - c <= B - M "
-                f"(paper Eq. 2); "
-                f"choose overflow='drop' (send C, lose packets beyond B) or overflow='reject' "
-                f"(send C, refuse an arrival that does not fit)"
-            )
+        buffer, max_tx, lam, drop_penalty = self._scalars()
+        batch, alpha, sizes, pmfs, arrival_chain = self._arrivals()
+        largest, mu = self._arrival_rate(buffer, batch, sizes, pmfs, arrival_chain)
+        gains, channel_chain = self._channel()
+        self._check_overflow(buffer, max_tx, largest)
         table = power_table(self.power, max_tx)
         values: tuple[tuple[str, Any], ...] = (
             ("buffer", buffer),
@@ -393,6 +285,131 @@ class QueueSystem:
         for name, value in values:
             object.__setattr__(self, name, value)
         _check_costs(self, table)
+
+    def _scalars(self) -> tuple[int, int, float, float]:
+        """buffer, max_tx, lam and drop_penalty checked; the overflow rule known."""
+        buffer = _check_int("buffer", self.buffer, 2)
+        if self.max_tx is None:
+            raise QGreedyUCBError(
+                "max_tx: missing; give C, the most packets sent per slot (an integer >= 1)"
+            )
+        max_tx = _check_int("max_tx", self.max_tx, 1)
+        lam = _check_real("lam", self.lam)
+        if lam < 0:
+            raise QGreedyUCBError(f"lam={self.lam!r}: must be >= 0")
+        drop_penalty = _check_real("drop_penalty", self.drop_penalty)
+        if drop_penalty < 0:
+            raise QGreedyUCBError(f"drop_penalty={self.drop_penalty!r}: must be >= 0")
+        if self.overflow not in OVERFLOW_RULES:
+            raise QGreedyUCBError(
+                f"overflow={self.overflow!r}: unknown rule; allowed: "
+                + ", ".join(repr(r) for r in OVERFLOW_RULES)
+            )
+        return buffer, max_tx, lam, drop_penalty
+
+    def _arrivals(self) -> tuple[Any, Any, Any, Any, tuple[tuple[float, ...], ...]]:
+        """The batch law: (batch, alpha) for the paper's Bernoulli batches, else (None,
+        None); the batch sizes, one pmf per arrival state and the arrival states' chain."""
+        if self.arrivals is None:
+            if self.arrival_matrix is not None:
+                raise QGreedyUCBError(
+                    f"arrival_matrix={self.arrival_matrix!r}: needs "
+                    "arrivals, one batch-size pmf per arrival state"
+                )
+            if self.batch is None or self.alpha is None:
+                missing = "batch" if self.batch is None else "alpha"
+                raise QGreedyUCBError(
+                    f"{missing}: missing; give batch (M) and alpha, or arrivals (a batch-size pmf)"
+                )
+            batch = _check_int("batch", self.batch, 1)
+            alpha = _check_real("alpha", self.alpha)
+            if not 0.0 < alpha <= 1.0:
+                raise QGreedyUCBError(f"alpha={self.alpha!r}: must lie in (0, 1]")
+            return batch, alpha, (0, batch), ((1.0 - alpha, alpha),), ((1.0,),)
+        for name, value in (("batch", self.batch), ("alpha", self.alpha)):
+            if value is not None:
+                raise QGreedyUCBError(
+                    f"{name}={value!r}: arrivals takes the place of batch and alpha "
+                    "(the paper's Bernoulli batch of M is arrivals='0:1-alpha,M:alpha'); "
+                    "give one or the other"
+                )
+        sizes, pmfs = chains.parse_pmfs("arrivals", self.arrivals)
+        if self.arrival_matrix is None:
+            if len(pmfs) > 1:
+                raise QGreedyUCBError(
+                    f"arrival_matrix: missing; arrivals gives {len(pmfs)} pmfs, one per "
+                    "arrival state, so their transition matrix is needed"
+                )
+            return None, None, sizes, pmfs, ((1.0,),)
+        arrival_chain = chains.parse_matrix("arrival_matrix", self.arrival_matrix, len(pmfs))
+        n_closed = len(closed_classes(sp.csr_matrix(np.asarray(arrival_chain) > 0)))
+        if n_closed > 1:
+            raise QGreedyUCBError(
+                f"arrival_matrix={self.arrival_matrix!r}: its chain has {n_closed} "
+                "closed classes, so the long-run arrival rate would depend on the "
+                "start; allowed: a chain with one closed class"
+            )
+        return None, None, sizes, pmfs, arrival_chain
+
+    def _arrival_rate(
+        self, buffer: int, batch: Any, sizes: Any, pmfs: Any, arrival_chain: Any
+    ) -> tuple[int, float]:
+        """The largest batch of positive probability (below the buffer) and the mean
+        arrivals per slot (above 0)."""
+        possible = [b for i, b in enumerate(sizes) if any(p[i] > 0 for p in pmfs)]
+        largest = max(possible)
+        if largest >= buffer:
+            if self.arrivals is None:
+                raise QGreedyUCBError(
+                    f"batch={batch}: must be smaller than buffer={buffer} (the paper needs B > M)"
+                )
+            raise QGreedyUCBError(
+                f"arrivals={self.arrivals!r}: the largest batch {largest} must be smaller "
+                f"than buffer={buffer} (the paper needs B > M)"
+            )
+        pi = chains.stationary(arrival_chain)
+        mu = 0.0
+        for z, pmf in enumerate(pmfs):
+            mu += float(pi[z]) * sum(b * p for b, p in zip(sizes, pmf, strict=True))
+        if not mu > 0:
+            raise QGreedyUCBError(
+                f"arrivals={self.arrivals!r}: no packet ever arrives (mean "
+                "0 per slot); allowed: a law with some arrivals"
+            )
+        return largest, mu
+
+    def _channel(self) -> tuple[tuple[float, ...], tuple[tuple[float, ...], ...]]:
+        """The channel states' gains and chain (one state of gain 1 by default)."""
+        if self.channel_gains is None:
+            if self.channel_matrix is not None:
+                raise QGreedyUCBError(
+                    f"channel_matrix={self.channel_matrix!r}: needs "
+                    "channel_gains, one gain per channel state"
+                )
+            return (1.0,), ((1.0,),)
+        gains = chains.parse_gains("channel_gains", self.channel_gains)
+        if self.channel_matrix is None:
+            if len(gains) > 1:
+                raise QGreedyUCBError(
+                    f"channel_matrix: missing; channel_gains gives {len(gains)} states, "
+                    "so their transition matrix is needed"
+                )
+            return gains, ((1.0,),)
+        return gains, chains.parse_matrix("channel_matrix", self.channel_matrix, len(gains))
+
+    def _check_overflow(self, buffer: int, max_tx: int, largest: int) -> None:
+        """overflow='error' needs an action keeping Eq. 2 in every reachable state."""
+        if max_tx < largest and self.overflow == "error":
+            q = buffer - largest + max_tx + 1
+            where = f"queue length {q} is" if q == buffer else f"queue lengths {q}..{buffer} are"
+            m_text = f"batch={largest}" if self.arrivals is None else f"the largest batch {largest}"
+            raise QGreedyUCBError(
+                f"max_tx={max_tx}: with max_tx < {m_text}, {where} reachable and "
+                f"{'has' if q == buffer else 'have'} no action keeping 0 <= q - c <= B - M "
+                f"(paper Eq. 2); "
+                f"choose overflow='drop' (send C, lose packets beyond B) or overflow='reject' "
+                f"(send C, refuse an arrival that does not fit)"
+            )
 
     # --- the model -------------------------------------------------------------------------
 

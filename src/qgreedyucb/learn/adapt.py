@@ -185,6 +185,25 @@ def simulate_detector(
     }
 
 
+@njit(inline="always")
+def _scale(seen, keep):
+    """Outcome counts times ``keep`` (0: forgotten)."""
+    for k in range(seen.shape[0]):
+        seen[k] *= keep
+
+
+@njit(inline="always")
+def _forget_all(counts, Q, table, scalars, table_start):
+    """A model-free learner restarted: no counts, its tables at their start value."""
+    for i in range(counts.shape[0]):
+        for j in range(counts.shape[1]):
+            counts[i, j] = 0
+            Q[i, j] = table_start
+            table[i, j] = table_start
+    for i in range(scalars.shape[0]):
+        scalars[i] = 0.0
+
+
 @functools.cache
 def adaptive_kernels(
     act: Any, update: Any, offset: int, relax_table: bool, seen_index: int, table_start: float = 0.0
@@ -218,10 +237,7 @@ def adaptive_kernels(
         mode = params[mode_]
         window = params[window_]
         if mode == 1.0 and counts_outcomes:
-            seen = base[seen_at]
-            keep = 1.0 - 1.0 / window
-            for k in range(seen.shape[0]):
-                seen[k] *= keep
+            _scale(base[seen_at], 1.0 - 1.0 / window)
         clock = t - int(st[LAST_ALARM]) if restart_clock else t
         update(
             s,
@@ -249,16 +265,8 @@ def adaptive_kernels(
             x = 1.0 if outcome > 0 else 0.0
             if detect(x, t, st, params[shift_], params[threshold_], params[warmup_]):
                 if counts_outcomes:
-                    seen = base[seen_at]
-                    for k in range(seen.shape[0]):
-                        seen[k] = 0.0
+                    base[seen_at][:] = 0.0
                 else:
-                    for i in range(counts.shape[0]):
-                        for j in range(counts.shape[1]):
-                            counts[i, j] = 0
-                            Q[i, j] = table_start
-                            table[i, j] = table_start
-                    for i in range(scalars.shape[0]):
-                        scalars[i] = 0.0
+                    _forget_all(counts, Q, table, scalars, table_start)
 
     return adaptive_act, adaptive_update

@@ -6,7 +6,7 @@
 The system: B = 200, M = 5, C = 8, alpha = 0.4, a 2-state channel (gains 1 and 0.5,
 transition matrix 0.9,0.1;0.2,0.8): 402 states. Stable-Baselines3's DQN and sb3-contrib's
 MaskablePPO train on the Gymnasium environment (features q/B and the channel one-hot,
-:mod:`qgreedyucb.deeprl`) for ``--steps`` slots each, with their default settings; their
+:mod:`qgreedyucb.integrations.sb3`) for ``--steps`` slots each, with their default settings; their
 final greedy policies are evaluated exactly. Beside them: Q-greedyUCB, Q-learning and
 certainty equivalence, given the same number of slots and 10**7. Prints a table of the gain
 gap to the optimum, training slots and wall time (median over seeds; one CPU thread each).
@@ -44,7 +44,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     from qgreedyucb import QueueSystem
-    from qgreedyucb.deeprl import AGENTS, train
+    from qgreedyucb.integrations.sb3 import AGENTS, train
     from qgreedyucb.learn import run
     from qgreedyucb.solve import policy_iteration
 

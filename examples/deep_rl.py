@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 from qgreedyucb import QueueSystem
-from qgreedyucb.deeprl import AGENTS, train
+from qgreedyucb.integrations.sb3 import AGENTS, train
 
 
 def main() -> None:

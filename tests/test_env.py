@@ -203,7 +203,7 @@ def test_the_sb3_examples_run(script: str, args: list[str], says: list[str]) -> 
 
 
 def test_learned_policy_reads_every_state_and_plays_valid_actions() -> None:
-    from qgreedyucb.deeprl import Features, features, learned_policy, make_env
+    from qgreedyucb.integrations.sb3 import Features, features, learned_policy, make_env
 
     system = QueueSystem(12, 5, 5, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.2,0.8")
 

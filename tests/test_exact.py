@@ -81,7 +81,7 @@ P2_ROWS = [
 
 def system_of(args: str) -> QueueSystem:
     """The QueueSystem a command line describes (the CLI's own parser)."""
-    from qgreedyucb.cli import system_options
+    from qgreedyucb.cli.options import system_options
 
     found: dict[str, QueueSystem] = {}
 

@@ -10,10 +10,10 @@ import sys
 import time
 from typing import Any
 
-from ..system import QueueSystem
-from .constrained import BudgetSettings
-from .registry import ALGORITHMS, constrained_learners
-from .runner import Run, run_seeds, warm_up
+from .learn.constrained import BudgetSettings
+from .learn.registry import ALGORITHMS, constrained_learners
+from .learn.runner import Run, run_seeds, warm_up
+from .system import QueueSystem
 
 PAPER = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0}
 BUDGET: dict[str, Any] = {"power_budget": 6.0}  # the constrained forms' rows: E = 6

@@ -28,8 +28,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from .errors import QGreedyUCBError
-from .system import QueueSystem
+from ..errors import QGreedyUCBError
+from ..system import QueueSystem
 
 AGENTS = ("maskable_ppo", "dqn")
 
@@ -76,7 +76,7 @@ def make_env(
     system: QueueSystem, episode_steps: int, invalid_action: str = "clip", reward_scale: float = 1.0
 ) -> Features:
     """The environment of ``system`` with :class:`Features` observations."""
-    from .env import QueueSchedulingEnv
+    from ..env import QueueSchedulingEnv
 
     params = {k: getattr(system, k) for k in QueueSystem.keys()}
     return Features(
@@ -92,7 +92,7 @@ def make_env(
 
 def learned_policy(model: Any, system: QueueSystem, masked: bool) -> np.ndarray:
     """The agent's greedy action in every state, as the environment would send it: (S,)."""
-    from .env import _nearest_valid
+    from ..env import _nearest_valid
 
     mdp = system.mdp()
     q, h, z = system.state_parts(np.arange(mdp.n_states))
@@ -147,7 +147,7 @@ def train(
         raise QGreedyUCBError(
             "deep RL needs the sb3 extra: pip install 'qgreedyucb[sb3]'"
         ) from None
-    from .solve import evaluate, policy_iteration
+    from ..solve import evaluate, policy_iteration
 
     torch.set_num_threads(1)
     env = make_env(system, episode_steps, reward_scale=reward_scale)

@@ -1,0 +1,165 @@
+"""Experiment files and results folders: ``run``, ``results`` and ``plot``."""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from ..errors import QGreedyUCBError
+from ..experiments.backends import BACKENDS
+from .options import json_option
+from .render import emit_json, summary_table
+
+
+@click.command("run")
+@click.argument("experiment_file", type=click.Path(dir_okay=False))
+@click.option(
+    "--backend",
+    type=click.Choice(BACKENDS),
+    default="local",
+    show_default=True,
+    help="Local processes, or Ray (pip install 'qgreedyucb[ray]').",
+)
+@click.option("--address", default=None, help="Ray cluster address to join.")
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option(
+    "--out",
+    default="results",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Results folder (one folder per run inside).",
+)
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Recompute runs that are already complete, and "
+    "write into a folder the toolkit did not create.",
+)
+@click.option("--no-plots", is_flag=True, help="Skip the figures.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def run_cmd(
+    experiment_file: str,
+    backend: str,
+    address: str | None,
+    workers: int | None,
+    out: str,
+    force: bool,
+    no_plots: bool,
+    no_progress: bool,
+    as_json: bool,
+) -> None:
+    """Run an experiment file; complete runs are skipped, killed ones resume."""
+    from ..experiments import load_experiment, load_results, plot_results, run_experiment
+    from ..experiments.run import write_tables
+    from ..experiments.store import claim_output
+
+    experiment = load_experiment(experiment_file)
+    with claim_output(out, force=force):
+        report = run_experiment(
+            experiment,
+            out,
+            backend=backend,
+            workers=workers,
+            address=address,
+            force=force,
+            progress=not no_progress,
+        )
+        runs, checkpoints = load_results(out, ids=[r.id for r in experiment.runs])
+        summary, _ = write_tables(out, runs, checkpoints)
+        figures = [] if no_plots else plot_results(out, runs=runs, checkpoints=checkpoints)
+    if as_json:
+        emit_json(
+            {
+                **report.to_dict(),
+                "experiment": experiment.name,
+                "runs": len(experiment.runs),
+                "figures": [str(p) for p in figures],
+            }
+        )
+        return
+    click.echo(
+        f"{experiment.name}: {len(experiment.runs)} runs; computed "
+        f"{len(report.computed)}, already complete {len(report.skipped)}, "
+        f"corrupt and redone {len(report.corrupt)}"
+        + (
+            f", asked for twice and computed once {experiment.duplicates}"
+            if experiment.duplicates
+            else ""
+        )
+        + f"; results in {out}"
+    )
+    click.echo(summary_table(summary))
+    if figures:
+        click.echo(f"{len(figures)} figure files in {figures[0].parent}")
+
+
+@click.command()
+@click.argument("results_dir", type=click.Path(file_okay=False, exists=True))
+@json_option
+def results(results_dir: str, as_json: bool) -> None:
+    """What a results folder holds: runs, statistics, and any corrupt folders."""
+    from ..experiments import ResultStore, load_results, paired_regret, summarize
+
+    _, problems = ResultStore(results_dir).scan()
+    runs, checkpoints = load_results(results_dir, warn=False)
+    if runs.empty:
+        summary = paired = None
+    else:
+        summary, paired = summarize(runs, checkpoints), paired_regret(runs, checkpoints)
+    if as_json:
+        emit_json(
+            {
+                "runs": [] if runs.empty else runs.to_dict("records"),
+                "summary": [] if summary is None else summary.to_dict("records"),
+                "paired_regret": [] if paired is None else paired.to_dict("records"),
+                "problems": [{"id": p.run_id, "reason": p.reason} for p in problems],
+            }
+        )
+        return
+    click.echo(f"{results_dir}: {len(runs)} complete runs, {len(problems)} unusable folders")
+    for p in problems:
+        click.echo(f"  unusable {p.run_id}: {p.reason}")
+    if summary is not None:
+        click.echo(summary_table(summary))
+        if paired is not None and not paired.empty:
+            click.echo(
+                "regret reduction of qgreedyucb, 1 - R_qgreedyucb / R_baseline "
+                "[95% CI] (regret: t g* - sum r; coupled: against the optimal policy "
+                "on the same arrivals):"
+            )
+            for _, row in paired.iterrows():
+                measure = "coupled" if row["measure"] == "coupled_regret" else "regret"
+                click.echo(
+                    f"  {row['system']:<24} vs {row['baseline']:<24} {measure:<7} "
+                    f"t={row['t']:<9.0e} {row['reduction']:+7.1%} "
+                    f"[{row['reduction_low']:+.1%}, {row['reduction_high']:+.1%}]"
+                )
+
+
+@click.command()
+@click.argument("results_dir", type=click.Path(file_okay=False, exists=True))
+@click.option(
+    "--out",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Folder for the figures [default: RESULTS_DIR/figures].",
+)
+@json_option
+def plot(results_dir: str, out: str | None, as_json: bool) -> None:
+    """Draw every figure of a results folder (PNG and SVG)."""
+    from ..experiments import load_results, plot_results
+    from ..io import check_writable
+
+    runs, checkpoints = load_results(results_dir)
+    if runs.empty:
+        raise QGreedyUCBError(f"{results_dir}: no complete runs, nothing to plot")
+    target = out if out is not None else os.path.join(results_dir, "figures")
+    check_writable(target)
+    files = plot_results(results_dir, out, runs=runs, checkpoints=checkpoints)
+    if as_json:
+        emit_json({"figures": [str(p) for p in files]})
+        return
+    for f in files:
+        click.echo(str(f))

@@ -1,0 +1,1 @@
+"""Integrations with other libraries: Stable-Baselines3 and sb3-contrib agents (:mod:`.sb3`)."""

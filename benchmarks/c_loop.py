@@ -135,11 +135,11 @@ def main() -> None:
         and np.array_equal(check.state["Q"], c.Q)
     )
     rates: dict[str, list[float]] = {"qgreedyucb": [], "c": []}
-    Run(mdp, "qgreedyucb", steps=10, optimal=optimal).run()  # compile
+    Run(mdp, "qgreedyucb", steps=10, optimal=optimal).advance()  # compile
     for rep in range(args.repeats):
         run = Run(mdp, "qgreedyucb", steps=steps, seed=rep, optimal=optimal)
         start = time.perf_counter()
-        run.run()
+        run.advance()
         rates["qgreedyucb"].append(steps / (time.perf_counter() - start))
         c = CRun(lib, mdp, optimal, rep)
         start = time.perf_counter()

@@ -46,11 +46,11 @@ from qgreedyucb.learn.constrained import BudgetSettings
 name, steps, repeats, budget = json.loads(sys.argv[1])
 mdp = QueueSystem(12, 5, 5, 0.4).mdp()
 b = BudgetSettings(power_budget=6.0) if budget else None
-Run(mdp, name, steps=1000, budget=b).run()  # compile (or load from the disk cache)
+Run(mdp, name, steps=1000, budget=b).advance()  # compile (or load from the disk cache)
 rates = []
 for seed in range(repeats):
     start = time.perf_counter()
-    Run(mdp, name, steps=steps, seed=seed, budget=b).run()
+    Run(mdp, name, steps=steps, seed=seed, budget=b).advance()
     rates.append(steps / (time.perf_counter() - start))
 print(json.dumps(rates))
 """

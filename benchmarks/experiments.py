@@ -2,7 +2,7 @@
 
     python benchmarks/experiments.py [--seeds 8] [--steps 1e7] [--json]
 
-The experiment is ``experiments/paper_b12.toml`` cut to ``--seeds`` seeds (5 learners x 8 seeds
+The experiment is ``paper/paper_b12.toml`` cut to ``--seeds`` seeds (5 learners x 8 seeds
 = 40 runs of 10^7 steps by default). "direct" calls the learner for every run, one after the
 other in this process (``qgreedyucb.learn.Run``), and divides the total by the workers: the
 wall time of a perfect split with no machinery at all. "local" and "ray" run the experiment
@@ -44,7 +44,7 @@ def main() -> None:
     mdp = exp.runs[0].queue().mdp()
     sol = policy_iteration(mdp)
     for spec in exp.runs:  # compile every learner before timing
-        Run(mdp, spec.algorithm, steps=10, optimal=(sol.gain, sol.greedy)).run()
+        Run(mdp, spec.algorithm, steps=10, optimal=(sol.gain, sol.greedy)).advance()
     start = time.perf_counter()
     for spec in exp.runs:
         Run(
@@ -54,7 +54,7 @@ def main() -> None:
             steps=spec.steps,
             seed=spec.seed,
             optimal=(sol.gain, sol.greedy),
-        ).run().trace()
+        ).advance().trace()
     times = {"direct": (time.perf_counter() - start) / args.workers}
     ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
     cases = [("local", "local")] + (

@@ -56,7 +56,7 @@ elif what.startswith("tradeoff"):
     if method == "pi":  # the search with its light solver disabled: policy_iteration per solve
         from qgreedyucb.solve import tradeoff
         def off(self, policy):
-            raise tradeoff._WalkFailed("benchmark: disabled")
+            raise tradeoff._FastPathFailed("benchmark: disabled")
         tradeoff._Lean.evaluate = off
     t, v = timed(lambda: tradeoff_curve(mdp, method="dichotomic" if method == "pi" else method))
     res = dict(seconds=t, vertices=len(v))

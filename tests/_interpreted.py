@@ -25,7 +25,7 @@ for algorithm, settings, system, steps, seed in json.loads(sys.argv[1]):
         seed=seed,
     )
     with np.errstate(over="ignore"):  # uint64 arithmetic of the generator wraps by design
-        run.run()
+        run.advance()
     st = run.state
     out.append(
         {

@@ -22,8 +22,8 @@ B12 = QueueSystem(12, 5, 5, 0.4)
 @pytest.mark.parametrize("name", ["qgreedyucb", "qlearning", "certainty", "arl"])
 def test_one_phase_is_bit_identical_to_a_plain_run(name: str) -> None:
     phases = build_phases(B12, parse_schedule("0.4:200000"))
-    staged = Run(phases[0].mdp, name, steps=200_000, seed=3, phases=phases).run().trace()
-    plain = Run(B12.mdp(), name, steps=200_000, seed=3).run().trace()
+    staged = Run(phases[0].mdp, name, steps=200_000, seed=3, phases=phases).advance().trace()
+    plain = Run(B12.mdp(), name, steps=200_000, seed=3).advance().trace()
     for key in ("t", "average_reward", "regret", "coupled_regret", "greedy", "greedy_gain"):
         assert np.array_equal(getattr(staged, key), getattr(plain, key)), key
 
@@ -37,7 +37,7 @@ def test_phases_switch_at_the_stated_steps() -> None:
     run = Run(phases[0].mdp, "fixed", steps=75_000, seed=1, phases=phases)
     seen, ts = [], []
     while not run.done:
-        run.step()
+        run.next_checkpoint()
         ts.append(run.t)
         seen.append((run.t, run.state["phase"]))
     assert {30_000, 50_000, 75_000} <= set(ts)  # the boundaries are checkpoints
@@ -61,10 +61,10 @@ def test_environment_half_follows_the_schedule() -> None:
     schedule = parse_schedule("0.2:40000,0.8:40000")
     phases = build_phases(B12, schedule)
     run = Run(phases[0].mdp, "certainty", steps=80_000, seed=2, phases=phases)
-    run.run(until=40_000)
+    run.advance(until=40_000)
     seen = run.state["work"][10].copy()  # certainty's outcome counts
     assert seen[1] / seen.sum() == pytest.approx(0.2, abs=0.01)
-    run.run()
+    run.advance()
     later = run.state["work"][10] - seen
     assert later[1] / later.sum() == pytest.approx(0.8, abs=0.01)
 
@@ -74,12 +74,12 @@ def test_phase_runs_resume_and_agree_across_workers() -> None:
     adapt = AdaptSettings(adapt="restart", detector_warmup=2000)
     whole = (
         Run(phases[0].mdp, "qgreedyucb", steps=60_000, seed=4, phases=phases, adapt=adapt)
-        .run()
+        .advance()
         .trace()
     )
     half = Run(phases[0].mdp, "qgreedyucb", steps=60_000, seed=4, phases=phases, adapt=adapt)
-    half.run(until=int(half.grid[np.searchsorted(half.grid, 40_000)]))
-    resumed = Run.restore(phases[0].mdp, half.snapshot(), phases=phases).run().trace()
+    half.advance(until=int(half.grid[np.searchsorted(half.grid, 40_000)]))
+    resumed = Run.restore(phases[0].mdp, half.snapshot(), phases=phases).advance().trace()
     assert np.array_equal(whole.average_reward, resumed.average_reward)
     assert whole.phases == resumed.phases
     one = run_seeds(
@@ -133,7 +133,7 @@ def test_adaptive_certainty_recovers_and_plain_does_not() -> None:
         phases=phases,
         adapt=AdaptSettings(adapt="restart"),
     )
-    p, a = plain.run().trace(), adaptive.run().trace()
+    p, a = plain.advance().trace(), adaptive.advance().trace()
     assert a.phases[1]["recovered_after"] is not None
     assert a.phases[1]["recovered_after"] <= 10**5
     assert a.final_coupled_regret < p.final_coupled_regret
@@ -144,9 +144,9 @@ def test_window_caps_visit_counts_and_relaxes_qhat() -> None:
     mdp = B12.mdp()
     run = Run(
         mdp, "qgreedyucb", steps=50_000, seed=1, adapt=AdaptSettings(adapt="window", window=100)
-    ).run()
+    ).advance()
     assert run.state["counts"].max() <= 100
-    plain = Run(mdp, "qgreedyucb", steps=50_000, seed=1).run()
+    plain = Run(mdp, "qgreedyucb", steps=50_000, seed=1).advance()
     assert plain.state["counts"].max() > 100
 
 
@@ -294,7 +294,7 @@ def test_environments_take_a_schedule() -> None:
 
 
 def test_traffic_study_table_and_figure(tmp_path) -> None:
-    from qgreedyucb import traffic
+    from qgreedyucb.studies import traffic
 
     exp = traffic.experiment(
         seeds=2, scale=0.01, learners=["qlearning", "certainty"], variants=["none", "restart"]
@@ -329,7 +329,7 @@ def test_the_budget_may_change_by_phase() -> None:
     budget = BudgetSettings(power_budget=6.0, multiplier_rule="queue", v=1000.0)
     trace = (
         Run(phases[0].mdp, "qlearning", steps=200_000, seed=0, phases=phases, budget=budget)
-        .run()
+        .advance()
         .trace()
     )
     for p, E in zip(trace.phases, (6.0, 7.0), strict=True):
@@ -350,12 +350,12 @@ def test_the_budget_may_change_by_phase() -> None:
             phases=one,
             budget=BudgetSettings(power_budget=7.0),
         )
-        .run()
+        .advance()
         .trace()
     )
     plain = (
         Run(B12.mdp(), "qgreedyucb", steps=50_000, seed=1, budget=BudgetSettings(power_budget=7.0))
-        .run()
+        .advance()
         .trace()
     )
     for key in ("average_reward", "delay", "power", "multiplier", "coupled_regret"):
@@ -369,7 +369,7 @@ def test_the_budget_may_change_by_phase() -> None:
             phases=phases,
             budget=BudgetSettings(power_budget=6.0),
         )
-        .run()
+        .advance()
         .trace()
     )
     assert [p["power_budget"] for p in lp.phases] == [6.0, 7.0]
@@ -384,3 +384,34 @@ def test_the_budget_may_change_by_phase() -> None:
         )
     with pytest.raises(QGreedyUCBError, match="phase 2: either every phase has a power"):
         parse_schedule("0.4:10:6,0.4:10")
+
+
+def test_stored_policy_regret_is_the_phase_wise_one_as_in_the_trace(tmp_path) -> None:
+    """load_results reads each checkpoint's policy regret against its own phase's optimum,
+    as Trace.policy_regret does (not against the last phase's gain)."""
+    from qgreedyucb.experiments import load_results, run_experiment
+    from qgreedyucb.learn import make_settings
+
+    data = {
+        "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha_schedule": "0.3:4000,0.7:4000"},
+        "algorithms": [{"name": "qlearning"}],
+        "run": {"steps": 8000, "seeds": 1, "checkpoints_per_decade": 5},
+    }
+    run_experiment(parse_experiment(data, "t.toml"), tmp_path, progress=False, workers=1)
+    runs, checkpoints = load_results(tmp_path)
+    phases = build_phases(QueueSystem(6, 3, 3, 0.3), parse_schedule("0.3:4000,0.7:4000"))
+    trace = run_seeds(
+        phases[0].mdp,
+        "qlearning",
+        make_settings("qlearning"),
+        steps=8000,
+        seeds=[0],
+        workers=1,
+        checkpoints_per_decade=5,
+        phases=phases,
+    )[0]
+    stored = checkpoints.sort_values("t")["policy_regret"].to_numpy()
+    gains = {p["optimal_gain"] for p in trace.phases}
+    assert len(gains) == 2  # the two phases' optima differ, so a wrong reading would show
+    np.testing.assert_allclose(stored, trace.policy_regret, rtol=0, atol=1e-12)
+    assert runs["policy_regret"].iloc[0] == pytest.approx(trace.policy_regret[-1])

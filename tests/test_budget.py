@@ -42,8 +42,8 @@ def test_lambda_held_at_lambda_star_is_the_learner_on_p2(b12, name: str) -> None
     target = budget_target(b12, 6.0)
     lam = target.multiplier
     budget = BudgetSettings(power_budget=6.0, multiplier_rule="fixed", multiplier_start=lam)
-    held = Run(b12, name, steps=200_000, seed=3, budget=budget).run()
-    plain = Run(b12.with_weights(lam), name, steps=200_000, seed=3).run()
+    held = Run(b12, name, steps=200_000, seed=3, budget=budget).advance()
+    plain = Run(b12.with_weights(lam), name, steps=200_000, seed=3).advance()
     combined = held.state["Q"] + lam * held.state["work"][0]
     assert np.allclose(combined, plain.state["Q"], rtol=1e-9, atol=1e-9)
     assert np.array_equal(held.state["counts"], plain.state["counts"])
@@ -58,8 +58,8 @@ def test_qgreedyucb_held_at_a_lambda_ends_where_plain_qgreedyucb_does(b12) -> No
     same policy, with nearly the same reward."""
     budget = BudgetSettings(power_budget=7.0, multiplier_rule="fixed", multiplier_start=1.0)
     for seed in (0, 1, 2):
-        held = Run(b12, "qgreedyucb", steps=10**6, seed=seed, budget=budget).run().trace()
-        plain = Run(b12.with_weights(1.0), "qgreedyucb", steps=10**6, seed=seed).run().trace()
+        held = Run(b12, "qgreedyucb", steps=10**6, seed=seed, budget=budget).advance().trace()
+        plain = Run(b12.with_weights(1.0), "qgreedyucb", steps=10**6, seed=seed).advance().trace()
         assert np.array_equal(held.greedy[-1], plain.greedy[-1])
         # held runs are scored at lambda* = 0.267; rescore at lambda = 1
         reward = -(held.delay[-1] + 1.0 * held.power[-1])
@@ -106,7 +106,7 @@ def test_multiplier_rules_step_by_step(b12, rule: str, extra: dict[str, float]) 
     run = Run(b12, "qlearning", steps=300, seed=5, budget=budget)
     sums, lams, zs = [0.0], [], []
     for t in range(1, 301):
-        run.run(until=t)
+        run.advance(until=t)
         st = run.state["work"][STATE]
         sums.append(st[S_POWER_SUM])
         lams.append(st[S_LAMBDA])
@@ -121,7 +121,7 @@ def test_multiplier_rules_step_by_step(b12, rule: str, extra: dict[str, float]) 
 
 def test_run_reports_the_budget_figures(b12) -> None:
     budget = BudgetSettings(power_budget=6.0, multiplier_rule="pid")
-    trace = Run(b12, "qgreedyucb", steps=20_000, seed=1, budget=budget).run().trace()
+    trace = Run(b12, "qgreedyucb", steps=20_000, seed=1, budget=budget).advance().trace()
     sol = linear_program(b12, power_budget=6.0)
     assert trace.budget["optimal_delay"] == pytest.approx(sol.cost)
     assert trace.budget["optimal_multiplier"] == pytest.approx(sol.multiplier)
@@ -157,7 +157,7 @@ def test_run_reports_the_budget_figures(b12) -> None:
 
 def test_certainty_follows_the_lp_of_its_estimate(b12) -> None:
     budget = BudgetSettings(power_budget=6.0)
-    run = Run(b12, "certainty", steps=2**16, seed=2, budget=budget).run()
+    run = Run(b12, "certainty", steps=2**16, seed=2, budget=budget).advance()
     trace = run.trace()
     sol = linear_program(b12, power_budget=6.0)
     policy = run.form.policy(run.state, run.mdp)
@@ -178,10 +178,10 @@ def test_certainty_follows_the_lp_of_its_estimate(b12) -> None:
 @pytest.mark.parametrize("name", ["qgreedyucb", "certainty"])
 def test_budget_runs_resume_and_agree_across_workers(b12, name: str) -> None:
     budget = BudgetSettings(power_budget=7.0, multiplier_rule="pid")
-    whole = Run(b12, name, steps=50_000, seed=4, budget=budget).run().trace()
+    whole = Run(b12, name, steps=50_000, seed=4, budget=budget).advance().trace()
     half = Run(b12, name, steps=50_000, seed=4, budget=budget)
-    half.run(until=int(half.grid[len(half.grid) // 2]))  # a checkpoint: the same chunks
-    resumed = Run.restore(b12, half.snapshot()).run().trace()
+    half.advance(until=int(half.grid[len(half.grid) // 2]))  # a checkpoint: the same chunks
+    resumed = Run.restore(b12, half.snapshot()).advance().trace()
     for key in ("average_reward", "delay", "power", "multiplier", "policy_power"):
         assert np.array_equal(getattr(whole, key), getattr(resumed, key)), key
     one = run_seeds(b12, name, steps=20_000, seeds=[0, 1], workers=1, budget=budget)
@@ -316,7 +316,7 @@ def test_experiment_files_cross_budgets(tmp_path) -> None:
 
 
 def test_budget_study_table_and_figures(tmp_path) -> None:
-    from qgreedyucb import powerbudget
+    from qgreedyucb.studies import budget as powerbudget
 
     study = powerbudget.run_budget(
         tmp_path / "b",

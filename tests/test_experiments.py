@@ -205,7 +205,7 @@ def test_sigkill_leaves_no_partial_run_and_rerun_completes(tmp_path: Path) -> No
         [
             sys.executable,
             "-m",
-            "qgreedyucb.cli",
+            "qgreedyucb",
             "run",
             str(path),
             "--out",
@@ -366,7 +366,7 @@ def test_results_and_plot_commands(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["run", str(path), "--out", str(out), "--no-progress", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["computed"] == 12 and len(report["figures"]) >= 20
-    assert (out / "summary.csv").exists() and (out / "paired_regret.csv").exists()
+    assert (out / "statistics.csv").exists() and (out / "paired_regret.csv").exists()
     assert main(["results", str(out), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert len(data["runs"]) == 12 and data["problems"] == []

@@ -49,7 +49,7 @@ def test_same_seed_same_arrivals_for_every_learner() -> None:
     reward sum does not depend on the learner."""
     mdp = B12.mdp()
     sums = {
-        name: Run(mdp, name, steps=50_000, seed=7).run().state["shadow_sum"]
+        name: Run(mdp, name, steps=50_000, seed=7).advance().state["shadow_sum"]
         for name in ("qgreedyucb", "qlearning", "fixed")
     }
     assert len(set(sums.values())) == 1
@@ -66,7 +66,7 @@ def test_the_shared_law_shortcut_gives_the_same_numbers(monkeypatch: pytest.Monk
             10, 5, 4, 0.4, overflow="drop", channel_gains="1,0.5", channel_matrix="1,0;0.3,0.7"
         ).mdp(),
     ):
-        fast = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
+        fast = Run(mdp, "qlearning", steps=100_000, seed=2).advance().trace()
         real = runner.make_advance
         with monkeypatch.context() as m:
             m.setattr(
@@ -76,7 +76,7 @@ def test_the_shared_law_shortcut_gives_the_same_numbers(monkeypatch: pytest.Monk
                     act, update, False, gaps
                 ),
             )
-            slow = Run(mdp, "qlearning", steps=100_000, seed=2).run().trace()
+            slow = Run(mdp, "qlearning", steps=100_000, seed=2).advance().trace()
         np.testing.assert_array_equal(fast.coupled_regret, slow.coupled_regret)
         assert fast.final_coupled_regret != 0
 
@@ -170,7 +170,7 @@ def test_store_summary_and_paired_comparisons_carry_both_regrets(tmp_path: Path)
     # the optimal policy's rewards cancel in a paired difference: the same for both measures
     by = paired.set_index(["measure", "t"])["difference"]
     np.testing.assert_allclose(by["regret"].to_numpy(), by["coupled_regret"].to_numpy())
-    text = (tmp_path / "r" / "summary.csv").read_text()
+    text = (tmp_path / "r" / "statistics.csv").read_text()
     assert "coupled_regret" in text
     figures = {p.name for p in (tmp_path / "r" / "figures").iterdir()}
     assert "coupled_regret_B6-M3-C3-a0.4-lam1.png" in figures
@@ -206,7 +206,7 @@ B6 = QueueSystem(6, 3, 3, 0.4)
 
 
 def test_certainty_plans_on_the_doubling_schedule_and_ends_optimal() -> None:
-    r = Run(B6.mdp(), "certainty", steps=100_000, seed=0).run()
+    r = Run(B6.mdp(), "certainty", steps=100_000, seed=0).advance()
     trace = r.trace()
     stats = r.state["work"][certainty.STATS]
     assert stats[1] == 17  # plans at 1, 2, 4, ..., 65536
@@ -427,7 +427,7 @@ def test_frontier_refuses_unknown_systems_and_learners(tmp_path: Path) -> None:
 
 
 def test_frontier_slope_reads_the_last_decades() -> None:
-    from qgreedyucb.frontier import slope
+    from qgreedyucb.studies.frontier import slope
 
     assert slope(np.array([1e5, 1e7]), np.array([10.0, 1000.0])) == pytest.approx(1.0)
     assert slope(np.array([1e5, 1e7]), np.array([10.0, 100.0])) == pytest.approx(0.5)
@@ -491,9 +491,9 @@ def test_with_weights_keeps_the_post_decision_tables_right() -> None:
 @pytest.mark.parametrize("name", ["certainty", "psrl", "ucrl2", "fixed", "pds"])
 def test_recorded_policies_are_copies_not_the_learners_live_array(name: str) -> None:
     r = Run(B12.mdp(), name, steps=20_000, seed=0)
-    r.step()  # the first checkpoint
+    r.next_checkpoint()  # the first checkpoint
     first = r.records["greedy"][0].copy()
-    r.run()
+    r.advance()
     np.testing.assert_array_equal(r.records["greedy"][0], first)
     for rec in r.records["greedy"]:
         assert all(rec is not w for w in r.state["work"])

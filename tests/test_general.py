@@ -174,7 +174,7 @@ def test_every_learner_runs_on_the_general_system_and_certainty_learns_each_cont
     for algo in ALGORITHMS:
         trace = run(mdp, algo, steps=5_000, seed=1)
         assert np.isfinite(trace.regret).all(), algo
-    r = Run(mdp, "certainty", steps=200_000, seed=2).run()
+    r = Run(mdp, "certainty", steps=200_000, seed=2).advance()
     seen = r.state["work"][certainty.SEEN].reshape(system.n_contexts, -1)
     law = mdp.exogenous.laws
     visited = seen.sum(axis=1) > 5_000
@@ -204,7 +204,7 @@ def test_the_constrained_certainty_plans_on_each_contexts_law() -> None:
     E = (least_power(mdp) + policy_iteration(mdp.with_weights(0.1)).power) / 2
     trace = (
         Run(mdp, "certainty", steps=1_000_000, seed=1, budget=BudgetSettings(power_budget=E))
-        .run()
+        .advance()
         .trace()
     )
     best = linear_program(mdp, power_budget=E)
@@ -496,7 +496,7 @@ def test_zero_probability_outcomes_between_positive_ones_are_never_drawn() -> No
     assert not has_gaps(
         QueueSystem(12, 5, 5, 0.4).mdp().next_prob, QueueSystem(12, 5, 5, 0.4).mdp().valid
     )
-    r = Run(mdp, "certainty", steps=50_000, seed=0).run()
+    r = Run(mdp, "certainty", steps=50_000, seed=0).advance()
     from qgreedyucb.learn import certainty
 
     seen = r.state["work"][certainty.SEEN].reshape(system.n_contexts, -1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -99,6 +100,56 @@ def test_the_import_graph_has_no_cycle() -> None:
     for m in sorted(graph):
         if m not in state:
             dfs(m)
+
+
+def architecture_ranks() -> dict[str, int]:
+    """Module -> its line in docs/architecture.md's layer list (0: the bottom)."""
+    text = (Path(__file__).parents[1] / "docs" / "architecture.md").read_text()
+    block = text.split("Layers, from the bottom", 1)[1].split("```", 2)[1]
+    ranks: dict[str, int] = {}
+    rank = -1
+    for line in block.splitlines():
+        if not line.strip() or line.startswith(" "):
+            continue  # a description carried over to the next line
+        rank += 1
+        names = re.split(r"\s{2,}", line.strip())[0]
+        prefix = ""
+        for token in (n.strip() for n in names.split(",")):
+            if "/" in token:
+                prefix, _, token = token.rpartition("/")
+                prefix = prefix.replace("/", ".") + "."
+            top = token == "qgreedyucb" and not prefix  # the package itself
+            name = "qgreedyucb" if top else f"qgreedyucb.{prefix}{token}"
+            assert name not in ranks, f"{name} listed twice"
+            ranks[name] = rank
+    return ranks
+
+
+def test_modules_import_only_from_their_rank_and_below() -> None:
+    graph = import_graph()
+    ranks = architecture_ranks()
+    missing = sorted(set(graph) - set(ranks))
+    assert not missing, f"modules missing from docs/architecture.md: {missing}"
+    assert not set(ranks) - set(graph), f"listed but not found: {sorted(set(ranks) - set(graph))}"
+    upward = [
+        f"{m} (line {ranks[m]}) -> {n} (line {ranks[n]})"
+        for m in sorted(graph)
+        for n in sorted(graph[m])
+        if ranks[n] > ranks[m]
+    ]
+    assert not upward, "imports against the architecture's ranks: " + "; ".join(upward)
+
+
+def test_the_rank_check_reads_what_it_should() -> None:
+    """The rank test fails where it should: a module above another may not be imported by it."""
+    ranks = architecture_ranks()
+    assert ranks["qgreedyucb.errors"] == ranks["qgreedyucb"] == 0
+    assert ranks["qgreedyucb.learn.qgreedyucb"] > ranks["qgreedyucb.learn.common"]
+    assert ranks["qgreedyucb.solve.graph"] < ranks["qgreedyucb.system"]
+    assert ranks["qgreedyucb.solve.structure"] < ranks["qgreedyucb.solve.tradeoff"]
+    assert ranks["qgreedyucb.experiments.aggregate"] < ranks["qgreedyucb.experiments.execute"]
+    assert ranks["qgreedyucb.learn.ucrl2"] == ranks["qgreedyucb.learn.qgreedyucb"]
+    assert ranks["qgreedyucb.cli"] > ranks["qgreedyucb.studies.paper.reproduce"]
 
 
 def test_plots_and_library_code_import_no_statistics_and_no_pyplot() -> None:

@@ -82,7 +82,7 @@ def test_compiled_equals_interpreted_step_for_step() -> None:
     interpreted = json.loads(proc.stdout)
     mdp = QueueSystem(**SYSTEM).mdp()
     for (name, settings), ref in zip(CASES, interpreted, strict=True):
-        r = Run(mdp, name, make_settings(name, **settings), steps=steps, seed=seed).run()
+        r = Run(mdp, name, make_settings(name, **settings), steps=steps, seed=seed).advance()
         for key in ("Q", "table", "counts", "scalars"):
             np.testing.assert_array_equal(
                 r.state[key], np.array(ref[key]), err_msg=f"{name} {settings} {key}"
@@ -199,7 +199,7 @@ def test_learners_only_take_valid_actions() -> None:
             if "epsilon" in ALGORITHMS[name].settings().as_dict() and name != "qgreedyucb"
             else {}
         )
-        r = Run(mdp, name, make_settings(name, **explore), steps=20_000).run()
+        r = Run(mdp, name, make_settings(name, **explore), steps=20_000).advance()
         assert not r.state["counts"][~mdp.valid].any()
 
 
@@ -220,11 +220,11 @@ def test_same_seed_same_trace_and_worker_counts_agree() -> None:
 
 def test_checkpoint_and_resume_equals_uninterrupted() -> None:
     mdp = QueueSystem(12, 5, 5, 0.4).mdp()
-    full = Run(mdp, "qgreedyucb", steps=200_000, seed=9).run()
-    part = Run(mdp, "qgreedyucb", steps=200_000, seed=9).run(until=77_777)
+    full = Run(mdp, "qgreedyucb", steps=200_000, seed=9).advance()
+    part = Run(mdp, "qgreedyucb", steps=200_000, seed=9).advance(until=77_777)
     snap = part.snapshot()
     del part
-    resumed = Run.restore(mdp, snap).run()
+    resumed = Run.restore(mdp, snap).advance()
     a, b = full.trace(), resumed.trace()
     np.testing.assert_array_equal(a.t, b.t)
     np.testing.assert_array_equal(a.average_reward, b.average_reward)
@@ -235,7 +235,7 @@ def test_same_seed_same_arrivals_for_every_algorithm() -> None:
     # All learners consume exactly one environment draw per step.
     mdp = QueueSystem(12, 5, 5, 0.4).mdp()
     streams = {
-        name: Run(mdp, name, steps=5000, seed=4).run().state["env_rng"] for name in ALGORITHMS
+        name: Run(mdp, name, steps=5000, seed=4).advance().state["env_rng"] for name in ALGORITHMS
     }
     first = next(iter(streams.values()))
     for s in streams.values():
@@ -389,7 +389,7 @@ mdp = QueueSystem(6, 3, 3, 0.4).mdp()
 out = []
 for budget in (None, BudgetSettings(power_budget=3.0)):
     r = Run(mdp, "qlearning", steps=5000, seed=1, budget=budget)
-    trace = r.run().trace()
+    trace = r.advance().trace()
     from qgreedyucb.learn.kernel import make_advance
     loop = make_advance(r.act, r.update, True, False, recipe=r.recipe)
     hits = sum(getattr(loop, "stats", None).cache_hits.values()) if hasattr(loop, "stats") \\
@@ -457,28 +457,28 @@ def test_only_the_toolkits_own_learners_are_cached_on_disk() -> None:
 
 
 def test_exact_figures_are_remembered_by_content_across_runs() -> None:
-    from qgreedyucb.learn.runner import PolicyFigures, mdp_key
+    from qgreedyucb.learn.runner import PolicyScores, mdp_key
     from qgreedyucb.solve import evaluate, policy_iteration
 
     mdp = QueueSystem(6, 3, 3, 0.4).mdp()
     assert mdp_key(QueueSystem(6, 3, 3, 0.4).mdp()) == mdp_key(mdp)  # a rebuilt system
     assert mdp_key(QueueSystem(6, 3, 3, 0.5).mdp()) != mdp_key(mdp)
     assert mdp_key(QueueSystem(6, 3, 3, 0.4, lam=2.0).mdp()) != mdp_key(mdp)
-    cache = PolicyFigures(max_bytes=1000)
+    cache = PolicyScores(max_bytes=1000)
     key = mdp_key(mdp)
     best = policy_iteration(mdp).greedy
     sol = evaluate(mdp, best)
-    assert cache.figures(mdp, key, best) == (sol.gain, sol.cost, sol.power)
+    assert cache.score(mdp, key, best) == (sol.gain, sol.cost, sol.power)
     # a randomised policy is its own entry (its bytes are not actions)
     S = mdp.n_states
     low = np.array([mdp.valid_actions(s)[0] for s in range(S)])
     high = np.array([mdp.valid_actions(s)[-1] for s in range(S)])
     mixed = 0.5 * mdp.policy_matrix(low) + 0.5 * mdp.policy_matrix(high)
     exact = evaluate(mdp, mixed)
-    assert cache.figures(mdp, key, mixed) == (exact.gain, exact.cost, exact.power)
+    assert cache.score(mdp, key, mixed) == (exact.gain, exact.cost, exact.power)
     assert len(cache.entries) == 2
     # the oldest go first when the keys pass max_bytes
     for policy in (low, high, best, low):
-        cache.figures(mdp, key, policy)
+        cache.score(mdp, key, policy)
     assert cache.bytes <= 1000 and len(cache.entries) < 5
     assert next(reversed(cache.entries))[1].endswith(low.astype(np.int64).tobytes())

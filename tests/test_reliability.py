@@ -56,7 +56,7 @@ def test_a_folder_not_made_by_the_toolkit_is_refused_and_left_alone(
     exp = toml(tmp_path, SMALL.format(steps=1000))
     mine = tmp_path / "mine"
     (mine / "figures").mkdir(parents=True)
-    for name in ("report.md", "summary.csv", "figures/fig2_tradeoff.png"):
+    for name in ("report.md", "statistics.csv", "figures/fig2_tradeoff.png"):
         (mine / name).write_text("the user's own")
     for argv in (["run", exp, "--out", str(mine)], ["reproduce", "--out", str(mine)]):
         code, _, err = run_cli(capsys, *argv, "--no-progress")
@@ -64,7 +64,7 @@ def test_a_folder_not_made_by_the_toolkit_is_refused_and_left_alone(
         assert err.count("\n") == 1
     assert all(
         (mine / n).read_text() == "the user's own"
-        for n in ("report.md", "summary.csv", "figures/fig2_tradeoff.png")
+        for n in ("report.md", "statistics.csv", "figures/fig2_tradeoff.png")
     )
     assert not (mine / "runs").exists()
     code, _, _ = run_cli(
@@ -174,7 +174,7 @@ def test_two_runs_on_one_folder_wait_and_skip(tmp_path: Path) -> None:
     cmd = [
         sys.executable,
         "-m",
-        "qgreedyucb.cli",
+        "qgreedyucb",
         "run",
         exp,
         "--out",
@@ -233,7 +233,7 @@ def test_systems_that_differ_in_power_costs_are_never_averaged(
         )[0]
         == 0
     )
-    summary = pd.read_csv(out / "summary.csv")
+    summary = pd.read_csv(out / "statistics.csv")
     far = summary[summary["metric"] == "final_average_reward"]
     assert len(far) == 2 and far["n"].tolist() == [2, 2]
     assert far["system"].nunique() == 2, "labels tell them apart"
@@ -625,7 +625,7 @@ def test_throughput_leaves_compilation_out(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(
         runner.time, "perf_counter", lambda: events.append("clock") or float(next(clock))
     )
-    r = Run(QueueSystem(6, 3, 3, 0.4).mdp(), "qlearning", steps=100).run()
+    r = Run(QueueSystem(6, 3, 3, 0.4).mdp(), "qlearning", steps=100).advance()
     assert events[:4] == [("loop", 0), "clock", ("loop", 1), "clock"]
     assert ("loop", 0) not in events[1:]
     assert r.state["t"] == 100

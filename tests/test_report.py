@@ -10,7 +10,7 @@ import pytest
 
 from qgreedyucb.cli import main
 from qgreedyucb.experiments import load_results, paired_regret
-from qgreedyucb.report import PAPER_FILES, build_claims, exact_answers, paper_experiment
+from qgreedyucb.studies.paper import PAPER_FILES, build_claims, exact_answers, paper_experiment
 
 CLAIMS = [
     "Optimal average reward, B=12, M=5, C=5",
@@ -97,17 +97,18 @@ def test_claims_take_exact_numbers_from_the_solvers(tiny: tuple[Path, dict]) -> 
     claims = build_claims(exact, runs, checkpoints)
     first = claims[0]
     assert "-1.234567" in first.measured and first.verdict == "not reproduced"
-    source = Path(__file__).parents[1] / "src" / "qgreedyucb" / "report.py"
-    assert not re.search(r"7\.645|5\.627|7\.370|6\.803", source.read_text()), (
-        "no solver output is written into the report code"
-    )
+    folder = Path(__file__).parents[1] / "src" / "qgreedyucb" / "studies" / "paper"
+    for source in folder.glob("*.py"):
+        assert not re.search(r"7\.645|5\.627|7\.370|6\.803", source.read_text()), (
+            f"no solver output is written into the report code ({source.name})"
+        )
 
 
 def test_paper_files_ship_with_the_package() -> None:
     for name in PAPER_FILES:
         exp = paper_experiment(name)
         assert exp.runs[0].steps == 10_000_000 and len({r.seed for r in exp.runs}) == 20
-    assert (Path(__file__).parents[1] / "experiments" / "paper_b12.toml").exists()
+    assert (Path(__file__).parents[1] / "paper" / "paper_b12.toml").exists()
 
 
 def test_report_says_where_qgreedyucb_stands(tiny: tuple[Path, dict]) -> None:

@@ -365,7 +365,7 @@ def test_the_search_gives_the_corners_policy_iteration_gives(
     lean = tradeoff_curve(mdp, method="dichotomic")
 
     def fail(self: object, policy: np.ndarray) -> None:
-        raise tradeoff._WalkFailed("disabled")
+        raise tradeoff._FastPathFailed("disabled")
 
     monkeypatch.setattr(tradeoff._Lean, "evaluate", fail)
     plain = tradeoff_curve(mdp, method="dichotomic")

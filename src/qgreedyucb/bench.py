@@ -37,7 +37,7 @@ for label in names:
                   budget=b)
         t = time.perf_counter()
         with np.errstate(over="ignore"):
-            run.run()
+            run.advance()
         rates.append(steps / (time.perf_counter() - t))
     out[label] = sorted(rates)[len(rates) // 2]
 print(json.dumps(out))
@@ -72,7 +72,7 @@ def compiled_rate(name: str, steps: int, repeats: int = 3, budget: bool = False)
     for rep in range(repeats):
         run = Run(mdp, name, steps=steps, seed=rep, optimal=(0.0, mdp.greedy(mdp.reward)), budget=b)
         start = time.perf_counter()
-        run.run()
+        run.advance()
         rates.append(steps / (time.perf_counter() - start))
     return statistics.median(rates)
 

@@ -52,7 +52,7 @@ def run_cmd(
 ) -> None:
     """Run an experiment file; complete runs are skipped, killed ones resume."""
     from ..experiments import load_experiment, load_results, plot_results, run_experiment
-    from ..experiments.run import write_tables
+    from ..experiments.execute import write_tables
     from ..experiments.store import claim_output
 
     experiment = load_experiment(experiment_file)

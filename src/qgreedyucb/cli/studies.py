@@ -46,8 +46,8 @@ def reproduce(
     """Run the paper's Section 5 and write a report of where its claims hold."""
     from ..experiments.store import claim_output
     from ..learn.runner import MAX_SEEDS, MAX_STEPS
-    from ..report import claims_rows
-    from ..report import reproduce as run_reproduction
+    from ..studies.paper import claims_rows
+    from ..studies.paper import reproduce as run_reproduction
 
     if seeds is not None:
         check_range("seeds", seeds, 1, MAX_SEEDS)
@@ -132,7 +132,7 @@ def frontier(
     seeds ending optimal and the speed; figures/frontier_<system>.png draws it. Finished
     runs are kept: running again resumes.
     """
-    from ..frontier import run_frontier, to_markdown
+    from ..studies.frontier import run_frontier, to_markdown
 
     n_steps = study_size(steps, seeds)
     result = run_frontier(
@@ -210,7 +210,7 @@ def budget(
     figures/budget_delay_power.png and budget_multiplier.png draw the paths. Finished runs
     are kept: running again resumes.
     """
-    from ..powerbudget import run_budget, to_markdown
+    from ..studies.budget import run_budget, to_markdown
 
     n_steps = study_size(steps, seeds)
     result = run_budget(
@@ -286,7 +286,7 @@ def traffic(
     figures/phases_*.png draws the average reward since each phase began. Finished runs are
     kept: running again resumes.
     """
-    from ..traffic import run_traffic, to_markdown
+    from ..studies.traffic import run_traffic, to_markdown
 
     study_size(None, seeds)
     result = run_traffic(

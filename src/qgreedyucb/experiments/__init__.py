@@ -2,8 +2,8 @@
 
 from .aggregate import bootstrap_band, bootstrap_ci, paired_regret, summarize
 from .backends import LocalBackend, RayBackend, make_backend
+from .execute import ExperimentReport, run_experiment
 from .figures import plot_results
-from .run import ExperimentReport, run_experiment
 from .spec import Experiment, ExperimentError, RunSpec, load_experiment, parse_experiment
 from .store import ResultStore, load_results
 

@@ -42,7 +42,7 @@ def execute(
         adapt=spec.adapt(),
         phases=phases,
     )
-    run.run(progress)
+    run.advance(progress)
     return run.trace(), time.perf_counter() - start
 
 

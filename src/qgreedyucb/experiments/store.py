@@ -4,9 +4,18 @@ Layout of ``--out DIR``::
 
     DIR/manifest.json             package and dependency versions, experiments run here
     DIR/runs/<id>/spec.json       the resolved RunSpec
-    DIR/runs/<id>/trace.parquet   the checkpoints (t, average_reward, regret,
-                                  coupled_regret, greedy_gain, greedy)
-    DIR/runs/<id>/summary.json    final figures, and the SHA-256 of the two other files
+    DIR/runs/<id>/trace.parquet   the checkpoints (TRACE_COLUMNS: t, average_reward, regret,
+                                  coupled_regret, greedy_gain, greedy; under a power budget
+                                  also BUDGET_COLUMNS: delay, power, delay_excess,
+                                  power_excess, multiplier, policy_delay, policy_power)
+    DIR/runs/<id>/summary.json    the run's final figures (SUMMARY_KEYS; under a budget also
+                                  BUDGET_SUMMARY, with changing traffic ``phases``), and the
+                                  SHA-256 of the two other files
+    DIR/statistics.csv, .json     per group of runs (system, learner, settings): each metric's
+                                  mean and 95% bootstrap interval over seeds
+                                  (experiments.execute.write_tables; the .json adds the pairs)
+    DIR/paired_regret.csv         Q-greedyUCB against each baseline on the same arrivals
+    DIR/figures/                  qgreedyucb plot / run (PNG and SVG)
 
 A run folder is written under a temporary name and renamed into place only when complete. A
 folder whose files are missing, unreadable or do not match the checksums in its summary is
@@ -529,7 +538,7 @@ def load_results(
         row["optimal"] = bool(summary["policy_regret"] <= 1e-9 * (1 + abs(summary["optimal_gain"])))
         rows.append(row)
         table.insert(0, "id", run_id)
-        table["policy_regret"] = summary["optimal_gain"] - table["greedy_gain"]
+        table["policy_regret"] = phase_gains(summary, table["t"].to_numpy()) - table["greedy_gain"]
         parts.append(table)
     runs = pd.DataFrame(rows)
     checkpoints = (
@@ -541,6 +550,20 @@ def load_results(
         runs["converged_at"] = runs["converged_at"].astype("Int64")
         _unique_labels(runs)
     return runs, checkpoints
+
+
+def phase_gains(summary: dict[str, Any], t: Any) -> Any:
+    """The optimal gain at each checkpoint ``t`` of a run: its phase's under changing traffic
+    (phase i holds the steps start_i + 1 .. start_{i+1}, as :class:`.Trace` reads them), the
+    run's otherwise."""
+    import numpy as np
+
+    phases = summary.get("phases")
+    if not phases or len(phases) < 2:
+        return np.full(len(t), float(summary["optimal_gain"]))
+    starts = np.array([p["start"] for p in phases])
+    gains = np.array([float(p["optimal_gain"]) for p in phases])
+    return gains[(np.searchsorted(starts, np.asarray(t), side="left") - 1).clip(0)]
 
 
 def _unique_labels(runs: Any) -> None:

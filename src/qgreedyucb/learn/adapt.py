@@ -28,13 +28,13 @@ stationary stream is below 1e-8 per slot (measured: :func:`simulate_detector`,
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 from numba import njit
 
+from ..caches import process_cache
 from ..errors import QGreedyUCBError
 from .common import Settings, check_positive, check_unit, ix, setting
 from .rng import seed_streams, uniform
@@ -204,7 +204,7 @@ def _forget_all(counts, Q, table, scalars, table_start):
         scalars[i] = 0.0
 
 
-@functools.cache
+@process_cache
 def adaptive_kernels(
     act: Any, update: Any, offset: int, relax_table: bool, seen_index: int, table_start: float = 0.0
 ) -> tuple[Any, Any]:

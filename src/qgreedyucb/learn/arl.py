@@ -11,18 +11,18 @@ The ``rho`` setting chooses among the reward-rate rules of the literature (see R
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from numba import njit
 
+from ..caches import process_cache
 from ..errors import QGreedyUCBError
 from .common import (
     PLAIN,
     Algorithm,
     EpsilonGreedySettings,
-    check_state,
+    check_index,
     check_unit,
     epsilon_greedy_act,
     ix,
@@ -69,7 +69,7 @@ class ARLSettings(EpsilonGreedySettings):
     def validate(self) -> None:
         super().validate()
         check_unit("beta", self.beta, open_low=True)
-        check_state("ref_action", self.ref_action)
+        check_index("ref_action", self.ref_action)
 
     def check_mdp(self, mdp: TabularMDP) -> None:
         super().check_mdp(mdp)
@@ -86,7 +86,7 @@ EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettin
 )
 
 
-@functools.cache
+@process_cache
 def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
     best, is_greedy = readers[0], readers[2]

@@ -23,7 +23,6 @@ has no single gain (value iteration would not settle).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -31,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
+from ..caches import process_cache
 from .common import (
     Algorithm,
     Settings,
@@ -226,7 +226,7 @@ def update(
             stats[NEXT_PLAN] = np.inf
 
 
-@functools.cache
+@process_cache
 def constrained() -> Any:
     """Under a power budget: the P1 linear program of the estimate (learn/constrained.py)."""
     from .constrained import LinearProgramForm

@@ -10,7 +10,6 @@ Names: ``Q`` is a learner's (S, A) table of action values; ``q`` is always a que
 
 from __future__ import annotations
 
-import functools
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -20,6 +19,7 @@ import numba
 import numpy as np
 from numba import njit
 
+from ..caches import process_cache
 from ..errors import QGreedyUCBError
 from .rng import randint, uniform
 
@@ -117,7 +117,7 @@ def plain_is_greedy(Q, x, a, valid, n_valid, work, which):
 PLAIN = (plain_best, plain_argmax, plain_is_greedy)
 
 
-@functools.cache
+@process_cache
 def epsilon_greedy_act(
     epsilon_index: int, ties_index: int, readers: tuple[Any, ...] = PLAIN
 ) -> Any:
@@ -137,7 +137,7 @@ def epsilon_greedy_act(
     return act
 
 
-@functools.cache
+@process_cache
 def follow_work_policy(index: int) -> tuple[Any, Callable[..., np.ndarray]]:
     """``(act, policy)`` of a learner that keeps the policy it follows in ``work[index]``
     (an (S,) array of actions): the compiled ``act`` and :attr:`Algorithm.policy`."""
@@ -192,7 +192,7 @@ class Settings:
             if choices is not None:
                 check_choice(f.name, getattr(self, f.name), choices)
             elif f.metadata.get("state"):
-                check_state(f.name, getattr(self, f.name))
+                check_index(f.name, getattr(self, f.name))
         self.validate()
 
     def validate(self) -> None:  # overridden
@@ -247,8 +247,9 @@ class Algorithm:
             the exact optimal policy (see :meth:`workspace`); a learner that uses known
             structure reads it here, from :attr:`TabularMDP.exogenous`, never the law it has
             to learn.
-        policy: the learner's current policy from its run state (default: argmax of Q,
-            lowest on ties; see :meth:`greedy`).
+        policy: the learner's greedy policy from its run state, for a learner whose policy
+            is not the argmax of ``Q`` (default: argmax of Q, lowest on ties; see
+            :meth:`greedy`).
         start_value: the value ``Q`` and ``table`` start from (default 0).
         kernels: for a model-free learner, ``kernels(readers) -> (act, update)`` builds its
             kernels around the table readers (:data:`PLAIN` gives ``act`` and ``update``);
@@ -308,7 +309,14 @@ class Algorithm:
         return (np.zeros(1),)
 
     def greedy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
-        """The policy the learner would follow now (recorded at every checkpoint)."""
+        """The learner's greedy policy, recorded at every checkpoint (``Trace.greedy``).
+
+        One meaning in every form: the argmax over valid actions (lowest on ties) of the
+        learner's action-value estimate ``Q``, the same table for every model-free learner
+        (Q-greedyUCB's included: its running minimum and its bonus steer exploration, not
+        this policy); in a constrained form, of ``Q_delay + lambda_t * Q_power``
+        (:meth:`.constrained.ModelFreeForm.values`). A learner that declares ``policy``
+        (a model-based one: its model's policy) records that instead."""
         if self.policy is not None:  # a copy: the learner goes on changing its own array
             return np.array(self.policy(state, mdp), dtype=np.int64, copy=True)
         return mdp.greedy(state["Q"])
@@ -371,6 +379,15 @@ def check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
         raise QGreedyUCBError(f"{name}={value!r}: allowed: {', '.join(repr(a) for a in allowed)}")
 
 
-def check_state(name: str, value: int) -> None:
+def check_whole(name: str, value: int) -> None:
+    """A count that may be 0: a whole number >= 0."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise QGreedyUCBError(f"{name}={value!r}: must be a whole number >= 0")
+
+
+def check_index(name: str, value: int) -> None:
+    """A setting that names a state or an action, before the system is known: a whole number
+    >= 0 (its upper bound is checked against the MDP by :meth:`Settings.check_mdp`; a solver's
+    ``reference`` state, whose MDP is known, is checked by :meth:`.TabularMDP.check_state`)."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise QGreedyUCBError(f"{name}={value!r}: must be a state index >= 0")

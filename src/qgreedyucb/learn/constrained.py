@@ -34,7 +34,6 @@ from the reward and the known power of its action.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
@@ -42,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
+from ..caches import process_cache
 from ..errors import QGreedyUCBError
 from .common import Algorithm, Settings, check_positive, check_unit, ix, setting
 from .rng import randint, uniform
@@ -581,12 +581,11 @@ class ModelFreeForm(Form):
         )
 
     def values(self, state: dict[str, Any]) -> np.ndarray:
-        """The combined table the policy is greedy on, ``delay + lambda * power``."""
+        """The Lagrangian action values the recorded policy is greedy on,
+        ``Q_delay + lambda_t * Q_power``: the learner's Q, as in its plain form (not the
+        running minimum Q-greedyUCB acts on; see :meth:`.Algorithm.greedy`)."""
         work = state["work"]
-        lam = work[STATE][S_LAMBDA]
-        if self.acts_on == "table":
-            return state["table"] + lam * work[QP]
-        return state["Q"] + lam * work[QP]
+        return state["Q"] + work[STATE][S_LAMBDA] * work[QP]
 
     def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
         greedy = mdp.greedy(self.values(state))
@@ -732,7 +731,7 @@ class LinearProgramForm(Form):
         return out
 
 
-@functools.cache
+@process_cache
 def model_free_form(algo: Algorithm) -> ModelFreeForm:
     """The constrained form of a learner with ``kernels`` (built once per learner)."""
     return ModelFreeForm(algo)

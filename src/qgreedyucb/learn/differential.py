@@ -5,12 +5,12 @@ d = r - Rbar + max_a' Q(s',a') - Q(s,a);  Q(s,a) += g_k d;  Rbar += eta g_k d.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any
 
 from numba import njit
 
+from ..caches import process_cache
 from .common import (
     PLAIN,
     Algorithm,
@@ -43,7 +43,7 @@ class DifferentialSettings(EpsilonGreedySettings):
 EPSILON, PHI, THETA, ETA, TIE = DifferentialSettings.index("epsilon", "phi", "theta", "eta", "ties")
 
 
-@functools.cache
+@process_cache
 def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
     best = readers[0]

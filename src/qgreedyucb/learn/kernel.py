@@ -22,12 +22,13 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ..caches import process_cache, register
 from ..errors import QGreedyUCBWarning
 from .common import ix
 from .rng import uniform
 
 
-@functools.cache
+@process_cache
 def loop_jit(cache: bool = False) -> Any:
     """``njit(_nrt=False)`` where this Numba accepts it, else plain ``njit`` (one warning).
 
@@ -94,7 +95,7 @@ def has_gaps(next_prob: np.ndarray, valid: np.ndarray) -> bool:
     return bool(np.any(~positive[:, :-1] & later[:, 1:]))
 
 
-@functools.cache
+@process_cache
 def make_advance(
     act: Any,
     update: Any,
@@ -219,7 +220,7 @@ def _prune(folder: Path) -> None:
             pass
 
 
-@functools.cache
+@process_cache
 def _code_key() -> str:
     """A digest of the code a loop inlines (every module of ``learn/``), Numba and Python:
     a cached loop is never used for other code."""
@@ -231,7 +232,7 @@ def _code_key() -> str:
     return digest.hexdigest()[:16]
 
 
-@functools.cache
+@process_cache
 def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
     """The loop of ``recipe`` (see :func:`.runner.recipe_kernels`) from a generated module
     whose machine code Numba caches on disk, so a new process (a Ray worker, the next
@@ -279,7 +280,8 @@ def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
         return None
 
 
-_CACHE_FAILED: list[Exception] = []  # warn once a process
+_CACHE_FAILED: list[Exception] = []  # warn once a process (a cache: qgreedyucb.caches)
+register("learn.kernel._CACHE_FAILED", _CACHE_FAILED.clear)
 
 
 def policy_rows(mdp: Any, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -10,7 +10,6 @@ with negative rewards an untried pair looks best, so every action is tried. Upda
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ..caches import process_cache
 from .common import (
     PLAIN,
     TIES,
@@ -25,8 +25,8 @@ from .common import (
     Settings,
     check_exploration,
     check_positive,
-    check_state,
     check_unit,
+    check_whole,
     ix,
     setting,
     step_size,
@@ -63,8 +63,8 @@ class QGreedyUCBSettings(Settings):
         check_exploration(self)
         check_positive("sigma", self.sigma)
         check_unit("delta", self.delta, open_low=True, open_high=True)
-        check_state("n_states", self.n_states)
-        check_state("n_actions", self.n_actions)
+        check_whole("n_states", self.n_states)
+        check_whole("n_actions", self.n_actions)
 
 
 (SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES, N_ACTIONS) = (
@@ -83,7 +83,7 @@ class QGreedyUCBSettings(Settings):
 )
 
 
-@functools.cache
+@process_cache
 def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
     best, argmax = readers[0], readers[1]

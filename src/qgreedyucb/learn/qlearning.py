@@ -7,12 +7,12 @@ The paper's "Q-learning" baseline (its reference [zhao2019reinforcement]):
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any
 
 from numba import njit
 
+from ..caches import process_cache
 from .common import (
     PLAIN,
     Algorithm,
@@ -41,7 +41,7 @@ EPSILON, PHI, THETA, REFERENCE, TIE = QLearningSettings.index(
 )
 
 
-@functools.cache
+@process_cache
 def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
     best = readers[0]

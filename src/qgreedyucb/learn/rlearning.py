@@ -8,12 +8,12 @@ A step counts as greedy when the action taken had the highest Q at the time it w
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Any
 
 from numba import njit
 
+from ..caches import process_cache
 from .common import (
     PLAIN,
     Algorithm,
@@ -45,7 +45,7 @@ class RLearningSettings(EpsilonGreedySettings):
 EPSILON, PHI, THETA, BETA, TIE = RLearningSettings.index("epsilon", "phi", "theta", "beta", "ties")
 
 
-@functools.cache
+@process_cache
 def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
     best, is_greedy = readers[0], readers[2]

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..caches import register
 from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from ..parallel import check_workers, map_unordered, tick
@@ -86,7 +87,7 @@ class Trace:
         coupled_regret: (n,) the rewards of the exact optimal policy run on the same
             arrivals (the same uniforms) minus the learner's: the arrivals' noise cancels, and
             it is exactly 0 for a learner that follows the optimal policy.
-        greedy: (n, S) the greedy policy (argmax of Q, lowest on ties) at each checkpoint.
+        greedy: (n, S) the greedy policy at each checkpoint (:meth:`.Algorithm.greedy`).
         greedy_gain: (n,) exact gain of each greedy policy (``g* - greedy_gain`` is the
             policy regret).
         optimal_gain: g*; optimal_policy: (S,) the exact optimum (policy iteration).
@@ -587,7 +588,8 @@ class Run:
     def done(self) -> bool:
         return self.t >= self.steps
 
-    def _advance(self, n: int) -> None:
+    def _loop(self, n: int) -> None:
+        """``n`` steps of the compiled loop (and of the shadow optimal policy)."""
         st = self.state
         mdp = self.mdp
         loop = make_advance(
@@ -626,7 +628,7 @@ class Run:
         st["reward_sum"] += float(total)
         st["shadow_sum"] += float(shadow_total)
 
-    def step(self, max_steps: int = CHUNK) -> int:
+    def next_checkpoint(self, max_steps: int = CHUNK) -> int:
         """Advance to the next checkpoint, or by ``max_steps``, whichever is first.
 
         Returns:
@@ -642,7 +644,7 @@ class Run:
             i = np.searchsorted(plans, self.t, side="right")
             if i < plans.size:
                 n = min(n, int(plans[i]) - self.t)
-        self._advance(n)
+        self._loop(n)
         if form is not None and self.budget is not None and self.t in plans:
             form.replan(self.state, self.mdp, self.settings, self.budget)
         if self.t == nxt:
@@ -691,11 +693,13 @@ class Run:
             work = self.state["work"] if self.adapt is None else self.state["work"][0]
             self.algo.on_phase(work, self.mdp, self.optimal_policy)
 
-    def run(self, progress: Callable[[int], None] | None = None, until: int | None = None) -> Run:
+    def advance(
+        self, progress: Callable[[int], None] | None = None, until: int | None = None
+    ) -> Run:
         """Advance to the end (or to step ``until``), calling ``progress(steps)`` per chunk."""
         stop = self.steps if until is None else min(until, self.steps)
         while self.t < stop:
-            n = self.step(max_steps=min(CHUNK, stop - self.t))
+            n = self.next_checkpoint(max_steps=min(CHUNK, stop - self.t))
             if progress is not None:
                 progress(n)
         return self
@@ -822,7 +826,7 @@ class Run:
         delay = (-(sums - r0) - lam * (power - p0)) / span
         pd_, pp_ = np.empty(len(t)), np.empty(len(t))
         for i, pol in enumerate(self.records["policy"]):
-            _, pd_[i], pp_[i] = EXACT.figures(mdps[which[i]], keys[which[i]], np.asarray(pol))
+            _, pd_[i], pp_[i] = POLICY_SCORES.score(mdps[which[i]], keys[which[i]], np.asarray(pol))
             if self.form.randomised:
                 gains[i] = -(pd_[i] + lam[i] * pp_[i])
         first = targets[0]
@@ -878,7 +882,7 @@ class Run:
         keys = [mdp_key(m) for m in mdps]
         gains = np.empty(len(t))
         for i, pol in enumerate(greedy):
-            gains[i] = EXACT.figures(mdps[which[i]], keys[which[i]], pol)[0]
+            gains[i] = POLICY_SCORES.score(mdps[which[i]], keys[which[i]], pol)[0]
         best = (
             np.array([g for g, _ in self.phase_optima])[which]
             if staged
@@ -930,7 +934,7 @@ def mdp_key(mdp: TabularMDP) -> bytes:
     return digest.digest()
 
 
-class PolicyFigures:
+class PolicyScores:
     """Exact ``(gain, cost, power)`` of policies, remembered across runs of this process.
 
     The runs of one system (seeds, learners) record many of the same greedy policies, so a
@@ -943,9 +947,14 @@ class PolicyFigures:
         self.entries: OrderedDict[tuple[bytes, bytes], tuple[float, float, float]] = OrderedDict()
         self.bytes = 0
 
-    def figures(
-        self, mdp: TabularMDP, key: bytes, policy: np.ndarray
-    ) -> tuple[float, float, float]:
+    def clear(self) -> None:
+        """Forget every score."""
+        self.entries.clear()
+        self.bytes = 0
+
+    def score(self, mdp: TabularMDP, key: bytes, policy: np.ndarray) -> tuple[float, float, float]:
+        """The exact ``(gain, cost, power)`` of ``policy`` on ``mdp`` (``key``: its
+        :func:`mdp_key`), evaluated once a process."""
         arr = np.ascontiguousarray(policy)  # (S,) actions or (S, A) probabilities
         entry = (key, f"{arr.dtype.str}{arr.shape}".encode() + arr.tobytes())
         found = self.entries.get(entry)
@@ -961,7 +970,9 @@ class PolicyFigures:
         return found
 
 
-EXACT = PolicyFigures()
+# A process-wide cache (qgreedyucb.caches lists it; caches.clear() empties it).
+POLICY_SCORES = PolicyScores()
+register("learn.runner.POLICY_SCORES", POLICY_SCORES.clear)
 
 
 def run(
@@ -990,7 +1001,7 @@ def run(
         seed=seed,
         checkpoints_per_decade=checkpoints_per_decade,
     )
-    return r.run(progress).trace()
+    return r.advance(progress).trace()
 
 
 # --- many seeds on many cores -------------------------------------------------------------
@@ -1008,7 +1019,7 @@ def _one(args: tuple[Any, ...]) -> Trace:
         optimal=optimal,
         **extra,
     )
-    return r.run(tick).trace()
+    return r.advance(tick).trace()
 
 
 def _ours(algo: Algorithm) -> bool:
@@ -1050,7 +1061,7 @@ def warm_up(algorithm: str, budget: bool = False, adapt: bool = False) -> None:
         optimal=(0.0, np.zeros(4, dtype=np.int64)),
         budget=BudgetSettings(power_budget=1.0) if budget else None,
         adapt=AdaptSettings(adapt="restart") if adapt else None,
-    ).run()
+    ).advance()
 
 
 def run_seeds(

@@ -150,7 +150,7 @@ TIE = 1e-12  # how much of an end's own objective (relative) its tie-break may g
 WALK_ACTIONS = 8
 
 
-class _WalkFailed(Exception):
+class _FastPathFailed(Exception):
     """The corner walk, or the search's light solver (:class:`_Lean`), met a case it does
     not handle (several recurrent classes, a singular Poisson system, an end that disagrees):
     the dichotomic search, or :func:`policy_iteration`, takes over."""
@@ -167,20 +167,20 @@ def _costs(mdp: TabularMDP) -> np.ndarray:
 
 def _poisson_lu(P: sp.csr_matrix, reference: int) -> Any:
     """Sparse LU of a policy's Poisson matrix (:func:`poisson_matrix`); singular (several
-    recurrent classes): :class:`_WalkFailed`."""
+    recurrent classes): :class:`_FastPathFailed`."""
     import scipy.sparse.linalg as spla
 
     try:
         return spla.splu(poisson_matrix(P, reference))
     except RuntimeError as exc:
-        raise _WalkFailed(str(exc)) from None
+        raise _FastPathFailed(str(exc)) from None
 
 
 def _gains_biases(x: np.ndarray, reference: int) -> tuple[np.ndarray, np.ndarray]:
     """(3,) gains and (3, S) biases from an (S, 3) Poisson solution (``g`` in the
     reference's row)."""
     if not np.all(np.isfinite(x)):
-        raise _WalkFailed("non-finite bias")
+        raise _FastPathFailed("non-finite bias")
     gains = x[reference].copy()
     bias = x.copy()
     bias[reference] = 0.0
@@ -318,7 +318,7 @@ def _walk(
             cross = np.where(cand, -alpha / beta, np.inf)
         # a crossing below the current lambda means the policy was not optimal there
         if np.any(cross < lam - tol * (1.0 + lam) * 1e3):
-            raise _WalkFailed("a crossing below the current lambda")
+            raise _FastPathFailed("a crossing below the current lambda")
         cross = np.maximum(cross, lam)
         nxt = float(cross.min())
         if not math.isfinite(nxt):
@@ -348,7 +348,7 @@ class _Lean:
     bias at any lambda, and its delay, drops and power (the gains), come from one evaluation;
     a corner's evaluation is kept for the solves that start from it. A policy with several
     recurrent classes (or a singular system) ends it: the search falls back to
-    :func:`policy_iteration` (:class:`_WalkFailed`)."""
+    :func:`policy_iteration` (:class:`_FastPathFailed`)."""
 
     def __init__(self, mdp: TabularMDP, tol: float = 1e-10) -> None:
         self.mdp, self.tol = mdp, tol
@@ -370,7 +370,7 @@ class _Lean:
         """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
         P = self.mdp.transition_matrix(policy)
         if len(closed_classes(P)) > 1:
-            raise _WalkFailed("several recurrent classes")
+            raise _FastPathFailed("several recurrent classes")
         ref = self.mdp.start_state
         x = _poisson_lu(P, ref).solve(np.ascontiguousarray(self.costs[self.rows, policy]))
         return _gains_biases(x, ref)
@@ -433,7 +433,7 @@ def _light_solver(mdp: TabularMDP, first: ThresholdPoint) -> tuple[_Lean | None,
     try:
         lean = _Lean(mdp)
         return lean, lean.evaluate(np.asarray(first.policy, dtype=np.int64))[1]
-    except _WalkFailed:
+    except _FastPathFailed:
         return None, None
 
 
@@ -460,14 +460,14 @@ def _split(
                 left.cost + lam * left.power,
             )
             cand = left if gains is None else lean.point(policy, gains)
-        except _WalkFailed:
+        except _FastPathFailed:
             cand, cand_bias = None, None
     if cand is None:
         cand = ThresholdPoint.of(_solve_at(mdp, lam, initial=left.policy))
         if lean is not None:  # the segments from cand go back to the light solver
             try:
                 cand_bias = lean.evaluate(np.asarray(cand.policy, dtype=np.int64))[1]
-            except _WalkFailed:
+            except _FastPathFailed:
                 cand_bias = None
     line = left.cost + lam * left.power
     value = cand.cost + lam * cand.power
@@ -544,8 +544,8 @@ def tradeoff_curve(
             if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)) or abs(
                 end.cost - last.cost
             ) > 1e-7 * max(1.0, abs(last.cost)):
-                raise _WalkFailed("the walk ended away from the least-power end")
-        except _WalkFailed:
+                raise _FastPathFailed("the walk ended away from the least-power end")
+        except _FastPathFailed:
             walked = None
     if walked is not None:
         corners = walked

@@ -28,12 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from .errors import QGreedyUCBError
-from .experiments.figures import phase_figure
-from .experiments.spec import parse_experiment
-from .experiments.store import load_results
-from .experiments.study import Study, interval_of, interval_text, run_study
-from .io import atomic_path, write_json_atomic, write_text_atomic
+from ..errors import QGreedyUCBError
+from ..experiments.figures import phase_figure
+from ..experiments.spec import parse_experiment
+from ..experiments.store import load_results
+from ..io import atomic_path, write_json_atomic, write_text_atomic
+from .base import Study, StudyResult, interval_of, interval_text
 
 FILE = "changing_traffic.toml"
 LEARNERS = ("qgreedyucb", "qlearning", "arl", "rlearning", "differential", "certainty")
@@ -48,7 +48,11 @@ REPORT_LEARNERS = ["qgreedyucb", "qlearning", "certainty"]
 
 def shipped() -> dict[str, Any]:
     """The shipped experiment file, as a table."""
-    text = resources.files("qgreedyucb.paper").joinpath(FILE).read_text(encoding="utf-8")
+    text = (
+        resources.files("qgreedyucb.studies.paper")
+        .joinpath("experiments", FILE)
+        .read_text(encoding="utf-8")
+    )
     return tomllib.loads(text)
 
 
@@ -250,38 +254,47 @@ def write_traffic(
     return rows, written
 
 
-def run_traffic(
-    out: str | Path = "traffic",
-    *,
-    mode: str = "quick",
-    seeds: int | None = None,
-    learners: list[str] | None = None,
-    variants: list[str] | None = None,
-    backend: str = "local",
-    workers: int | None = None,
-    progress: bool = True,
-    force: bool = False,
-) -> Study:
-    """Run the traffic study into ``out`` (resumable) and write its table and figure.
+class TrafficStudy(Study):
+    """Changing traffic: every learner, plain and adaptive, on the shipped schedule."""
 
-    Args:
-        mode: ``"quick"`` (3 seeds, phases of 3·10⁵ slots) or ``"full"`` (10 seeds, the
-            shipped 3·10⁶).
-    """
-    if mode not in MODES:
-        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    exp = experiment(
-        MODES[mode]["seeds"] if seeds is None else seeds, MODES[mode]["scale"], learners, variants
-    )
-    return run_study(
-        "traffic",
-        out,
-        [exp],
-        lambda root: write_traffic(root, root / "results", exp),
-        "traffic.md",
-        verdict=verdict,
-        force=force,
-        backend=backend,
-        workers=workers,
-        progress=progress,
-    )
+    name = "traffic"
+    modes = MODES
+    choices = ("learners", "variants")
+
+    def plan(
+        self, mode: str, *, steps: int | None = None, seeds: int | None = None, **choices: Any
+    ) -> list[Any]:
+        """The shipped schedule's length is the study's (``steps`` is refused); learners,
+        variants: subsets."""
+        learners, variants = self.chosen(choices).values()
+        if steps is not None:
+            raise QGreedyUCBError(
+                "steps: the traffic study's length is its schedule's; allowed: a mode"
+            )
+        sizes = self.mode(mode)
+        return [
+            experiment(
+                sizes["seeds"] if seeds is None else seeds, sizes["scale"], learners, variants
+            )
+        ]
+
+    def write(
+        self, out: Path, results: Path, experiments: list[Any], figure_dir: Path | None = None
+    ) -> tuple[list[dict[str, Any]], list[Path]]:
+        return write_traffic(out, results, experiments[0], figure_dir)
+
+    def to_markdown(self, rows: list[dict[str, Any]]) -> str:
+        return to_markdown(rows)
+
+    def verdict(self, rows: list[dict[str, Any]]) -> str | None:
+        return verdict(rows)
+
+
+STUDY = TrafficStudy()
+
+
+def run_traffic(out: str | Path = "traffic", **kwargs: Any) -> StudyResult:
+    """Run the traffic study into ``out`` (resumable) and write its table and figure
+    (:meth:`.Study.run`: ``mode`` ``"quick"``, 3 seeds and phases of 3·10⁵ slots, or
+    ``"full"``, 10 seeds and the shipped 3·10⁶; ``learners``, ``variants`` narrow them)."""
+    return STUDY.run(out, **kwargs)

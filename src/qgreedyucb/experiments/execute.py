@@ -37,19 +37,20 @@ class ExperimentReport:
 
 
 def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any]:
-    """Write ``summary.csv``, ``paired_regret.csv`` and ``summary.json`` into ``out``
-    (atomically) and return the two tables."""
+    """Write the statistics (``statistics.csv``; with the paired comparisons,
+    ``statistics.json``) and ``paired_regret.csv`` into ``out`` (atomically) and return the two
+    tables. (A run's own ``runs/<id>/summary.json`` is its final figures, another schema.)"""
     from .aggregate import paired_regret, summarize
 
     summary = summarize(runs, checkpoints)
     paired = paired_regret(runs, checkpoints)
     root = Path(out)
-    for name, frame in (("summary", summary), ("paired_regret", paired)):
+    for name, frame in (("statistics", summary), ("paired_regret", paired)):
         with atomic_path(root / f"{name}.csv") as tmp:
             frame.to_csv(tmp, index=False)
     write_json_atomic(
-        root / "summary.json",
-        {"summary": summary.to_dict("records"), "paired_regret": paired.to_dict("records")},
+        root / "statistics.json",
+        {"statistics": summary.to_dict("records"), "paired_regret": paired.to_dict("records")},
     )
     return summary, paired
 

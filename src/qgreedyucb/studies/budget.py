@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from .errors import QGreedyUCBError
-from .experiments.spec import parse_experiment
-from .experiments.store import load_results
-from .experiments.study import Study, interval_of, interval_text, run_study
-from .io import atomic_path, write_json_atomic, write_text_atomic
-from .learn.constrained import RULES
-from .system import QueueSystem
+from ..errors import QGreedyUCBError
+from ..experiments.spec import parse_experiment
+from ..experiments.store import load_results
+from ..io import atomic_path, write_json_atomic, write_text_atomic
+from ..learn.constrained import RULES
+from ..system import QueueSystem
+from .base import Study, StudyResult, interval_of, interval_text
 
 SYSTEM: dict[str, Any] = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0}
 BUDGETS = (6.0, 7.0)
@@ -97,7 +97,7 @@ REPORT_LEARNERS = ["qgreedyucb", "qlearning", "arl", "certainty"]
 
 def claim_rows(rows: list[dict[str, Any]], learner: str = "qgreedyucb") -> list[dict[str, Any]]:
     """The rows of ``learner`` under the default rule, one per budget."""
-    from .learn.constrained import BudgetSettings
+    from ..learn.constrained import BudgetSettings
 
     rule = "LP" if learner == "certainty" else BudgetSettings(power_budget=1.0).multiplier_rule
     return [r for r in rows if r["learner"] == learner and r["rule"] == rule]
@@ -259,8 +259,8 @@ def figures(
     """The delay-power plane (exact curve, targets, the learners' running paths, mean over
     seeds) and lambda_t against t with lambda* marked; ``rule``: draw the model-free
     learners under this rule only (default: each learner's best)."""
-    from . import plots
-    from .solve import tradeoff_curve
+    from .. import plots
+    from ..solve import tradeoff_curve
 
     runs = runs[runs["power_budget"].notna()].copy()
     if not len(runs):
@@ -372,44 +372,46 @@ def write_budget(
     return rows, written
 
 
-def run_budget(
-    out: str | Path = "budget",
-    *,
-    mode: str = "quick",
-    steps: int | None = None,
-    seeds: int | None = None,
-    learners: list[str] | None = None,
-    rules: list[str] | None = None,
-    backend: str = "local",
-    workers: int | None = None,
-    progress: bool = True,
-    force: bool = False,
-) -> Study:
-    """Run the budget study into ``out`` (resumable) and write its table and figures.
+class BudgetStudy(Study):
+    """Every constrained learner under a power budget against the exact P1 optimum."""
 
-    Args:
-        mode: ``"quick"`` (10**6 steps, 3 seeds) or ``"full"`` (10**7 steps, 10 seeds).
-        steps, seeds: override the mode's.
-        learners, rules: subsets of the model-free learners and ``certainty``, and of the
-            multiplier rules.
-    """
-    if mode not in MODES:
-        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    exp = experiment(
-        MODES[mode]["steps"] if steps is None else steps,
-        MODES[mode]["seeds"] if seeds is None else seeds,
-        learners,
-        rules,
-    )
-    return run_study(
-        "budget",
-        out,
-        [exp],
-        lambda root: write_budget(root, root / "results", exp),
-        "budget.md",
-        verdict=verdict,
-        force=force,
-        backend=backend,
-        workers=workers,
-        progress=progress,
-    )
+    name = "budget"
+    modes = MODES
+    choices = ("learners", "rules")
+
+    def plan(
+        self, mode: str, *, steps: int | None = None, seeds: int | None = None, **choices: Any
+    ) -> list[Any]:
+        """learners, rules: subsets of the model-free learners and ``certainty``, and of the
+        multiplier rules."""
+        learners, rules = self.chosen(choices).values()
+        sizes = self.mode(mode)
+        return [
+            experiment(
+                sizes["steps"] if steps is None else steps,
+                sizes["seeds"] if seeds is None else seeds,
+                learners,
+                rules,
+            )
+        ]
+
+    def write(
+        self, out: Path, results: Path, experiments: list[Any], figure_dir: Path | None = None
+    ) -> tuple[list[dict[str, Any]], list[Path]]:
+        return write_budget(out, results, experiments[0], figure_dir)
+
+    def to_markdown(self, rows: list[dict[str, Any]]) -> str:
+        return to_markdown(rows)
+
+    def verdict(self, rows: list[dict[str, Any]]) -> str | None:
+        return verdict(rows)
+
+
+STUDY = BudgetStudy()
+
+
+def run_budget(out: str | Path = "budget", **kwargs: Any) -> StudyResult:
+    """Run the budget study into ``out`` (resumable) and write its table and figures
+    (:meth:`.Study.run`: ``mode`` ``"quick"``, 10**6 steps and 3 seeds, or ``"full"``, 10**7
+    and 10; ``steps``, ``seeds`` override them; ``learners``, ``rules`` narrow them)."""
+    return STUDY.run(out, **kwargs)

@@ -24,13 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from .errors import QGreedyUCBError
-from .experiments.figures import bands
-from .experiments.spec import parse_experiment
-from .experiments.store import load_results
-from .experiments.study import Study, interval_of, interval_text, run_study
-from .io import atomic_path, write_json_atomic, write_text_atomic
-from .system import QueueSystem
+from ..errors import QGreedyUCBError
+from ..experiments.figures import bands
+from ..experiments.spec import parse_experiment
+from ..experiments.store import load_results
+from ..io import atomic_path, write_json_atomic, write_text_atomic
+from ..system import QueueSystem
+from .base import Study, StudyResult, interval_of, interval_text, size_of
 
 # Each learner with its family (the table's grouping), in the table's order.
 LEARNERS: dict[str, str] = {
@@ -184,12 +184,9 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
-Frontier = Study  # what run_frontier returns
-
-
 def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
     """One log-log figure of coupled regret per system, every learner with its band."""
-    from . import plots
+    from .. import plots
 
     written: list[Path] = []
     for system, g in runs.groupby("system", sort=False):
@@ -205,50 +202,6 @@ def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
         ax.legend(loc="upper left", fontsize=7)
         written += plots.save_figure(ax, out / f"frontier_{system}")
     return written
-
-
-def run_frontier(
-    out: str | Path = "frontier",
-    *,
-    mode: str = "quick",
-    steps: int | None = None,
-    seeds: int | None = None,
-    systems: list[str] | None = None,
-    learners: list[str] | None = None,
-    backend: str = "local",
-    workers: int | None = None,
-    progress: bool = True,
-    force: bool = False,
-) -> Frontier:
-    """Run the frontier into ``out`` (resumable: finished runs are kept) and write its table
-    and figures.
-
-    Args:
-        mode: ``"quick"`` (10**6 steps, 5 seeds) or ``"full"`` (10**7 steps, 20 seeds).
-        steps, seeds: override the mode's.
-        systems: keys of :data:`SYSTEMS` (default: all three).
-        learners: names in :data:`LEARNERS` (default: all).
-    """
-    if mode not in MODES:
-        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    chosen = list(SYSTEMS) if systems is None else systems
-    for key in chosen:
-        if key not in SYSTEMS:
-            raise QGreedyUCBError(f"systems: {key!r} unknown; allowed: {', '.join(SYSTEMS)}")
-    n_steps = MODES[mode]["steps"] if steps is None else steps
-    n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
-    exps = experiments(n_steps, n_seeds, {k: SYSTEMS[k] for k in chosen}, learners)
-    return run_study(
-        "frontier",
-        out,
-        exps,
-        lambda root: write_frontier(root, root / "results", exps, n_steps, n_seeds),
-        "frontier.md",
-        force=force,
-        backend=backend,
-        workers=workers,
-        progress=progress,
-    )
 
 
 def write_frontier(
@@ -278,3 +231,45 @@ def write_frontier(
         pd.json_normalize(rows).to_csv(tmp, index=False)
     written = figures(runs, checkpoints, figure_dir or out / "figures")
     return rows, written
+
+
+class FrontierStudy(Study):
+    """Every learner on the paper's two systems and B=50, by coupled regret."""
+
+    name = "frontier"
+    modes = MODES
+    choices = ("systems", "learners")
+
+    def plan(
+        self, mode: str, *, steps: int | None = None, seeds: int | None = None, **choices: Any
+    ) -> list[Any]:
+        """systems: keys of :data:`SYSTEMS` (default: all three); learners: names in
+        :data:`LEARNERS` (default: all)."""
+        systems, learners = self.chosen(choices).values()
+        sizes = self.mode(mode)
+        chosen = list(SYSTEMS) if systems is None else systems
+        for key in chosen:
+            if key not in SYSTEMS:
+                raise QGreedyUCBError(f"systems: {key!r} unknown; allowed: {', '.join(SYSTEMS)}")
+        n_steps = sizes["steps"] if steps is None else steps
+        n_seeds = sizes["seeds"] if seeds is None else seeds
+        return experiments(n_steps, n_seeds, {k: SYSTEMS[k] for k in chosen}, learners)
+
+    def write(
+        self, out: Path, results: Path, experiments: list[Any], figure_dir: Path | None = None
+    ) -> tuple[list[dict[str, Any]], list[Path]]:
+        return write_frontier(out, results, experiments, *size_of(experiments), figure_dir)
+
+    def to_markdown(self, rows: list[dict[str, Any]]) -> str:
+        return to_markdown(rows)
+
+
+STUDY = FrontierStudy()
+
+
+def run_frontier(out: str | Path = "frontier", **kwargs: Any) -> StudyResult:
+    """Run the frontier into ``out`` (resumable: finished runs are kept) and write its table
+    and figures (:meth:`.Study.run`: ``mode`` ``"quick"``, 10**6 steps and 5 seeds, or
+    ``"full"``, 10**7 and 20; ``steps``, ``seeds`` override them; ``systems``, ``learners``
+    narrow them)."""
+    return STUDY.run(out, **kwargs)

@@ -1,47 +1,29 @@
-"""The paper reproduction: run Section 5's experiments, put each claim beside what we measure.
+"""The paper's claims, one function each, read against exact answers and the results store.
 
-``qgreedyucb reproduce`` runs the experiment files shipped in ``experiments/`` through the
-experiments machinery (so a killed reproduction resumes), solves the exact problems, draws the
-figures and writes ``report.md`` and a self-contained ``report.html``. Every exact number in
-the report comes from the solvers and every learned one from the results store; the only
-literals are the paper's own printed values.
+Each ``claim_*`` function takes what it needs (the exact answers, the learned
+:class:`Evidence`, a study's table rows) and returns a :class:`Claim`: what the paper says,
+what is measured here, and a verdict with its reason. Thresholds are named constants; the
+only literal numbers are the paper's own printed values (:data:`PAPER`).
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import math
-import time
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from . import frontier, plots, powerbudget, traffic
-from .errors import QGreedyUCBError
-from .experiments import (
-    load_results,
+from ...experiments import (
     paired_regret,
-    parse_experiment,
-    plot_results,
-    run_experiment,
     summarize,
 )
-from .experiments.run import write_tables
-from .experiments.store import claim_output, versions
-from .experiments.study import interval_text
-from .io import write_json_atomic, write_text_atomic
-from .learn.constrained import BudgetSettings
-from .solve import evaluate, policy_iteration, threshold_policies, tradeoff_curve
-from .system import QueueSystem
+from ...solve import policy_iteration
+from ...system import QueueSystem
+from .. import budget as powerbudget
+from ..base import interval_text
 
-PAPER_FILES = ("paper_b12.toml", "paper_b10_drop.toml", "paper_fig6_alpha.toml")
 PAPER_ALGORITHMS = ("qgreedyucb", "qlearning", "arl")
-MODES = {"quick": {"steps": 10_000_000, "seeds": 5}, "full": {"steps": 10_000_000, "seeds": 20}}
 
 # The paper's printed values (Section 5 and the abstract): the only numbers written here.
 PAPER = {
@@ -50,17 +32,6 @@ PAPER = {
     "reduction": 0.12,
     "flat_after": 10**6,
 }
-
-
-def paper_experiment(name: str, steps: int | None = None, seeds: int | None = None) -> Any:
-    """One of the shipped paper experiment files, optionally cut to ``steps`` and ``seeds``."""
-    text = resources.files("qgreedyucb").joinpath("paper", name).read_text()
-    data = tomllib.loads(text)
-    if steps is not None:
-        data["run"]["steps"] = int(steps)
-    if seeds is not None:
-        data["run"]["seeds"] = int(seeds)
-    return parse_experiment(data, f"experiments/{name}")
 
 
 # --- exact answers ---------------------------------------------------------------------------
@@ -112,39 +83,6 @@ UP_TO_FROM = 10**4  # "up to 12%" is read from 10^4 on (earlier: the untried-act
 MIN_SEEDS = 5  # fewer seeds cannot carry a 95% interval worth a verdict
 MIN_STEPS = 10**6  # the paper's learning claims are about 10^6 to 10^7 steps
 NOT_ENOUGH = "not enough data"
-FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the paper's
-TRAFFIC_STEPS = 9_000_000  # the shipped schedule's length; shorter reproductions scale it
-CHANGING_TRAFFIC = (
-    "The journal version says Q-greedyUCB adapts to changes of the environment. On B=12, "
-    "M=5, C=5 the arrival rate goes 0.3, 0.5, 0.4 for 3·10⁶ slots each "
-    "(`experiments/changing_traffic.toml`; each phase's reward has its own α in the delay "
-    "term). Every learner runs plain (`adapt=none`), forgetting (`window`: visit counts "
-    "capped, Q-greedyUCB's Q-hat relaxing toward Q, certainty's counts discounted) and "
-    "restarting on a change detected by a CUSUM on the arrivals (`restart`). 'back within "
-    "1e5': seeds whose greedy policy is the phase's optimum for good within 10⁵ slots of the "
-    "change (median recovered_after in brackets); coupled regret against the phase-wise "
-    "optimal policy on the same arrivals; 'below plain': seeds on which the variant's total is "
-    "below the plain learner's. The same study with 10 seeds: `qgreedyucb traffic --full`."
-)
-UNDER_A_BUDGET = (
-    "Problem P1 online: each learner is given the power budget E, not λ, on B=12, M=5, C=5, "
-    "α=0.4, and runs in its constrained form (`learn --power-budget E`): the model-free "
-    "learners learn a delay table and a power table under one greedy policy on "
-    "delay + λ_t·power, λ_t by the default multiplier rule; certainty solves the P1 linear "
-    "program of its estimate of α at steps 1, 2, 4, ... and follows its randomised policy. "
-    "Excess = average / optimum − 1 at the end of the runs, against D*(E) and λ* of the exact "
-    "LP. The whole study, every rule and every model-free learner, 10 seeds of 10⁷ steps: "
-    "`qgreedyucb budget --full`."
-)
-WHERE_IT_STANDS = (
-    "Every learner with its default settings on the paper's two systems, by coupled regret "
-    "(the rewards of the exact optimal policy on the same arrivals minus the learner's), "
-    "mean [95% bootstrap interval over seeds]; slope: d log R / d log t over the last two "
-    "decades (1: linear regret, 0: bounded). 'uses the known structure': learners told the "
-    "queue update and the costs, learning only the arrival law (certainty equivalence, "
-    "post-decision states); 'generic': learners with regret guarantees that, like the "
-    "paper's, see only (s, a, r, s'). `qgreedyucb frontier --full` adds B=50."
-)
 ARL_MATCH = 0.02  # "extremely similar": final average rewards within what Fig. 4 can show
 # Which regret a verdict reads. t g* - sum r (the paper's definition) carries the arrivals' own
 # noise: the optimal policy itself scores about +-3e4 on it after 1e7 steps on B=12. The
@@ -641,309 +579,8 @@ def build_claims(
     return claims
 
 
-# --- report ---------------------------------------------------------------------------------
-
-# A report is a list of blocks, written out twice (Markdown and self-contained HTML):
-# ("h1" | "h2" | "h3" | "p", text), ("ul", [items]), ("table", header, rows), ("img", name, path).
-Block = tuple[Any, ...]
-
-
-def to_markdown(blocks: list[Block]) -> str:
-    def cell(x: object) -> str:
-        return str(x).replace("|", "\\|").replace("\n", " ")
-
-    out: list[str] = []
-    for kind, *rest in blocks:
-        if kind in ("h1", "h2", "h3"):
-            out += ["#" * int(kind[1]) + " " + rest[0], ""]
-        elif kind == "p":
-            out += [rest[0], ""]
-        elif kind == "ul":
-            out += [f"- {item}" for item in rest[0]] + [""]
-        elif kind == "table":
-            header, rows = rest
-            out += ["| " + " | ".join(map(cell, header)) + " |", "|" + "---|" * len(header)]
-            out += ["| " + " | ".join(map(cell, r)) + " |" for r in rows] + [""]
-        elif kind == "img":
-            name, path = rest
-            out += [f"![{name}](figures/{Path(path).name})", ""]
-    return "\n".join(out)
-
-
-def to_html(blocks: list[Block], title: str) -> str:
-    esc = html.escape
-    parts: list[str] = []
-    for kind, *rest in blocks:
-        if kind in ("h1", "h2", "h3", "p"):
-            parts.append(f"<{kind}>{esc(rest[0])}</{kind}>")
-        elif kind == "ul":
-            parts.append("<ul>" + "".join(f"<li>{esc(i)}</li>" for i in rest[0]) + "</ul>")
-        elif kind == "table":
-            header, rows = rest
-            head = "".join(f"<th>{esc(str(h))}</th>" for h in header)
-            body = "".join(
-                "<tr>" + "".join(f"<td>{esc(str(c))}</td>" for c in r) + "</tr>" for r in rows
-            )
-            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
-        elif kind == "img":
-            name, path = rest
-            data = base64.b64encode(Path(path).read_bytes()).decode()
-            parts.append(f'<img alt="{esc(name)}" src="data:image/png;base64,{data}">')
-    style = (
-        "body{font-family:sans-serif;max-width:1100px;margin:auto}"
-        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
-        "padding:4px 8px;vertical-align:top;font-size:90%}img{max-width:100%}"
-    )
-    return (
-        f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(title)}</title>"
-        f"<style>{style}</style></head><body>{''.join(parts)}</body></html>"
-    )
-
-
-@dataclass
-class Reproduction:
-    out: Path
-    claims: list[Claim]
-    figures: dict[str, Path]
-    seconds: float
-
-    @property
-    def report_md(self) -> Path:
-        return self.out / "report.md"
-
-    @property
-    def report_html(self) -> Path:
-        return self.out / "report.html"
-
-
 def claims_rows(claims: list[Claim]) -> list[list[str]]:
     return [[c.claim, c.paper, c.measured, f"{c.verdict}: {c.why}"] for c in claims]
 
 
 CLAIM_HEADER = ["claim", "paper", "measured here (mean [95% CI] over seeds)", "verdict"]
-
-
-def reproduce(
-    out: str | Path = "reproduction",
-    *,
-    mode: str = "quick",
-    steps: int | None = None,
-    seeds: int | None = None,
-    backend: str = "local",
-    workers: int | None = None,
-    progress: bool = True,
-) -> Reproduction:
-    """Run the paper's experiments into ``out`` and write the report.
-
-    Args:
-        mode: ``"quick"`` (10^7 steps, 5 seeds) or ``"full"`` (10^7 steps, 20 seeds).
-        steps, seeds: override the mode (a tiny reproduction for tests); the report then
-            says "custom" and the steps and seeds it used.
-    """
-    if mode not in MODES:
-        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
-    start = time.perf_counter()
-    out = Path(out)
-    n_steps = MODES[mode]["steps"] if steps is None else steps
-    n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
-    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) else "custom"
-    experiments = [paper_experiment(name, n_steps, n_seeds) for name in PAPER_FILES]
-    with claim_output(out, kind="reproduction"):
-        results = out / "results"
-        for exp in experiments:
-            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
-        frontier_exps = frontier.experiments(
-            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS}
-        )
-        for exp in frontier_exps:
-            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
-        budget_exp = powerbudget.experiment(
-            n_steps,
-            n_seeds,
-            powerbudget.REPORT_LEARNERS,
-            [BudgetSettings(power_budget=1.0).multiplier_rule],
-            name="budget",
-        )
-        run_experiment(budget_exp, results, backend=backend, workers=workers, progress=progress)
-        traffic_exp = traffic.experiment(
-            n_seeds, min(1.0, n_steps / TRAFFIC_STEPS), name="changing_traffic"
-        )
-        run_experiment(traffic_exp, results, backend=backend, workers=workers, progress=progress)
-        runs, checkpoints = load_results(results, ids=[r.id for e in experiments for r in e.runs])
-        summary, paired = write_tables(out, runs, checkpoints)
-        exact = exact_answers()
-        main = runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])
-        main_runs = runs[main]
-        main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
-        evidence = Evidence.of(
-            main_runs,
-            main_cp,
-            summary[summary["group"].isin(main_runs["group"])],
-            paired[paired["system"].isin(main_runs["system"])],
-        )
-        budget_rows, budget_figures = powerbudget.write_budget(
-            out, results, budget_exp, out / "figures"
-        )
-        traffic_rows, traffic_figures = traffic.write_traffic(
-            out, results, traffic_exp, out / "figures"
-        )
-        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
-
-        figdir = out / "figures"
-        figures: dict[str, Path] = {}
-        b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
-        b6 = b6_system.mdp()
-        opt6 = evaluate(b6, exact["b6"]["policy"])
-        ax = plots.tradeoff_plot(
-            tradeoff_curve(b6),
-            threshold_policies(b6),
-            title=b6_system.title(),
-            marked=[("λ = 1 optimum", opt6.power, opt6.cost)],
-        )
-        figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
-        for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
-            if path.suffix == ".png":
-                figures[path.stem] = path
-        rows, frontier_figures = frontier.write_frontier(
-            out, results, frontier_exps, n_steps, n_seeds, figdir
-        )
-        for path in [*frontier_figures, *budget_figures, *traffic_figures]:
-            if path.suffix == ".png":
-                figures[path.stem] = path
-        rep = Reproduction(out, claims, figures, time.perf_counter() - start)
-        blocks = report_blocks(
-            rep,
-            exact,
-            experiments,
-            label,
-            n_steps,
-            n_seeds,
-            summary,
-            rows,
-            budget_rows,
-            traffic_rows,
-        )
-        write_text_atomic(rep.report_md, to_markdown(blocks))
-        write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
-        write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
-    return rep
-
-
-def report_blocks(
-    rep: Reproduction,
-    exact: dict[str, Any],
-    experiments: list[Any],
-    label: str,
-    steps: int,
-    seeds: int,
-    summary: Any,
-    frontier_rows: list[dict[str, Any]] | None = None,
-    budget_rows: list[dict[str, Any]] | None = None,
-    traffic_rows: list[dict[str, Any]] | None = None,
-) -> list[Block]:
-    """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
-    exact_rows = [
-        [
-            k,
-            v["system"],
-            f"{v['gain']:.6f}",
-            ",".join(map(str, v["policy"])),
-            f"{v['delay']:.4f}",
-            f"{v['power']:.4f}",
-        ]
-        for k, v in exact.items()
-        if isinstance(v, dict) and "gain" in v
-    ]
-    last = summary["t"] == summary["steps"]
-    stats = summary[
-        summary["metric"].isin(["final_average_reward", "fraction_optimal", "policy_regret"])
-        | (summary["metric"].isin(["regret", "coupled_regret"]) & last)
-    ]
-    stat_rows = [
-        [
-            r["system"],
-            r["variant"],
-            r["metric"],
-            str(r["n"]),
-            _ci(r["mean"], r["low"], r["high"], "{:.4g}"),
-        ]
-        for _, r in stats.iterrows()
-    ]
-    notes = [
-        "Two regrets: `t·g* − Σ rewards` (the paper's, realised; g* from policy iteration) "
-        "and the coupled regret, the rewards of the exact optimal policy run on the same "
-        "arrivals minus the learner's. The first carries the arrivals' own noise (the "
-        "optimal policy scores about ±3·10⁴ on it after 10⁷ steps on B=12); the second does "
-        "not. The 'almost flat' and 'lower' verdicts read the coupled regret; the '12%' "
-        "verdict reads the paper's definition; 'area' rows are the area of Fig. 5.",
-        f"A learning claim needs at least {MIN_SEEDS} seeds and {MIN_STEPS:.0e} steps per "
-        f"run; below that its verdict is '{NOT_ENOUGH}'.",
-        "R-learning and Differential Q-learning are extra rows, not in the paper.",
-        f"B=10, M=5, C=4 under the paper's own constraint: {exact['b10_error']}",
-        "Overflow rule for B=10, M=5, C=4 here: 'drop' (send C, lose what does not fit; "
-        f"free). 'reject' gives {exact['b10_reject']['gain']:.4f}.",
-        "Learners: sigma=1, delta=0.01, epsilon=0.01, step size 1/(k+1) with k the pair's "
-        "visit count; reference state 0; random tie-breaking (see README, Learners).",
-    ]
-    again = "" if label == "custom" else f" Regenerate with `qgreedyucb reproduce --{label}`."
-    blocks: list[Block] = [
-        ("h1", f"Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({label})"),
-        (
-            "p",
-            f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
-            f"{rep.seconds:.0f} s.{again}",
-        ),
-        ("h2", "Claims"),
-        ("table", CLAIM_HEADER, claims_rows(rep.claims)),
-        ("h2", "Notes"),
-        ("ul", notes),
-        ("h2", "Exact solutions (policy iteration)"),
-        ("table", ["case", "system", "gain", "policy", "delay", "power"], exact_rows),
-        ("h2", "Learned results"),
-        ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows),
-    ]
-    if frontier_rows:
-        blocks += [("h2", "Where Q-greedyUCB stands"), ("p", WHERE_IT_STANDS)]
-        for title, head, cells in frontier.system_tables(frontier_rows):
-            blocks += [("h3", title), ("table", head, cells)]
-            key = "frontier_" + title.split(" ")[0]
-            if key in rep.figures:
-                blocks.append(("img", key, rep.figures[key]))
-    if budget_rows:
-        blocks += [
-            ("h2", "Learning under a power budget"),
-            ("p", UNDER_A_BUDGET),
-            ("table", powerbudget.HEADER, powerbudget.cells(budget_rows)),
-            ("p", powerbudget.verdict(budget_rows)),
-        ]
-        for key in ("budget_delay_power", "budget_multiplier"):
-            if key in rep.figures:
-                blocks.append(("img", key, rep.figures[key]))
-    if traffic_rows:
-        blocks += [
-            ("h2", "Changing traffic"),
-            ("p", CHANGING_TRAFFIC),
-            ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
-            ("p", traffic.verdict(traffic_rows)),
-        ]
-        for key in rep.figures:
-            if key.startswith("phases_"):
-                blocks.append(("img", key, rep.figures[key]))
-    blocks.append(("h2", "Figures"))
-    shown = {
-        "fig2_tradeoff",
-        *(k for k in rep.figures if k.startswith(("frontier_", "budget_", "phases_"))),
-    }
-    for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
-        blocks += [("h3", key), ("img", key, rep.figures[key])]
-    blocks += [
-        ("h2", "Experiments"),
-        (
-            "table",
-            ["file", "description", "runs"],
-            [[e.name, e.description, str(len(e.runs))] for e in experiments],
-        ),
-        ("h2", "Software"),
-        ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()]),
-    ]
-    return blocks

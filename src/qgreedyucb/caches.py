@@ -1,0 +1,57 @@
+"""The toolkit's process-wide state, listed in one place, and one way to clear its caches.
+
+Caches (cleared by :func:`clear`; each only saves time, never changes a number):
+
+- every function decorated with :func:`process_cache`: the compiled kernels of each learner
+  and form (``learn/<algorithm>.kernels``, ``learn/constrained.model_free_form``,
+  ``learn/adapt.adaptive_kernels``, ``learn/common.epsilon_greedy_act`` and
+  ``follow_work_policy``, ``learn/certainty.constrained``), the compiled loops
+  (``learn/kernel.loop_jit``, ``make_advance``, ``_cached_loop``) and the digest that names the
+  loop cache on disk (``learn/kernel._code_key``);
+- ``learn.runner.POLICY_SCORES``: the exact (gain, cost, power) of recorded policies, by MDP
+  digest and policy, at most 64 MB;
+- ``learn.kernel``'s note that the disk cache of loops failed (a warning is given once a
+  process).
+
+State that is not a cache (not cleared; each is what a process is doing):
+
+- ``parallel._REPORT``: where this process reports progress (set for the length of a
+  ``map_unordered`` call, or by a pool worker's initialiser);
+- ``experiments.store._HELD``: the results-folder locks this process holds, for re-entry;
+- ``experiments.backends._STARTED``: the Ray session this module started, reused by the
+  experiments of one command.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+_CLEARERS: dict[str, Callable[[], None]] = {}
+
+
+def process_cache(func: F) -> F:
+    """:func:`functools.cache`, listed among the caches :func:`clear` empties."""
+    cached = functools.cache(func)
+    _CLEARERS[f"{func.__module__}.{func.__qualname__}"] = cached.cache_clear
+    return cached  # type: ignore[return-value]
+
+
+def register(name: str, clearer: Callable[[], None]) -> None:
+    """List another process-wide cache under ``name``, with the function that empties it."""
+    _CLEARERS[name] = clearer
+
+
+def caches() -> list[str]:
+    """The names of the process-wide caches, as :func:`clear` empties them."""
+    return sorted(_CLEARERS)
+
+
+def clear() -> None:
+    """Empty every process-wide cache (compiled kernels are rebuilt, or loaded from the disk
+    cache of loops, when next asked for)."""
+    for clearer in _CLEARERS.values():
+        clearer()

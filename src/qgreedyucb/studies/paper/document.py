@@ -1,0 +1,242 @@
+"""The report as a document: a list of blocks (heading, paragraph, list, table, image),
+written as Markdown and as one self-contained HTML page."""
+
+from __future__ import annotations
+
+import base64
+import html
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ...experiments.store import versions
+from .. import budget as powerbudget
+from .. import frontier, traffic
+from .claims import CLAIM_HEADER, MIN_SEEDS, MIN_STEPS, NOT_ENOUGH, Claim, _ci, claims_rows
+
+CHANGING_TRAFFIC = (
+    "The journal version says Q-greedyUCB adapts to changes of the environment. On B=12, "
+    "M=5, C=5 the arrival rate goes 0.3, 0.5, 0.4 for 3·10⁶ slots each "
+    "(`paper/changing_traffic.toml`; each phase's reward has its own α in the delay "
+    "term). Every learner runs plain (`adapt=none`), forgetting (`window`: visit counts "
+    "capped, Q-greedyUCB's Q-hat relaxing toward Q, certainty's counts discounted) and "
+    "restarting on a change detected by a CUSUM on the arrivals (`restart`). 'back within "
+    "1e5': seeds whose greedy policy is the phase's optimum for good within 10⁵ slots of the "
+    "change (median recovered_after in brackets); coupled regret against the phase-wise "
+    "optimal policy on the same arrivals; 'below plain': seeds on which the variant's total is "
+    "below the plain learner's. The same study with 10 seeds: `qgreedyucb traffic --full`."
+)
+UNDER_A_BUDGET = (
+    "Problem P1 online: each learner is given the power budget E, not λ, on B=12, M=5, C=5, "
+    "α=0.4, and runs in its constrained form (`learn --power-budget E`): the model-free "
+    "learners learn a delay table and a power table under one greedy policy on "
+    "delay + λ_t·power, λ_t by the default multiplier rule; certainty solves the P1 linear "
+    "program of its estimate of α at steps 1, 2, 4, ... and follows its randomised policy. "
+    "Excess = average / optimum − 1 at the end of the runs, against D*(E) and λ* of the exact "
+    "LP. The whole study, every rule and every model-free learner, 10 seeds of 10⁷ steps: "
+    "`qgreedyucb budget --full`."
+)
+WHERE_IT_STANDS = (
+    "Every learner with its default settings on the paper's two systems, by coupled regret "
+    "(the rewards of the exact optimal policy on the same arrivals minus the learner's), "
+    "mean [95% bootstrap interval over seeds]; slope: d log R / d log t over the last two "
+    "decades (1: linear regret, 0: bounded). 'uses the known structure': learners told the "
+    "queue update and the costs, learning only the arrival law (certainty equivalence, "
+    "post-decision states); 'generic': learners with regret guarantees that, like the "
+    "paper's, see only (s, a, r, s'). `qgreedyucb frontier --full` adds B=50."
+)
+
+
+# --- report ---------------------------------------------------------------------------------
+
+# A report is a list of blocks, written out twice (Markdown and self-contained HTML):
+# ("h1" | "h2" | "h3" | "p", text), ("ul", [items]), ("table", header, rows), ("img", name, path).
+Block = tuple[Any, ...]
+
+
+def to_markdown(blocks: list[Block]) -> str:
+    def cell(x: object) -> str:
+        return str(x).replace("|", "\\|").replace("\n", " ")
+
+    out: list[str] = []
+    for kind, *rest in blocks:
+        if kind in ("h1", "h2", "h3"):
+            out += ["#" * int(kind[1]) + " " + rest[0], ""]
+        elif kind == "p":
+            out += [rest[0], ""]
+        elif kind == "ul":
+            out += [f"- {item}" for item in rest[0]] + [""]
+        elif kind == "table":
+            header, rows = rest
+            out += ["| " + " | ".join(map(cell, header)) + " |", "|" + "---|" * len(header)]
+            out += ["| " + " | ".join(map(cell, r)) + " |" for r in rows] + [""]
+        elif kind == "img":
+            name, path = rest
+            out += [f"![{name}](figures/{Path(path).name})", ""]
+    return "\n".join(out)
+
+
+def to_html(blocks: list[Block], title: str) -> str:
+    esc = html.escape
+    parts: list[str] = []
+    for kind, *rest in blocks:
+        if kind in ("h1", "h2", "h3", "p"):
+            parts.append(f"<{kind}>{esc(rest[0])}</{kind}>")
+        elif kind == "ul":
+            parts.append("<ul>" + "".join(f"<li>{esc(i)}</li>" for i in rest[0]) + "</ul>")
+        elif kind == "table":
+            header, rows = rest
+            head = "".join(f"<th>{esc(str(h))}</th>" for h in header)
+            body = "".join(
+                "<tr>" + "".join(f"<td>{esc(str(c))}</td>" for c in r) + "</tr>" for r in rows
+            )
+            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif kind == "img":
+            name, path = rest
+            data = base64.b64encode(Path(path).read_bytes()).decode()
+            parts.append(f'<img alt="{esc(name)}" src="data:image/png;base64,{data}">')
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+        "padding:4px 8px;vertical-align:top;font-size:90%}img{max-width:100%}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{esc(title)}</title>"
+        f"<style>{style}</style></head><body>{''.join(parts)}</body></html>"
+    )
+
+
+def report_blocks(
+    rep: Reproduction,
+    exact: dict[str, Any],
+    experiments: list[Any],
+    label: str,
+    steps: int,
+    seeds: int,
+    summary: Any,
+    frontier_rows: list[dict[str, Any]] | None = None,
+    budget_rows: list[dict[str, Any]] | None = None,
+    traffic_rows: list[dict[str, Any]] | None = None,
+) -> list[Block]:
+    """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
+    exact_rows = [
+        [
+            k,
+            v["system"],
+            f"{v['gain']:.6f}",
+            ",".join(map(str, v["policy"])),
+            f"{v['delay']:.4f}",
+            f"{v['power']:.4f}",
+        ]
+        for k, v in exact.items()
+        if isinstance(v, dict) and "gain" in v
+    ]
+    last = summary["t"] == summary["steps"]
+    stats = summary[
+        summary["metric"].isin(["final_average_reward", "fraction_optimal", "policy_regret"])
+        | (summary["metric"].isin(["regret", "coupled_regret"]) & last)
+    ]
+    stat_rows = [
+        [
+            r["system"],
+            r["variant"],
+            r["metric"],
+            str(r["n"]),
+            _ci(r["mean"], r["low"], r["high"], "{:.4g}"),
+        ]
+        for _, r in stats.iterrows()
+    ]
+    notes = [
+        "Two regrets: `t·g* − Σ rewards` (the paper's, realised; g* from policy iteration) "
+        "and the coupled regret, the rewards of the exact optimal policy run on the same "
+        "arrivals minus the learner's. The first carries the arrivals' own noise (the "
+        "optimal policy scores about ±3·10⁴ on it after 10⁷ steps on B=12); the second does "
+        "not. The 'almost flat' and 'lower' verdicts read the coupled regret; the '12%' "
+        "verdict reads the paper's definition; 'area' rows are the area of Fig. 5.",
+        f"A learning claim needs at least {MIN_SEEDS} seeds and {MIN_STEPS:.0e} steps per "
+        f"run; below that its verdict is '{NOT_ENOUGH}'.",
+        "R-learning and Differential Q-learning are extra rows, not in the paper.",
+        f"B=10, M=5, C=4 under the paper's own constraint: {exact['b10_error']}",
+        "Overflow rule for B=10, M=5, C=4 here: 'drop' (send C, lose what does not fit; "
+        f"free). 'reject' gives {exact['b10_reject']['gain']:.4f}.",
+        "Learners: sigma=1, delta=0.01, epsilon=0.01, step size 1/(k+1) with k the pair's "
+        "visit count; reference state 0; random tie-breaking (see README, Learners).",
+    ]
+    again = "" if label == "custom" else f" Regenerate with `qgreedyucb reproduce --{label}`."
+    blocks: list[Block] = [
+        ("h1", f"Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({label})"),
+        (
+            "p",
+            f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
+            f"{rep.seconds:.0f} s.{again}",
+        ),
+        ("h2", "Claims"),
+        ("table", CLAIM_HEADER, claims_rows(rep.claims)),
+        ("h2", "Notes"),
+        ("ul", notes),
+        ("h2", "Exact solutions (policy iteration)"),
+        ("table", ["case", "system", "gain", "policy", "delay", "power"], exact_rows),
+        ("h2", "Learned results"),
+        ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows),
+    ]
+    if frontier_rows:
+        blocks += [("h2", "Where Q-greedyUCB stands"), ("p", WHERE_IT_STANDS)]
+        for title, head, cells in frontier.system_tables(frontier_rows):
+            blocks += [("h3", title), ("table", head, cells)]
+            key = "frontier_" + title.split(" ")[0]
+            if key in rep.figures:
+                blocks.append(("img", key, rep.figures[key]))
+    if budget_rows:
+        blocks += [
+            ("h2", "Learning under a power budget"),
+            ("p", UNDER_A_BUDGET),
+            ("table", powerbudget.HEADER, powerbudget.cells(budget_rows)),
+            ("p", powerbudget.verdict(budget_rows)),
+        ]
+        for key in ("budget_delay_power", "budget_multiplier"):
+            if key in rep.figures:
+                blocks.append(("img", key, rep.figures[key]))
+    if traffic_rows:
+        blocks += [
+            ("h2", "Changing traffic"),
+            ("p", CHANGING_TRAFFIC),
+            ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
+            ("p", traffic.verdict(traffic_rows)),
+        ]
+        for key in rep.figures:
+            if key.startswith("phases_"):
+                blocks.append(("img", key, rep.figures[key]))
+    blocks.append(("h2", "Figures"))
+    shown = {
+        "fig2_tradeoff",
+        *(k for k in rep.figures if k.startswith(("frontier_", "budget_", "phases_"))),
+    }
+    for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
+        blocks += [("h3", key), ("img", key, rep.figures[key])]
+    blocks += [
+        ("h2", "Experiments"),
+        (
+            "table",
+            ["file", "description", "runs"],
+            [[e.name, e.description, str(len(e.runs))] for e in experiments],
+        ),
+        ("h2", "Software"),
+        ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()]),
+    ]
+    return blocks
+
+
+@dataclass
+class Reproduction:
+    out: Path
+    claims: list[Claim]
+    figures: dict[str, Path]
+    seconds: float
+
+    @property
+    def report_md(self) -> Path:
+        return self.out / "report.md"
+
+    @property
+    def report_html(self) -> Path:
+        return self.out / "report.html"

@@ -1,0 +1,159 @@
+"""The paper reproduction: run Section 5's experiments, put each claim beside what we measure.
+
+``qgreedyucb reproduce`` runs the experiment files shipped in ``paper/`` (this package's
+``experiments/`` folder) through the experiments machinery (so a killed reproduction resumes),
+solves the exact problems, draws the figures and writes ``report.md`` and a self-contained
+``report.html``. Every exact number in the report comes from the solvers and every learned
+one from the results store; the only literals are the paper's own printed values.
+"""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ... import plots
+from ...errors import QGreedyUCBError
+from ...experiments import (
+    load_results,
+    parse_experiment,
+    plot_results,
+    run_experiment,
+)
+from ...experiments.execute import write_tables
+from ...experiments.store import claim_output
+from ...io import write_json_atomic, write_text_atomic
+from ...learn.constrained import BudgetSettings
+from ...solve import evaluate, threshold_policies, tradeoff_curve
+from ...system import QueueSystem
+from .. import budget as powerbudget
+from .. import frontier, traffic
+from .claims import Evidence, build_claims, exact_answers
+from .document import Reproduction, report_blocks, to_html, to_markdown
+
+PAPER_FILES = ("paper_b12.toml", "paper_b10_drop.toml", "paper_fig6_alpha.toml")
+MODES = {"quick": {"steps": 10_000_000, "seeds": 5}, "full": {"steps": 10_000_000, "seeds": 20}}
+
+
+def paper_experiment(name: str, steps: int | None = None, seeds: int | None = None) -> Any:
+    """One of the shipped paper experiment files, optionally cut to ``steps`` and ``seeds``."""
+    text = resources.files("qgreedyucb.studies.paper").joinpath("experiments", name).read_text()
+    data = tomllib.loads(text)
+    if steps is not None:
+        data["run"]["steps"] = int(steps)
+    if seeds is not None:
+        data["run"]["seeds"] = int(seeds)
+    return parse_experiment(data, f"paper/{name}")
+
+
+FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the paper's
+TRAFFIC_STEPS = 9_000_000  # the shipped schedule's length; shorter reproductions scale it
+
+
+def reproduce(
+    out: str | Path = "reproduction",
+    *,
+    mode: str = "quick",
+    steps: int | None = None,
+    seeds: int | None = None,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+) -> Reproduction:
+    """Run the paper's experiments into ``out`` and write the report.
+
+    Args:
+        mode: ``"quick"`` (10^7 steps, 5 seeds) or ``"full"`` (10^7 steps, 20 seeds).
+        steps, seeds: override the mode (a tiny reproduction for tests); the report then
+            says "custom" and the steps and seeds it used.
+    """
+    if mode not in MODES:
+        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
+    start = time.perf_counter()
+    out = Path(out)
+    n_steps = MODES[mode]["steps"] if steps is None else steps
+    n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
+    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) else "custom"
+    experiments = [paper_experiment(name, n_steps, n_seeds) for name in PAPER_FILES]
+    with claim_output(out, kind="reproduction"):
+        results = out / "results"
+        for exp in experiments:
+            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
+        frontier_exps = frontier.experiments(
+            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS}
+        )
+        for exp in frontier_exps:
+            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
+        budget_exp = powerbudget.experiment(
+            n_steps,
+            n_seeds,
+            powerbudget.REPORT_LEARNERS,
+            [BudgetSettings(power_budget=1.0).multiplier_rule],
+            name="budget",
+        )
+        run_experiment(budget_exp, results, backend=backend, workers=workers, progress=progress)
+        traffic_exp = traffic.experiment(
+            n_seeds, min(1.0, n_steps / TRAFFIC_STEPS), name="changing_traffic"
+        )
+        run_experiment(traffic_exp, results, backend=backend, workers=workers, progress=progress)
+        runs, checkpoints = load_results(results, ids=[r.id for e in experiments for r in e.runs])
+        summary, paired = write_tables(out, runs, checkpoints)
+        exact = exact_answers()
+        main = runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])
+        main_runs = runs[main]
+        main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
+        evidence = Evidence.of(
+            main_runs,
+            main_cp,
+            summary[summary["group"].isin(main_runs["group"])],
+            paired[paired["system"].isin(main_runs["system"])],
+        )
+        budget_rows, budget_figures = powerbudget.write_budget(
+            out, results, budget_exp, out / "figures"
+        )
+        traffic_rows, traffic_figures = traffic.write_traffic(
+            out, results, traffic_exp, out / "figures"
+        )
+        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
+
+        figdir = out / "figures"
+        figures: dict[str, Path] = {}
+        b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
+        b6 = b6_system.mdp()
+        opt6 = evaluate(b6, exact["b6"]["policy"])
+        ax = plots.tradeoff_plot(
+            tradeoff_curve(b6),
+            threshold_policies(b6),
+            title=b6_system.title(),
+            marked=[("λ = 1 optimum", opt6.power, opt6.cost)],
+        )
+        figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
+        for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
+            if path.suffix == ".png":
+                figures[path.stem] = path
+        rows, frontier_figures = frontier.write_frontier(
+            out, results, frontier_exps, n_steps, n_seeds, figdir
+        )
+        for path in [*frontier_figures, *budget_figures, *traffic_figures]:
+            if path.suffix == ".png":
+                figures[path.stem] = path
+        rep = Reproduction(out, claims, figures, time.perf_counter() - start)
+        blocks = report_blocks(
+            rep,
+            exact,
+            experiments,
+            label,
+            n_steps,
+            n_seeds,
+            summary,
+            rows,
+            budget_rows,
+            traffic_rows,
+        )
+        write_text_atomic(rep.report_md, to_markdown(blocks))
+        write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
+        write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
+    return rep

@@ -143,7 +143,8 @@ def test_modules_import_only_from_their_rank_and_below() -> None:
 def test_the_rank_check_reads_what_it_should() -> None:
     """The rank test fails where it should: a module above another may not be imported by it."""
     ranks = architecture_ranks()
-    assert ranks["qgreedyucb.errors"] == ranks["qgreedyucb"] == 0
+    assert ranks["qgreedyucb.errors"] == ranks["qgreedyucb.caches"] == 0
+    assert ranks["qgreedyucb"] == 1
     assert ranks["qgreedyucb.learn.qgreedyucb"] > ranks["qgreedyucb.learn.common"]
     assert ranks["qgreedyucb.solve.graph"] < ranks["qgreedyucb.system"]
     assert ranks["qgreedyucb.solve.structure"] < ranks["qgreedyucb.solve.tradeoff"]

@@ -70,6 +70,13 @@ def parse_pmfs(name: str, value: Any) -> tuple[tuple[int, ...], tuple[tuple[floa
         >>> parse_pmfs("arrivals", "0:0.6,5:0.4")
         ((0, 5), ((0.6, 0.4),))
     """
+    laws = [_law(name, value, pairs) for pairs in _pmf_pairs(name, value)]
+    sizes = tuple(sorted(set().union(*laws)))
+    return sizes, tuple(tuple(law.get(b, 0.0) for b in sizes) for law in laws)
+
+
+def _pmf_pairs(name: str, value: Any) -> list[list[tuple[Any, Any]]]:
+    """The (size, probability) pairs of each arrival state, as given (checked later)."""
     states: list[list[tuple[Any, Any]]] = []
     if isinstance(value, str):
         for row in _rows(name, value):
@@ -101,29 +108,31 @@ def parse_pmfs(name: str, value: Any) -> tuple[tuple[int, ...], tuple[tuple[floa
             "must be text such as '0:0.6,5:0.4', a table {size: "
             "probability}, or a list of [size, probability] pairs",
         )
-    laws: list[dict[int, float]] = []
-    for pairs in states:
-        law: dict[int, float] = {}
-        for size_item, prob_item in pairs:
-            size = _real(name, value, size_item)
-            if not size.is_integer() or size < 0:
-                raise _fail(name, value, f"batch size {size_item!r}: must be an integer >= 0")
-            prob = _real(name, value, prob_item)
-            if not 0.0 <= prob <= 1.0:
-                raise _fail(name, value, f"probability {prob_item!r}: must lie in [0, 1]")
-            if int(size) in law:
-                raise _fail(name, value, f"batch size {int(size)} is given twice")
-            law[int(size)] = prob
-        total = math.fsum(law.values())
-        if abs(total - 1.0) > TOLERANCE:
-            raise _fail(
-                name,
-                value,
-                f"probabilities sum to {total:.12g}; allowed: a pmf that sums to 1 (within 1e-9)",
-            )
-        laws.append(law)
-    sizes = tuple(sorted(set().union(*laws)))
-    return sizes, tuple(tuple(law.get(b, 0.0) for b in sizes) for law in laws)
+    return states
+
+
+def _law(name: str, value: Any, pairs: list[tuple[Any, Any]]) -> dict[int, float]:
+    """One arrival state's pmf, checked: sizes whole and distinct, probabilities in [0, 1]
+    summing to 1 within :data:`TOLERANCE`."""
+    law: dict[int, float] = {}
+    for size_item, prob_item in pairs:
+        size = _real(name, value, size_item)
+        if not size.is_integer() or size < 0:
+            raise _fail(name, value, f"batch size {size_item!r}: must be an integer >= 0")
+        prob = _real(name, value, prob_item)
+        if not 0.0 <= prob <= 1.0:
+            raise _fail(name, value, f"probability {prob_item!r}: must lie in [0, 1]")
+        if int(size) in law:
+            raise _fail(name, value, f"batch size {int(size)} is given twice")
+        law[int(size)] = prob
+    total = math.fsum(law.values())
+    if abs(total - 1.0) > TOLERANCE:
+        raise _fail(
+            name,
+            value,
+            f"probabilities sum to {total:.12g}; allowed: a pmf that sums to 1 (within 1e-9)",
+        )
+    return law
 
 
 def parse_matrix(name: str, value: Any, n: int | None = None) -> tuple[tuple[float, ...], ...]:

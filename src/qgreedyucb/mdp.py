@@ -10,12 +10,23 @@ linear in the number of pairs; a dense ``(S, S, A)`` array is never built.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NoReturn
 
 import numpy as np
 import scipy.sparse as sp
 
 from .errors import QGreedyUCBError
+
+
+def _failing(where: str) -> Callable[[str], NoReturn]:
+    """A function that raises a one-line :class:`QGreedyUCBError` starting with ``where``."""
+
+    def fail(text: str) -> NoReturn:
+        raise QGreedyUCBError(f"{where}: {text}")
+
+    return fail
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,11 +136,18 @@ class TabularMDP:
         self._freeze()
 
     def _check_exogenous(self, exo: Exogenous) -> None:
-        """Refuse an :class:`Exogenous` that does not describe these arrays."""
+        """Refuse an :class:`Exogenous` that does not describe these arrays; keep the
+        post-decision tables it implies."""
+        law, post, context = self._exogenous_arrays(exo)
+        after, part, post_context = self._post_tables(law, post, context)
+        object.__setattr__(self, "_post_after", after)
+        object.__setattr__(self, "_post_reward", part)
+        object.__setattr__(self, "_post_context", post_context)
 
-        def fail(text: str) -> None:
-            raise QGreedyUCBError(f"TabularMDP.exogenous: {text}")
-
+    def _exogenous_arrays(self, exo: Exogenous) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The outcome laws (one row a context), post-decision states and contexts, checked
+        against the arrays: every valid pair's row is its context's law."""
+        fail = _failing("TabularMDP.exogenous")
         S, _, K = self.next_state.shape
         law, post = np.atleast_2d(np.asarray(exo.law, dtype=float)), np.asarray(exo.post)
         if (
@@ -167,6 +185,17 @@ class TabularMDP:
                 f"next_prob[{s}, {a}] = {self.next_prob[s, a].tolist()} is not the law "
                 f"{law[context[s]].tolist()} of its context {int(context[s])}"
             )
+        return law, post, context
+
+    def _post_tables(
+        self, law: np.ndarray, post: np.ndarray, context: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What each post-decision state leads to by outcome, the outcome's part of the
+        reward, and its context, checked: pairs sharing a post-decision state agree, and the
+        next context depends on the context and the outcome only."""
+        fail = _failing("TabularMDP.exogenous")
+        K = self.next_state.shape[2]
+        v = self.valid
         P = int(post.max()) + 1
         pairs = np.argwhere(v)
         ps = post[pairs[:, 0], pairs[:, 1]]
@@ -203,9 +232,7 @@ class TabularMDP:
                     f"outcome {k} leads from context {g} to different contexts; the next "
                     "context must depend on the context and the outcome only"
                 )
-        object.__setattr__(self, "_post_after", after)
-        object.__setattr__(self, "_post_reward", part)
-        object.__setattr__(self, "_post_context", post_context)
+        return after, part, post_context
 
     def post_decision(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The known part of a system with exogenous outcomes, as arrays.
@@ -246,10 +273,12 @@ class TabularMDP:
 
     def _validate(self) -> None:
         """Refuse arrays that do not describe an MDP, with one line naming the array."""
+        S, A, shape = self._validate_transitions()
+        self._validate_costs(S, A, shape)
 
-        def fail(text: str) -> None:
-            raise QGreedyUCBError(f"TabularMDP: {text}")
-
+    def _validate_transitions(self) -> tuple[int, int, tuple[int, ...]]:
+        """valid, next_state and next_prob checked: (S, A) and the (S, A, K) shape."""
+        fail = _failing("TabularMDP")
         valid = np.asarray(self.valid)
         if valid.ndim != 2 or valid.dtype != bool or 0 in valid.shape:
             fail(
@@ -283,10 +312,15 @@ class TabularMDP:
                 f"next_prob[{s}, {a}] sums to {float(sums[s, a]):.12g}; allowed: rows that "
                 "sum to 1 (within 1e-9) on valid pairs"
             )
+        return S, A, ns.shape
+
+    def _validate_costs(self, S: int, A: int, succ_shape: tuple[int, ...]) -> None:
+        """The costs, the weights and the start state checked."""
+        fail = _failing("TabularMDP")
         for name, arr, shape in (
             ("delay", self.delay, (S,)),
             ("power", self.power, (S, A)),
-            ("drops", self.drops, ns.shape),
+            ("drops", self.drops, succ_shape),
         ):
             arr = np.asarray(arr)
             if arr.shape != shape:

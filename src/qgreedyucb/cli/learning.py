@@ -78,14 +78,9 @@ def learn(
     runs the learner's adaptive form.
     """
     from ..learn import run_seeds
-    from ..learn.config import LearnerConfig
-    from ..learn.phases import has_budgets
 
     n_steps, staged = _learn_size(system, steps, phases, seeds, seed0, checkpoints_per_decade)
-    if has_budgets(phases) and "power_budget" not in setting_values:
-        assert phases is not None  # the phases' budgets make the run a constrained one
-        setting_values = {**setting_values, "power_budget": phases[0][2]}
-    config = LearnerConfig.from_flat(algorithm, setting_values)
+    config = _learner(algorithm, setting_values, phases)
     mdp = system.mdp() if staged is None else staged[0].mdp
     bar = Progress(n_steps * seeds, algorithm, enabled=not no_progress)
     try:
@@ -112,6 +107,17 @@ def learn(
         phase_report(algorithm, system, n_steps, traces, config.adapt)
     else:
         learn_report(algorithm, system, mdp, n_steps, traces)
+
+
+def _learner(algorithm: str, values: dict[str, Any], phases: Any) -> Any:
+    """The learner's configuration (phases with their own power budgets make it a
+    constrained run)."""
+    from ..learn.config import LearnerConfig
+    from ..learn.phases import has_budgets
+
+    if has_budgets(phases) and "power_budget" not in values:
+        values = {**values, "power_budget": phases[0][2]}
+    return LearnerConfig.from_flat(algorithm, values)
 
 
 def _learn_size(

@@ -43,26 +43,7 @@ def system_options(func: Callable[..., Any] | None = None, *, schedule: bool = F
     ``(alpha, steps)`` or None)."""
     if func is None:
         return functools.partial(system_options, schedule=schedule)
-    options = []
-    for f in dataclasses.fields(QueueSystem):
-        if not f.init:
-            continue
-        decls = [f.metadata["short"]] if "short" in f.metadata else []
-        decls.append(_flag(f.name))
-        required = f.default is dataclasses.MISSING or f.metadata.get("required", False)
-        choices = f.metadata.get("choices")
-        kind = (
-            click.Choice(choices)
-            if choices
-            else _TYPES.get(f.metadata.get("type", str(f.type)), str)
-        )
-        kwargs: dict[str, Any] = {"type": kind, "required": required, "help": f.metadata["help"]}
-        if not required:
-            given = f.default is not dataclasses.MISSING
-            kwargs["default"] = f.default if given else None
-            kwargs["show_default"] = given and f.default is not None
-        options.append(click.option(*decls, f.name, **kwargs))
-
+    options = [_field_option(f) for f in dataclasses.fields(QueueSystem) if f.init]
     if schedule:
         options.append(
             click.option(
@@ -79,22 +60,7 @@ def system_options(func: Callable[..., Any] | None = None, *, schedule: bool = F
         values = {k: kwargs.pop(k) for k in QueueSystem.keys()}
         values["power"] = parse_power(values["power"])
         if schedule:
-            from ..learn.phases import parse_schedule
-
-            text = kwargs.pop("alpha_schedule")
-            phases = None
-            if text is not None:
-                if values["alpha"] is not None:
-                    raise QGreedyUCBError("--alpha and --alpha-schedule: give one of them")
-                if values["arrivals"] is not None:
-                    raise QGreedyUCBError(
-                        "--alpha-schedule: changes alpha, the rate of the "
-                        "paper's Bernoulli batches; give it with -M, not "
-                        "with --arrivals"
-                    )
-                phases = parse_schedule(text)
-                values["alpha"] = phases[0][0]
-            kwargs["phases"] = phases
+            kwargs["phases"] = _schedule(values, kwargs.pop("alpha_schedule"))
         if values["arrivals"] is None:
             for name, flag in (("batch", "-M/--batch"), ("alpha", "--alpha")):
                 if values[name] is None:
@@ -109,6 +75,42 @@ def system_options(func: Callable[..., Any] | None = None, *, schedule: bool = F
     for option in reversed(options):
         wrapper = option(wrapper)
     return wrapper
+
+
+def _field_option(f: dataclasses.Field[Any]) -> Callable[..., Any]:
+    """The option of one field of :class:`QueueSystem`."""
+    decls = [f.metadata["short"]] if "short" in f.metadata else []
+    decls.append(_flag(f.name))
+    required = f.default is dataclasses.MISSING or f.metadata.get("required", False)
+    choices = f.metadata.get("choices")
+    kind = (
+        click.Choice(choices) if choices else _TYPES.get(f.metadata.get("type", str(f.type)), str)
+    )
+    kwargs: dict[str, Any] = {"type": kind, "required": required, "help": f.metadata["help"]}
+    if not required:
+        given = f.default is not dataclasses.MISSING
+        kwargs["default"] = f.default if given else None
+        kwargs["show_default"] = given and f.default is not None
+    return click.option(*decls, f.name, **kwargs)
+
+
+def _schedule(values: dict[str, Any], text: str | None) -> list[tuple[Any, ...]] | None:
+    """``--alpha-schedule`` parsed (its first alpha goes into ``values``), or None."""
+    from ..learn.phases import parse_schedule
+
+    if text is None:
+        return None
+    if values["alpha"] is not None:
+        raise QGreedyUCBError("--alpha and --alpha-schedule: give one of them")
+    if values["arrivals"] is not None:
+        raise QGreedyUCBError(
+            "--alpha-schedule: changes alpha, the rate of the "
+            "paper's Bernoulli batches; give it with -M, not "
+            "with --arrivals"
+        )
+    phases = parse_schedule(text)
+    values["alpha"] = phases[0][0]
+    return phases
 
 
 def study_options(func: Callable[..., Any]) -> Callable[..., Any]:

@@ -49,6 +49,7 @@ from typing import Any
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..io import WRITE_PROBE, check_writable, write_json_atomic
+from ..learn.config import variant_label
 from ..learn.runner import Trace
 from .spec import RunSpec
 
@@ -418,27 +419,6 @@ def claim_output(
         os.close(fd)  # releases the lock
 
 
-def variant_label(algorithm: str, settings: dict[str, Any]) -> str:
-    """``algorithm`` or, with non-default settings, e.g. ``qlearning(epsilon=0.1)``."""
-    from ..learn.adapt import AdaptSettings
-    from ..learn.constrained import BudgetSettings
-    from ..learn.registry import ALGORITHMS
-
-    defaults = ALGORITHMS[algorithm].settings().as_dict()
-    if "adapt" in settings:  # adapt is always named, its other settings when not default
-        defaults.update(AdaptSettings().as_dict())
-        defaults.pop("adapt")
-    if "power_budget" in settings:  # the budget is always named, its rule when not default
-        defaults.update(BudgetSettings(power_budget=settings["power_budget"]).as_dict())
-        defaults.pop("power_budget")
-    changed = [
-        f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-        for k, v in settings.items()
-        if defaults.get(k) != v
-    ]
-    return f"{algorithm}({', '.join(changed)})" if changed else algorithm
-
-
 TRACE_COLUMNS = ("t", "average_reward", "regret", "coupled_regret", "greedy_gain", "greedy")
 # What a run under a power budget adds: per checkpoint in trace.parquet, and at the end (with
 # the target) in summary.json; None / missing for runs without a budget.
@@ -495,47 +475,7 @@ def load_results(
                     stacklevel=2,
                 )
             continue
-        row = {
-            "id": run_id,
-            "name": spec.name,
-            "group": spec.group_id,
-            "pairing": spec.pairing_id,
-            "system": spec.label,
-            "algorithm": spec.algorithm,
-            "variant": variant_label(spec.algorithm, spec.settings),
-            "settings": json.dumps(spec.settings, sort_keys=True),
-            "seed": spec.seed,
-            "steps": spec.steps,
-            "checkpoints_per_decade": spec.checkpoints_per_decade,
-        }
-        row.update(
-            {
-                f"system.{k}": json.dumps(v) if isinstance(v, list) else v
-                for k, v in spec.system.items()
-                if k != "power"
-            }
-        )  # text: groupable
-        row.update(
-            {
-                k: summary[k]
-                for k in (
-                    "final_average_reward",
-                    "regret",
-                    "coupled_regret",
-                    "greedy_gain",
-                    "policy_regret",
-                    "converged_at",
-                    "optimal_gain",
-                    "steps_per_second",
-                    "wall_seconds",
-                )
-            }
-        )
-        row.update({k: summary.get(k) for k in BUDGET_SUMMARY})
-        row["phases"] = summary.get("phases")
-        row["greedy"] = summary["greedy"]
-        row["optimal_policy"] = summary["optimal_policy"]
-        row["optimal"] = bool(summary["policy_regret"] <= 1e-9 * (1 + abs(summary["optimal_gain"])))
+        row = _run_row(run_id, spec, summary)
         rows.append(row)
         table.insert(0, "id", run_id)
         table["policy_regret"] = phase_gains(summary, table["t"].to_numpy()) - table["greedy_gain"]
@@ -550,6 +490,52 @@ def load_results(
         runs["converged_at"] = runs["converged_at"].astype("Int64")
         _unique_labels(runs)
     return runs, checkpoints
+
+
+def _run_row(run_id: str, spec: RunSpec, summary: dict[str, Any]) -> dict[str, Any]:
+    """A run's row in :func:`load_results`: its spec flattened and its summary's figures."""
+    row = {
+        "id": run_id,
+        "name": spec.name,
+        "group": spec.group_id,
+        "pairing": spec.pairing_id,
+        "system": spec.label,
+        "algorithm": spec.algorithm,
+        "variant": variant_label(spec.algorithm, spec.settings),
+        "settings": json.dumps(spec.settings, sort_keys=True),
+        "seed": spec.seed,
+        "steps": spec.steps,
+        "checkpoints_per_decade": spec.checkpoints_per_decade,
+    }
+    row.update(
+        {
+            f"system.{k}": json.dumps(v) if isinstance(v, list) else v
+            for k, v in spec.system.items()
+            if k != "power"
+        }
+    )  # text: groupable
+    row.update(
+        {
+            k: summary[k]
+            for k in (
+                "final_average_reward",
+                "regret",
+                "coupled_regret",
+                "greedy_gain",
+                "policy_regret",
+                "converged_at",
+                "optimal_gain",
+                "steps_per_second",
+                "wall_seconds",
+            )
+        }
+    )
+    row.update({k: summary.get(k) for k in BUDGET_SUMMARY})
+    row["phases"] = summary.get("phases")
+    row["greedy"] = summary["greedy"]
+    row["optimal_policy"] = summary["optimal_policy"]
+    row["optimal"] = bool(summary["policy_regret"] <= 1e-9 * (1 + abs(summary["optimal_gain"])))
+    return row
 
 
 def phase_gains(summary: dict[str, Any], t: Any) -> Any:

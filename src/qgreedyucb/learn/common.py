@@ -312,14 +312,15 @@ class Algorithm:
         """The learner's greedy policy, recorded at every checkpoint (``Trace.greedy``).
 
         One meaning in every form: the argmax over valid actions (lowest on ties) of the
-        learner's action-value estimate ``Q``, the same table for every model-free learner
-        (Q-greedyUCB's included: its running minimum and its bonus steer exploration, not
-        this policy); in a constrained form, of ``Q_delay + lambda_t * Q_power``
-        (:meth:`.constrained.ModelFreeForm.values`). A learner that declares ``policy``
-        (a model-based one: its model's policy) records that instead."""
+        table the learner acts on, with its exploration draws left out: ``Q`` for the
+        epsilon-greedy learners, Q-greedyUCB's running minimum ``Q-hat`` (``table``; the paper's
+        Alg. 1 acts on argmax Q-hat, its optimism is inside it); in a constrained form, that
+        table plus ``lambda_t`` times the power table
+        (:meth:`.constrained.ModelFreeForm.values`). A learner that declares ``policy`` (a
+        model-based one: its model's policy) records that instead."""
         if self.policy is not None:  # a copy: the learner goes on changing its own array
             return np.array(self.policy(state, mdp), dtype=np.int64, copy=True)
-        return mdp.greedy(state["Q"])
+        return mdp.greedy(state["table" if self.acts_on == "table" else "Q"])
 
 
 @dataclass(frozen=True)

@@ -581,11 +581,14 @@ class ModelFreeForm(Form):
         )
 
     def values(self, state: dict[str, Any]) -> np.ndarray:
-        """The Lagrangian action values the recorded policy is greedy on,
-        ``Q_delay + lambda_t * Q_power``: the learner's Q, as in its plain form (not the
-        running minimum Q-greedyUCB acts on; see :meth:`.Algorithm.greedy`)."""
+        """The Lagrangian action values the recorded policy is greedy on: the table the
+        learner acts on plus ``lambda_t`` times the power table (Q-greedyUCB: its running
+        minimum of the delay table; see :meth:`.Algorithm.greedy`)."""
         work = state["work"]
-        return state["Q"] + work[STATE][S_LAMBDA] * work[QP]
+        lam = work[STATE][S_LAMBDA]
+        if self.acts_on == "table":
+            return state["table"] + lam * work[QP]
+        return state["Q"] + lam * work[QP]
 
     def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
         greedy = mdp.greedy(self.values(state))

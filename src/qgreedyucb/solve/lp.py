@@ -8,6 +8,7 @@ P2 maximises ``sum x R``; P1 minimises the delay ``sum x d`` subject to the powe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -139,17 +140,26 @@ def meet_budget(mdp: TabularMDP, policy: np.ndarray, budget: float) -> np.ndarra
         out[s, low], out[s, high] = 1.0 - p, p
         return out
 
-    from scipy.optimize import brentq
-
     def excess(p: float) -> float:
         return evaluate(mdp, mix(p)).power - budget
 
+    root = mixing_root(excess)
+    return policy if root is None else mix(root)
+
+
+def mixing_root(excess: Callable[[float], float]) -> float | None:
+    """The mixing probability p in [0, 1] at which ``excess(p)`` (a policy's exact power
+    minus the budget, as one state's mix moves from its first action to its second) is 0:
+    an end where it is 0 there, else by root finding to machine precision; None when both
+    ends are on the same side of the budget."""
+    from scipy.optimize import brentq
+
     at_low, at_high = excess(0.0), excess(1.0)
     if at_low * at_high > 0:
-        return policy
+        return None
     if at_low == 0 or at_high == 0:
-        return mix(0.0 if at_low == 0 else 1.0)
-    return mix(brentq(excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps))
+        return 0.0 if at_low == 0 else 1.0
+    return float(brentq(excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps))
 
 
 def _delay_cost(mdp: TabularMDP) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -88,28 +89,16 @@ def policy_iteration(
     for iterations in range(1, max_iter + 1):
         P = mdp.transition_matrix(policy)
         if len(closed_classes(P)) > 1:
-            structure = chain_structure(P)
-            gains = [
-                float(pi_k @ mdp.reward[cls, policy[cls]])
-                for cls, pi_k in zip(structure.classes, structure.stationary, strict=True)
-            ]
-            best = structure.classes[int(np.argmax(gains))]
             try:
-                policy = route_to(mdp, policy, best)
+                policy, P = _one_class(mdp, policy, P)
             except NotCommunicating:
                 return _not_communicating(mdp, policy, reference)
-            P = mdp.transition_matrix(policy)
-        r = mdp.reward[rows, policy]
-        _gain, bias = poisson_bias(P, r, reference)
-        q = np.where(mdp.valid, mdp.reward + mdp.expected(bias), -np.inf)
-        best_value = q.max(axis=1)
-        current = q[rows, policy]
-        slack = tol * (1.0 + np.abs(best_value))
-        improve = current < best_value - slack
-        if not improve.any():
+        _gain, bias = poisson_bias(P, mdp.reward[rows, policy], reference)
+        improved = _improvement(mdp, policy, bias, tol)
+        if improved is None:
             converged = True
             break
-        policy = np.where(improve, q.argmax(axis=1), policy)
+        policy = improved
     message = f"policy iteration: {iterations} iterations"
     if converged:  # the policy of the last evaluation: its matrix and bias are known
         return evaluated(
@@ -134,3 +123,33 @@ def policy_iteration(
         iterations=iterations,
         message=message,
     )
+
+
+def _one_class(mdp: TabularMDP, policy: np.ndarray, P: Any) -> tuple[np.ndarray, Any]:
+    """A policy with several recurrent classes: the best class kept, every other state
+    routed to it (its gain is at least as good), and its transition matrix. Raises
+    :class:`NotCommunicating` where no routing exists."""
+    structure = chain_structure(P)
+    gains = [
+        float(pi_k @ mdp.reward[cls, policy[cls]])
+        for cls, pi_k in zip(structure.classes, structure.stationary, strict=True)
+    ]
+    best = structure.classes[int(np.argmax(gains))]
+    policy = route_to(mdp, policy, best)
+    return policy, mdp.transition_matrix(policy)
+
+
+def _improvement(
+    mdp: TabularMDP, policy: np.ndarray, bias: np.ndarray, tol: float
+) -> np.ndarray | None:
+    """The improved policy (each state keeps its action unless another beats it by more
+    than ``tol``, relative), or None when no state improves."""
+    rows = np.arange(mdp.n_states)
+    q = np.where(mdp.valid, mdp.reward + mdp.expected(bias), -np.inf)
+    best_value = q.max(axis=1)
+    current = q[rows, policy]
+    slack = tol * (1.0 + np.abs(best_value))
+    improve = current < best_value - slack
+    if not improve.any():
+        return None
+    return np.where(improve, q.argmax(axis=1), policy)

@@ -45,19 +45,8 @@ def relative_value_iteration(
     if not 0.0 < tau <= 1.0:
         raise QGreedyUCBError(f"tau={tau!r}: must lie in (0, 1]")
     reference = mdp.check_state("reference", reference)
-    h = np.zeros(mdp.n_states)
-    lower, upper = -np.inf, np.inf
-    converged = False
-    iterations = 0
     reward = np.where(mdp.valid, mdp.reward, -np.inf)
-    for iterations in range(1, max_iter + 1):
-        w = (reward + tau * mdp.expected(h)).max(axis=1) + (1.0 - tau) * h
-        diff = w - h
-        lower, upper = float(diff.min()), float(diff.max())
-        h = w - w[reference]
-        if upper - lower <= tol * (1.0 + abs(upper)):
-            converged = True
-            break
+    h, lower, upper, iterations, converged = _iterate(mdp, reward, reference, tau, tol, max_iter)
     # h is the lazy chain's bias; the original chain's is tau * h, hence this greedy step.
     policy = mdp.greedy(reward + tau * mdp.expected(h))
     message = f"relative value iteration: {iterations} iterations, {lower!r} <= g* <= {upper!r}"
@@ -82,3 +71,21 @@ def relative_value_iteration(
         warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
         return replace(sol, converged=False, message=message)
     return sol
+
+
+def _iterate(
+    mdp: TabularMDP, reward: np.ndarray, reference: int, tau: float, tol: float, max_iter: int
+) -> tuple[np.ndarray, float, float, int, bool]:
+    """The iteration itself: the relative values, the bracket on g*, the iterations, and
+    whether the span fell below ``tol``."""
+    h = np.zeros(mdp.n_states)
+    lower, upper = -np.inf, np.inf
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        w = (reward + tau * mdp.expected(h)).max(axis=1) + (1.0 - tau) * h
+        diff = w - h
+        lower, upper = float(diff.min()), float(diff.max())
+        h = w - w[reference]
+        if upper - lower <= tol * (1.0 + abs(upper)):
+            return h, lower, upper, iterations, True
+    return h, lower, upper, iterations, False

@@ -100,7 +100,30 @@ def policy_structure(
     reach = reachable_states(mdp)
     chosen = np.asarray(sol.greedy if policy is None else policy, dtype=np.int64)
     by_queue, by_gain = _lines(system)
-    q_of, h_of, z_of = system.state_parts(np.arange(mdp.n_states))
+    parts = system.state_parts(np.arange(mdp.n_states))
+    gains = np.asarray(system.gains)
+    gain_result = _monotone(by_gain, "gain", chosen, sets, reach, parts)
+    if len(set(gains.tolist())) < len(gains):
+        gain_result["note"] = "channel states of equal gain are taken in their index order"
+    return {
+        "monotone_in_queue": _monotone(by_queue, "queue", chosen, sets, reach, parts),
+        "monotone_in_gain": gain_result,
+        "reachable_states": int(reach.sum()),
+        "tolerance": tol,
+    }
+
+
+def _monotone(
+    lines: np.ndarray,
+    along: str,
+    chosen: np.ndarray,
+    sets: np.ndarray,
+    reach: np.ndarray,
+    parts: tuple[np.ndarray, ...],
+) -> dict[str, Any]:
+    """Whether ``chosen`` and some optimal policy are nondecreasing along every line of
+    states (over the reachable ones), with the first counterexample."""
+    q_of, h_of, z_of = parts
 
     def where(s: int) -> dict[str, Any]:
         return {
@@ -110,36 +133,19 @@ def policy_structure(
             "optimal_actions": np.flatnonzero(sets[s]).tolist(),
         }
 
-    def check(lines: np.ndarray, along: str) -> dict[str, Any]:
-        flat = lines.reshape(-1, lines.shape[-1])
-        follows, counter = True, None
-        for line in flat:
-            kept = line[reach[line]]
-            follows &= bool(np.all(np.diff(chosen[kept]) >= 0))
-            stuck = _walk(sets[line], reach[line])
-            if stuck >= 0 and counter is None:
-                before = [int(s) for s in line[:stuck] if reach[s]]
-                counter = {
-                    "at": where(int(line[stuck])),
-                    "before": where(before[-1]) if before else None,
-                    "along": along,
-                }
-        return {
-            "policy": follows,
-            "some_optimal_policy": counter is None,
-            "counterexample": counter,
-        }
-
-    gains = np.asarray(system.gains)
-    gain_result = check(by_gain, "gain")
-    if len(set(gains.tolist())) < len(gains):
-        gain_result["note"] = "channel states of equal gain are taken in their index order"
-    return {
-        "monotone_in_queue": check(by_queue, "queue"),
-        "monotone_in_gain": gain_result,
-        "reachable_states": int(reach.sum()),
-        "tolerance": tol,
-    }
+    follows, counter = True, None
+    for line in lines.reshape(-1, lines.shape[-1]):
+        kept = line[reach[line]]
+        follows &= bool(np.all(np.diff(chosen[kept]) >= 0))
+        stuck = _walk(sets[line], reach[line])
+        if stuck >= 0 and counter is None:
+            before = [int(s) for s in line[:stuck] if reach[s]]
+            counter = {
+                "at": where(int(line[stuck])),
+                "before": where(before[-1]) if before else None,
+                "along": along,
+            }
+    return {"policy": follows, "some_optimal_policy": counter is None, "counterexample": counter}
 
 
 def structure_text(structure: dict[str, Any]) -> str:

@@ -36,6 +36,7 @@ from ..mdp import TabularMDP
 from .check import check_p1
 from .evaluate import evaluate, poisson_matrix
 from .graph import closed_classes
+from .lp import mixing_root
 from .pi import policy_iteration
 from .result import Solution
 
@@ -270,6 +271,46 @@ def _as_tuples(points: list[ThresholdPoint]) -> list[ThresholdPoint]:
     return [replace(p, policy=tuple(np.asarray(p.policy).tolist())) for p in points]
 
 
+def _next_switch(
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    bias: np.ndarray,
+    cost_pair: np.ndarray,
+    lam: float,
+    tol: float,
+) -> tuple[np.ndarray, float] | None:
+    """The walk's next step from ``policy`` at ``lam``: the least lambda above which some
+    state's other action ties with its own (exact, from the policy's delay, drop and power
+    biases), and the policy with the tied states switched; None at the least-power end."""
+    rows = np.arange(mdp.n_states)
+    h_cost = bias[0] + mdp.drop_penalty * bias[1]
+    a_val = cost_pair + mdp.expected(h_cost)  # A[s, a]: cost-to-go without lambda
+    b_val = mdp.power + mdp.expected(bias[2])  # B[s, a]: power-to-go
+    alpha = a_val[rows, policy][:, None] - a_val
+    beta = b_val[rows, policy][:, None] - b_val
+    scale = 1.0 + np.abs(a_val[rows, policy]) + lam * np.abs(b_val[rows, policy])
+    cand = mdp.valid & (beta > tol * (1.0 + np.abs(b_val[rows, policy]))[:, None])
+    if not cand.any():
+        return None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = np.where(cand, -alpha / beta, np.inf)
+    # a crossing below the current lambda means the policy was not optimal there
+    if np.any(cross < lam - tol * (1.0 + lam) * 1e3):
+        raise _FastPathFailed("a crossing below the current lambda")
+    cross = np.maximum(cross, lam)
+    nxt = float(cross.min())
+    if not math.isfinite(nxt):
+        return None
+    # the switches at nxt: every (s, a) whose crossing ties with it; in a state, the
+    # action whose power-to-go falls fastest (the one optimal just above nxt)
+    tied = cand & (alpha + nxt * beta >= -tol * scale[:, None]) & (cross <= nxt + tol * (1.0 + nxt))
+    states = np.flatnonzero(tied.any(axis=1))
+    pick = np.where(tied, beta, -np.inf).argmax(axis=1)
+    policy = policy.copy()
+    policy[states] = pick[states]
+    return policy, nxt
+
+
 def _walk(
     mdp: TabularMDP, first: ThresholdPoint, tol: float, max_vertices: int
 ) -> list[ThresholdPoint]:
@@ -279,8 +320,6 @@ def _walk(
     power biases (Q-values are linear in lambda), the tied states switch, and the new policy
     is the next corner (or the same point, when the switch is in a state the policy visits
     finitely often)."""
-    S = mdp.n_states
-    rows = np.arange(S)
     policy = np.asarray(first.policy, dtype=np.int64)
     dp = mdp.drop_penalty
     expected_drops = mdp.expected_drops()
@@ -305,36 +344,10 @@ def _walk(
             corners.append(point)
             if len(corners) > max_vertices:
                 break
-        h_cost = bias[0] + dp * bias[1]
-        a_val = cost_pair + mdp.expected(h_cost)  # A[s, a]: cost-to-go without lambda
-        b_val = mdp.power + mdp.expected(bias[2])  # B[s, a]: power-to-go
-        alpha = a_val[rows, policy][:, None] - a_val
-        beta = b_val[rows, policy][:, None] - b_val
-        scale = 1.0 + np.abs(a_val[rows, policy]) + lam * np.abs(b_val[rows, policy])
-        cand = mdp.valid & (beta > tol * (1.0 + np.abs(b_val[rows, policy]))[:, None])
-        if not cand.any():
+        switched = _next_switch(mdp, policy, bias, cost_pair, lam, tol)
+        if switched is None:
             return _as_tuples(corners)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cross = np.where(cand, -alpha / beta, np.inf)
-        # a crossing below the current lambda means the policy was not optimal there
-        if np.any(cross < lam - tol * (1.0 + lam) * 1e3):
-            raise _FastPathFailed("a crossing below the current lambda")
-        cross = np.maximum(cross, lam)
-        nxt = float(cross.min())
-        if not math.isfinite(nxt):
-            return _as_tuples(corners)
-        # the switches at nxt: every (s, a) whose crossing ties with it; in a state, the
-        # action whose power-to-go falls fastest (the one optimal just above nxt)
-        tied = (
-            cand
-            & (alpha + nxt * beta >= -tol * scale[:, None])
-            & (cross <= nxt + tol * (1.0 + nxt))
-        )
-        states = np.flatnonzero(tied.any(axis=1))
-        pick = np.where(tied, beta, -np.inf).argmax(axis=1)
-        policy = policy.copy()
-        policy[states] = pick[states]
-        lam = nxt
+        policy, lam = switched
     raise QGreedyUCBError(f"tradeoff_curve: more than max_vertices={max_vertices}")
 
 
@@ -617,10 +630,6 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
     Returns:
         A :class:`Solution` whose ``multiplier`` is lambda* (0 when the budget does not bind).
     """
-    from scipy.optimize import brentq
-
-    from .structure import optimal_action_sets
-
     budget = float(power_budget)
     left, right = _bracket(mdp, budget, tol)
     if right is None:
@@ -632,9 +641,37 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
             message="the trade-off curve's least-delay corner (the budget does not bind)",
         )
     budget = max(budget, right.power)
-    # The search's corners are optimal to its tolerance; make both exactly optimal at the
-    # segment's lambda (policy iteration from each; a policy that moves replaces the end on
-    # its side of E, and lambda is that of the new segment), so that their actions tie.
+    left, right, lam, a, b = _tied_ends(mdp, left, right, budget, tol)
+    differ = np.flatnonzero(a != b)
+    if differ.size == 0:  # cannot be for two distinct corners; evaluated, so checked
+        return evaluate(mdp, a, method="tradeoff", multiplier=lam)
+    s, mixed = _crossing(mdp, a, b, differ, budget)
+    sol = evaluate(
+        mdp,
+        mixed,
+        method="tradeoff",
+        multiplier=lam,
+        message=f"the trade-off curve's corners around E (lambda* = {lam:.10g}), "
+        f"mixed in state {s}",
+    )
+    # checked as every answer: its point is on the segment between the corners, at E
+    line = left.cost + (left.power - budget) / (left.power - right.power) * (right.cost - left.cost)
+    reason = check_p1(sol, budget, line, slope=lam)
+    if reason:
+        warnings.warn(f"constrained_optimum: {reason}", QGreedyUCBWarning, stacklevel=2)
+        return replace(sol, converged=False, message=f"{sol.message}; {reason}")
+    return sol
+
+
+def _tied_ends(
+    mdp: TabularMDP, left: ThresholdPoint, right: ThresholdPoint, budget: float, tol: float
+) -> tuple[ThresholdPoint, ThresholdPoint, float, np.ndarray, np.ndarray]:
+    """The two ends made exactly optimal at their segment's slope lambda (policy iteration
+    from each; a policy that moves replaces the end on its side of E, and lambda is that of
+    the new segment), and their policies put on the optimal action sets at lambda, so that
+    every mix of their actions is optimal there: ``(left, right, lambda, a, b)``."""
+    from .structure import optimal_action_sets
+
     for _ in range(MAX_ITER):
         lam = _slope(left, right)
         model = mdp.with_weights(lam)
@@ -658,23 +695,26 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
         p = np.asarray(policy, dtype=np.int64)
         return np.where(keep[rows, p], p, opt.greedy)
 
-    a, b = on_sets(left.policy), on_sets(right.policy)
-    differ = np.flatnonzero(a != b)
-    if differ.size == 0:  # cannot be for two distinct corners; evaluated, so checked
-        return evaluate(mdp, a, method="tradeoff", multiplier=lam)
+    return left, right, lam, on_sets(left.policy), on_sets(right.policy)
+
+
+def _crossing(
+    mdp: TabularMDP, a: np.ndarray, b: np.ndarray, differ: np.ndarray, budget: float
+) -> tuple[int, np.ndarray]:
+    """Switching ``a``'s states to ``b``'s one at a time (in the order of ``differ``) walks
+    the segment from power >= E to power <= E: the state whose switch crosses E (by
+    bisection) and the policy that mixes its two actions so that the power is exactly E."""
+    rows = np.arange(mdp.n_states)
 
     def switched(k: int) -> np.ndarray:
         out = a.copy()
         out[differ[:k]] = b[differ[:k]]
         return out
 
-    def power(policy: np.ndarray) -> float:
-        return evaluate(mdp, policy, bias=False).power
-
     lo, hi = 0, len(differ)  # power(switched(lo)) >= E >= power(switched(hi))
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if power(switched(mid)) >= budget:
+        if evaluate(mdp, switched(mid), bias=False).power >= budget:
             lo = mid
         else:
             hi = mid
@@ -692,29 +732,10 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
     def excess(p: float) -> float:
         return evaluate(mdp, mixed(p), bias=False).power - budget
 
-    at_low, at_high = excess(0.0), excess(1.0)
-    p = (
-        0.0
-        if at_low <= 0
-        else 1.0
-        if at_high >= 0
-        else brentq(excess, 0.0, 1.0, xtol=1e-15, rtol=4 * np.finfo(float).eps)
-    )
-    sol = evaluate(
-        mdp,
-        mixed(p),
-        method="tradeoff",
-        multiplier=lam,
-        message=f"the trade-off curve's corners around E (lambda* = {lam:.10g}), "
-        f"mixed in state {s}",
-    )
-    # checked as every answer: its point is on the segment between the corners, at E
-    line = left.cost + (left.power - budget) / (left.power - right.power) * (right.cost - left.cost)
-    reason = check_p1(sol, budget, line, slope=lam)
-    if reason:
-        warnings.warn(f"constrained_optimum: {reason}", QGreedyUCBWarning, stacklevel=2)
-        return replace(sol, converged=False, message=f"{sol.message}; {reason}")
-    return sol
+    p = mixing_root(excess)
+    if p is None:  # both ends on one side of E (by rounding): the end nearer the budget
+        p = 0.0 if excess(0.0) <= 0 else 1.0
+    return s, mixed(p)
 
 
 def _slope(a: ThresholdPoint, b: ThresholdPoint) -> float:

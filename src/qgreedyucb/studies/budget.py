@@ -259,15 +259,25 @@ def figures(
     """The delay-power plane (exact curve, targets, the learners' running paths, mean over
     seeds) and lambda_t against t with lambda* marked; ``rule``: draw the model-free
     learners under this rule only (default: each learner's best)."""
-    from .. import plots
-    from ..solve import tradeoff_curve
-
     runs = runs[runs["power_budget"].notna()].copy()
     if not len(runs):
         return []
     runs["rule"] = rule_column(runs)
     if rows is None:
         rows = table(runs)
+    keep = _drawn(rows, rule)
+    learners = list(dict.fromkeys(r["learner"] for r in rows))
+    palette = ["C0", "C1", "C2", "C4", "C5", "C6", "C8", "C9"]  # C3 is the exact curve's
+    colour = {n: palette[i % len(palette)] for i, n in enumerate(learners)}
+    return [
+        *_delay_power_figure(runs, checkpoints, out, rows, keep, colour),
+        *_multiplier_figure(runs, checkpoints, out, rows, keep, colour),
+    ]
+
+
+def _drawn(rows: list[dict[str, Any]], rule: str | None) -> set[tuple[float, str, str]]:
+    """(budget, learner, rule) drawn: each learner's best rule per budget (the one meeting
+    the targets with the least delay excess), or ``rule`` where the learner has it."""
     keep: set[tuple[float, str, str]] = set()
     for E in dict.fromkeys(r["power_budget"] for r in rows):
         for learner in dict.fromkeys(r["learner"] for r in rows):
@@ -277,16 +287,27 @@ def figures(
             if mine:
                 pick = min(mine, key=lambda r: (not r["meets"], abs(r["delay_excess"]["mean"])))
                 keep.add((E, learner, pick["rule"]))
-    system = QueueSystem(**SYSTEM)
-    mdp = system.mdp()
-    written: list[Path] = []
-    learners = list(dict.fromkeys(r["learner"] for r in rows))
-    palette = ["C0", "C1", "C2", "C4", "C5", "C6", "C8", "C9"]  # C3 is the exact curve's
-    colour = {n: palette[i % len(palette)] for i, n in enumerate(learners)}
+    return keep
 
+
+def _delay_power_figure(
+    runs: Any,
+    checkpoints: Any,
+    out: Path,
+    rows: list[dict[str, Any]],
+    keep: set[tuple[float, str, str]],
+    colour: dict[str, str],
+) -> list[Path]:
+    """The delay-power plane: the exact curve, each budget's optimum, the learners' paths."""
+    from .. import plots
+    from ..solve import tradeoff_curve
+
+    system = QueueSystem(**SYSTEM)
     ax = plots.new_axes((7.0, 5.0))
     plots.tradeoff_plot(
-        tradeoff_curve(mdp), ax=ax, title=f"{system.title()}: learning under a power budget"
+        tradeoff_curve(system.mdp()),
+        ax=ax,
+        title=f"{system.title()}: learning under a power budget",
     )
     for (E, learner, r), g in runs.groupby(["power_budget", "algorithm", "rule"], sort=False):
         if (E, learner, r) not in keep:
@@ -298,8 +319,9 @@ def figures(
             mean["power"], mean["delay"], "-", color=colour[learner], lw=1, alpha=0.8, label=label
         )
         ax.plot(mean["power"].iloc[-1:], mean["delay"].iloc[-1:], "o", ms=4, color=colour[learner])
+    first = rows[0]["learner"]
     for r in rows:
-        if r["learner"] == learners[0]:
+        if r["learner"] == first:
             ax.plot([r["power_budget"]], [r["optimal_delay"]], "*", ms=14, color="k", zorder=5)
             ax.annotate(
                 f"E={r['power_budget']:g}, D*={r['optimal_delay']:.3f}",
@@ -311,9 +333,21 @@ def figures(
     ax.set_xlim(min(BUDGETS) - 1.0, max(BUDGETS) + 1.0)
     ax.set_ylim(1.0, 2.6)
     ax.legend(fontsize=7, loc="upper right")
-    written += plots.save_figure(ax, out / "budget_delay_power")
+    return plots.save_figure(ax, out / "budget_delay_power")
 
+
+def _multiplier_figure(
+    runs: Any,
+    checkpoints: Any,
+    out: Path,
+    rows: list[dict[str, Any]],
+    keep: set[tuple[float, str, str]],
+    colour: dict[str, str],
+) -> list[Path]:
+    """lambda_t against t (mean over seeds), one panel a budget, lambda* marked."""
     from matplotlib.figure import Figure
+
+    from .. import plots
 
     budgets = sorted({r["power_budget"] for r in rows})
     fig = Figure(figsize=(4.0 * len(budgets), 3.8), layout="constrained")
@@ -336,9 +370,7 @@ def figures(
         ax_e.grid(alpha=0.3)
     axes[0].set_ylabel("multiplier λ_t (mean over seeds)")
     axes[-1].legend(fontsize=7, loc="upper left")
-    ax = axes[0]
-    written += plots.save_figure(ax, out / "budget_multiplier")
-    return written
+    return plots.save_figure(axes[0], out / "budget_multiplier")
 
 
 def write_budget(

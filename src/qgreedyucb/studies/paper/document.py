@@ -118,8 +118,43 @@ def report_blocks(
     budget_rows: list[dict[str, Any]] | None = None,
     traffic_rows: list[dict[str, Any]] | None = None,
 ) -> list[Block]:
-    """The report as a document (see :func:`to_markdown` and :func:`to_html`)."""
-    exact_rows = [
+    """The report as a document (see :func:`to_markdown` and :func:`to_html`): the claims,
+    the notes, the exact and learned results, the studies' sections, the figures, the
+    experiments and the software."""
+    again = "" if label == "custom" else f" Regenerate with `qgreedyucb reproduce --{label}`."
+    blocks: list[Block] = [
+        ("h1", f"Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({label})"),
+        (
+            "p",
+            f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
+            f"{rep.seconds:.0f} s.{again}",
+        ),
+        ("h2", "Claims"),
+        ("table", CLAIM_HEADER, claims_rows(rep.claims)),
+        ("h2", "Notes"),
+        ("ul", _notes(exact)),
+        ("h2", "Exact solutions (policy iteration)"),
+        ("table", ["case", "system", "gain", "policy", "delay", "power"], _exact_rows(exact)),
+        ("h2", "Learned results"),
+        ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], _stat_rows(summary)),
+    ]
+    blocks += _study_blocks(rep.figures, frontier_rows, budget_rows, traffic_rows)
+    blocks += _figure_blocks(rep.figures)
+    blocks += [
+        ("h2", "Experiments"),
+        (
+            "table",
+            ["file", "description", "runs"],
+            [[e.name, e.description, str(len(e.runs))] for e in experiments],
+        ),
+        ("h2", "Software"),
+        ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()]),
+    ]
+    return blocks
+
+
+def _exact_rows(exact: dict[str, Any]) -> list[list[str]]:
+    return [
         [
             k,
             v["system"],
@@ -131,12 +166,15 @@ def report_blocks(
         for k, v in exact.items()
         if isinstance(v, dict) and "gain" in v
     ]
+
+
+def _stat_rows(summary: Any) -> list[list[str]]:
     last = summary["t"] == summary["steps"]
     stats = summary[
         summary["metric"].isin(["final_average_reward", "fraction_optimal", "policy_regret"])
         | (summary["metric"].isin(["regret", "coupled_regret"]) & last)
     ]
-    stat_rows = [
+    return [
         [
             r["system"],
             r["variant"],
@@ -146,7 +184,10 @@ def report_blocks(
         ]
         for _, r in stats.iterrows()
     ]
-    notes = [
+
+
+def _notes(exact: dict[str, Any]) -> list[str]:
+    return [
         "Two regrets: `t·g* − Σ rewards` (the paper's, realised; g* from policy iteration) "
         "and the coupled regret, the rewards of the exact optimal policy run on the same "
         "arrivals minus the learner's. The first carries the arrivals' own noise (the "
@@ -162,30 +203,23 @@ def report_blocks(
         "Learners: sigma=1, delta=0.01, epsilon=0.01, step size 1/(k+1) with k the pair's "
         "visit count; reference state 0; random tie-breaking (see README, Learners).",
     ]
-    again = "" if label == "custom" else f" Regenerate with `qgreedyucb reproduce --{label}`."
-    blocks: list[Block] = [
-        ("h1", f"Reproduction of Zhao, Lee, Chen: Q-greedyUCB ({label})"),
-        (
-            "p",
-            f"{steps:,} steps a run, {seeds} seeds (seeds 0..{seeds - 1}); wall time "
-            f"{rep.seconds:.0f} s.{again}",
-        ),
-        ("h2", "Claims"),
-        ("table", CLAIM_HEADER, claims_rows(rep.claims)),
-        ("h2", "Notes"),
-        ("ul", notes),
-        ("h2", "Exact solutions (policy iteration)"),
-        ("table", ["case", "system", "gain", "policy", "delay", "power"], exact_rows),
-        ("h2", "Learned results"),
-        ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], stat_rows),
-    ]
+
+
+def _study_blocks(
+    figures: dict[str, Path],
+    frontier_rows: list[dict[str, Any]] | None,
+    budget_rows: list[dict[str, Any]] | None,
+    traffic_rows: list[dict[str, Any]] | None,
+) -> list[Block]:
+    """The studies' sections: where Q-greedyUCB stands, a power budget, changing traffic."""
+    blocks: list[Block] = []
     if frontier_rows:
         blocks += [("h2", "Where Q-greedyUCB stands"), ("p", WHERE_IT_STANDS)]
         for title, head, cells in frontier.system_tables(frontier_rows):
             blocks += [("h3", title), ("table", head, cells)]
             key = "frontier_" + title.split(" ")[0]
-            if key in rep.figures:
-                blocks.append(("img", key, rep.figures[key]))
+            if key in figures:
+                blocks.append(("img", key, figures[key]))
     if budget_rows:
         blocks += [
             ("h2", "Learning under a power budget"),
@@ -194,8 +228,8 @@ def report_blocks(
             ("p", powerbudget.verdict(budget_rows)),
         ]
         for key in ("budget_delay_power", "budget_multiplier"):
-            if key in rep.figures:
-                blocks.append(("img", key, rep.figures[key]))
+            if key in figures:
+                blocks.append(("img", key, figures[key]))
     if traffic_rows:
         blocks += [
             ("h2", "Changing traffic"),
@@ -203,26 +237,19 @@ def report_blocks(
             ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
             ("p", traffic.verdict(traffic_rows)),
         ]
-        for key in rep.figures:
-            if key.startswith("phases_"):
-                blocks.append(("img", key, rep.figures[key]))
-    blocks.append(("h2", "Figures"))
+        blocks += [("img", key, figures[key]) for key in figures if key.startswith("phases_")]
+    return blocks
+
+
+def _figure_blocks(figures: dict[str, Path]) -> list[Block]:
+    """The figures no section showed: the paper's Fig. 2 first, then by name."""
+    blocks: list[Block] = [("h2", "Figures")]
     shown = {
         "fig2_tradeoff",
-        *(k for k in rep.figures if k.startswith(("frontier_", "budget_", "phases_"))),
+        *(k for k in figures if k.startswith(("frontier_", "budget_", "phases_"))),
     }
-    for key in ["fig2_tradeoff", *sorted(k for k in rep.figures if k not in shown)]:
-        blocks += [("h3", key), ("img", key, rep.figures[key])]
-    blocks += [
-        ("h2", "Experiments"),
-        (
-            "table",
-            ["file", "description", "runs"],
-            [[e.name, e.description, str(len(e.runs))] for e in experiments],
-        ),
-        ("h2", "Software"),
-        ("table", ["package", "version"], [[k, str(v)] for k, v in versions().items()]),
-    ]
+    for key in ["fig2_tradeoff", *sorted(k for k in figures if k not in shown)]:
+        blocks += [("h3", key), ("img", key, figures[key])]
     return blocks
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,55 @@ FRONTIER_SYSTEMS = ("B12", "B10-drop")  # the frontier's systems that are the pa
 TRAFFIC_STEPS = 9_000_000  # the shipped schedule's length; shorter reproductions scale it
 
 
+@dataclass
+class ReproductionPlan:
+    """What a reproduction runs: the paper's three experiments and the studies' that the
+    report reads (the frontier on the paper's systems, the budget, changing traffic)."""
+
+    label: str  # the mode, or "custom" when steps or seeds override it
+    steps: int
+    seeds: int
+    paper: list[Any]
+    frontier: list[Any]
+    budget: Any
+    traffic: Any
+
+    def experiments(self) -> list[Any]:
+        """Every experiment, in the order they run."""
+        return [*self.paper, *self.frontier, self.budget, self.traffic]
+
+
+def plan_reproduction(
+    mode: str = "quick", steps: int | None = None, seeds: int | None = None
+) -> ReproductionPlan:
+    """The experiments of ``mode`` (``steps``, ``seeds``: override it; a shorter run cuts
+    the changing-traffic schedule in proportion)."""
+    if mode not in MODES:
+        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
+    n_steps = MODES[mode]["steps"] if steps is None else steps
+    n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
+    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) else "custom"
+    return ReproductionPlan(
+        label=label,
+        steps=n_steps,
+        seeds=n_seeds,
+        paper=[paper_experiment(name, n_steps, n_seeds) for name in PAPER_FILES],
+        frontier=frontier.experiments(
+            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS}
+        ),
+        budget=powerbudget.experiment(
+            n_steps,
+            n_seeds,
+            powerbudget.REPORT_LEARNERS,
+            [BudgetSettings(power_budget=1.0).multiplier_rule],
+            name="budget",
+        ),
+        traffic=traffic.experiment(
+            n_seeds, min(1.0, n_steps / TRAFFIC_STEPS), name="changing_traffic"
+        ),
+    )
+
+
 def reproduce(
     out: str | Path = "reproduction",
     *,
@@ -70,90 +120,91 @@ def reproduce(
         steps, seeds: override the mode (a tiny reproduction for tests); the report then
             says "custom" and the steps and seeds it used.
     """
-    if mode not in MODES:
-        raise QGreedyUCBError(f"mode={mode!r}: allowed: {', '.join(MODES)}")
     start = time.perf_counter()
     out = Path(out)
-    n_steps = MODES[mode]["steps"] if steps is None else steps
-    n_seeds = MODES[mode]["seeds"] if seeds is None else seeds
-    label = mode if (n_steps, n_seeds) == (MODES[mode]["steps"], MODES[mode]["seeds"]) else "custom"
-    experiments = [paper_experiment(name, n_steps, n_seeds) for name in PAPER_FILES]
+    plan = plan_reproduction(mode, steps, seeds)
     with claim_output(out, kind="reproduction"):
-        results = out / "results"
-        for exp in experiments:
-            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
-        frontier_exps = frontier.experiments(
-            n_steps, n_seeds, {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS}
-        )
-        for exp in frontier_exps:
-            run_experiment(exp, results, backend=backend, workers=workers, progress=progress)
-        budget_exp = powerbudget.experiment(
-            n_steps,
-            n_seeds,
-            powerbudget.REPORT_LEARNERS,
-            [BudgetSettings(power_budget=1.0).multiplier_rule],
-            name="budget",
-        )
-        run_experiment(budget_exp, results, backend=backend, workers=workers, progress=progress)
-        traffic_exp = traffic.experiment(
-            n_seeds, min(1.0, n_steps / TRAFFIC_STEPS), name="changing_traffic"
-        )
-        run_experiment(traffic_exp, results, backend=backend, workers=workers, progress=progress)
-        runs, checkpoints = load_results(results, ids=[r.id for e in experiments for r in e.runs])
-        summary, paired = write_tables(out, runs, checkpoints)
-        exact = exact_answers()
-        main = runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])
-        main_runs = runs[main]
-        main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
-        evidence = Evidence.of(
-            main_runs,
-            main_cp,
-            summary[summary["group"].isin(main_runs["group"])],
-            paired[paired["system"].isin(main_runs["system"])],
-        )
-        budget_rows, budget_figures = powerbudget.write_budget(
-            out, results, budget_exp, out / "figures"
-        )
-        traffic_rows, traffic_figures = traffic.write_traffic(
-            out, results, traffic_exp, out / "figures"
-        )
-        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
-
-        figdir = out / "figures"
-        figures: dict[str, Path] = {}
-        b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
-        b6 = b6_system.mdp()
-        opt6 = evaluate(b6, exact["b6"]["policy"])
-        ax = plots.tradeoff_plot(
-            tradeoff_curve(b6),
-            threshold_policies(b6),
-            title=b6_system.title(),
-            marked=[("λ = 1 optimum", opt6.power, opt6.cost)],
-        )
-        figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
-        for path in plot_results(results, figdir, runs=runs, checkpoints=checkpoints):
-            if path.suffix == ".png":
-                figures[path.stem] = path
-        rows, frontier_figures = frontier.write_frontier(
-            out, results, frontier_exps, n_steps, n_seeds, figdir
-        )
-        for path in [*frontier_figures, *budget_figures, *traffic_figures]:
-            if path.suffix == ".png":
-                figures[path.stem] = path
-        rep = Reproduction(out, claims, figures, time.perf_counter() - start)
+        for exp in plan.experiments():
+            run_experiment(
+                exp, out / "results", backend=backend, workers=workers, progress=progress
+            )
+        read = _read(out, plan)
+        figures = _figures(out, plan, read)
+        rep = Reproduction(out, read["claims"], figures, time.perf_counter() - start)
         blocks = report_blocks(
             rep,
-            exact,
-            experiments,
-            label,
-            n_steps,
-            n_seeds,
-            summary,
-            rows,
-            budget_rows,
-            traffic_rows,
+            read["exact"],
+            plan.paper,
+            plan.label,
+            plan.steps,
+            plan.seeds,
+            read["summary"],
+            read["frontier_rows"],
+            read["budget_rows"],
+            read["traffic_rows"],
         )
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
-        write_json_atomic(out / "claims.json", [c.__dict__ for c in claims])
+        write_json_atomic(out / "claims.json", [c.__dict__ for c in rep.claims])
     return rep
+
+
+def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
+    """The results read: the paper's runs and their tables, the exact answers, the evidence,
+    the budget and traffic studies' tables (and figures) and the claims."""
+    results = out / "results"
+    runs, checkpoints = load_results(results, ids=[r.id for e in plan.paper for r in e.runs])
+    summary, paired = write_tables(out, runs, checkpoints)
+    exact = exact_answers()
+    main_runs = runs[runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])]
+    main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
+    evidence = Evidence.of(
+        main_runs,
+        main_cp,
+        summary[summary["group"].isin(main_runs["group"])],
+        paired[paired["system"].isin(main_runs["system"])],
+    )
+    budget_rows, budget_figures = powerbudget.write_budget(
+        out, results, plan.budget, out / "figures"
+    )
+    traffic_rows, traffic_figures = traffic.write_traffic(
+        out, results, plan.traffic, out / "figures"
+    )
+    claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
+    return {
+        "runs": runs,
+        "checkpoints": checkpoints,
+        "summary": summary,
+        "exact": exact,
+        "claims": claims,
+        "budget_rows": budget_rows,
+        "traffic_rows": traffic_rows,
+        "study_figures": [*budget_figures, *traffic_figures],
+    }
+
+
+def _figures(out: Path, plan: ReproductionPlan, read: dict[str, Any]) -> dict[str, Path]:
+    """Every figure of the report, by name (PNG): the paper's Fig. 2, the results' figures,
+    the frontier's (whose table rows go into ``read``) and the studies'."""
+    figdir = out / "figures"
+    figures: dict[str, Path] = {}
+    b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
+    b6 = b6_system.mdp()
+    opt6 = evaluate(b6, read["exact"]["b6"]["policy"])
+    ax = plots.tradeoff_plot(
+        tradeoff_curve(b6),
+        threshold_policies(b6),
+        title=b6_system.title(),
+        marked=[("λ = 1 optimum", opt6.power, opt6.cost)],
+    )
+    figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
+    results = out / "results"
+    drawn = plot_results(results, figdir, runs=read["runs"], checkpoints=read["checkpoints"])
+    rows, frontier_figures = frontier.write_frontier(
+        out, results, plan.frontier, plan.steps, plan.seeds, figdir
+    )
+    read["frontier_rows"] = rows
+    for path in [*drawn, *frontier_figures, *read["study_figures"]]:
+        if path.suffix == ".png":
+            figures[path.stem] = path
+    return figures

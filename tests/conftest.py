@@ -1,14 +1,17 @@
-"""Shared fixtures: the paper's systems, and the --runslow switch for long experiments."""
+"""Shared fixtures: the paper's systems, a tiny MDP, and the --runslow switch for long
+experiments. The builders behind them are plain functions in ``shared.py``."""
 
 from __future__ import annotations
 
 import pytest
 
+import shared
 from qgreedyucb import QueueSystem
+from qgreedyucb.mdp import TabularMDP
 
 # A script run in a child process by test_learn.py, not a test module (doctests are collected
 # from every module under testpaths).
-collect_ignore = ["_interpreted.py"]
+collect_ignore = ["learn/_interpreted.py", "shared.py"]
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -32,3 +35,9 @@ def paper_b12() -> QueueSystem:
 @pytest.fixture
 def paper_b6() -> QueueSystem:
     return QueueSystem(buffer=6, batch=3, max_tx=3, alpha=0.4, lam=1.0)
+
+
+@pytest.fixture
+def tiny_mdp() -> TabularMDP:
+    """Two states, two actions (:func:`shared.tiny_mdp`)."""
+    return shared.tiny_mdp()

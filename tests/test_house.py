@@ -24,7 +24,7 @@ from qgreedyucb.learn.registry import MODULES, make_settings
 from qgreedyucb.learn.rng import seed_streams
 from qgreedyucb.solve import lp as lp_module
 from qgreedyucb.solve import threshold_policies, tradeoff_curve
-from test_learn import tiny_mdp
+from shared import tiny_mdp
 
 ROOT = Path(__file__).parents[1]
 PACKAGE = ROOT / "src" / "qgreedyucb"
@@ -151,6 +151,34 @@ def test_the_rank_check_reads_what_it_should() -> None:
     assert ranks["qgreedyucb.experiments.aggregate"] < ranks["qgreedyucb.experiments.execute"]
     assert ranks["qgreedyucb.learn.ucrl2"] == ranks["qgreedyucb.learn.qgreedyucb"]
     assert ranks["qgreedyucb.cli"] > ranks["qgreedyucb.studies.paper.reproduce"]
+
+
+MAX_UNIT_LINES = 60
+
+
+def test_no_unit_is_longer_than_60_lines_but_the_listed_ones() -> None:
+    """Every function in src/ fits 60 lines, but the compiled kernels docs/architecture.md
+    lists with their reasons (and only those that still need it are listed)."""
+    text = (Path(__file__).parents[1] / "docs" / "architecture.md").read_text()
+    listed = text.split("<!-- long units: the test reads this list -->", 1)[1]
+    listed = listed.split("<!-- end of long units -->", 1)[0]
+    allowed = set(re.findall(r"`([\w/]+\.py::[\w.]+)`", listed))
+    long: set[str] = set()
+    for path in PACKAGE.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                    child.parent = node  # type: ignore[attr-defined]
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            if node.end_lineno is not None and node.end_lineno - node.lineno + 1 > MAX_UNIT_LINES:
+                owner = getattr(node, "parent", None)
+                name = f"{owner.name}.{node.name}" if isinstance(owner, ast.ClassDef) else node.name
+                long.add(f"{path.relative_to(PACKAGE).as_posix()}::{name}")
+    assert long <= allowed, f"units over {MAX_UNIT_LINES} lines: {sorted(long - allowed)}"
+    assert allowed <= long, f"listed but short now (drop them): {sorted(allowed - long)}"
 
 
 def test_plots_and_library_code_import_no_statistics_and_no_pyplot() -> None:
@@ -361,28 +389,53 @@ PLOTS = [
     lambda ax: plots.sweep_policy_plot({0.3: [0, 1], 0.4: [0, 2]}, ax=ax),
     lambda ax: plots.sweep_reward_plot({0.3: (*_band(), -1.0)}, ax=ax),
 ]
+# what each of PLOTS must draw: every sequence is the y data of some line
+DRAWN: list[list[list[float]]] = [
+    [[-1.0] * 5],
+    [[-1.0] * 5, [-1.0, -1.0]],
+    [[-1.0] * 5],
+    [[0, 1, 1], [0, 1, 2]],
+    [[0, 1], [0, 2]],
+    [[-1.0] * 5],
+]
 
 
-@pytest.mark.parametrize("draw", PLOTS)
-def test_plot_functions_draw_on_the_given_ax(draw: object, tmp_path: Path) -> None:
+def _has_line(ax: Any, ydata: list[float]) -> bool:
+    """Some line draws ``ydata`` (policy plots lift each learner's line by less than 0.1 so
+    that equal policies stay apart: that lift is allowed)."""
+    return any(
+        len(line.get_ydata()) == len(ydata)
+        and np.all(np.abs(np.asarray(line.get_ydata(), dtype=float) - ydata) < 0.1)
+        for line in ax.lines
+    )
+
+
+@pytest.mark.parametrize(("draw", "drawn"), list(zip(PLOTS, DRAWN, strict=True)))
+def test_plot_functions_draw_on_the_given_ax(draw: Any, drawn: list, tmp_path: Path) -> None:
     from matplotlib.figure import Figure
 
     given = plots.new_axes()
-    assert draw(given) is given  # type: ignore[operator]
-    fresh = draw(None)  # type: ignore[operator]
+    assert draw(given) is given
+    fresh = draw(None)
     assert isinstance(fresh.get_figure(root=True), Figure) and fresh is not given
-    assert fresh.lines, "something was drawn"
+    for ydata in drawn:  # what is drawn is the data given
+        assert _has_line(fresh, ydata), (ydata, [list(line.get_ydata()) for line in fresh.lines])
     paths = plots.save_figure(fresh, tmp_path / "fig.x")
     assert [p.name for p in paths] == ["fig.x.png", "fig.x.svg"]
     assert all(p.stat().st_size > 1000 for p in paths)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "no temporaries"
 
 
-def test_tradeoff_plot_on_a_given_ax() -> None:
+def test_the_tradeoff_plot_draws_the_corners_and_the_threshold_policies() -> None:
+
     mdp = QueueSystem(6, 3, 3, 0.4).mdp()
-    ax = plots.new_axes()
-    assert plots.tradeoff_plot(tradeoff_curve(mdp), threshold_policies(mdp), ax=ax) is ax
-    assert len(ax.lines) == 2
+    vertices, points = tradeoff_curve(mdp), threshold_policies(mdp)
+    ax = plots.tradeoff_plot(vertices, points, marked=[("here", 1.0, 2.0)])
+    lines = {line.get_label(): line for line in ax.lines}
+    np.testing.assert_allclose(lines["optimal trade-off"].get_xdata(), [v.power for v in vertices])
+    np.testing.assert_allclose(lines["optimal trade-off"].get_ydata(), [v.cost for v in vertices])
+    np.testing.assert_allclose(lines["threshold policies"].get_xdata(), [p.power for p in points])
+    assert list(lines["here"].get_xydata()[0]) == [1.0, 2.0]
 
 
 # --- the LP reports failure like PI and RVI, and retries HiGHS methods -----------------------

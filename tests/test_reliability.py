@@ -207,6 +207,7 @@ def test_a_folder_another_run_is_starting_in_is_not_someone_elses(tmp_path: Path
     out.mkdir()
     (out / LOCK).touch()
     (out / f"{WRITE_PROBE}abc123").touch()
+    (out / ".manifest.k3j9x.tmp.json").touch()  # the manifest it is writing (atomic_path)
     with claim_output(out):
         assert (out / MANIFEST).exists()
     (tmp_path / "theirs").mkdir()
@@ -306,32 +307,6 @@ def test_a_summary_missing_a_key_is_corrupt_and_recomputed(
 
 
 # --- 3. a verdict needs evidence -------------------------------------------------------------
-
-
-def test_too_little_data_gives_no_learning_verdict(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    code, out, _ = run_cli(
-        capsys,
-        "reproduce",
-        "--out",
-        str(tmp_path / "rep"),
-        "--steps",
-        "10",
-        "--seeds",
-        "1",
-        "--no-progress",
-        "--json",
-    )
-    assert code == 0
-    claims = {c["claim"]: c for c in json.loads(out)["claims"]}
-    learning = [c for name, c in claims.items() if "regret" in name or "overlap" in name]
-    assert learning and all(c["verdict"] == "not enough data" for c in learning)
-    assert claims["Optimal average reward, B=12, M=5, C=5"]["verdict"] == "reproduced"
-    assert all("[" not in c["measured"] for c in learning), "one seed: no interval"
-    report = (tmp_path / "rep" / "report.md").read_text()
-    assert "(custom)" in report and "10 steps a run, 1 seeds" in report
-    assert "(quick)" not in report
 
 
 # --- 4. refuse before computing, within bounds ----------------------------------------------

@@ -356,6 +356,29 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any] | None:
 _HELD: dict[Path, tuple[int, int]] = {}  # folder -> (file descriptor, depth) of locks held
 
 
+def _starting_file(name: str) -> bool:
+    """A file another process of ours leaves while it starts in a folder (see
+    :func:`claim_output`): the lock, the write probe, or the manifest's temporary file
+    (:func:`.io.atomic_path`'s name for it)."""
+    stem, suffix = Path(MANIFEST).stem, Path(MANIFEST).suffix
+    temporary = name.startswith(f".{stem}.") and name.endswith(f".tmp{suffix}")
+    return name == LOCK or name.startswith(WRITE_PROBE) or temporary
+
+
+def _refuse_a_strangers(root: Path) -> None:
+    """Refuse a folder that holds files and no manifest of ours (another process of ours
+    may be starting there: its lock, its write probe and the temporary file of the manifest
+    it is writing are ours too)."""
+    if not root.is_dir() or read_manifest(root) is not None:
+        return
+    if not all(_starting_file(p.name) for p in root.iterdir()):
+        raise QGreedyUCBError(
+            f"{root}: not empty and not made by qgreedyucb (no {MANIFEST}), so its files "
+            "could be overwritten; choose a new or empty folder, or add --force to write "
+            "into it"
+        )
+
+
 @contextlib.contextmanager
 def claim_output(
     out: str | os.PathLike[str], *, force: bool = False, kind: str = "results"
@@ -382,19 +405,8 @@ def claim_output(
         finally:
             _HELD[key] = (fd, _HELD[key][1] - 1)
         return
-    manifest = read_manifest(root) if root.is_dir() else None
-    # (another process of ours may be starting here: its lock and write probe are ours too)
-    if (
-        root.is_dir()
-        and manifest is None
-        and not force
-        and any(p.name != LOCK and not p.name.startswith(WRITE_PROBE) for p in root.iterdir())
-    ):
-        raise QGreedyUCBError(
-            f"{root}: not empty and not made by qgreedyucb (no {MANIFEST}), so its files "
-            "could be overwritten; choose a new or empty folder, or add --force to write "
-            "into it"
-        )
+    if not force:
+        _refuse_a_strangers(root)
     check_writable(root)
     fd = os.open(root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
     try:

@@ -99,8 +99,23 @@ def policy_iteration(
             converged = True
             break
         policy = improved
+    return _result(mdp, policy, P, bias, reference, converged, iterations, max_iter)
+
+
+def _result(
+    mdp: TabularMDP,
+    policy: np.ndarray,
+    P: Any,
+    bias: np.ndarray,
+    reference: int,
+    converged: bool,
+    iterations: int,
+    max_iter: int,
+) -> Solution:
+    """Policy iteration's answer: the last evaluated policy (its matrix and bias are
+    known), or the last policy evaluated again with a warning when ``max_iter`` ran out."""
     message = f"policy iteration: {iterations} iterations"
-    if converged:  # the policy of the last evaluation: its matrix and bias are known
+    if converged:
         return evaluated(
             mdp,
             mdp.policy_matrix(policy),
@@ -113,7 +128,7 @@ def policy_iteration(
             message=message,
         )
     message += f"; stopped at max_iter={max_iter} before the policy was stable"
-    warnings.warn(message, QGreedyUCBWarning, stacklevel=2)
+    warnings.warn(message, QGreedyUCBWarning, stacklevel=3)
     return evaluate(
         mdp,
         policy,

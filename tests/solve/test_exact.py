@@ -48,9 +48,17 @@ def curve_value(mdp: Any, budget: float) -> float:
 
 
 def solve_json(args: str) -> dict[str, Any]:
-    result = CliRunner().invoke(cli, ["solve", *args.split(), "--json"])
+    """``solve ARGS --json``; an LP set aside for an exact fallback (its warning) is allowed,
+    and any other warning fails."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = CliRunner().invoke(cli, ["solve", *args.split(), "--json"])
     assert result.exit_code == 0, result.output
-    return json.loads(result.stdout)
+    out = json.loads(result.stdout)
+    for w in caught:
+        assert issubclass(w.category, QGreedyUCBWarning) and "set aside" in str(w.message), w
+        assert out["method"] in ("pi", "tradeoff"), "a fallback says which method answered"
+    return out
 
 
 PAPER = "-M 5 --alpha 0.4"

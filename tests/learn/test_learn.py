@@ -23,7 +23,7 @@ from qgreedyucb.learn import (
 )
 from qgreedyucb.learn.kernel import make_advance, policy_rows, valid_lists
 from qgreedyucb.learn.rng import randint, seed_streams
-from qgreedyucb.mdp import TabularMDP
+from shared import tiny_mdp
 
 SYSTEM = dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0)
 CASES = [
@@ -73,7 +73,7 @@ def test_every_learner_has_a_compiled_equals_interpreted_case() -> None:
 
 
 def test_compiled_equals_interpreted_step_for_step() -> None:
-    steps, seed = 4000, 11
+    steps, seed = 2500, 11  # past certainty's re-plans at 1, 2, 4, ..., 2048
     cases = [[name, settings, SYSTEM, steps, seed] for name, settings in CASES]
     script = Path(__file__).with_name("_interpreted.py")
     proc = subprocess.run(
@@ -91,22 +91,6 @@ def test_compiled_equals_interpreted_step_for_step() -> None:
             np.testing.assert_array_equal(mine, np.array(theirs), err_msg=f"{name} work")
         for key in ("reward_sum", "s", "shadow_sum", "s_shadow"):
             assert r.state[key] == ref[key], (name, settings, key)
-
-
-def tiny_mdp() -> TabularMDP:
-    """Two states, two actions; action 1 in state 0 moves to state 1 w.p. 0.5."""
-    valid = np.array([[True, True], [True, False]])
-    next_state = np.array([[[0, 0], [0, 1]], [[0, 1], [1, 1]]])
-    next_prob = np.array([[[1.0, 0.0], [0.5, 0.5]], [[0.5, 0.5], [1.0, 0.0]]])
-    return TabularMDP(
-        valid=valid,
-        next_state=next_state,
-        next_prob=next_prob,
-        delay=np.array([0.0, 2.0]),
-        power=np.array([[0.0, 1.0], [0.0, 0.0]]),
-        drops=np.zeros((2, 2, 2)),
-        lam=1.0,
-    )
 
 
 def one_update(

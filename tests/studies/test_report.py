@@ -1,4 +1,7 @@
-"""The reproduction: a tiny one end to end, and claims built from data, not literals."""
+"""The reproduction: one tiny run end to end (10^4 steps, 1 seed: every section, figure and
+claim is written, the learning claims say there is not enough data, the numbers are the
+store's), and claims built from data, not literals. The verdicts themselves are tested on
+synthetic evidence in test_claims.py."""
 
 from __future__ import annotations
 
@@ -10,13 +13,13 @@ import pytest
 
 from qgreedyucb.cli import main
 from qgreedyucb.experiments import load_results, paired_regret
+from qgreedyucb.studies import interval_text
 from qgreedyucb.studies.paper import PAPER_FILES, build_claims, exact_answers, paper_experiment
 
 CLAIMS = [
     "Optimal average reward, B=12, M=5, C=5",
     "Optimal average reward, B=10, M=5, C=4",
     "Learned policies overlap policy iteration's (Fig. 3)",
-    "Q-greedyUCB's regret is almost flat after about 10^6 steps",
     "Q-greedyUCB's regret is lower than Q-learning's and ARL's",
     'Regret reduced "by up to 12%"',
     "Optimal rate and average cost rise with alpha (Fig. 6)",
@@ -32,9 +35,9 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
             "--out",
             str(out),
             "--steps",
-            "2e6",
+            "1e4",
             "--seeds",
-            "2",
+            "1",
             "--no-progress",
             "--json",
         ]
@@ -51,6 +54,8 @@ def test_tiny_reproduction_writes_every_figure_and_claim(
     html = (out / "report.html").read_text()
     for claim in CLAIMS:
         assert claim in report, claim
+    # the run is shorter than 10^6 steps: the "almost flat" claim has nothing to read
+    assert "regret is almost flat after" not in report
     for fig in [
         "fig2_tradeoff",
         "average_reward_B12-M5-C5-a0.4-lam1",
@@ -64,6 +69,18 @@ def test_tiny_reproduction_writes_every_figure_and_claim(
         assert f"figures/{fig}.png" in report
     assert html.count("data:image/png;base64,") >= 10, "figures embedded"
     assert "<table>" in html
+
+
+def test_too_little_data_gives_no_learning_verdict(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    claims = {c["claim"]: c for c in json.loads((out / "claims.json").read_text())}
+    learning = [c for name, c in claims.items() if "regret" in name or "overlap" in name]
+    assert learning and all(c["verdict"] == "not enough data" for c in learning)
+    assert claims["Optimal average reward, B=12, M=5, C=5"]["verdict"] == "reproduced"
+    assert all("[" not in c["measured"] for c in learning), "one seed: no interval"
+    report = (out / "report.md").read_text()
+    assert "(custom)" in report and "10,000 steps a run, 1 seeds" in report
+    assert "(quick)" not in report
 
 
 def test_report_numbers_are_the_results_store_numbers(tiny: tuple[Path, dict]) -> None:
@@ -97,7 +114,7 @@ def test_claims_take_exact_numbers_from_the_solvers(tiny: tuple[Path, dict]) -> 
     claims = build_claims(exact, runs, checkpoints)
     first = claims[0]
     assert "-1.234567" in first.measured and first.verdict == "not reproduced"
-    folder = Path(__file__).parents[1] / "src" / "qgreedyucb" / "studies" / "paper"
+    folder = Path(__file__).parents[2] / "src" / "qgreedyucb" / "studies" / "paper"
     for source in folder.glob("*.py"):
         assert not re.search(r"7\.645|5\.627|7\.370|6\.803", source.read_text()), (
             f"no solver output is written into the report code ({source.name})"
@@ -108,7 +125,7 @@ def test_paper_files_ship_with_the_package() -> None:
     for name in PAPER_FILES:
         exp = paper_experiment(name)
         assert exp.runs[0].steps == 10_000_000 and len({r.seed for r in exp.runs}) == 20
-    assert (Path(__file__).parents[1] / "paper" / "paper_b12.toml").exists()
+    assert (Path(__file__).parents[2] / "paper" / "paper_b12.toml").exists()
 
 
 def test_report_says_where_qgreedyucb_stands(tiny: tuple[Path, dict]) -> None:
@@ -127,8 +144,8 @@ def test_report_says_where_qgreedyucb_stands(tiny: tuple[Path, dict]) -> None:
     certainty = next(
         r for r in rows if r["learner"] == "certainty" and r["system"].startswith("B12")
     )
-    cell = certainty["R@1e+06"]
-    assert f"{cell['mean']:.3g} [{cell['low']:.3g}, {cell['high']:.3g}]" in text
+    cell = certainty["R@1e+04"]
+    assert interval_text(cell) in text
     assert (out / "figures" / "frontier_B12-M5-C5-a0.4-lam1.png").exists()
 
 
@@ -142,7 +159,7 @@ def test_report_names_the_arl_variant_closest_to_qlearning(tiny: tuple[Path, dic
             assert variant in c["measured"]
         gaps = [float(x) for x in re.findall(r"\(gap ([0-9.]+)\)", c["measured"])]
         assert len(gaps) == 4 and gaps == sorted(gaps)  # the closest variant first
-        assert c["verdict"] == "not enough data"  # 2 seeds: the claim says so, not a verdict
+        assert c["verdict"] == "not enough data"  # 1 seed: the claim says so, not a verdict
 
 
 def test_report_has_the_budget_section(tiny: tuple[Path, dict]) -> None:
@@ -157,7 +174,7 @@ def test_report_has_the_budget_section(tiny: tuple[Path, dict]) -> None:
     assert f"{q6['delay_excess']['mean']:+.2%}" in text  # the table reads the store
     claims = json.loads((out / "claims.json").read_text())
     claim = next(c for c in claims if "under a power budget" in c["claim"])
-    assert claim["verdict"] == "not enough data"  # 2 seeds
+    assert claim["verdict"] == "not enough data"  # 1 seed
     assert "E=6: delay" in claim["measured"]
     for fig in ("budget_delay_power", "budget_multiplier"):
         assert (out / "figures" / f"{fig}.png").exists()
@@ -174,7 +191,7 @@ def test_report_has_the_changing_traffic_section(tiny: tuple[Path, dict]) -> Non
         for n in ("qgreedyucb", "qlearning", "arl", "rlearning", "differential", "certainty")
         for a in ("none", "window", "restart")
     }
-    assert all(r["seeds"] == 2 for r in rows)
+    assert all(r["seeds"] == 1 for r in rows)
     claims = json.loads((out / "claims.json").read_text())
     claim = next(c for c in claims if c["claim"] == "Q-greedyUCB adapts to changing traffic")
     assert claim["verdict"] == "not enough data"

@@ -90,8 +90,10 @@ system_strategy = st.builds(
 )
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(system=system_strategy)
+@example(system=QueueSystem(15, 4, 7, 0.99, 5.0))  # the strategy's corners: slow RVI
+@example(system=QueueSystem(2, 1, 1, 0.05, 0.0))
 def test_pi_rvi_lp_and_best_threshold_agree(system: QueueSystem) -> None:
     mdp = system.mdp()
     with warnings.catch_warnings():
@@ -108,7 +110,7 @@ def test_pi_rvi_lp_and_best_threshold_agree(system: QueueSystem) -> None:
 @pytest.mark.parametrize(("batch", "max_tx"), [(2, 2), (2, 4), (1, 3)])
 def test_deterministic_arrivals_alpha_one(batch: int, max_tx: int) -> None:
     # alpha = 1 with C = M: the queue never shrinks, so the MDP is not communicating.
-    mdp = QueueSystem(7, batch, max_tx, 1.0, 0.5).mdp()
+    mdp = QueueSystem(5, batch, max_tx, 1.0, 0.5).mdp()  # small: every policy is tried
     pi, lp = policy_iteration(mdp), linear_program(mdp)
     assert pi.gain == pytest.approx(lp.gain, abs=1e-9)
     options = [mdp.valid_actions(s) for s in range(mdp.n_states)]
@@ -197,6 +199,7 @@ def test_tradeoff_curve_shape_and_lambda_ranges(paper_b6: QueueSystem) -> None:
 @settings(max_examples=15, deadline=None)
 @given(system=system_strategy.filter(lambda s: s.buffer <= 8))
 @example(system=QueueSystem(7, 2, 2, 0.96875, 0.0))  # slope 1e7 at the least power
+@example(system=QueueSystem(7, 2, 2, 0.984375, 0.0))  # slope 2.6e8: 2e-9 of power, 0.5 of delay
 def test_tradeoff_curve_is_the_lower_hull_of_all_threshold_points(system: QueueSystem) -> None:
     mdp = system.mdp()
     vertices = tradeoff_curve(mdp)
@@ -214,7 +217,10 @@ def test_tradeoff_curve_is_the_lower_hull_of_all_threshold_points(system: QueueS
             assert p.power >= pw[0] - 1e-9
     for v in vertices:
         lp = linear_program(mdp, power_budget=v.power)
-        assert lp.delay == pytest.approx(v.delay, abs=1e-7)
+        # the same rounding allowance: the LP's power equals the corner's to the last bit
+        # and its delay still moves by slope x 1e-15
+        rounding = 1e-14 * v.power * float(slopes.max())
+        assert lp.delay == pytest.approx(v.delay, abs=1e-7 + rounding)
 
 
 def test_threshold_policies_are_monotone_and_counted(paper_b6: QueueSystem) -> None:

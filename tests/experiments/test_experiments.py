@@ -184,7 +184,16 @@ def test_corrupt_or_truncated_folders_are_detected_and_recomputed(tmp_path: Path
     with pytest.warns(QGreedyUCBWarning, match="skipped"):
         runs, _ = load_results(tmp_path / "r")
     assert len(runs) == len(ids) - 4, "corrupt runs are never used"
-    report = run_experiment(exp, tmp_path / "r", workers=2, progress=False)
+    with pytest.warns(QGreedyUCBWarning) as caught:
+        report = run_experiment(exp, tmp_path / "r", workers=2, progress=False)
+    said = sorted(str(w.message) for w in caught)
+    assert len(said) == 4 and all("set aside and recomputed" in s for s in said)
+    for run_id, why in zip(
+        ids[:4],
+        ["does not match its checksum", "unreadable", "missing file spec.json", "checksum"],
+        strict=True,
+    ):
+        assert any(run_id in s and why in s for s in said), (run_id, why)
     assert sorted(p.run_id for p in report.corrupt) == sorted(ids[:4])
     assert sorted(report.computed) == sorted(ids[:4])
     pd.testing.assert_frame_equal(reference, numbers(tmp_path / "r"))
@@ -259,12 +268,31 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
             exp, tmp_path / "ray2", backend="ray", workers=2, progress=False, temp_dir=ray_tmp
         )
         assert (context().get_node_id(), context().get_job_id()) == session
-        # other settings: the session this toolkit started is replaced
+    finally:
+        ray.shutdown()
+        shutil.rmtree(ray_tmp, ignore_errors=True)
+    for name in ("ray", "ray2"):
+        pd.testing.assert_frame_equal(numbers(tmp_path / "one"), numbers(tmp_path / name))
+
+
+@pytest.mark.slow
+def test_ray_sessions_are_replaced_or_left_as_the_caller_started_them(tmp_path: Path) -> None:
+    """(Slow: two more Ray starts.) A session this toolkit started is replaced for other
+    settings; one the caller started is used as it is, never stopped or replaced; with a Ray
+    session up, process pools spawn instead of forking Ray's threads."""
+    ray = pytest.importorskip("ray")
+    exp = load_experiment(write(tmp_path, BASE))
+    run_experiment(exp, tmp_path / "one", workers=1, progress=False)
+    ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
+    context = ray.get_runtime_context
+    try:
+        run_experiment(
+            exp, tmp_path / "ray2", backend="ray", workers=2, progress=False, temp_dir=ray_tmp
+        )
         run_experiment(
             exp, tmp_path / "ray1", backend="ray", workers=1, progress=False, temp_dir=ray_tmp
         )
         assert ray.cluster_resources()["CPU"] == 1
-        # a session the caller started is used as it is, never stopped or replaced
         ray.shutdown()
         ray.init(
             num_cpus=1,
@@ -279,7 +307,6 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
         )
         assert ray.is_initialized() and context().get_node_id() == theirs
         assert ray.cluster_resources()["CPU"] == 1
-        # with a Ray session up, process pools spawn instead of forking Ray's threads
         from qgreedyucb.experiments import plot_results
         from qgreedyucb.parallel import _context
 
@@ -288,7 +315,7 @@ def test_local_one_and_two_workers_and_ray_agree(tmp_path: Path) -> None:
     finally:
         ray.shutdown()
         shutil.rmtree(ray_tmp, ignore_errors=True)
-    for name in ("ray", "ray2", "ray1", "theirs"):
+    for name in ("ray2", "ray1", "theirs"):
         pd.testing.assert_frame_equal(numbers(tmp_path / "one"), numbers(tmp_path / name))
 
 

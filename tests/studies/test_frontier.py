@@ -222,7 +222,7 @@ def test_pds_ends_optimal_and_near_the_shadow() -> None:
 
 
 def test_structure_learners_refuse_a_system_without_exogenous_outcomes() -> None:
-    from test_learn import tiny_mdp
+    from shared import tiny_mdp
 
     for name in ("certainty", "pds"):
         with pytest.raises(QGreedyUCBError, match="has no exogenous outcome structure"):

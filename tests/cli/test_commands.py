@@ -1,0 +1,170 @@
+"""Every command, small: its readable output and its --json (one object on stdout, nothing
+else; progress on stderr only). The commands' own behaviour is tested beside what they call
+(solve/, learn/, experiments/, studies/); this file holds the command line to its promise."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from qgreedyucb.cli import COMMANDS, main
+
+B6 = ["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4"]
+TINY_EXPERIMENT = """
+[system]
+buffer = 6
+batch = 3
+max_tx = 3
+alpha = 0.4
+[[algorithms]]
+name = "qgreedyucb"
+[[algorithms]]
+name = "qlearning"
+[run]
+steps = 2000
+seeds = 2
+"""
+
+
+def both(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[str, dict[str, Any]]:
+    """The command's readable output and its JSON object (both must exit 0)."""
+    assert main([*argv]) == 0
+    text = capsys.readouterr().out
+    assert main([*argv, "--json"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1, "--json prints one line: one object"
+    return text, json.loads(out)
+
+
+def test_every_command_is_tested_here() -> None:
+    tested = {
+        name.split("_", 1)[1]
+        for name in globals()
+        if name.startswith("test_") and name.split("_", 1)[1] in COMMANDS
+    }
+    assert tested == set(COMMANDS)
+
+
+def test_solve(capsys: pytest.CaptureFixture[str]) -> None:
+    text, data = both(capsys, "solve", *B6)
+    assert text.startswith("system B6-M3-C3-a0.4-lam1: P2 (lam = 1), method pi")
+    assert f"gain  {data['gain']:.6f}" in text
+    assert data["policy"] and data["method"] == "pi" and data["structure"]
+
+
+def test_tradeoff(capsys: pytest.CaptureFixture[str]) -> None:
+    text, data = both(capsys, "tradeoff", *B6)
+    assert f"{len(data['vertices'])} vertices on the optimal curve" in text
+    first = data["vertices"][0]
+    assert f"{first['power']:8.4f}  {first['cost']:9.4f}" in text
+    assert data["threshold_policies"] == len(data["points"]) == 40
+
+
+def test_learn(capsys: pytest.CaptureFixture[str]) -> None:
+    text, data = both(capsys, "learn", *B6, "--steps", "3000", "--seeds", "2", "--no-progress")
+    assert text.startswith("qgreedyucb on B6-M3-C3-a0.4-lam1: 3,000 steps x 2 seeds")
+    assert [r["seed"] for r in data["runs"]] == [0, 1]
+    for run in data["runs"]:
+        assert f"{run['regret']:9.4g}" in text
+    assert data["steps"] == 3000 and data["optimal_policy"]
+
+
+def test_bench(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bench", "--steps", "1e4", "--python-steps", "500", "--repeats", "1"]
+    text, data = both(capsys, *argv)
+    names = [row["algorithm"] for row in data["algorithms"]]
+    assert "qgreedyucb" in names and "qgreedyucb under E=6" in names
+    for row in data["algorithms"]:
+        assert row["algorithm"] in text
+    assert data["repeats"] == 1
+
+
+@pytest.fixture
+def results(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Path:
+    path = tmp_path / "exp.toml"
+    path.write_text(TINY_EXPERIMENT)
+    out = tmp_path / "r"
+    assert main(["run", str(path), "--out", str(out), "--no-progress", "--no-plots"]) == 0
+    capsys.readouterr()
+    return out
+
+
+def test_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "exp.toml"
+    path.write_text(TINY_EXPERIMENT)
+    argv = ["run", str(path), "--out", str(tmp_path / "r"), "--no-progress", "--no-plots"]
+    text, data = both(capsys, *argv)
+    assert "4 runs; computed 4, already complete 0" in text
+    assert data["computed"] == 0 and data["skipped"] == 4  # the second call resumes
+
+
+def test_results(results: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text, data = both(capsys, "results", str(results))
+    assert text.startswith(f"{results}: 4 complete runs, 0 unusable folders")
+    assert len(data["runs"]) == 4 and data["problems"] == []
+    assert data["summary"] and data["paired_regret"]
+
+
+def test_plot(results: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text, data = both(capsys, "plot", str(results), "--out", str(tmp_path / "figs"))
+    assert text.split() == data["figures"]
+    assert any(f.endswith("average_reward_B6-M3-C3-a0.4-lam1.png") for f in data["figures"])
+
+
+def test_frontier(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["frontier", "--out", str(tmp_path / "f"), "--system", "B12", "--learner"]
+    argv += ["qlearning", "--steps", "2000", "--seeds", "1", "--no-progress"]
+    text, data = both(capsys, *argv)
+    assert text.startswith("**B12") and f"table: {tmp_path / 'f' / 'frontier.md'}" in text
+    assert [r["learner"] for r in data["rows"]] == ["qlearning"]
+
+
+def test_budget(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["budget", "--out", str(tmp_path / "b"), "--learner", "qlearning", "--rule", "pid"]
+    argv += ["--steps", "2000", "--seeds", "1", "--no-progress"]
+    text, data = both(capsys, *argv)
+    assert "| E | learner | rule |" in text and data["verdict"] in text
+    assert {(r["learner"], r["rule"]) for r in data["rows"]} == {("qlearning", "pid")}
+
+
+def test_traffic(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["traffic", "--out", str(tmp_path / "t"), "--learner", "qlearning", "--adapt"]
+    argv += ["none", "--seeds", "1", "--no-progress"]
+    text, data = both(capsys, *argv)
+    assert data["verdict"] in text and "table:" in text
+    assert {(r["learner"], r["adapt"]) for r in data["rows"]} == {("qlearning", "none")}
+
+
+def test_reproduce(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The command's readable claims and JSON object, on a stand-in for the work (the work
+    itself, a tiny reproduction end to end, is tests/studies/test_report.py's)."""
+    import qgreedyucb.studies.paper as paper
+    from qgreedyucb.studies.paper import Claim, Reproduction
+
+    claims = [
+        Claim("Optimal average reward, B=12", "-7.64", "-7.645276", "reproduced", "agrees"),
+        Claim("Regret lower", "lower", "+3.1% [+1.0%, +5.0%]", "not enough data", "1 seed"),
+    ]
+    seen: dict[str, Any] = {}
+
+    def fake(out: str, **kwargs: Any) -> Reproduction:
+        seen.update(kwargs)
+        fig = Path(out) / "figures" / "fig2_tradeoff.png"
+        return Reproduction(Path(out), claims, {"fig2_tradeoff": fig}, 12.5)
+
+    monkeypatch.setattr(paper, "reproduce", fake)
+    argv = ["reproduce", "--out", str(tmp_path / "rep"), "--steps", "1e4", "--seeds", "2"]
+    text, data = both(capsys, *argv, "--no-progress")
+    assert seen["steps"] == 10_000 and seen["seeds"] == 2 and seen["mode"] == "quick"
+    assert [c["claim"] for c in data["claims"]] == [c.claim for c in claims]
+    assert data["report"] == str(tmp_path / "rep" / "report.md") and data["seconds"] == 12.5
+    assert data["figures"] == {"fig2_tradeoff": str(tmp_path / "rep/figures/fig2_tradeoff.png")}
+    for claim in claims:
+        assert f"- {claim.claim}\n    paper: {claim.paper}\n    here:  {claim.measured}" in text
+        assert f"{claim.verdict}: {claim.why}" in text
+    assert f"report: {data['report']} and {data['html']} (12 s)" in text

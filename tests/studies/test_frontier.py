@@ -200,6 +200,40 @@ def test_a_run_folder_from_before_coupled_regret_is_outdated_not_mixed(tmp_path:
     assert len(report.computed) == 1
 
 
+def test_a_qgreedyucb_run_recorded_off_q_is_outdated_and_others_are_kept(tmp_path: Path) -> None:
+    """Runs written before the greedy policy was read off the table the learner acts on
+    (record version 1): Q-greedyUCB's plain runs would record other policies now, so they are
+    set aside and run again; Q-learning's and every budget run's are the same, so kept."""
+    from qgreedyucb.experiments import ResultStore
+
+    exp = parse_experiment(
+        {
+            "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+            "algorithms": [
+                {"name": "qgreedyucb"},
+                {"name": "qlearning"},
+                {"name": "qgreedyucb", "power_budget": 6.0},
+            ],
+            "run": {"steps": 1000, "seeds": 1},
+        },
+        "g.toml",
+    )
+    run_experiment(exp, tmp_path / "r", workers=1, progress=False)
+    store = ResultStore(tmp_path / "r")
+    for spec in exp.runs:
+        summary = json.loads((store.path(spec.id) / "summary.json").read_text())
+        assert summary.pop("record") == 2
+        (store.path(spec.id) / "summary.json").write_text(json.dumps(summary))
+    outdated = [r for r in exp.runs if store.check(r.id)]
+    assert [(r.algorithm, "power_budget" in r.settings) for r in outdated] == [
+        ("qgreedyucb", False)
+    ]
+    assert store.check(outdated[0].id).startswith("outdated: its greedy policies")
+    with pytest.warns(Warning, match="outdated"):
+        report = run_experiment(exp, tmp_path / "r", workers=1, progress=False)
+    assert report.computed == [outdated[0].id]
+
+
 # --- learners that use the known structure --------------------------------------------------
 
 B6 = QueueSystem(6, 3, 3, 0.4)

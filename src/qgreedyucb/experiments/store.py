@@ -73,6 +73,10 @@ SUMMARY_KEYS = (
     "wall_seconds",
     "sha256",
 )
+# What a run records, by version: 2 reads the greedy policy off the table the learner acts on
+# (Q-greedyUCB's Q-hat; version 1, without the key, read Q for every plain learner). A run
+# whose recorded policies would read differently now is outdated (see ResultStore.check).
+RECORD = 2
 MANIFEST = "manifest.json"
 LOCK = ".qgreedyucb.lock"
 WRITER = ".writer"  # the token inside a temporary run folder that proves it is ours
@@ -168,6 +172,7 @@ class ResultStore:
                 "algorithm": spec.algorithm,
                 "steps": spec.steps,
                 **trace.summary(checkpoints=False),
+                "record": RECORD,
                 "wall_seconds": wall_seconds,
                 "checkpoints": len(trace.t),
                 "sha256": {
@@ -228,6 +233,11 @@ class ResultStore:
             return "outdated: written before runs recorded coupled_regret; set aside and run again"
         if missing:
             return f"summary.json lacks {missing[0]}"
+        if summary.get("record", 1) < RECORD and _reads_another_table(spec):
+            return (
+                "outdated: its greedy policies were read off Q, not the table the learner acts "
+                "on; set aside and run again"
+            )
         if not isinstance(summary["sha256"], dict):
             return "summary.json: sha256 is not a table of checksums"
         for name, digest in summary["sha256"].items():
@@ -354,6 +364,15 @@ def read_manifest(root: str | os.PathLike[str]) -> dict[str, Any] | None:
 
 
 _HELD: dict[Path, tuple[int, int]] = {}  # folder -> (file descriptor, depth) of locks held
+
+
+def _reads_another_table(spec: RunSpec) -> bool:
+    """Whether a run of record version 1 recorded another greedy policy than it would now: a
+    plain run (no power budget) of a learner that acts on its ``table`` (Q-greedyUCB)."""
+    from ..learn.registry import ALGORITHMS
+
+    algo = ALGORITHMS.get(spec.algorithm)
+    return algo is not None and algo.acts_on == "table" and "power_budget" not in spec.settings
 
 
 def _starting_file(name: str) -> bool:

@@ -428,7 +428,7 @@ class TabularMDP:
             policy: (S,) integer actions (deterministic) or (S, A) probabilities.
 
         Raises:
-            ValueError: wrong shape, an invalid action, or probabilities that do not sum to 1.
+            QGreedyUCBError: wrong shape, an invalid action, or probabilities that do not sum to 1.
         """
         S, A = self.valid.shape
         arr = np.asarray(policy)

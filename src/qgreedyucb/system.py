@@ -64,7 +64,7 @@ def power_table(power: PowerSpec, max_tx: int) -> np.ndarray:
         max_tx: the largest packet count C.
 
     Raises:
-        ValueError: wrong length, non-finite, not strictly increasing, or not convex on 0..C.
+        QGreedyUCBError: wrong length, non-finite, not strictly increasing, or not convex on 0..C.
     """
     if power is None:
         table = np.arange(max_tx + 1, dtype=float) ** 2

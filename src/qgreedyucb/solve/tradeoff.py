@@ -2,9 +2,10 @@
 
 The optimal curve ``D*(E)`` of problem P1 is decreasing, convex and piecewise linear; its
 vertices are deterministic policies, each optimal for P2 on an interval of lambda. Two ways
-to find them:
+to find them (``tradeoff_curve(method=...)``; the default ``"auto"`` walks where states have
+at most :data:`WALK_ACTIONS` valid actions on average and searches where they have more):
 
-- the corner walk (default; Chen, Chen, Lee, Shroff 2017): from the least-delay corner, a
+- the corner walk (Chen, Chen, Lee, Shroff 2017): from the least-delay corner, a
   policy's Q-values are linear in lambda, so the lambda at which some state's other action
   ties with the current one is found exactly from the policy's delay and power biases; the
   tied states switch and the walk goes on to the least-power corner. A switch changes one
@@ -780,7 +781,7 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
 
     Args:
         mdp: the system.
-        limit: refuse (ValueError) when there are more policies than this.
+        limit: refuse (QGreedyUCBError) when there are more policies than this.
 
     Returns:
         One :class:`ThresholdPoint` per policy, in lexicographic order of the policy.

@@ -113,23 +113,53 @@ def _schedule(values: dict[str, Any], text: str | None) -> list[tuple[Any, ...]]
     return phases
 
 
-def study_options(func: Callable[..., Any]) -> Callable[..., Any]:
-    """The options every study command (frontier, budget, traffic) shares: --force,
-    --backend, --workers, --no-progress, --json."""
+STEPS_HELP = "Override the steps of every run (e.g. 1e5)."
+
+
+def study_options(
+    *, quick: str, full: str, out: str, steps: bool = True, out_help: str | None = None
+) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """The options every study command (frontier, budget, traffic, reproduce) has: --quick
+    (its help ``quick``; the default) and --full (``full``), --out (default ``out``), --steps
+    (unless ``steps`` is False) and --seeds to override the mode, --force, --backend,
+    --workers, --no-progress and --json."""
     from ..experiments.backends import BACKENDS
 
     options: list[Callable[..., Any]] = [
+        click.option("--quick", "mode", flag_value="quick", default=True, help=quick),
+        click.option("--full", "mode", flag_value="full", help=full),
+        click.option(
+            "--out",
+            default=out,
+            show_default=True,
+            type=click.Path(file_okay=False),
+            help=out_help or "Folder for results, table, figures.",
+        ),
         click.option(
             "--force", is_flag=True, help="Write into a folder the toolkit did not create."
         ),
         click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True),
         click.option("--workers", default=None, type=int, help="Processes [default: all cores]."),
+        *(
+            [
+                click.option(
+                    "--steps", default=None, help="Override the steps of every run (e.g. 1e5)."
+                )
+            ]
+            if steps
+            else []
+        ),
+        click.option("--seeds", default=None, type=int, help="Override the number of seeds."),
         click.option("--no-progress", is_flag=True, help="No progress bar."),
         json_option,
     ]
-    for option in reversed(options):
-        func = option(func)
-    return func
+
+    def decorate(func: Callable[..., Any]) -> Callable[..., Any]:
+        for option in reversed(options):
+            func = option(func)
+        return func
+
+    return decorate
 
 
 def json_option(func: Callable[..., Any]) -> Callable[..., Any]:

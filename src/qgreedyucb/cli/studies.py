@@ -2,36 +2,21 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
-from ..experiments.backends import BACKENDS
-from .options import check_range, json_option, parse_count, study_options, study_size
+from .options import study_options, study_size
 from .render import emit_json, show_study
 
 
 @click.command()
-@click.option(
-    "--quick",
-    "mode",
-    flag_value="quick",
-    default=True,
-    help="10^7 steps, 5 seeds (under 2 minutes on 2 cores) [default].",
+@study_options(
+    quick="10^7 steps, 5 seeds (under 2 minutes on 2 cores) [default].",
+    full="10^7 steps, 20 seeds, as the paper.",
+    out="reproduction",
+    out_help="Folder for results, figures, report.",
 )
-@click.option("--full", "mode", flag_value="full", help="10^7 steps, 20 seeds, as the paper.")
-@click.option(
-    "--out",
-    default="reproduction",
-    show_default=True,
-    type=click.Path(file_okay=False),
-    help="Folder for results, figures, report.",
-)
-@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
-@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
-@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
-@click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
-@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
-@json_option
 def reproduce(
     mode: str,
     out: str,
@@ -45,15 +30,11 @@ def reproduce(
 ) -> None:
     """Run the paper's Section 5 and write a report of where its claims hold."""
     from ..experiments.store import claim_output
-    from ..learn.runner import MAX_SEEDS, MAX_STEPS
-    from ..studies.paper import claims_rows
-    from ..studies.paper import reproduce as run_reproduction
+    from ..studies import paper
 
-    if seeds is not None:
-        check_range("seeds", seeds, 1, MAX_SEEDS)
-    n_steps = None if steps is None else parse_count("steps", steps, MAX_STEPS)
+    n_steps = study_size(steps, seeds)
     with claim_output(out, force=force):
-        rep = run_reproduction(
+        rep = paper.reproduce(
             out,
             mode=mode,
             backend=backend,
@@ -73,29 +54,33 @@ def reproduce(
             }
         )
         return
-    for row in claims_rows(rep.claims):
+    for row in paper.claims_rows(rep.claims):
         click.echo(f"- {row[0]}\n    paper: {row[1]}\n    here:  {row[2]}\n    {row[3]}")
     click.echo(f"report: {rep.report_md} and {rep.report_html} ({rep.seconds:.0f} s)")
 
 
+def run_study(name: str, **options: Any) -> None:
+    """A study command's work: the study's run with the command's options (a repeatable
+    choice given no value means all), then its table, verdict and files, or its JSON."""
+    from ..studies import study
+
+    chosen = study(name)
+    common = ("mode", "out", "steps", "seeds", "force", "backend", "workers")
+    given = {k: options.pop(k) for k in common if k in options}
+    given["steps"] = study_size(given.get("steps"), given.get("seeds"))
+    progress, as_json = not options.pop("no_progress"), options.pop("as_json")
+    choices: dict[str, Any] = {k: list(v) or None for k, v in options.items()}
+    result = chosen.run(given.pop("out"), progress=progress, **given, **choices)
+    show_study(result, chosen.to_markdown(result.rows), as_json)
+
+
+LEARNERS_HELP = (
+    "Only these learners (repeatable): qgreedyucb, qlearning, arl, rlearning, differential, "
+    "certainty [default: all]."
+)
+
+
 @click.command()
-@click.option(
-    "--quick",
-    "mode",
-    flag_value="quick",
-    default=True,
-    help="10^6 steps, 5 seeds (under a minute on 2 cores) [default].",
-)
-@click.option(
-    "--full", "mode", flag_value="full", help="10^7 steps, 20 seeds (about 10 minutes on 2 cores)."
-)
-@click.option(
-    "--out",
-    default="frontier",
-    show_default=True,
-    type=click.Path(file_okay=False),
-    help="Folder for results, table, figures.",
-)
 @click.option(
     "--system",
     "systems",
@@ -108,22 +93,12 @@ def reproduce(
     multiple=True,
     help="Only these learners (repeatable) [default: all but 'fixed'].",
 )
-@click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
-@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@study_options
-def frontier(
-    mode: str,
-    out: str,
-    systems: tuple[str, ...],
-    learners: tuple[str, ...],
-    steps: str | None,
-    seeds: int | None,
-    force: bool,
-    backend: str,
-    workers: int | None,
-    no_progress: bool,
-    as_json: bool,
-) -> None:
+@study_options(
+    quick="10^6 steps, 5 seeds (under a minute on 2 cores) [default].",
+    full="10^7 steps, 20 seeds (about 10 minutes on 2 cores).",
+    out="frontier",
+)
+def frontier(**options: Any) -> None:
     """Every learner on the paper's systems and a larger one, by coupled regret.
 
     Coupled regret: the rewards of the exact optimal policy run on the same arrivals minus
@@ -132,52 +107,11 @@ def frontier(
     seeds ending optimal and the speed; figures/frontier_<system>.png draws it. Finished
     runs are kept: running again resumes.
     """
-    from ..studies.frontier import run_frontier, to_markdown
-
-    n_steps = study_size(steps, seeds)
-    result = run_frontier(
-        out,
-        mode=mode,
-        steps=n_steps,
-        seeds=seeds,
-        systems=list(systems) or None,
-        learners=list(learners) or None,
-        backend=backend,
-        workers=workers,
-        progress=not no_progress,
-        force=force,
-    )
-    show_study(result, to_markdown(result.rows), as_json)
+    run_study("frontier", **options)
 
 
-@click.command("budget")
-@click.option(
-    "--quick",
-    "mode",
-    flag_value="quick",
-    default=True,
-    help="10^6 steps, 3 seeds (about a minute on 2 cores) [default].",
-)
-@click.option(
-    "--full",
-    "mode",
-    flag_value="full",
-    help="10^7 steps, 10 seeds: the targets (about 3 minutes on 2 cores).",
-)
-@click.option(
-    "--out",
-    default="budget",
-    show_default=True,
-    type=click.Path(file_okay=False),
-    help="Folder for results, table, figures.",
-)
-@click.option(
-    "--learner",
-    "learners",
-    multiple=True,
-    help="Only these learners (repeatable): qgreedyucb, qlearning, arl, rlearning, "
-    "differential, certainty [default: all].",
-)
+@click.command()
+@click.option("--learner", "learners", multiple=True, help=LEARNERS_HELP)
 @click.option(
     "--rule",
     "rules",
@@ -185,22 +119,12 @@ def frontier(
     type=click.Choice(["queue", "dual", "pid"]),
     help="Only these multiplier rules (repeatable) [default: all three].",
 )
-@click.option("--steps", default=None, help="Override the steps of every run (e.g. 1e5).")
-@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@study_options
-def budget(
-    mode: str,
-    out: str,
-    learners: tuple[str, ...],
-    rules: tuple[str, ...],
-    steps: str | None,
-    seeds: int | None,
-    force: bool,
-    backend: str,
-    workers: int | None,
-    no_progress: bool,
-    as_json: bool,
-) -> None:
+@study_options(
+    quick="10^6 steps, 3 seeds (about a minute on 2 cores) [default].",
+    full="10^7 steps, 10 seeds: the targets (about 3 minutes on 2 cores).",
+    out="budget",
+)
+def budget(**options: Any) -> None:
     """Every constrained learner under a power budget against the exact P1 optimum.
 
     On B=12, M=5, C=5, alpha=0.4 with E = 6 and E = 7: each model-free learner under each
@@ -210,52 +134,11 @@ def budget(
     figures/budget_delay_power.png and budget_multiplier.png draw the paths. Finished runs
     are kept: running again resumes.
     """
-    from ..studies.budget import run_budget, to_markdown
-
-    n_steps = study_size(steps, seeds)
-    result = run_budget(
-        out,
-        mode=mode,
-        steps=n_steps,
-        seeds=seeds,
-        learners=list(learners) or None,
-        rules=list(rules) or None,
-        backend=backend,
-        workers=workers,
-        progress=not no_progress,
-        force=force,
-    )
-    show_study(result, to_markdown(result.rows), as_json)
+    run_study("budget", **options)
 
 
-@click.command("traffic")
-@click.option(
-    "--quick",
-    "mode",
-    flag_value="quick",
-    default=True,
-    help="3 seeds, phases of 3e5 slots (under a minute on 2 cores) [default].",
-)
-@click.option(
-    "--full",
-    "mode",
-    flag_value="full",
-    help="10 seeds, the shipped phases of 3e6 slots: the targets.",
-)
-@click.option(
-    "--out",
-    default="traffic",
-    show_default=True,
-    type=click.Path(file_okay=False),
-    help="Folder for results, table, figure.",
-)
-@click.option(
-    "--learner",
-    "learners",
-    multiple=True,
-    help="Only these learners (repeatable): qgreedyucb, qlearning, arl, rlearning, "
-    "differential, certainty [default: all].",
-)
+@click.command()
+@click.option("--learner", "learners", multiple=True, help=LEARNERS_HELP)
 @click.option(
     "--adapt",
     "variants",
@@ -263,41 +146,21 @@ def budget(
     type=click.Choice(["none", "window", "restart"]),
     help="Only these adapt variants (repeatable) [default: all three].",
 )
-@click.option("--seeds", default=None, type=int, help="Override the number of seeds.")
-@study_options
-def traffic(
-    mode: str,
-    out: str,
-    learners: tuple[str, ...],
-    variants: tuple[str, ...],
-    seeds: int | None,
-    force: bool,
-    backend: str,
-    workers: int | None,
-    no_progress: bool,
-    as_json: bool,
-) -> None:
+@study_options(
+    quick="3 seeds, phases of 3e5 slots (under a minute on 2 cores) [default].",
+    full="10 seeds, the shipped phases of 3e6 slots: the targets.",
+    out="traffic",
+    steps=False,
+    out_help="Folder for results, table, figure.",
+)
+def traffic(**options: Any) -> None:
     """Changing traffic: every learner, plain and adaptive, on the shipped schedule.
 
-    B=12, M=5, C=5 with alpha 0.3, 0.5, 0.4 for 3e6 slots each (experiments/
+    B=12, M=5, C=5 with alpha 0.3, 0.5, 0.4 for 3e6 slots each (paper/
     changing_traffic.toml). The table (traffic.md, .csv, .json) gives, per phase, the seeds
     back on the phase's optimum within 1e5 slots, the total coupled regret against the
     phase-wise optimum, and on how many seeds an adaptive variant beats the plain learner;
     figures/phases_*.png draws the average reward since each phase began. Finished runs are
     kept: running again resumes.
     """
-    from ..studies.traffic import run_traffic, to_markdown
-
-    study_size(None, seeds)
-    result = run_traffic(
-        out,
-        mode=mode,
-        seeds=seeds,
-        learners=list(learners) or None,
-        variants=list(variants) or None,
-        backend=backend,
-        workers=workers,
-        progress=not no_progress,
-        force=force,
-    )
-    show_study(result, to_markdown(result.rows), as_json)
+    run_study("traffic", **options)

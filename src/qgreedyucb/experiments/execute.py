@@ -39,7 +39,7 @@ class ExperimentReport:
 def write_tables(out: str | Path, runs: Any, checkpoints: Any) -> tuple[Any, Any]:
     """Write the statistics (``statistics.csv``; with the paired comparisons,
     ``statistics.json``) and ``paired_regret.csv`` into ``out`` (atomically) and return the two
-    tables. (A run's own ``runs/<id>/summary.json`` is its final figures, another schema.)"""
+    tables. (A run's own ``runs/<id>/summary.json`` holds its final numbers, another schema.)"""
     from .aggregate import paired_regret, summarize
 
     summary = summarize(runs, checkpoints)

@@ -8,7 +8,7 @@ Layout of ``--out DIR``::
                                   coupled_regret, greedy_gain, greedy; under a power budget
                                   also BUDGET_COLUMNS: delay, power, delay_excess,
                                   power_excess, multiplier, policy_delay, policy_power)
-    DIR/runs/<id>/summary.json    the run's final figures (SUMMARY_KEYS; under a budget also
+    DIR/runs/<id>/summary.json    the run's final numbers (SUMMARY_KEYS; under a budget also
                                   BUDGET_SUMMARY, with changing traffic ``phases``), and the
                                   SHA-256 of the two other files
     DIR/statistics.csv, .json     per group of runs (system, learner, settings): each metric's

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -45,9 +46,24 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
+def jsonable(value: Any) -> Any:
+    """``value`` as strict JSON takes it: NumPy arrays and scalars as Python lists and
+    numbers, tuples as lists, keys as text, and a non-finite number as None (``null``; bare
+    ``NaN`` and ``Infinity`` are not JSON and strict parsers refuse them)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, str):  # NumPy arrays and scalars
+        return jsonable(value.tolist())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return value
+
+
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
-    """Write JSON atomically (indented, keys sorted)."""
-    write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True))
+    """Write strict JSON atomically (indented, keys sorted; non-finite numbers as null)."""
+    write_text_atomic(path, json.dumps(jsonable(data), indent=1, sort_keys=True, allow_nan=False))
 
 
 WRITE_PROBE = ".write-test."  # the name check_writable's probe file starts with

@@ -11,6 +11,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -433,3 +434,29 @@ def test_figures_do_not_depend_on_the_workers(tmp_path: Path) -> None:
     for a, b in zip(one, two, strict=True):
         if a.suffix == ".png":
             assert a.read_bytes() == b.read_bytes(), a.name
+
+
+def strict_json(path: Path) -> Any:
+    """Parse as strict JSON: bare NaN, Infinity and -Infinity are refused."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"{path.name}: {name} is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_every_json_file_written_is_strict_json(tmp_path: Path) -> None:
+    """A statistic with no value (converged_at when no seed converged) is null, not NaN."""
+    from qgreedyucb.io import write_json_atomic
+
+    write_json_atomic(tmp_path / "x.json", {"a": float("nan"), "b": [np.float64("inf"), 1]})
+    assert strict_json(tmp_path / "x.json") == {"a": None, "b": [None, 1]}
+    path = write(tmp_path, BASE.replace("steps = 20_000", "steps = 50"))
+    assert (
+        main(["run", str(path), "--out", str(tmp_path / "r"), "--no-progress", "--no-plots"]) == 0
+    )
+    stats = strict_json(tmp_path / "r" / "statistics.json")["statistics"]
+    converged = [row for row in stats if row["metric"] == "converged_at"]
+    assert converged and any(row["mean"] is None for row in converged)
+    for path in (tmp_path / "r").glob("*.json"):
+        strict_json(path)

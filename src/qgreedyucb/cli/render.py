@@ -9,27 +9,13 @@ from typing import Any
 import click
 import numpy as np
 
+from ..io import jsonable
 from ..system import QueueSystem
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, float | np.floating):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    return value
 
 
 def emit_json(obj: dict[str, Any]) -> None:
     """Print one JSON object on stdout (non-finite numbers become null)."""
-    click.echo(json.dumps(_jsonable(obj), allow_nan=False))
+    click.echo(json.dumps(jsonable(obj), allow_nan=False))
 
 
 def policy_table(

@@ -395,7 +395,15 @@ class QueueSystem:
                     "so their transition matrix is needed"
                 )
             return gains, ((1.0,),)
-        return gains, chains.parse_matrix("channel_matrix", self.channel_matrix, len(gains))
+        channel_chain = chains.parse_matrix("channel_matrix", self.channel_matrix, len(gains))
+        n_closed = len(closed_classes(sp.csr_matrix(np.asarray(channel_chain) > 0)))
+        if n_closed > 1:
+            raise QGreedyUCBError(
+                f"channel_matrix={self.channel_matrix!r}: its chain has {n_closed} closed "
+                "classes, so the long-run power and delay would depend on the start; allowed: "
+                "a chain with one closed class"
+            )
+        return gains, channel_chain
 
     def _check_overflow(self, buffer: int, max_tx: int, largest: int) -> None:
         """overflow='error' needs an action keeping Eq. 2 in every reachable state."""

@@ -181,3 +181,49 @@ def test_python_dash_m_is_the_command_line() -> None:
         check=True,
     )
     assert json.loads(done.stdout)["system"]["buffer"] == 4
+
+
+@pytest.mark.parametrize(
+    ("system", "gain"),
+    [
+        (["-B", "7", "-M", "2", "-C", "2", "--alpha", "1"], "-5.000000"),  # never shrinks
+        (["-B", "12", "-C", "5", "--arrivals", "5:1"], "-26.000000"),  # as a batch law
+    ],
+)
+@pytest.mark.parametrize("extra", [[], ["--json"], ["--method", "lp"], ["--method", "rvi"]])
+def test_solve_answers_on_systems_that_are_not_communicating(
+    capsys: pytest.CaptureFixture[str], system: list[str], gain: str, extra: list[str]
+) -> None:
+    """A deterministic full batch every slot: the answer and its structure (of this policy
+    only: with no single bias the optimal action sets are not known, and it says so)."""
+    code, out, err = run(capsys, "solve", *system, *extra)
+    assert code == 0, err
+    if "--json" in extra:
+        structure = json.loads(out)["structure"]["monotone_in_queue"]
+        assert structure["some_optimal_policy"] is None and "not communicating" in structure["note"]
+    else:
+        assert f"gain  {gain}" in out and "some optimal policy unknown" in out
+
+
+def test_a_reducible_channel_is_refused_as_a_reducible_arrival_chain_is(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code, out, err = run(
+        capsys,
+        "solve",
+        "-B",
+        "12",
+        "-M",
+        "5",
+        "-C",
+        "5",
+        "--alpha",
+        "0.4",
+        "--channel-gains",
+        "1,0.5",
+        "--channel-matrix",
+        "1,0;0,1",
+    )
+    assert code == 2 and out == ""
+    assert err.startswith("error: channel_matrix='1,0;0,1': its chain has 2 closed classes")
+    assert err.count("\n") == 1

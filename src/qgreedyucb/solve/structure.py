@@ -96,7 +96,10 @@ def policy_structure(
     sol = (
         solution if solution is not None and solution.bias is not None else policy_iteration(model)
     )
-    sets = optimal_action_sets(model, np.asarray(sol.bias), tol)
+    if sol.bias is None:  # not communicating: no one bias, so no optimal action sets
+        sets = np.zeros(mdp.valid.shape, dtype=bool)
+    else:
+        sets = optimal_action_sets(model, np.asarray(sol.bias), tol)
     reach = reachable_states(mdp)
     chosen = np.asarray(sol.greedy if policy is None else policy, dtype=np.int64)
     by_queue, by_gain = _lines(system)
@@ -105,12 +108,20 @@ def policy_structure(
     gain_result = _monotone(by_gain, "gain", chosen, sets, reach, parts)
     if len(set(gains.tolist())) < len(gains):
         gain_result["note"] = "channel states of equal gain are taken in their index order"
-    return {
+    out: dict[str, Any] = {
         "monotone_in_queue": _monotone(by_queue, "queue", chosen, sets, reach, parts),
         "monotone_in_gain": gain_result,
         "reachable_states": int(reach.sum()),
         "tolerance": tol,
     }
+    if sol.bias is None:  # what can be said: the policy's own shape, nothing of the rest
+        for key in ("monotone_in_queue", "monotone_in_gain"):
+            out[key].update(some_optimal_policy=None, counterexample=None)
+            out[key]["note"] = (
+                "the system is not communicating (no single bias), so the optimal actions "
+                "of every state are not known: only this policy is checked"
+            )
+    return out
 
 
 def _monotone(
@@ -156,9 +167,10 @@ def structure_text(structure: dict[str, Any]) -> str:
         ("monotone_in_gain", "in the channel gain"),
     ):
         part = structure[key]
+        some = part["some_optimal_policy"]
         text = (
             f"monotone {what}: this policy {'yes' if part['policy'] else 'no'}, some "
-            f"optimal policy {'yes' if part['some_optimal_policy'] else 'no'}"
+            f"optimal policy {'unknown' if some is None else 'yes' if some else 'no'}"
         )
         c = part["counterexample"]
         if c is not None:

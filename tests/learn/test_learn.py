@@ -466,3 +466,37 @@ def test_exact_figures_are_remembered_by_content_across_runs() -> None:
         cache.score(mdp, key, policy)
     assert cache.bytes <= 1000 and len(cache.entries) < 5
     assert next(reversed(cache.entries))[1].endswith(low.astype(np.int64).tobytes())
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage"])
+def test_an_unreadable_cached_loop_is_compiled_in_memory_and_written_again(
+    tmp_path: Path, damage: str
+) -> None:
+    """A truncated or garbled .nbi/.nbc: one warning naming the folder, the same numbers, and
+    the next process finds the entry whole again."""
+    import os
+
+    def run(expect_warning: bool) -> list:
+        env = dict(os.environ, QGREEDYUCB_CACHE_DIR=str(tmp_path))
+        proc = subprocess.run(
+            [sys.executable, "-W", "always", "-c", CACHED_RUN],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr
+        said = proc.stderr.count("cached machine code of loop_")
+        assert said == (2 if expect_warning else 0), proc.stderr  # two loops, one warning each
+        if expect_warning:
+            assert str(tmp_path) in proc.stderr
+        return [x[:2] for x in json.loads(proc.stdout.splitlines()[-1])]
+
+    whole = run(False)
+    cached = list(tmp_path.glob("loops/*/__pycache__/loop_*.nb[ic]"))
+    assert cached
+    for path in cached:
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 3] if damage == "truncate" else b"\x80garbage" * 9)
+    assert run(True) == whole
+    assert run(False) == whole

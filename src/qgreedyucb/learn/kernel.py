@@ -266,7 +266,7 @@ def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
         # registered before it runs: Numba finds a cached function's module by its name
         sys.modules[spec.name] = module
         spec.loader.exec_module(module)
-        return module.advance
+        return _CheckedLoad(module.advance, folder, name)
     except Exception as exc:  # a read-only home, a recipe that does not rebuild, ...
         if not _CACHE_FAILED:
             _CACHE_FAILED.append(exc)
@@ -278,6 +278,51 @@ def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
                 stacklevel=3,
             )
         return None
+
+
+class _CheckedLoad:
+    """A loop from the disk cache, whose machine code Numba reads at its first call: if that
+    read fails (a truncated or garbled ``.nbi``/``.nbc``), one warning names the folder, the
+    entry's cached files are removed (the next process writes them again) and the loop is
+    compiled in memory. Any other error is the caller's and is raised as it is."""
+
+    def __init__(self, loop: Any, folder: Path, name: str) -> None:
+        self.loop, self.folder, self.name, self.checked = loop, folder, name, False
+
+    def __getattr__(self, attr: str) -> Any:  # the dispatcher's own (stats, signatures, ...)
+        return getattr(self.loop, attr)
+
+    def __call__(self, *args: Any) -> Any:
+        if self.checked:
+            return self.loop(*args)
+        try:
+            out = self.loop(*args)
+        except Exception as exc:
+            if not _from_the_disk_cache(exc):
+                raise
+            warnings.warn(
+                f"{self.folder}: the cached machine code of {self.name} is unreadable "
+                f"({type(exc).__name__}); compiled in memory, and the entry is written again",
+                QGreedyUCBWarning,
+                stacklevel=2,
+            )
+            for stale in (self.folder / "__pycache__").glob(f"{self.name}.*"):
+                stale.unlink(missing_ok=True)
+            self.loop = loop_jit()(self.loop.py_func)  # the same source, compiled in memory
+            out = self.loop(*args)
+        self.checked = True
+        return out
+
+
+def _from_the_disk_cache(exc: BaseException) -> bool:
+    """Whether an error was raised while Numba read a cached function from disk."""
+    import pickle
+    import traceback
+
+    if isinstance(exc, pickle.UnpicklingError | EOFError):
+        return True
+    frames = traceback.extract_tb(exc.__traceback__)
+    return any(f.filename.replace(os.sep, "/").endswith("numba/core/caching.py") for f in frames)
 
 
 _CACHE_FAILED: list[Exception] = []  # warn once a process (a cache: qgreedyucb.caches)

@@ -53,10 +53,44 @@ def tick(n: int) -> None:
         _REPORT(n)
 
 
-def init_worker(counter: Any) -> None:
-    """Initialiser of every worker process: progress to the shared counter, one BLAS thread
-    (BLAS threads of two workers fight each other on two cores)."""
+def die_with_parent(parent: int) -> None:
+    """Make this process end when ``parent`` does, however it ends (a SIGKILL included), so
+    that no worker outlives its command holding the results folder's lock: on Linux the
+    kernel's parent-death signal (``PR_SET_PDEATHSIG``), elsewhere a thread that watches the
+    parent's pid. A parent already gone ends this process now."""
+    import signal
+
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(1, int(signal.SIGKILL), 0, 0, 0) == 0  # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent:  # it died before the signal was armed
+        os._exit(1)
+    if not armed:
+        import threading
+        import time
+
+        def watch() -> None:
+            while os.getppid() == parent:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True, name="qgreedyucb-parent-watch").start()
+
+
+def init_worker(counter: Any, parent: int | None = None) -> None:
+    """Initialiser of every worker process: it dies with its parent (:func:`die_with_parent`),
+    reports progress to the shared counter and uses one BLAS thread (BLAS threads of two
+    workers fight each other on two cores)."""
     global _REPORT
+
+    if parent is not None:
+        die_with_parent(parent)
 
     def report(n: int) -> None:
         with counter.get_lock():
@@ -99,7 +133,10 @@ def map_unordered(
     ctx = _context()
     counter = ctx.Value("q", 0)
     with ProcessPoolExecutor(
-        min(n_workers, len(tasks)), mp_context=ctx, initializer=init_worker, initargs=(counter,)
+        min(n_workers, len(tasks)),
+        mp_context=ctx,
+        initializer=init_worker,
+        initargs=(counter, os.getpid()),
     ) as pool:
         futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
         pending = set(futures)

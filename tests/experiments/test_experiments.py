@@ -460,3 +460,55 @@ def test_every_json_file_written_is_strict_json(tmp_path: Path) -> None:
     assert converged and any(row["mean"] is None for row in converged)
     for path in (tmp_path / "r").glob("*.json"):
         strict_json(path)
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid`` (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_workers_die_with_a_killed_parent_and_the_rerun_does_not_wait(tmp_path: Path) -> None:
+    """A SIGKILL of the command alone (not its process group): its pool workers end too, so
+    nothing holds the folder's lock, and the rerun finishes with the numbers of a whole run."""
+    path = write(tmp_path, KILL)
+    exp = load_experiment(path)
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "qgreedyucb", "run", str(path), "--out", str(out)]
+    argv += ["--workers", "2", "--no-progress", "--no-plots"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    store = ResultStore(out)
+    deadline = time.time() + 120
+    workers: list[int] = []
+    while time.time() < deadline and (len(store.scan()[0]) < 1 or len(workers) < 2):
+        workers = [c for c in _children(proc.pid) if _alive(c)]
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the pool was seen"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.05)
+    assert not [w for w in workers if _alive(w)], "workers outlived their parent"
+    rerun = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "waiting" not in rerun.stderr
+    whole = tmp_path / "whole"
+    run_experiment(exp, whole, workers=2, progress=False)
+    pd.testing.assert_frame_equal(numbers(whole), numbers(out))

@@ -112,7 +112,7 @@ def test_tradeoff_json_and_plot(capsys: pytest.CaptureFixture[str], tmp_path: Pa
             "least achievable average power",
         ),
         (["-B", "10", "-M", "5", "-C", "4", "--alpha", "0.4"], "overflow='drop'"),
-        (["-B", "six", "-M", "3", "-C", "3", "--alpha", "0.4"], "'six' is not a valid integer"),
+        (["-B", "six", "-M", "3", "-C", "3", "--alpha", "0.4"], "'six' is not a whole number"),
     ],
 )
 def test_bad_input_one_line_exit_2(
@@ -227,3 +227,44 @@ def test_a_reducible_channel_is_refused_as_a_reducible_arrival_chain_is(
     assert code == 2 and out == ""
     assert err.startswith("error: channel_matrix='1,0;0,1': its chain has 2 closed classes")
     assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--adapt", "window", "--window", "1e4"],
+        ["--adapt", "restart", "--detector-warmup", "1e4"],
+        ["--seeds", "2e0", "--checkpoints-per-decade", "1e1"],
+        ["--workers", "1_0"],
+    ],
+)
+def test_integer_options_take_the_forms_steps_takes(
+    capsys: pytest.CaptureFixture[str], argv: list[str]
+) -> None:
+    code, out, err = run(
+        capsys,
+        "learn",
+        "-B",
+        "1.2e1",
+        "-M",
+        "5",
+        "-C",
+        "5",
+        "--alpha",
+        "0.4",
+        "--steps",
+        "2e3",
+        *argv,
+        "--no-progress",
+        "--json",
+    )
+    assert code == 0, err
+    assert json.loads(out)["system"]["buffer"] == 12
+
+
+def test_an_integer_option_refuses_a_fraction_by_name(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(capsys, "learn", *B6_ARGS, "--adapt", "window", "--window", "1.5")
+    assert code == 2 and "'--window': '1.5' is not a whole number" in err
+
+
+B6_ARGS = ["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4"]

@@ -512,3 +512,26 @@ def test_workers_die_with_a_killed_parent_and_the_rerun_does_not_wait(tmp_path: 
     whole = tmp_path / "whole"
     run_experiment(exp, whole, workers=2, progress=False)
     pd.testing.assert_frame_equal(numbers(whole), numbers(out))
+
+
+def test_equal_settings_written_differently_are_one_run() -> None:
+    """1 and 1.0, 3 and 3.0 are one value: one run id, computed once; a TOML float that is a
+    whole number is an integer setting's value (window = 1e4)."""
+    exp = parse_experiment(
+        {
+            "system": {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4},
+            "algorithms": [
+                {"name": "qgreedyucb", "sigma": [1, 1.0]},
+                {"name": "qlearning", "power_budget": [3, 3.0]},
+                {"name": "qlearning", "adapt": "window", "window": [1e4, 10_000]},
+            ],
+            "run": {"steps": 100},
+        },
+        "t.toml",
+    )
+    assert len(exp.runs) == 3 and exp.duplicates == 3
+    settings = {r.algorithm + str(sorted(r.settings)): r.settings for r in exp.runs}
+    assert any(s.get("sigma") == 1.0 and isinstance(s["sigma"], float) for s in settings.values())
+    assert any(
+        s.get("window") == 10_000 and isinstance(s["window"], int) for s in settings.values()
+    )

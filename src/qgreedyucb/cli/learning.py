@@ -11,6 +11,7 @@ from ..learn.adapt import AdaptSettings
 from ..learn.constrained import BudgetSettings
 from ..system import QueueSystem
 from .options import (
+    WHOLE,
     Progress,
     check_range,
     json_option,
@@ -41,10 +42,10 @@ POWER_BUDGET_HELP = (
     default=None,
     help="Steps per run (1e7 is fine) [default: 1e6, or the --alpha-schedule's].",
 )
-@click.option("--seeds", default=1, show_default=True, type=int, help="Number of seeds.")
-@click.option("--seed", "seed0", default=0, show_default=True, type=int, help="First seed.")
-@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
-@click.option("--checkpoints-per-decade", default=20, show_default=True, type=int)
+@click.option("--seeds", default=1, show_default=True, type=WHOLE, help="Number of seeds.")
+@click.option("--seed", "seed0", default=0, show_default=True, type=WHOLE, help="First seed.")
+@click.option("--workers", default=None, type=WHOLE, help="Processes [default: all cores].")
+@click.option("--checkpoints-per-decade", default=20, show_default=True, type=WHOLE)
 @settings_options([(a.name, a.settings) for a in ALGORITHMS.values()], owners=True)
 @settings_options([("", BudgetSettings)], helps={"power_budget": POWER_BUDGET_HELP})
 @settings_options([("", AdaptSettings)])

@@ -16,7 +16,32 @@ import click
 from ..errors import QGreedyUCBError
 from ..system import QueueSystem
 
-_TYPES: dict[str, Any] = {"int": int, "float": float, "str": str}
+
+class WholeNumber(click.ParamType):
+    """An integer option that takes the forms ``--steps`` takes: ``10000``, ``10_000`` or
+    ``1e4`` (a float that is a whole number); ``1.5`` or ``ten`` are refused by name."""
+
+    name = "integer"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        text = str(value).strip().replace("_", "")
+        try:
+            return int(text)
+        except ValueError:
+            pass
+        try:
+            number = float(text)
+        except ValueError:
+            number = math.nan
+        if math.isfinite(number) and number.is_integer():
+            return int(number)
+        self.fail(f"{value!r} is not a whole number (1e4 and 10_000 are fine)", param, ctx)
+
+
+WHOLE = WholeNumber()
+_TYPES: dict[str, Any] = {"int": WHOLE, "float": float, "str": str}
 
 
 def parse_power(text: str | None) -> list[float] | None:
@@ -139,7 +164,7 @@ def study_options(
             "--force", is_flag=True, help="Write into a folder the toolkit did not create."
         ),
         click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True),
-        click.option("--workers", default=None, type=int, help="Processes [default: all cores]."),
+        click.option("--workers", default=None, type=WHOLE, help="Processes [default: all cores]."),
         *(
             [
                 click.option(
@@ -149,7 +174,7 @@ def study_options(
             if steps
             else []
         ),
-        click.option("--seeds", default=None, type=int, help="Override the number of seeds."),
+        click.option("--seeds", default=None, type=WHOLE, help="Override the number of seeds."),
         click.option("--no-progress", is_flag=True, help="No progress bar."),
         json_option,
     ]

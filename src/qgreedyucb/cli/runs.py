@@ -8,7 +8,7 @@ import click
 
 from ..errors import QGreedyUCBError
 from ..experiments.backends import BACKENDS
-from .options import json_option
+from .options import WHOLE, json_option
 from .render import emit_json, summary_table
 
 
@@ -22,7 +22,7 @@ from .render import emit_json, summary_table
     help="Local processes, or Ray (pip install 'qgreedyucb[ray]').",
 )
 @click.option("--address", default=None, help="Ray cluster address to join.")
-@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--workers", default=None, type=WHOLE, help="Processes [default: all cores].")
 @click.option(
     "--out",
     default="results",

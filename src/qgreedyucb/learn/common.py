@@ -10,6 +10,7 @@ Names: ``Q`` is a learner's (S, A) table of action values; ``q`` is always a que
 
 from __future__ import annotations
 
+import math
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -176,6 +177,21 @@ def setting(
     )
 
 
+def _normalise(settings: Any, f: Any) -> None:
+    """One value, one form: a ``float`` setting given a whole number (or a NumPy number) is
+    that float, and an ``int`` setting given a whole float (``1e4``, as TOML reads it) or a
+    NumPy integer is that int, so that equal settings give equal run ids. Anything else is
+    left for the checks to refuse by name."""
+    value = getattr(settings, f.name)
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        return
+    kind = str(f.type)
+    if kind == "float":
+        object.__setattr__(settings, f.name, float(value))
+    elif kind == "int" and float(value).is_integer() and math.isfinite(float(value)):
+        object.__setattr__(settings, f.name, int(value))
+
+
 @dataclass(frozen=True)
 class Settings:
     """Base of every learner's settings: validated, frozen, packed into a float array.
@@ -188,6 +204,7 @@ class Settings:
 
     def __post_init__(self) -> None:
         for f in fields(self):
+            _normalise(self, f)
             choices = f.metadata.get("choices")
             if choices is not None:
                 check_choice(f.name, getattr(self, f.name), choices)

@@ -69,6 +69,28 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
 WRITE_PROBE = ".write-test."  # the name check_writable's probe file starts with
 
 
+def output_folder(folder: str | os.PathLike[str], name: str = "out") -> Path:
+    """``folder`` as an output folder, or one line naming it: an empty path (which would be
+    the current folder), a symlink loop, or a name longer than the system allows."""
+    text = os.fspath(folder)
+    if not str(text).strip():
+        raise QGreedyUCBError(f"{name}={text!r}: an empty path; give a folder")
+    path = Path(text)
+    try:
+        path.resolve()
+    except RuntimeError:  # Python 3.11's Path.resolve on a loop
+        raise QGreedyUCBError(f"{name}={text!r}: a symlink loop; give a folder") from None
+    except OSError as exc:
+        raise QGreedyUCBError(f"{name}={text!r}: {exc.strerror or exc}") from None
+    too_long = [part for part in path.parts if len(os.fsencode(part)) > 255]
+    if too_long or len(os.fsencode(str(path.absolute()))) > 4095:
+        raise QGreedyUCBError(
+            f"{name}={text[:60]!r}...: a file name is too long (at most 255 bytes a name, "
+            "4095 a path)"
+        )
+    return path
+
+
 def check_writable(folder: str | os.PathLike[str]) -> Path:
     """Create ``folder`` if needed and prove it takes a file, before any work is done.
 
@@ -76,7 +98,7 @@ def check_writable(folder: str | os.PathLike[str]) -> Path:
         QGreedyUCBError: one line naming the folder and the reason (not a folder, read-only,
             no permission, ...).
     """
-    path = Path(folder)
+    path = output_folder(folder)
     try:
         path.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=WRITE_PROBE, dir=path)

@@ -268,3 +268,32 @@ def test_an_integer_option_refuses_a_fraction_by_name(capsys: pytest.CaptureFixt
 
 
 B6_ARGS = ["-B", "6", "-M", "3", "-C", "3", "--alpha", "0.4"]
+
+
+@pytest.mark.parametrize(
+    ("out", "says"),
+    [
+        ("", "out='': an empty path; give a folder"),
+        ("LOOP", "a symlink loop; give a folder"),
+        ("x" * 300, "a file name is too long"),
+    ],
+)
+def test_an_unusable_out_folder_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], out: str, says: str
+) -> None:
+    if out == "LOOP":
+        (tmp_path / "a").symlink_to(tmp_path / "b")
+        (tmp_path / "b").symlink_to(tmp_path / "a")
+        out = str(tmp_path / "a")
+    elif out:
+        out = str(tmp_path / out)
+    experiment = tmp_path / "e.toml"
+    experiment.write_text(
+        "[system]\nbuffer = 6\nbatch = 3\nmax_tx = 3\nalpha = 0.4\n[[algorithms]]\n"
+        'name = "qlearning"\n[run]\nsteps = 100\n'
+    )
+    for argv in (["run", str(experiment)], ["frontier", "--steps", "10", "--seeds", "1"]):
+        code, stdout, err = run(capsys, *argv, "--out", out, "--no-progress")
+        assert code == 2 and stdout == "", err
+        assert says in err and err.count("\n") == 1
+    assert not list(Path.cwd().glob("runs")), "nothing written into the current folder"

@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
-from ..io import WRITE_PROBE, check_writable, write_json_atomic
+from ..io import WRITE_PROBE, check_writable, output_folder, write_json_atomic
 from ..learn.config import variant_label
 from ..learn.runner import Trace
 from .spec import RunSpec
@@ -412,7 +412,7 @@ def claim_output(
         QGreedyUCBError: the folder is someone else's, is a file, cannot be written, or its
             manifest is broken.
     """
-    root = Path(out)
+    root = output_folder(out)
     if root.exists() and not root.is_dir():
         raise QGreedyUCBError(f"{root}: exists and is not a folder")
     key = root.resolve()

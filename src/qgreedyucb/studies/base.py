@@ -22,6 +22,7 @@ from ..errors import QGreedyUCBError
 from ..experiments.aggregate import bootstrap_ci
 from ..experiments.execute import run_experiment
 from ..experiments.store import claim_output
+from ..io import output_folder
 
 
 def interval_of(values: Any, confidence: float = 0.95) -> dict[str, float]:
@@ -87,7 +88,7 @@ def run_study(
     figures, which returns the table's rows and the files written; ``verdict`` reads the
     rows against the study's claim."""
     start = time.perf_counter()
-    root = Path(out)
+    root = output_folder(out)
     with claim_output(root, force=force, kind=kind):
         for exp in experiments:
             run_experiment(

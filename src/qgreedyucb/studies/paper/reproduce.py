@@ -26,7 +26,7 @@ from ...experiments import (
 )
 from ...experiments.execute import write_tables
 from ...experiments.store import claim_output
-from ...io import write_json_atomic, write_text_atomic
+from ...io import output_folder, write_json_atomic, write_text_atomic
 from ...learn.constrained import BudgetSettings
 from ...solve import evaluate, threshold_policies, tradeoff_curve
 from ...system import QueueSystem
@@ -121,7 +121,7 @@ def reproduce(
             says "custom" and the steps and seeds it used.
     """
     start = time.perf_counter()
-    out = Path(out)
+    out = output_folder(out)
     plan = plan_reproduction(mode, steps, seeds)
     with claim_output(out, kind="reproduction"):
         for exp in plan.experiments():

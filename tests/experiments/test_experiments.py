@@ -156,9 +156,12 @@ def test_rerun_skips_complete_runs_and_force_recomputes(tmp_path: Path) -> None:
     again = run_experiment(exp, tmp_path / "r", workers=2, progress=False)
     assert again.computed == [] and len(again.skipped) == len(exp.runs)
     before = numbers(tmp_path / "r")
-    forced = run_experiment(exp, tmp_path / "r", workers=1, progress=False, force=True)
-    assert len(forced.computed) == len(exp.runs)
+    for _ in range(2):  # --force twice: intact runs are replaced, nothing piles up
+        forced = run_experiment(exp, tmp_path / "r", workers=1, progress=False, force=True)
+        assert len(forced.computed) == len(exp.runs) and forced.corrupt == []
     pd.testing.assert_frame_equal(before, numbers(tmp_path / "r"))
+    left = sorted(p.name for p in (tmp_path / "r" / "runs").iterdir())
+    assert left == sorted(r.id for r in exp.runs), "no .corrupt-* or other folder left over"
     manifest = json.loads((tmp_path / "r" / "manifest.json").read_text())
     assert manifest["versions"]["numpy"] == np.__version__
     runs, checkpoints = load_results(tmp_path / "r")

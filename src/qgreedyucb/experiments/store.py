@@ -186,7 +186,15 @@ class ResultStore:
                 with open(f, "rb") as fh:
                     os.fsync(fh.fileno())
             target = self.path(spec.id)
-            if target.exists():  # --force: replace the old folder, never merge into it
+            if target.exists() and self.check(spec.id) is None:
+                # --force recomputed an intact run: the new folder replaces it whole (never
+                # merged into it), and the old one is removed, not kept as "corrupt"
+                old = target.with_name(f".replaced-{target.name}-{time.time_ns()}")
+                os.replace(target, old)
+                os.replace(tmp, target)
+                shutil.rmtree(old, ignore_errors=True)
+                return target
+            if target.exists():  # a corrupt folder is set aside for inspection
                 self._set_aside(target)
             os.replace(tmp, target)
         except BaseException:

@@ -168,3 +168,23 @@ def test_reproduce(
         assert f"- {claim.claim}\n    paper: {claim.paper}\n    here:  {claim.measured}" in text
         assert f"{claim.verdict}: {claim.why}" in text
     assert f"report: {data['report']} and {data['html']} (12 s)" in text
+
+
+def test_plot_out_writes_only_into_a_folder_of_its_own(
+    results: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """plot --out refuses a folder of the user's (its files could be overwritten), as run and
+    reproduce do; --force writes there; a folder plot made is its own to draw into again."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    name = "average_reward_B6-M3-C3-a0.4-lam1.png"
+    (mine / name).write_bytes(b"the user's own picture")
+    assert main(["plot", str(results), "--out", str(mine)]) == 2
+    assert "not made by qgreedyucb" in capsys.readouterr().err
+    assert (mine / name).read_bytes() == b"the user's own picture"
+    assert main(["plot", str(results), "--out", str(mine), "--force"]) == 0
+    assert (mine / name).read_bytes() != b"the user's own picture"
+    fresh = tmp_path / "fresh"
+    assert main(["plot", str(results), "--out", str(fresh)]) == 0
+    assert main(["plot", str(results), "--out", str(fresh)]) == 0  # ours now: drawn again
+    capsys.readouterr()

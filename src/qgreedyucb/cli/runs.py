@@ -146,18 +146,26 @@ def results(results_dir: str, as_json: bool) -> None:
     type=click.Path(file_okay=False),
     help="Folder for the figures [default: RESULTS_DIR/figures].",
 )
+@click.option("--force", is_flag=True, help="Write into a folder the toolkit did not create.")
 @json_option
-def plot(results_dir: str, out: str | None, as_json: bool) -> None:
-    """Draw every figure of a results folder (PNG and SVG)."""
+def plot(results_dir: str, out: str | None, force: bool, as_json: bool) -> None:
+    """Draw every figure of a results folder (PNG and SVG).
+
+    The figures go into RESULTS_DIR/figures, or into --out: a folder that is new, empty or
+    made by the toolkit (as for run and reproduce; --force writes into another)."""
     from ..experiments import load_results, plot_results
+    from ..experiments.store import claim_output
     from ..io import check_writable
 
     runs, checkpoints = load_results(results_dir)
     if runs.empty:
         raise QGreedyUCBError(f"{results_dir}: no complete runs, nothing to plot")
-    target = out if out is not None else os.path.join(results_dir, "figures")
-    check_writable(target)
-    files = plot_results(results_dir, out, runs=runs, checkpoints=checkpoints)
+    if out is None:
+        check_writable(os.path.join(results_dir, "figures"))
+        files = plot_results(results_dir, None, runs=runs, checkpoints=checkpoints)
+    else:
+        with claim_output(out, force=force, kind="figures"):
+            files = plot_results(results_dir, out, runs=runs, checkpoints=checkpoints)
     if as_json:
         emit_json({"figures": [str(p) for p in files]})
         return

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import types
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING, Any
 
@@ -81,6 +82,19 @@ def __getattr__(name: str) -> Any:
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
+
+class _Package(types.ModuleType):
+    """``qgreedyucb.solve`` is the function, as it always was, though ``qgreedyucb.solve`` is
+    also the solvers' subpackage: when the import system binds the subpackage to this name,
+    the function is bound instead (the subpackage stays ``sys.modules["qgreedyucb.solve"]``)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _LAZY and isinstance(value, types.ModuleType) and _LAZY[name] == name:
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 if "gymnasium" in sys.modules:  # register the environment id where Gymnasium is in use
     importlib.import_module(".env", __name__)

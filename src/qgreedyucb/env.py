@@ -92,7 +92,7 @@ class _QueueModel:
             )
         if max_episode_steps is not None and (
             isinstance(max_episode_steps, bool)
-            or not isinstance(max_episode_steps, int)
+            or not isinstance(max_episode_steps, int | np.integer)
             or max_episode_steps < 1
         ):
             raise QGreedyUCBError(
@@ -100,7 +100,7 @@ class _QueueModel:
             )
         self.invalid_action = invalid_action
         self.invalid_penalty = float(invalid_penalty)
-        self.max_episode_steps = max_episode_steps
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self._base_mdp = self.system.mdp()
         self._use(self._base_mdp)
         self._mask = self.mdp.valid.astype(np.int8)
@@ -387,8 +387,9 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         observation: str = "index",
         **system: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
+        num_envs = int(num_envs)
         self._build(
             QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
             invalid_action,

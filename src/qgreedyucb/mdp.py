@@ -122,12 +122,20 @@ class TabularMDP:
     _post_context: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self._own_arrays()
         self._validate()
-        cost = (
-            self.delay[:, None, None]
-            + self.lam * self.power[:, :, None]
-            + self.drop_penalty * self.drops
-        )
+        with np.errstate(over="ignore", invalid="ignore"):
+            cost = (
+                self.delay[:, None, None]
+                + self.lam * self.power[:, :, None]
+                + self.drop_penalty * self.drops
+            )
+        if not np.all(np.isfinite(cost[self.valid])):
+            raise QGreedyUCBError(
+                f"TabularMDP: lam={self.lam!r}, drop_penalty={self.drop_penalty!r}: the cost "
+                "delay + lam * power + drop_penalty * drops is not finite on some valid pair; "
+                "allowed: weights and costs whose sum is a finite number"
+            )
         next_reward = np.where(self.valid[:, :, None], -cost, 0.0)
         object.__setattr__(self, "next_reward", next_reward)
         object.__setattr__(self, "reward", np.einsum("sak,sak->sa", self.next_prob, next_reward))
@@ -271,6 +279,30 @@ class TabularMDP:
         assert self.exogenous is not None
         return self.exogenous.contexts(self.n_states).copy(), self._post_context.copy()
 
+    def _own_arrays(self) -> None:
+        """Take a copy of every array given (the MDP makes its arrays read-only, never the
+        caller's), lists and NumPy arrays alike, in the dtype each holds; text where a number
+        belongs is refused by name."""
+        kinds = {"valid": bool, "next_state": np.int64}
+        for name in ("valid", "next_state", "next_prob", "delay", "power", "drops"):
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray) and not value.flags.writeable:
+                continue  # frozen already (another MDP's, as with_weights passes them): shared
+            try:
+                arr = np.array(value, copy=True)
+            except (TypeError, ValueError):
+                raise QGreedyUCBError(f"TabularMDP: {name}: not an array of numbers") from None
+            if arr.dtype.kind in "USO":
+                raise QGreedyUCBError(
+                    f"TabularMDP: {name}: holds {(arr.dtype.kind == 'O' and 'objects') or 'text'}"
+                    "; allowed: numbers"
+                )
+            if name in kinds and arr.dtype.kind in "biu" and name != "valid":
+                arr = arr.astype(kinds[name])
+            elif name not in kinds and arr.dtype.kind in "biuf":
+                arr = arr.astype(np.float64)
+            object.__setattr__(self, name, arr)
+
     def _validate(self) -> None:
         """Refuse arrays that do not describe an MDP, with one line naming the array."""
         S, A, shape = self._validate_transitions()
@@ -290,6 +322,8 @@ class TabularMDP:
         if empty.size:
             fail(f"valid: state {int(empty[0])} has no valid action")
         ns, p = np.asarray(self.next_state), np.asarray(self.next_prob)
+        if ns.ndim == 3 and ns.shape[2] == 0:
+            fail("next_state: K = 0 successors a pair; allowed: K >= 1")
         if ns.ndim != 3 or ns.shape[:2] != (S, A) or not np.issubdtype(ns.dtype, np.integer):
             fail(
                 f"next_state: must be an (S, A, K) = ({S}, {A}, K) integer array, got shape "
@@ -329,9 +363,14 @@ class TabularMDP:
                 fail(f"{name}: costs must be finite")
         for name, value in (("lam", self.lam), ("drop_penalty", self.drop_penalty)):
             if not (
-                isinstance(value, int | float | np.number) and math.isfinite(value) and value >= 0
+                isinstance(value, int | float | np.number)
+                and not isinstance(value, bool | np.bool_)
+                and math.isfinite(value)
+                and value >= 0
             ):
                 fail(f"{name}={value!r}: must be a finite number >= 0")
+        if np.any(np.asarray(self.drops) < 0):
+            fail("drops: packets lost must be >= 0")
         start = self.start_state
         if (
             isinstance(start, bool)
@@ -496,3 +535,13 @@ class TabularMDP:
 def greedy_actions(policy: np.ndarray) -> np.ndarray:
     """Most likely action per state of an (S, A) policy (lowest index on ties): (S,)."""
     return np.asarray(policy).argmax(axis=1)
+
+
+def checked_mdp(value: object, name: str = "mdp") -> TabularMDP:
+    """``value`` if it is a :class:`TabularMDP`, else one line naming what it is and how to
+    get one (a :class:`~qgreedyucb.system.QueueSystem` builds its own with ``.mdp()``)."""
+    if isinstance(value, TabularMDP):
+        return value
+    kind = type(value).__name__
+    hint = "; give its .mdp()" if hasattr(value, "mdp") else ""
+    raise QGreedyUCBError(f"{name}: expected a TabularMDP, got a {kind}{hint}")

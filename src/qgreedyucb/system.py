@@ -71,7 +71,21 @@ def power_table(power: PowerSpec, max_tx: int) -> np.ndarray:
     elif callable(power):
         table = np.array([float(power(c)) for c in range(max_tx + 1)])
     else:
-        table = np.asarray(power, dtype=float)
+        if isinstance(power, str):  # the command line's text: "0,1,4,9"
+            try:
+                power = [float(x) for x in power.split(",")]
+            except ValueError:
+                raise QGreedyUCBError(
+                    f"power={power!r}: give the power cost of sending 0, 1, ..., C packets as "
+                    "numbers separated by commas, e.g. 0,1,4,9"
+                ) from None
+        try:
+            table = np.asarray(power, dtype=float)
+        except (TypeError, ValueError):
+            raise QGreedyUCBError(
+                f"power={power!r}: must be max_tx + 1 numbers (a list, or text such as "
+                "'0,1,4,9'), a function of the packet count, or None for c**2"
+            ) from None
         if table.shape != (max_tx + 1,):
             raise QGreedyUCBError(
                 f"power={table.ravel().tolist()}: needs max_tx + 1 = {max_tx + 1} costs, one per "

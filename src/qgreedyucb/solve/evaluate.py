@@ -15,7 +15,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import breadth_first_order
 
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, checked_mdp
 from .graph import closed_classes
 from .result import Solution
 
@@ -179,6 +179,7 @@ def evaluate(
         >>> round(evaluate(mdp, [0, 1, 2, 2, 2, 2, 3]).gain, 6)
         -3.900885
     """
+    mdp = checked_mdp(mdp)
     reference = mdp.check_state("reference", reference)
     pi = mdp.policy_matrix(policy)
     # a deterministic policy's matrix is built from its own pairs (the same matrix, faster)

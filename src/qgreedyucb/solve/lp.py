@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import QGreedyUCBError
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, checked_mdp
 from .evaluate import evaluate
 from .graph import reachable_states, route_to
 
@@ -169,6 +169,7 @@ def _delay_cost(mdp: TabularMDP) -> np.ndarray:
 
 def least_power(mdp: TabularMDP) -> float:
     """The least achievable average power of any policy (an LP)."""
+    mdp = checked_mdp(mdp)
     pairs, A_eq, b_eq = _balance(mdp)
     res = _solve(mdp.power[pairs[:, 0], pairs[:, 1]], A_eq, b_eq)
     if res.status != 0:
@@ -216,12 +217,18 @@ def occupation_program(mdp: TabularMDP, *, power_budget: float | None = None) ->
             gives that least power).
         LinearProgramFailed: HiGHS failed on every method.
     """
+    mdp = checked_mdp(mdp)
     pairs, A_eq, b_eq = _balance(mdp)
     s, a = pairs[:, 0], pairs[:, 1]
     multiplier = budget = None
     if power_budget is None:
         res = _solve(-mdp.reward[s, a], A_eq, b_eq)
     else:
+        if isinstance(power_budget, bool) or not isinstance(power_budget, int | float | np.number):
+            raise QGreedyUCBError(
+                f"power_budget={power_budget!r}: must be a number (the average power budget "
+                f"E), got a {type(power_budget).__name__}"
+            )
         budget = float(power_budget)
         if not np.isfinite(budget) or budget < 0:
             raise QGreedyUCBError(f"power_budget={power_budget!r}: must be a finite number >= 0")

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import QGreedyUCBWarning
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, checked_mdp
 from .evaluate import chain_structure, evaluate, evaluated, poisson_bias
 from .graph import NotCommunicating, closed_classes, route_to
 from .lp import LinearProgramFailed, occupation_program
@@ -80,6 +80,7 @@ def policy_iteration(
     Returns:
         A deterministic optimal :class:`Solution` (method ``"pi"``).
     """
+    mdp = checked_mdp(mdp)
     reference = mdp.check_state("reference", reference)
     policy = initial_policy(mdp) if initial is None else np.asarray(initial, dtype=np.int64)
     mdp.policy_matrix(policy)  # validates

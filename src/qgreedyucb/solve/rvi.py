@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, checked_mdp
 from .check import check_p2
 from .evaluate import evaluate
 from .result import Solution
@@ -42,6 +42,7 @@ def relative_value_iteration(
         ``tol`` and the policy passed the check (:func:`.check.check_p2`: its exact gain in
         the bracket, and no better action on its own bias).
     """
+    mdp = checked_mdp(mdp)
     if not 0.0 < tau <= 1.0:
         raise QGreedyUCBError(f"tau={tau!r}: must lie in (0, 1]")
     reference = mdp.check_state("reference", reference)

@@ -20,7 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, checked_mdp
 from .check import RELATIVE, check_p1, check_p2
 from .evaluate import evaluate
 from .lp import LinearProgramFailed, OccupationAnswer, meet_budget, occupation_program
@@ -41,6 +41,7 @@ def solve(mdp: TabularMDP, *, method: str = "pi", power_budget: float | None = N
     Raises:
         QGreedyUCBError: an unknown method, or a bad or infeasible power budget.
     """
+    mdp = checked_mdp(mdp)
     if method not in METHODS:
         raise QGreedyUCBError(f"method={method!r}: unknown; allowed: {', '.join(METHODS)}")
     if power_budget is not None:
@@ -81,6 +82,7 @@ def linear_program(
         QGreedyUCBError: a negative budget, or one below the least achievable power (the
             message gives that least power).
     """
+    mdp = checked_mdp(mdp)
     reference = mdp.check_state("reference", reference)
     try:
         answer = occupation_program(mdp, power_budget=power_budget)

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, checked_mdp
 from .check import check_p1
 from .evaluate import evaluate, poisson_matrix
 from .graph import closed_classes
@@ -540,6 +540,7 @@ def tradeoff_curve(
         Vertices sorted by decreasing power (increasing delay). Consecutive vertices' lambda
         intervals meet at the slope of the segment between them.
     """
+    mdp = checked_mdp(mdp)
     # Ends: least delay (lam = 0) and least power (lam = inf, i.e. delay weight 0). Each may
     # be one of several tied policies; a spurious end is removed below. Inside, a solve at
     # lambda keeps delay weight 1, so its delay and power are the original ones, and it starts
@@ -631,6 +632,7 @@ def constrained_optimum(mdp: TabularMDP, power_budget: float, *, tol: float = 1e
     Returns:
         A :class:`Solution` whose ``multiplier`` is lambda* (0 when the budget does not bind).
     """
+    mdp = checked_mdp(mdp)
     budget = float(power_budget)
     left, right = _bracket(mdp, budget, tol)
     if right is None:
@@ -768,6 +770,7 @@ def _lower_hull(points: list[ThresholdPoint], tol: float) -> list[ThresholdPoint
 
 def count_threshold_policies(mdp: TabularMDP) -> int:
     """How many monotone deterministic policies :func:`threshold_policies` would list."""
+    mdp = checked_mdp(mdp)
     S, _A = mdp.valid.shape
     ways = mdp.valid[0].astype(object) * 1
     for s in range(1, S):
@@ -786,6 +789,7 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
     Returns:
         One :class:`ThresholdPoint` per policy, in lexicographic order of the policy.
     """
+    mdp = checked_mdp(mdp)
     count = count_threshold_policies(mdp)
     if count > limit:
         raise QGreedyUCBError(

@@ -184,7 +184,4 @@ def test_plot_out_writes_only_into_a_folder_of_its_own(
     assert (mine / name).read_bytes() == b"the user's own picture"
     assert main(["plot", str(results), "--out", str(mine), "--force"]) == 0
     assert (mine / name).read_bytes() != b"the user's own picture"
-    fresh = tmp_path / "fresh"
-    assert main(["plot", str(results), "--out", str(fresh)]) == 0
-    assert main(["plot", str(results), "--out", str(fresh)]) == 0  # ours now: drawn again
-    capsys.readouterr()
+    capsys.readouterr()  # (a folder plot made is its own to draw into again: test_plot)

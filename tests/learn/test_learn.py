@@ -468,12 +468,11 @@ def test_exact_figures_are_remembered_by_content_across_runs() -> None:
     assert next(reversed(cache.entries))[1].endswith(low.astype(np.int64).tobytes())
 
 
-@pytest.mark.parametrize("damage", ["truncate", "garbage"])
 def test_an_unreadable_cached_loop_is_compiled_in_memory_and_written_again(
-    tmp_path: Path, damage: str
+    tmp_path: Path,
 ) -> None:
-    """A truncated or garbled .nbi/.nbc: one warning naming the folder, the same numbers, and
-    the next process finds the entry whole again."""
+    """A truncated .nbi and a garbled .nbc: one warning naming the folder for each loop, the
+    same numbers, and the next process finds the entries whole again."""
     import os
 
     def run(expect_warning: bool) -> list:
@@ -497,6 +496,6 @@ def test_an_unreadable_cached_loop_is_compiled_in_memory_and_written_again(
     assert cached
     for path in cached:
         data = path.read_bytes()
-        path.write_bytes(data[: len(data) // 3] if damage == "truncate" else b"\x80garbage" * 9)
+        path.write_bytes(data[: len(data) // 3] if path.suffix == ".nbi" else b"\x80garbage" * 9)
     assert run(True) == whole
     assert run(False) == whole

@@ -186,17 +186,7 @@ class ResultStore:
                 with open(f, "rb") as fh:
                     os.fsync(fh.fileno())
             target = self.path(spec.id)
-            if target.exists() and self.check(spec.id) is None:
-                # --force recomputed an intact run: the new folder replaces it whole (never
-                # merged into it), and the old one is removed, not kept as "corrupt"
-                old = target.with_name(f".replaced-{target.name}-{time.time_ns()}")
-                os.replace(target, old)
-                os.replace(tmp, target)
-                shutil.rmtree(old, ignore_errors=True)
-                return target
-            if target.exists():  # a corrupt folder is set aside for inspection
-                self._set_aside(target)
-            os.replace(tmp, target)
+            self._put_in_place(tmp, target, spec.id)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -212,6 +202,20 @@ class ResultStore:
             "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
         write_json_atomic(self.root / MANIFEST, data)
+
+    def _put_in_place(self, tmp: Path, target: Path, run_id: str) -> None:
+        """Rename a finished temporary run folder into place. An intact run there (``--force``
+        recomputed it) is replaced whole and removed, not kept as "corrupt"; a corrupt one is
+        set aside for inspection; the new folder is never merged into an old one."""
+        if target.exists() and self.check(run_id) is None:
+            old = target.with_name(f".replaced-{target.name}-{time.time_ns()}")
+            os.replace(target, old)
+            os.replace(tmp, target)
+            shutil.rmtree(old, ignore_errors=True)
+            return
+        if target.exists():
+            self._set_aside(target)
+        os.replace(tmp, target)
 
     def _set_aside(self, folder: Path) -> Path:
         dest = folder.with_name(f".corrupt-{folder.name}-{time.time_ns()}")

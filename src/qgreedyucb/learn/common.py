@@ -177,7 +177,7 @@ def setting(
     )
 
 
-def _normalise(settings: Any, f: Any) -> None:
+def _normalise(settings: Any, f: Any, only: str) -> None:
     """One value, one form: a ``float`` setting given a whole number (or a NumPy number) is
     that float, and an ``int`` setting given a whole float (``1e4``, as TOML reads it) or a
     NumPy integer is that int, so that equal settings give equal run ids. Anything else is
@@ -186,6 +186,8 @@ def _normalise(settings: Any, f: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float | np.number):
         return
     kind = str(f.type)
+    if kind != only:
+        return
     if kind == "float":
         object.__setattr__(settings, f.name, float(value))
     elif kind == "int" and float(value).is_integer() and math.isfinite(float(value)):
@@ -204,13 +206,15 @@ class Settings:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            _normalise(self, f)
+            _normalise(self, f, "int")  # 1e4 for a count, before it is checked
             choices = f.metadata.get("choices")
             if choices is not None:
                 check_choice(f.name, getattr(self, f.name), choices)
             elif f.metadata.get("state"):
                 check_index(f.name, getattr(self, f.name))
         self.validate()
+        for f in fields(self):
+            _normalise(self, f, "float")  # after: a refusal names the value as given
 
     def validate(self) -> None:  # overridden
         pass

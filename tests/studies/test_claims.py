@@ -269,11 +269,12 @@ def test_budget_claim_at_its_targets(
     assert C.claim_budget(None) is None and C.claim_budget([]) is None
 
 
-def traffic_row(recovered: list[int], seeds: int = 10) -> dict:
+def traffic_row(recovered: list[int], seeds: int = 10, steps: int = 9 * 10**6) -> dict:
     return {
         "learner": "qgreedyucb",
         "adapt": "none",
         "seeds": seeds,
+        "steps": steps,
         "phases": [
             {"alpha": a, "recovered": r, "within": r}
             for a, r in zip((0.3, 0.5, 0.4), recovered, strict=True)
@@ -291,4 +292,7 @@ def test_adapts_needs_most_seeds_back_in_every_phase(recovered: list[int], verdi
     assert claim is not None and claim.verdict == verdict
     few = C.claim_adapts([traffic_row([3, 3, 3], seeds=C.MIN_SEEDS - 1)])
     assert few is not None and few.verdict == C.NOT_ENOUGH
+    # enough seeds of short runs (reproduce --seeds 5 --steps 2e4): no verdict either
+    short = C.claim_adapts([traffic_row(recovered, steps=C.MIN_STEPS - 1)])
+    assert short is not None and short.verdict == C.NOT_ENOUGH and "1e+06" in short.why
     assert C.claim_adapts([]) is None

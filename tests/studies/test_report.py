@@ -192,6 +192,8 @@ def test_report_has_the_changing_traffic_section(tiny: tuple[Path, dict]) -> Non
         for a in ("none", "window", "restart")
     }
     assert all(r["seeds"] == 1 for r in rows)
+    phase = int(rows[0]["phases"][0]["steps"])  # cut in proportion to the run's length
+    assert f"0.3, 0.5, 0.4 for {phase:.0e} slots each" in text and "3·10⁶" not in text
     claims = json.loads((out / "claims.json").read_text())
     claim = next(c for c in claims if c["claim"] == "Q-greedyUCB adapts to changing traffic")
     assert claim["verdict"] == "not enough data"

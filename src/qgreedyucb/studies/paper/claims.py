@@ -526,9 +526,15 @@ def claim_adapts(rows: list[dict[str, Any]] | None) -> Claim | None:
     )
     measured += f"; total coupled regret {interval_text(plain['coupled_regret'])}"
     text = "Q-greedyUCB adapts to changing traffic"
-    if seeds < MIN_SEEDS:
+    steps = int(plain.get("steps") or sum(p.get("steps", 0) for p in plain["phases"]))
+    if seeds < MIN_SEEDS or steps < MIN_STEPS:
         return Claim(
-            text, ADAPT_PAPER, measured, NOT_ENOUGH, f"{seeds} seeds; a verdict needs {MIN_SEEDS}"
+            text,
+            ADAPT_PAPER,
+            measured,
+            NOT_ENOUGH,
+            f"{seeds} seeds of {steps:.0e} steps; a verdict needs {MIN_SEEDS} seeds of "
+            f"{MIN_STEPS:.0e}",
         )
     ok = all(p["recovered"] >= ADAPT_SHARE * seeds for p in plain["phases"])
     why = (

@@ -16,7 +16,7 @@ from .claims import CLAIM_HEADER, MIN_SEEDS, MIN_STEPS, NOT_ENOUGH, Claim, _ci, 
 
 CHANGING_TRAFFIC = (
     "The journal version says Q-greedyUCB adapts to changes of the environment. On B=12, "
-    "M=5, C=5 the arrival rate goes 0.3, 0.5, 0.4 for 3·10⁶ slots each "
+    "M=5, C=5 the arrival rate goes {schedule} "
     "(`paper/changing_traffic.toml`; each phase's reward has its own α in the delay "
     "term). Every learner runs plain (`adapt=none`), forgetting (`window`: visit counts "
     "capped, Q-greedyUCB's Q-hat relaxing toward Q, certainty's counts discounted) and "
@@ -233,12 +233,26 @@ def _study_blocks(
     if traffic_rows:
         blocks += [
             ("h2", "Changing traffic"),
-            ("p", CHANGING_TRAFFIC),
+            ("p", CHANGING_TRAFFIC.format(schedule=_schedule_text(traffic_rows))),
             ("table", traffic.header(traffic_rows), traffic.cells(traffic_rows)),
             ("p", traffic.verdict(traffic_rows)),
         ]
         blocks += [("img", key, figures[key]) for key in figures if key.startswith("phases_")]
     return blocks
+
+
+def _schedule_text(rows: list[dict[str, Any]]) -> str:
+    """The traffic study's phases as the report says them: their rates and slots, as run
+    (a short reproduction cuts the shipped 3·10⁶ slots a phase in proportion)."""
+    phases = rows[0]["phases"]
+    alphas = ", ".join(f"{p['alpha']:g}" for p in phases)
+    lengths = {int(p["steps"]) for p in phases}
+    each = (
+        f"{lengths.pop():.0e} slots each"
+        if len(lengths) == 1
+        else "phases of " + ", ".join(f"{int(p['steps']):.0e}" for p in phases) + " slots"
+    )
+    return f"{alphas} for {each}"
 
 
 def _figure_blocks(figures: dict[str, Path]) -> list[Block]:

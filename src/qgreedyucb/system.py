@@ -108,6 +108,12 @@ def _check_costs(system: QueueSystem, table: np.ndarray) -> None:
     buffer, mu, lam = system.buffer, system.mean_arrivals, system.lam
     top = float(table[-1]) / min(system.gains)  # Python floats: an overflow is inf
     if not buffer / mu <= MAX_COST:
+        if buffer > mu * MAX_COST and mu >= 1e-6:  # the buffer is what is out of range
+            raise QGreedyUCBError(
+                f"buffer={buffer!r}: the delay cost q/mu reaches {buffer / mu:.3g} at q=B "
+                f"(mu = {mu:.3g} packets per slot); allowed: buffer <= {mu * MAX_COST:.3g} "
+                f"({bound})"
+            )
         if system.arrivals is None:
             raise QGreedyUCBError(
                 f"alpha={system.alpha!r}: the delay cost q/(alpha M) reaches {buffer / mu:.3g} "

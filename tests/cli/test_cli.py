@@ -297,3 +297,49 @@ def test_an_unusable_out_folder_is_one_line_exit_2(
         assert code == 2 and stdout == "", err
         assert says in err and err.count("\n") == 1
     assert not list(Path.cwd().glob("runs")), "nothing written into the current folder"
+
+
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (
+            ["solve", "-B", "99999999999999999999", "-M", "5", "-C", "5", "--alpha", "0.4"],
+            "error: buffer=99999999999999999999: the delay cost q/mu reaches 5e+19",
+        ),
+        (["solve", "-B", "12", "-M", "5", "-C", "5", "--alpha", "5e-324"], "error: alpha=5e-324"),
+        (
+            ["learn", "-B", "12", "-M", "5", "-C", "5", "--alpha-schedule", "0.3:6e11,0.5:6e11"],
+            "error: --alpha-schedule: its phases sum to 1.2e+12 steps; allowed: at most 1e+12",
+        ),
+    ],
+)
+def test_a_refusal_names_the_value_at_fault(
+    capsys: pytest.CaptureFixture[str], argv: list[str], text: str
+) -> None:
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == "" and err.startswith(text), err
+
+
+def test_an_experiment_file_names_the_value_at_fault_whole() -> None:
+    from qgreedyucb.errors import QGreedyUCBError
+    from qgreedyucb.experiments import parse_experiment
+
+    system = {"buffer": 6, "batch": 3, "max_tx": 3, "alpha": 0.4}
+    cases = [
+        (
+            {"buffer": 6, "max_tx": 3, "arrivals": {"0": 0.6, "3": 0.5}},
+            {"name": "qlearning"},
+            "t.toml: system: arrivals={'0': 0.6, '3': 0.5}: probabilities sum to 1.1",
+        ),
+        (
+            system,
+            {"name": "pds", "power_budget": 6},
+            "t.toml: algorithms[0].power_budget: pds has no constrained form",
+        ),
+        (system, {"name": "qgreedyucb", "sigma": -1}, "t.toml: algorithms[0].sigma: must be a"),
+    ]
+    for table, algorithm, text in cases:
+        data = {"system": table, "algorithms": [algorithm], "run": {"steps": 100}}
+        with pytest.raises(QGreedyUCBError) as caught:
+            parse_experiment(data, "t.toml")
+        assert str(caught.value).startswith(text), str(caught.value)

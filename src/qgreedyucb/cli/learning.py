@@ -6,6 +6,7 @@ from typing import Any
 
 import click
 
+from ..errors import QGreedyUCBError
 from ..learn import ALGORITHMS
 from ..learn.adapt import AdaptSettings
 from ..learn.constrained import BudgetSettings
@@ -134,6 +135,11 @@ def _learn_size(
     from ..learn.phases import build_phases, check_steps, schedule_steps
     from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 
+    if steps is None and phases is not None and schedule_steps(phases) > MAX_STEPS:
+        raise QGreedyUCBError(
+            f"--alpha-schedule: its phases sum to {schedule_steps(phases):.3g} steps; "
+            f"allowed: at most {MAX_STEPS:.0e} in all"
+        )
     if steps is None:
         steps = "1e6" if phases is None else str(schedule_steps(phases))
     n_steps = parse_count("steps", steps, MAX_STEPS)

@@ -45,6 +45,7 @@ import hashlib
 import itertools
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,9 +53,9 @@ from typing import Any
 
 from ..errors import QGreedyUCBError
 from ..learn.config import LearnerConfig, known_keys
-from ..learn.constrained import budget_target
+from ..learn.constrained import BUDGET_KEYS, budget_target
 from ..learn.phases import build_phases, has_budgets, parse_schedule, schedule_steps
-from ..learn.registry import ALGORITHMS
+from ..learn.registry import ALGORITHMS, constrained_learners
 from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
 
@@ -265,10 +266,11 @@ def _count(path: str, value: Any, minimum: int, maximum: int) -> int:
 
 def _fail(where: str, key: str, exc: ValueError) -> ExperimentError:
     text = str(exc)
-    head, _, rest = text.partition(": ")
-    # "sigma=-1.0: must be ..." becomes "algorithms[1].sigma: must be ..., got -1.0"
-    if "=" in head and rest:
-        name, _, value = head.partition("=")
+    # "sigma=-1.0: must be ..." becomes "algorithms[1].sigma: must be ..., got -1.0"; a value
+    # with its own ": " (a table, a list, a text) is left whole, not cut inside it
+    simple = re.match(r"^(\w+)=('[^':]*'|\"[^\":]*\"|[^:{}\[\]'\"]*): (.+)$", text, re.DOTALL)
+    if simple:
+        name, value, rest = simple.groups()
         return ExperimentError(f"{where}.{name}: {rest}, got {value}")
     return ExperimentError(f"{where}.{key}: {text}" if key else f"{where}: {text}")
 
@@ -405,6 +407,11 @@ def _learners(algos: Any) -> list[tuple[int, LearnerConfig]]:
         values = {k: v for k, v in table.items() if k != "name"}
         known = known_keys(algo)
         for key in values:
+            if key in BUDGET_KEYS and key not in known:  # as the command line says it
+                raise ExperimentError(
+                    f"{where}.{key}: {algo} has no constrained form; allowed with a budget: "
+                    + ", ".join(constrained_learners())
+                )
             if key not in known:
                 raise ExperimentError(
                     f"{where}.{key}: unknown setting of {algo}; allowed: " + ", ".join(known)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -344,3 +345,19 @@ def test_budget_study_table_and_figures(tmp_path) -> None:
     assert not powerbudget.meets(row)
     with pytest.raises(QGreedyUCBError, match="rules: 'newton'"):
         powerbudget.experiment(10, 1, rules=["newton"])
+
+
+@pytest.mark.parametrize(
+    ("values", "says"),
+    [
+        ({"v": 1e-300}, "v=1e-300: out of range for the multiplier rule"),
+        ({"v": 1e-320}, "allowed: v >= 1e-12"),
+        ({"eta0": 1e300}, "eta0=1e+300"),
+        ({"kp": 1e300, "ki": 1e300}, "kp=1e+300"),
+        ({"multiplier_start": 1.7e308}, "allowed: multiplier_start <= 1e+12"),
+    ],
+)
+def test_multiplier_gains_are_bounded_as_costs_are(values: dict, says: str) -> None:
+    with pytest.raises(QGreedyUCBError, match=re.escape(says)):
+        BudgetSettings(power_budget=6.0, **values)
+    BudgetSettings(power_budget=6.0, v=1e12, eta0=1e12, kp=1e12, multiplier_start=1e12)

@@ -66,6 +66,9 @@ def _check_nonnegative(name: str, value: float) -> None:
         raise QGreedyUCBError(f"{name}={value!r}: must be a finite number >= 0")
 
 
+MAX_GAIN = 1e12  # bound on the multiplier rules' gains and start (as on per-slot costs)
+
+
 @dataclass(frozen=True)
 class BudgetSettings(Settings):
     """A power budget and the rule that learns its multiplier (see the module text).
@@ -110,6 +113,28 @@ class BudgetSettings(Settings):
         check_unit("eta_exponent", self.eta_exponent)
         for name in ("kp", "ki", "kd", "multiplier_start"):
             _check_nonnegative(name, getattr(self, name))
+        # the multiplier prices power in the learner's costs, which are bounded at 1e12 a
+        # slot; gains beyond the bound only print lambda_t with 300 digits, or overflow
+        for name, value in (
+            ("eta0", self.eta0),
+            ("kp", self.kp),
+            ("ki", self.ki),
+            ("kd", self.kd),
+            ("multiplier_start", self.multiplier_start),
+            ("v", self.v),
+            ("1/v", 1.0 / self.v),
+        ):
+            if value > MAX_GAIN:
+                shown = f"v={self.v!r}" if name == "1/v" else f"{name}={value!r}"
+                allowed = (
+                    f"v >= {1 / MAX_GAIN:g}"
+                    if name == "1/v"
+                    else f"{name.split('/')[-1]} <= {MAX_GAIN:g}"
+                )
+                raise QGreedyUCBError(
+                    f"{shown}: out of range for the multiplier rule (lambda prices power in "
+                    f"costs bounded at {MAX_GAIN:g} a slot); allowed: {allowed}"
+                )
         if self.multiplier_rule == "pid" and self.kp == self.ki == self.kd == 0:
             raise QGreedyUCBError("kp=0, ki=0, kd=0: multiplier_rule='pid' needs a gain > 0")
         check_unit("smoothing", self.smoothing, open_low=True)

@@ -79,3 +79,31 @@ def test_bad_parameters_name_parameter_and_rule(change: dict[str, object], text:
         QueueSystem(**params)  # type: ignore[arg-type]
     assert text in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_a_system_too_large_for_memory_is_refused_before_allocating() -> None:
+    """The estimate is refused at once (it was a MemoryError traceback after 12 s at
+    B = 1e8) and bounds what the MDP really takes."""
+    import time
+
+    from qgreedyucb.errors import QGreedyUCBError
+
+    start = time.perf_counter()
+    with pytest.raises(
+        QGreedyUCBError,
+        match=r"buffer=1000000000: this system has "
+        r"1,000,000,001 states x 6 actions, and its MDP needs about 894 GiB",
+    ):
+        QueueSystem(10**9, 5, 5, 0.4).mdp()
+    assert time.perf_counter() - start < 5.0, "refused before any work"
+    system = QueueSystem(2000, 5, 20, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.2,0.8")
+    mdp = system.mdp()
+    held = sum(
+        getattr(mdp, n).nbytes
+        for n in ("valid", "next_state", "next_prob", "next_reward", "delay", "power", "drops")
+    )
+    assert held <= system.mdp_bytes() <= 4 * held
+    with pytest.raises(
+        QGreedyUCBError, match=r"needs about 0\.0213 GiB; allowed: at most 0\.000977 GiB$"
+    ):
+        system.check_fits(limit=2**20)

@@ -10,6 +10,7 @@ what happens there instead of a silent choice.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -100,6 +101,14 @@ def power_table(power: PowerSpec, max_tx: int) -> np.ndarray:
     if max_tx >= 2 and np.any(np.diff(steps) < -1e-12 * scale):
         raise QGreedyUCBError(f"power={table.tolist()}: must be convex on 0..{max_tx}")
     return table
+
+
+def memory_limit() -> int:
+    """Half of this machine's physical memory, in bytes (the most one MDP may take)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")) // 2
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: assume 8 GiB
+        return 4 * 2**30
 
 
 def _check_costs(system: QueueSystem, table: np.ndarray) -> None:
@@ -544,8 +553,30 @@ class QueueSystem:
         3.1; ``mu = alpha M`` in the paper's system): (B+1,)."""
         return np.arange(self.buffer + 1) / self.mean_arrivals
 
+    def mdp_bytes(self) -> int:
+        """About how much memory :meth:`mdp` takes: its (S, A, K) arrays (successors,
+        probabilities, rewards, drops, and the temporaries that build them) and (S, A) ones."""
+        S, A = self.n_states, self.n_actions
+        K = len(self.batch_sizes) * self.n_arrival_states * self.n_channel
+        return S * A * (K * 8 * 7 + 8 * 6)
+
+    def check_fits(self, limit: int | None = None) -> None:
+        """Refuse, before allocating, a system whose MDP does not fit in memory (``limit``:
+        bytes; default half of this machine's memory), with its size in the message."""
+        need = self.mdp_bytes()
+        whose = " (half of this machine's memory)" if limit is None else ""
+        limit = memory_limit() if limit is None else limit
+        if need > limit:
+            raise QGreedyUCBError(
+                f"buffer={self.buffer!r}: this system has {self.n_states:,} states x "
+                f"{self.n_actions} actions, and its MDP needs about {need / 2**30:.3g} GiB; "
+                f"allowed: at most {limit / 2**30:.3g} GiB{whose}"
+            )
+
     def mdp(self) -> TabularMDP:
-        """Build the :class:`TabularMDP` of this system."""
+        """Build the :class:`TabularMDP` of this system (refused first when it does not fit
+        in memory: :meth:`check_fits`)."""
+        self.check_fits()
         G, Z, A = self.n_contexts, self.n_arrival_states, self.n_actions
         S = self.n_states
         q_of, h_of, _ = self.state_parts(np.arange(S))

@@ -301,7 +301,7 @@ def test_experiment_files_cross_budgets(tmp_path) -> None:
     with pytest.raises(QGreedyUCBError, match=r"budget.toml: algorithms\[0\]\.power_budget"):
         parse_experiment(bad, "budget.toml")
     bad = {**data, "algorithms": [{"name": "pds", "power_budget": 3.0}]}
-    with pytest.raises(QGreedyUCBError, match="unknown setting of pds"):
+    with pytest.raises(QGreedyUCBError, match="power_budget: pds has no constrained form"):
         parse_experiment(bad, "budget.toml")
 
     from qgreedyucb.experiments import run_experiment

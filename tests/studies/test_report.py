@@ -16,6 +16,9 @@ from qgreedyucb.experiments import load_results, paired_regret
 from qgreedyucb.studies import interval_text
 from qgreedyucb.studies.paper import PAPER_FILES, build_claims, exact_answers, paper_experiment
 
+# one worker runs this module, so the tiny reproduction (its module fixture) is made once
+pytestmark = pytest.mark.xdist_group("tiny_reproduction")
+
 CLAIMS = [
     "Optimal average reward, B=12, M=5, C=5",
     "Optimal average reward, B=10, M=5, C=4",

@@ -200,6 +200,7 @@ def test_tradeoff_curve_shape_and_lambda_ranges(paper_b6: QueueSystem) -> None:
 @given(system=system_strategy.filter(lambda s: s.buffer <= 8))
 @example(system=QueueSystem(7, 2, 2, 0.96875, 0.0))  # slope 1e7 at the least power
 @example(system=QueueSystem(7, 2, 2, 0.984375, 0.0))  # slope 2.6e8: 2e-9 of power, 0.5 of delay
+@example(system=QueueSystem(8, 2, 2, 0.984375, 0.0))  # powers exact to 2.4e-10 only
 def test_tradeoff_curve_is_the_lower_hull_of_all_threshold_points(system: QueueSystem) -> None:
     mdp = system.mdp()
     vertices = tradeoff_curve(mdp)
@@ -208,15 +209,19 @@ def test_tradeoff_curve_is_the_lower_hull_of_all_threshold_points(system: QueueS
     slopes = np.abs(np.diff(dl) / np.diff(pw)) if len(pw) > 1 else np.zeros(1)
     for p in threshold_policies(mdp):
         if pw[0] - 1e-9 <= p.power <= pw[-1] + 1e-9:
-            # what the rounding of a power (1e-14) is worth along the curve: at alpha = 31/32
-            # the slope near the least power is 1e7, and a corner's own point read back
-            # through np.interp is 1e-8 off
-            rounding = 1e-14 * p.power * float(slopes.max())
+            # what the error of an exact power is worth along the curve: near alpha = 1 the
+            # chain drains slowly and a power is exact to about 1e-10 (relative) only, while
+            # the slope near the least power reaches 5e8 (alpha = 63/64, B = 8: a threshold
+            # point 3e-11 from a corner's power, read through np.interp, is 0.49 off)
+            rounding = 1e-9 * p.power * float(slopes.max())
             assert p.delay >= np.interp(p.power, pw, dl) - 1e-8 - rounding
         else:
             assert p.power >= pw[0] - 1e-9
     for v in vertices:
-        lp = linear_program(mdp, power_budget=v.power)
+        with warnings.catch_warnings(record=True) as caught:  # an LP set aside is exact too
+            warnings.simplefilter("always")
+            lp = linear_program(mdp, power_budget=v.power)
+        assert all("set aside" in str(w.message) for w in caught), [str(w.message) for w in caught]
         # the same rounding allowance: the LP's power equals the corner's to the last bit
         # and its delay still moves by slope x 1e-15
         rounding = 1e-14 * v.power * float(slopes.max())

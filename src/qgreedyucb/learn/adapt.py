@@ -87,6 +87,16 @@ ADAPT_KEYS = tuple(f.name for f in fields(AdaptSettings))
 ADAPT, WINDOW, SHIFT, THRESHOLD, WARMUP = AdaptSettings.index(*ADAPT_KEYS)
 
 
+def check_without_budget(adapt: Any, budget: Any) -> None:
+    """Refuse an adaptation together with a power budget (the constrained forms do not adapt
+    yet): the one check that run plans and learner configurations share."""
+    if adapt is not None and budget is not None:
+        raise QGreedyUCBError(
+            "adapt: a learner under a power budget cannot adapt yet; allowed: "
+            "adapt='none' with power_budget"
+        )
+
+
 def split_adapt(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """A learner's settings and its adapt settings (None when it does not adapt)."""
     adapt = {k: v for k, v in values.items() if k in ADAPT_KEYS}

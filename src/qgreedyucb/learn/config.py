@@ -13,9 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
-from .adapt import ADAPT_KEYS, AdaptSettings, split_adapt
+from .adapt import ADAPT_KEYS, AdaptSettings, check_without_budget, split_adapt
 from .common import Settings
 from .constrained import BUDGET_KEYS, BudgetSettings, split_settings
 from .registry import (
@@ -66,11 +65,7 @@ class LearnerConfig:
         ``mdp``; a budget and an adaptation are not combined; the constrained form accepts the
         settings."""
         self.settings.check_mdp(mdp)
-        if self.adapt is not None and self.budget is not None:
-            raise QGreedyUCBError(
-                "adapt: a learner under a power budget cannot adapt yet; allowed: "
-                "adapt='none' with power_budget"
-            )
+        check_without_budget(self.adapt, self.budget)
         if self.budget is not None:
             form_of(ALGORITHMS[self.algorithm]).check(self.settings)
 

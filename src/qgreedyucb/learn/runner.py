@@ -18,7 +18,7 @@ from ..mdp import TabularMDP
 from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .adapt import STATE_SIZE as ADAPT_STATE_SIZE
-from .adapt import AdaptSettings, adaptive_kernels
+from .adapt import AdaptSettings, adaptive_kernels, check_without_budget
 from .common import Settings
 from .constrained import (
     BUDGET_KEYS,
@@ -373,11 +373,7 @@ def _adaptive(plan: dict[str, Any], adapt: AdaptSettings) -> dict[str, Any]:
     algo, mdp = plan["algo"], plan["mdp"]
     if not isinstance(adapt, AdaptSettings):
         raise QGreedyUCBError(f"adapt: expected AdaptSettings, got {type(adapt).__name__}")
-    if plan.get("budget") is not None:
-        raise QGreedyUCBError(
-            "adapt: a learner under a power budget cannot adapt "
-            "yet; allowed: adapt='none' with power_budget"
-        )
+    check_without_budget(adapt, plan.get("budget"))
     if algo.kernels is None and algo.outcome_counts is None:
         raise QGreedyUCBError(
             f"adapt={adapt.adapt!r}: {algo.name} has no "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import re
 import subprocess
 import sys
 import warnings
@@ -20,6 +21,7 @@ from qgreedyucb import (
     QueueSystem,
     policy_iteration,
 )
+from qgreedyucb.errors import QGreedyUCBError
 
 SYSTEMS = [
     dict(buffer=12, batch=5, max_tx=5, alpha=0.4, lam=1.0),
@@ -249,3 +251,20 @@ def test_info_carries_the_slot_costs_apart() -> None:
     venv.reset(seed=0)
     _, rewards, _, _, info = venv.step(np.zeros(4, dtype=np.int64))
     np.testing.assert_allclose(rewards, -(info["delay"] + lam * info["power"]))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "text"),
+    [
+        ({"alpha": 0.7, "alpha_schedule": "0.3:10"}, "alpha=0.7: has no effect beside"),
+        ({"alpha_schedule": "0.4:5:6,0.4:5:7"}, "alpha_schedule: its phases carry power budgets"),
+    ],
+)
+def test_the_environments_refuse_what_they_would_ignore(kwargs: dict, text: str) -> None:
+    with pytest.raises(QGreedyUCBError, match=re.escape(text)):
+        QueueSchedulingEnv(**kwargs)
+    with pytest.raises(QGreedyUCBError, match=re.escape(text)):
+        QueueSchedulingVectorEnv(2, **kwargs)
+    with pytest.raises(QGreedyUCBError, match=re.escape("alpha=0.4: has no effect beside")):
+        QueueSchedulingEnv(12, 5, 5, 0.4, alpha_schedule="0.3:10")
+    QueueSchedulingEnv(12, 5, 5, alpha_schedule="0.3:10")

@@ -48,6 +48,33 @@ def _nearest_valid(valid: np.ndarray) -> np.ndarray:
     return out
 
 
+def _one_rate(args: tuple[Any, ...], kwargs: dict[str, Any], schedule: Any) -> None:
+    """Refuse an ``alpha`` given beside an ``alpha_schedule``, whose phases set alpha."""
+    given = "alpha" in kwargs or len(args) > QueueSystem.keys().index("alpha")
+    if schedule is not None and given:
+        alpha = kwargs.get("alpha", args[QueueSystem.keys().index("alpha")] if args else None)
+        raise QGreedyUCBError(
+            f"alpha={alpha!r}: has no effect beside alpha_schedule, whose phases set alpha; "
+            "give one of them"
+        )
+
+
+def _phases_of(system: QueueSystem, alpha_schedule: Any) -> tuple[QueueSystem, list[Any]]:
+    """The system at the schedule's first alpha and its phases (budgets refused: the
+    environment's reward weighs power by lam)."""
+    from .learn.phases import build_phases, has_budgets, parse_schedule
+
+    schedule = parse_schedule(alpha_schedule)
+    if has_budgets(schedule):
+        raise QGreedyUCBError(
+            "alpha_schedule: its phases carry power budgets (alpha:steps:budget), which the "
+            "environment has no use for (its reward weighs power by lam); give alpha:steps "
+            "phases, or learn under the budgets with qgreedyucb learn --alpha-schedule"
+        )
+    system = dataclasses.replace(system, alpha=schedule[0][0])
+    return system, build_phases(system, schedule)
+
+
 class _QueueModel:
     """What both environments share: the validated system and its arrays."""
 
@@ -60,21 +87,16 @@ class _QueueModel:
         alpha_schedule: Any = None,
         observation: str = "index",
     ) -> None:
-        from .learn.phases import build_phases, parse_schedule
-
         if observation not in OBSERVATIONS:
             raise QGreedyUCBError(
                 f"observation={observation!r}: allowed: " + ", ".join(repr(m) for m in OBSERVATIONS)
             )
         self.observation = observation
 
+        self._phases: list[Any] | None = None
         if alpha_schedule is not None:
-            schedule = parse_schedule(alpha_schedule)
-            system = dataclasses.replace(system, alpha=schedule[0][0])
-            self._phases: list[Any] | None = build_phases(system, schedule)
+            system, self._phases = _phases_of(system, alpha_schedule)
             self._ends = np.cumsum([p.steps for p in self._phases])
-        else:
-            self._phases = None
         self._phase = 0
         self.system = system
         if invalid_action not in INVALID_ACTION_MODES:
@@ -303,6 +325,7 @@ class QueueSchedulingEnv(_QueueModel, gym.Env[np.int64, np.int64]):
         observation: str = "index",
         **system: Any,
     ) -> None:
+        _one_rate(system_args, system, alpha_schedule)
         self._build(
             QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
             invalid_action,
@@ -390,6 +413,7 @@ class QueueSchedulingVectorEnv(_QueueModel, VectorEnv[np.ndarray, np.ndarray, np
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise QGreedyUCBError(f"num_envs={num_envs!r}: must be an integer >= 1")
         num_envs = int(num_envs)
+        _one_rate(system_args, system, alpha_schedule)
         self._build(
             QueueSystem.from_arguments(system_args, system, DEFAULT_SYSTEM),
             invalid_action,

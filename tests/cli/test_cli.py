@@ -343,3 +343,97 @@ def test_an_experiment_file_names_the_value_at_fault_whole() -> None:
         with pytest.raises(QGreedyUCBError) as caught:
             parse_experiment(data, "t.toml")
         assert str(caught.value).startswith(text), str(caught.value)
+
+
+QUEUE = ["-B", "12", "-M", "5", "-C", "5"]
+BUDGET = [*QUEUE, "--alpha", "0.4", "--power-budget", "6", "--steps", "1e3"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (["learn", *BUDGET, "--multiplier-rule", "pid", "--v", "100"], "v=100.0: has an effect "),
+        (["learn", *BUDGET, "--multiplier-rule", "queue", "--kp", "0.5"], "kp=0.5: has an effect "),
+        (["learn", *BUDGET, "--multiplier-rule", "dual", "--v", "9"], "only with multiplier_rule="),
+        (
+            ["learn", *BUDGET, "--algo", "certainty", "--multiplier-rule", "queue"],
+            "multiplier_rule=",
+        ),
+        (["learn", *BUDGET, "--algo", "certainty", "--kp", "0.5"], "kp=0.5: has no effect under"),
+        (["learn", *BUDGET, "--algo", "certainty", "--tol", "1e-6"], "tol=1e-06: has no effect"),
+        (["learn", *BUDGET, "--lam", "5"], "lam=5.0: has no effect under a power budget"),
+        (
+            ["learn", *QUEUE, "--alpha-schedule", "0.4:1e4:6,0.4:1e4:7", "--power-budget", "6"],
+            "--power-budget=6: has no effect, the --alpha-schedule's phases carry their own",
+        ),
+        (
+            ["learn", *QUEUE, "--alpha", "0.4", "--adapt", "window", "--detector-shift", "0.2"],
+            "detector_shift=0.2: has an effect only with adapt='restart', and adapt is 'window'",
+        ),
+        (
+            ["learn", *QUEUE, "--alpha", "0.4", "--adapt", "restart", "--window", "5"],
+            "window=5: has an effect only with adapt='window'",
+        ),
+        (["learn", *QUEUE, "--alpha", "0.4", "--adapt", "none", "--window", "5"], "window=5: an"),
+        (
+            ["learn", *QUEUE, "--alpha", "0.4", "--algo", "arl", "--pin=off", "--reference=3"],
+            "reference=3: has an effect only with pin='on'",
+        ),
+        (
+            ["learn", *QUEUE, "--alpha", "0.4", "--algo", "certainty", "--moved", "0.2"],
+            "moved=0.2: has an effect only with schedule='moved'",
+        ),
+        (
+            ["learn", *QUEUE, "--alpha", "0.4", "--algo", "certainty", "--delta", "0.2"],
+            "delta=0.2: has an effect only with optimism='pessimistic' or optimism='optimistic'",
+        ),
+        (["solve", *QUEUE, "--alpha", "0.4", "--lam", "5", "--power-budget", "6"], "lam=5.0: has"),
+        (["tradeoff", *QUEUE, "--alpha", "0.4", "--lam", "5"], "lam=5.0: has no effect on the"),
+        (["frontier", "--quick", "--full"], "--quick and --full: give one of them"),
+        (["reproduce", "--quick", "--full"], "--quick and --full: give one of them"),
+        (["budget", "--quick", "--full"], "--quick and --full: give one of them"),
+    ],
+)
+def test_a_setting_that_has_no_effect_is_refused_by_name(
+    capsys: pytest.CaptureFixture[str], argv: list[str], text: str
+) -> None:
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == "", err
+    assert err.startswith("error: ") and text in err and err.count("\n") == 1, err
+
+
+def test_a_setting_at_its_default_is_taken_anywhere(capsys: pytest.CaptureFixture[str]) -> None:
+    code, _, err = run(
+        capsys, "learn", *BUDGET, "--multiplier-rule", "queue", "--kp", "0.05", "--lam", "1"
+    )
+    assert code == 0, err
+
+
+def test_per_phase_budgets_are_reported_per_phase(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["learn", *QUEUE, "--alpha-schedule", "0.4:1e4:6,0.4:1e4:7", "--no-progress"]
+    code, out, _ = run(capsys, *argv, "--json")
+    assert code == 0
+    data = json.loads(out)
+    # no top-level figure of one phase: the targets are per phase, the measures per run and phase
+    assert not {"power_budget", "optimal_delay", "optimal_multiplier", "optimal_gain"} & set(data)
+    assert "power_budget" not in data["budget"] and "optimal_delay" not in data["budget"]
+    assert [p["power_budget"] for p in data["phases"]] == [6.0, 7.0]
+    best = [p["optimal_delay"] for p in data["phases"]]
+    assert best == pytest.approx([1.746969, 1.403151], abs=1e-6)
+    assert "delay" not in data["phases"][0]
+    run_ = data["runs"][0]
+    assert not {"power_budget", "optimal_delay", "delay", "power", "delay_excess"} & set(run_)
+    for phase, E, d in zip(run_["phases"], (6.0, 7.0), best, strict=True):
+        assert phase["power_budget"] == E and phase["optimal_delay"] == pytest.approx(d)
+        assert phase["delay_excess"] == pytest.approx(phase["delay"] / d - 1)
+        assert phase["power_excess"] == pytest.approx(phase["power"] / E - 1)
+    code, out, _ = run(capsys, *argv)
+    assert code == 0
+    lines = out.splitlines()
+    assert "B12-M5-C5-a0.4-0.4-E6-7" in lines[0] and "E=6" not in out
+    assert lines[2].split()[:4] == ["1", "0.4", "6", "1.746969"]
+    assert lines[3].split()[:4] == ["2", "0.4", "7", "1.403151"]
+    second = next(line for line in lines if line.split()[:2] == ["2", "0"]).split()
+    measured = run_["phases"][1]
+    assert float(second[2]) == pytest.approx(measured["delay"], abs=1e-5)
+    assert second[4] == f"{measured['delay_excess']:+.4%}"

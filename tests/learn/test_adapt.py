@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -415,3 +416,58 @@ def test_stored_policy_regret_is_the_phase_wise_one_as_in_the_trace(tmp_path) ->
     assert len(gains) == 2  # the two phases' optima differ, so a wrong reading would show
     np.testing.assert_allclose(stored, trace.policy_regret, rtol=0, atol=1e-12)
     assert runs["policy_regret"].iloc[0] == pytest.approx(trace.policy_regret[-1])
+
+
+def test_phases_that_would_leave_a_given_value_unused_are_refused() -> None:
+    from qgreedyucb.learn.constrained import BudgetSettings
+
+    b6 = QueueSystem(buffer=6, batch=3, max_tx=3, alpha=0.4).mdp()
+    phases = build_phases(B12, parse_schedule("0.4:1000,0.5:1000"))
+    with pytest.raises(
+        QGreedyUCBError, match=re.escape("mdp='B6-M3-C3-a0.4-lam1': the phases are built")
+    ):
+        Run(b6, "qlearning", steps=2000, phases=phases)
+    Run(B12.mdp(), "qlearning", steps=2000, phases=phases)  # an equal system is the same
+    budgets = build_phases(B12, parse_schedule("0.4:1000:6,0.4:1000:7"))
+    with pytest.raises(QGreedyUCBError, match="phases: they carry power budgets"):
+        Run(budgets[0].mdp, "qlearning", steps=2000, phases=budgets)
+    with pytest.raises(QGreedyUCBError, match=r"power_budget=7\.0: has no effect, the phases"):
+        Run(
+            budgets[0].mdp,
+            "qlearning",
+            steps=2000,
+            phases=budgets,
+            budget=BudgetSettings(power_budget=7.0),
+        )
+    with pytest.raises(QGreedyUCBError, match=r"lam=5\.0: has no effect under a power budget"):
+        run_seeds(
+            QueueSystem(buffer=6, batch=3, max_tx=3, alpha=0.4, lam=5).mdp(),
+            "qlearning",
+            steps=1000,
+            seeds=[0],
+            budget=BudgetSettings(power_budget=3.0),
+        )
+
+
+def test_an_experiment_file_takes_per_phase_budgets_from_the_phases() -> None:
+    from qgreedyucb.experiments import parse_experiment
+
+    system = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha_schedule": "0.4:1000:6,0.4:1000:7"}
+    data = {"system": system, "algorithms": [{"name": "qlearning"}], "run": {"steps": 2000}}
+    (spec,) = parse_experiment(data, "t.toml").runs
+    assert spec.settings["power_budget"] == 6.0 and spec.label == "B12-M5-C5-a0.4-0.4-E6-7"
+    cases = [
+        ({"name": "qlearning", "power_budget": 9}, "algorithms[0].power_budget: has no effect"),
+        ({"name": "pds"}, "algorithms[0]: the system's alpha_schedule phases carry power budgets"),
+        (
+            {"name": "qlearning", "v": 5},
+            "algorithms[0].v: has an effect only with multiplier_rule=",
+        ),
+    ]
+    for algorithm, text in cases:
+        with pytest.raises(QGreedyUCBError) as caught:
+            parse_experiment({**data, "algorithms": [algorithm]}, "t.toml")
+        assert text in str(caught.value), str(caught.value)
+    mixed = {**system, "alpha_schedule": ["0.4:1000:6,0.4:1000:7", "0.4:1000,0.5:1000"]}
+    with pytest.raises(QGreedyUCBError, match="either every schedule's phases carry power"):
+        parse_experiment({**data, "system": mixed}, "t.toml")

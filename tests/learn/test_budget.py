@@ -360,4 +360,5 @@ def test_budget_study_table_and_figures(tmp_path) -> None:
 def test_multiplier_gains_are_bounded_as_costs_are(values: dict, says: str) -> None:
     with pytest.raises(QGreedyUCBError, match=re.escape(says)):
         BudgetSettings(power_budget=6.0, **values)
-    BudgetSettings(power_budget=6.0, v=1e12, eta0=1e12, kp=1e12, multiplier_start=1e12)
+    for rule, gains in (("queue", {"v": 1e12}), ("dual", {"eta0": 1e12}), ("pid", {"kp": 1e12})):
+        BudgetSettings(power_budget=6.0, multiplier_rule=rule, multiplier_start=1e12, **gains)

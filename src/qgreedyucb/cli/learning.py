@@ -20,7 +20,14 @@ from .options import (
     settings_options,
     system_options,
 )
-from .render import budget_report, emit_json, learn_json, learn_report, phase_report
+from .render import (
+    budget_report,
+    emit_json,
+    learn_json,
+    learn_report,
+    phase_budget_report,
+    phase_report,
+)
 
 POWER_BUDGET_HELP = (
     "Learn problem P1: least delay with average power <= this budget "
@@ -103,6 +110,8 @@ def learn(
         bar.close()
     if as_json:
         emit_json(learn_json(config, system, n_steps, traces, phases))
+    elif traces[0].budget is not None and traces[0].phases is not None:
+        phase_budget_report(algorithm, system, n_steps, traces, phases)
     elif traces[0].budget is not None:
         budget_report(algorithm, system, n_steps, traces)
     elif traces[0].phases is not None:
@@ -117,7 +126,13 @@ def _learner(algorithm: str, values: dict[str, Any], phases: Any) -> Any:
     from ..learn.config import LearnerConfig
     from ..learn.phases import has_budgets
 
-    if has_budgets(phases) and "power_budget" not in values:
+    if has_budgets(phases):
+        if "power_budget" in values:
+            raise QGreedyUCBError(
+                f"--power-budget={values['power_budget']:g}: has no effect, the "
+                "--alpha-schedule's phases carry their own budgets (alpha:steps:budget); "
+                "drop --power-budget or the phases' budgets"
+            )
         values = {**values, "power_budget": phases[0][2]}
     return LearnerConfig.from_flat(algorithm, values)
 

@@ -151,8 +151,8 @@ def study_options(
     from ..experiments.backends import BACKENDS
 
     options: list[Callable[..., Any]] = [
-        click.option("--quick", "mode", flag_value="quick", default=True, help=quick),
-        click.option("--full", "mode", flag_value="full", help=full),
+        click.option("--quick", is_flag=True, help=quick),
+        click.option("--full", is_flag=True, help=full),
         click.option(
             "--out",
             default=out,
@@ -180,9 +180,17 @@ def study_options(
     ]
 
     def decorate(func: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(func)
+        def wrapper(*, quick: bool, full: bool, **kwargs: Any) -> Any:
+            if quick and full:
+                raise QGreedyUCBError(
+                    "--quick and --full: give one of them (--quick is the default)"
+                )
+            return func(mode="full" if full else "quick", **kwargs)
+
         for option in reversed(options):
-            func = option(func)
-        return func
+            wrapper = option(wrapper)
+        return wrapper
 
     return decorate
 
@@ -226,26 +234,31 @@ def check_figure_path(path: str) -> None:
 
 
 class Progress:
-    """A tqdm bar on stderr over a known number of steps."""
+    """A tqdm bar on stderr over a known number of steps, drawn from the first step on (so
+    that a refusal before any step is the one line it is)."""
 
     def __init__(self, total: int, desc: str, enabled: bool = True) -> None:
-        from tqdm import tqdm
-
-        self.bar = tqdm(
-            total=total,
-            desc=desc,
-            unit="step",
-            unit_scale=True,
-            file=sys.stderr,
-            disable=not enabled,
-            dynamic_ncols=True,
-        )
+        self.total, self.desc, self.enabled = total, desc, enabled
+        self.bar: Any = None
 
     def __call__(self, n: int) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=self.total,
+                desc=self.desc,
+                unit="step",
+                unit_scale=True,
+                file=sys.stderr,
+                disable=not self.enabled,
+                dynamic_ncols=True,
+            )
         self.bar.update(n)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def study_size(steps: str | None, seeds: int | None) -> int | None:

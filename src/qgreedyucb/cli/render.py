@@ -147,6 +147,45 @@ def budget_report(algorithm: str, system: QueueSystem, steps: int, traces: list[
     )
 
 
+def phase_budget_report(
+    algorithm: str, system: QueueSystem, steps: int, traces: list[Any], schedule: Any
+) -> None:
+    """The text of ``learn --alpha-schedule`` under a power budget: each phase's target, then
+    per phase and seed where the run ended it, against that phase's own target."""
+    from ..learn.phases import schedule_label, schedule_text
+
+    first = traces[0]
+    rule = first.budget["multiplier_rule"] if algorithm != "certainty" else "the P1 linear program"
+    E = None if schedule is None or len(schedule[0]) > 2 else first.phases[0]["power_budget"]
+    click.echo(
+        f"{algorithm} on {schedule_label(system, schedule, E)} (schedule "
+        f"{schedule_text(schedule)}): {steps:,} steps x {len(traces)} seeds; lambda by {rule}"
+    )
+    click.echo("phase  alpha  budget E   delay D*(E)  lambda*    (each phase's P1 optimum, LP)")
+    for i, p in enumerate(first.phases):
+        click.echo(
+            f"{i + 1:>5}  {p['alpha']:5g}  {p['power_budget']:8g}  {p['optimal_delay']:12.6f}  "
+            f"{p['optimal_multiplier']:8.6f}" + ("  slack" if p["slack"] else "")
+        )
+    click.echo(
+        "phase  seed     delay     power  delay excess  power excess  lambda_t  recovered after"
+    )
+    for i in range(len(first.phases)):
+        for t in traces:
+            p = t.phases[i]
+            rec = "-" if p["recovered_after"] is None else f"{p['recovered_after']:.3g}"
+            click.echo(
+                f"{i + 1:>5}  {t.seed:>4}  {p['delay']:8.5f}  {p['power']:8.5f}  "
+                f"{p['delay_excess']:+12.4%}  {p['power_excess']:+12.4%}  "
+                f"{p['multiplier']:8.4f}  {rec}"
+            )
+    click.echo(
+        "delay and power since the phase began; excess = average / the phase's optimum "
+        "(its budget) - 1; total coupled regret (against the phase-wise optimum) per seed: "
+        + ", ".join(f"{t.final_coupled_regret:.4g}" for t in traces)
+    )
+
+
 def show_study(result: Any, table: str, as_json: bool) -> None:
     """What a study command prints: its JSON, or its table, its verdict and where it wrote."""
     if as_json:
@@ -159,6 +198,20 @@ def show_study(result: Any, table: str, as_json: bool) -> None:
         f"table: {result.out / result.table}; figures: {result.out / 'figures'} "
         f"({result.seconds:.0f} s)"
     )
+
+
+# what a run measured in a phase (in each run's phases[]; the top level has the targets)
+PHASE_MEASURES = (
+    "recovered_after",
+    "coupled_regret",
+    "delay",
+    "power",
+    "delay_excess",
+    "power_excess",
+    "multiplier",
+    "policy_delay",
+    "policy_power",
+)
 
 
 def learn_json(
@@ -175,8 +228,12 @@ def learn_json(
         "optimal_policy": first.optimal_policy.tolist(),
         "runs": [t.summary() for t in traces],
     }
+    if first.phases is not None:  # each phase's optimum (and target), not one phase's
+        del out["optimal_gain"], out["optimal_policy"]
+        out["phases"] = [{k: p[k] for k in p if k not in PHASE_MEASURES} for p in first.phases]
     if first.budget is not None:
         out["budget"] = first.budget
+    if first.budget is not None and first.phases is None:
         out.update(
             {
                 k: first.budget[k]

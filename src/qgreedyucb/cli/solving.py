@@ -37,6 +37,10 @@ def solve(system: QueueSystem, power_budget: float | None, method: str, as_json:
     from ..solve import solve as solve_mdp
     from ..solve.structure import policy_structure, structure_text
 
+    if power_budget is not None:
+        from ..learn.constrained import check_lam_unused
+
+        check_lam_unused(system.lam)
     mdp = system.mdp()
     sol = solve_mdp(mdp, method=method, power_budget=power_budget)
     method_used = sol.method  # the method that answered (the LP's may be set aside)
@@ -96,16 +100,12 @@ def tradeoff(
     """The optimal delay-power trade-off curve (and the threshold policies' points)."""
     from ..solve import count_threshold_policies, threshold_policies, tradeoff_curve
 
+    _check_curve_options(system)
     if plot_file:
         check_figure_path(plot_file)
     mdp = system.mdp()
     if system.n_contexts > 1:  # a policy per channel and arrival state: no single threshold
-        if points:
-            raise QGreedyUCBError(
-                "--points: threshold policies (nondecreasing in the queue "
-                "length) are listed for a fixed channel and one arrival "
-                "state; drop --points"
-            )
+        _check_curve_options(system, points)
         points = False
     count = count_threshold_policies(mdp) if system.n_contexts == 1 else 0
     if points and count > limit:
@@ -148,3 +148,18 @@ def tradeoff(
         )
     if plot_file:
         click.echo(f"plot written to {plot_file}")
+
+
+def _check_curve_options(system: QueueSystem, points: bool | None = None) -> None:
+    """Refuse what has no effect on the trade-off curve: ``--lam`` (the curve holds the
+    optimum of every lam) and ``--points`` on a general system (no threshold policies)."""
+    if system.lam != 1.0:
+        raise QGreedyUCBError(
+            f"lam={system.lam!r}: has no effect on the trade-off curve, which holds the "
+            "optimum of every lam (each vertex's range of lam is listed); drop --lam"
+        )
+    if points:
+        raise QGreedyUCBError(
+            "--points: threshold policies (nondecreasing in the queue length) are listed for "
+            "a fixed channel and one arrival state; drop --points"
+        )

@@ -54,7 +54,13 @@ from typing import Any
 from ..errors import QGreedyUCBError
 from ..learn.config import LearnerConfig, known_keys
 from ..learn.constrained import BUDGET_KEYS, budget_target
-from ..learn.phases import build_phases, has_budgets, parse_schedule, schedule_steps
+from ..learn.phases import (
+    build_phases,
+    has_budgets,
+    parse_schedule,
+    schedule_label,
+    schedule_steps,
+)
 from ..learn.registry import ALGORITHMS, constrained_learners
 from ..learn.runner import MAX_CHECKPOINTS_PER_DECADE, MAX_SEEDS, MAX_STEPS
 from ..system import QueueSystem
@@ -153,16 +159,10 @@ class RunSpec:
         every phase's alpha, and budget, for traffic in phases:
         ``B12-M5-C5-a0.3-0.5-0.4-lam1``, ``B12-M5-C5-a0.4-0.4-E6-7``)."""
         budget = self.settings.get("power_budget")
-        text = self.queue().label(budget)
         schedule = self.schedule
-        if schedule is not None:
-            first = f"-a{self.queue().label().split('-a', 1)[1].split('-', 1)[0]}-"
-            text = text.replace(first, "-a" + "-".join(f"{p[0]:g}" for p in schedule) + "-", 1)
-            if budget is not None and has_budgets(schedule):
-                text = text.replace(
-                    f"-E{budget:g}", "-E" + "-".join(f"{p[2]:g}" for p in schedule), 1
-                )
-        return text
+        if schedule is None:
+            return self.queue().label(budget)
+        return schedule_label(self.queue(), schedule, budget)
 
     @property
     def group_id(self) -> str:
@@ -286,7 +286,7 @@ def parse_experiment(data: dict[str, Any], source: str = "<experiment>") -> Expe
 def _parse(data: dict[str, Any], source: str) -> Experiment:
     name, description = _head(data, source)
     systems = _systems(data["system"])
-    learners = _learners(data["algorithms"])
+    learners = _learners(data["algorithms"], _phase_budget(systems))
     steps, seeds, seed0, per_decade = _run_table(data["run"], len(systems), len(learners))
     runs: dict[str, RunSpec] = {}
     asked = 0
@@ -299,10 +299,13 @@ def _parse(data: dict[str, Any], source: str) -> Experiment:
             described[SCHEDULE_KEY] = [list(p) for p in schedule]
         for _, config in learners:
             for seed in range(seed0, seed0 + seeds):
+                settings = config.to_flat()
+                if has_budgets(schedule):  # the first phase's: the label and the pairing
+                    settings["power_budget"] = float(schedule[0][2])  # type: ignore[index]
                 spec = RunSpec(
                     system=described,
                     algorithm=config.algorithm,
-                    settings=config.to_flat(),
+                    settings=settings,
                     steps=steps,
                     seed=seed,
                     checkpoints_per_decade=per_decade,
@@ -389,9 +392,23 @@ def _systems(system: Any) -> list[tuple[QueueSystem, list[tuple[Any, ...]] | Non
     return systems
 
 
-def _learners(algos: Any) -> list[tuple[int, LearnerConfig]]:
+def _phase_budget(systems: list[tuple[QueueSystem, Any]]) -> float | None:
+    """With schedules whose phases carry power budgets, the first one (the learners then take
+    theirs from the phases); None without. Schedules with and without budgets are not mixed."""
+    with_budgets = [has_budgets(schedule) for _, schedule in systems]
+    if any(with_budgets) and not all(with_budgets):
+        raise ExperimentError(
+            f"system.{SCHEDULE_KEY}: either every schedule's phases carry power budgets "
+            "(alpha, steps, power_budget) or none does"
+        )
+    return float(systems[0][1][0][2]) if with_budgets[0] else None
+
+
+def _learners(algos: Any, phase_budget: float | None = None) -> list[tuple[int, LearnerConfig]]:
     """The ``[[algorithms]]`` tables checked and crossed: every learner configuration, with
-    the index of its table."""
+    the index of its table. ``phase_budget``: the phases carry power budgets, so a learner
+    takes its budget from them (it must not give ``power_budget``, which would have no
+    effect) and is checked with this one."""
     if not isinstance(algos, list) or not algos or not all(isinstance(a, dict) for a in algos):
         raise ExperimentError("algorithms: must be one or more [[algorithms]] tables")
     out: list[tuple[int, LearnerConfig]] = []
@@ -405,6 +422,18 @@ def _learners(algos: Any) -> list[tuple[int, LearnerConfig]]:
                 f"{where}.name: unknown algorithm {algo!r}; allowed: " + ", ".join(ALGORITHMS)
             )
         values = {k: v for k, v in table.items() if k != "name"}
+        if phase_budget is not None:
+            if "power_budget" in values:
+                raise ExperimentError(
+                    f"{where}.power_budget: has no effect, the system's {SCHEDULE_KEY} phases "
+                    "carry their own budgets; drop it (or the phases' budgets)"
+                )
+            if algo not in constrained_learners():
+                raise ExperimentError(
+                    f"{where}: the system's {SCHEDULE_KEY} phases carry power budgets, and "
+                    f"{algo} has no constrained form; allowed: " + ", ".join(constrained_learners())
+                )
+            values["power_budget"] = phase_budget
         known = known_keys(algo)
         for key in values:
             if key in BUDGET_KEYS and key not in known:  # as the command line says it
@@ -474,13 +503,6 @@ def _check_pairs(
     for i, config in learners:
         try:
             config.check_system(mdp)
-            if has_budgets(schedule) and config.budget is None:
-                raise QGreedyUCBError(
-                    "power_budget: the alpha_schedule's phases have "
-                    "power budgets; the learner needs power_budget "
-                    "(any value: each phase's own is used) and its "
-                    "multiplier settings"
-                )
             if config.budget is None:
                 continue
             checks: list[tuple[Any, Any]] = [(mdp, config.budget.power_budget)]

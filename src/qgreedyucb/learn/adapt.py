@@ -50,6 +50,9 @@ def _check_count(name: str, value: Any) -> None:
         raise QGreedyUCBError(f"{name}={value!r}: must be a whole number >= 1")
 
 
+_RESTART = ("adapt", ("restart",))  # the detector's settings (setting's needs=)
+
+
 @dataclass(frozen=True)
 class AdaptSettings(Settings):
     """How a learner adapts to changing traffic (see the module text). In files and JSON
@@ -61,19 +64,25 @@ class AdaptSettings(Settings):
         choices=ADAPT_RULES,
     )
     window: int = setting(
-        10_000, "adapt='window': the visit-count cap and the forgetting horizon in slots, >= 1"
+        10_000,
+        "adapt='window': the visit-count cap and the forgetting horizon in slots, >= 1",
+        needs=("adapt", ("window",)),
     )
     detector_shift: float = setting(
-        0.1, "adapt='restart': the change of the arrival probability the CUSUM looks for, in (0, 1]"
+        0.1,
+        "adapt='restart': the change of the arrival probability the CUSUM looks for, in (0, 1]",
+        needs=_RESTART,
     )
     detector_threshold: float = setting(
         50.0,
         "adapt='restart': CUSUM alarm threshold, > 0 (larger: fewer false alarms, later alarms)",
+        needs=_RESTART,
     )
     detector_warmup: int = setting(
         10_000,
         "adapt='restart': slots that fix the reference "
         "arrival rate after a start or an alarm, >= 1",
+        needs=_RESTART,
     )
 
     def validate(self) -> None:

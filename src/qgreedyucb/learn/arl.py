@@ -50,9 +50,13 @@ class ARLSettings(EpsilonGreedySettings):
     """Settings of average-payoff RL."""
 
     beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
-    reference: int = setting(0, "state of the pair pinned to Q = 0", state=True)
+    reference: int = setting(
+        0, "state of the pair pinned to Q = 0", state=True, needs=("pin", ("on",))
+    )
     ref_action: int = setting(
-        0, "action of the pair pinned to Q = 0 (valid in the reference state)"
+        0,
+        "action of the pair pinned to Q = 0 (valid in the reference state)",
+        needs=("pin", ("on",)),
     )
     pin: str = setting(
         "on",

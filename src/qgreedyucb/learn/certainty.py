@@ -84,13 +84,18 @@ class CertaintySettings(Settings):
         0.01,
         "schedule='moved': re-plan when an outcome's estimated "
         "probability moved by more than this, in (0, 1]",
+        needs=("schedule", ("moved",)),
     )
     optimism: str = setting(
         "none",
         "plan on the estimate, or on the worst or best law in its L1 confidence ball",
         choices=OPTIMISM_RULES,
     )
-    delta: float = setting(0.05, "confidence of the L1 ball of optimism, in (0, 1)")
+    delta: float = setting(
+        0.05,
+        "confidence of the L1 ball of optimism, in (0, 1)",
+        needs=("optimism", ("pessimistic", "optimistic")),
+    )
     tol: float = setting(1e-9, "span tolerance of value iteration, > 0")
 
     def validate(self) -> None:

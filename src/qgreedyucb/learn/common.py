@@ -166,15 +166,44 @@ def setting(
     choices: tuple[str, ...] | None = None,
     state: bool = False,
     kernel: bool = True,
+    needs: tuple[str, tuple[str, ...]] | None = None,
 ) -> Any:
     """Declare one learner setting: its default, its help text (shown by ``--help``) and,
     for a string setting, its allowed values; ``state=True`` marks a state index (checked
     against the MDP); ``kernel=False`` a setting the kernel does not read from its
-    parameters (such as a policy, turned into arrays by the learner's workspace)."""
+    parameters (such as a policy, turned into arrays by the learner's workspace);
+    ``needs=(other, values)``: the setting has an effect only while the setting ``other``
+    is one of ``values`` (:func:`check_applies` refuses it away from its default
+    otherwise)."""
     return field(
         default=default,
-        metadata={"help": help, "choices": choices, "state": state, "kernel": kernel},
+        metadata={
+            "help": help,
+            "choices": choices,
+            "state": state,
+            "kernel": kernel,
+            "needs": needs,
+        },
     )
+
+
+def check_applies(settings: Any) -> None:
+    """Refuse a setting that has no effect in the combination given: one set away from its
+    default while the setting it ``needs`` has another value (``multiplier_rule='pid'`` with
+    ``v=100``). At its default a setting is taken anywhere, since it then changes nothing
+    either way (and a run's stored settings name every field)."""
+    for f in fields(settings):
+        need = f.metadata.get("needs")
+        if need is None:
+            continue
+        other, values = need
+        value, current = getattr(settings, f.name), getattr(settings, other)
+        if current not in values and value != f.default:
+            wanted = " or ".join(f"{other}={v!r}" for v in values)
+            raise QGreedyUCBError(
+                f"{f.name}={value!r}: has an effect only with {wanted}, and {other} is "
+                f"{current!r}; drop {f.name} or set {other}"
+            )
 
 
 def _normalise(settings: Any, f: Any, only: str) -> None:
@@ -213,6 +242,7 @@ class Settings:
             elif f.metadata.get("state"):
                 check_index(f.name, getattr(self, f.name))
         self.validate()
+        check_applies(self)
         for f in fields(self):
             _normalise(self, f, "float")  # after: a refusal names the value as given
 

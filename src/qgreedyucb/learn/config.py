@@ -37,6 +37,13 @@ class LearnerConfig:
     budget: BudgetSettings | None = None
     adapt: AdaptSettings | None = None
 
+    def __post_init__(self) -> None:
+        """The parts together: a budget and an adaptation are not combined; the constrained
+        form accepts the settings and reads every one given (:meth:`.Form.check`)."""
+        check_without_budget(self.adapt, self.budget)
+        if self.budget is not None:
+            form_of(ALGORITHMS[self.algorithm]).check(self.settings, self.budget)
+
     @classmethod
     def from_flat(cls, algorithm: str, values: Mapping[str, Any]) -> LearnerConfig:
         """Split and check a flat mapping of settings (an unknown key, a bad value, a
@@ -61,13 +68,8 @@ class LearnerConfig:
         return out
 
     def check_system(self, mdp: TabularMDP) -> None:
-        """Checks that need the system or the parts together: state settings name a state of
-        ``mdp``; a budget and an adaptation are not combined; the constrained form accepts the
-        settings."""
+        """Checks that need the system: state settings name a state of ``mdp``."""
         self.settings.check_mdp(mdp)
-        check_without_budget(self.adapt, self.budget)
-        if self.budget is not None:
-            form_of(ALGORITHMS[self.algorithm]).check(self.settings)
 
     def label(self) -> str:
         """``algorithm`` or, with settings other than the defaults, e.g.

@@ -67,6 +67,8 @@ def _check_nonnegative(name: str, value: float) -> None:
 
 
 MAX_GAIN = 1e12  # bound on the multiplier rules' gains and start (as on per-slot costs)
+_DUAL = ("multiplier_rule", ("dual",))  # the settings each rule reads (setting's needs=)
+_PID = ("multiplier_rule", ("pid",))
 
 
 @dataclass(frozen=True)
@@ -92,15 +94,19 @@ class BudgetSettings(Settings):
         choices=RULES,
     )
     v: float = setting(
-        1e4, "queue: lambda = Z / V, V > 0 (larger: smoother lambda, slower to meet the budget)"
+        1e4,
+        "queue: lambda = Z / V, V > 0 (larger: smoother lambda, slower to meet the budget)",
+        needs=("multiplier_rule", ("queue",)),
     )
-    eta0: float = setting(0.1, "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0")
-    eta_exponent: float = setting(0.6, "dual: exponent of the step, in [0, 1] (0: a constant step)")
-    kp: float = setting(0.05, "pid: proportional gain, >= 0")
-    ki: float = setting(1e-5, "pid: integral gain, >= 0")
-    kd: float = setting(0.0, "pid: derivative gain, >= 0")
+    eta0: float = setting(0.1, "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0", needs=_DUAL)
+    eta_exponent: float = setting(
+        0.6, "dual: exponent of the step, in [0, 1] (0: a constant step)", needs=_DUAL
+    )
+    kp: float = setting(0.05, "pid: proportional gain, >= 0", needs=_PID)
+    ki: float = setting(1e-5, "pid: integral gain, >= 0", needs=_PID)
+    kd: float = setting(0.0, "pid: derivative gain, >= 0", needs=_PID)
     smoothing: float = setting(
-        1e-3, "pid: weight of the newest slot in the running power, in (0, 1]"
+        1e-3, "pid: weight of the newest slot in the running power, in (0, 1]", needs=_PID
     )
     multiplier_start: float = setting(
         0.0, "lambda at the start, >= 0 (the held value of multiplier_rule='fixed')"
@@ -141,6 +147,12 @@ class BudgetSettings(Settings):
 
 
 BUDGET_KEYS = tuple(f.name for f in fields(BudgetSettings))
+
+
+def _default_of(cls: type, name: str) -> Any:
+    return next(f.default for f in fields(cls) if f.name == name)
+
+
 # where each budget setting sits in the kernel parameters (after the learner's own): P_ names
 # the parameter of the setting of the same name
 (
@@ -206,12 +218,24 @@ class Target:
         }
 
 
+def check_lam_unused(lam: float) -> None:
+    """Refuse a power weight ``lam`` away from its default under a power budget, where it has
+    no effect: P1 weighs power by the multiplier of the budget (learned, or lambda* exactly)."""
+    if lam != 1.0:
+        raise QGreedyUCBError(
+            f"lam={lam!r}: has no effect under a power budget, where power is weighed by the "
+            "budget's multiplier (learned by the run, lambda* in its scores); drop lam"
+        )
+
+
 def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
     """Solve P1 for ``mdp`` and ``power_budget`` (the LP); refuses an infeasible budget with
-    the error ``solve --power-budget`` gives (it names the least power)."""
+    the error ``solve --power-budget`` gives (it names the least power), and a system whose
+    ``lam`` is not the default (:func:`check_lam_unused`)."""
     from ..solve import evaluate, linear_program
     from ..solve.lp import least_power
 
+    check_lam_unused(mdp.lam)
     sol = linear_program(mdp, power_budget=power_budget)
     lam = float(sol.multiplier or 0.0)
     fastest = evaluate(mdp.with_weights(0.0), linear_program(mdp.with_weights(0.0)).policy)
@@ -425,9 +449,24 @@ class Form:
     act: Any
     update: Any
     randomised = False
+    # what the form does not read: budget settings (all but power_budget) and learner ones
+    unused_budget: tuple[str, ...] = ()
+    unused: tuple[str, ...] = ()
+    reads: str = ""  # what it does instead, for the refusal
 
-    def check(self, settings: Settings) -> None:
-        """Refuse learner settings the form cannot honour."""
+    def check(self, settings: Settings, budget: BudgetSettings | None = None) -> None:
+        """Refuse learner settings the form cannot honour, and settings away from their
+        default that it does not read (they would have no effect)."""
+        given = [(n, settings) for n in self.unused]
+        if budget is not None:
+            given += [(n, budget) for n in self.unused_budget]
+        for name, owner in given:
+            value = getattr(owner, name)
+            if value != _default_of(type(owner), name):
+                raise QGreedyUCBError(
+                    f"{name}={value!r}: has no effect under a power budget, where the "
+                    f"learner {self.reads}; drop {name}"
+                )
 
     def params(self, params: np.ndarray, budget: BudgetSettings) -> np.ndarray:
         """The kernel parameters: the learner's, then the budget's."""
@@ -668,7 +707,12 @@ class LinearProgramForm(Form):
 
         self.act, self.update = _lp_act, update
 
-    def check(self, settings: Settings) -> None:
+    unused_budget = tuple(k for k in BUDGET_KEYS if k != "power_budget")
+    unused = ("tol",)
+    reads = "solves the P1 linear program of its estimate (no multiplier rule, no value iteration)"
+
+    def check(self, settings: Settings, budget: BudgetSettings | None = None) -> None:
+        super().check(settings, budget)
         for name, plain in (("schedule", "doubling"), ("optimism", "none")):
             value = getattr(settings, name)
             if value != plain:

@@ -162,6 +162,23 @@ def build_phases(system: QueueSystem, schedule: list[tuple[Any, ...]]) -> list[P
     return out
 
 
+def schedule_label(
+    system: QueueSystem, schedule: list[tuple[Any, ...]], power_budget: float | None = None
+) -> str:
+    """The system's label with every phase's alpha, and under budgets that change by phase
+    every phase's budget: ``B12-M5-C5-a0.3-0.5-0.4-lam1``, ``B12-M5-C5-a0.4-0.4-E6-7``."""
+    if has_budgets(schedule):
+        power_budget = schedule[0][2]
+    text = system.label(power_budget)
+    first = f"-a{system.label().split('-a', 1)[1].split('-', 1)[0]}-"
+    text = text.replace(first, "-a" + "-".join(f"{p[0]:g}" for p in schedule) + "-", 1)
+    if has_budgets(schedule):
+        text = text.replace(
+            f"-E{power_budget:g}", "-E" + "-".join(f"{p[2]:g}" for p in schedule), 1
+        )
+    return text
+
+
 def schedule_steps(schedule: list[tuple[Any, ...]]) -> int:
     """The slots of all the phases."""
     return sum(int(p[1]) for p in schedule)

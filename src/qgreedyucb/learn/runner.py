@@ -101,7 +101,9 @@ class Trace:
             each checkpoint's phase (regret and coupled regret are then against the
             phase-wise optimum).
         budget: with a power budget (problem P1), the budget's settings and the exact
-            target (:meth:`.constrained.Target.to_dict`), else None; then also, at each
+            target (:meth:`.constrained.Target.to_dict`), else None (in phases: the
+            multiplier rule's settings only, and each phase's summary has its budget, its
+            target and where the run ended the phase); then also, at each
             checkpoint: ``delay`` and ``power`` the running averages, ``multiplier`` the
             learner's lambda_t, ``policy_delay`` and ``policy_power`` the exact long-run
             delay and power of the policy it follows (rewards, regrets and gains are then
@@ -210,6 +212,7 @@ class Trace:
             out["phases"] = self.phases
         if self.budget is not None:
             out["budget"] = self.budget
+        if self.budget is not None and self.phases is None:  # in phases: per phase only
             out.update(
                 {
                     k: self.budget[k]
@@ -310,7 +313,7 @@ def _constrained(
         raise QGreedyUCBError(f"budget: expected BudgetSettings, got {type(budget).__name__}")
     algo, phases = plan["algo"], plan["phases"]
     form = form_of(algo)
-    form.check(plan["settings"])
+    form.check(plan["settings"], budget)
     out: dict[str, Any] = {"form": form}
     if phases is not None:  # each phase its own budget (or the run's) and P1
         targets = []
@@ -409,6 +412,29 @@ def _adaptive(plan: dict[str, Any], adapt: AdaptSettings) -> dict[str, Any]:
     }
 
 
+def _check_phases(mdp: TabularMDP, phases: list[Phase], budget: BudgetSettings | None) -> None:
+    """Refuse phases that would make a given value have no effect: an ``mdp`` other than the
+    first phase's system, phases with budgets but no ``budget`` (their budgets would be
+    dropped), or a ``budget`` whose power_budget is not the first phase's own."""
+    if mdp is not phases[0].mdp and mdp_key(mdp) != mdp_key(phases[0].mdp):
+        raise QGreedyUCBError(
+            f"mdp={mdp.name!r}: the phases are built for another system (the first is "
+            f"{phases[0].mdp.name!r}); give the first phase's system, phases[0].mdp"
+        )
+    staged = [p.power_budget for p in phases]
+    if staged[0] is not None and budget is None:
+        raise QGreedyUCBError(
+            "phases: they carry power budgets, which only a learner under a budget reads; "
+            f"give budget=BudgetSettings(power_budget={staged[0]:g}, ...) or phases "
+            "without budgets"
+        )
+    if staged[0] is not None and budget is not None and budget.power_budget != staged[0]:
+        raise QGreedyUCBError(
+            f"power_budget={budget.power_budget!r}: has no effect, the phases carry their "
+            f"own budgets; give the first phase's, power_budget={staged[0]:g}"
+        )
+
+
 def plan_run(
     mdp: TabularMDP,
     algorithm: str,
@@ -428,6 +454,7 @@ def plan_run(
     algo, settings, steps = _checked_learner(algorithm, settings, steps)
     phases = list(phases) if phases else None
     if phases is not None:
+        _check_phases(mdp, phases, budget)
         mdp = phases[0].mdp
         check_steps(steps, [(p.alpha, p.steps) for p in phases])
     settings.check_mdp(mdp)
@@ -826,12 +853,10 @@ class Run:
             if self.form.randomised:
                 gains[i] = -(pd_[i] + lam[i] * pp_[i])
         first = targets[0]
+        rule = {k: v for k, v in self.budget.as_dict().items() if k != "power_budget"}
         extra = {
-            "budget": {
-                **self.budget.as_dict(),
-                **first.to_dict(),
-                "power_budget": first.power_budget,
-            },
+            # in phases each phase has its own target, in the phases' summaries only
+            "budget": rule if staged else {**rule, **first.to_dict()},
             "delay": delay,
             "power": (power - p0) / span,
             "multiplier": np.asarray(self.records["multiplier"], dtype=float),
@@ -858,6 +883,8 @@ class Run:
                         "delay_excess": float(extra["delay"][j] / tg.delay - 1.0),
                         "power_excess": float(extra["power"][j] / tg.power_budget - 1.0),
                         "multiplier": float(extra["multiplier"][j]),
+                        "policy_delay": float(extra["policy_delay"][j]),
+                        "policy_power": float(extra["policy_power"][j]),
                     }
                 )
 
@@ -1086,7 +1113,7 @@ def run_seeds(
     check_workers(workers)
     target = None
     if budget is not None:
-        form_of(algo).check(settings)
+        form_of(algo).check(settings, budget)
         target = budget_target(mdp, budget.power_budget)
     sol = policy_iteration(mdp if target is None else target.lagrangian)
     optimal = (sol.gain, sol.greedy)
@@ -1098,6 +1125,8 @@ def run_seeds(
                 (s.gain, s.greedy) for s in (policy_iteration(p.mdp) for p in phases)
             ]
     plan_run(mdp, algorithm, settings, steps=steps, optimal=optimal, **extra)  # refuse bad input
+    if progress is not None:
+        progress(0)  # the input is good: a bar may show from here
     tasks = [
         (mdp, algorithm, settings, steps, int(s), checkpoints_per_decade, optimal, extra)
         for s in seeds

@@ -319,7 +319,7 @@ def test_arl_reward_rate_rules_three_steps_by_hand() -> None:
     assert Q[0, 1] == pytest.approx(q01, rel=1e-14) and sc[0] == pytest.approx(rho, rel=1e-14)
     assert sc[1] == 2  # two greedy steps counted
 
-    Q, _, sc = replay("arl", pin="off", **pinned)  # every step, and Q(1, 0) learns too
+    Q, _, sc = replay("arl", pin="off", beta=beta)  # every step, and Q(1, 0) learns too
     rho = 0.0
     td = -1.0
     q01, rho = g(1) * td, rho + beta * td

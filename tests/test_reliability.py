@@ -371,10 +371,9 @@ def test_large_tradeoff_needs_no_enumeration(capsys: pytest.CaptureFixture[str])
 
 
 def test_an_unreachable_ray_address_is_one_line_at_once(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], ray_never_started: None
 ) -> None:
     pytest.importorskip("ray")
-    start = time.perf_counter()
     code, _, err = run_cli(
         capsys,
         "run",
@@ -388,7 +387,64 @@ def test_an_unreachable_ray_address_is_one_line_at_once(
         "--no-progress",
     )
     assert code == 2 and "address='127.0.0.1:1': no Ray cluster answers there" in err
-    assert time.perf_counter() - start < 15
+    assert err.count("\n") == 1
+
+
+@pytest.fixture
+def ray_never_started(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fails the test if ray.init is called: a bad address is refused before Ray is asked."""
+    ray = pytest.importorskip("ray")
+
+    def init(*args: object, **kwargs: object) -> None:
+        raise AssertionError("ray.init was called")
+
+    monkeypatch.setattr(ray, "init", init)
+
+
+@pytest.mark.parametrize("server", ["http", "silent"])
+def test_an_address_that_answers_but_is_not_ray_is_one_line(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    ray_never_started: None,
+    server: str,
+) -> None:
+    import http.server
+    import socket
+    import threading
+
+    from qgreedyucb.experiments import backends
+
+    monkeypatch.setattr(backends, "RAY_CONNECT_TIMEOUT", 0.5)
+    if server == "http":  # an HTTP/1 server: it answers the preface with an error page
+        class Quiet(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args: object) -> None:  # the server's log is not ours
+                pass
+
+        httpd = http.server.HTTPServer(("127.0.0.1", 0), Quiet)
+        threading.Thread(target=httpd.serve_forever, daemon=True).start()
+        port, stop = httpd.server_address[1], httpd.shutdown
+    else:  # accepts and never says a word
+        listener = socket.create_server(("127.0.0.1", 0))
+        port, stop = listener.getsockname()[1], listener.close
+    try:
+        code, out, err = run_cli(
+            capsys,
+            "run",
+            toml(tmp_path, SMALL.format(steps=1000)),
+            "--out",
+            str(tmp_path / "r"),
+            "--backend",
+            "ray",
+            "--address",
+            f"127.0.0.1:{port}",
+            "--no-progress",
+        )
+    finally:
+        stop()
+    assert code == 2 and out == ""
+    assert f"address='127.0.0.1:{port}': something answers there, but not a Ray cluster" in err
+    assert err.count("\n") == 1
 
 
 def test_the_printed_least_power_is_accepted(capsys: pytest.CaptureFixture[str]) -> None:

@@ -191,9 +191,8 @@ RAY_CONNECT_TIMEOUT = 10.0  # seconds to wait for a cluster's address to answer
 
 
 def _check_reachable(address: str) -> None:
-    """Refuse, within :data:`RAY_CONNECT_TIMEOUT`, an address where nothing listens (Ray
-    itself would retry for minutes)."""
-    import socket
+    """Refuse, within :data:`RAY_CONNECT_TIMEOUT`, an address where nothing listens or where
+    what answers is not a Ray cluster (Ray itself would retry for minutes, or for ever)."""
 
     hostport = address.split("://", 1)[-1]
     host, sep, port = hostport.rpartition(":")
@@ -202,12 +201,45 @@ def _check_reachable(address: str) -> None:
             f"address={address!r}: must be HOST:PORT (or ray://HOST:PORT, or 'auto')"
         )
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT).close()
+        speaks = _speaks_grpc(host.strip("[]"), int(port), RAY_CONNECT_TIMEOUT)
     except OSError as exc:
         raise QGreedyUCBError(
             f"address={address!r}: no Ray cluster answers there within "
             f"{RAY_CONNECT_TIMEOUT:g} s ({exc.strerror or exc})"
         ) from None
+    if not speaks:
+        raise QGreedyUCBError(
+            f"address={address!r}: something answers there, but not a Ray cluster (it does "
+            "not speak gRPC, the protocol of Ray's head node and client server); give the "
+            "head's GCS address (ray start --head prints it) or ray://HOST:10001"
+        )
+
+
+# HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113, 3.4)
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _speaks_grpc(host: str, port: int, timeout: float) -> bool:
+    """Whether the server at ``host:port`` answers HTTP/2's preface with its own SETTINGS
+    frame, as every gRPC server (Ray's GCS and its client server) must, within ``timeout``:
+    an HTTP/1 server, a database or a silent socket does not. Ray itself would retry such an
+    address for ever, printing its log."""
+    import socket
+    import time
+
+    head = b""
+    with socket.create_connection((host, port), timeout=timeout) as sock:
+        sock.sendall(_HTTP2_PREFACE)
+        deadline = time.monotonic() + timeout
+        while len(head) < 9 and time.monotonic() < deadline:
+            try:
+                chunk = sock.recv(9 - len(head))
+            except OSError:  # a timeout or a reset: not a gRPC server
+                break
+            if not chunk:
+                break
+            head += chunk
+    return len(head) == 9 and head[3] == 0x04  # a frame header whose type is SETTINGS
 
 
 def make_backend(

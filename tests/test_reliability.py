@@ -417,6 +417,7 @@ def test_an_address_that_answers_but_is_not_ray_is_one_line(
 
     monkeypatch.setattr(backends, "RAY_CONNECT_TIMEOUT", 0.5)
     if server == "http":  # an HTTP/1 server: it answers the preface with an error page
+
         class Quiet(http.server.BaseHTTPRequestHandler):
             def log_message(self, *args: object) -> None:  # the server's log is not ours
                 pass

@@ -63,6 +63,7 @@ class Exogenous:
 
     @property
     def n_post(self) -> int:
+        """The number of post-decision states."""
         return int(self.post.max()) + 1
 
     @property
@@ -72,6 +73,7 @@ class Exogenous:
 
     @property
     def n_contexts(self) -> int:
+        """The number of contexts (channel and arrival states) the outcome's law depends on."""
         return int(self.laws.shape[0])
 
     def contexts(self, n_states: int) -> np.ndarray:
@@ -410,10 +412,12 @@ class TabularMDP:
 
     @property
     def n_states(self) -> int:
+        """S, the number of states."""
         return int(self.valid.shape[0])
 
     @property
     def n_actions(self) -> int:
+        """A, the number of actions (some invalid in some states)."""
         return int(self.valid.shape[1])
 
     @property

@@ -472,10 +472,12 @@ class QueueSystem:
 
     @property
     def n_states(self) -> int:
+        """S = (B + 1) x the channel and arrival states."""
         return (self.buffer + 1) * self.n_contexts
 
     @property
     def n_actions(self) -> int:
+        """A = C + 1 (sending 0..C packets)."""
         return self.max_tx + 1
 
     def state_index(self, queue: Any, channel: Any = 0, arrival_state: Any = 0) -> Any:

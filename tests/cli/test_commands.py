@@ -185,3 +185,29 @@ def test_plot_out_writes_only_into_a_folder_of_its_own(
     assert main(["plot", str(results), "--out", str(mine), "--force"]) == 0
     assert (mine / name).read_bytes() != b"the user's own picture"
     capsys.readouterr()  # (a folder plot made is its own to draw into again: test_plot)
+
+
+def test_tour_answers_each_step_against_the_optimum(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "tour"
+    argv = ["tour", "--out", str(out), "--steps", "2e4", "--seeds", "1"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    text = captured.out
+    assert "gain -7.645276" in text and "0,1,2,2,2,2,3,3,3,3,4,4,5" in text
+    assert "D*(E) = 1.7470, lambda* = 0.5171" in text and "reproduce --quick" in text
+    assert [line[:5] for line in captured.err.splitlines()] == ["[1/4]", "[2/4]", "[3/4]", "[4/4]"]
+    assert main([*argv, "--json", "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and captured.out.count("\n") == 1
+    data = json.loads(captured.out)
+    assert data["exact"]["gain"] == pytest.approx(-7.645276, abs=1e-6)
+    assert data["curve"]["vertices"] == 20 and (out / "tradeoff.png").stat().st_size > 0
+    assert data["learned"]["optimal_gain"] == pytest.approx(data["exact"]["gain"])
+    assert data["budget"]["optimal_delay"] == pytest.approx(1.746969, abs=1e-6)
+    assert json.loads((out / "tour.json").read_text())["exact"] == data["exact"]
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    assert main(["tour", "--out", str(tmp_path / "mine"), "--steps", "1e3"]) == 2
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "mine"

@@ -19,6 +19,7 @@ from ..errors import QGreedyUCBError
 # shows (kept here so that the group's help imports no command; a test checks that each line
 # is its command's own get_short_help_str(limit=60)). A new command: docs/architecture.md.
 COMMANDS: dict[str, tuple[str, str, str]] = {
+    "tour": ("tour", "tour", "The first minute: the paper's system solved, drawn and..."),
     "solve": ("solving", "solve", "The exact optimal scheduler (problem P2, or P1 with..."),
     "tradeoff": ("solving", "tradeoff", "The optimal delay-power trade-off curve (and the..."),
     "learn": ("learning", "learn", "Run a learner over several seeds and compare it with the..."),

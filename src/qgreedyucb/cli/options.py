@@ -45,6 +45,7 @@ _TYPES: dict[str, Any] = {"int": WHOLE, "float": float, "str": str}
 
 
 def parse_power(text: str | None) -> list[float] | None:
+    """The ``--power`` text (costs of sending 0..C packets, comma-separated) as numbers, or None."""
     if text is None:
         return None
     try:
@@ -196,6 +197,7 @@ def study_options(
 
 
 def json_option(func: Callable[..., Any]) -> Callable[..., Any]:
+    """The ``--json`` flag: print one JSON object on stdout."""
     return click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")(
         func
     )
@@ -214,6 +216,7 @@ def parse_count(name: str, text: str, maximum: int) -> int:
 
 
 def check_range(name: str, value: int, low: int, high: int) -> int:
+    """``value`` if it lies in low..high, else a one-line error naming it."""
     if not low <= value <= high:
         raise QGreedyUCBError(f"{name}={value!r}: must be an integer from {low} to {high}")
     return value
@@ -257,6 +260,7 @@ class Progress:
         self.bar.update(n)
 
     def close(self) -> None:
+        """Close the bar, if one was drawn."""
         if self.bar is not None:
             self.bar.close()
 

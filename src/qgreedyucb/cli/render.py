@@ -77,6 +77,7 @@ def summary_table(summary: Any) -> str:
 
 
 def interval(mean: float, low: float, high: float) -> str:
+    """A mean with its interval, ``mean [low, high]`` (the mean alone when there is no interval)."""
     if not (math.isfinite(low) and math.isfinite(high)) or low == high:
         return f"{mean:9.4f}"
     return f"{mean:9.4f} [{low:.4f}, {high:.4f}]"

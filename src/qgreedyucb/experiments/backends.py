@@ -249,6 +249,8 @@ def make_backend(
     address: str | None = None,
     temp_dir: str | None = None,
 ) -> LocalBackend | RayBackend:
+    """The backend of that name: ``local`` (a process pool) or ``ray`` (a local cluster, or the one
+    at ``address``)."""
     if name == "local":
         if address is not None:
             raise QGreedyUCBError("address: only the ray backend joins a cluster")

@@ -28,6 +28,7 @@ class ExperimentReport:
     corrupt: list[Problem] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
+        """What the command prints under ``--json``: the folder, the counts, the corrupt runs."""
         return {
             "out": str(self.out),
             "computed": len(self.computed),

@@ -103,6 +103,7 @@ class RunSpec:
         object.__setattr__(self, "id", _digest(self.content()))
 
     def content(self) -> dict[str, Any]:
+        """Everything that defines the run, as hashed into its id."""
         return {
             "system": self.system,
             "algorithm": self.algorithm,
@@ -186,10 +187,12 @@ class RunSpec:
         return _digest(content)
 
     def to_json(self) -> dict[str, Any]:
+        """The spec as ``spec.json`` holds it: its id, its name and its content."""
         return {"id": self.id, "name": self.name, **self.content()}
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> RunSpec:
+        """The spec that ``spec.json`` holds (its id is checked against its content)."""
         spec = cls(
             system=data["system"],
             algorithm=data["algorithm"],
@@ -215,6 +218,7 @@ class Experiment:
 
     @property
     def systems(self) -> list[dict[str, Any]]:
+        """The distinct systems of the experiment's runs, in order of first appearance."""
         seen: dict[str, dict[str, Any]] = {}
         for r in self.runs:
             seen.setdefault(json.dumps(r.system, sort_keys=True), r.system)

@@ -129,6 +129,7 @@ class ResultStore:
         self.runs_dir = self.root / "runs"
 
     def path(self, run_id: str) -> Path:
+        """The folder of run ``run_id``."""
         return self.runs_dir / run_id
 
     # --- writing -------------------------------------------------------------------------
@@ -263,6 +264,7 @@ class ResultStore:
         return None
 
     def complete(self, spec: RunSpec) -> bool:
+        """Whether the run is stored whole and intact."""
         return self.check(spec.id) is None
 
     def scan(self, repair: bool = False) -> tuple[list[str], list[Problem]]:
@@ -318,12 +320,15 @@ class ResultStore:
             self._set_aside(self.path(run_id))
 
     def summary(self, run_id: str) -> dict[str, Any]:
+        """A stored run's ``summary.json``."""
         return dict(json.loads((self.path(run_id) / "summary.json").read_text()))
 
     def spec(self, run_id: str) -> RunSpec:
+        """A stored run's spec."""
         return RunSpec.from_json(json.loads((self.path(run_id) / "spec.json").read_text()))
 
     def trace_table(self, run_id: str) -> Any:
+        """A stored run's checkpoints (``trace.parquet``) as a pyarrow Table."""
         import pyarrow.parquet as pq
 
         return pq.read_table(self.path(run_id) / "trace.parquet")
@@ -346,6 +351,7 @@ def _alive(pid: int) -> bool:
 
 
 def new_manifest(kind: str) -> dict[str, Any]:
+    """A new folder's manifest: who made it, what kind of folder it is, and the versions."""
     return {"created_by": MARK, "kind": kind, "versions": versions(), "experiments": {}}
 
 

@@ -60,6 +60,7 @@ class Features(gym.ObservationWrapper):
         return obs, self.reward_scale * float(reward), terminated, truncated, info
 
     def action_masks(self) -> np.ndarray:
+        """The valid actions of the current state (sb3-contrib's MaskablePPO reads them)."""
         return self.env.unwrapped.action_masks()  # type: ignore[attr-defined]
 
 

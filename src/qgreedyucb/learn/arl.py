@@ -99,6 +99,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     def update(
         s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
     ):
+        """One slot of average-payoff RL: the TD update and the reward rate by the chosen rule."""
         counts[ix(s), ix(a)] += 1
         rule = params[RHO_RULE]
         # before the update

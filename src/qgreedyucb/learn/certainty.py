@@ -209,6 +209,7 @@ def plan(valid, n_valid, params, work):
 def update(
     s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
 ):
+    """Count the outcome seen; re-plan on the estimate when the schedule says so."""
     counts[ix(s), ix(a)] += 1
     seen, planned, stats = work[SEEN], work[PLANNED], work[STATS]
     base = work[OFFSET][ix(s)]

@@ -247,7 +247,8 @@ class Settings:
             _normalise(self, f, "float")  # after: a refusal names the value as given
 
     def validate(self) -> None:  # overridden
-        pass
+        """Refuse bad values, each with a message naming the setting, its value and what is
+        allowed."""
 
     @classmethod
     def index(cls, *names: str) -> tuple[int, ...]:
@@ -272,6 +273,7 @@ class Settings:
         return np.array(out, dtype=np.float64)
 
     def as_dict(self) -> dict[str, object]:
+        """Every setting by name."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def check_mdp(self, mdp: TabularMDP) -> None:
@@ -339,6 +341,7 @@ class Algorithm:
     on_phase: Callable[[tuple[np.ndarray, ...], TabularMDP, np.ndarray], None] | None = None
 
     def params(self, settings: Settings, n_states: int, n_actions: int) -> np.ndarray:
+        """The kernel's parameters for these settings on an (S, A) system."""
         if self.prepare is not None:
             return self.prepare(settings, n_states, n_actions)
         return settings.to_params()
@@ -398,6 +401,7 @@ def check_exploration(settings: Settings) -> None:
 
 
 def check_positive(name: str, value: float) -> None:
+    """Refuse, by name, a value that is not a finite number > 0."""
     if (
         not (isinstance(value, int | float) and not isinstance(value, bool))
         or not value > 0
@@ -418,6 +422,7 @@ def check_reward_range(value: float) -> None:
 
 
 def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bool = False) -> None:
+    """Refuse, by name, a value outside [0, 1] (its ends open when asked)."""
     ok = isinstance(value, int | float) and not isinstance(value, bool) and value == value
     if ok:
         ok = (value > 0 if open_low else value >= 0) and (value < 1 if open_high else value <= 1)
@@ -427,6 +432,7 @@ def check_unit(name: str, value: float, *, open_low: bool = False, open_high: bo
 
 
 def check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    """Refuse, by name, a value that is not one of ``allowed``."""
     if value not in allowed:
         raise QGreedyUCBError(f"{name}={value!r}: allowed: {', '.join(repr(a) for a in allowed)}")
 

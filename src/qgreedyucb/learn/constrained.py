@@ -208,6 +208,8 @@ class Target:
     lagrangian: TabularMDP
 
     def to_dict(self) -> dict[str, Any]:
+        """The target as JSON and the stored runs hold it (``optimal_delay``,
+        ``optimal_multiplier``, ...)."""
         return {
             "power_budget": self.power_budget,
             "optimal_delay": self.delay,
@@ -426,6 +428,8 @@ def replayed_best(Q, x, valid, n_valid, work, which):
 
 @njit(inline="always")
 def replayed_is_greedy(Q, x, a, valid, n_valid, work, which):
+    """Is-greedy reader of the power table's replay: whether ``a`` is the action the delay update
+    found."""
     answer = work[2][work[3][0]] == 1
     work[3][0] += 1
     return answer
@@ -481,6 +485,7 @@ class Form:
         target: Target,
         params: np.ndarray,
     ) -> tuple[np.ndarray, ...]:
+        """The form's ``work`` arrays for a run: the learner's own, and the rule's state."""
         raise NotImplementedError
 
     def policy(self, state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
@@ -498,10 +503,12 @@ class Form:
 
     @staticmethod
     def multiplier(state: dict[str, Any]) -> float:
+        """The multiplier lambda_t of a run's state."""
         return float(state["work"][-1][S_LAMBDA])
 
     @staticmethod
     def power_sum(state: dict[str, Any]) -> float:
+        """The power spent so far in a run's state."""
         return float(state["work"][-1][S_POWER_SUM])
 
 

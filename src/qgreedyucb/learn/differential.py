@@ -52,6 +52,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     def update(
         s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
     ):
+        """One slot of Differential Q-learning: the TD update and the reward rate."""
         counts[ix(s), ix(a)] += 1
         future = best(Q, s_next, valid, n_valid, work, 0)
         td = r - scalars[RBAR] + future - Q[ix(s), ix(a)]

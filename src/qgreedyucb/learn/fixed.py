@@ -68,6 +68,7 @@ class FixedSettings(Settings):
 def workspace(
     settings: FixedSettings, mdp: TabularMDP, optimal_policy: np.ndarray
 ) -> tuple[np.ndarray, ...]:
+    """The policy followed, as one action a state (the exact optimum for 'optimal')."""
     if settings.policy == "optimal":
         return (np.array(optimal_policy, dtype=np.int64), np.ones(1))
     return (np.array(settings.actions(), dtype=np.int64), np.zeros(1))
@@ -87,6 +88,7 @@ act, policy = follow_work_policy(ACTIONS)
 def update(
     s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
 ):
+    """Nothing to learn: the policy is given."""
     counts[ix(s), ix(a)] += 1
 
 

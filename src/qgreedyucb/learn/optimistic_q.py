@@ -72,6 +72,7 @@ GAMMA, C, REWARD_RANGE = OptimisticQSettings.index("gamma", "c", "reward_range")
 def workspace(
     settings: OptimisticQSettings, mdp: TabularMDP, optimal_policy: np.ndarray
 ) -> tuple[np.ndarray, ...]:
+    """The start values H, and the constants H, c sqrt(H) and the reward scale."""
     H = horizon(settings)
     constants = np.array(
         [H, settings.c * math.sqrt(H), 1.0 / reward_scale(settings.reward_range, mdp)]
@@ -86,6 +87,7 @@ def horizon(settings: OptimisticQSettings) -> float:
 
 @njit(inline="always")
 def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+    """The greedy action on the optimistic values (random ties)."""
     return argmax_valid(Q, s, valid, n_valid, False, rng)
 
 

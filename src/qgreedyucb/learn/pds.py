@@ -87,12 +87,14 @@ PHI, THETA, REFERENCE, VIRTUAL = PDSSettings.index("phi", "theta", "reference", 
 def workspace(
     settings: PDSSettings, mdp: TabularMDP, optimal_policy: np.ndarray
 ) -> tuple[np.ndarray, ...]:
+    """The known structure: post-decision states, known costs, and the value table."""
     post, after, pre, post_reward = mdp.post_decision()
     P = after.shape[0]
     return (post, after, pre, post_reward, np.zeros(P), np.zeros(P), mdp.contexts()[1])
 
 
 def policy(state: dict[str, Any], mdp: TabularMDP) -> np.ndarray:
+    """The greedy policy on known cost plus post-decision value."""
     work = state["work"]
     values = np.where(mdp.valid, work[PRE] + work[V][work[POST]], -np.inf)
     return np.asarray(values.argmax(axis=1), dtype=np.int64)
@@ -116,6 +118,7 @@ def best_decision(s, valid, n_valid, post, pre, values):
 
 @njit(inline="always")
 def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
+    """The action of least known cost plus post-decision value (no exploration)."""
     a, _ = best_decision(s, valid, n_valid, work[POST], work[PRE], work[V])
     return a
 
@@ -124,6 +127,8 @@ def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
 def update(
     s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
 ):
+    """Learn the post-decision values from the outcome seen (every post-decision state, with
+    virtual experience)."""
     counts[ix(s), ix(a)] += 1
     post, after, pre, post_reward, values, visits = (
         work[POST],

@@ -56,6 +56,7 @@ PRIOR, TOL, REWARD_RANGE = PSRLSettings.index("prior", "tol", "reward_range")
 def workspace(
     settings: PSRLSettings, mdp: TabularMDP, optimal_policy: np.ndarray
 ) -> tuple[np.ndarray, ...]:
+    """The model workspace (counts, drawn model, planning arrays); rewards scaled by cost range."""
     return pl.model_workspace(mdp, pl.reward_scale(settings.reward_range, mdp))
 
 
@@ -87,6 +88,7 @@ def plan(valid, n_valid, params, work, rng):
 def update(
     s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
 ):
+    """Count the transition; at an episode's end, draw a model and plan on it."""
     counts[ix(s), ix(a)] += 1
     pl.observe(s, a, r, s_next, work)
     stats, episode = work[pl.STATS], work[pl.EPISODE]

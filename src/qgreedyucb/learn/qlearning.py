@@ -50,6 +50,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     def update(
         s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
     ):
+        """One slot of RVI Q-learning: the TD update with f(Q) = max_v Q(reference, v)."""
         counts[ix(s), ix(a)] += 1
         offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)

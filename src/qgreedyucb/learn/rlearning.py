@@ -54,6 +54,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     def update(
         s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
     ):
+        """One slot of R-learning: the TD update, and the reward rate after greedy steps."""
         counts[ix(s), ix(a)] += 1
         best_here = best(Q, s, valid, n_valid, work, 0)
         greedy = is_greedy(Q, s, a, valid, n_valid, work, 0)

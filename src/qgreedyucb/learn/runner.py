@@ -175,14 +175,17 @@ class Trace:
 
     @property
     def final_average_reward(self) -> float:
+        """The running average reward at the last checkpoint."""
         return float(self.average_reward[-1])
 
     @property
     def final_regret(self) -> float:
+        """t g* - sum r at the last checkpoint."""
         return float(self.regret[-1])
 
     @property
     def final_coupled_regret(self) -> float:
+        """The coupled regret at the last checkpoint."""
         return float(self.coupled_regret[-1])
 
     @property
@@ -605,10 +608,12 @@ class Run:
 
     @property
     def t(self) -> int:
+        """The slots played so far."""
         return int(self.state["t"])
 
     @property
     def done(self) -> bool:
+        """Whether the run has played all its steps."""
         return self.t >= self.steps
 
     def _loop(self, n: int) -> None:

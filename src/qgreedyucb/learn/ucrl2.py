@@ -54,6 +54,7 @@ DELTA, REWARD_RANGE = UCRL2Settings.index("delta", "reward_range")
 def workspace(
     settings: UCRL2Settings, mdp: TabularMDP, optimal_policy: np.ndarray
 ) -> tuple[np.ndarray, ...]:
+    """The model workspace (counts, estimates, planning arrays); rewards scaled by cost range."""
     return pl.model_workspace(mdp, pl.reward_scale(settings.reward_range, mdp))
 
 
@@ -89,6 +90,8 @@ def plan(t_k, valid, n_valid, params, work):
 def update(
     s, a, outcome, r, s_next, t, Q, table, counts, scalars, valid, n_valid, params, work, rng
 ):
+    """Count the transition; at a doubling episode's end, plan optimistically over the confidence
+    set."""
     counts[ix(s), ix(a)] += 1
     pl.observe(s, a, r, s_next, work)
     episode = work[pl.EPISODE]

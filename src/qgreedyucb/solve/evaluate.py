@@ -34,6 +34,7 @@ class ChainStructure:
 
     @property
     def unichain(self) -> bool:
+        """Whether the chain has a single closed class."""
         return len(self.classes) == 1
 
 

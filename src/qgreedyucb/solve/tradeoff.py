@@ -62,9 +62,11 @@ class ThresholdPoint:
 
     @classmethod
     def of(cls, sol: Solution) -> ThresholdPoint:
+        """The point of a solved policy."""
         return cls(sol.power, sol.delay, sol.drops, sol.cost, tuple(int(a) for a in sol.greedy))
 
     def to_dict(self) -> dict[str, object]:
+        """The point as JSON holds it."""
         return {
             "power": self.power,
             "delay": self.delay,
@@ -87,6 +89,7 @@ class Vertex(ThresholdPoint):
     lam_max: float = math.inf
 
     def to_dict(self) -> dict[str, object]:
+        """The vertex as JSON holds it, with its range of lambda."""
         return {
             **super().to_dict(),
             "lam_min": self.lam_min,

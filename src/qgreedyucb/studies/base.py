@@ -58,6 +58,7 @@ class StudyResult:
     verdict: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        """What a study command prints under ``--json``."""
         out: dict[str, Any] = {
             "out": str(self.out),
             "rows": self.rows,

@@ -213,6 +213,7 @@ def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
 
 
 def to_markdown(rows: list[dict[str, Any]]) -> str:
+    """The budget study's rows as its Markdown table."""
     lines = ["| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
     lines += ["| " + " | ".join(line) + " |" for line in cells(rows)]
     return "\n".join(lines) + "\n"

@@ -154,6 +154,7 @@ def table(runs: Any) -> list[dict[str, Any]]:
 
 
 def header(rows: list[dict[str, Any]]) -> list[str]:
+    """The traffic table's header: one column a phase."""
     phases = rows[0]["phases"] if rows else []
     return (
         ["learner", "adapt"]
@@ -163,6 +164,7 @@ def header(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    """The traffic table's cells, one row a learner and adaptation."""
     out = []
     for r in rows:
         line = [r["learner"], r["adapt"]]
@@ -176,6 +178,7 @@ def cells(rows: list[dict[str, Any]]) -> list[list[str]]:
 
 
 def to_markdown(rows: list[dict[str, Any]]) -> str:
+    """The traffic study's rows as its Markdown table."""
     head = header(rows)
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(c) + " |" for c in cells(rows)]

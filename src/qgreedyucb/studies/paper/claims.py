@@ -117,6 +117,8 @@ class Evidence:
 
     @classmethod
     def of(cls, runs: Any, checkpoints: Any, summary: Any = None, paired: Any = None) -> Evidence:
+        """The evidence of a results folder's runs and checkpoints (statistics and paired
+        comparisons computed unless given)."""
         summary = summarize(runs, checkpoints) if summary is None else summary
         paired = paired_regret(runs, checkpoints) if paired is None else paired
         steps = int(runs["steps"].min()) if len(runs) else 0
@@ -160,6 +162,7 @@ class Evidence:
 
     @property
     def systems(self) -> list[str]:
+        """The systems of the runs, in order of first appearance."""
         return list(dict.fromkeys(self.runs["system"]))
 
 
@@ -204,6 +207,7 @@ def area_regret(checkpoints: Any, runs: Any) -> Any:
 
 
 def claim_optimum_b12(exact: dict[str, Any]) -> Claim:
+    """The paper's optimal average reward of B=12, M=5, C=5, against policy iteration's."""
     g12 = exact["b12"]["gain"]
     ok = abs(g12 - PAPER["gain_b12"]) < GAIN_TOLERANCE
     return Claim(
@@ -218,6 +222,8 @@ def claim_optimum_b12(exact: dict[str, Any]) -> Claim:
 
 
 def claim_optimum_b10(exact: dict[str, Any]) -> Claim:
+    """The paper's optimal average reward of B=10, M=5, C=4, under every overflow rule and the
+    nearest valid system."""
     g10d, g10r, g10m4 = (
         exact["b10_drop"]["gain"],
         exact["b10_reject"]["gain"],
@@ -243,6 +249,7 @@ def claim_optimum_b10(exact: dict[str, Any]) -> Claim:
 
 
 def claim_policies_overlap(ev: Evidence) -> Claim:
+    """Whether the learned policies are the optimum's (Fig. 3), seed by seed."""
     lines, all_ok = [], True
     for system in ev.systems:
         for algo in PAPER_ALGORITHMS:
@@ -280,6 +287,7 @@ def claim_policies_overlap(ev: Evidence) -> Claim:
 
 
 def claim_regret_flat(ev: Evidence, system: str) -> Claim | None:
+    """Whether Q-greedyUCB's coupled regret is almost flat after 10^6 steps (Fig. 5)."""
     reg = ev.metric(system, "qgreedyucb", FLAT_MEASURE)
     flat, last = PAPER["flat_after"], int(reg.index.max()) if len(reg) else 0
     if reg.empty or flat not in reg.index or last <= flat:
@@ -322,6 +330,7 @@ def claim_regret_flat(ev: Evidence, system: str) -> Claim | None:
 
 
 def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
+    """Whether Q-greedyUCB's coupled regret is below Q-learning's and ARL's on the same seeds."""
     rows, ok = [], True
     for base in ("qlearning", "arl"):
         paired = ev.pairs(LOWER_MEASURE)
@@ -354,6 +363,7 @@ def claim_regret_lower(ev: Evidence, system: str) -> Claim | None:
 
 
 def claim_up_to_12(ev: Evidence, system: str) -> Claim | None:
+    """Whether the regret reduction is 'up to 12%', at every decade and by every measure."""
     detail, contains = [], []
     for base in ("qlearning", "arl"):
         for label, frame in (
@@ -447,6 +457,8 @@ def claim_arl_like_qlearning(ev: Evidence, system: str) -> Claim | None:
 
 
 def claim_alpha_sweep(exact: dict[str, Any]) -> Claim:
+    """Whether the optimal rate and the average cost rise with alpha (Fig. 6), from exact
+    solutions."""
     sweep = exact["alpha_sweep"]
     alphas = sorted(sweep, key=float)
     pols = np.array([sweep[a]["policy"] for a in alphas])
@@ -586,6 +598,7 @@ def build_claims(
 
 
 def claims_rows(claims: list[Claim]) -> list[list[str]]:
+    """The claims as table rows: claim, paper, measured, verdict and why."""
     return [[c.claim, c.paper, c.measured, f"{c.verdict}: {c.why}"] for c in claims]
 
 

@@ -55,6 +55,8 @@ Block = tuple[Any, ...]
 
 
 def to_markdown(blocks: list[Block]) -> str:
+    """The report's blocks as Markdown."""
+
     def cell(x: object) -> str:
         return str(x).replace("|", "\\|").replace("\n", " ")
 
@@ -77,6 +79,7 @@ def to_markdown(blocks: list[Block]) -> str:
 
 
 def to_html(blocks: list[Block], title: str) -> str:
+    """The report's blocks as one self-contained HTML page (figures inlined)."""
     esc = html.escape
     parts: list[str] = []
     for kind, *rest in blocks:
@@ -276,8 +279,10 @@ class Reproduction:
 
     @property
     def report_md(self) -> Path:
+        """The report's Markdown file."""
         return self.out / "report.md"
 
     @property
     def report_html(self) -> Path:
+        """The report's HTML file."""
         return self.out / "report.html"

@@ -187,7 +187,7 @@ def test_plot_out_writes_only_into_a_folder_of_its_own(
     capsys.readouterr()  # (a folder plot made is its own to draw into again: test_plot)
 
 
-def test_tour_answers_each_step_against_the_optimum(
+def test_tour(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
     out = tmp_path / "tour"

@@ -43,13 +43,14 @@ def _exact(system: Any) -> dict[str, Any]:
 
 
 def _curve(system: Any, out: Path) -> dict[str, Any]:
-    """The optimal delay-power curve's corners, drawn to ``out/tradeoff.png``."""
+    """The optimal delay-power curve's corners, drawn to ``out/tradeoff.png`` (without the
+    3,264 threshold policies' points, whose exact evaluation takes seconds: ``tradeoff
+    --points --limit 4000 --plot`` draws them)."""
     from ..plots import save, tradeoff_plot
-    from ..solve import threshold_policies, tradeoff_curve
+    from ..solve import tradeoff_curve
 
-    mdp = system.mdp()
-    vertices = tradeoff_curve(mdp)
-    figure = save(tradeoff_plot(vertices, threshold_policies(mdp), title=system.title()), out)
+    vertices = tradeoff_curve(system.mdp())
+    figure = save(tradeoff_plot(vertices, [], title=system.title()), out)
     return {
         "vertices": len(vertices),
         "power": [vertices[-1].power, vertices[0].power],

@@ -87,8 +87,13 @@ def run_experiment(
     force: bool = False,
     progress: bool = True,
     temp_dir: str | None = None,
+    section: str | None = None,
 ) -> ExperimentReport:
     """Run every run of ``experiment`` not already complete in ``out``.
+
+    With ``progress``, one line on stderr: a bar over the steps to compute, with the runs done
+    of how many and tqdm's estimate of the time left, headed by ``section`` (``"[2/7]"`` in a
+    reproduction) and the experiment's name; or one line saying every run is stored already.
 
     Complete runs are skipped (``force`` recomputes them, and lets ``out`` be a folder the
     toolkit did not make); a corrupt or truncated run folder is reported (a warning), set
@@ -106,6 +111,7 @@ def run_experiment(
             force=force,
             progress=progress,
             temp_dir=temp_dir,
+            section=section,
         )
 
 
@@ -119,6 +125,7 @@ def _run_experiment(
     force: bool,
     progress: bool,
     temp_dir: str | None,
+    section: str | None = None,
 ) -> ExperimentReport:
     runner = make_backend(backend, workers=workers, address=address, temp_dir=temp_dir)
     store = ResultStore(out)
@@ -144,11 +151,14 @@ def _run_experiment(
     by_id = {spec.id: spec for spec in todo}
     from tqdm import tqdm
 
+    desc = experiment.name if section is None else f"{section} {experiment.name}"
+    if progress and not todo:
+        print(f"{desc}: all {len(experiment.runs)} runs stored already", file=sys.stderr)
     bar = tqdm(
         total=sum(s.steps for s in todo),
         unit="step",
         unit_scale=True,
-        desc=experiment.name,
+        desc=desc,
         file=sys.stderr,
         disable=not progress or not todo,
         dynamic_ncols=True,
@@ -157,7 +167,10 @@ def _run_experiment(
         for run_id, trace, wall in runner.map(tasks, progress=bar.update):
             store.write(by_id[run_id], trace, wall)
             report.computed.append(run_id)
-            bar.set_postfix_str(f"{len(report.computed)}/{len(todo)} runs")
+            bar.set_postfix_str(
+                f"{len(report.computed)}/{len(todo)} runs"
+                + (f", {len(report.skipped)} stored" if report.skipped else "")
+            )
     finally:
         bar.close()
     store.write_manifest(experiment.name, experiment.source, len(experiment.runs))

@@ -11,6 +11,7 @@ one command in ``cli/studies.py`` (see docs/architecture.md).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -91,10 +92,18 @@ def run_study(
     start = time.perf_counter()
     root = output_folder(out)
     with claim_output(root, force=force, kind=kind):
-        for exp in experiments:
+        n = len(experiments) + 1
+        for i, exp in enumerate(experiments, 1):
             run_experiment(
-                exp, root / "results", backend=backend, workers=workers, progress=progress
+                exp,
+                root / "results",
+                backend=backend,
+                workers=workers,
+                progress=progress,
+                section=f"[{i}/{n}]",
             )
+        if progress:
+            print(f"[{n}/{n}] the table and the figures", file=sys.stderr)
         rows, written = write(root)
     return StudyResult(
         root,

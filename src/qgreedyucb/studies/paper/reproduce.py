@@ -9,6 +9,7 @@ one from the results store; the only literals are the paper's own printed values
 
 from __future__ import annotations
 
+import sys
 import time
 import tomllib
 from dataclasses import dataclass
@@ -124,10 +125,19 @@ def reproduce(
     out = output_folder(out)
     plan = plan_reproduction(mode, steps, seeds)
     with claim_output(out, kind="reproduction"):
-        for exp in plan.experiments():
+        experiments = plan.experiments()
+        n = len(experiments) + 1
+        for i, exp in enumerate(experiments, 1):
             run_experiment(
-                exp, out / "results", backend=backend, workers=workers, progress=progress
+                exp,
+                out / "results",
+                backend=backend,
+                workers=workers,
+                progress=progress,
+                section=f"[{i}/{n}]",
             )
+        if progress:
+            print(f"[{n}/{n}] the exact answers, tables, figures and the report", file=sys.stderr)
         read = _read(out, plan)
         figures = _figures(out, plan, read)
         rep = Reproduction(out, read["claims"], figures, time.perf_counter() - start)

@@ -74,3 +74,15 @@ def test_the_readme_is_the_front_door() -> None:
     pages -= {"docs/reproduction/traffic.md"}
     unlinked = sorted(p for p in pages if p not in links)
     assert not unlinked, f"pages the README does not link to: {unlinked}"
+
+
+def test_every_public_module_has_one_place_in_the_api_reference() -> None:
+    blocks = [
+        line.split()[1]
+        for page in sorted((ROOT / "docs" / "reference").glob("*.md"))
+        for line in page.read_text().splitlines()
+        if line.startswith("::: ") and line.split()[1].startswith("qgreedyucb")
+    ]
+    assert len(blocks) == len(set(blocks)), "a module documented twice"
+    missing = sorted(set(_public_modules()) - set(blocks))
+    assert not missing, f"public modules missing from docs/reference/: {missing}"

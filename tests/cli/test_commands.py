@@ -187,9 +187,7 @@ def test_plot_out_writes_only_into_a_folder_of_its_own(
     capsys.readouterr()  # (a folder plot made is its own to draw into again: test_plot)
 
 
-def test_tour(
-    capsys: pytest.CaptureFixture[str], tmp_path: Path
-) -> None:
+def test_tour(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     out = tmp_path / "tour"
     argv = ["tour", "--out", str(out), "--steps", "2e4", "--seeds", "1"]
     assert main(argv) == 0

@@ -132,7 +132,9 @@ def value_iteration(
         identity: ``succ[s, a, k] == k`` for every pair (K = S): the successors are all the
             states, ordered once per sweep instead of once per pair.
         h: (S,) relative values, updated in place (``h[0] = 0`` on return).
-        w, order, tmp: scratch of shapes (S,), (max(S, K),) int64, (K,).
+        w: scratch of shape (S,).
+        order: scratch of shape (max(S, K),), int64.
+        tmp: scratch of shape (K,).
         policy: (S,) written with the greedy action of the last sweep.
 
     Returns:

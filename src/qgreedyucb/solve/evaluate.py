@@ -168,7 +168,8 @@ def evaluate(
         mdp: the system.
         policy: (S,) deterministic actions or (S, A) probabilities.
         reference: state whose bias is pinned to 0.
-        method, fields: passed on to the :class:`Solution` (solvers use this).
+        method: passed on to the :class:`Solution` (solvers use this).
+        fields: passed on to the :class:`Solution` (solvers use this).
         bias: False skips the bias (one sparse solve fewer; ``bias`` is then None).
 
     Returns:

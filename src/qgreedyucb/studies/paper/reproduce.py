@@ -118,8 +118,9 @@ def reproduce(
 
     Args:
         mode: ``"quick"`` (10^7 steps, 5 seeds) or ``"full"`` (10^7 steps, 20 seeds).
-        steps, seeds: override the mode (a tiny reproduction for tests); the report then
+        steps: overrides the mode's steps (a tiny reproduction for tests); the report then
             says "custom" and the steps and seeds it used.
+        seeds: overrides the mode's seeds, likewise.
     """
     start = time.perf_counter()
     out = output_folder(out)

@@ -86,3 +86,12 @@ def test_every_public_module_has_one_place_in_the_api_reference() -> None:
     assert len(blocks) == len(set(blocks)), "a module documented twice"
     missing = sorted(set(_public_modules()) - set(blocks))
     assert not missing, f"public modules missing from docs/reference/: {missing}"
+
+
+def test_the_example_experiment_files_load() -> None:
+    from qgreedyucb.experiments import load_experiment
+
+    files = sorted((ROOT / "examples").glob("*.toml"))
+    assert files
+    for path in files:
+        assert load_experiment(path).runs

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from qgreedyucb import QueueSystem
+from qgreedyucb.errors import QGreedyUCBError
 
 
 def test_valid_actions_follow_eq2(paper_b12: QueueSystem) -> None:
@@ -107,3 +108,19 @@ def test_a_system_too_large_for_memory_is_refused_before_allocating() -> None:
         QGreedyUCBError, match=r"needs about 0\.0213 GiB; allowed: at most 0\.000977 GiB$"
     ):
         system.check_fits(limit=2**20)
+
+
+def test_every_action_is_allowed_for_a_user_of_the_multi_user_system() -> None:
+    system = QueueSystem(buffer=6, batch=3, max_tx=3, alpha=0.4, drop_penalty=2.0)
+    paper, every = system.mdp(), system.mdp(actions="all")
+    q = np.arange(7)
+    assert (every.valid == (np.arange(4)[None, :] <= np.minimum(q, 3)[:, None])).all()
+    assert (paper.valid <= every.valid).all()  # Eq. (2)'s actions are among them
+    assert paper.drops.max() == 0  # Eq. (2) never loses a packet
+    # sending nothing from a full buffer loses the whole batch of 3, with probability alpha
+    lost = (every.next_prob[6, 0] * every.drops[6, 0]).sum()
+    assert lost == pytest.approx(0.4 * 3)
+    on_paper = paper.valid
+    assert np.array_equal(every.next_prob[on_paper], paper.next_prob[on_paper])
+    with pytest.raises(QGreedyUCBError, match="actions='some': allowed: 'paper', 'all'"):
+        system.mdp(actions="some")

@@ -575,19 +575,32 @@ class QueueSystem:
                 f"allowed: at most {limit / 2**30:.3g} GiB{whose}"
             )
 
-    def mdp(self) -> TabularMDP:
+    def mdp(self, actions: str = "paper") -> TabularMDP:
         """Build the :class:`TabularMDP` of this system (refused first when it does not fit
-        in memory: :meth:`check_fits`)."""
+        in memory: :meth:`check_fits`).
+
+        Args:
+            actions: ``"paper"``: the actions of Eq. (2), ``0 <= q - c <= B - M`` (with the
+                overflow rule where none is); ``"all"``: every ``c`` in ``0..min(q, C)``, a
+                batch that does not fit losing its packets beyond B (``overflow="reject"``:
+                refused whole) at the drop penalty, as a user of the multi-user system
+                (:mod:`qgreedyucb.users`), where a shared capacity cannot guarantee Eq. (2).
+        """
+        if actions not in ("paper", "all"):
+            raise QGreedyUCBError(f"actions={actions!r}: allowed: 'paper', 'all'")
+        every = actions == "all"
         self.check_fits()
         G, Z, A = self.n_contexts, self.n_arrival_states, self.n_actions
         S = self.n_states
         q_of, h_of, _ = self.state_parts(np.arange(S))
         g_of = np.arange(S) % G
         lo, hi = (x[q_of] for x in self.action_bounds())
-        actions = np.arange(A)
-        valid = (actions[None, :] >= lo[:, None]) & (actions[None, :] <= hi[:, None])
+        if every:
+            lo = np.zeros_like(lo)
+        choices = np.arange(A)
+        valid = (choices[None, :] >= lo[:, None]) & (choices[None, :] <= hi[:, None])
         q = np.broadcast_to(q_of[:, None], (S, A))
-        c = np.where(valid, actions[None, :], lo[:, None])
+        c = np.where(valid, choices[None, :], lo[:, None])
         next_queue, drops = self.transitions(q, c)
         _, z_next, h_next = self.outcomes()
         law = self.outcome_law()
@@ -613,7 +626,7 @@ class QueueSystem:
             lam=self.lam,
             drop_penalty=self.drop_penalty,
             start_state=0,
-            name=self.label(),
+            name=self.label() + ("-all" if every else ""),
             exogenous=Exogenous(
                 law=law,
                 post=np.where(valid, (q - c) * G + g_of[:, None], 0).astype(np.int64),

@@ -77,6 +77,13 @@ def optimal_key(spec: RunSpec) -> str:
     return json.dumps([spec.system, spec.settings.get("power_budget")], sort_keys=True)
 
 
+def progress_line(text: str) -> None:
+    """One line of progress on stderr, beside any progress bar (tqdm's own writer)."""
+    from tqdm import tqdm
+
+    tqdm.write(text, file=sys.stderr)
+
+
 def run_experiment(
     experiment: Experiment,
     out: str | Path,
@@ -153,7 +160,7 @@ def _run_experiment(
 
     desc = experiment.name if section is None else f"{section} {experiment.name}"
     if progress and not todo:
-        print(f"{desc}: all {len(experiment.runs)} runs stored already", file=sys.stderr)
+        progress_line(f"{desc}: all {len(experiment.runs)} runs stored already")
     bar = tqdm(
         total=sum(s.steps for s in todo),
         unit="step",

@@ -11,7 +11,6 @@ one command in ``cli/studies.py`` (see docs/architecture.md).
 from __future__ import annotations
 
 import math
-import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -21,7 +20,7 @@ from typing import Any, ClassVar
 
 from ..errors import QGreedyUCBError
 from ..experiments.aggregate import bootstrap_ci
-from ..experiments.execute import run_experiment
+from ..experiments.execute import progress_line, run_experiment
 from ..experiments.store import claim_output
 from ..io import output_folder
 
@@ -103,7 +102,7 @@ def run_study(
                 section=f"[{i}/{n}]",
             )
         if progress:
-            print(f"[{n}/{n}] the table and the figures", file=sys.stderr)
+            progress_line(f"[{n}/{n}] the table and the figures")
         rows, written = write(root)
     return StudyResult(
         root,

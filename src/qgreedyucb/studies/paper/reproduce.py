@@ -9,7 +9,6 @@ one from the results store; the only literals are the paper's own printed values
 
 from __future__ import annotations
 
-import sys
 import time
 import tomllib
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from ...experiments import (
     plot_results,
     run_experiment,
 )
-from ...experiments.execute import write_tables
+from ...experiments.execute import progress_line, write_tables
 from ...experiments.store import claim_output
 from ...io import output_folder, write_json_atomic, write_text_atomic
 from ...learn.constrained import BudgetSettings
@@ -138,7 +137,7 @@ def reproduce(
                 section=f"[{i}/{n}]",
             )
         if progress:
-            print(f"[{n}/{n}] the exact answers, tables, figures and the report", file=sys.stderr)
+            progress_line(f"[{n}/{n}] the exact answers, tables, figures and the report")
         read = _read(out, plan)
         figures = _figures(out, plan, read)
         rep = Reproduction(out, read["claims"], figures, time.perf_counter() - start)

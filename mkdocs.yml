@@ -30,6 +30,7 @@ nav:
       - Ray: guides/ray.md
       - Gymnasium and Stable-Baselines3: guides/gymnasium.md
       - General systems: guides/general-systems.md
+      - Many users: guides/users.md
       - Reproducing the paper: guides/reproduce.md
       - The frontier study: guides/frontier.md
       - Learning under a power budget: guides/power-budget.md

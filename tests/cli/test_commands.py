@@ -209,3 +209,23 @@ def test_tour(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     (tmp_path / "mine" / "notes.txt").write_text("mine")
     assert main(["tour", "--out", str(tmp_path / "mine"), "--steps", "1e3"]) == 2
     assert (tmp_path / "mine" / "notes.txt").read_text() == "mine"
+
+
+USERS = "B=8,M=3,alpha=0.3,C=3,drop_penalty=5; B=6,M=2,alpha=0.4,C=2,drop_penalty=5"
+
+
+def test_users(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["users", "solve", "--users", USERS, "--capacity", "3", "--lam", "0.5"]
+    text, data = both(capsys, *argv, "--method", "joint")
+    assert text.startswith("2 users, capacity 3: P2 (lam = 0.5), method joint")
+    assert {"cost", "delay", "drops", "power", "multiplier"} <= set(data)
+    assert data["cost"] == pytest.approx(data["delay"] + data["drop_cost"] + 0.5 * data["power"])
+    assert data["multiplier"] is None and data["system"]["capacity"] == 3
+    budget = ["users", "solve", "--users", USERS, "--copies", "3", "--power-budget", "8"]
+    text, exact = both(capsys, *budget, "--method", "decompose")
+    assert "6 users, no capacity: P1 (power budget 8), method decompose" in text
+    assert exact["power"] == pytest.approx(8.0) and exact["multiplier"] > 0
+    assert main([*budget, "--method", "decompose", "--capacity", "3"]) == 2
+    assert "--capacity=3: --method decompose is exact" in capsys.readouterr().err
+    assert main([*budget, "--lam", "2", "--method", "decompose"]) == 2
+    assert "lam=2.0: has no effect under a power budget" in capsys.readouterr().err

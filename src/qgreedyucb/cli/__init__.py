@@ -21,6 +21,7 @@ from ..errors import QGreedyUCBError
 COMMANDS: dict[str, tuple[str, str, str]] = {
     "tour": ("tour", "tour", "The first minute: the paper's system solved, drawn and..."),
     "solve": ("solving", "solve", "The exact optimal scheduler (problem P2, or P1 with..."),
+    "users": ("users", "users", "Many users sharing one transmitter and one power budget:..."),
     "tradeoff": ("solving", "tradeoff", "The optimal delay-power trade-off curve (and the..."),
     "learn": ("learning", "learn", "Run a learner over several seeds and compare it with the..."),
     "bench": ("learning", "bench", "Steps per second of every learner, compiled and as plain..."),

@@ -4,6 +4,7 @@ experiments. The builders behind them are plain functions in ``shared.py``."""
 from __future__ import annotations
 
 import pytest
+from hypothesis import settings
 
 import shared
 from qgreedyucb import QueueSystem
@@ -12,6 +13,12 @@ from qgreedyucb.mdp import TabularMDP
 # A script run in a child process by test_learn.py, not a test module (doctests are collected
 # from every module under testpaths).
 collect_ignore = ["learn/_interpreted.py", "shared.py"]
+
+# Property tests draw the same examples on every run (same code, same verdict, in CI as
+# here); `pytest --hypothesis-profile=explore` draws new ones, to look for cases to pin.
+settings.register_profile("default", derandomize=True)
+settings.register_profile("explore", derandomize=False, max_examples=200)
+settings.load_profile("default")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

@@ -20,6 +20,7 @@ from qgreedyucb.users import (
     solve_joint,
     user_system,
 )
+from qgreedyucb.users.index import relaxation_bound, relaxed, solve_bound, solve_index
 
 
 def users_of(text: str, copies: int = 1) -> tuple[tuple[QueueSystem, ...], tuple[float, ...]]:
@@ -191,3 +192,43 @@ def test_bad_input_is_one_line_naming_the_value(make: object, text: str) -> None
     with pytest.raises(QGreedyUCBError) as caught:
         make()  # type: ignore[operator]
     assert text in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+
+
+PAIR = "B=8,M=3,alpha=0.3,C=3,drop_penalty=5; B=6,M=2,alpha=0.4,C=2,drop_penalty=5"
+
+
+@pytest.mark.parametrize("text", [TWO, THREE, GENERAL, PAIR])
+@pytest.mark.parametrize("capacity", [1, 2, 3])
+def test_the_bound_is_below_the_optimum_and_the_index_policy_above(
+    text: str, capacity: int
+) -> None:
+    users, weights = users_of(text)
+    system = MultiUserSystem(users, weights, capacity=capacity, lam=0.5)
+    joint = solve_joint(system).cost
+    bound = solve_bound(system)
+    index = solve_index(system)
+    assert bound.cost <= joint + 1e-9 <= index.cost + 2e-9
+    assert index.bound == pytest.approx(bound.cost) and index.method == "index:marginal"
+    # the bound is the dual function's maximum: no other price gives more
+    _, at = relaxation_bound(system)
+    for nu in (0.0, 0.5 * at.nu, 2 * at.nu + 1.0):
+        r = relaxed(system, nu)
+        assert r.cost - nu * capacity <= bound.cost + 1e-9
+    free = solve_decomposed(MultiUserSystem(users, weights, lam=0.5)).cost
+    if bound.price == 0:  # the capacity does not bind on average: the bound is the free one
+        assert bound.cost == pytest.approx(free, rel=1e-9)
+    else:
+        assert bound.cost > free
+
+
+def test_an_index_policy_with_room_to_spare_is_each_users_own_optimum() -> None:
+    users, weights = users_of(PAIR)
+    roomy = MultiUserSystem(users, weights, capacity=5, lam=0.5)  # C_1 + C_2 = 5
+    assert solve_index(roomy).cost == pytest.approx(solve_joint(roomy).cost, rel=1e-9)
+    assert solve_bound(roomy).cost == pytest.approx(solve_joint(roomy).cost, rel=1e-9)
+    with pytest.raises(QGreedyUCBError, match="method 'index:marginal' prices power by lam"):
+        solve_index(roomy, power_budget=3.0)
+    with pytest.raises(QGreedyUCBError, match="policy='even': unknown index policy"):
+        solve_index(roomy, policy="even")
+    with pytest.raises(QGreedyUCBError, match="the relaxation bound needs a capacity"):
+        solve_bound(MultiUserSystem(users, weights))

@@ -15,7 +15,7 @@ USERS_HELP = (
     "long names, alpha, arrivals, power, drop_penalty, overflow, channel_gains, ...; and "
     "weight, its delay weight), e.g. 'B=8,M=3,alpha=0.3,C=3,drop_penalty=5; B=6,M=2,alpha=0.4,C=2'."
 )
-METHODS = ("joint", "decompose")
+METHODS = ("joint", "decompose", "bound", "index", "index:marginal")
 
 
 @click.group()
@@ -56,7 +56,9 @@ def system_of(text: str, copies: int, capacity: int | None, lam: float) -> Any:
     default="joint",
     show_default=True,
     help="joint: the product MDP (exact, small N); decompose: the exact decomposition of a "
-    "power budget alone (any N; refused with a capacity).",
+    "power budget alone (any N; refused with a capacity); bound: the relaxation bound under "
+    "the capacity (any N); index: the default index policy (index:NAME another), evaluated "
+    "exactly on the product (small N).",
 )
 @json_option
 def solve(
@@ -69,19 +71,30 @@ def solve(
     as_json: bool,
 ) -> None:
     """The exact optimum of the multi-user system (P2, or P1 with --power-budget)."""
-    from ..users import solve_decomposed, solve_joint
-
     system = system_of(users_text, copies, capacity, lam)
     if method == "decompose" and capacity is not None:
         raise QGreedyUCBError(
             f"--capacity={capacity}: --method decompose is exact for a power budget alone; "
             "a capacity couples the users in every slot; allowed: --method joint (small N)"
         )
-    answer = (solve_joint if method == "joint" else solve_decomposed)(system, power_budget)
+    answer = _solver(method)(system, power_budget)
     if as_json:
         emit_json({"system": system.as_dict(), **answer.to_dict()})
         return
     click.echo(_report(system, answer))
+
+
+def _solver(method: str) -> Any:
+    """The function that answers ``method``."""
+    from functools import partial
+
+    from ..users import solve_decomposed, solve_joint
+    from ..users.index import solve_bound, solve_index
+
+    if method.startswith("index"):
+        name = method.partition(":")[2] or "marginal"
+        return partial(solve_index, policy=name)
+    return {"joint": solve_joint, "decompose": solve_decomposed, "bound": solve_bound}[method]
 
 
 def _report(system: Any, answer: Any) -> str:
@@ -99,6 +112,12 @@ def _report(system: Any, answer: Any) -> str:
     ]
     if answer.multiplier is not None:
         lines.append(f"multiplier lambda* {answer.multiplier:.6f}")
+    if answer.bound is not None:
+        above = (answer.cost - answer.bound) / abs(answer.bound) if answer.bound else 0.0
+        lines.append(
+            f"relaxation bound {answer.bound:.6f} at the packet price {answer.price:.6f}"
+            + ("" if answer.method == "bound" else f"; this policy is {above:+.2%} above it")
+        )
     if answer.users:
         lines.append("user  copies  weight     delay     drops     power  policy (c at q = 0..B)")
         for row in answer.users:

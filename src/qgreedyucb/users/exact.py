@@ -61,6 +61,8 @@ class UsersAnswer:
             reached by a stationary policy); ``message`` says why not.
         optimum: where ``"joint"`` under a budget did not converge, the optimum over every
             policy (time-sharing two corners), which its feasible corner is above; else None.
+        bound: for ``"bound"`` and the index policies, the relaxation bound under the
+            capacity (:mod:`.index`); price: the packet price it is reached at.
     """
 
     method: str
@@ -76,6 +78,8 @@ class UsersAnswer:
     converged: bool = True
     message: str = ""
     optimum: float | None = None
+    bound: float | None = None
+    price: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The answer as ``users solve --json`` prints it (the joint policy left out)."""
@@ -92,6 +96,8 @@ class UsersAnswer:
             "converged": self.converged,
             "message": self.message,
             "optimum": self.optimum,
+            "bound": self.bound,
+            "price": self.price,
         }
 
 

@@ -1,0 +1,235 @@
+"""A capacity: the relaxation bound and index policies.
+
+Relax ``sum_n c_n <= C_tot`` to hold on average, with a price ``nu`` per packet sent: each user
+then solves its own problem, cost ``w (delay + kappa drops) + lam power + nu c``, with optimal
+average cost ``g_n(nu)``. The dual function ``L(nu) = sum_n g_n(nu) - nu C_tot`` is concave,
+and its maximum over ``nu >= 0`` is a lower bound on the optimal cost of the coupled system
+(weak duality; tight as N grows with C_tot / N fixed, by the law of large numbers).
+
+From the same per-user solutions, an index policy allocates each slot's C_tot packets: user
+n's k-th packet in state s is worth ``I_n(s, k) = Q_n(s, k - 1) - Q_n(s, k)``, the drop in its
+cost-to-go from sending it, with ``Q_n`` the user's action costs on its relaxed bias at the
+optimal price (the marginal, Whittle-type index of Whittle 1988 and Nino-Mora's marginal
+productivity indices). Each slot the packets of largest positive index are sent, up to C_tot
+and each user's own ``min(q_n, C_n)``. In underload the price is 0 and every user follows its
+own optimum. On small N a joint policy is evaluated exactly on the product chain.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import QGreedyUCBError
+from ..mdp import TabularMDP
+from .system import MultiUserSystem
+
+INDEX_POLICIES = ("marginal",)
+PRICE_TOL = 1e-12  # relative precision of the optimal packet price
+
+
+def _priced(mdp: TabularMDP, weight: float, lam: float, nu: float) -> TabularMDP:
+    """A user's system with every packet priced at ``nu``: cost ``w (delay + kappa drops) +
+    lam power + nu c`` (as the MDP's delay, drops and power at weight 1)."""
+    sent = np.where(mdp.valid, np.arange(mdp.n_actions)[None, :], 0)
+    return TabularMDP(
+        valid=mdp.valid,
+        next_state=mdp.next_state,
+        next_prob=mdp.next_prob,
+        delay=weight * mdp.delay,
+        power=lam * mdp.power + nu * sent,
+        drops=mdp.drops,
+        lam=1.0,
+        drop_penalty=weight * mdp.drop_penalty,
+        start_state=mdp.start_state,
+        name=mdp.name,
+    )
+
+
+def _counting(mdp: TabularMDP) -> TabularMDP:
+    """The same system whose "power" is the packets sent (to average them exactly)."""
+    sent = np.where(mdp.valid, np.arange(mdp.n_actions)[None, :], 0).astype(float)
+    return TabularMDP(
+        valid=mdp.valid,
+        next_state=mdp.next_state,
+        next_prob=mdp.next_prob,
+        delay=np.zeros(mdp.n_states),
+        power=sent,
+        drops=np.zeros_like(mdp.drops),
+        lam=1.0,
+        start_state=mdp.start_state,
+        name=mdp.name,
+    )
+
+
+@dataclass(frozen=True)
+class Relaxed:
+    """The relaxed problem at one packet price: the total optimal cost (price included),
+    the packets sent a slot in all, and per distinct user system its solution."""
+
+    nu: float
+    cost: float
+    sent: float
+    solutions: dict[tuple[Any, float], Any]
+
+
+def relaxed(system: MultiUserSystem, nu: float) -> Relaxed:
+    """Every user's own optimum at packet price ``nu`` (one solve per distinct system)."""
+    from ..solve import evaluate, policy_iteration
+
+    groups: dict[tuple[Any, float], list[int]] = {}
+    for i, key in enumerate(zip(system.users, system.weights, strict=True)):
+        groups.setdefault(key, []).append(i)
+    cost, sent, solutions = 0.0, 0.0, {}
+    for key, members in groups.items():
+        mdp = system.mdps[members[0]]
+        sol = policy_iteration(_priced(mdp, key[1], system.lam, nu))
+        solutions[key] = sol
+        cost += len(members) * -sol.gain
+        sent += len(members) * evaluate(_counting(mdp), sol.policy, bias=False).power
+    return Relaxed(nu, cost, sent, solutions)
+
+
+def relaxation_bound(system: MultiUserSystem) -> tuple[float, Relaxed]:
+    """``max_nu L(nu)``, a lower bound on the optimal cost under the capacity, and the
+    relaxed problem at the maximising price (P2: the system's ``lam``)."""
+    if system.capacity is None:
+        raise QGreedyUCBError("capacity: the relaxation bound needs a capacity; give one")
+    cap = system.capacity
+    free = relaxed(system, 0.0)
+    if free.sent <= cap:  # the capacity does not bind on average
+        return free.cost, free
+    hi = 1.0
+    while relaxed(system, hi).sent > cap:
+        hi *= 2.0
+        if hi > 1e15:
+            raise QGreedyUCBError(f"capacity={cap}: no packet price meets it")
+    lo = 0.0
+    while hi - lo > PRICE_TOL * max(1.0, hi):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if relaxed(system, mid).sent > cap else (lo, mid)
+    best = max((relaxed(system, nu) for nu in (lo, hi)), key=lambda r: r.cost - r.nu * cap)
+    return best.cost - best.nu * cap, best
+
+
+def index_tables(system: MultiUserSystem, at: Relaxed) -> list[np.ndarray]:
+    """Each user's marginal indices ``I_n(s, k)``, k = 1..C_n, (S_n, C_n) arrays, from its
+    relaxed bias at the price ``at.nu`` (the price itself left out: an index is what the
+    packet is worth to its user)."""
+    out = []
+    for user, w, mdp in zip(system.users, system.weights, system.mdps, strict=True):
+        h = np.asarray(at.solutions[(user, w)].bias)  # relative values of the reward
+        unpriced = _priced(mdp, w, system.lam, 0.0)
+        value = np.where(mdp.valid, unpriced.reward + unpriced.expected(h), 0.0)
+        gain = value[:, 1:] - value[:, :-1]  # sending k rather than k - 1 packets
+        out.append(np.where(mdp.valid[:, 1:], gain, -np.inf))  # -inf: not allowed
+    return out
+
+
+def allocate(indices: list[np.ndarray], states: tuple[int, ...], capacity: int) -> list[int]:
+    """The packets each user gets in one slot: the largest positive indices first (a user's
+    k-th packet only after its (k-1)-th), up to ``capacity`` in all."""
+    sent = [0] * len(indices)
+    for _ in range(capacity):
+        best, who = 0.0, -1
+        for n, (table, s) in enumerate(zip(indices, states, strict=True)):
+            k = sent[n]
+            if k < table.shape[1] and table[s, k] > best:
+                best, who = float(table[s, k]), n
+        if who < 0:
+            break
+        sent[who] += 1
+    return sent
+
+
+def index_policy(system: MultiUserSystem, policy: str = "marginal") -> tuple[float, dict]:
+    """The index policy's exact average cost on the product chain (small N), with the
+    relaxation bound and the price it was built at."""
+    from ..solve import evaluate
+
+    if policy not in INDEX_POLICIES:
+        raise QGreedyUCBError(
+            f"policy={policy!r}: unknown index policy; allowed: {', '.join(INDEX_POLICIES)}"
+        )
+    if system.capacity is None:
+        raise QGreedyUCBError("capacity: an index policy allocates a capacity; give one")
+    bound, at = relaxation_bound(system)
+    tables = index_tables(system, at)
+    product, _ = system.product_mdp()
+    chosen = np.array(
+        [
+            system.joint_action(allocate(tables, system.user_states(s), system.capacity))
+            for s in range(product.n_states)
+        ],
+        dtype=np.int64,
+    )
+    sol = evaluate(product, chosen)
+    return -sol.gain, {"bound": bound, "price": at.nu, "solution": sol}
+
+
+def gap(cost: float, bound: float) -> float:
+    """How far a cost is above the bound, relative to it."""
+    return (cost - bound) / abs(bound) if bound else math.inf
+
+
+def solve_bound(system: MultiUserSystem, power_budget: float | None = None) -> Any:
+    """The relaxation bound as an answer: ``cost`` is the bound, the parts are the relaxed
+    users' own averages (which meet the capacity on average only), ``price`` the packet's."""
+    from ..solve import evaluate
+    from .exact import UsersAnswer
+
+    _p2_only(power_budget, "bound")
+    bound, at = relaxation_bound(system)
+    parts = {"delay": 0.0, "drop_cost": 0.0, "drops": 0.0, "power": 0.0}
+    for user, w, mdp in zip(system.users, system.weights, system.mdps, strict=True):
+        point = evaluate(mdp, at.solutions[(user, w)].policy, bias=False)
+        parts["delay"] += w * point.delay
+        parts["drop_cost"] += w * mdp.drop_penalty * point.drops
+        parts["drops"] += point.drops
+        parts["power"] += point.power
+    return UsersAnswer(
+        method="bound",
+        cost=bound,
+        delay=parts["delay"],
+        drop_cost=parts["drop_cost"],
+        drops=parts["drops"],
+        power=parts["power"],
+        price=at.nu,
+        bound=bound,
+    )
+
+
+def solve_index(
+    system: MultiUserSystem, power_budget: float | None = None, policy: str = "marginal"
+) -> Any:
+    """The index policy's exact averages on the product chain (small N), with the bound."""
+    from ..solve import evaluate
+    from .exact import UsersAnswer, _with_drops
+
+    _p2_only(power_budget, f"index:{policy}")
+    cost, info = index_policy(system, policy)
+    sol = info["solution"]
+    product, lost = system.product_mdp()
+    packets = evaluate(_with_drops(product, lost), sol.policy, bias=False)
+    return UsersAnswer(
+        method=f"index:{policy}",
+        cost=cost,
+        delay=float(sol.delay),
+        drop_cost=float(sol.drops),
+        drops=float(packets.drops),
+        power=float(sol.power),
+        price=info["price"],
+        bound=info["bound"],
+        policy=np.asarray(sol.policy),
+    )
+
+
+def _p2_only(power_budget: float | None, method: str) -> None:
+    if power_budget is not None:
+        raise QGreedyUCBError(
+            f"power_budget={power_budget!r}: method {method!r} prices power by lam (problem "
+            "P2); allowed with a budget: 'joint' (small N), 'decompose' (no capacity)"
+        )

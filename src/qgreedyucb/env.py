@@ -520,6 +520,9 @@ def register() -> None:
         vector_entry_point="qgreedyucb.env:QueueSchedulingVectorEnv",
         max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
     )
+    from .users.env import register as register_users
+
+    register_users()  # the multi-user environment, qgreedyucb/MultiUserScheduling-v0
 
 
 register()

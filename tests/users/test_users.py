@@ -20,7 +20,14 @@ from qgreedyucb.users import (
     solve_joint,
     user_system,
 )
-from qgreedyucb.users.index import relaxation_bound, relaxed, solve_bound, solve_index
+from qgreedyucb.users.index import (
+    DEFAULT_INDEX,
+    INDEX_POLICIES,
+    relaxation_bound,
+    relaxed,
+    solve_bound,
+    solve_index,
+)
 
 
 def users_of(text: str, copies: int = 1) -> tuple[tuple[QueueSystem, ...], tuple[float, ...]]:
@@ -206,9 +213,11 @@ def test_the_bound_is_below_the_optimum_and_the_index_policy_above(
     system = MultiUserSystem(users, weights, capacity=capacity, lam=0.5)
     joint = solve_joint(system).cost
     bound = solve_bound(system)
-    index = solve_index(system)
-    assert bound.cost <= joint + 1e-9 <= index.cost + 2e-9
-    assert index.bound == pytest.approx(bound.cost) and index.method == "index:marginal"
+    for policy in INDEX_POLICIES:
+        index = solve_index(system, policy=policy)
+        assert bound.cost <= joint + 1e-9 <= index.cost + 2e-9, policy
+        assert index.bound == pytest.approx(bound.cost) and index.method == f"index:{policy}"
+    assert solve_index(system).method == f"index:{DEFAULT_INDEX}"
     # the bound is the dual function's maximum: no other price gives more
     _, at = relaxation_bound(system)
     for nu in (0.0, 0.5 * at.nu, 2 * at.nu + 1.0):
@@ -226,7 +235,7 @@ def test_an_index_policy_with_room_to_spare_is_each_users_own_optimum() -> None:
     roomy = MultiUserSystem(users, weights, capacity=5, lam=0.5)  # C_1 + C_2 = 5
     assert solve_index(roomy).cost == pytest.approx(solve_joint(roomy).cost, rel=1e-9)
     assert solve_bound(roomy).cost == pytest.approx(solve_joint(roomy).cost, rel=1e-9)
-    with pytest.raises(QGreedyUCBError, match="method 'index:marginal' prices power by lam"):
+    with pytest.raises(QGreedyUCBError, match="method 'index:relaxed' prices power by lam"):
         solve_index(roomy, power_budget=3.0)
     with pytest.raises(QGreedyUCBError, match="policy='even': unknown index policy"):
         solve_index(roomy, policy="even")

@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from ..errors import QGreedyUCBError
-from .options import WHOLE, json_option
+from .options import WHOLE, Progress, json_option, parse_count
 from .render import emit_json
 
 USERS_HELP = (
@@ -15,12 +15,14 @@ USERS_HELP = (
     "long names, alpha, arrivals, power, drop_penalty, overflow, channel_gains, ...; and "
     "weight, its delay weight), e.g. 'B=8,M=3,alpha=0.3,C=3,drop_penalty=5; B=6,M=2,alpha=0.4,C=2'."
 )
-METHODS = ("joint", "decompose", "bound", "index", "index:marginal")
+INDEXES = ("relaxed", "marginal", "longest")  # users.index.INDEX_POLICIES, kept in step by a test
+METHODS = ("joint", "decompose", "bound", "index", *(f"index:{p}" for p in INDEXES))
+POLICIES = ("index", *(f"index:{p}" for p in INDEXES), "decompose", "joint")
 
 
 @click.group()
 def users() -> None:
-    """Many users sharing one transmitter and one power budget: exact answers.
+    """Many users sharing one transmitter and one power budget: exact answers, simulation.
 
     User n is a single queue with a delay weight w_n. Each slot the scheduler sends c_n packets
     to every user (every c_n in 0..min(q_n, C_n); a batch that does not fit loses what is
@@ -57,8 +59,8 @@ def system_of(text: str, copies: int, capacity: int | None, lam: float) -> Any:
     show_default=True,
     help="joint: the product MDP (exact, small N); decompose: the exact decomposition of a "
     "power budget alone (any N; refused with a capacity); bound: the relaxation bound under "
-    "the capacity (any N); index: the default index policy (index:NAME another), evaluated "
-    "exactly on the product (small N).",
+    "the capacity (any N); index: the default index policy, index:relaxed (index:NAME "
+    "another: marginal, longest), evaluated exactly on the product (small N).",
 )
 @json_option
 def solve(
@@ -92,7 +94,9 @@ def _solver(method: str) -> Any:
     from ..users.index import solve_bound, solve_index
 
     if method.startswith("index"):
-        name = method.partition(":")[2] or "marginal"
+        from ..users.index import DEFAULT_INDEX
+
+        name = method.partition(":")[2] or DEFAULT_INDEX
         return partial(solve_index, policy=name)
     return {"joint": solve_joint, "decompose": solve_decomposed, "bound": solve_bound}[method]
 
@@ -137,4 +141,165 @@ def _report(system: Any, answer: Any) -> str:
                     else ""
                 )
             )
+    return "\n".join(lines)
+
+
+@users.command()
+@click.option("--users", "users_text", required=True, help=USERS_HELP)
+@click.option("--copies", default=1, show_default=True, type=WHOLE, help="Repeat the users.")
+@click.option(
+    "--capacity", default=None, type=WHOLE, help="Most packets sent in one slot, all users."
+)
+@click.option("--lam", default=1.0, show_default=True, type=float, help="Price of power (P2).")
+@click.option(
+    "--power-budget",
+    type=float,
+    default=None,
+    help="P1: the decomposed (or joint) policy that meets this average power.",
+)
+@click.option(
+    "--policy",
+    type=click.Choice(POLICIES),
+    default="index",
+    show_default=True,
+    help="index: the default index policy, index:relaxed (every user on its relaxed optimum, "
+    "the capacity's excess cut and its room filled by marginal index); index:marginal (the "
+    "largest marginal indices first); index:longest (the longest queues first, evenly); "
+    "decompose: each user on its own optimum at lambda* (no capacity); joint: the product "
+    "MDP's optimum (small N).",
+)
+@click.option("--steps", default="1e4", show_default=True, help="Slots per run, from empty.")
+@click.option("--seeds", default=2, show_default=True, type=WHOLE, help="Number of seeds.")
+@click.option("--seed", "seed0", default=0, show_default=True, type=WHOLE, help="First seed.")
+@click.option("--workers", default=None, type=WHOLE, help="Processes [default: all cores].")
+@click.option(
+    "--backend",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="Where the seeds run (the same numbers on either).",
+)
+@click.option("--address", default=None, help="Ray cluster to join (--backend ray).")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def simulate(
+    users_text: str,
+    copies: int,
+    capacity: int | None,
+    lam: float,
+    power_budget: float | None,
+    policy: str,
+    steps: str,
+    seeds: int,
+    seed0: int,
+    workers: int | None,
+    backend: str,
+    address: str | None,
+    no_progress: bool,
+    as_json: bool,
+) -> None:
+    """Simulate the users under a joint policy, every policy on the same arrivals.
+
+    Reports the cost per user (the mean over users, with its interval over seeds) and its
+    parts, per distinct user system and in total, with the relaxation bound under a capacity.
+    """
+    from ..learn.runner import MAX_SEEDS
+    from ..users.index import relaxation_bound
+    from ..users.simulate import MAX_SLOTS
+    from ..users.simulate import simulate as run
+
+    slots = parse_count("steps", steps, MAX_SLOTS)
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise QGreedyUCBError(f"seeds={seeds!r}: must be an integer from 1 to {MAX_SEEDS}")
+    if power_budget is not None and policy.startswith("index"):
+        raise QGreedyUCBError(
+            f"--power-budget={power_budget:g}: an index policy prices power by --lam (P2); "
+            "allowed with a budget: --policy decompose (no capacity), joint (small N)"
+        )
+    if policy == "decompose" and capacity is not None:
+        raise QGreedyUCBError(
+            f"--capacity={capacity}: --policy decompose is exact for a power budget alone; "
+            "allowed with a capacity: --policy index, index:NAME, joint (small N)"
+        )
+    system = system_of(users_text, copies, capacity, lam)
+    bar = Progress(slots * seeds, f"{system.n_users} users", enabled=not no_progress)
+    try:
+        result = run(
+            system,
+            policy,
+            steps=slots,
+            seeds=range(seed0, seed0 + seeds),
+            power_budget=power_budget,
+            workers=workers,
+            backend=backend,
+            address=address,
+            progress=bar,
+        )
+    finally:
+        bar.close()
+    bound = relaxation_bound(system)[0] if capacity is not None else None
+    out = result.to_dict()
+    out["bound_per_user"] = None if bound is None else bound / system.n_users
+    out["power_budget"] = power_budget
+    if as_json:
+        emit_json({"system": _brief(system), **out})
+        return
+    click.echo(_simulated(system, out, power_budget))
+
+
+def _brief(system: Any) -> dict[str, Any]:
+    """The system as --json prints it beside a simulation: the distinct users once each."""
+    from ..users.rules import types_of
+
+    firsts, user_type = types_of(system)
+    return {
+        "users": [
+            {
+                "first_user": i,
+                "copies": int((user_type == t).sum()),
+                "weight": system.weights[i],
+                **system.users[i].as_dict(),
+            }
+            for t, i in enumerate(firsts)
+        ],
+        "n_users": system.n_users,
+        "capacity": system.capacity,
+        "lam": system.lam,
+    }
+
+
+def _simulated(system: Any, out: dict[str, Any], power_budget: float | None) -> str:
+    """The readable simulation: the per-user means with intervals, per system, in total."""
+    from ..users.simulate import interval_text_of
+
+    cap = "no capacity" if system.capacity is None else f"capacity {system.capacity}"
+    problem = (
+        f"power budget {power_budget:g}" if power_budget is not None else f"lam {system.lam:g}"
+    )
+    lines = [
+        f"{system.n_users} users, {cap}, {problem}: policy {out['policy']}, {out['slots']:,} "
+        f"slots x {len(out['seeds'])} seeds from empty",
+        "per user (mean over users; interval over seeds):",
+    ]
+    for key in ("cost", "delay", "drops", "power", "sent"):
+        lines.append(f"  {key:<6} {interval_text_of(out[f'{key}_per_user'])}")
+    if out["bound_per_user"] is not None:
+        b = out["bound_per_user"]
+        gap = out["cost_per_user"]["mean"] / b - 1 if b else float("nan")
+        lines.append(f"  relaxation bound {b:.5g} per user; this policy {gap:+.2%} above it")
+    lines.append("user  copies      cost     delay     drops     power      sent")
+    for row in out["users"]:
+        lines.append(
+            f"{row['first_user']:>4}  {row['copies']:>6}  "
+            + "  ".join(f"{row[k]:8.4f}" for k in ("cost", "delay", "drops", "power", "sent"))
+        )
+    total = out["total"]
+    lines.append(
+        "total         "
+        + "  ".join(f"{total[k]:8.4f}" for k in ("cost", "delay", "drops", "power", "sent"))
+        + "  (a slot, all users)"
+    )
+    lines.append(
+        f"{out['user_slots_per_second'] / 1e6:.1f} M user-slots/s ({out['seconds']:.1f} s)"
+    )
     return "\n".join(lines)

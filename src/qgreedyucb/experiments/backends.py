@@ -258,3 +258,33 @@ def make_backend(
     if name == "ray":
         return RayBackend(address, workers, temp_dir)
     raise QGreedyUCBError(f"backend={name!r}: unknown; allowed: {', '.join(BACKENDS)}")
+
+
+def map_calls(
+    fn: Callable[[Any], Any],
+    tasks: list[Any],
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+) -> Iterator[tuple[int, Any]]:
+    """Yield ``(index, fn(tasks[index]))`` as calls finish: local processes (``workers``;
+    one runs here) or Ray tasks of one CPU each (a local cluster, or the one at
+    ``address``). ``fn`` must be a module-level function."""
+    chosen = make_backend(backend, workers=workers, address=address)
+    if isinstance(chosen, LocalBackend):
+        yield from map_unordered(fn, tasks, workers=workers)
+        return
+    ray = chosen.ray
+    chosen.start()
+    remote = ray.remote(num_cpus=1)(fn)
+    refs = {remote.remote(task): i for i, task in enumerate(tasks)}
+    pending = list(refs)
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield refs[ref], ray.get(ref)
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)

@@ -27,7 +27,8 @@ from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP
 from .system import MultiUserSystem
 
-INDEX_POLICIES = ("marginal",)
+INDEX_POLICIES = ("relaxed", "marginal", "longest")
+DEFAULT_INDEX = "relaxed"  # see the module text
 PRICE_TOL = 1e-12  # relative precision of the optimal packet price
 
 
@@ -96,12 +97,19 @@ def relaxed(system: MultiUserSystem, nu: float) -> Relaxed:
 def relaxation_bound(system: MultiUserSystem) -> tuple[float, Relaxed]:
     """``max_nu L(nu)``, a lower bound on the optimal cost under the capacity, and the
     relaxed problem at the maximising price (P2: the system's ``lam``)."""
+    bound, best, _ = _bound_and_sides(system)
+    return bound, best
+
+
+def _bound_and_sides(system: MultiUserSystem) -> tuple[float, Relaxed, tuple[Relaxed, Relaxed]]:
+    """The bound, the relaxed problem at the maximising price, and the relaxed problems just
+    below and just above the optimal price (sending more and less than the capacity)."""
     if system.capacity is None:
         raise QGreedyUCBError("capacity: the relaxation bound needs a capacity; give one")
     cap = system.capacity
     free = relaxed(system, 0.0)
     if free.sent <= cap:  # the capacity does not bind on average
-        return free.cost, free
+        return free.cost, free, (free, free)
     hi = 1.0
     while relaxed(system, hi).sent > cap:
         hi *= 2.0
@@ -111,16 +119,21 @@ def relaxation_bound(system: MultiUserSystem) -> tuple[float, Relaxed]:
     while hi - lo > PRICE_TOL * max(1.0, hi):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if relaxed(system, mid).sent > cap else (lo, mid)
-    best = max((relaxed(system, nu) for nu in (lo, hi)), key=lambda r: r.cost - r.nu * cap)
-    return best.cost - best.nu * cap, best
+    sides = (relaxed(system, lo), relaxed(system, hi))
+    best = max(sides, key=lambda r: r.cost - r.nu * cap)
+    return best.cost - best.nu * cap, best, sides
 
 
-def index_tables(system: MultiUserSystem, at: Relaxed) -> list[np.ndarray]:
-    """Each user's marginal indices ``I_n(s, k)``, k = 1..C_n, (S_n, C_n) arrays, from its
-    relaxed bias at the price ``at.nu`` (the price itself left out: an index is what the
-    packet is worth to its user)."""
+def index_tables(
+    system: MultiUserSystem, at: Relaxed, firsts: list[int] | None = None
+) -> list[np.ndarray]:
+    """The marginal indices ``I(s, k)``, k = 1..C, of each distinct user system (the users
+    ``firsts``; default every user), (S, C) arrays, from its relaxed bias at the price
+    ``at.nu`` (the price itself left out: an index is what the packet is worth to its
+    user); ``-inf`` where the k-th packet is not allowed."""
     out = []
-    for user, w, mdp in zip(system.users, system.weights, system.mdps, strict=True):
+    for n in range(system.n_users) if firsts is None else firsts:
+        user, w, mdp = system.users[n], system.weights[n], system.mdps[n]
         h = np.asarray(at.solutions[(user, w)].bias)  # relative values of the reward
         unpriced = _priced(mdp, w, system.lam, 0.0)
         value = np.where(mdp.valid, unpriced.reward + unpriced.expected(h), 0.0)
@@ -129,45 +142,66 @@ def index_tables(system: MultiUserSystem, at: Relaxed) -> list[np.ndarray]:
     return out
 
 
-def allocate(indices: list[np.ndarray], states: tuple[int, ...], capacity: int) -> list[int]:
-    """The packets each user gets in one slot: the largest positive indices first (a user's
-    k-th packet only after its (k-1)-th), up to ``capacity`` in all."""
-    sent = [0] * len(indices)
-    for _ in range(capacity):
-        best, who = 0.0, -1
-        for n, (table, s) in enumerate(zip(indices, states, strict=True)):
-            k = sent[n]
-            if k < table.shape[1] and table[s, k] > best:
-                best, who = float(table[s, k]), n
-        if who < 0:
-            break
-        sent[who] += 1
-    return sent
+def relaxed_split(
+    system: MultiUserSystem, firsts: list[int], user_type: np.ndarray, S: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The relaxed optimum as per-user tables: at the optimal price every distinct system
+    has a policy just below it (sending more) and just above (sending less); of each
+    system whose two differ, the first users in the share that meets the capacity on
+    average take the first, the rest the second. Returns (tables (P, S), table of each user)."""
+    from ..solve import evaluate
+
+    _, _, (below, above) = _bound_and_sides(system)
+    cap = float(system.capacity or 0)
+    share = 1.0
+    if below.sent > cap and below.sent > above.sent:
+        share = (cap - above.sent) / (below.sent - above.sent)
+    tables: list[np.ndarray] = []
+    policy_of = np.empty(system.n_users, dtype=np.int32)
+    for t, first in enumerate(firsts):
+        key = (system.users[first], system.weights[first])
+        more = _deterministic(below.solutions[key].policy)
+        less = _deterministic(above.solutions[key].policy)
+        members = np.flatnonzero(user_type == t)
+        tables.append(more)
+        policy_of[members] = len(tables) - 1
+        if not np.array_equal(more, less):
+            mdp = system.mdps[first]
+            if (
+                evaluate(_counting(mdp), less, bias=False).power
+                < evaluate(_counting(mdp), more, bias=False).power
+            ):
+                tables.append(less)
+                policy_of[members[round(share * len(members)) :]] = len(tables) - 1
+    requests = np.zeros((len(tables), S), dtype=np.int32)
+    for p, table in enumerate(tables):
+        requests[p, : len(table)] = table
+    return requests, policy_of
 
 
-def index_policy(system: MultiUserSystem, policy: str = "marginal") -> tuple[float, dict]:
+def _deterministic(policy: Any) -> np.ndarray:
+    """A policy as one action a state ((S, A) probabilities of one action each, or (S,))."""
+    policy = np.asarray(policy)
+    return policy.argmax(axis=1) if policy.ndim == 2 else policy.astype(np.int64)
+
+
+def index_policy(system: MultiUserSystem, policy: str = DEFAULT_INDEX) -> tuple[float, dict]:
     """The index policy's exact average cost on the product chain (small N), with the
     relaxation bound and the price it was built at."""
     from ..solve import evaluate
+    from .rules import allocate, index_rule
 
-    if policy not in INDEX_POLICIES:
-        raise QGreedyUCBError(
-            f"policy={policy!r}: unknown index policy; allowed: {', '.join(INDEX_POLICIES)}"
-        )
-    if system.capacity is None:
-        raise QGreedyUCBError("capacity: an index policy allocates a capacity; give one")
-    bound, at = relaxation_bound(system)
-    tables = index_tables(system, at)
+    rule = index_rule(system, policy)
+    bound, _ = relaxation_bound(system)
     product, _ = system.product_mdp()
-    chosen = np.array(
-        [
-            system.joint_action(allocate(tables, system.user_states(s), system.capacity))
-            for s in range(product.n_states)
-        ],
-        dtype=np.int64,
-    )
+    tops = [np.asarray(m.valid).sum(axis=1) - 1 for m in system.mdps]
+    chosen = np.empty(product.n_states, dtype=np.int64)
+    for s in range(product.n_states):
+        states = system.user_states(s)
+        top = tuple(int(t[x]) for t, x in zip(tops, states, strict=True))
+        chosen[s] = system.joint_action(allocate(rule, states, top))
     sol = evaluate(product, chosen)
-    return -sol.gain, {"bound": bound, "price": at.nu, "solution": sol}
+    return -sol.gain, {"bound": bound, "price": rule.price, "solution": sol}
 
 
 def gap(cost: float, bound: float) -> float:
@@ -203,7 +237,7 @@ def solve_bound(system: MultiUserSystem, power_budget: float | None = None) -> A
 
 
 def solve_index(
-    system: MultiUserSystem, power_budget: float | None = None, policy: str = "marginal"
+    system: MultiUserSystem, power_budget: float | None = None, policy: str = DEFAULT_INDEX
 ) -> Any:
     """The index policy's exact averages on the product chain (small N), with the bound."""
     from ..solve import evaluate

@@ -1,0 +1,622 @@
+"""Simulation of many users under a joint policy (:mod:`.rules`), compiled.
+
+Every user's arrivals and channel are driven by its own stream of uniforms, a function of
+``(seed, user, slot)`` only (SplitMix64 at a per-user key), so every policy sees the same
+arrival streams (common random numbers, as the single-queue runner), a run's numbers do not
+depend on how runs are spread over workers or machines, and the plain NumPy loop
+(:func:`simulate_numpy`) that the compiled kernel is measured against draws the same numbers.
+A slot: every user's packets from the rule (under a capacity, one counting pass over the
+packets' keys and one pass that sends the ``C_tot`` smallest), then its delay, power, outcome
+(the inverse of its law at the user's uniform) and losses. The totals are per user, over the
+slots from an empty system.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ..errors import QGreedyUCBError
+from .rules import JointRule, types_of
+from .system import MultiUserSystem
+
+_GAMMA = 0x9E3779B97F4A7C15
+_M1 = 0xBF58476D1CE4E5B9
+_M2 = 0x94D049BB133111EB
+MAX_SLOTS = 10**9
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The users' systems as padded arrays, one row per distinct (system, weight): successors
+    (types, S, A, O), the cumulative law of the outcomes (types, G, O), the context of each
+    state, the delay of each state, the power and the packets lost of each pair, the most
+    packets allowed in each state, each type's weight and drop penalty, its start state, its
+    number of states and the batch size of each outcome."""
+
+    user_type: np.ndarray
+    next_state: np.ndarray
+    cum_law: np.ndarray
+    context: np.ndarray
+    delay: np.ndarray
+    power: np.ndarray
+    lost: np.ndarray
+    top: np.ndarray
+    weight: np.ndarray
+    penalty: np.ndarray
+    start: np.ndarray
+    n_states: np.ndarray
+    batch: np.ndarray
+
+
+def plant_of(system: MultiUserSystem) -> Plant:
+    """The arrays the simulator reads (one copy per distinct user system)."""
+    firsts, user_type = types_of(system)
+    mdps = [system.mdps[i] for i in firsts]
+    T = len(mdps)
+    S = max(m.n_states for m in mdps)
+    A = max(m.n_actions for m in mdps)
+    O = max(m.next_state.shape[2] for m in mdps)  # noqa: E741
+    exo = [_exogenous(m) for m in mdps]
+    G = max(np.atleast_2d(e.law).shape[0] for e in exo)
+    nxt = np.zeros((T, S, A, O), dtype=np.int32)
+    cum = np.ones((T, G, O))
+    ctx = np.zeros((T, S), dtype=np.int32)
+    delay = np.zeros((T, S))
+    power = np.zeros((T, S, A))
+    lost = np.zeros((T, S, A, O))
+    top = np.zeros((T, S), dtype=np.int32)
+    batch = np.zeros((T, O), dtype=np.int64)
+    for t, m in enumerate(mdps):
+        sizes = system.users[firsts[t]].outcomes()[0]
+        batch[t, : len(sizes)] = sizes
+        s, a, o = m.next_state.shape
+        nxt[t, :s, :a, :o] = m.next_state
+        law = np.atleast_2d(exo[t].law)
+        c = np.cumsum(law, axis=1)
+        c[:, -1] = 1.0  # the last outcome takes what rounding leaves
+        cum[t, : law.shape[0], : law.shape[1]] = c
+        ctx[t, :s] = 0 if exo[t].context is None else exo[t].context
+        delay[t, :s] = m.delay
+        power[t, :s, :a] = m.power
+        lost[t, :s, :a, :o] = m.drops
+        top[t, :s] = np.asarray(m.valid).sum(axis=1) - 1
+    return Plant(
+        user_type=user_type,
+        next_state=nxt,
+        cum_law=cum,
+        context=ctx,
+        delay=delay,
+        power=power,
+        lost=lost,
+        top=top,
+        weight=np.array([system.weights[i] for i in firsts]),
+        penalty=np.array([m.drop_penalty for m in mdps]),
+        start=np.array([m.start_state for m in mdps], dtype=np.int32),
+        n_states=np.array([m.n_states for m in mdps], dtype=np.int64),
+        batch=batch,
+    )
+
+
+def _exogenous(mdp: Any) -> Any:
+    """A user's outcomes (every QueueSystem MDP has them)."""
+    if mdp.exogenous is None:
+        raise QGreedyUCBError(f"{mdp.name}: a user needs the queue's exogenous outcomes")
+    return mdp.exogenous
+
+
+@njit(inline="always")
+def _mix(z: np.uint64) -> np.uint64:
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(_M1)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(_M2)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit
+def _user_keys(seed: int, n_users: int) -> np.ndarray:
+    keys = np.empty(n_users, dtype=np.uint64)
+    base = _mix(np.uint64(seed) + np.uint64(_GAMMA))
+    for n in range(n_users):
+        keys[n] = _mix(base ^ _mix(np.uint64(n) + np.uint64(_GAMMA)))
+    return keys
+
+
+@njit(inline="always")
+def _uniform(key: np.uint64, t: int) -> float:
+    z = _mix(key + np.uint64(t + 1) * np.uint64(_GAMMA))
+    return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(inline="always")
+def _key(asked: int, j: int, rank: int, n_ranks: int, positive: int) -> int:
+    """The sort key of a user's j-th packet, or -1 (not sent)."""
+    if j < asked:
+        return rank
+    if rank < positive:
+        return n_ranks + rank
+    return -1
+
+
+@njit(inline="always")
+def _table(n: int, t: int, policy_of: Any, switch_user: int, switch_slots: int, to: int) -> int:
+    """User n's table in slot t (the time-sharing user's other table in its first slots)."""
+    if n == switch_user and t < switch_slots:
+        return to
+    return policy_of[n]
+
+
+@njit(inline="always")
+def _outcome(u: float, cum: Any, n_outcomes: int) -> int:
+    """The outcome of uniform ``u`` under the cumulative law ``cum``."""
+    o = 0
+    while o < n_outcomes - 1 and u >= cum[o]:
+        o += 1
+    return o
+
+
+@njit(inline="always")
+def _packets(
+    asked: int, top: int, ranks: Any, n_ranks: int, positive: int, kstar: int, left: int
+) -> tuple[int, int]:
+    """A user's packets under the cut (keys below ``kstar`` all, at ``kstar`` while ``left``
+    lasts), and what is left at the cut."""
+    c = 0
+    for j in range(top):
+        k = _key(asked, j, ranks[j], n_ranks, positive)
+        if k < 0 or k > kstar:
+            break
+        if k == kstar:
+            if left == 0:
+                break
+            left -= 1
+        c += 1
+    return c, left
+
+
+@njit
+def _cut(
+    t: int,
+    state: Any,
+    user_type: Any,
+    top: Any,
+    requests: Any,
+    policy_of: Any,
+    ranks: Any,
+    n_ranks: int,
+    positive: int,
+    capacity: int,
+    switch_user: int,
+    switch_slots: int,
+    switch_policy: int,
+    hist: Any,
+) -> tuple[int, int]:
+    """The slot's cut: the key of the capacity's last packet and how many packets of that
+    key are sent (one counting pass over every user's keys; ``hist`` is left zeroed)."""
+    lo_key = 2 * n_ranks + 1
+    hi_key = -1
+    for n in range(state.shape[0]):
+        ty = user_type[n]
+        s = state[n]
+        asked = requests[_table(n, t, policy_of, switch_user, switch_slots, switch_policy), s]
+        for j in range(top[ty, s]):
+            k = _key(asked, j, ranks[ty, s, j], n_ranks, positive)
+            if k < 0:
+                break
+            hist[k] += 1
+            lo_key = min(lo_key, k)
+            hi_key = max(hi_key, k)
+    kstar = 2 * n_ranks + 1
+    left = 0
+    total = 0
+    for k in range(lo_key, hi_key + 1):
+        if total + hist[k] >= capacity and kstar > 2 * n_ranks:
+            kstar = k
+            left = capacity - total
+        total += hist[k]
+        hist[k] = 0
+    return kstar, left
+
+
+@njit(cache=True)
+def _run(
+    seed: int,
+    slots: int,
+    user_type: np.ndarray,
+    nxt: np.ndarray,
+    cum: np.ndarray,
+    ctx: np.ndarray,
+    delay: np.ndarray,
+    power: np.ndarray,
+    lost: np.ndarray,
+    top: np.ndarray,
+    start: np.ndarray,
+    batch: np.ndarray,
+    requests: np.ndarray,
+    policy_of: np.ndarray,
+    ranks: np.ndarray,
+    n_ranks: int,
+    positive: int,
+    capacity: int,
+    switch_user: int,
+    switch_slots: int,
+    switch_policy: int,
+    joint: np.ndarray,
+    strides: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    N = user_type.shape[0]
+    O = nxt.shape[3]  # noqa: E741
+    keys = _user_keys(seed, N)
+    state = np.empty(N, dtype=np.int32)
+    for n in range(N):
+        state[n] = start[user_type[n]]
+    d_sum = np.zeros(N)
+    p_sum = np.zeros(N)
+    l_sum = np.zeros(N)
+    sent = np.zeros(N, dtype=np.int64)
+    arrived = np.zeros(N, dtype=np.int64)
+    hist = np.zeros(2 * n_ranks + 1, dtype=np.int64)
+    use_joint = joint.shape[0] > 0
+    for t in range(slots):
+        kstar = 2 * n_ranks + 1  # every packet with a key is sent
+        left = 0
+        joint_s = 0
+        if use_joint:
+            for n in range(N):
+                joint_s += state[n] * strides[n]
+        elif capacity >= 0:
+            kstar, left = _cut(
+                t, state, user_type, top, requests, policy_of, ranks, n_ranks, positive,
+                capacity, switch_user, switch_slots, switch_policy, hist,
+            )  # fmt: skip
+        for n in range(N):
+            ty = user_type[n]
+            s = state[n]
+            if use_joint:
+                c = joint[joint_s, n]
+            else:
+                p = _table(n, t, policy_of, switch_user, switch_slots, switch_policy)
+                c = requests[p, s]
+                if capacity >= 0:
+                    c, left = _packets(c, top[ty, s], ranks[ty, s], n_ranks, positive, kstar, left)
+            d_sum[n] += delay[ty, s]
+            p_sum[n] += power[ty, s, c]
+            sent[n] += c
+            o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
+            l_sum[n] += lost[ty, s, c, o]
+            arrived[n] += batch[ty, o]
+            state[n] = nxt[ty, s, c, o]
+    return d_sum, p_sum, l_sum, sent, arrived
+
+
+def _splitmix(z: np.ndarray) -> np.ndarray:
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(_M1)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(_M2)
+    return z ^ (z >> np.uint64(31))
+
+
+def _numpy_keys(seed: int, n_users: int) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        base = _splitmix(np.array([seed], dtype=np.uint64) + np.uint64(_GAMMA))
+        users = _splitmix(np.arange(n_users, dtype=np.uint64) + np.uint64(_GAMMA))
+        return _splitmix(base ^ users)
+
+
+def simulate_numpy(plant: Plant, rule: JointRule, slots: int, seed: int) -> tuple[np.ndarray, ...]:
+    """The same simulation as the compiled kernel, a plain NumPy loop over the slots
+    (vectorised over the users; the capacity by a stable sort of the packets' keys): what
+    the kernel's speed is measured against, and its reference in the tests."""
+    N = len(plant.user_type)
+    ty = plant.user_type.astype(np.int64)
+    keys = _numpy_keys(seed, N)
+    state = plant.start[ty].astype(np.int64)
+    d_sum, p_sum, l_sum = np.zeros(N), np.zeros(N), np.zeros(N)
+    sent = np.zeros(N, dtype=np.int64)
+    arrived = np.zeros(N, dtype=np.int64)
+    C = plant.power.shape[2] - 1
+    j = np.arange(max(C, 1))
+    O = plant.next_state.shape[3]  # noqa: E741
+    if rule.joint is not None:
+        strides = _strides(plant, rule)
+    for t in range(slots):
+        top = plant.top[ty, state]
+        if rule.joint is not None:
+            c = rule.joint[state @ strides].astype(np.int64)
+        else:
+            p = rule.policy_of.astype(np.int64)
+            if rule.switch[0] >= 0 and t < _switch_slots(rule, slots):
+                p = p.copy()
+                p[rule.switch[0]] = rule.switch[2]
+            asked = rule.requests[p, state].astype(np.int64)
+            if rule.capacity < 0:
+                c = asked
+            else:
+                rank = rule.ranks[ty, state][:, : len(j)].astype(np.int64)
+                key = np.where(
+                    j[None, :] < asked[:, None],
+                    rank,
+                    np.where(rank < rule.positive, rule.n_ranks + rank, -1),
+                )
+                key = np.where(j[None, :] < top[:, None], key, -1)
+                # a packet after one without a key has none either
+                key = np.where(np.minimum.accumulate(key, axis=1) < 0, -1, key)
+                flat = np.where(key.ravel() < 0, np.iinfo(np.int64).max, key.ravel())
+                order = np.argsort(flat, kind="stable")[: rule.capacity]
+                order = order[flat[order] != np.iinfo(np.int64).max]
+                c = np.bincount(order // len(j), minlength=N)
+        d_sum += plant.delay[ty, state]
+        p_sum += plant.power[ty, state, c]
+        sent += c
+        with np.errstate(over="ignore"):
+            z = _splitmix(keys + np.uint64(t + 1) * np.uint64(_GAMMA))
+        u = (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+        cum = plant.cum_law[ty, plant.context[ty, state]]
+        o = np.minimum((u[:, None] >= cum).sum(axis=1), O - 1)
+        l_sum += plant.lost[ty, state, c, o]
+        arrived += plant.batch[ty, o]
+        state = plant.next_state[ty, state, c, o].astype(np.int64)
+    return d_sum, p_sum, l_sum, sent, arrived
+
+
+def _strides(plant: Plant, rule: JointRule) -> np.ndarray:
+    sizes = plant.n_states[plant.user_type]
+    strides = np.ones(len(sizes), dtype=np.int64)
+    for n in range(len(sizes) - 2, -1, -1):
+        strides[n] = strides[n + 1] * sizes[n + 1]
+    return strides
+
+
+def _switch_slots(rule: JointRule, slots: int) -> int:
+    return round(rule.switch[1] * slots) if rule.switch[0] >= 0 else 0
+
+
+def simulate_once(plant: Plant, rule: JointRule, slots: int, seed: int) -> tuple[np.ndarray, ...]:
+    """One seed through the compiled kernel: per user, the sums over the slots of its
+    delay, power and packets lost, the packets it was sent and the packets that arrived."""
+    joint = rule.joint if rule.joint is not None else np.zeros((0, 1), dtype=np.int32)
+    strides = _strides(plant, rule) if rule.joint is not None else np.zeros(1, dtype=np.int64)
+    return _run(
+        int(seed),
+        int(slots),
+        plant.user_type,
+        plant.next_state,
+        plant.cum_law,
+        plant.context,
+        plant.delay,
+        plant.power,
+        plant.lost,
+        plant.top,
+        plant.start,
+        plant.batch,
+        rule.requests,
+        rule.policy_of,
+        rule.ranks,
+        int(rule.n_ranks),
+        int(rule.positive),
+        int(rule.capacity),
+        int(rule.switch[0]),
+        _switch_slots(rule, slots),
+        int(rule.switch[2]),
+        joint,
+        strides,
+    )
+
+
+SIM_POLICIES = ("index", "decompose", "joint")
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What :func:`simulate` measured.
+
+    Attributes:
+        policy: the rule's name (``index:relaxed``, ``index:marginal``, ``decompose``,
+            ``joint``).
+        n_users, slots, seeds: the run's size and its seeds.
+        lam: the price of power in ``cost`` (0 under a power budget: the cost is then the
+            weighted delay and drop cost, as ``users solve`` under ``--power-budget``).
+        delay, power, drops, sent, arrived: (seeds, N) per user and seed, the averages per
+            slot of its delay ``q / mu``, power, packets lost, packets sent and packets that
+            arrived (the same for every policy: common random numbers).
+        cost: (seeds, N) each user's ``w (delay + kappa drops) + lam power`` per slot.
+        seconds: the wall time of the runs; price: the packet price of an index rule.
+    """
+
+    policy: str
+    n_users: int
+    slots: int
+    seeds: tuple[int, ...]
+    lam: float
+    delay: np.ndarray
+    power: np.ndarray
+    drops: np.ndarray
+    sent: np.ndarray
+    arrived: np.ndarray
+    cost: np.ndarray
+    seconds: float
+    price: float | None = None
+    types: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32), repr=False)
+
+    @property
+    def user_slots_per_second(self) -> float:
+        """Users times slots simulated per second of wall time (all seeds)."""
+        return self.n_users * self.slots * len(self.seeds) / max(self.seconds, 1e-12)
+
+    def per_user(self, key: str) -> dict[str, float]:
+        """The mean over users of ``key`` (cost, delay, power, drops, sent), its mean over
+        seeds with a bootstrap interval over the seeds."""
+        from ..studies.base import interval_of
+
+        return interval_of(getattr(self, key).mean(axis=1))
+
+    def to_dict(self) -> dict[str, Any]:
+        """What ``users simulate --json`` prints: per user (mean over users) the cost and its
+        parts with intervals over seeds, the totals a slot, and a row per distinct system."""
+        rows = []
+        for t in np.unique(self.types):
+            who = self.types == t
+            rows.append(
+                {
+                    "first_user": int(np.flatnonzero(who)[0]),
+                    "copies": int(who.sum()),
+                    **{k: float(getattr(self, k)[:, who].mean()) for k in _PARTS},
+                }
+            )
+        return {
+            "policy": self.policy,
+            "n_users": self.n_users,
+            "slots": self.slots,
+            "seeds": list(self.seeds),
+            "lam": self.lam,
+            "price": self.price,
+            **{f"{k}_per_user": self.per_user(k) for k in _PARTS},
+            "total": {k: float(getattr(self, k).sum(axis=1).mean()) for k in _PARTS},
+            "users": rows,
+            "seconds": self.seconds,
+            "user_slots_per_second": self.user_slots_per_second,
+        }
+
+
+_PARTS = ("cost", "delay", "drops", "power", "sent", "arrived")
+
+
+def rule_for(
+    system: MultiUserSystem, policy: str, power_budget: float | None = None
+) -> tuple[JointRule, float]:
+    """The joint rule of ``policy`` (``index``, ``index:NAME``, ``decompose``, ``joint``) and
+    the price of power its cost counts (0 under a budget)."""
+    from .exact import solve_decomposed, solve_joint
+    from .index import DEFAULT_INDEX, INDEX_POLICIES
+    from .rules import decomposed_rule, index_rule, joint_rule
+
+    name, _, variant = str(policy).partition(":")
+    allowed = ", ".join(["index", *(f"index:{p}" for p in INDEX_POLICIES), "decompose", "joint"])
+    if name not in SIM_POLICIES or (variant and name != "index"):
+        raise QGreedyUCBError(f"policy={policy!r}: unknown; allowed: {allowed}")
+    lam = 0.0 if power_budget is not None else system.lam
+    if name == "index":
+        if power_budget is not None:
+            raise QGreedyUCBError(
+                f"power_budget={power_budget!r}: an index policy prices power by lam "
+                "(problem P2); allowed with a budget: policy 'decompose' (no capacity), "
+                "'joint' (small N)"
+            )
+        return index_rule(system, variant or DEFAULT_INDEX), lam
+    if name == "decompose":
+        return decomposed_rule(system, solve_decomposed(system, power_budget)), lam
+    answer = solve_joint(system, power_budget)
+    return joint_rule(system, np.asarray(answer.policy)), lam
+
+
+def _check_run(slots: Any, seeds: Any) -> tuple[int, tuple[int, ...]]:
+    if isinstance(slots, float) and slots.is_integer():
+        slots = int(slots)
+    if isinstance(slots, bool) or not isinstance(slots, int | np.integer) or slots < 1:
+        raise QGreedyUCBError(f"steps={slots!r}: must be a whole number >= 1")
+    if slots > MAX_SLOTS:
+        raise QGreedyUCBError(f"steps={slots:,}: allowed: at most {MAX_SLOTS:,}")
+    seeds = tuple(seeds)
+    if not seeds:
+        raise QGreedyUCBError("seeds: an empty list; allowed: one seed or more")
+    for s in seeds:
+        if isinstance(s, bool) or not isinstance(s, int | np.integer) or not 0 <= s < 2**63:
+            raise QGreedyUCBError(f"seeds: {s!r}: must be a whole number in 0..2**63-1")
+    if len(set(seeds)) != len(seeds):
+        raise QGreedyUCBError(f"seeds={list(seeds)}: a seed twice; allowed: distinct seeds")
+    return int(slots), tuple(int(s) for s in seeds)
+
+
+def _seed_task(task: tuple[Plant, JointRule, int, int]) -> tuple[np.ndarray, ...]:
+    plant, rule, slots, seed = task
+    return simulate_once(plant, rule, slots, seed)
+
+
+def simulate(
+    system: MultiUserSystem,
+    policy: str = "index",
+    *,
+    steps: int = 10_000,
+    seeds: Sequence[int] = (0,),
+    power_budget: float | None = None,
+    workers: int | None = 1,
+    backend: str = "local",
+    address: str | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> SimulationResult:
+    """Simulate the users under ``policy`` for ``steps`` slots from an empty system, once per
+    seed (seeds spread over ``workers`` local processes, or Ray tasks with
+    ``backend="ray"``; the numbers do not depend on either).
+
+    Example:
+        >>> from qgreedyucb.users import MultiUserSystem
+        >>> from qgreedyucb import QueueSystem
+        >>> user = QueueSystem(buffer=4, batch=2, max_tx=2, alpha=0.3, overflow="drop")
+        >>> system = MultiUserSystem((user,) * 10, capacity=7, lam=0.5)
+        >>> r = simulate(system, "index", steps=2000, seeds=(0, 1))
+        >>> r.cost.shape
+        (2, 10)
+    """
+    slots, seeds = _check_run(steps, seeds)
+    rule, lam = rule_for(system, policy, power_budget)
+    plant = plant_of(system)
+    tasks = [(plant, rule, slots, s) for s in seeds]
+    t0 = time.perf_counter()
+    results: list[Any] = [None] * len(seeds)
+    for i, out in _map(tasks, workers, backend, address):
+        results[i] = out
+        if progress is not None:
+            progress(slots)
+    seconds = time.perf_counter() - t0
+    d, p, lost, sent, arrived = (np.stack([r[k] for r in results]) / slots for k in range(5))
+    ty = plant.user_type
+    w, kappa = plant.weight[ty][None, :], plant.penalty[ty][None, :]
+    name = f"index:{rule.name}" if rule.name in ("relaxed", "marginal") else rule.name
+    return SimulationResult(
+        policy=name,
+        n_users=system.n_users,
+        slots=slots,
+        seeds=seeds,
+        lam=lam,
+        delay=d,
+        power=p,
+        drops=lost,
+        sent=sent,
+        arrived=arrived,
+        cost=w * (d + kappa * lost) + lam * p,
+        seconds=seconds,
+        price=rule.price,
+        types=ty,
+    )
+
+
+def _map(tasks: list[Any], workers: int | None, backend: str, address: str | None) -> Any:
+    from ..experiments.backends import map_calls
+
+    return map_calls(_seed_task, tasks, backend=backend, workers=workers, address=address)
+
+
+def warm() -> None:
+    """Compile the kernel (a tiny run), so that pool workers inherit it."""
+    from ..system import QueueSystem
+
+    user = QueueSystem(buffer=2, batch=1, max_tx=1, alpha=0.5, overflow="drop")
+    system = MultiUserSystem((user, user), capacity=1, lam=1.0)
+    simulate(system, "index:marginal", steps=2, seeds=(0,))
+
+
+def interval_text_of(cell: dict[str, float]) -> str:
+    """``mean [low, high]`` of a per-user cell."""
+    from ..studies.base import interval_text
+
+    return interval_text(cell, "{:.5g}")
+
+
+def exact_check(result: SimulationResult, exact: float) -> float:
+    """How far the simulated cost per slot (all users) is from an exact one, relative."""
+    total = float(result.cost.sum(axis=1).mean())
+    return (total - exact) / abs(exact) if exact else math.inf

@@ -229,3 +229,25 @@ def test_users(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--capacity=3: --method decompose is exact" in capsys.readouterr().err
     assert main([*budget, "--lam", "2", "--method", "decompose"]) == 2
     assert "lam=2.0: has no effect under a power budget" in capsys.readouterr().err
+    # simulation: the command, smaller
+    sim = ["users", "simulate", "--users", USERS, "--copies", "10", "--capacity", "9"]
+    sim += ["--lam", "0.5", "--steps", "2000", "--seeds", "2", "--no-progress"]
+    text, data = both(capsys, *sim, "--policy", "index")
+    assert text.startswith("20 users, capacity 9, lam 0.5: policy index:relaxed, 2,000 slots")
+    assert set(data["cost_per_user"]) == {"mean", "low", "high"}
+    for part in ("delay", "drops", "power"):
+        assert set(data[f"{part}_per_user"]) == {"mean", "low", "high"}
+    assert data["bound_per_user"] <= data["cost_per_user"]["mean"]
+    assert [row["copies"] for row in data["users"]] == [10, 10]
+    assert data["total"]["sent"] <= 9 + 1e-9
+    for argv, says in [
+        (["--users", ""], "users='': an empty list"),
+        (["--users", USERS, "--capacity", "-1"], "capacity=-1: must be a whole number >= 0"),
+        (["--users", USERS, "--steps", "0"], "steps='0': allowed: a whole number from 1"),
+        (["--users", USERS, "--capacity", "3", "--policy", "decompose"], "--policy decompose"),
+        (["--users", USERS, "--capacity", "3", "--power-budget", "2"], "an index policy"),
+        (["--users", "B=8,Q=3"], "'Q': unknown key; allowed: B, M, C"),
+    ]:
+        assert main(["users", "simulate", *argv]) == 2
+        err = capsys.readouterr().err
+        assert says in err and err.count("\n") <= 3, err

@@ -182,3 +182,20 @@ def test_maskable_ppo_learns_on_the_environment_a_few_steps() -> None:
     obs, _ = env.reset(seed=1)
     action, _ = model.predict(obs, action_masks=env.action_masks())
     assert env.action_space.contains(action)
+
+
+def test_a_burn_in_is_played_and_not_counted() -> None:
+    s = system(PAIR, capacity=2, copies=3)
+    rule, _ = rule_for(s, "index")
+    plant = plant_of(s)
+    for got, want in zip(
+        simulate_once(plant, rule, 500, 2, burn_in=300),
+        simulate_numpy(plant, rule, 500, 2, burn_in=300),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(got, want)
+    cold = simulate(s, "index", steps=500, seeds=(2,))
+    warm = simulate(s, "index", steps=500, seeds=(2,), burn_in=300)
+    assert warm.burn_in == 300 and not np.array_equal(cold.cost, warm.cost)
+    with pytest.raises(QGreedyUCBError, match="burn_in=-1: must be a whole number >= 0"):
+        simulate(s, "index", burn_in=-1)

@@ -50,12 +50,23 @@ def run_cmd(
     no_progress: bool,
     as_json: bool,
 ) -> None:
-    """Run an experiment file; complete runs are skipped, killed ones resume."""
-    from ..experiments import load_experiment, load_results, plot_results, run_experiment
-    from ..experiments.execute import write_tables
-    from ..experiments.store import claim_output
+    """Run an experiment file; complete runs are skipped, killed ones resume.
 
-    experiment = load_experiment(experiment_file)
+    A file of learners ([system], [[algorithms]], [run]) or of many users ([[users]],
+    [shared], [run]: see the many-users guide).
+    """
+    from ..experiments import load_results, parse_experiment, plot_results, run_experiment
+    from ..experiments.execute import write_tables
+    from ..experiments.spec import read_experiment_file
+    from ..experiments.store import claim_output
+    from ..users.sweep import is_users_file
+
+    data = read_experiment_file(experiment_file)
+    if is_users_file(data):
+        _run_users(data, experiment_file, backend, address, workers, out, force, no_plots,
+                   no_progress, as_json)  # fmt: skip
+        return
+    experiment = parse_experiment(data, experiment_file)
     with claim_output(out, force=force):
         report = run_experiment(
             experiment,
@@ -91,6 +102,61 @@ def run_cmd(
         + f"; results in {out}"
     )
     click.echo(summary_table(summary))
+    if figures:
+        click.echo(f"{len(figures)} figure files in {figures[0].parent}")
+
+
+def _run_users(
+    data: dict[str, object],
+    source: str,
+    backend: str,
+    address: str | None,
+    workers: int | None,
+    out: str,
+    force: bool,
+    no_plots: bool,
+    no_progress: bool,
+    as_json: bool,
+) -> None:
+    """``run`` of a file of many users: its runs, its table and its figures."""
+    from ..experiments.store import claim_output
+    from ..users.sweep import (
+        parse_users_experiment,
+        run_users_experiment,
+        table_markdown,
+        users_figures,
+        write_users_tables,
+    )
+
+    experiment = parse_users_experiment(data, source)
+    with claim_output(out, force=force, kind="users") as root:
+        report = run_users_experiment(
+            experiment,
+            root,
+            backend=backend,
+            workers=workers,
+            address=address,
+            force=force,
+            progress=not no_progress,
+        )
+        tables = write_users_tables(root, report["rows"])
+        figures = [] if no_plots else users_figures(root, experiment, report["rows"])
+    if as_json:
+        emit_json(
+            {
+                "experiment": experiment.name,
+                "runs": len(experiment.runs),
+                **report,
+                "tables": [str(p) for p in tables],
+                "figures": [str(p) for p in figures],
+            }
+        )
+        return
+    click.echo(
+        f"{experiment.name}: {len(experiment.runs)} runs of many users; computed "
+        f"{report['computed']}, already complete {report['skipped']}; results in {root}"
+    )
+    click.echo(table_markdown(report["rows"]), nl=False)
     if figures:
         click.echo(f"{len(figures)} figure files in {figures[0].parent}")
 

@@ -168,7 +168,10 @@ def _report(system: Any, answer: Any) -> str:
     "decompose: each user on its own optimum at lambda* (no capacity); joint: the product "
     "MDP's optimum (small N).",
 )
-@click.option("--steps", default="1e4", show_default=True, help="Slots per run, from empty.")
+@click.option("--steps", default="1e4", show_default=True, help="Slots counted per run.")
+@click.option(
+    "--burn-in", default="0", show_default=True, help="Slots played from empty before those."
+)
 @click.option("--seeds", default=2, show_default=True, type=WHOLE, help="Number of seeds.")
 @click.option("--seed", "seed0", default=0, show_default=True, type=WHOLE, help="First seed.")
 @click.option("--workers", default=None, type=WHOLE, help="Processes [default: all cores].")
@@ -190,6 +193,7 @@ def simulate(
     power_budget: float | None,
     policy: str,
     steps: str,
+    burn_in: str,
     seeds: int,
     seed0: int,
     workers: int | None,
@@ -209,6 +213,7 @@ def simulate(
     from ..users.simulate import simulate as run
 
     slots = parse_count("steps", steps, MAX_SLOTS)
+    burn = 0 if burn_in.strip() in ("0", "0.0") else parse_count("burn-in", burn_in, MAX_SLOTS)
     if not 1 <= seeds <= MAX_SEEDS:
         raise QGreedyUCBError(f"seeds={seeds!r}: must be an integer from 1 to {MAX_SEEDS}")
     if power_budget is not None and policy.startswith("index"):
@@ -222,7 +227,7 @@ def simulate(
             "allowed with a capacity: --policy index, index:NAME, joint (small N)"
         )
     system = system_of(users_text, copies, capacity, lam)
-    bar = Progress(slots * seeds, f"{system.n_users} users", enabled=not no_progress)
+    bar = Progress((burn + slots) * seeds, f"{system.n_users} users", enabled=not no_progress)
     try:
         result = run(
             system,
@@ -230,6 +235,7 @@ def simulate(
             steps=slots,
             seeds=range(seed0, seed0 + seeds),
             power_budget=power_budget,
+            burn_in=burn,
             workers=workers,
             backend=backend,
             address=address,
@@ -278,7 +284,7 @@ def _simulated(system: Any, out: dict[str, Any], power_budget: float | None) -> 
     )
     lines = [
         f"{system.n_users} users, {cap}, {problem}: policy {out['policy']}, {out['slots']:,} "
-        f"slots x {len(out['seeds'])} seeds from empty",
+        f"slots x {len(out['seeds'])} seeds, after {out['burn_in']:,} from empty",
         "per user (mean over users; interval over seeds):",
     ]
     for key in ("cost", "delay", "drops", "power", "sent"):

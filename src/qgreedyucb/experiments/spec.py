@@ -527,9 +527,24 @@ def load_experiment(path: str | Path) -> Experiment:
         ExperimentError: unreadable TOML, an unknown key, a wrong type or value; the message
             starts with the file name and the key path.
     """
+    data = read_experiment_file(path)
+    if "users" in data:
+        raise ExperimentError(
+            f"{path}: a file of many users ([[users]]); read it with "
+            "qgreedyucb.users.sweep.parse_users_experiment, run it with 'qgreedyucb run'"
+        )
+    return parse_experiment(data, str(path))
+
+
+def read_experiment_file(path: str | Path) -> dict[str, Any]:
+    """An experiment file's TOML, as a table.
+
+    Raises:
+        ExperimentError: no such file, a folder, not UTF-8, not valid TOML.
+    """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ExperimentError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -540,4 +555,3 @@ def load_experiment(path: str | Path) -> Experiment:
         ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{path}: not valid TOML: {exc}") from None
-    return parse_experiment(data, str(path))

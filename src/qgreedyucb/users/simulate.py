@@ -8,7 +8,7 @@ depend on how runs are spread over workers or machines, and the plain NumPy loop
 A slot: every user's packets from the rule (under a capacity, one counting pass over the
 packets' keys and one pass that sends the ``C_tot`` smallest), then its delay, power, outcome
 (the inverse of its law at the user's uniform) and losses. The totals are per user, over the
-slots from an empty system.
+counted slots (after ``burn_in`` uncounted ones) from an empty system.
 """
 
 from __future__ import annotations
@@ -227,6 +227,7 @@ def _cut(
 def _run(
     seed: int,
     slots: int,
+    burn: int,
     user_type: np.ndarray,
     nxt: np.ndarray,
     cum: np.ndarray,
@@ -262,7 +263,8 @@ def _run(
     arrived = np.zeros(N, dtype=np.int64)
     hist = np.zeros(2 * n_ranks + 1, dtype=np.int64)
     use_joint = joint.shape[0] > 0
-    for t in range(slots):
+    for t in range(burn + slots):
+        counted = t >= burn
         kstar = 2 * n_ranks + 1  # every packet with a key is sent
         left = 0
         joint_s = 0
@@ -284,12 +286,13 @@ def _run(
                 c = requests[p, s]
                 if capacity >= 0:
                     c, left = _packets(c, top[ty, s], ranks[ty, s], n_ranks, positive, kstar, left)
-            d_sum[n] += delay[ty, s]
-            p_sum[n] += power[ty, s, c]
-            sent[n] += c
             o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
-            l_sum[n] += lost[ty, s, c, o]
-            arrived[n] += batch[ty, o]
+            if counted:
+                d_sum[n] += delay[ty, s]
+                p_sum[n] += power[ty, s, c]
+                sent[n] += c
+                l_sum[n] += lost[ty, s, c, o]
+                arrived[n] += batch[ty, o]
             state[n] = nxt[ty, s, c, o]
     return d_sum, p_sum, l_sum, sent, arrived
 
@@ -307,7 +310,9 @@ def _numpy_keys(seed: int, n_users: int) -> np.ndarray:
         return _splitmix(base ^ users)
 
 
-def simulate_numpy(plant: Plant, rule: JointRule, slots: int, seed: int) -> tuple[np.ndarray, ...]:
+def simulate_numpy(
+    plant: Plant, rule: JointRule, slots: int, seed: int, burn_in: int = 0
+) -> tuple[np.ndarray, ...]:
     """The same simulation as the compiled kernel, a plain NumPy loop over the slots
     (vectorised over the users; the capacity by a stable sort of the packets' keys): what
     the kernel's speed is measured against, and its reference in the tests."""
@@ -323,13 +328,13 @@ def simulate_numpy(plant: Plant, rule: JointRule, slots: int, seed: int) -> tupl
     O = plant.next_state.shape[3]  # noqa: E741
     if rule.joint is not None:
         strides = _strides(plant, rule)
-    for t in range(slots):
+    for t in range(burn_in + slots):
         top = plant.top[ty, state]
         if rule.joint is not None:
             c = rule.joint[state @ strides].astype(np.int64)
         else:
             p = rule.policy_of.astype(np.int64)
-            if rule.switch[0] >= 0 and t < _switch_slots(rule, slots):
+            if rule.switch[0] >= 0 and t < burn_in + _switch_slots(rule, slots):
                 p = p.copy()
                 p[rule.switch[0]] = rule.switch[2]
             asked = rule.requests[p, state].astype(np.int64)
@@ -349,16 +354,17 @@ def simulate_numpy(plant: Plant, rule: JointRule, slots: int, seed: int) -> tupl
                 order = np.argsort(flat, kind="stable")[: rule.capacity]
                 order = order[flat[order] != np.iinfo(np.int64).max]
                 c = np.bincount(order // len(j), minlength=N)
-        d_sum += plant.delay[ty, state]
-        p_sum += plant.power[ty, state, c]
-        sent += c
         with np.errstate(over="ignore"):
             z = _splitmix(keys + np.uint64(t + 1) * np.uint64(_GAMMA))
         u = (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
         cum = plant.cum_law[ty, plant.context[ty, state]]
         o = np.minimum((u[:, None] >= cum).sum(axis=1), O - 1)
-        l_sum += plant.lost[ty, state, c, o]
-        arrived += plant.batch[ty, o]
+        if t >= burn_in:
+            d_sum += plant.delay[ty, state]
+            p_sum += plant.power[ty, state, c]
+            sent += c
+            l_sum += plant.lost[ty, state, c, o]
+            arrived += plant.batch[ty, o]
         state = plant.next_state[ty, state, c, o].astype(np.int64)
     return d_sum, p_sum, l_sum, sent, arrived
 
@@ -375,7 +381,9 @@ def _switch_slots(rule: JointRule, slots: int) -> int:
     return round(rule.switch[1] * slots) if rule.switch[0] >= 0 else 0
 
 
-def simulate_once(plant: Plant, rule: JointRule, slots: int, seed: int) -> tuple[np.ndarray, ...]:
+def simulate_once(
+    plant: Plant, rule: JointRule, slots: int, seed: int, burn_in: int = 0
+) -> tuple[np.ndarray, ...]:
     """One seed through the compiled kernel: per user, the sums over the slots of its
     delay, power and packets lost, the packets it was sent and the packets that arrived."""
     joint = rule.joint if rule.joint is not None else np.zeros((0, 1), dtype=np.int32)
@@ -383,6 +391,7 @@ def simulate_once(plant: Plant, rule: JointRule, slots: int, seed: int) -> tuple
     return _run(
         int(seed),
         int(slots),
+        int(burn_in),
         plant.user_type,
         plant.next_state,
         plant.cum_law,
@@ -400,7 +409,7 @@ def simulate_once(plant: Plant, rule: JointRule, slots: int, seed: int) -> tuple
         int(rule.positive),
         int(rule.capacity),
         int(rule.switch[0]),
-        _switch_slots(rule, slots),
+        int(burn_in) + _switch_slots(rule, slots),
         int(rule.switch[2]),
         joint,
         strides,
@@ -424,7 +433,8 @@ class SimulationResult:
             slot of its delay ``q / mu``, power, packets lost, packets sent and packets that
             arrived (the same for every policy: common random numbers).
         cost: (seeds, N) each user's ``w (delay + kappa drops) + lam power`` per slot.
-        seconds: the wall time of the runs; price: the packet price of an index rule.
+        seconds: the wall time of the runs; burn_in: the slots played before the counted
+            ones (from empty); price: the packet price of an index rule.
     """
 
     policy: str
@@ -439,13 +449,15 @@ class SimulationResult:
     arrived: np.ndarray
     cost: np.ndarray
     seconds: float
+    burn_in: int = 0
     price: float | None = None
     types: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32), repr=False)
 
     @property
     def user_slots_per_second(self) -> float:
         """Users times slots simulated per second of wall time (all seeds)."""
-        return self.n_users * self.slots * len(self.seeds) / max(self.seconds, 1e-12)
+        played = self.slots + self.burn_in
+        return self.n_users * played * len(self.seeds) / max(self.seconds, 1e-12)
 
     def per_user(self, key: str) -> dict[str, float]:
         """The mean over users of ``key`` (cost, delay, power, drops, sent), its mean over
@@ -471,6 +483,7 @@ class SimulationResult:
             "policy": self.policy,
             "n_users": self.n_users,
             "slots": self.slots,
+            "burn_in": self.burn_in,
             "seeds": list(self.seeds),
             "lam": self.lam,
             "price": self.price,
@@ -531,9 +544,19 @@ def _check_run(slots: Any, seeds: Any) -> tuple[int, tuple[int, ...]]:
     return int(slots), tuple(int(s) for s in seeds)
 
 
-def _seed_task(task: tuple[Plant, JointRule, int, int]) -> tuple[np.ndarray, ...]:
-    plant, rule, slots, seed = task
-    return simulate_once(plant, rule, slots, seed)
+def _check_burn_in(burn_in: Any) -> int:
+    if isinstance(burn_in, float) and burn_in.is_integer():
+        burn_in = int(burn_in)
+    if isinstance(burn_in, bool) or not isinstance(burn_in, int | np.integer) or burn_in < 0:
+        raise QGreedyUCBError(f"burn_in={burn_in!r}: must be a whole number >= 0")
+    if burn_in > MAX_SLOTS:
+        raise QGreedyUCBError(f"burn_in={burn_in:,}: allowed: at most {MAX_SLOTS:,}")
+    return int(burn_in)
+
+
+def _seed_task(task: tuple[Plant, JointRule, int, int, int]) -> tuple[np.ndarray, ...]:
+    plant, rule, slots, seed, burn_in = task
+    return simulate_once(plant, rule, slots, seed, burn_in)
 
 
 def simulate(
@@ -543,14 +566,15 @@ def simulate(
     steps: int = 10_000,
     seeds: Sequence[int] = (0,),
     power_budget: float | None = None,
+    burn_in: int = 0,
     workers: int | None = 1,
     backend: str = "local",
     address: str | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> SimulationResult:
-    """Simulate the users under ``policy`` for ``steps`` slots from an empty system, once per
-    seed (seeds spread over ``workers`` local processes, or Ray tasks with
-    ``backend="ray"``; the numbers do not depend on either).
+    """Simulate the users under ``policy`` for ``steps`` slots after ``burn_in`` uncounted
+    ones from an empty system, once per seed (seeds spread over ``workers`` local processes,
+    or Ray tasks with ``backend="ray"``; the numbers do not depend on either).
 
     Example:
         >>> from qgreedyucb.users import MultiUserSystem
@@ -562,20 +586,21 @@ def simulate(
         (2, 10)
     """
     slots, seeds = _check_run(steps, seeds)
+    burn_in = _check_burn_in(burn_in)
     rule, lam = rule_for(system, policy, power_budget)
     plant = plant_of(system)
-    tasks = [(plant, rule, slots, s) for s in seeds]
+    tasks = [(plant, rule, slots, s, burn_in) for s in seeds]
     t0 = time.perf_counter()
     results: list[Any] = [None] * len(seeds)
     for i, out in _map(tasks, workers, backend, address):
         results[i] = out
         if progress is not None:
-            progress(slots)
+            progress(burn_in + slots)
     seconds = time.perf_counter() - t0
     d, p, lost, sent, arrived = (np.stack([r[k] for r in results]) / slots for k in range(5))
     ty = plant.user_type
     w, kappa = plant.weight[ty][None, :], plant.penalty[ty][None, :]
-    name = f"index:{rule.name}" if rule.name in ("relaxed", "marginal") else rule.name
+    name = rule.name if rule.name in ("decompose", "joint") else f"index:{rule.name}"
     return SimulationResult(
         policy=name,
         n_users=system.n_users,
@@ -589,6 +614,7 @@ def simulate(
         arrived=arrived,
         cost=w * (d + kappa * lost) + lam * p,
         seconds=seconds,
+        burn_in=burn_in,
         price=rule.price,
         types=ty,
     )

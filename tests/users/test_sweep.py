@@ -78,9 +78,7 @@ def _escaped(text: str) -> str:
     return re.escape(text)
 
 
-def test_run_resumes_tables_and_draws(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_run_resumes_tables_and_draws(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "tiny.toml"
     path.write_text(FILE)
     out = tmp_path / "out"

@@ -89,9 +89,13 @@ def test_every_public_module_has_one_place_in_the_api_reference() -> None:
 
 
 def test_the_example_experiment_files_load() -> None:
-    from qgreedyucb.experiments import load_experiment
+    from qgreedyucb.experiments import parse_experiment
+    from qgreedyucb.experiments.spec import read_experiment_file
+    from qgreedyucb.users.sweep import is_users_file, parse_users_experiment
 
-    files = sorted((ROOT / "examples").glob("*.toml"))
-    assert files
+    files = [*sorted((ROOT / "examples").glob("*.toml")), ROOT / "benchmarks/users_table.toml"]
+    assert len(files) > 2
     for path in files:
-        assert load_experiment(path).runs
+        data = read_experiment_file(path)
+        parse = parse_users_experiment if is_users_file(data) else parse_experiment
+        assert parse(data, str(path)).runs

@@ -25,6 +25,7 @@ from .errors import QGreedyUCBError
 from .system import QueueSystem
 
 ENV_ID = "qgreedyucb/QueueScheduling-v0"
+MULTI_USER_ENV_ID = "qgreedyucb/MultiUserScheduling-v0"  # qgreedyucb.users.env
 # The paper's B=12 system (Fig. 3), the environments' defaults; any QueueSystem key overrides.
 DEFAULT_SYSTEM: dict[str, Any] = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4}
 DEFAULT_MAX_EPISODE_STEPS = 10_000
@@ -520,9 +521,11 @@ def register() -> None:
         vector_entry_point="qgreedyucb.env:QueueSchedulingVectorEnv",
         max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
     )
-    from .users.env import register as register_users
-
-    register_users()  # the multi-user environment, qgreedyucb/MultiUserScheduling-v0
+    gym.register(  # the multi-user environment (loaded when made)
+        id=MULTI_USER_ENV_ID,
+        entry_point="qgreedyucb.users.env:MultiUserSchedulingEnv",
+        max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
+    )
 
 
 register()

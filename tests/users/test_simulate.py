@@ -15,16 +15,12 @@ from test_users import GENERAL, PAIR, THREE, TWO, users_of  # this folder is on 
 import qgreedyucb  # noqa: F401 - registers the environments
 from qgreedyucb.errors import QGreedyUCBError
 from qgreedyucb.users import MultiUserSystem, solve_decomposed, solve_joint
-from qgreedyucb.users.env import MULTI_USER_ENV_ID, MultiUserSchedulingEnv
-from qgreedyucb.users.index import INDEX_POLICIES, solve_index
-from qgreedyucb.users.rules import allocate, index_rule
-from qgreedyucb.users.simulate import (
-    plant_of,
-    rule_for,
-    simulate,
-    simulate_numpy,
-    simulate_once,
-)
+from qgreedyucb.env import MULTI_USER_ENV_ID
+from qgreedyucb.users.env import MultiUserSchedulingEnv
+from qgreedyucb.users.index import INDEX_POLICIES
+from qgreedyucb.users.rules import allocate, index_rule, solve_index
+from qgreedyucb.users.run import rule_for, simulate
+from qgreedyucb.users.simulate import plant_of, simulate_numpy, simulate_once
 
 POLICIES = [*(f"index:{p}" for p in INDEX_POLICIES), "joint"]
 
@@ -199,3 +195,9 @@ def test_a_burn_in_is_played_and_not_counted() -> None:
     assert warm.burn_in == 300 and not np.array_equal(cold.cost, warm.cost)
     with pytest.raises(QGreedyUCBError, match="burn_in=-1: must be a whole number >= 0"):
         simulate(s, "index", burn_in=-1)
+
+
+def test_the_command_line_offers_every_index_policy() -> None:
+    from qgreedyucb.cli.users import INDEXES
+
+    assert INDEXES == INDEX_POLICIES

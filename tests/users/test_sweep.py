@@ -100,6 +100,16 @@ def test_run_resumes_tables_and_draws(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main(["run", str(path), "--out", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "tiny: 8 runs of many users; computed 0, already complete 8" in text
+    # the folder read back: the same rows (in the order of N, capacity, price, policy)
+    assert main(["results", str(out), "--json"]) == 0
+    back = json.loads(capsys.readouterr().out)
+    assert back["runs"] == 8 and back["unreadable"] == 0
+    key = lambda r: (r["users"], r["policy"])  # noqa: E731
+    assert sorted(back["rows"], key=key) == sorted(rows, key=key)
+    (out / "cost_per_user.png").unlink()
+    assert main(["plot", str(out)]) == 0
+    assert "1 figure files in" in capsys.readouterr().out
+    assert (out / "cost_per_user.png").exists()
 
 
 def test_a_budget_file_draws_the_whole_systems_curve(

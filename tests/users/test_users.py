@@ -26,8 +26,8 @@ from qgreedyucb.users.index import (
     relaxation_bound,
     relaxed,
     solve_bound,
-    solve_index,
 )
+from qgreedyucb.users.rules import solve_index
 
 
 def users_of(text: str, copies: int = 1) -> tuple[tuple[QueueSystem, ...], tuple[float, ...]]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import click
 
@@ -80,6 +81,13 @@ def run_cmd(
         runs, checkpoints = load_results(out, ids=[r.id for r in experiment.runs])
         summary, _ = write_tables(out, runs, checkpoints)
         figures = [] if no_plots else plot_results(out, runs=runs, checkpoints=checkpoints)
+    _report_run(experiment, report, summary, figures, out, as_json)
+
+
+def _report_run(
+    experiment: Any, report: Any, summary: Any, figures: list[Any], out: str, as_json: bool
+) -> None:
+    """What ``run`` prints of a file of learners."""
     if as_json:
         emit_json(
             {
@@ -90,15 +98,12 @@ def run_cmd(
             }
         )
         return
+    twice = experiment.duplicates
     click.echo(
         f"{experiment.name}: {len(experiment.runs)} runs; computed "
         f"{len(report.computed)}, already complete {len(report.skipped)}, "
         f"corrupt and redone {len(report.corrupt)}"
-        + (
-            f", asked for twice and computed once {experiment.duplicates}"
-            if experiment.duplicates
-            else ""
-        )
+        + (f", asked for twice and computed once {twice}" if twice else "")
         + f"; results in {out}"
     )
     click.echo(summary_table(summary))
@@ -167,7 +172,19 @@ def _run_users(
 def results(results_dir: str, as_json: bool) -> None:
     """What a results folder holds: runs, statistics, and any corrupt folders."""
     from ..experiments import ResultStore, load_results, paired_regret, summarize
+    from ..users.sweep import is_users_folder, load_users_folder, table_markdown
 
+    if is_users_folder(results_dir):
+        experiment, rows, broken = load_users_folder(results_dir)
+        if as_json:
+            emit_json({"runs": len(experiment.runs), "unreadable": broken, "rows": rows})
+            return
+        click.echo(
+            f"{results_dir}: {len(experiment.runs)} complete runs of many users, "
+            f"{broken} unreadable files"
+        )
+        click.echo(table_markdown(rows), nl=False)
+        return
     _, problems = ResultStore(results_dir).scan()
     runs, checkpoints = load_results(results_dir, warn=False)
     if runs.empty:
@@ -222,7 +239,11 @@ def plot(results_dir: str, out: str | None, force: bool, as_json: bool) -> None:
     from ..experiments import load_results, plot_results
     from ..experiments.store import claim_output
     from ..io import check_writable
+    from ..users.sweep import is_users_folder
 
+    if is_users_folder(results_dir):
+        _plot_users(results_dir, out, force, as_json)
+        return
     runs, checkpoints = load_results(results_dir)
     if runs.empty:
         raise QGreedyUCBError(f"{results_dir}: no complete runs, nothing to plot")
@@ -237,3 +258,19 @@ def plot(results_dir: str, out: str | None, force: bool, as_json: bool) -> None:
         return
     for f in files:
         click.echo(str(f))
+
+
+def _plot_users(results_dir: str, out: str | None, force: bool, as_json: bool) -> None:
+    """``plot`` of a folder of many users: its figures again, into it or into ``out``."""
+    from ..experiments.store import claim_output
+    from ..users.sweep import load_users_folder, users_figures
+
+    experiment, rows, _ = load_users_folder(results_dir)
+    if not rows:
+        raise QGreedyUCBError(f"{results_dir}: no complete runs, nothing to plot")
+    with claim_output(out or results_dir, force=force, kind="users") as root:
+        figures = users_figures(root, experiment, rows)
+    if as_json:
+        emit_json({"figures": [str(p) for p in figures]})
+        return
+    click.echo(f"{len(figures)} figure files in {root}")

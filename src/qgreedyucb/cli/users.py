@@ -34,12 +34,9 @@ def users() -> None:
 
 def system_of(text: str, copies: int, capacity: int | None, lam: float) -> Any:
     """The multi-user system of the command line's options."""
-    from ..users import MultiUserSystem, parse_users, user_system
+    from ..users.system import system_from_text
 
-    pairs = [user_system(i, u) for i, u in enumerate(parse_users(text, copies))]
-    return MultiUserSystem(
-        tuple(u for u, _ in pairs), tuple(w for _, w in pairs), capacity=capacity, lam=lam
-    )
+    return system_from_text(text, copies, capacity, lam)
 
 
 @users.command()
@@ -91,7 +88,8 @@ def _solver(method: str) -> Any:
     from functools import partial
 
     from ..users import solve_decomposed, solve_joint
-    from ..users.index import solve_bound, solve_index
+    from ..users.index import solve_bound
+    from ..users.rules import solve_index
 
     if method.startswith("index"):
         from ..users.index import DEFAULT_INDEX
@@ -207,25 +205,10 @@ def simulate(
     Reports the cost per user (the mean over users, with its interval over seeds) and its
     parts, per distinct user system and in total, with the relaxation bound under a capacity.
     """
-    from ..learn.runner import MAX_SEEDS
     from ..users.index import relaxation_bound
-    from ..users.simulate import MAX_SLOTS
-    from ..users.simulate import simulate as run
+    from ..users.run import simulate as run
 
-    slots = parse_count("steps", steps, MAX_SLOTS)
-    burn = 0 if burn_in.strip() in ("0", "0.0") else parse_count("burn-in", burn_in, MAX_SLOTS)
-    if not 1 <= seeds <= MAX_SEEDS:
-        raise QGreedyUCBError(f"seeds={seeds!r}: must be an integer from 1 to {MAX_SEEDS}")
-    if power_budget is not None and policy.startswith("index"):
-        raise QGreedyUCBError(
-            f"--power-budget={power_budget:g}: an index policy prices power by --lam (P2); "
-            "allowed with a budget: --policy decompose (no capacity), joint (small N)"
-        )
-    if policy == "decompose" and capacity is not None:
-        raise QGreedyUCBError(
-            f"--capacity={capacity}: --policy decompose is exact for a power budget alone; "
-            "allowed with a capacity: --policy index, index:NAME, joint (small N)"
-        )
+    slots, burn = _check_simulation(steps, burn_in, seeds, capacity, power_budget, policy)
     system = system_of(users_text, copies, capacity, lam)
     bar = Progress((burn + slots) * seeds, f"{system.n_users} users", enabled=not no_progress)
     try:
@@ -253,6 +236,35 @@ def simulate(
     click.echo(_simulated(system, out, power_budget))
 
 
+def _check_simulation(
+    steps: str,
+    burn_in: str,
+    seeds: int,
+    capacity: int | None,
+    power_budget: float | None,
+    policy: str,
+) -> tuple[int, int]:
+    """``users simulate``'s options checked before any work; its slots and burn-in."""
+    from ..learn.runner import MAX_SEEDS
+    from ..users.simulate import MAX_SLOTS
+
+    slots = parse_count("steps", steps, MAX_SLOTS)
+    burn = 0 if burn_in.strip() in ("0", "0.0") else parse_count("burn-in", burn_in, MAX_SLOTS)
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise QGreedyUCBError(f"seeds={seeds!r}: must be an integer from 1 to {MAX_SEEDS}")
+    if power_budget is not None and policy.startswith("index"):
+        raise QGreedyUCBError(
+            f"--power-budget={power_budget:g}: an index policy prices power by --lam (P2); "
+            "allowed with a budget: --policy decompose (no capacity), joint (small N)"
+        )
+    if policy == "decompose" and capacity is not None:
+        raise QGreedyUCBError(
+            f"--capacity={capacity}: --policy decompose is exact for a power budget alone; "
+            "allowed with a capacity: --policy index, index:NAME, joint (small N)"
+        )
+    return slots, burn
+
+
 def _brief(system: Any) -> dict[str, Any]:
     """The system as --json prints it beside a simulation: the distinct users once each."""
     from ..users.rules import types_of
@@ -276,7 +288,7 @@ def _brief(system: Any) -> dict[str, Any]:
 
 def _simulated(system: Any, out: dict[str, Any], power_budget: float | None) -> str:
     """The readable simulation: the per-user means with intervals, per system, in total."""
-    from ..users.simulate import interval_text_of
+    from ..users.run import interval_text_of
 
     cap = "no capacity" if system.capacity is None else f"capacity {system.capacity}"
     problem = (

@@ -8,10 +8,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ..env import MULTI_USER_ENV_ID
 from ..errors import QGreedyUCBError
-from .system import MultiUserSystem
+from .system import MultiUserSystem, system_from_text
 
-MULTI_USER_ENV_ID = "qgreedyucb/MultiUserScheduling-v0"
+__all__ = ["MULTI_USER_ENV_ID", "MultiUserSchedulingEnv"]
+
 INVALID_ACTIONS = ("clip", "penalty", "raise")
 
 
@@ -56,7 +58,8 @@ class MultiUserSchedulingEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Arguments
     ``system``: a :class:`MultiUserSystem`, or ``users`` (a ``--users`` text as ``users
     solve`` reads it) with ``copies``, ``capacity`` and ``lam``; then ``invalid_action``,
-    ``invalid_penalty``, ``max_episode_steps``.
+    ``invalid_penalty``, ``max_episode_steps``. Registered as
+    ``qgreedyucb/MultiUserScheduling-v0`` (:data:`MULTI_USER_ENV_ID`) on ``import qgreedyucb``.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - Gymnasium convention
@@ -78,9 +81,7 @@ class MultiUserSchedulingEnv(gym.Env[np.ndarray, np.ndarray]):
                 "system: give a MultiUserSystem or users='B=..,M=..; ...', not both, not neither"
             )
         if system is None:
-            from ..cli.users import system_of
-
-            system = system_of(str(users), copies, capacity, lam)
+            system = system_from_text(str(users), copies, capacity, lam)
         elif not isinstance(system, MultiUserSystem):
             raise QGreedyUCBError(
                 f"system: expected a MultiUserSystem, got {type(system).__name__}"
@@ -185,17 +186,3 @@ class MultiUserSchedulingEnv(gym.Env[np.ndarray, np.ndarray]):
             "power": power,
         }
         return self._s.copy(), reward, False, truncated, info
-
-
-def register() -> None:
-    """Register the environment id with Gymnasium (done on import of this module)."""
-    if MULTI_USER_ENV_ID in gym.registry:
-        return
-    gym.register(
-        id=MULTI_USER_ENV_ID,
-        entry_point="qgreedyucb.users.env:MultiUserSchedulingEnv",
-        max_episode_steps=10_000,
-    )
-
-
-register()

@@ -185,25 +185,6 @@ def _deterministic(policy: Any) -> np.ndarray:
     return policy.argmax(axis=1) if policy.ndim == 2 else policy.astype(np.int64)
 
 
-def index_policy(system: MultiUserSystem, policy: str = DEFAULT_INDEX) -> tuple[float, dict]:
-    """The index policy's exact average cost on the product chain (small N), with the
-    relaxation bound and the price it was built at."""
-    from ..solve import evaluate
-    from .rules import allocate, index_rule
-
-    rule = index_rule(system, policy)
-    bound, _ = relaxation_bound(system)
-    product, _ = system.product_mdp()
-    tops = [np.asarray(m.valid).sum(axis=1) - 1 for m in system.mdps]
-    chosen = np.empty(product.n_states, dtype=np.int64)
-    for s in range(product.n_states):
-        states = system.user_states(s)
-        top = tuple(int(t[x]) for t, x in zip(tops, states, strict=True))
-        chosen[s] = system.joint_action(allocate(rule, states, top))
-    sol = evaluate(product, chosen)
-    return -sol.gain, {"bound": bound, "price": rule.price, "solution": sol}
-
-
 def gap(cost: float, bound: float) -> float:
     """How far a cost is above the bound, relative to it."""
     return (cost - bound) / abs(bound) if bound else math.inf
@@ -233,31 +214,6 @@ def solve_bound(system: MultiUserSystem, power_budget: float | None = None) -> A
         power=parts["power"],
         price=at.nu,
         bound=bound,
-    )
-
-
-def solve_index(
-    system: MultiUserSystem, power_budget: float | None = None, policy: str = DEFAULT_INDEX
-) -> Any:
-    """The index policy's exact averages on the product chain (small N), with the bound."""
-    from ..solve import evaluate
-    from .exact import UsersAnswer, _with_drops
-
-    _p2_only(power_budget, f"index:{policy}")
-    cost, info = index_policy(system, policy)
-    sol = info["solution"]
-    product, lost = system.product_mdp()
-    packets = evaluate(_with_drops(product, lost), sol.policy, bias=False)
-    return UsersAnswer(
-        method=f"index:{policy}",
-        cost=cost,
-        delay=float(sol.delay),
-        drop_cost=float(sol.drops),
-        drops=float(packets.drops),
-        power=float(sol.power),
-        price=info["price"],
-        bound=info["bound"],
-        policy=np.asarray(sol.policy),
     )
 
 

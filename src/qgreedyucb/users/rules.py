@@ -17,7 +17,8 @@ one of three kinds:
 
 A user's k-th packet is ranked by the smallest of its first k marginal indices (a packet is
 worth no more than the one before it is sent), so the packets of one user are taken in order
-and the allocation is one sort.
+and the allocation is one sort. On small N an index policy is evaluated exactly on the product
+chain (:func:`solve_index`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import QGreedyUCBError
+from .index import DEFAULT_INDEX, relaxation_bound
 from .system import MultiUserSystem
 
 
@@ -104,6 +106,50 @@ def rank_tables(indices: list[np.ndarray], S: int, C: int) -> tuple[np.ndarray, 
         block[where] = r
         ranks[t, : w.shape[0], : w.shape[1]] = block
     return ranks, n, positive
+
+
+def index_policy(system: MultiUserSystem, policy: str = DEFAULT_INDEX) -> tuple[float, dict]:
+    """The index policy's exact average cost on the product chain (small N), with the
+    relaxation bound and the price it was built at."""
+    from ..solve import evaluate
+
+    rule = index_rule(system, policy)
+    bound, _ = relaxation_bound(system)
+    product, _ = system.product_mdp()
+    tops = [np.asarray(m.valid).sum(axis=1) - 1 for m in system.mdps]
+    chosen = np.empty(product.n_states, dtype=np.int64)
+    for s in range(product.n_states):
+        states = system.user_states(s)
+        top = tuple(int(t[x]) for t, x in zip(tops, states, strict=True))
+        chosen[s] = system.joint_action(allocate(rule, states, top))
+    sol = evaluate(product, chosen)
+    return -sol.gain, {"bound": bound, "price": rule.price, "solution": sol}
+
+
+def solve_index(
+    system: MultiUserSystem, power_budget: float | None = None, policy: str = DEFAULT_INDEX
+) -> Any:
+    """The index policy's exact averages on the product chain (small N), with the bound."""
+    from ..solve import evaluate
+    from .exact import UsersAnswer, _with_drops
+    from .index import _p2_only
+
+    _p2_only(power_budget, f"index:{policy}")
+    cost, info = index_policy(system, policy)
+    sol = info["solution"]
+    product, lost = system.product_mdp()
+    packets = evaluate(_with_drops(product, lost), sol.policy, bias=False)
+    return UsersAnswer(
+        method=f"index:{policy}",
+        cost=cost,
+        delay=float(sol.delay),
+        drop_cost=float(sol.drops),
+        drops=float(packets.drops),
+        power=float(sol.power),
+        price=info["price"],
+        bound=info["bound"],
+        policy=np.asarray(sol.policy),
+    )
 
 
 def index_rule(system: MultiUserSystem, policy: str) -> JointRule:

@@ -44,6 +44,7 @@ import hashlib
 import io
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from itertools import product
@@ -177,7 +178,7 @@ def parse_users_experiment(data: dict[str, Any], source: str = "<users>") -> Use
         raise ExperimentError(f"{source}: {exc}") from None
 
 
-def _parse(data: dict[str, Any], source: str) -> UsersExperiment:  # noqa: C901
+def _parse(data: dict[str, Any], source: str) -> UsersExperiment:
     for key in data:
         if key not in TOP_KEYS:
             raise ExperimentError(f"{key}: unknown key; allowed: {', '.join(TOP_KEYS)}")
@@ -186,72 +187,15 @@ def _parse(data: dict[str, Any], source: str) -> UsersExperiment:  # noqa: C901
     if not isinstance(name, str) or not isinstance(description, str):
         raise ExperimentError("name, description: must be strings")
     users = _users(data["users"])
-    shared = data.get("shared", {})
-    run = data.get("run", {})
-    for table, allowed, where in ((shared, SHARED_KEYS, "shared"), (run, RUN_KEYS, "run")):
-        if not isinstance(table, dict):
-            raise ExperimentError(f"{where}: must be a table")
-        for key in table:
-            if key not in allowed:
-                raise ExperimentError(f"{where}.{key}: unknown key; allowed: {', '.join(allowed)}")
-    if "capacity" in shared and "capacity_per_user" in shared:
-        raise ExperimentError("shared: give capacity or capacity_per_user, not both")
-    if "power_budget_per_user" in shared and "lam" in shared:
-        raise ExperimentError(
-            "shared: give lam (problem P2) or power_budget_per_user (P1), not both: under a "
-            "budget power is weighed by lambda*"
-        )
-    copies = [_number("shared.copies", c, whole=True, positive=True) for c in
-              _listed(shared.get("copies", 1))]  # fmt: skip
-    for c in copies:
-        if c * len(users) > MAX_USERS:
-            raise ExperimentError(
-                f"shared.copies={c}: {c * len(users):,} users; allowed: at most {MAX_USERS:,}"
-            )
-    per_user = "capacity_per_user" in shared
-    caps = _listed(shared.get("capacity_per_user" if per_user else "capacity", [None]))
-    caps = [None if c is None else _number("shared.capacity", c, whole=not per_user) for c in caps]
-    lams = [_number("shared.lam", x) for x in _listed(shared.get("lam", 1.0))]
-    budgets = [
-        _number("shared.power_budget_per_user", b, positive=True)
-        for b in _listed(shared.get("power_budget_per_user", [None]))
-        if b is not None
-    ] or [None]
-    policies = _listed(run.get("policies", ["index"]))
-    from .simulate import MAX_SLOTS, SIM_POLICIES
-
-    for p in policies:
-        if not isinstance(p, str) or p.partition(":")[0] not in SIM_POLICIES:
-            raise ExperimentError(
-                f"run.policies: {p!r}: unknown; allowed: index, index:NAME, decompose, joint"
-            )
-    steps = _number("run.steps", run.get("steps", 10_000), whole=True, positive=True)
-    burn_in = _number("run.burn_in", run.get("burn_in", 0), whole=True)
-    seeds = _number("run.seeds", run.get("seeds", 2), whole=True, positive=True)
-    seed0 = _number("run.seed", run.get("seed", 0), whole=True)
-    for key, value in (("steps", steps), ("burn_in", burn_in)):
-        if value > MAX_SLOTS:
-            raise ExperimentError(f"run.{key}={value:,}: allowed: at most {MAX_SLOTS:,}")
+    shared, run = _table(data, "shared", SHARED_KEYS), _table(data, "run", RUN_KEYS)
+    copies, caps, (per_user,), lams, budgets = _shared(shared, len(users))
+    policies, steps, burn_in, seeds = _run_settings(run)
     runs = []
     for c, cap, lam, budget, policy in product(copies, caps, lams, budgets, policies):
         n = c * len(users)
         capacity = None if cap is None else (round(cap * n) if per_user else int(cap))
-        if policy.startswith("index") and capacity is None:
-            raise ExperimentError(
-                f"run.policies: {policy!r} allocates a capacity; give shared.capacity or "
-                "shared.capacity_per_user"
-            )
-        if policy.startswith("index") and budget is not None:
-            raise ExperimentError(
-                f"run.policies: {policy!r} prices power by lam (P2); allowed with "
-                "shared.power_budget_per_user: 'decompose' (no capacity), 'joint' (small N)"
-            )
-        if policy == "decompose" and capacity is not None:
-            raise ExperimentError(
-                "run.policies: 'decompose' is exact for a power budget alone; a capacity "
-                "couples the users in every slot; allowed with a capacity: index, joint"
-            )
-        for seed in range(seed0, seed0 + seeds):
+        _check_policy(policy, capacity, budget)
+        for seed in seeds:
             runs.append(
                 UsersRun(
                     users=users,
@@ -270,12 +214,89 @@ def _parse(data: dict[str, Any], source: str) -> UsersExperiment:  # noqa: C901
     return UsersExperiment(name, description, tuple(runs), source)
 
 
+def _table(data: dict[str, Any], where: str, allowed: tuple[str, ...]) -> dict[str, Any]:
+    table = data.get(where, {})
+    if not isinstance(table, dict):
+        raise ExperimentError(f"{where}: must be a table")
+    for key in table:
+        if key not in allowed:
+            raise ExperimentError(f"{where}.{key}: unknown key; allowed: {', '.join(allowed)}")
+    return table
+
+
+def _shared(shared: dict[str, Any], n_users: int) -> tuple[list[Any], ...]:
+    """The ``[shared]`` axes: copies, capacities (and whether per user), prices, budgets."""
+    if "capacity" in shared and "capacity_per_user" in shared:
+        raise ExperimentError("shared: give capacity or capacity_per_user, not both")
+    if "power_budget_per_user" in shared and "lam" in shared:
+        raise ExperimentError(
+            "shared: give lam (problem P2) or power_budget_per_user (P1), not both: under a "
+            "budget power is weighed by lambda*"
+        )
+    copies = [_number("shared.copies", c, whole=True, positive=True) for c in
+              _listed(shared.get("copies", 1))]  # fmt: skip
+    for c in copies:
+        if c * n_users > MAX_USERS:
+            raise ExperimentError(
+                f"shared.copies={c}: {c * n_users:,} users; allowed: at most {MAX_USERS:,}"
+            )
+    per_user = "capacity_per_user" in shared
+    caps = _listed(shared.get("capacity_per_user" if per_user else "capacity", [None]))
+    caps = [None if c is None else _number("shared.capacity", c, whole=not per_user) for c in caps]
+    lams = [_number("shared.lam", x) for x in _listed(shared.get("lam", 1.0))]
+    budgets = [
+        _number("shared.power_budget_per_user", b, positive=True)
+        for b in _listed(shared.get("power_budget_per_user", [None]))
+        if b is not None
+    ] or [None]
+    return copies, caps, [per_user], lams, budgets
+
+
+def _run_settings(run: dict[str, Any]) -> tuple[list[str], int, int, range]:
+    """The ``[run]`` table: the policies, the slots, the burn-in and the seeds."""
+    from .run import SIM_POLICIES
+    from .simulate import MAX_SLOTS
+
+    policies = _listed(run.get("policies", ["index"]))
+    for p in policies:
+        if not isinstance(p, str) or p.partition(":")[0] not in SIM_POLICIES:
+            raise ExperimentError(
+                f"run.policies: {p!r}: unknown; allowed: index, index:NAME, decompose, joint"
+            )
+    steps = _number("run.steps", run.get("steps", 10_000), whole=True, positive=True)
+    burn_in = _number("run.burn_in", run.get("burn_in", 0), whole=True)
+    seeds = _number("run.seeds", run.get("seeds", 2), whole=True, positive=True)
+    seed0 = _number("run.seed", run.get("seed", 0), whole=True)
+    for key, value in (("steps", steps), ("burn_in", burn_in)):
+        if value > MAX_SLOTS:
+            raise ExperimentError(f"run.{key}={value:,}: allowed: at most {MAX_SLOTS:,}")
+    return policies, steps, burn_in, range(seed0, seed0 + seeds)
+
+
+def _check_policy(policy: str, capacity: int | None, budget: float | None) -> None:
+    if policy.startswith("index") and capacity is None:
+        raise ExperimentError(
+            f"run.policies: {policy!r} allocates a capacity; give shared.capacity or "
+            "shared.capacity_per_user"
+        )
+    if policy.startswith("index") and budget is not None:
+        raise ExperimentError(
+            f"run.policies: {policy!r} prices power by lam (P2); allowed with "
+            "shared.power_budget_per_user: 'decompose' (no capacity), 'joint' (small N)"
+        )
+    if policy == "decompose" and capacity is not None:
+        raise ExperimentError(
+            "run.policies: 'decompose' is exact for a power budget alone; a capacity "
+            "couples the users in every slot; allowed with a capacity: index, joint"
+        )
+
+
 # ------------------------------------------------------------------ running and storing
 
 
 def _run_task(run: UsersRun) -> dict[str, Any]:
     """One run, as its stored record."""
-    from .simulate import simulate
+    from .run import simulate
 
     result = simulate(
         run.system(),
@@ -311,16 +332,25 @@ def run_users_experiment(
 ) -> dict[str, Any]:
     """Run what is not stored yet (everything with ``force``) into ``out/users``, then write
     the table and the figures; returns what was computed and skipped, and the rows."""
-    from ..cli.options import Progress
+    from tqdm import tqdm
+
     from ..experiments.backends import map_calls
-    from .simulate import warm
+    from .run import warm
 
     root = Path(out)
     store = root / "users"
     store.mkdir(parents=True, exist_ok=True)
     todo = [r for r in experiment.runs if force or not _stored(store / f"{r.id}.json", r)]
     skipped = len(experiment.runs) - len(todo)
-    bar = Progress(sum(r.steps + r.burn_in for r in todo), "users", enabled=progress and bool(todo))
+    bar = tqdm(
+        total=sum(r.steps + r.burn_in for r in todo),
+        desc="users",
+        unit="slot",
+        unit_scale=True,
+        file=sys.stderr,
+        disable=not (progress and todo),
+        dynamic_ncols=True,
+    )
     start = time.perf_counter()
     try:
         if todo:
@@ -329,7 +359,7 @@ def run_users_experiment(
             _run_task, todo, backend=backend, workers=workers, address=address
         ):
             write_json_atomic(store / f"{todo[i].id}.json", record)
-            bar(todo[i].steps + todo[i].burn_in)
+            bar.update(todo[i].steps + todo[i].burn_in)
     finally:
         bar.close()
     rows = users_table(experiment, store)
@@ -469,3 +499,45 @@ def users_figures(
     if any(r["power_budget_per_user"] is not None for r in rows):
         written += delay_power_curve(experiment, rows, root / "delay_power.png")
     return written
+
+
+def is_users_folder(root: str | Path) -> bool:
+    """Whether ``root`` is a results folder of many users (its manifest says so)."""
+    from ..experiments.store import read_manifest
+
+    manifest = read_manifest(root)
+    return manifest is not None and manifest.get("kind") == "users"
+
+
+def load_users_folder(root: str | Path) -> tuple[UsersExperiment, list[dict[str, Any]], int]:
+    """The runs stored in a users folder (as an experiment), their table, and how many
+    stored files could not be read (left as they are; ``run`` redoes them)."""
+    store = Path(root) / "users"
+    runs, broken = [], 0
+    for path in sorted(store.glob("*.json")):
+        try:
+            record = json.loads(path.read_text())
+            content = record["run"]
+            run = UsersRun(
+                users=tuple(tuple(sorted(u.items())) for u in content["users"]),
+                copies=content["copies"],
+                capacity=content["capacity"],
+                lam=content["lam"],
+                power_budget=content["power_budget"],
+                policy=content["policy"],
+                steps=content["steps"],
+                seed=content["seed"],
+                burn_in=content.get("burn_in", 0),
+            )
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+            broken += 1
+            continue
+        if run.id != path.stem:
+            broken += 1
+            continue
+        runs.append(run)
+    runs.sort(key=lambda r: (r.copies, -1 if r.capacity is None else r.capacity, r.lam,
+                             -1.0 if r.power_budget is None else r.power_budget, r.policy,
+                             r.seed))  # fmt: skip
+    experiment = UsersExperiment(Path(root).name, "", tuple(runs), str(root))
+    return experiment, users_table(experiment, store), broken

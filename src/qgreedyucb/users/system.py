@@ -303,6 +303,17 @@ _INTS = ("buffer", "batch", "max_tx")
 _FLOATS = ("alpha", "lam", "drop_penalty", "weight")
 
 
+def system_from_text(
+    text: str, copies: int = 1, capacity: int | None = None, lam: float = 1.0
+) -> MultiUserSystem:
+    """The multi-user system of a ``--users`` text (:func:`parse_users`), repeated ``copies``
+    times, with its capacity and price of power."""
+    pairs = [user_system(i, u) for i, u in enumerate(parse_users(text, copies))]
+    return MultiUserSystem(
+        tuple(u for u, _ in pairs), tuple(w for _, w in pairs), capacity=capacity, lam=lam
+    )
+
+
 def user_system(i: int, values: dict[str, Any]) -> tuple[QueueSystem, float]:
     """User ``i``'s system and weight from its keys (text or numbers); a user's overflow
     rule defaults to ``"drop"`` (a batch that does not fit loses what is beyond the buffer),

@@ -245,7 +245,7 @@ def test_users(capsys: pytest.CaptureFixture[str]) -> None:
         (["--users", USERS, "--capacity", "-1"], "capacity=-1: must be a whole number >= 0"),
         (["--users", USERS, "--steps", "0"], "steps='0': allowed: a whole number from 1"),
         (["--users", USERS, "--capacity", "3", "--policy", "decompose"], "--policy decompose"),
-        (["--users", USERS, "--capacity", "3", "--power-budget", "2"], "an index policy"),
+        (["--users", USERS, "--capacity", "3", "--power-budget", "2", "--lam", "2"], "lam=2.0"),
         (["--users", "B=8,Q=3"], "'Q': unknown key; allowed: B, M, C"),
     ]:
         assert main(["users", "simulate", *argv]) == 2

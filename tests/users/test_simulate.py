@@ -13,9 +13,9 @@ import pytest
 from test_users import GENERAL, PAIR, THREE, TWO, users_of  # this folder is on the path
 
 import qgreedyucb  # noqa: F401 - registers the environments
+from qgreedyucb.env import MULTI_USER_ENV_ID
 from qgreedyucb.errors import QGreedyUCBError
 from qgreedyucb.users import MultiUserSystem, solve_decomposed, solve_joint
-from qgreedyucb.env import MULTI_USER_ENV_ID
 from qgreedyucb.users.env import MultiUserSchedulingEnv
 from qgreedyucb.users.index import INDEX_POLICIES
 from qgreedyucb.users.rules import allocate, index_rule, solve_index
@@ -137,7 +137,7 @@ def test_bad_runs_are_refused_by_name() -> None:
             simulate(s, "index", **kwargs)  # type: ignore[arg-type]
     with pytest.raises(QGreedyUCBError, match="policy='even': unknown; allowed: index, "):
         simulate(s, "even")
-    with pytest.raises(QGreedyUCBError, match="an index policy prices power by lam"):
+    with pytest.raises(QGreedyUCBError, match=r"lam=0\.5: has no effect under a power budget"):
         simulate(s, "index", power_budget=3.0)
     with pytest.raises(QGreedyUCBError, match="the decomposition is exact for a power budget"):
         simulate(s, "decompose")
@@ -178,6 +178,19 @@ def test_maskable_ppo_learns_on_the_environment_a_few_steps() -> None:
     obs, _ = env.reset(seed=1)
     action, _ = model.predict(obs, action_masks=env.action_masks())
     assert env.action_space.contains(action)
+
+
+def test_under_a_budget_the_index_policy_at_the_bounds_price_meets_it_at_large_n() -> None:
+    from qgreedyucb.users.index import solve_bound
+
+    s = system(PAIR, capacity=90, copies=50, lam=1.0)  # 100 users, 1.7 packets a pair
+    budget = 100.0
+    bound = solve_bound(s, power_budget=budget)
+    assert bound.power == pytest.approx(budget) and bound.multiplier > 0
+    run = simulate(s, "index", steps=4000, seeds=(0, 1), power_budget=budget, burn_in=1000)
+    assert run.multiplier == pytest.approx(bound.multiplier) and run.lam == 0.0
+    assert run.power.sum(axis=1).mean() == pytest.approx(budget, rel=0.03)
+    assert bound.cost <= run.cost.sum(axis=1).mean() <= 1.1 * bound.cost
 
 
 def test_a_burn_in_is_played_and_not_counted() -> None:

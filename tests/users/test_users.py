@@ -235,9 +235,38 @@ def test_an_index_policy_with_room_to_spare_is_each_users_own_optimum() -> None:
     roomy = MultiUserSystem(users, weights, capacity=5, lam=0.5)  # C_1 + C_2 = 5
     assert solve_index(roomy).cost == pytest.approx(solve_joint(roomy).cost, rel=1e-9)
     assert solve_bound(roomy).cost == pytest.approx(solve_joint(roomy).cost, rel=1e-9)
-    with pytest.raises(QGreedyUCBError, match="method 'index:relaxed' prices power by lam"):
-        solve_index(roomy, power_budget=3.0)
+    # under a budget with room to spare the bound is the exact decomposition, and the index
+    # policy (each user on its own optimum at lambda*) is above it and tells its power
+    free = MultiUserSystem(users, weights)
+    for budget in (2.0, 3.0):
+        bound = solve_bound(roomy.__class__(users, weights, capacity=5), power_budget=budget)
+        exact = solve_decomposed(free, power_budget=budget)
+        assert bound.cost == pytest.approx(exact.cost, rel=1e-9, abs=1e-9)
+        assert bound.multiplier == pytest.approx(exact.multiplier, rel=1e-6)
+        index = solve_index(MultiUserSystem(users, weights, capacity=5), power_budget=budget)
+        assert index.multiplier == pytest.approx(bound.multiplier)
+        assert index.converged == (index.power <= budget * (1 + 1e-9))
+        if index.converged:
+            assert index.cost >= bound.cost - 1e-9
+        else:
+            assert "above the budget" in index.message
     with pytest.raises(QGreedyUCBError, match="policy='even': unknown index policy"):
         solve_index(roomy, policy="even")
     with pytest.raises(QGreedyUCBError, match="the relaxation bound needs a capacity"):
         solve_bound(MultiUserSystem(users, weights))
+
+
+@pytest.mark.parametrize("text", [TWO, PAIR, GENERAL])
+def test_under_a_budget_the_bound_is_below_the_joint_optimum(text: str) -> None:
+    users, weights = users_of(text)
+    free = solve_decomposed(MultiUserSystem(users, weights))
+    for share in (0.5, 0.8):
+        budget = share * free.power
+        system = MultiUserSystem(users, weights, capacity=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the joint LP's documented fallback
+            joint = solve_joint(system, power_budget=budget)
+        bound = solve_bound(system, power_budget=budget)
+        assert bound.cost <= joint.cost + 1e-9
+        assert bound.power == pytest.approx(budget, rel=1e-6)
+        assert bound.method == "bound" and bound.power_budget == budget

@@ -114,6 +114,8 @@ def _report(system: Any, answer: Any) -> str:
     ]
     if answer.multiplier is not None:
         lines.append(f"multiplier lambda* {answer.multiplier:.6f}")
+    if not answer.converged and answer.message:
+        lines.append(f"note: {answer.message}")
     if answer.bound is not None:
         above = (answer.cost - answer.bound) / abs(answer.bound) if answer.bound else 0.0
         lines.append(
@@ -205,7 +207,7 @@ def simulate(
     Reports the cost per user (the mean over users, with its interval over seeds) and its
     parts, per distinct user system and in total, with the relaxation bound under a capacity.
     """
-    from ..users.index import relaxation_bound
+    from ..users.index import relaxation_bound, solve_bound
     from ..users.run import simulate as run
 
     slots, burn = _check_simulation(steps, burn_in, seeds, capacity, power_budget, policy)
@@ -226,7 +228,13 @@ def simulate(
         )
     finally:
         bar.close()
-    bound = relaxation_bound(system)[0] if capacity is not None else None
+    bound = None
+    if capacity is not None:
+        bound = (
+            relaxation_bound(system)[0]
+            if power_budget is None
+            else solve_bound(system, power_budget).cost
+        )
     out = result.to_dict()
     out["bound_per_user"] = None if bound is None else bound / system.n_users
     out["power_budget"] = power_budget
@@ -252,11 +260,6 @@ def _check_simulation(
     burn = 0 if burn_in.strip() in ("0", "0.0") else parse_count("burn-in", burn_in, MAX_SLOTS)
     if not 1 <= seeds <= MAX_SEEDS:
         raise QGreedyUCBError(f"seeds={seeds!r}: must be an integer from 1 to {MAX_SEEDS}")
-    if power_budget is not None and policy.startswith("index"):
-        raise QGreedyUCBError(
-            f"--power-budget={power_budget:g}: an index policy prices power by --lam (P2); "
-            "allowed with a budget: --policy decompose (no capacity), joint (small N)"
-        )
     if policy == "decompose" and capacity is not None:
         raise QGreedyUCBError(
             f"--capacity={capacity}: --policy decompose is exact for a power budget alone; "

@@ -77,8 +77,9 @@ class Relaxed:
     solutions: dict[tuple[Any, float], Any]
 
 
-def relaxed(system: MultiUserSystem, nu: float) -> Relaxed:
-    """Every user's own optimum at packet price ``nu`` (one solve per distinct system)."""
+def relaxed(system: MultiUserSystem, nu: float, lam: float | None = None) -> Relaxed:
+    """Every user's own optimum at packet price ``nu`` and power price ``lam`` (default the
+    system's), one solve per distinct system."""
     from ..solve import evaluate, policy_iteration
 
     groups: dict[tuple[Any, float], list[int]] = {}
@@ -87,7 +88,7 @@ def relaxed(system: MultiUserSystem, nu: float) -> Relaxed:
     cost, sent, solutions = 0.0, 0.0, {}
     for key, members in groups.items():
         mdp = system.mdps[members[0]]
-        sol = policy_iteration(_priced(mdp, key[1], system.lam, nu))
+        sol = policy_iteration(_priced(mdp, key[1], system.lam if lam is None else lam, nu))
         solutions[key] = sol
         cost += len(members) * -sol.gain
         sent += len(members) * evaluate(_counting(mdp), sol.policy, bias=False).power
@@ -101,25 +102,28 @@ def relaxation_bound(system: MultiUserSystem) -> tuple[float, Relaxed]:
     return bound, best
 
 
-def _bound_and_sides(system: MultiUserSystem) -> tuple[float, Relaxed, tuple[Relaxed, Relaxed]]:
+def _bound_and_sides(
+    system: MultiUserSystem, lam: float | None = None
+) -> tuple[float, Relaxed, tuple[Relaxed, Relaxed]]:
     """The bound, the relaxed problem at the maximising price, and the relaxed problems just
-    below and just above the optimal price (sending more and less than the capacity)."""
+    below and just above the optimal price (sending more and less than the capacity), at the
+    power price ``lam`` (default the system's)."""
     if system.capacity is None:
         raise QGreedyUCBError("capacity: the relaxation bound needs a capacity; give one")
     cap = system.capacity
-    free = relaxed(system, 0.0)
+    free = relaxed(system, 0.0, lam)
     if free.sent <= cap:  # the capacity does not bind on average
         return free.cost, free, (free, free)
     hi = 1.0
-    while relaxed(system, hi).sent > cap:
+    while relaxed(system, hi, lam).sent > cap:
         hi *= 2.0
         if hi > 1e15:
             raise QGreedyUCBError(f"capacity={cap}: no packet price meets it")
     lo = 0.0
     while hi - lo > PRICE_TOL * max(1.0, hi):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if relaxed(system, mid).sent > cap else (lo, mid)
-    sides = (relaxed(system, lo), relaxed(system, hi))
+        lo, hi = (mid, hi) if relaxed(system, mid, lam).sent > cap else (lo, mid)
+    sides = (relaxed(system, lo, lam), relaxed(system, hi, lam))
     best = max(sides, key=lambda r: r.cost - r.nu * cap)
     return best.cost - best.nu * cap, best, sides
 
@@ -152,10 +156,7 @@ def relaxed_split(
     from ..solve import evaluate
 
     _, _, (below, above) = _bound_and_sides(system)
-    cap = float(system.capacity or 0)
-    share = 1.0
-    if below.sent > cap and below.sent > above.sent:
-        share = (cap - above.sent) / (below.sent - above.sent)
+    share = _share(system, (below, above))
     tables: list[np.ndarray] = []
     policy_of = np.empty(system.n_users, dtype=np.int32)
     for t, first in enumerate(firsts):
@@ -190,21 +191,95 @@ def gap(cost: float, bound: float) -> float:
     return (cost - bound) / abs(bound) if bound else math.inf
 
 
+def _groups(system: MultiUserSystem) -> list[tuple[tuple[Any, float], int, Any]]:
+    """Each distinct (system, weight): its key, its number of copies, its MDP."""
+    count: dict[tuple[Any, float], int] = {}
+    first: dict[tuple[Any, float], int] = {}
+    for i, key in enumerate(zip(system.users, system.weights, strict=True)):
+        count[key] = count.get(key, 0) + 1
+        first.setdefault(key, i)
+    return [(key, n, system.mdps[first[key]]) for key, n in count.items()]
+
+
+def _share(system: MultiUserSystem, sides: tuple[Relaxed, Relaxed]) -> float:
+    """The share of the side below the price that meets the capacity on average."""
+    below, above = sides
+    cap = float(system.capacity or 0)
+    if below.sent > cap and below.sent > above.sent:
+        return (cap - above.sent) / (below.sent - above.sent)
+    return 1.0
+
+
+def relaxed_parts(system: MultiUserSystem, sides: tuple[Relaxed, Relaxed]) -> dict[str, float]:
+    """The relaxed optimum's averages (its two sides in the share that meets the capacity on
+    average): weighted delay, weighted drop cost, packets lost, power, all users."""
+    from ..solve import evaluate
+
+    share = _share(system, sides)
+    parts = {"delay": 0.0, "drop_cost": 0.0, "drops": 0.0, "power": 0.0}
+    for side, weight in ((sides[0], share), (sides[1], 1.0 - share)):
+        if weight == 0.0:
+            continue
+        for (user, w), n, mdp in _groups(system):
+            point = evaluate(mdp, side.solutions[(user, w)].policy, bias=False)
+            k = weight * n
+            parts["delay"] += k * w * point.delay
+            parts["drop_cost"] += k * w * mdp.drop_penalty * point.drops
+            parts["drops"] += k * point.drops
+            parts["power"] += k * point.power
+    return parts
+
+
+def budget_bound(
+    system: MultiUserSystem, power_budget: float
+) -> tuple[float, float, float, dict[str, float]]:
+    """A lower bound on the least weighted delay and drop cost under the capacity and the
+    power budget E: ``max over lam >= 0 of [B(lam) - lam E]``, B the relaxation bound at the
+    power price lam (concave in lam; its supergradient is the relaxed optimum's power minus E,
+    so lambda* is found by bisection). Returns the bound, lambda*, the packet price there, and
+    the relaxed optimum's averages (the two sides of lambda* in the share that meets E)."""
+
+    def at(lam: float) -> tuple[float, dict[str, float], float]:
+        bound, _, sides = _bound_and_sides(system, lam)
+        return bound - lam * power_budget, relaxed_parts(system, sides), max(r.nu for r in sides)
+
+    value, parts, nu = at(0.0)
+    if parts["power"] <= power_budget:  # the budget does not bind
+        return value, 0.0, nu, parts
+    hi = 1.0
+    while at(hi)[1]["power"] > power_budget:
+        hi *= 2.0
+        if hi > 1e15:
+            raise QGreedyUCBError(
+                f"power_budget={power_budget!r}: no price of power meets it under this capacity"
+            )
+    lo = 0.0
+    while hi - lo > 1e-10 * max(1.0, hi):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if at(mid)[1]["power"] > power_budget else (lo, mid)
+    (v_lo, p_lo, nu_lo), (v_hi, p_hi, nu_hi) = at(lo), at(hi)
+    gap = p_lo["power"] - p_hi["power"]
+    share = 1.0 if gap <= 0 else min(1.0, max(0.0, (power_budget - p_hi["power"]) / gap))
+    mixed = {k: share * p_lo[k] + (1.0 - share) * p_hi[k] for k in p_lo}
+    if v_lo >= v_hi:
+        return v_lo, lo, nu_lo, mixed
+    return v_hi, hi, nu_hi, mixed
+
+
 def solve_bound(system: MultiUserSystem, power_budget: float | None = None) -> Any:
     """The relaxation bound as an answer: ``cost`` is the bound, the parts are the relaxed
-    users' own averages (which meet the capacity on average only), ``price`` the packet's."""
-    from ..solve import evaluate
-    from .exact import UsersAnswer
+    optimum's averages (which meet the capacity on average only), ``price`` the packet's.
+    Under a power budget (P1) the bound on the least delay and drop cost, with ``multiplier``
+    lambda* (:func:`budget_bound`)."""
+    from .exact import UsersAnswer, _budget, _check_lam
 
-    _p2_only(power_budget, "bound")
-    bound, at = relaxation_bound(system)
-    parts = {"delay": 0.0, "drop_cost": 0.0, "drops": 0.0, "power": 0.0}
-    for user, w, mdp in zip(system.users, system.weights, system.mdps, strict=True):
-        point = evaluate(mdp, at.solutions[(user, w)].policy, bias=False)
-        parts["delay"] += w * point.delay
-        parts["drop_cost"] += w * mdp.drop_penalty * point.drops
-        parts["drops"] += point.drops
-        parts["power"] += point.power
+    lam: float | None = None
+    if power_budget is None:
+        bound, best, sides = _bound_and_sides(system)
+        nu, parts = best.nu, relaxed_parts(system, sides)
+    else:
+        _check_lam(system)
+        bound, lam, nu, parts = budget_bound(system, _budget(power_budget))
     return UsersAnswer(
         method="bound",
         cost=bound,
@@ -212,14 +287,8 @@ def solve_bound(system: MultiUserSystem, power_budget: float | None = None) -> A
         drop_cost=parts["drop_cost"],
         drops=parts["drops"],
         power=parts["power"],
-        price=at.nu,
+        power_budget=None if power_budget is None else float(power_budget),
+        multiplier=lam,
+        price=nu,
         bound=bound,
     )
-
-
-def _p2_only(power_budget: float | None, method: str) -> None:
-    if power_budget is not None:
-        raise QGreedyUCBError(
-            f"power_budget={power_budget!r}: method {method!r} prices power by lam (problem "
-            "P2); allowed with a budget: 'joint' (small N), 'decompose' (no capacity)"
-        )

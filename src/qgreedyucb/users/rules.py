@@ -51,6 +51,8 @@ class JointRule:
             the slots on ``table``), or (-1, 0, 0).
         joint: (S_product, N) packets of every user in every joint state, or None.
         price: the packet price the indices were built at (index rules), else None.
+        multiplier: under a power budget, the price of power the rule was built at (the
+            bound's lambda* for an index rule), else None.
     """
 
     name: str
@@ -64,6 +66,7 @@ class JointRule:
     switch: tuple[int, float, int] = (-1, 0.0, 0)
     joint: np.ndarray | None = None
     price: float | None = None
+    multiplier: float | None = None
 
 
 def types_of(system: MultiUserSystem) -> tuple[list[int], np.ndarray]:
@@ -126,19 +129,51 @@ def index_policy(system: MultiUserSystem, policy: str = DEFAULT_INDEX) -> tuple[
     return -sol.gain, {"bound": bound, "price": rule.price, "solution": sol}
 
 
+def at_budget(system: MultiUserSystem, power_budget: float) -> tuple[MultiUserSystem, float]:
+    """The system priced at the lambda* of its relaxation bound under ``power_budget``
+    (:func:`~.index.budget_bound`): an index policy under a budget is the index policy at that
+    price. Its power meets the budget on average as N grows (the law of large numbers); at
+    small N it may use more or less, and the answer says how much."""
+    from dataclasses import replace
+
+    from .exact import _budget, _check_lam
+    from .index import budget_bound
+
+    _check_lam(system)
+    _, lam, _, _ = budget_bound(system, _budget(power_budget))
+    return replace(system, lam=lam), lam
+
+
 def solve_index(
     system: MultiUserSystem, power_budget: float | None = None, policy: str = DEFAULT_INDEX
 ) -> Any:
-    """The index policy's exact averages on the product chain (small N), with the bound."""
+    """The index policy's exact averages on the product chain (small N), with the bound.
+    Under a power budget, the index policy at the bound's lambda* (:func:`at_budget`): its
+    ``cost`` is then the weighted delay and drop cost, and ``converged`` says whether its
+    power is within the budget."""
     from ..solve import evaluate
     from .exact import UsersAnswer, _with_drops
-    from .index import _p2_only
+    from .index import solve_bound
 
-    _p2_only(power_budget, f"index:{policy}")
-    cost, info = index_policy(system, policy)
+    lam = None
+    priced = system
+    if power_budget is not None:
+        priced, lam = at_budget(system, power_budget)
+    cost, info = index_policy(priced, policy)
     sol = info["solution"]
-    product, lost = system.product_mdp()
+    product, lost = priced.product_mdp()
     packets = evaluate(_with_drops(product, lost), sol.policy, bias=False)
+    within, message, bound = True, "", info["bound"]
+    if power_budget is not None:
+        cost = float(sol.delay + sol.drops)
+        bound = solve_bound(system, power_budget).cost
+        within = float(sol.power) <= float(power_budget) * (1 + 1e-9)
+        if not within:
+            message = (
+                f"the index policy at lambda* = {lam:.6g} uses power {float(sol.power):.6g}, "
+                f"above the budget {float(power_budget):g} (at small N the bound's price "
+                "meets the budget only on average over the relaxed users)"
+            )
     return UsersAnswer(
         method=f"index:{policy}",
         cost=cost,
@@ -146,9 +181,13 @@ def solve_index(
         drop_cost=float(sol.drops),
         drops=float(packets.drops),
         power=float(sol.power),
+        power_budget=None if power_budget is None else float(power_budget),
+        multiplier=lam,
         price=info["price"],
-        bound=info["bound"],
+        bound=bound,
         policy=np.asarray(sol.policy),
+        converged=within,
+        message=message,
     )
 
 

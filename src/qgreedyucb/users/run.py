@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +37,8 @@ class SimulationResult:
             arrived (the same for every policy: common random numbers).
         cost: (seeds, N) each user's ``w (delay + kappa drops) + lam power`` per slot.
         seconds: the wall time of the runs; burn_in: the slots played before the counted
-            ones (from empty); price: the packet price of an index rule.
+            ones (from empty); price: the packet price of an index rule; multiplier: under a
+            power budget, the price of power the policy was built at (lambda*).
     """
 
     policy: str
@@ -54,6 +55,7 @@ class SimulationResult:
     seconds: float
     burn_in: int = 0
     price: float | None = None
+    multiplier: float | None = None
     types: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32), repr=False)
 
     @property
@@ -89,6 +91,7 @@ class SimulationResult:
             "seeds": list(self.seeds),
             "lam": self.lam,
             "price": self.price,
+            "multiplier": self.multiplier,
             **{f"{k}_per_user": self.per_user(k) for k in _PARTS},
             "total": {k: float(getattr(self, k).sum(axis=1).mean()) for k in _PARTS},
             "users": rows,
@@ -107,7 +110,7 @@ def rule_for(
     the price of power its cost counts (0 under a budget)."""
     from .exact import solve_decomposed, solve_joint
     from .index import DEFAULT_INDEX, INDEX_POLICIES
-    from .rules import decomposed_rule, index_rule, joint_rule
+    from .rules import at_budget, decomposed_rule, index_rule, joint_rule
 
     name, _, variant = str(policy).partition(":")
     allowed = ", ".join(["index", *(f"index:{p}" for p in INDEX_POLICIES), "decompose", "joint"])
@@ -115,17 +118,16 @@ def rule_for(
         raise QGreedyUCBError(f"policy={policy!r}: unknown; allowed: {allowed}")
     lam = 0.0 if power_budget is not None else system.lam
     if name == "index":
-        if power_budget is not None:
-            raise QGreedyUCBError(
-                f"power_budget={power_budget!r}: an index policy prices power by lam "
-                "(problem P2); allowed with a budget: policy 'decompose' (no capacity), "
-                "'joint' (small N)"
-            )
+        if power_budget is not None:  # the index policy at the bound's lambda*
+            system, price = at_budget(system, power_budget)
+            rule = index_rule(system, variant or DEFAULT_INDEX)
+            return replace(rule, multiplier=price), lam
         return index_rule(system, variant or DEFAULT_INDEX), lam
     if name == "decompose":
-        return decomposed_rule(system, solve_decomposed(system, power_budget)), lam
+        answer = solve_decomposed(system, power_budget)
+        return replace(decomposed_rule(system, answer), multiplier=answer.multiplier), lam
     answer = solve_joint(system, power_budget)
-    return joint_rule(system, np.asarray(answer.policy)), lam
+    return replace(joint_rule(system, np.asarray(answer.policy)), multiplier=answer.multiplier), lam
 
 
 def _check_run(slots: Any, seeds: Any) -> tuple[int, tuple[int, ...]]:
@@ -218,6 +220,7 @@ def simulate(
         seconds=seconds,
         burn_in=burn_in,
         price=rule.price,
+        multiplier=rule.multiplier,
         types=ty,
     )
 

@@ -279,11 +279,6 @@ def _check_policy(policy: str, capacity: int | None, budget: float | None) -> No
             f"run.policies: {policy!r} allocates a capacity; give shared.capacity or "
             "shared.capacity_per_user"
         )
-    if policy.startswith("index") and budget is not None:
-        raise ExperimentError(
-            f"run.policies: {policy!r} prices power by lam (P2); allowed with "
-            "shared.power_budget_per_user: 'decompose' (no capacity), 'joint' (small N)"
-        )
     if policy == "decompose" and capacity is not None:
         raise ExperimentError(
             "run.policies: 'decompose' is exact for a power budget alone; a capacity "
@@ -384,13 +379,11 @@ def _reference(run: UsersRun) -> tuple[str, float | None]:
     """What the point's cost is read against: the relaxation bound under a capacity, the
     exact decomposition without one; per user."""
     from .exact import solve_decomposed
-    from .index import relaxation_bound
+    from .index import solve_bound
 
     system = run.system()
     if run.capacity is not None:
-        if run.power_budget is not None:
-            return "", None
-        return "bound", relaxation_bound(system)[0] / system.n_users
+        return "bound", solve_bound(system, run.power_budget).cost / system.n_users
     return "exact", solve_decomposed(system, run.power_budget).cost / system.n_users
 
 

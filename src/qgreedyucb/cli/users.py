@@ -56,8 +56,9 @@ def system_of(text: str, copies: int, capacity: int | None, lam: float) -> Any:
     show_default=True,
     help="joint: the product MDP (exact, small N); decompose: the exact decomposition of a "
     "power budget alone (any N; refused with a capacity); bound: the relaxation bound under "
-    "the capacity (any N); index: the default index policy, index:relaxed (index:NAME "
-    "another: marginal, longest), evaluated exactly on the product (small N).",
+    "the capacity (any N; with --power-budget, over lam too); index: the default index "
+    "policy, index:relaxed (index:NAME another: marginal, longest), evaluated exactly on the "
+    "product (small N; under a budget at the bound's lambda*).",
 )
 @json_option
 def solve(
@@ -155,7 +156,8 @@ def _report(system: Any, answer: Any) -> str:
     "--power-budget",
     type=float,
     default=None,
-    help="P1: the decomposed (or joint) policy that meets this average power.",
+    help="P1: the policy for this average power (decompose, joint: exact; index: at the "
+    "bound's lambda*).",
 )
 @click.option(
     "--policy",

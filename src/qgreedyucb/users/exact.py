@@ -203,35 +203,39 @@ class _Group:
 
 
 def _groups(system: MultiUserSystem) -> list[_Group]:
-    """The distinct (system, weight) pairs, each with its trade-off corners: (power, delay,
-    drops, cost, policy) exactly evaluated, and the lam interval on which each is optimal
-    (times the weight: the user's own price of power is lam / w)."""
-    from ..solve import evaluate, tradeoff_curve
-
+    """The distinct (system, weight) pairs, each with its trade-off corners (:func:`_group_of`)."""
     seen: dict[tuple[Any, float], list[int]] = {}
     for i, (user, w) in enumerate(zip(system.users, system.weights, strict=True)):
         seen.setdefault((user, w), []).append(i)
-    out = []
-    for (_, w), members in seen.items():
-        mdp = system.mdps[members[0]]
-        corners = []
-        for v in tradeoff_curve(mdp):
-            point = evaluate(mdp, np.asarray(v.policy))
-            corners.append(
-                {
-                    "power": float(point.power),
-                    "delay": float(point.delay),
-                    "drops": float(point.drops),
-                    "cost": float(point.cost),
-                    "policy": list(v.policy),
-                    "lam_min": w * v.lam_min,
-                    "lam_max": math.inf if w == 0 else w * v.lam_max,
-                }
-            )
-        if w == 0:  # no cost but power: the least-power corner at every lam
-            corners = [{**corners[-1], "lam_min": 0.0, "lam_max": math.inf}]
-        out.append(_Group(members[0], mdp, w, len(members), corners))
-    return out
+    return [
+        _group_of(members[0], system.mdps[members[0]], w, len(members))
+        for (_, w), members in seen.items()
+    ]
+
+
+def _group_of(index: int, mdp: TabularMDP, w: float, count: int) -> _Group:
+    """``count`` copies of one user system of weight ``w``, with its trade-off corners:
+    (power, delay, drops, cost, policy) exactly evaluated, and the lam interval on which each
+    is optimal (times the weight: the user's own price of power is lam / w)."""
+    from ..solve import evaluate, tradeoff_curve
+
+    corners = []
+    for v in tradeoff_curve(mdp):
+        point = evaluate(mdp, np.asarray(v.policy))
+        corners.append(
+            {
+                "power": float(point.power),
+                "delay": float(point.delay),
+                "drops": float(point.drops),
+                "cost": float(point.cost),
+                "policy": list(v.policy),
+                "lam_min": w * v.lam_min,
+                "lam_max": math.inf if w == 0 else w * v.lam_max,
+            }
+        )
+    if w == 0:  # no cost but power: the least-power corner at every lam
+        corners = [{**corners[-1], "lam_min": 0.0, "lam_max": math.inf}]
+    return _Group(index, mdp, w, count, corners)
 
 
 def _corner_at(group: _Group, lam: float, left: bool) -> int:

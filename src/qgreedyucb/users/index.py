@@ -1,18 +1,21 @@
-"""A capacity: the relaxation bound and index policies.
+"""A capacity: the relaxation bound and the index policies' indices.
 
 Relax ``sum_n c_n <= C_tot`` to hold on average, with a price ``nu`` per packet sent: each user
 then solves its own problem, cost ``w (delay + kappa drops) + lam power + nu c``, with optimal
-average cost ``g_n(nu)``. The dual function ``L(nu) = sum_n g_n(nu) - nu C_tot`` is concave,
-and its maximum over ``nu >= 0`` is a lower bound on the optimal cost of the coupled system
-(weak duality; tight as N grows with C_tot / N fixed, by the law of large numbers).
+average cost ``g_n(nu)``. The dual function ``L(nu) = sum_n g_n(nu) - nu C_tot`` is concave
+and piecewise linear, and its maximum over ``nu >= 0`` (found exactly, a step a piece:
+:func:`_kink`) is a lower bound on the optimal cost of the coupled system (weak duality;
+tight as N grows with C_tot / N fixed, by the law of large numbers). Under a power budget as
+well, the bound is maximised over the price of power too (:func:`budget_bound`).
 
-From the same per-user solutions, an index policy allocates each slot's C_tot packets: user
-n's k-th packet in state s is worth ``I_n(s, k) = Q_n(s, k - 1) - Q_n(s, k)``, the drop in its
-cost-to-go from sending it, with ``Q_n`` the user's action costs on its relaxed bias at the
-optimal price (the marginal, Whittle-type index of Whittle 1988 and Nino-Mora's marginal
-productivity indices). Each slot the packets of largest positive index are sent, up to C_tot
-and each user's own ``min(q_n, C_n)``. In underload the price is 0 and every user follows its
-own optimum. On small N a joint policy is evaluated exactly on the product chain.
+From the same per-user solutions come the indices: user n's k-th packet in state s is worth
+``I_n(s, k) = Q_n(s, k - 1) - Q_n(s, k)``, the drop in its cost-to-go from sending it, with
+``Q_n`` the user's action costs on its relaxed bias at the optimal price (the marginal,
+Whittle-type index of Whittle 1988 and Nino-Mora's marginal productivity indices), and the
+relaxed optimum as per-user tables (:func:`relaxed_split`). The policies that allocate each
+slot's C_tot packets from them are :data:`INDEX_POLICIES`, built in :mod:`.rules`; the default
+follows the relaxed optimum (it sacrifices a share of users in overload, as the relaxed
+optimum does) and ``longest`` spreads service evenly (it can cost twice the bound there).
 """
 
 from __future__ import annotations
@@ -29,7 +32,6 @@ from .system import MultiUserSystem
 
 INDEX_POLICIES = ("relaxed", "marginal", "longest")
 DEFAULT_INDEX = "relaxed"  # see the module text
-PRICE_TOL = 1e-12  # relative precision of the optimal packet price
 
 
 def _priced(mdp: TabularMDP, weight: float, lam: float, nu: float) -> TabularMDP:
@@ -77,22 +79,59 @@ class Relaxed:
     solutions: dict[tuple[Any, float], Any]
 
 
-def relaxed(system: MultiUserSystem, nu: float, lam: float | None = None) -> Relaxed:
+def relaxed(
+    system: MultiUserSystem, nu: float, lam: float | None = None, start: Relaxed | None = None
+) -> Relaxed:
     """Every user's own optimum at packet price ``nu`` and power price ``lam`` (default the
-    system's), one solve per distinct system."""
-    from ..solve import evaluate, policy_iteration
+    system's), one solve per distinct system (each started from its policy in ``start``, a
+    relaxed problem at a nearby price, when given)."""
+    from ..solve import policy_iteration
 
-    groups: dict[tuple[Any, float], list[int]] = {}
-    for i, key in enumerate(zip(system.users, system.weights, strict=True)):
-        groups.setdefault(key, []).append(i)
     cost, sent, solutions = 0.0, 0.0, {}
-    for key, members in groups.items():
-        mdp = system.mdps[members[0]]
-        sol = policy_iteration(_priced(mdp, key[1], system.lam if lam is None else lam, nu))
+    for key, count, mdp in _groups(system):
+        initial = None if start is None else _deterministic(start.solutions[key].policy)
+        priced = _priced(mdp, key[1], system.lam if lam is None else lam, nu)
+        sol = policy_iteration(priced, initial=initial)
         solutions[key] = sol
-        cost += len(members) * -sol.gain
-        sent += len(members) * evaluate(_counting(mdp), sol.policy, bias=False).power
+        cost += count * -sol.gain
+        sent += count * _average(sol, np.arange(mdp.n_actions, dtype=float)[None, :])
     return Relaxed(nu, cost, sent, solutions)
+
+
+def _average(sol: Any, table: np.ndarray) -> float:
+    """The long-run average of a per-(state, action) quantity under a solution's policy, from
+    its start state (its distribution)."""
+    pi = np.asarray(sol.policy, dtype=float)
+    return float(np.asarray(sol.distribution) @ (pi * table).sum(axis=1))
+
+
+def _kink(
+    f: Any, lo: float, at_lo: tuple[float, float, Any], hi: float, at_hi: tuple[float, float, Any]
+) -> tuple[float, tuple[float, float, Any], tuple[Any, Any]]:
+    """The maximum of a concave piecewise-linear function on [lo, hi], its slope positive at
+    lo and not positive at hi; ``f(x)`` returns (value, slope, what else). The lines at the
+    two ends meet at x; where f reaches the lines there x is the kink, else x replaces the end
+    on its side (a step a piece: exact in as many evaluations as there are pieces between).
+    Returns x, f(x) and what the two pieces' ends returned (the two sides of the kink)."""
+    best = max((lo, at_lo), (hi, at_hi), key=lambda t: t[1][0])
+    for _ in range(200):
+        (v_lo, s_lo, _), (v_hi, s_hi, _) = at_lo, at_hi
+        if s_hi >= 0 or s_lo - s_hi <= 0:
+            break
+        x = (v_hi - v_lo + s_lo * lo - s_hi * hi) / (s_lo - s_hi)
+        if not lo < x < hi:
+            break
+        here = f(x)
+        line = v_lo + s_lo * (x - lo)
+        if here[0] >= best[1][0]:
+            best = (x, here)
+        if here[0] >= line - 1e-12 * max(1.0, abs(line)) or here[1] == 0:
+            break
+        if here[1] > 0:
+            lo, at_lo = x, here
+        else:
+            hi, at_hi = x, here
+    return best[0], best[1], (at_lo[2], at_hi[2])
 
 
 def relaxation_bound(system: MultiUserSystem) -> tuple[float, Relaxed]:
@@ -114,18 +153,20 @@ def _bound_and_sides(
     free = relaxed(system, 0.0, lam)
     if free.sent <= cap:  # the capacity does not bind on average
         return free.cost, free, (free, free)
-    hi = 1.0
-    while relaxed(system, hi, lam).sent > cap:
+    hi, last = 1.0, free
+    while (last := relaxed(system, hi, lam, last)).sent > cap:
         hi *= 2.0
         if hi > 1e15:
             raise QGreedyUCBError(f"capacity={cap}: no packet price meets it")
-    lo = 0.0
-    while hi - lo > PRICE_TOL * max(1.0, hi):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if relaxed(system, mid, lam).sent > cap else (lo, mid)
-    sides = (relaxed(system, lo, lam), relaxed(system, hi, lam))
-    best = max(sides, key=lambda r: r.cost - r.nu * cap)
-    return best.cost - best.nu * cap, best, sides
+
+    def dual(nu: float) -> tuple[float, float, Relaxed]:
+        r = relaxed(system, nu, lam, last)
+        return r.cost - nu * cap, r.sent - cap, r
+
+    at_lo = (free.cost, free.sent - cap, free)
+    at_hi = (last.cost - hi * cap, last.sent - cap, last)
+    _, (bound, _, best), sides = _kink(dual, 0.0, at_lo, hi, at_hi)
+    return bound, best, sides
 
 
 def index_tables(
@@ -235,35 +276,32 @@ def budget_bound(
 ) -> tuple[float, float, float, dict[str, float]]:
     """A lower bound on the least weighted delay and drop cost under the capacity and the
     power budget E: ``max over lam >= 0 of [B(lam) - lam E]``, B the relaxation bound at the
-    power price lam (concave in lam; its supergradient is the relaxed optimum's power minus E,
-    so lambda* is found by bisection). Returns the bound, lambda*, the packet price there, and
-    the relaxed optimum's averages (the two sides of lambda* in the share that meets E)."""
+    power price lam (concave and piecewise linear in lam; its supergradient is the relaxed
+    optimum's power minus E, so lambda* is found as nu* is, by :func:`_kink`). Returns the
+    bound, lambda*, the packet price there, and the relaxed optimum's averages (the two
+    sides of lambda* in the share that meets E)."""
 
-    def at(lam: float) -> tuple[float, dict[str, float], float]:
+    def at(lam: float) -> tuple[float, float, tuple[dict[str, float], float]]:
         bound, _, sides = _bound_and_sides(system, lam)
-        return bound - lam * power_budget, relaxed_parts(system, sides), max(r.nu for r in sides)
+        parts = relaxed_parts(system, sides)
+        nu = max(r.nu for r in sides)
+        return bound - lam * power_budget, parts["power"] - power_budget, (parts, nu)
 
-    value, parts, nu = at(0.0)
-    if parts["power"] <= power_budget:  # the budget does not bind
-        return value, 0.0, nu, parts
+    at_lo = at(0.0)
+    if at_lo[1] <= 0:  # the budget does not bind
+        return at_lo[0], 0.0, at_lo[2][1], at_lo[2][0]
     hi = 1.0
-    while at(hi)[1]["power"] > power_budget:
+    while (at_hi := at(hi))[1] > 0:
         hi *= 2.0
         if hi > 1e15:
             raise QGreedyUCBError(
                 f"power_budget={power_budget!r}: no price of power meets it under this capacity"
             )
-    lo = 0.0
-    while hi - lo > 1e-10 * max(1.0, hi):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if at(mid)[1]["power"] > power_budget else (lo, mid)
-    (v_lo, p_lo, nu_lo), (v_hi, p_hi, nu_hi) = at(lo), at(hi)
+    lam, (value, _, (_, nu)), ((p_lo, _), (p_hi, _)) = _kink(at, 0.0, at_lo, hi, at_hi)
     gap = p_lo["power"] - p_hi["power"]
     share = 1.0 if gap <= 0 else min(1.0, max(0.0, (power_budget - p_hi["power"]) / gap))
     mixed = {k: share * p_lo[k] + (1.0 - share) * p_hi[k] for k in p_lo}
-    if v_lo >= v_hi:
-        return v_lo, lo, nu_lo, mixed
-    return v_hi, hi, nu_hi, mixed
+    return value, lam, nu, mixed
 
 
 def solve_bound(system: MultiUserSystem, power_budget: float | None = None) -> Any:

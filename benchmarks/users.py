@@ -19,7 +19,7 @@ import numpy as np
 
 from qgreedyucb.cli.users import system_of
 from qgreedyucb.users.run import rule_for, simulate
-from qgreedyucb.users.simulate import plant_of, simulate_numpy, simulate_once
+from qgreedyucb.users.simulator import plant_of, simulate_numpy, simulate_once
 
 PAIR = "B=8,M=3,alpha=0.3,C=3,drop_penalty=5; B=6,M=2,alpha=0.4,C=2,drop_penalty=5"
 

@@ -20,7 +20,7 @@ from qgreedyucb.users.env import MultiUserSchedulingEnv
 from qgreedyucb.users.index import INDEX_POLICIES
 from qgreedyucb.users.rules import allocate, index_rule, solve_index
 from qgreedyucb.users.run import rule_for, simulate
-from qgreedyucb.users.simulate import plant_of, simulate_numpy, simulate_once
+from qgreedyucb.users.simulator import plant_of, simulate_numpy, simulate_once
 
 POLICIES = [*(f"index:{p}" for p in INDEX_POLICIES), "joint"]
 
@@ -214,3 +214,19 @@ def test_the_command_line_offers_every_index_policy() -> None:
     from qgreedyucb.cli.users import INDEXES
 
     assert INDEXES == INDEX_POLICIES
+
+
+def test_a_run_in_pieces_is_the_run_in_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    import qgreedyucb.users.simulator as sim
+
+    s = system(PAIR, capacity=3, copies=4)
+    rule, _ = rule_for(s, "index")
+    plant = plant_of(s)
+    whole = simulate_once(plant, rule, 700, 4, burn_in=50)
+    monkeypatch.setattr(sim, "CHUNK_USER_SLOTS", 8 * 13)  # pieces of 13 slots
+    pieces = simulate_once(plant, rule, 700, 4, burn_in=50)
+    for a, b in zip(whole, pieces, strict=True):
+        np.testing.assert_array_equal(a, b)
+    ticks: list[int] = []
+    simulate(s, "index", steps=700, seeds=(4,), burn_in=50, progress=ticks.append)
+    assert sum(ticks) == 750 and len(ticks) == 58  # 57 pieces of 13 slots and one of 9

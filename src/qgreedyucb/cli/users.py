@@ -256,7 +256,7 @@ def _check_simulation(
 ) -> tuple[int, int]:
     """``users simulate``'s options checked before any work; its slots and burn-in."""
     from ..learn.runner import MAX_SEEDS
-    from ..users.simulate import MAX_SLOTS
+    from ..users.simulator import MAX_SLOTS
 
     slots = parse_count("steps", steps, MAX_SLOTS)
     burn = 0 if burn_in.strip() in ("0", "0.0") else parse_count("burn-in", burn_in, MAX_SLOTS)

@@ -267,13 +267,17 @@ def map_calls(
     backend: str = "local",
     workers: int | None = None,
     address: str | None = None,
+    progress: Callable[[int], None] | None = None,
+    sizes: list[int] | None = None,
 ) -> Iterator[tuple[int, Any]]:
     """Yield ``(index, fn(tasks[index]))`` as calls finish: local processes (``workers``;
     one runs here) or Ray tasks of one CPU each (a local cluster, or the one at
-    ``address``). ``fn`` must be a module-level function."""
+    ``address``). ``fn`` must be a module-level function. ``progress`` gets what ``fn``
+    reports with :func:`~qgreedyucb.parallel.tick` (locally), or each task's ``sizes`` entry
+    when it ends (on Ray)."""
     chosen = make_backend(backend, workers=workers, address=address)
     if isinstance(chosen, LocalBackend):
-        yield from map_unordered(fn, tasks, workers=workers)
+        yield from map_unordered(fn, tasks, workers=workers, progress=progress)
         return
     ray = chosen.ray
     chosen.start()
@@ -284,6 +288,8 @@ def map_calls(
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
+                if progress is not None and sizes is not None:
+                    progress(sizes[refs[ref]])
                 yield refs[ref], ray.get(ref)
     finally:
         for ref in pending:

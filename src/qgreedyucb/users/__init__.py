@@ -1,7 +1,7 @@
 """Many users: one transmitter, one power budget (:mod:`.system`); their exact answers
 (:mod:`.exact`: the joint optimum of the product MDP for small N, the exact decomposition of a
 power budget alone at any N); under a capacity the relaxation bound and index policies
-(:mod:`.index`, :mod:`.rules`); the compiled simulator (:mod:`.simulate`; over seeds,
+(:mod:`.index`, :mod:`.rules`); the compiled simulator (:mod:`.simulator`; over seeds,
 :mod:`.run`); files of many users (:mod:`.sweep`, :mod:`.figures`); and the Gymnasium
 environment (:mod:`.env`)."""
 

@@ -98,7 +98,7 @@ class MultiUserSchedulingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise QGreedyUCBError(
                 f"max_episode_steps={max_episode_steps!r}: must be a whole number >= 1, or None"
             )
-        from .simulate import plant_of
+        from .simulator import plant_of
 
         self.system = system
         self.invalid_action = invalid_action

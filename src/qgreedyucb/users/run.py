@@ -1,6 +1,6 @@
 """Simulating many users over seeds (:func:`simulate`): the joint rule of a policy, its runs
 spread over local processes or Ray tasks, and what they measured (:class:`SimulationResult`).
-The compiled kernel is :mod:`.simulate`."""
+The compiled kernel is :mod:`.simulator`."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from ..errors import QGreedyUCBError
 from ..experiments.backends import map_calls
 from ..studies.base import interval_of, interval_text
 from .rules import JointRule
-from .simulate import MAX_SLOTS, Plant, plant_of, simulate_once
+from .simulator import MAX_SLOTS, Plant, plant_of, simulate_once
 from .system import MultiUserSystem
 
 SIM_POLICIES = ("index", "decompose", "joint")
@@ -196,11 +196,33 @@ def simulate(
     tasks = [(plant, rule, slots, s, burn_in) for s in seeds]
     t0 = time.perf_counter()
     results: list[Any] = [None] * len(seeds)
-    for i, out in _map(tasks, workers, backend, address):
+    sizes = [burn_in + slots] * len(tasks)
+    for i, out in map_calls(
+        _seed_task,
+        tasks,
+        backend=backend,
+        workers=workers,
+        address=address,
+        progress=progress,
+        sizes=sizes,
+    ):
         results[i] = out
-        if progress is not None:
-            progress(burn_in + slots)
-    seconds = time.perf_counter() - t0
+    return _result(system, plant, rule, results, slots, seeds, lam, burn_in,
+                   time.perf_counter() - t0)  # fmt: skip
+
+
+def _result(
+    system: MultiUserSystem,
+    plant: Plant,
+    rule: JointRule,
+    results: list[Any],
+    slots: int,
+    seeds: tuple[int, ...],
+    lam: float,
+    burn_in: int,
+    seconds: float,
+) -> SimulationResult:
+    """The seeds' sums as the averages a slot of every user and seed."""
     d, p, lost, sent, arrived = (np.stack([r[k] for r in results]) / slots for k in range(5))
     ty = plant.user_type
     w, kappa = plant.weight[ty][None, :], plant.penalty[ty][None, :]
@@ -223,10 +245,6 @@ def simulate(
         multiplier=rule.multiplier,
         types=ty,
     )
-
-
-def _map(tasks: list[Any], workers: int | None, backend: str, address: str | None) -> Any:
-    return map_calls(_seed_task, tasks, backend=backend, workers=workers, address=address)
 
 
 def warm() -> None:

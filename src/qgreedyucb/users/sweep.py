@@ -255,7 +255,7 @@ def _shared(shared: dict[str, Any], n_users: int) -> tuple[list[Any], ...]:
 def _run_settings(run: dict[str, Any]) -> tuple[list[str], int, int, range]:
     """The ``[run]`` table: the policies, the slots, the burn-in and the seeds."""
     from .run import SIM_POLICIES
-    from .simulate import MAX_SLOTS
+    from .simulator import MAX_SLOTS
 
     policies = _listed(run.get("policies", ["index"]))
     for p in policies:

@@ -222,9 +222,16 @@ def _cut(
 
 @njit(cache=True)
 def _run(
-    seed: int,
-    slots: int,
+    keys: np.ndarray,
+    t_from: int,
+    t_to: int,
     burn: int,
+    state: np.ndarray,
+    d_sum: np.ndarray,
+    p_sum: np.ndarray,
+    l_sum: np.ndarray,
+    sent: np.ndarray,
+    arrived: np.ndarray,
     user_type: np.ndarray,
     nxt: np.ndarray,
     cum: np.ndarray,
@@ -246,21 +253,14 @@ def _run(
     switch_policy: int,
     joint: np.ndarray,
     strides: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> None:
+    """Slots ``t_from .. t_to - 1`` (counted from ``burn`` on), the users' states and sums
+    carried in the arrays given (so that a run in pieces is the run in one)."""
     N = user_type.shape[0]
     O = nxt.shape[3]  # noqa: E741
-    keys = _user_keys(seed, N)
-    state = np.empty(N, dtype=np.int32)
-    for n in range(N):
-        state[n] = start[user_type[n]]
-    d_sum = np.zeros(N)
-    p_sum = np.zeros(N)
-    l_sum = np.zeros(N)
-    sent = np.zeros(N, dtype=np.int64)
-    arrived = np.zeros(N, dtype=np.int64)
     hist = np.zeros(2 * n_ranks + 1, dtype=np.int64)
     use_joint = joint.shape[0] > 0
-    for t in range(burn + slots):
+    for t in range(t_from, t_to):
         counted = t >= burn
         kstar = 2 * n_ranks + 1  # every packet with a key is sent
         left = 0
@@ -291,7 +291,6 @@ def _run(
                 l_sum[n] += lost[ty, s, c, o]
                 arrived[n] += batch[ty, o]
             state[n] = nxt[ty, s, c, o]
-    return d_sum, p_sum, l_sum, sent, arrived
 
 
 def _splitmix(z: np.ndarray) -> np.ndarray:
@@ -378,36 +377,61 @@ def _switch_slots(rule: JointRule, slots: int) -> int:
     return round(rule.switch[1] * slots) if rule.switch[0] >= 0 else 0
 
 
+CHUNK_USER_SLOTS = 1 << 22  # a piece of a run between two progress reports (about 0.2 s)
+
+
 def simulate_once(
     plant: Plant, rule: JointRule, slots: int, seed: int, burn_in: int = 0
 ) -> tuple[np.ndarray, ...]:
     """One seed through the compiled kernel: per user, the sums over the slots of its
-    delay, power and packets lost, the packets it was sent and the packets that arrived."""
+    delay, power and packets lost, the packets it was sent and the packets that arrived.
+    The run goes in pieces of about :data:`CHUNK_USER_SLOTS` user-slots, each reported to
+    the progress of the pool it runs in (:func:`~qgreedyucb.parallel.tick`)."""
+    from ..parallel import tick
+
+    N = len(plant.user_type)
     joint = rule.joint if rule.joint is not None else np.zeros((0, 1), dtype=np.int32)
     strides = _strides(plant, rule) if rule.joint is not None else np.zeros(1, dtype=np.int64)
-    return _run(
-        int(seed),
-        int(slots),
-        int(burn_in),
-        plant.user_type,
-        plant.next_state,
-        plant.cum_law,
-        plant.context,
-        plant.delay,
-        plant.power,
-        plant.lost,
-        plant.top,
-        plant.start,
-        plant.batch,
-        rule.requests,
-        rule.policy_of,
-        rule.ranks,
-        int(rule.n_ranks),
-        int(rule.positive),
-        int(rule.capacity),
-        int(rule.switch[0]),
-        int(burn_in) + _switch_slots(rule, slots),
-        int(rule.switch[2]),
-        joint,
-        strides,
-    )
+    keys = _user_keys(int(seed), N)
+    state = plant.start[plant.user_type].astype(np.int32)
+    sums = [np.zeros(N), np.zeros(N), np.zeros(N)]
+    counts = [np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)]
+    total = int(burn_in) + int(slots)
+    chunk = max(1, CHUNK_USER_SLOTS // max(N, 1))
+    for t in range(0, total, chunk):
+        end = min(t + chunk, total)
+        _run(
+            keys,
+            t,
+            end,
+            int(burn_in),
+            state,
+            sums[0],
+            sums[1],
+            sums[2],
+            counts[0],
+            counts[1],
+            plant.user_type,
+            plant.next_state,
+            plant.cum_law,
+            plant.context,
+            plant.delay,
+            plant.power,
+            plant.lost,
+            plant.top,
+            plant.start,
+            plant.batch,
+            rule.requests,
+            rule.policy_of,
+            rule.ranks,
+            int(rule.n_ranks),
+            int(rule.positive),
+            int(rule.capacity),
+            int(rule.switch[0]),
+            int(burn_in) + _switch_slots(rule, slots),
+            int(rule.switch[2]),
+            joint,
+            strides,
+        )
+        tick(end - t)
+    return (*sums, *counts)

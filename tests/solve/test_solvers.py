@@ -457,3 +457,18 @@ def test_a_chain_whose_mass_is_far_from_the_empty_queue_is_evaluated_right() -> 
     assert sol.delay > 4.0
     best = max(-p.delay for p in threshold_policies(mdp))
     assert best == pytest.approx(policy_iteration(mdp).gain, abs=1e-8)
+
+
+def test_the_walk_hands_a_policy_of_several_classes_to_the_search() -> None:
+    """Every action allowed (a user of the multi-user system): sending nothing keeps a full
+    buffer full, so the walk meets a policy whose biases do not say where it goes (the full
+    buffer a class of its own) and made no progress there; it now falls back to the search
+    (it used to loop until max_vertices)."""
+    mdp = QueueSystem(
+        buffer=9, batch=1, max_tx=1, alpha=0.365, drop_penalty=5, overflow="drop"
+    ).mdp(actions="all")
+    walked = tradeoff_curve(mdp, method="walk")
+    searched = tradeoff_curve(mdp, method="dichotomic")
+    flat = [x for v in walked for x in (v.power, v.cost)]
+    assert flat == pytest.approx([x for v in searched for x in (v.power, v.cost)], rel=1e-9)
+    assert walked[0].power == pytest.approx(0.365) and walked[-1].power == 0.0

@@ -270,3 +270,18 @@ def test_under_a_budget_the_bound_is_below_the_joint_optimum(text: str) -> None:
         assert bound.cost <= joint.cost + 1e-9
         assert bound.power == pytest.approx(budget, rel=1e-6)
         assert bound.method == "bound" and bound.power_budget == budget
+
+
+def test_the_decomposition_of_a_user_whose_walk_meets_several_classes() -> None:
+    """A user for whom the trade-off walk meets a policy of several recurrent classes (the
+    full buffer kept full by sending nothing): the curve comes from the search, and the
+    decomposition still equals the joint linear program."""
+    users, weights = users_of("B=9,M=1,alpha=0.365,C=1,drop_penalty=5; B=3,M=1,alpha=0.5,C=1")
+    free = solve_decomposed(MultiUserSystem(users, weights))
+    budget = 0.6 * free.power
+    exact = solve_decomposed(MultiUserSystem(users, weights), power_budget=budget)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the joint LP's documented fallback
+        joint = solve_joint(MultiUserSystem(users, weights), power_budget=budget)
+    best = joint.optimum if joint.optimum is not None else joint.cost
+    assert exact.cost == pytest.approx(best, rel=1e-9, abs=1e-9)

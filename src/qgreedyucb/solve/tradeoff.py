@@ -351,6 +351,11 @@ def _walk(
         switched = _next_switch(mdp, policy, bias, cost_pair, lam, tol)
         if switched is None:
             return _as_tuples(corners)
+        if np.array_equal(switched[0], policy):
+            # no state switches at the tie found: the policy's biases do not say where it
+            # goes (several recurrent classes, e.g. a full buffer kept full by sending
+            # nothing once every action is allowed); the search handles it
+            raise _FastPathFailed("the walk made no progress")
         policy, lam = switched
     raise QGreedyUCBError(f"tradeoff_curve: more than max_vertices={max_vertices}")
 

@@ -70,7 +70,7 @@ def solve(
     method: str,
     as_json: bool,
 ) -> None:
-    """The exact optimum of the multi-user system (P2, or P1 with --power-budget)."""
+    """Exact answers for many users: the optimum, the decomposition, the bound, an index policy."""
     system = system_of(users_text, copies, capacity, lam)
     if method == "decompose" and capacity is not None:
         raise QGreedyUCBError(

@@ -50,13 +50,13 @@ def system_curve(system: Any, points: int = 40) -> tuple[np.ndarray, np.ndarray]
     """The whole system's optimal delay-power curve (no capacity), per user: the least
     weighted delay and drop cost at every average power from the least to the most useful,
     by the exact decomposition."""
-    from .exact import _groups, _total, solve_decomposed
+    from .exact import _constrained, _groups, _total
 
-    groups = _groups(system)
+    groups = _groups(system)  # the users' curves once, for every budget
     least = _total(groups, [len(g.corners) - 1 for g in groups], "power")
     most = _total(groups, [0 if g.weight > 0 else len(g.corners) - 1 for g in groups], "power")
     budgets = np.linspace(least, most, points)
-    costs = np.array([solve_decomposed(system, float(e)).cost for e in budgets])
+    costs = np.array([_constrained(system, groups, float(e)).cost for e in budgets])
     return budgets / system.n_users, costs / system.n_users
 
 

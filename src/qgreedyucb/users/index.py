@@ -20,7 +20,6 @@ optimum does) and ``longest`` spreads service evenly (it can cost twice the boun
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -225,11 +224,6 @@ def _deterministic(policy: Any) -> np.ndarray:
     """A policy as one action a state ((S, A) probabilities of one action each, or (S,))."""
     policy = np.asarray(policy)
     return policy.argmax(axis=1) if policy.ndim == 2 else policy.astype(np.int64)
-
-
-def gap(cost: float, bound: float) -> float:
-    """How far a cost is above the bound, relative to it."""
-    return (cost - bound) / abs(bound) if bound else math.inf
 
 
 def _groups(system: MultiUserSystem) -> list[tuple[tuple[Any, float], int, Any]]:

@@ -4,7 +4,6 @@ The compiled kernel is :mod:`.simulator`."""
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -260,9 +259,3 @@ def interval_text_of(cell: dict[str, float]) -> str:
     """``mean [low, high]`` of a per-user cell."""
 
     return interval_text(cell, "{:.5g}")
-
-
-def exact_check(result: SimulationResult, exact: float) -> float:
-    """How far the simulated cost per slot (all users) is from an exact one, relative."""
-    total = float(result.cost.sum(axis=1).mean())
-    return (total - exact) / abs(exact) if exact else math.inf

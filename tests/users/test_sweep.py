@@ -82,7 +82,10 @@ def test_run_resumes_tables_and_draws(tmp_path: Path, capsys: pytest.CaptureFixt
     path = tmp_path / "tiny.toml"
     path.write_text(FILE)
     out = tmp_path / "out"
-    assert main(["run", str(path), "--out", str(out), "--no-progress", "--json"]) == 0
+    assert (
+        main(["run", str(path), "--out", str(out), "--no-progress", "--json", "--workers", "1"])
+        == 0
+    )
     first = json.loads(capsys.readouterr().out)
     assert first["computed"] == 8 and first["skipped"] == 0
     rows = first["rows"]
@@ -93,11 +96,14 @@ def test_run_resumes_tables_and_draws(tmp_path: Path, capsys: pytest.CaptureFixt
     stored = sorted((out / "users").glob("*.json"))
     assert len(stored) == 8
     stored[0].write_text("{ broken")  # a run killed while writing, or a damaged file
-    assert main(["run", str(path), "--out", str(out), "--no-progress", "--json"]) == 0
+    assert (
+        main(["run", str(path), "--out", str(out), "--no-progress", "--json", "--workers", "1"])
+        == 0
+    )
     again = json.loads(capsys.readouterr().out)
     assert again["computed"] == 1 and again["skipped"] == 7
     assert again["rows"] == rows  # the same numbers, redone
-    assert main(["run", str(path), "--out", str(out), "--no-progress"]) == 0
+    assert main(["run", str(path), "--out", str(out), "--no-progress", "--workers", "1"]) == 0
     text = capsys.readouterr().out
     assert "tiny: 8 runs of many users; computed 0, already complete 8" in text
     # the folder read back: the same rows (in the order of N, capacity, price, policy)
@@ -122,7 +128,10 @@ def test_a_budget_file_draws_the_whole_systems_curve(
         + '[run]\npolicies = ["decompose"]\nsteps = 20000\nseeds = 2\n'
     )
     out = tmp_path / "out"
-    assert main(["run", str(path), "--out", str(out), "--no-progress", "--json"]) == 0
+    assert (
+        main(["run", str(path), "--out", str(out), "--no-progress", "--json", "--workers", "1"])
+        == 0
+    )
     rows = json.loads(capsys.readouterr().out)["rows"]
     for r in rows:
         assert r["reference"] == "exact"

@@ -32,6 +32,29 @@ def users() -> None:
     """
 
 
+def users_options(func: Any) -> Any:
+    """The options that make a multi-user system: --users, --copies, --capacity, --lam."""
+    for option in reversed(
+        [
+            click.option("--users", "users_text", required=True, help=USERS_HELP),
+            click.option(
+                "--copies", default=1, show_default=True, type=WHOLE, help="Repeat the users."
+            ),
+            click.option(
+                "--capacity",
+                default=None,
+                type=WHOLE,
+                help="Most packets sent in one slot, all users.",
+            ),
+            click.option(
+                "--lam", default=1.0, show_default=True, type=float, help="Price of power (P2)."
+            ),
+        ]
+    ):
+        func = option(func)
+    return func
+
+
 def system_of(text: str, copies: int, capacity: int | None, lam: float) -> Any:
     """The multi-user system of the command line's options."""
     from ..users.system import system_from_text
@@ -40,12 +63,7 @@ def system_of(text: str, copies: int, capacity: int | None, lam: float) -> Any:
 
 
 @users.command()
-@click.option("--users", "users_text", required=True, help=USERS_HELP)
-@click.option("--copies", default=1, show_default=True, type=WHOLE, help="Repeat the users.")
-@click.option(
-    "--capacity", default=None, type=WHOLE, help="Most packets sent in one slot, all users."
-)
-@click.option("--lam", default=1.0, show_default=True, type=float, help="Price of power (P2).")
+@users_options
 @click.option(
     "--power-budget", type=float, default=None, help="Solve P1: least cost with power <= this."
 )
@@ -146,12 +164,7 @@ def _report(system: Any, answer: Any) -> str:
 
 
 @users.command()
-@click.option("--users", "users_text", required=True, help=USERS_HELP)
-@click.option("--copies", default=1, show_default=True, type=WHOLE, help="Repeat the users.")
-@click.option(
-    "--capacity", default=None, type=WHOLE, help="Most packets sent in one slot, all users."
-)
-@click.option("--lam", default=1.0, show_default=True, type=float, help="Price of power (P2).")
+@users_options
 @click.option(
     "--power-budget",
     type=float,

@@ -204,12 +204,11 @@ class _Group:
 
 def _groups(system: MultiUserSystem) -> list[_Group]:
     """The distinct (system, weight) pairs, each with its trade-off corners (:func:`_group_of`)."""
-    seen: dict[tuple[Any, float], list[int]] = {}
-    for i, (user, w) in enumerate(zip(system.users, system.weights, strict=True)):
-        seen.setdefault((user, w), []).append(i)
+    firsts, user_type = system.distinct()
+    counts = np.bincount(user_type, minlength=len(firsts))
     return [
-        _group_of(members[0], system.mdps[members[0]], w, len(members))
-        for (_, w), members in seen.items()
+        _group_of(i, system.mdps[i], system.weights[i], int(n))
+        for i, n in zip(firsts, counts, strict=True)
     ]
 
 

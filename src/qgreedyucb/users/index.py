@@ -228,12 +228,12 @@ def _deterministic(policy: Any) -> np.ndarray:
 
 def _groups(system: MultiUserSystem) -> list[tuple[tuple[Any, float], int, Any]]:
     """Each distinct (system, weight): its key, its number of copies, its MDP."""
-    count: dict[tuple[Any, float], int] = {}
-    first: dict[tuple[Any, float], int] = {}
-    for i, key in enumerate(zip(system.users, system.weights, strict=True)):
-        count[key] = count.get(key, 0) + 1
-        first.setdefault(key, i)
-    return [(key, n, system.mdps[first[key]]) for key, n in count.items()]
+    firsts, user_type = system.distinct()
+    counts = np.bincount(user_type, minlength=len(firsts))
+    return [
+        ((system.users[i], system.weights[i]), int(n), system.mdps[i])
+        for i, n in zip(firsts, counts, strict=True)
+    ]
 
 
 def _share(system: MultiUserSystem, sides: tuple[Relaxed, Relaxed]) -> float:

@@ -70,16 +70,9 @@ class JointRule:
 
 
 def types_of(system: MultiUserSystem) -> tuple[list[int], np.ndarray]:
-    """The first user of every distinct (system, weight), and each user's type."""
-    seen: dict[tuple[Any, float], int] = {}
-    firsts: list[int] = []
-    user_type = np.empty(system.n_users, dtype=np.int32)
-    for i, key in enumerate(zip(system.users, system.weights, strict=True)):
-        if key not in seen:
-            seen[key] = len(firsts)
-            firsts.append(i)
-        user_type[i] = seen[key]
-    return firsts, user_type
+    """The first user of every distinct (system, weight), and each user's type
+    (:meth:`MultiUserSystem.distinct`)."""
+    return system.distinct()
 
 
 def _shapes(system: MultiUserSystem, firsts: list[int]) -> tuple[int, int]:

@@ -129,13 +129,19 @@ def rule_for(
     return replace(joint_rule(system, np.asarray(answer.policy)), multiplier=answer.multiplier), lam
 
 
+def _slots(name: str, value: Any, minimum: int) -> int:
+    """A count of slots: a whole number from ``minimum`` to :data:`MAX_SLOTS`."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise QGreedyUCBError(f"{name}={value!r}: must be a whole number >= {minimum}")
+    if value > MAX_SLOTS:
+        raise QGreedyUCBError(f"{name}={value:,}: allowed: at most {MAX_SLOTS:,}")
+    return int(value)
+
+
 def _check_run(slots: Any, seeds: Any) -> tuple[int, tuple[int, ...]]:
-    if isinstance(slots, float) and slots.is_integer():
-        slots = int(slots)
-    if isinstance(slots, bool) or not isinstance(slots, int | np.integer) or slots < 1:
-        raise QGreedyUCBError(f"steps={slots!r}: must be a whole number >= 1")
-    if slots > MAX_SLOTS:
-        raise QGreedyUCBError(f"steps={slots:,}: allowed: at most {MAX_SLOTS:,}")
+    slots = _slots("steps", slots, 1)
     seeds = tuple(seeds)
     if not seeds:
         raise QGreedyUCBError("seeds: an empty list; allowed: one seed or more")
@@ -145,16 +151,6 @@ def _check_run(slots: Any, seeds: Any) -> tuple[int, tuple[int, ...]]:
     if len(set(seeds)) != len(seeds):
         raise QGreedyUCBError(f"seeds={list(seeds)}: a seed twice; allowed: distinct seeds")
     return int(slots), tuple(int(s) for s in seeds)
-
-
-def _check_burn_in(burn_in: Any) -> int:
-    if isinstance(burn_in, float) and burn_in.is_integer():
-        burn_in = int(burn_in)
-    if isinstance(burn_in, bool) or not isinstance(burn_in, int | np.integer) or burn_in < 0:
-        raise QGreedyUCBError(f"burn_in={burn_in!r}: must be a whole number >= 0")
-    if burn_in > MAX_SLOTS:
-        raise QGreedyUCBError(f"burn_in={burn_in:,}: allowed: at most {MAX_SLOTS:,}")
-    return int(burn_in)
 
 
 def _seed_task(task: tuple[Plant, JointRule, int, int, int]) -> tuple[np.ndarray, ...]:
@@ -189,7 +185,7 @@ def simulate(
         (2, 10)
     """
     slots, seeds = _check_run(steps, seeds)
-    burn_in = _check_burn_in(burn_in)
+    burn_in = _slots("burn_in", burn_in, 0)
     rule, lam = rule_for(system, policy, power_budget)
     plant = plant_of(system)
     tasks = [(plant, rule, slots, s, burn_in) for s in seeds]

@@ -151,6 +151,19 @@ class MultiUserSystem:
         )
         return mdp, np.where(valid[:, :, None], lost, 0.0)
 
+    def distinct(self) -> tuple[list[int], np.ndarray]:
+        """The first user of every distinct (system, weight), in the order of first
+        appearance, and each user's index into that list (its type)."""
+        seen: dict[tuple[QueueSystem, float], int] = {}
+        firsts: list[int] = []
+        user_type = np.empty(self.n_users, dtype=np.int32)
+        for i, key in enumerate(zip(self.users, self.weights, strict=True)):
+            if key not in seen:
+                seen[key] = len(firsts)
+                firsts.append(i)
+            user_type[i] = seen[key]
+        return firsts, user_type
+
     def user_states(self, s: int) -> tuple[int, ...]:
         """Each user's state in joint state ``s``."""
         out = []

@@ -126,7 +126,7 @@ def main() -> None:
     optimal = (sol.gain, sol.greedy)
     # the same numbers from the same seed: one chunk each (chunking changes only rounding)
     check = Run(mdp, "qgreedyucb", steps=10**5, seed=3, optimal=optimal)
-    check._advance(10**5)
+    check._loop(10**5)
     c = CRun(lib, mdp, optimal, 3)
     c.run(10**5)
     same = (

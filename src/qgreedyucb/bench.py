@@ -8,10 +8,12 @@ import statistics
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
+from .learn.common import STEP_RULES
 from .learn.constrained import BudgetSettings
-from .learn.registry import ALGORITHMS, constrained_learners
+from .learn.registry import ALGORITHMS, constrained_learners, make_settings
 from .learn.runner import Run, run_seeds, warm_up
 from .system import QueueSystem
 
@@ -23,18 +25,17 @@ import json, os, sys, time
 os.environ["NUMBA_DISABLE_JIT"] = "1"
 import numpy as np
 from qgreedyucb import QueueSystem
-from qgreedyucb.learn import Run
+from qgreedyucb.learn import Run, make_settings
 from qgreedyucb.learn.constrained import BudgetSettings
-system, names, steps, repeats, budget = json.loads(sys.argv[1])
+system, rows, steps, repeats, budget = json.loads(sys.argv[1])
 mdp = QueueSystem(**system).mdp()
 out = {}
-for label in names:
-    name, _, rule = label.partition(" under ")
-    b = BudgetSettings(**budget) if rule else None
+for label, name, settings, constrained in rows:
+    b = BudgetSettings(**budget) if constrained else None
     rates = []
     for rep in range(repeats):
-        run = Run(mdp, name, steps=steps, seed=rep, optimal=(0.0, np.zeros(mdp.n_states)),
-                  budget=b)
+        run = Run(mdp, name, make_settings(name, **settings), steps=steps, seed=rep,
+                  optimal=(0.0, np.zeros(mdp.n_states)), budget=b)
         t = time.perf_counter()
         with np.errstate(over="ignore"):
             run.advance()
@@ -44,10 +45,36 @@ print(json.dumps(out))
 """
 
 
-def plain_python_rates(names: list[str], steps: int, repeats: int = 3) -> dict[str, float]:
+@dataclass(frozen=True)
+class Row:
+    """One row of the bench: a learner with settings, in its constrained form or not."""
+
+    name: str
+    settings: dict[str, Any] = field(default_factory=dict)
+    budget: bool = False
+
+    @property
+    def label(self) -> str:
+        """``qgreedyucb``, ``qgreedyucb step=power`` or ``qgreedyucb under E=6``."""
+        words = [self.name, *(f"{k}={v}" for k, v in self.settings.items())]
+        if self.budget:
+            words.append(f"under E={BUDGET['power_budget']:g}")
+        return " ".join(words)
+
+
+def rows_of_bench() -> list[Row]:
+    """Every learner at its defaults; each step-size rule but the default for the two paper
+    learners that the step-size study tunes; every constrained form."""
+    rows = [Row(n) for n in ALGORITHMS]
+    rows += [Row(n, {"step": r}) for n in ("qgreedyucb", "qlearning") for r in STEP_RULES[1:]]
+    return rows + [Row(n, budget=True) for n in constrained_learners()]
+
+
+def plain_python_rates(rows: list[Row], steps: int, repeats: int = 3) -> dict[str, float]:
     """Steps per second of the same learners with Numba disabled (a child process)."""
+    spec = [[r.label, r.name, r.settings, r.budget] for r in rows]
     proc = subprocess.run(
-        [sys.executable, "-c", _PLAIN, json.dumps([PAPER, names, steps, repeats, BUDGET])],
+        [sys.executable, "-c", _PLAIN, json.dumps([PAPER, spec, steps, repeats, BUDGET])],
         capture_output=True,
         text=True,
         check=True,
@@ -56,21 +83,25 @@ def plain_python_rates(names: list[str], steps: int, repeats: int = 3) -> dict[s
     return {k: float(v) for k, v in json.loads(proc.stdout).items()}
 
 
-def budget_label(name: str) -> str:
-    """The bench's name for a learner's constrained form."""
-    return f"{name} under E={BUDGET['power_budget']:g}"
-
-
-def compiled_rate(name: str, steps: int, repeats: int = 3, budget: bool = False) -> float:
-    """Median steps per second of one compiled run on the paper's B=12 system, one core
-    (``budget``: the learner's constrained form under :data:`BUDGET`; its time includes
-    any re-planning between chunks, as a user waits for it)."""
+def compiled_rate(row: Row, steps: int, repeats: int = 3) -> float:
+    """Median steps per second of one compiled run of ``row`` on the paper's B=12 system, one
+    core (a constrained form under :data:`BUDGET`; its time includes any re-planning between
+    chunks, as a user waits for it)."""
     mdp = QueueSystem(**PAPER).mdp()  # type: ignore[arg-type]
-    warm_up(name, budget)
-    b = BudgetSettings(**BUDGET) if budget else None
+    warm_up(row.name, row.budget)
+    b = BudgetSettings(**BUDGET) if row.budget else None
+    settings = make_settings(row.name, **row.settings)
     rates = []
     for rep in range(repeats):
-        run = Run(mdp, name, steps=steps, seed=rep, optimal=(0.0, mdp.greedy(mdp.reward)), budget=b)
+        run = Run(
+            mdp,
+            row.name,
+            settings,
+            steps=steps,
+            seed=rep,
+            optimal=(0.0, mdp.greedy(mdp.reward)),
+            budget=b,
+        )
         start = time.perf_counter()
         run.advance()
         rates.append(steps / (time.perf_counter() - start))
@@ -91,35 +122,35 @@ def parallel_rates(name: str, steps: int, workers: int = 2) -> dict[str, float]:
 def bench(
     steps: int = 10_000_000, python_steps: int = 20_000, repeats: int = 3, progress: Any = None
 ) -> dict[str, Any]:
-    """Measure every learner; returns ``{"algorithms": [...], "parallel": {...}}``."""
-    names = list(ALGORITHMS)
-    constrained = constrained_learners()
-    labels = names + [budget_label(n) for n in constrained]
-    plain = plain_python_rates(labels, python_steps, repeats)
-    rows = []
-    for name, budget in [(n, False) for n in names] + [(n, True) for n in constrained]:
-        label = budget_label(name) if budget else name
-        rate = compiled_rate(name, steps, repeats, budget)
-        rows.append(
+    """Measure every row of :func:`rows_of_bench`; returns ``{"algorithms": [...],
+    "parallel": {...}}``."""
+    rows = rows_of_bench()
+    plain = plain_python_rates(rows, python_steps, repeats)
+    out = []
+    for row in rows:
+        rate = compiled_rate(row, steps, repeats)
+        out.append(
             {
-                "algorithm": label,
+                "algorithm": row.label,
+                "learner": row.name,
+                "settings": row.settings,
                 "steps_per_second": rate,
-                "python_steps_per_second": plain[label],
-                "speedup": rate / plain[label],
+                "python_steps_per_second": plain[row.label],
+                "speedup": rate / plain[row.label],
                 "steps": steps,
                 "python_steps": python_steps,
                 "budget": {**BUDGET, "multiplier_rule": BudgetSettings(**BUDGET).multiplier_rule}
-                if budget
+                if row.budget
                 else None,
             }
         )
         if progress is not None:
-            progress(label)
+            progress(row.label)
     parallel = parallel_rates("qgreedyucb", steps)
     parallel["speedup"] = parallel["workers_2"] / parallel["workers_1"]
     return {
         "system": PAPER,
         "repeats": repeats,
-        "algorithms": rows,
+        "algorithms": out,
         "parallel": {"algorithm": "qgreedyucb", **parallel},
     }

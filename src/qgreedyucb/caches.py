@@ -6,8 +6,7 @@ Caches (cleared by :func:`clear`; each only saves time, never changes a number):
   and form (``learn/<algorithm>.kernels``, ``learn/constrained.model_free_form``,
   ``learn/adapt.adaptive_kernels``, ``learn/common.epsilon_greedy_act`` and
   ``follow_work_policy``, ``learn/certainty.constrained``), the compiled loops
-  (``learn/kernel.loop_jit``, ``make_advance``, ``_cached_loop``) and the digest that names the
-  loop cache on disk (``learn/kernel._code_key``);
+  (``learn/kernel.loop_jit``, ``make_advance``, ``_cached_loop``);
 - ``learn.runner.POLICY_SCORES``: the exact (gain, cost, power) of recorded policies, by MDP
   digest and policy, at most 64 MB;
 - ``learn.kernel``'s note that the disk cache of loops failed (a warning is given once a

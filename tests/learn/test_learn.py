@@ -65,6 +65,12 @@ CASES = [
     ("psrl", {"prior": 0.5, "tol": 1e-3}),
     ("optimistic_q", {}),
     ("optimistic_q", {"gamma": 0.9, "c": 0.5, "reward_range": 50.0}),
+    # the step-size rules other than the default (tests/learn/test_steps.py: their values)
+    ("qgreedyucb", {"step": "power", "omega": 0.7, "phi": 2.0}),
+    ("qgreedyucb", {"step": "global", "phi": 50.0}),
+    ("qlearning", {"step": "constant", "phi": 0.1}),
+    ("arl", {"step": "power", "omega": 0.55}),
+    ("pds", {"step": "global", "virtual": "off", "phi": 20.0}),
 ]
 
 

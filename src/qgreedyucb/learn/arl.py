@@ -26,8 +26,8 @@ from .common import (
     check_unit,
     epsilon_greedy_act,
     ix,
+    learning_rate,
     setting,
-    step_size,
 )
 
 if TYPE_CHECKING:
@@ -85,8 +85,8 @@ class ARLSettings(EpsilonGreedySettings):
             )
 
 
-EPSILON, PHI, THETA, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettings.index(
-    "epsilon", "phi", "theta", "beta", "reference", "ref_action", "ties", "pin", "rho"
+EPSILON, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettings.index(
+    "epsilon", "beta", "reference", "ref_action", "ties", "pin", "rho"
 )
 
 
@@ -107,7 +107,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         future = best(Q, s_next, valid, n_valid, work, 0)
         td = r - scalars[RATE] + future - Q[ix(s), ix(a)]
         if params[PIN] == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
-            Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * td
+            Q[ix(s), ix(a)] += learning_rate(params, counts[ix(s), ix(a)], t) * td
         if rule == 2.0:
             if greedy:
                 scalars[GREEDY_STEPS] += 1.0

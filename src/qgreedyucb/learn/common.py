@@ -153,10 +153,30 @@ def follow_work_policy(index: int) -> tuple[Any, Callable[..., np.ndarray]]:
     return act, policy
 
 
+# The step-size rules (the setting ``step``), in the kernel by their index here.
+STEP_RULES = ("harmonic", "power", "constant", "global")
+
+
 @njit(inline="always")
-def step_size(k: int, phi: float, theta: float) -> float:
-    """Visit-count step size ``gamma_k = phi / (k + theta)`` (paper Section 3.2)."""
-    return phi / (k + theta)
+def step_size(k: int, t: int, rule: float, phi: float, theta: float, omega: float) -> float:
+    """The step size of an update whose pair has ``k`` visits, in slot ``t``, by the rule
+    of index ``rule`` in :data:`STEP_RULES`:
+
+    - ``harmonic``: ``phi / (k + theta)`` (paper Section 3.2, with phi = theta = 1);
+    - ``power``: ``phi / (k + theta)**omega``, omega in (0.5, 1] (the Robbins-Monro range;
+      Even-Dar and Mansour 2003's polynomial rates);
+    - ``constant``: ``phi`` (tracking: never settles);
+    - ``global``: ``phi / (t + theta)``, the global clock in place of the pair's count.
+    """
+    if rule == 0.0:
+        gamma = phi / (k + theta)
+    elif rule == 1.0:
+        gamma = phi / (k + theta) ** omega
+    elif rule == 2.0:
+        gamma = phi
+    else:
+        gamma = phi / (t + theta)
+    return gamma
 
 
 def setting(
@@ -167,6 +187,7 @@ def setting(
     state: bool = False,
     kernel: bool = True,
     needs: tuple[str, tuple[str, ...]] | None = None,
+    search: tuple[float, float, str] | bool | None = None,
 ) -> Any:
     """Declare one learner setting: its default, its help text (shown by ``--help``) and,
     for a string setting, its allowed values; ``state=True`` marks a state index (checked
@@ -174,7 +195,9 @@ def setting(
     parameters (such as a policy, turned into arrays by the learner's workspace);
     ``needs=(other, values)``: the setting has an effect only while the setting ``other``
     is one of ``values`` (:func:`check_applies` refuses it away from its default
-    otherwise)."""
+    otherwise); ``search``: where a tuner looks for it (``qgreedyucb tune``): ``(low, high,
+    "log" | "linear")`` for a number (inside its allowed values), True for a string setting
+    (all its choices); None: it is not tuned unless asked for."""
     return field(
         default=default,
         metadata={
@@ -183,6 +206,7 @@ def setting(
             "state": state,
             "kernel": kernel,
             "needs": needs,
+            "search": search,
         },
     )
 
@@ -378,15 +402,68 @@ class Algorithm:
 
 
 @dataclass(frozen=True)
-class EpsilonGreedySettings(Settings):
-    """The settings every epsilon-greedy learner with visit-count step sizes shares; a
-    learner's own settings follow these four."""
+class StepSettings(Settings):
+    """The step-size settings of every learner that learns by stochastic approximation (the
+    model-free ones and ``pds``), declared once here; they come first in a learner's settings,
+    so the kernel finds them at the same positions (:func:`learning_rate`). The defaults are
+    the paper's ``1/(k+1)``."""
+
+    phi: float = setting(
+        1.0, "step-size scale phi > 0 (paper: 1; see step)", search=(0.1, 10.0, "log")
+    )
+    theta: float = setting(
+        1.0, "step-size offset theta > 0 (paper: 1; see step)", search=(0.1, 100.0, "log")
+    )
+    step: str = setting(
+        "harmonic",
+        "step-size rule, k the pair's visits and t the slot: harmonic phi/(k+theta) (the "
+        "paper's), power phi/(k+theta)^omega, constant phi, global phi/(t+theta)",
+        choices=STEP_RULES,
+        search=True,
+    )
+    omega: float = setting(
+        0.8,
+        "exponent omega of step='power', in (0.5, 1]",
+        needs=("step", ("power",)),
+        search=(0.55, 1.0, "linear"),
+    )
+
+    def validate(self) -> None:
+        check_step(self)
+
+
+def check_step(settings: Any) -> None:
+    """phi and theta finite and > 0, omega in (0.5, 1]."""
+    check_positive("phi", settings.phi)
+    check_positive("theta", settings.theta)
+    omega = settings.omega
+    if isinstance(omega, bool) or not isinstance(omega, int | float) or not 0.5 < omega <= 1:
+        raise QGreedyUCBError(
+            f"omega={omega!r}: must lie in (0.5, 1] (the range in which the steps sum to "
+            "infinity and their squares do not)"
+        )
+
+
+PHI, THETA, STEP, OMEGA = StepSettings.index("phi", "theta", "step", "omega")
+
+
+@njit(inline="always")
+def learning_rate(params: np.ndarray, k: int, t: int) -> float:
+    """The step size of a learner whose settings start with :class:`StepSettings`' (its
+    ``params`` hold them first), for an update with ``k`` visits in slot ``t``."""
+    return step_size(k, t, params[STEP], params[PHI], params[THETA], params[OMEGA])
+
+
+@dataclass(frozen=True)
+class EpsilonGreedySettings(StepSettings):
+    """The settings every epsilon-greedy learner shares: the step size's, then these two;
+    a learner's own settings follow."""
 
     epsilon: float = setting(
-        0.01, "exploration probability, in [0, 1] (the paper's baselines: 0.01)"
+        0.01,
+        "exploration probability, in [0, 1] (the paper's baselines: 0.01)",
+        search=(1e-4, 0.3, "log"),
     )
-    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
-    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
     ties: str = setting("random", "tie-breaking among maximisers", choices=TIES)
 
     def validate(self) -> None:
@@ -394,10 +471,10 @@ class EpsilonGreedySettings(Settings):
 
 
 def check_exploration(settings: Settings) -> None:
-    """The checks every epsilon-greedy-style learner shares: epsilon in [0, 1], phi, theta > 0."""
+    """The checks every epsilon-greedy-style learner shares: epsilon in [0, 1] and the step
+    size's (:func:`check_step`)."""
     check_unit("epsilon", settings.epsilon)  # type: ignore[attr-defined]
-    check_positive("phi", settings.phi)  # type: ignore[attr-defined]
-    check_positive("theta", settings.theta)  # type: ignore[attr-defined]
+    check_step(settings)
 
 
 def check_positive(name: str, value: float) -> None:

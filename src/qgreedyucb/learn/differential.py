@@ -18,8 +18,8 @@ from .common import (
     check_positive,
     epsilon_greedy_act,
     ix,
+    learning_rate,
     setting,
-    step_size,
 )
 
 CITATION = (
@@ -40,7 +40,7 @@ class DifferentialSettings(EpsilonGreedySettings):
         check_positive("eta", self.eta)
 
 
-EPSILON, PHI, THETA, ETA, TIE = DifferentialSettings.index("epsilon", "phi", "theta", "eta", "ties")
+EPSILON, ETA, TIE = DifferentialSettings.index("epsilon", "eta", "ties")
 
 
 @process_cache
@@ -56,7 +56,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         counts[ix(s), ix(a)] += 1
         future = best(Q, s_next, valid, n_valid, work, 0)
         td = r - scalars[RBAR] + future - Q[ix(s), ix(a)]
-        gamma = step_size(counts[ix(s), ix(a)], params[PHI], params[THETA])
+        gamma = learning_rate(params, counts[ix(s), ix(a)], t)
         Q[ix(s), ix(a)] += gamma * td
         scalars[RBAR] += params[ETA] * gamma * td
 

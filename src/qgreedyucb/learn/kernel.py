@@ -220,16 +220,26 @@ def _prune(folder: Path) -> None:
             pass
 
 
-@process_cache
-def _code_key() -> str:
-    """A digest of the code a loop inlines (every module of ``learn/``), Numba and Python:
-    a cached loop is never used for other code."""
+def _digest_code() -> str:
+    """A digest of the code a loop inlines (every module of ``learn/``), Numba and Python."""
     import numba
 
     digest = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
     for path in sorted(Path(__file__).parent.glob("*.py")):
         digest.update(path.name.encode() + path.read_bytes())
     return digest.hexdigest()[:16]
+
+
+# Taken as the learners' code is imported (importing ``qgreedyucb.learn`` imports every
+# learner and this module together), not at a process's first compile: a file edited while a
+# long command runs must not file the old code that command holds under the new code's key.
+_CODE_KEY = _digest_code()
+
+
+def _code_key() -> str:
+    """The digest of the learners' code as this process imported it (:func:`_digest_code`): a
+    cached loop is never used for other code."""
+    return _CODE_KEY
 
 
 @process_cache

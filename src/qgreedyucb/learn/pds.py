@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import QGreedyUCBError
-from .common import Algorithm, Settings, check_positive, ix, setting, step_size
+from .common import Algorithm, StepSettings, check_step, ix, learning_rate, setting
 
 if TYPE_CHECKING:
     from ..mdp import TabularMDP
@@ -45,11 +45,9 @@ POST, AFTER, PRE, POST_REWARD, V, VISITS, POST_CONTEXT = range(7)  # work[...]
 
 
 @dataclass(frozen=True)
-class PDSSettings(Settings):
-    """Settings of post-decision-state learning."""
+class PDSSettings(StepSettings):
+    """Settings of post-decision-state learning (its step size's ``k`` is ``n``)."""
 
-    phi: float = setting(1.0, "step size phi/(n+theta): phi > 0")
-    theta: float = setting(1.0, "step size phi/(n+theta): theta > 0")
     reference: int = setting(0, "reference post-decision state of V(ref)")
     virtual: str = setting(
         "on",
@@ -60,8 +58,7 @@ class PDSSettings(Settings):
     )
 
     def validate(self) -> None:
-        check_positive("phi", self.phi)
-        check_positive("theta", self.theta)
+        check_step(self)
         if (
             isinstance(self.reference, bool)
             or not isinstance(self.reference, int)
@@ -81,7 +78,7 @@ class PDSSettings(Settings):
             )
 
 
-PHI, THETA, REFERENCE, VIRTUAL = PDSSettings.index("phi", "theta", "reference", "virtual")
+REFERENCE, VIRTUAL = PDSSettings.index("reference", "virtual")
 
 
 def workspace(
@@ -140,7 +137,7 @@ def update(
     )
     ref = int(params[REFERENCE])
     if params[VIRTUAL] == 0.0:
-        gamma = step_size(t, params[PHI], params[THETA])
+        gamma = learning_rate(params, t, t)
         offset = values[ref]
         contexts = work[POST_CONTEXT]
         g = contexts[post[ix(s), ix(a)]]
@@ -153,7 +150,7 @@ def update(
         p = post[ix(s), ix(a)]
         visits[p] += 1.0
         _, future = best_decision(s_next, valid, n_valid, post, pre, values)
-        gamma = step_size(visits[p], params[PHI], params[THETA])
+        gamma = learning_rate(params, visits[p], t)
         values[p] += gamma * (post_reward[p, outcome] + future - values[ref] - values[p])
 
 

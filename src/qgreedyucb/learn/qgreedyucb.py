@@ -5,7 +5,9 @@ Scheduling". Acts greedily on Q-hat, the running minimum of Q (line 9), which st
 with negative rewards an untried pair looks best, so every action is tried. Update (Eq. 3):
 
     Q(s,a) <- (1 - g_k) Q(s,a) + g_k (r + max_a' Q(s',a') - max_v Q(i,v) + b_k),
-    b_k = sigma sqrt(ln(S A k t / delta) / k),   g_k = phi / (k + theta),  k = N(s,a).
+    b_k = sigma sqrt(ln(S A k t / delta) / k),   g_k = phi / (k + theta),  k = N(s,a)
+
+(the step size g_k by the rule ``step``: :class:`.common.StepSettings`).
 """
 
 from __future__ import annotations
@@ -22,14 +24,14 @@ from .common import (
     PLAIN,
     TIES,
     Algorithm,
-    Settings,
+    StepSettings,
     check_exploration,
     check_positive,
     check_unit,
     check_whole,
     ix,
+    learning_rate,
     setting,
-    step_size,
 )
 from .rng import randint, uniform
 
@@ -37,13 +39,17 @@ CITATION = "Zhao, Lee, Chen: Q-greedyUCB, Algorithm 1 and Eq. (3)"
 
 
 @dataclass(frozen=True)
-class QGreedyUCBSettings(Settings):
+class QGreedyUCBSettings(StepSettings):
     """Settings of Q-greedyUCB; each of the paper's ambiguities is one of them."""
 
-    sigma: float = setting(1.0, "exploration weight of the bonus, > 0 (paper: 1)")
-    delta: float = setting(0.01, "confidence parameter in ln(SAkt/delta), in (0, 1) (paper: 0.01)")
-    phi: float = setting(1.0, "step size phi/(k+theta): phi > 0 (paper: 1)")
-    theta: float = setting(1.0, "step size phi/(k+theta): theta > 0 (paper: 1)")
+    sigma: float = setting(
+        1.0, "exploration weight of the bonus, > 0 (paper: 1)", search=(0.01, 10.0, "log")
+    )
+    delta: float = setting(
+        0.01,
+        "confidence parameter in ln(SAkt/delta), in (0, 1) (paper: 0.01)",
+        search=(1e-4, 0.5, "log"),
+    )
     reference: int = setting(
         0, "reference state i of max_v Q(i, v) (0 keeps the Q-hat = 0 start optimistic)", state=True
     )
@@ -67,19 +73,15 @@ class QGreedyUCBSettings(Settings):
         check_whole("n_actions", self.n_actions)
 
 
-(SIGMA, DELTA, PHI, THETA, REFERENCE, TIE, EPSILON, TARGET, N_STATES, N_ACTIONS) = (
-    QGreedyUCBSettings.index(
-        "sigma",
-        "delta",
-        "phi",
-        "theta",
-        "reference",
-        "ties",
-        "epsilon",
-        "target",
-        "n_states",
-        "n_actions",
-    )
+(SIGMA, DELTA, REFERENCE, TIE, EPSILON, TARGET, N_STATES, N_ACTIONS) = QGreedyUCBSettings.index(
+    "sigma",
+    "delta",
+    "reference",
+    "ties",
+    "epsilon",
+    "target",
+    "n_states",
+    "n_actions",
 )
 
 
@@ -115,7 +117,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
             bonus = params[SIGMA] * math.sqrt(
                 math.log(params[N_STATES] * params[N_ACTIONS] * k * t / params[DELTA]) / k
             )
-        gamma = step_size(k, params[PHI], params[THETA])
+        gamma = learning_rate(params, k, t)
         Q[row, col] = (1.0 - gamma) * Q[row, col] + gamma * (r + future - offset + bonus)
         if Q[row, col] < Qhat[row, col]:
             Qhat[row, col] = Q[row, col]

@@ -19,8 +19,8 @@ from .common import (
     EpsilonGreedySettings,
     epsilon_greedy_act,
     ix,
+    learning_rate,
     setting,
-    step_size,
 )
 
 CITATION = (
@@ -36,9 +36,7 @@ class QLearningSettings(EpsilonGreedySettings):
     reference: int = setting(0, "reference state i of f(Q) = max_v Q(i, v)", state=True)
 
 
-EPSILON, PHI, THETA, REFERENCE, TIE = QLearningSettings.index(
-    "epsilon", "phi", "theta", "reference", "ties"
-)
+EPSILON, REFERENCE, TIE = QLearningSettings.index("epsilon", "reference", "ties")
 
 
 @process_cache
@@ -54,7 +52,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         counts[ix(s), ix(a)] += 1
         offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
-        Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * (
+        Q[ix(s), ix(a)] += learning_rate(params, counts[ix(s), ix(a)], t) * (
             r + future - offset - Q[ix(s), ix(a)]
         )
 

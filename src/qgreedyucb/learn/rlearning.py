@@ -21,8 +21,8 @@ from .common import (
     check_unit,
     epsilon_greedy_act,
     ix,
+    learning_rate,
     setting,
-    step_size,
 )
 
 CITATION = (
@@ -42,7 +42,7 @@ class RLearningSettings(EpsilonGreedySettings):
         check_unit("beta", self.beta, open_low=True)
 
 
-EPSILON, PHI, THETA, BETA, TIE = RLearningSettings.index("epsilon", "phi", "theta", "beta", "ties")
+EPSILON, BETA, TIE = RLearningSettings.index("epsilon", "beta", "ties")
 
 
 @process_cache
@@ -59,7 +59,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         best_here = best(Q, s, valid, n_valid, work, 0)
         greedy = is_greedy(Q, s, a, valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
-        Q[ix(s), ix(a)] += step_size(counts[ix(s), ix(a)], params[PHI], params[THETA]) * (
+        Q[ix(s), ix(a)] += learning_rate(params, counts[ix(s), ix(a)], t) * (
             r - scalars[RHO] + future - Q[ix(s), ix(a)]
         )
         if greedy:

@@ -90,3 +90,28 @@ def test_bad_step_settings_are_refused_by_name(settings: dict, message: str) -> 
         with pytest.raises(QGreedyUCBError) as err:
             make_settings(name, **settings)
         assert message in str(err.value)
+
+
+def test_runs_stored_before_the_rules_keep_their_ids() -> None:
+    """At their defaults step and omega are left out of a run's spec (ids from before)."""
+    from qgreedyucb.experiments.spec import parse_experiment
+
+    system = {"buffer": 12, "batch": 5, "max_tx": 5, "alpha": 0.4, "lam": 1.0}
+    algorithms = [
+        {"name": "qgreedyucb"},
+        {"name": "qlearning", "epsilon": 0.1},
+        {"name": "pds"},
+        {"name": "qlearning", "power_budget": 6.0},
+        {"name": "qlearning", "step": "power", "omega": 0.7},
+    ]
+    exp = parse_experiment(
+        {"name": "x", "system": system, "algorithms": algorithms, "run": {"steps": 1000}}, "t"
+    )
+    ids = [r.id for r in exp.runs]
+    assert ids[:4] == [
+        "96d58e24a10924f3",
+        "96082bb2829ac2d8",
+        "35fe0ba03e69390e",
+        "d6711d81cad397eb",
+    ]
+    assert exp.runs[4].settings["step"] == "power" and exp.runs[4].settings["omega"] == 0.7

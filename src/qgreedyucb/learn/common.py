@@ -188,6 +188,7 @@ def setting(
     kernel: bool = True,
     needs: tuple[str, tuple[str, ...]] | None = None,
     search: tuple[float, float, str] | bool | None = None,
+    named_when_set: bool = False,
 ) -> Any:
     """Declare one learner setting: its default, its help text (shown by ``--help``) and,
     for a string setting, its allowed values; ``state=True`` marks a state index (checked
@@ -197,7 +198,9 @@ def setting(
     is one of ``values`` (:func:`check_applies` refuses it away from its default
     otherwise); ``search``: where a tuner looks for it (``qgreedyucb tune``): ``(low, high,
     "log" | "linear")`` for a number (inside its allowed values), True for a string setting
-    (all its choices); None: it is not tuned unless asked for."""
+    (all its choices); None: it is not tuned unless asked for. ``named_when_set``: a
+    setting added after runs were stored, left out of :meth:`Settings.as_stored` at its
+    default, so that those runs keep their ids."""
     return field(
         default=default,
         metadata={
@@ -207,6 +210,7 @@ def setting(
             "kernel": kernel,
             "needs": needs,
             "search": search,
+            "named_when_set": named_when_set,
         },
     )
 
@@ -299,6 +303,15 @@ class Settings:
     def as_dict(self) -> dict[str, object]:
         """Every setting by name."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def as_stored(self) -> dict[str, object]:
+        """The settings as run specs and files hold them (a run's id hashes these): every
+        one by name, but a ``named_when_set`` setting only away from its default."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if not (f.metadata.get("named_when_set") and getattr(self, f.name) == f.default)
+        }
 
     def check_mdp(self, mdp: TabularMDP) -> None:
         """Checks that need the system: every state setting names a state of ``mdp``."""
@@ -420,12 +433,14 @@ class StepSettings(Settings):
         "paper's), power phi/(k+theta)^omega, constant phi, global phi/(t+theta)",
         choices=STEP_RULES,
         search=True,
+        named_when_set=True,
     )
     omega: float = setting(
         0.8,
         "exponent omega of step='power', in (0.5, 1]",
         needs=("step", ("power",)),
         search=(0.55, 1.0, "linear"),
+        named_when_set=True,
     )
 
     def validate(self) -> None:

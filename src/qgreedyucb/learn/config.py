@@ -59,8 +59,8 @@ class LearnerConfig:
 
     def to_flat(self) -> dict[str, Any]:
         """The flat mapping again, every setting by name (budget and adapt ones only when
-        given), as files, run specs and JSON hold it."""
-        out = dict(self.settings.as_dict())
+        given; see :meth:`.Settings.as_stored`), as files, run specs and JSON hold it."""
+        out = dict(self.settings.as_stored())
         if self.budget is not None:
             out.update(self.budget.as_dict())
         if self.adapt is not None:

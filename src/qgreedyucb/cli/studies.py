@@ -1,4 +1,4 @@
-"""The studies: ``reproduce``, ``frontier``, ``budget`` and ``traffic``."""
+"""The studies: ``reproduce``, ``frontier``, ``budget``, ``traffic`` and ``stepsize``."""
 
 from __future__ import annotations
 
@@ -164,3 +164,36 @@ def traffic(**options: Any) -> None:
     kept: running again resumes.
     """
     run_study("traffic", **options)
+
+
+@click.command()
+@click.option(
+    "--system",
+    "systems",
+    multiple=True,
+    help="Only these systems (repeatable): B12, B10-drop, B50 [default: all].",
+)
+@click.option(
+    "--learner",
+    "learners",
+    multiple=True,
+    type=click.Choice(["qgreedyucb", "qlearning"]),
+    help="Only these learners (repeatable) [default: both].",
+)
+@study_options(
+    quick="10^6 steps, 5 seeds (about a minute on 2 cores) [default].",
+    full="10^7 steps, 20 seeds (about 10 minutes on 2 cores).",
+    out="stepsize",
+)
+def stepsize(**options: Any) -> None:
+    """Step sizes: the paper's open question on convergence speed, measured.
+
+    Q-greedyUCB and Q-learning with each step-size rule (the paper's 1/(k+1) at three
+    scales, power (k+1)^-omega, constant and the global clock 1/(t+1), at two settings each)
+    on the paper's two systems and B=50. The table (stepsize.md, .csv, .json) gives the
+    coupled regret at each decade with 95% intervals, its log-log slope, the share of seeds
+    whose greedy policy ends optimal for good and when, and the final greedy gap; its last
+    lines answer the question per system. figures/stepsize_<system>_<learner>.png draws
+    it. Finished runs are kept: running again resumes.
+    """
+    run_study("stepsize", **options)

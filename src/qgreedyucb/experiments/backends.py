@@ -22,15 +22,12 @@ Optimal = tuple[float, list[int]]
 BACKENDS = ("local", "ray")
 
 
-def execute(
-    spec: RunSpec, optimal: Optimal, progress: Callable[[int], None] | None = None
-) -> tuple[Trace, float]:
-    """Compute one run; returns its trace and wall time in seconds."""
-    start = time.perf_counter()
+def start_run(spec: RunSpec, optimal: Optimal) -> Run:
+    """The run of ``spec`` at step 0 (``optimal``: its exact optimum, :func:`.optimal_for`)."""
     mdp = spec.queue().mdp()
     settings, budget = spec.learner()
     phases = spec.phases()
-    run = Run(
+    return Run(
         mdp if phases is None else phases[0].mdp,
         spec.algorithm,
         settings,
@@ -42,6 +39,14 @@ def execute(
         adapt=spec.adapt(),
         phases=phases,
     )
+
+
+def execute(
+    spec: RunSpec, optimal: Optimal, progress: Callable[[int], None] | None = None
+) -> tuple[Trace, float]:
+    """Compute one run; returns its trace and wall time in seconds."""
+    start = time.perf_counter()
+    run = start_run(spec, optimal)
     run.advance(progress)
     return run.trace(), time.perf_counter() - start
 

@@ -49,7 +49,7 @@ RHO_RULES = ("every", "greedy", "mean")
 class ARLSettings(EpsilonGreedySettings):
     """Settings of average-payoff RL."""
 
-    beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
+    beta: float = setting(0.01, "reward-rate step size, in (0, 1]", search=(1e-4, 0.5, "log"))
     reference: int = setting(
         0, "state of the pair pinned to Q = 0", state=True, needs=("pin", ("on",))
     )

@@ -74,7 +74,11 @@ NEXT_PLAN, PLANS, SWEEPS, GAIN = range(4)  # work[STATS][...]
 class CertaintySettings(Settings):
     """Settings of certainty equivalence."""
 
-    prior: float = setting(1.0, "Dirichlet (Beta) prior count per outcome, > 0 (1: uniform)")
+    prior: float = setting(
+        1.0,
+        "Dirichlet (Beta) prior count per outcome, > 0 (1: uniform)",
+        search=(0.01, 10.0, "log"),
+    )
     schedule: str = setting(
         "doubling",
         "when to re-plan: at steps 1, 2, 4, ... or when the estimate has moved",

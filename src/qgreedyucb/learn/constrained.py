@@ -97,16 +97,28 @@ class BudgetSettings(Settings):
         1e4,
         "queue: lambda = Z / V, V > 0 (larger: smoother lambda, slower to meet the budget)",
         needs=("multiplier_rule", ("queue",)),
+        search=(1e2, 1e6, "log"),
     )
-    eta0: float = setting(0.1, "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0", needs=_DUAL)
+    eta0: float = setting(
+        0.1,
+        "dual: step eta_t = eta0 / t**eta_exponent, eta0 > 0",
+        needs=_DUAL,
+        search=(1e-3, 10.0, "log"),
+    )
     eta_exponent: float = setting(
-        0.6, "dual: exponent of the step, in [0, 1] (0: a constant step)", needs=_DUAL
+        0.6,
+        "dual: exponent of the step, in [0, 1] (0: a constant step)",
+        needs=_DUAL,
+        search=(0.3, 1.0, "linear"),
     )
-    kp: float = setting(0.05, "pid: proportional gain, >= 0", needs=_PID)
-    ki: float = setting(1e-5, "pid: integral gain, >= 0", needs=_PID)
+    kp: float = setting(0.05, "pid: proportional gain, >= 0", needs=_PID, search=(1e-3, 1.0, "log"))
+    ki: float = setting(1e-5, "pid: integral gain, >= 0", needs=_PID, search=(1e-7, 1e-3, "log"))
     kd: float = setting(0.0, "pid: derivative gain, >= 0", needs=_PID)
     smoothing: float = setting(
-        1e-3, "pid: weight of the newest slot in the running power, in (0, 1]", needs=_PID
+        1e-3,
+        "pid: weight of the newest slot in the running power, in (0, 1]",
+        needs=_PID,
+        search=(1e-4, 0.1, "log"),
     )
     multiplier_start: float = setting(
         0.0, "lambda at the start, >= 0 (the held value of multiplier_rule='fixed')"

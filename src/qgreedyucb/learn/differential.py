@@ -33,7 +33,9 @@ RBAR = 0  # scalars[RBAR]: the reward-rate estimate
 class DifferentialSettings(EpsilonGreedySettings):
     """Settings of Differential Q-learning."""
 
-    eta: float = setting(0.1, "reward-rate step relative to the Q step, > 0")
+    eta: float = setting(
+        0.1, "reward-rate step relative to the Q step, > 0", search=(1e-3, 10.0, "log")
+    )
 
     def validate(self) -> None:
         super().validate()

@@ -52,8 +52,10 @@ HORIZON, BONUS, INV_SCALE = 0, 1, 2  # work[CONSTANTS][...]: H, c sqrt(H), 1 / w
 class OptimisticQSettings(Settings):
     """Settings of optimistic discounted Q-learning (defaults: the authors' code)."""
 
-    gamma: float = setting(0.99, "discount factor, in (0, 1) (code: 0.99)")
-    c: float = setting(1.0, "bonus scale of c sqrt(H/n), > 0 (code: 1)")
+    gamma: float = setting(
+        0.99, "discount factor, in (0, 1) (code: 0.99)", search=(0.9, 0.9999, "linear")
+    )
+    c: float = setting(1.0, "bonus scale of c sqrt(H/n), > 0 (code: 1)", search=(0.01, 10.0, "log"))
     reward_range: float = setting(
         0.0,
         "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "

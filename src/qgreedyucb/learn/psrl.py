@@ -34,7 +34,9 @@ CITATION = "Ouyang, Gagrani, Nayyar, Jain (2017), NeurIPS, Algorithm 1 (TSDE)"
 class PSRLSettings(Settings):
     """Settings of posterior sampling."""
 
-    prior: float = setting(1.0, "Dirichlet prior count per successor state, > 0")
+    prior: float = setting(
+        1.0, "Dirichlet prior count per successor state, > 0", search=(0.01, 10.0, "log")
+    )
     tol: float = setting(
         1e-4, "span tolerance of value iteration on the drawn model (rewards in [0, 1]), > 0"
     )

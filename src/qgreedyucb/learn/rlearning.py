@@ -35,7 +35,7 @@ RHO = 0  # scalars[RHO]: the reward-rate estimate
 class RLearningSettings(EpsilonGreedySettings):
     """Settings of R-learning."""
 
-    beta: float = setting(0.01, "reward-rate step size, in (0, 1]")
+    beta: float = setting(0.01, "reward-rate step size, in (0, 1]", search=(1e-4, 0.5, "log"))
 
     def validate(self) -> None:
         super().validate()

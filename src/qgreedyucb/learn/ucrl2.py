@@ -36,7 +36,9 @@ CITATION = "Jaksch, Ortner, Auer (2010), JMLR 11, Figure 1 (UCRL2)"
 class UCRL2Settings(Settings):
     """Settings of UCRL2."""
 
-    delta: float = setting(0.05, "confidence parameter of the model set, in (0, 1)")
+    delta: float = setting(
+        0.05, "confidence parameter of the model set, in (0, 1)", search=(1e-4, 0.5, "log")
+    )
     reward_range: float = setting(
         0.0,
         "rewards are scaled from [-w, 0] to [0, 1]; w > 0, or "

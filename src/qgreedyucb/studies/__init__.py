@@ -2,7 +2,8 @@
 
 Each is declared once as a :class:`~.base.Study` (its name, modes, experiments, table, figures
 and verdict): :mod:`.frontier` (every learner by coupled regret), :mod:`.budget` (every
-constrained learner under a power budget), :mod:`.traffic` (changing traffic). The paper's
+constrained learner under a power budget), :mod:`.traffic` (changing traffic), :mod:`.stepsize`
+(the step-size rules: the paper's open question). The paper's
 reproduction (:mod:`.paper`) reads them all beside its own experiments.
 """
 
@@ -11,7 +12,12 @@ from .base import Study, StudyResult, interval_of, interval_text
 __all__ = ["STUDIES", "Study", "StudyResult", "interval_of", "interval_text", "study"]
 
 # name -> module; the module's STUDY is the declaration (imported when asked for)
-STUDIES = {"frontier": "frontier", "budget": "budget", "traffic": "traffic"}
+STUDIES = {
+    "frontier": "frontier",
+    "budget": "budget",
+    "traffic": "traffic",
+    "stepsize": "stepsize",
+}
 
 
 def study(name: str) -> Study:

@@ -99,18 +99,22 @@ def slope(t: np.ndarray, regret: np.ndarray) -> float:
     return float(math.log(regret[-1] / regret[0]) / math.log(t[-1] / t[0]))
 
 
-def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[str, Any]]:
-    """One row per (system, learner): coupled regret at each decade (mean, interval), the
-    slope over the last decades with a bootstrap interval over seeds, the share of seeds
-    ending optimal, and the median steps per second."""
+def table(
+    runs: Any, checkpoints: Any, confidence: float = 0.95, by: str = "algorithm", first: int = 4
+) -> list[dict[str, Any]]:
+    """One row per (system, learner): coupled regret at each decade from ``10**first``
+    (mean, interval), the slope over the last decades with a bootstrap interval over seeds,
+    the share of seeds ending optimal, and the median steps per second (``by``: the runs'
+    column that names the learner; ``"variant"`` tells settings apart)."""
     rows = []
-    for (system, algorithm), g in runs.groupby(["system", "algorithm"], sort=False):
+    for (system, learner), g in runs.groupby(["system", by], sort=False):
+        algorithm = str(g["algorithm"].iloc[0])
         steps = int(g["steps"].min())
         cp = checkpoints[checkpoints["id"].isin(g["id"])]
-        decades = [10**k for k in range(4, int(math.log10(steps)) + 1)]
+        decades = [10**k for k in range(first, int(math.log10(steps)) + 1)]
         row: dict[str, Any] = {
             "system": system,
-            "learner": algorithm,
+            "learner": learner,
             "family": LEARNERS.get(algorithm, ""),
             "seeds": len(g),
             "steps": steps,
@@ -142,10 +146,11 @@ def table(runs: Any, checkpoints: Any, confidence: float = 0.95) -> list[dict[st
         row["optimal"] = float(g["optimal"].mean())
         row["steps_per_second"] = float(g["steps_per_second"].median())
         rows.append(row)
-    order = {name: i for i, name in enumerate(LEARNERS)}
-    labels = [QueueSystem(**system).label() for system in SYSTEMS.values()]
-    seen = labels + [x for x in dict.fromkeys(runs["system"]) if x not in labels]
-    rows.sort(key=lambda r: (seen.index(r["system"]), order.get(r["learner"], len(order))))
+    if by == "algorithm":
+        order = {name: i for i, name in enumerate(LEARNERS)}
+        labels = [QueueSystem(**system).label() for system in SYSTEMS.values()]
+        seen = labels + [x for x in dict.fromkeys(runs["system"]) if x not in labels]
+        rows.sort(key=lambda r: (seen.index(r["system"]), order.get(r["learner"], len(order))))
     return rows
 
 

@@ -35,6 +35,8 @@ nav:
       - The frontier study: guides/frontier.md
       - Learning under a power budget: guides/power-budget.md
       - Changing traffic: guides/changing-traffic.md
+      - Step sizes: guides/step-sizes.md
+      - Tuning a learner: guides/tuning.md
       - The loop cache: guides/loop-cache.md
       - Writing a new learner: guides/new-learner.md
       - Writing a new study: guides/new-study.md
@@ -43,6 +45,12 @@ nav:
       - The frontier: frontier/frontier.md
       - Learning under a power budget: budget/budget.md
       - Changing traffic: traffic/traffic.md
+      - Step sizes: stepsize/stepsize.md
+      - Tuning:
+          - Overview: tuning/index.md
+          - Q-greedyUCB, B=12: tuning/qgreedyucb-B12/tune.md
+          - Q-learning, B=12: tuning/qlearning-B12/tune.md
+          - Q-greedyUCB, B=50: tuning/qgreedyucb-B50/tune.md
   - Guarantees: guarantees.md
   - Modelling choices: modelling-choices.md
   - API reference:
@@ -52,6 +60,7 @@ nav:
       - Learners: reference/learn.md
       - Experiments: reference/experiments.md
       - Studies: reference/studies.md
+      - Tuning: reference/tune.md
       - Gymnasium environments: reference/env.md
       - Utilities: reference/utilities.md
       - Command line: reference/cli.md
@@ -66,6 +75,11 @@ not_in_nav: |
 
 exclude_docs: |
   reproduction/results/
+  stepsize/results/
+  tuning/*/results/
+  tuning/*/study.db
+  */manifest.json
+  */*/manifest.json
   reproduction/report.html
   hooks.py
 

@@ -14,6 +14,16 @@ MADE_BY = {
     "frontier/frontier.md": "qgreedyucb frontier --full --out docs/frontier",
     "budget/budget.md": "qgreedyucb budget --full --out docs/budget",
     "traffic/traffic.md": "qgreedyucb traffic --full --out docs/traffic",
+    "stepsize/stepsize.md": "qgreedyucb stepsize --full --out docs/stepsize",
+    **{
+        f"tuning/{name}/tune.md": f"qgreedyucb tune {args} --trials 100 --steps 1e7 --seeds 5 "
+        f"--out docs/tuning/{name}"
+        for name, args in {
+            "qgreedyucb-B12": "--algo qgreedyucb -B 12 -M 5 -C 5 --alpha 0.4 --lam 1",
+            "qlearning-B12": "--algo qlearning -B 12 -M 5 -C 5 --alpha 0.4 --lam 1",
+            "qgreedyucb-B50": "--algo qgreedyucb -B 50 -M 5 -C 8 --alpha 0.5 --lam 1",
+        }.items()
+    },
 }
 FIGURES = (".png",)
 
@@ -39,7 +49,7 @@ def _when(path: Path) -> str:
 
 def _size(folder: Path) -> str:
     """Steps and seeds, from the study's JSON where it says them."""
-    for name in ("frontier.json", "budget.json"):
+    for name in ("frontier.json", "budget.json", "stepsize.json"):
         if (folder / name).exists():
             data = json.loads((folder / name).read_text())
             if "steps" in data and "seeds" in data:

@@ -286,3 +286,45 @@ def sweep_reward_plot(
     for i, (_, c) in enumerate(ordered):
         ax.axhline(c[4], color=f"C{i}", ls="--", lw=0.8)
     return ax
+
+
+def history_plot(
+    numbers: Sequence[int],
+    values: Sequence[float],
+    pruned: Sequence[tuple[int, float]] = (),
+    *,
+    ylabel: str = "objective",
+    title: str | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """A tuning study's history: each complete trial's value, the best so far, and each
+    pruned trial at the value it was stopped at (log scale)."""
+    ax = _axes(ax)
+    if pruned:
+        at, value = zip(*pruned, strict=True)
+        ax.scatter(at, value, s=10, color="0.7", label="pruned (value then)")
+    ax.scatter(numbers, values, s=14, color="C0", label="complete")
+    best = [min(values[: i + 1]) for i in range(len(values))]
+    ax.step(numbers, best, where="post", color="C3", label="best so far")
+    ax.set_yscale("log")
+    ax.set_xlabel("trial")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
+
+
+def importance_plot(
+    importances: Mapping[str, float], *, title: str | None = None, ax: Axes | None = None
+) -> Axes:
+    """Parameter importances as horizontal bars, the largest on top."""
+    ax = _axes(ax)
+    names = list(importances)[::-1]
+    ax.barh(names, [importances[n] for n in names], color="C0")
+    ax.set_xlabel("importance (share of the objective's variance)")
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3, axis="x")
+    return ax

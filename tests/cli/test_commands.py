@@ -138,6 +138,25 @@ def test_traffic(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert {(r["learner"], r["adapt"]) for r in data["rows"]} == {("qlearning", "none")}
 
 
+def test_stepsize(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["stepsize", "--out", str(tmp_path / "s"), "--system", "B12", "--learner"]
+    argv += ["qlearning", "--steps", "2000", "--seeds", "2", "--no-progress"]
+    text, data = both(capsys, *argv)
+    assert "**B12-M5-C5-a0.4-lam1, qlearning" in text and data["verdict"] in text
+    rules = [r["rule"] for r in data["rows"]]
+    assert rules[0] == "1/(k+1) (paper)" and "power omega=0.6" in rules and len(rules) == 9
+
+
+def test_tune(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("optuna")
+    argv = ["tune", *B6, "--algo", "qlearning", "--out", str(tmp_path / "t"), "--trials", "3"]
+    argv += ["--steps", "2000", "--seeds", "1", "--held-out", "2", "--space", "phi=0.5:2"]
+    text, data = both(capsys, *argv, "--workers", "1", "--no-progress")
+    assert text.startswith("# Tuning qlearning") and "Verdict:" in text
+    assert data["trials"] == 3 and data["ran"] == 0, "the second call finds the study done"
+    assert set(data["best"]) == {"phi"} and data["held_out"]["seeds"] == [1, 2]
+
+
 def test_reproduce(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -293,3 +293,31 @@ def test_a_dimension_that_could_never_take_effect_is_refused() -> None:
     with pytest.raises(QGreedyUCBError, match="kp has an effect only with multiplier_rule="):
         parse_space("kp=0.01:1", "qlearning", {"power_budget": 6.0, "multiplier_rule": "dual"})
     assert [d.name for d in parse_space("step=power|harmonic,omega", "qlearning", {}).dimensions]
+
+
+def test_a_trial_worse_than_the_median_at_a_decade_is_pruned(tmp_path: Path) -> None:
+    """The coupled regret only grows, so the rule compares each decade's value itself."""
+    result = tune(
+        PAPER,
+        "qlearning",
+        trials=14,
+        steps=100_000,
+        seeds=2,
+        held_out=2,
+        workers=1,
+        out=tmp_path / "p",
+        progress=False,
+        space="phi=0.05:20:log,epsilon=0.0001:0.5:log",
+    )
+    assert result.pruned >= 1
+    study = optuna.load_study(study_name=result.study, storage=result.storage)
+    done = [t for t in study.trials if t.state.name == "COMPLETE"]
+    for trial in study.trials:
+        if trial.state.name != "PRUNED":
+            continue
+        step = max(trial.intermediate_values)
+        assert step >= 10_000 and step == trial.user_attrs["pruned_at"]
+        before = [t for t in done if t.number < trial.number and step in t.intermediate_values]
+        assert trial.intermediate_values[step] > np.median(
+            [t.intermediate_values[step] for t in before]
+        )

@@ -70,23 +70,12 @@ from .render import emit_json
 @json_option
 def tune(
     system: QueueSystem,
-    algorithm: str,
-    trials: int,
     steps: str,
-    seeds: int,
-    seed0: int,
-    held_out: int,
-    objective: str,
-    space: str | None,
-    storage: str | None,
     study_name: str | None,
-    workers: int | None,
-    out: str,
-    force: bool,
     no_progress: bool,
     as_json: bool,
     setting_values: dict[str, Any],
-    phases: list[tuple[Any, ...]] | None,
+    **options: Any,
 ) -> None:
     """Tune a learner's settings on Optuna (TPE, median pruning), then test the best on
     held-out seeds.
@@ -109,22 +98,11 @@ def tune(
         ) from None
     result = run_tune(
         system,
-        algorithm,
         fixed=setting_values,
-        phases=phases,
-        space=space,
-        trials=trials,
         steps=parse_count("steps", steps, 10**10),
-        seeds=seeds,
-        seed0=seed0,
-        held_out=held_out,
-        objective=objective,
-        storage=storage,
         study=study_name,
-        workers=workers,
-        out=out,
-        force=force,
         progress=not no_progress,
+        **options,
     )
     if as_json:
         emit_json(result.to_dict())

@@ -23,6 +23,8 @@ from ..experiments.figures import bands
 from ..experiments.spec import parse_experiment
 from ..experiments.store import load_results
 from ..io import atomic_path, write_json_atomic, write_text_atomic
+from ..learn.common import StepSettings
+from ..system import QueueSystem
 from .base import Study, interval_of, interval_text, size_of
 from .frontier import FIGURE_FLOOR, SYSTEMS, table
 
@@ -39,6 +41,15 @@ VARIANTS: tuple[dict[str, Any], ...] = (
     {"step": "global", "phi": 10.0},
     {"step": "global", "phi": 100.0},
 )
+# The reproduction's share (its report's section): the paper's rule, the best of the others
+# on the paper's systems in the full study, and one of each other rule.
+REPORT_VARIANTS: tuple[dict[str, Any], ...] = (
+    {},
+    {"phi": 2.0},
+    {"step": "power", "omega": 0.6},
+    {"step": "power", "omega": 0.8},
+    {"step": "constant", "phi": 0.01},
+)
 MODES = {"quick": {"steps": 10**6, "seeds": 5}, "full": {"steps": 10**7, "seeds": 20}}
 FIRST_DECADE = 3  # the table's first column: 10**3 slots
 
@@ -48,7 +59,10 @@ def variant_name(settings: dict[str, Any]) -> str:
     if not settings:
         return "1/(k+1) (paper)"
     rule = settings.get("step", "harmonic")
-    rest = ", ".join(f"{k}={v:g}" for k, v in settings.items() if k != "step")
+    shown = dict(settings)
+    if rule == "power":  # its exponent always, at the default too
+        shown.setdefault("omega", StepSettings().omega)
+    rest = ", ".join(f"{k}={v:g}" for k, v in shown.items() if k != "step")
     return f"{rule} {rest}".strip()
 
 
@@ -94,7 +108,18 @@ def rows_of(runs: Any, checkpoints: Any) -> list[dict[str, Any]]:
         row["converged"] = len(converged) / len(g)
         row["converged_at"] = float(converged.median()) if len(converged) else math.nan
         row["gap"] = interval_of(g["policy_regret"].to_numpy(float))
-    return rows
+    return sorted(rows, key=_order)
+
+
+def _order(row: dict[str, Any]) -> tuple[int, int, int]:
+    """Systems as :data:`SYSTEMS`, learners as :data:`LEARNERS`, rules as :data:`VARIANTS`."""
+    systems = [QueueSystem(**s).label() for s in SYSTEMS.values()]
+    names = [variant_name(v) for v in VARIANTS]
+    return (
+        systems.index(row["system"]) if row["system"] in systems else len(systems),
+        LEARNERS.index(row["algorithm"]) if row["algorithm"] in LEARNERS else len(LEARNERS),
+        names.index(row["rule"]) if row["rule"] in names else len(names),
+    )
 
 
 def _settings_of(g: Any) -> dict[str, Any]:
@@ -109,9 +134,9 @@ def _settings_of(g: Any) -> dict[str, Any]:
     return {k: v for k, v in given.items() if defaults.get(k) != v}
 
 
-def to_markdown(rows: list[dict[str, Any]]) -> str:
-    """One block per system and learner."""
-    out: list[str] = []
+def system_tables(rows: list[dict[str, Any]]) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The table, one ``(title, header, cells)`` per system and learner."""
+    out = []
     for system in dict.fromkeys(r["system"] for r in rows):
         for learner in dict.fromkeys(r["algorithm"] for r in rows if r["system"] == system):
             mine = [r for r in rows if r["system"] == system and r["algorithm"] == learner]
@@ -121,22 +146,28 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
                 + [f"coupled regret at {k[2:]}" for k in decades]
                 + ["slope", "optimal for good", "median slot", "final gap"]
             )
-            out += [
-                f"**{system}, {learner}** ({mine[0]['seeds']} seeds, {mine[0]['steps']:.0e} steps)",
-                "",
-                "| " + " | ".join(head) + " |",
-                "|" + "---|" * len(head),
-            ]
+            cells = []
             for r in mine:
-                cells = [r["rule"]] + [interval_text(r[k]) for k in decades]
-                cells += [
+                line = [r["rule"]] + [interval_text(r[k]) for k in decades]
+                line += [
                     interval_text(r["slope"], "{:.2f}") if "slope" in r else "n/a",
                     f"{r['converged']:.0%}",
                     f"{r['converged_at']:.3g}" if math.isfinite(r["converged_at"]) else "-",
                     interval_text(r["gap"], "{:.3g}"),
                 ]
-                out.append("| " + " | ".join(cells) + " |")
-            out.append("")
+                cells.append(line)
+            title = f"{system}, {learner} ({mine[0]['seeds']} seeds, {mine[0]['steps']:.0e} steps)"
+            out.append((title, head, cells))
+    return out
+
+
+def to_markdown(rows: list[dict[str, Any]]) -> str:
+    """One block per system and learner."""
+    out: list[str] = []
+    for title, head, cells in system_tables(rows):
+        out += [f"**{title}**", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        out += ["| " + " | ".join(line) + " |" for line in cells]
+        out.append("")
     return "\n".join(out)
 
 
@@ -185,8 +216,14 @@ def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
     from .. import plots
 
     written: list[Path] = []
+    names = [variant_name(v) for v in VARIANTS]
     for (system, algorithm), g in runs.groupby(["system", "algorithm"], sort=False):
-        curves = bands(checkpoints, g, "coupled_regret")
+        curves = {}
+        for _, sub in g.groupby("variant", sort=False):  # one band a rule, named as the table
+            ((_, band),) = bands(checkpoints, sub, "coupled_regret").items()
+            curves[variant_name(_settings_of(sub))] = band
+        order = sorted(curves, key=lambda k: names.index(k) if k in names else len(names))
+        curves = {k: curves[k] for k in order}
         ax = plots.regret_plot(
             curves,
             loglog=True,
@@ -195,7 +232,8 @@ def figures(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
         )
         low, high = ax.get_ylim()
         ax.set_ylim(max(low, -FIGURE_FLOOR), high)
-        ax.legend(loc="upper left", fontsize=6)
+        ax.set_xlim(left=10)  # the first slots say nothing of the rules
+        ax.legend(loc="upper left", fontsize=7)
         written += plots.save_figure(ax, out / f"stepsize_{system}_{algorithm}")
     return written
 
@@ -266,7 +304,7 @@ class StepSizeStudy(Study):
         return to_markdown(rows)
 
     def verdict(self, rows: list[dict[str, Any]]) -> str | None:
-        return " ".join(answers(rows))
+        return "\n".join(answers(rows))
 
 
 STUDY = StepSizeStudy()

@@ -408,36 +408,41 @@ def _report(
 
 
 def _figures(study: Any, root: Path) -> tuple[dict[str, float], list[Path]]:
-    """The optimisation history and the parameter importances (fANOVA; Optuna's own plots)."""
-    import matplotlib.pyplot as plt
+    """The optimisation history and the parameter importances (Optuna's fANOVA), drawn."""
     import optuna
+    from optuna.trial import TrialState
 
     from .. import plots
 
-    written: list[Path] = []
-    importances: dict[str, float] = {}
     folder = root / "figures"
     folder.mkdir(exist_ok=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        ax = optuna.visualization.matplotlib.plot_optimization_history(study)
-        ax.set_yscale("symlog")
-        written += plots.save_figure(ax, folder / "history")
-        plt.close(ax.get_figure(root=True))
-        try:
-            evaluator = optuna.importance.FanovaImportanceEvaluator(seed=0)
-            importances = {
-                k: float(v)
-                for k, v in optuna.importance.get_param_importances(
-                    study, evaluator=evaluator
-                ).items()
-            }
-            ax = optuna.visualization.matplotlib.plot_param_importances(study, evaluator=evaluator)
-            written += plots.save_figure(ax, folder / "importances")
-            plt.close(ax.get_figure(root=True))
-        except (ImportError, RuntimeError, ValueError) as exc:  # too few trials, or no sklearn
-            importances = {"unavailable": math.nan}
-            warnings.warn(f"parameter importances not computed: {exc}", stacklevel=2)
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    pruned = [
+        (t.number, t.intermediate_values[max(t.intermediate_values)])
+        for t in study.get_trials(deepcopy=False, states=(TrialState.PRUNED,))
+        if t.intermediate_values
+    ]
+    ax = plots.history_plot(
+        [t.number for t in done],
+        [t.value for t in done],
+        pruned,
+        ylabel="objective (mean over the tuning seeds)",
+        title="tuning history",
+    )
+    written = plots.save_figure(ax, folder / "history")
+    importances: dict[str, float] = {}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            found = optuna.importance.get_param_importances(
+                study, evaluator=optuna.importance.FanovaImportanceEvaluator(seed=0)
+            )
+        importances = {k: float(v) for k, v in found.items()}
+    except (ImportError, RuntimeError, ValueError) as exc:  # too few trials, or no sklearn
+        warnings.warn(f"parameter importances not computed: {exc}", stacklevel=2)
+    if importances:
+        ax = plots.importance_plot(importances, title="parameter importances (fANOVA)")
+        written += plots.save_figure(ax, folder / "importances")
     return importances, written
 
 
@@ -473,7 +478,7 @@ def to_markdown(setup: TuneSetup, result: TuneResult) -> str:
         f"Verdict: {held['verdict']}.",
         "",
     ]
-    if result.importances and "unavailable" not in result.importances:
+    if result.importances:
         lines += [
             "Parameter importances (fANOVA): "
             + ", ".join(f"{k} {v:.2f}" for k, v in result.importances.items())

@@ -399,10 +399,28 @@ def work(args: tuple[Any, ...]) -> int:
     return ended
 
 
-def make_pruner() -> Any:
-    """Optuna's median pruner: a trial stops at a decade where its objective is worse than
-    the median of the earlier trials' there, once 5 trials have ended, from 10**4 slots on
-    (at 10**3 the coupled regret says little of what follows)."""
-    import optuna
+def make_pruner(startup: int = 5, warmup: int = 10 * FIRST_REPORT) -> Any:
+    """The median rule on the learning curve: a trial stops at a decade where its objective
+    is worse than the median of the completed trials' there, once ``startup`` trials have
+    completed, from slot ``warmup`` on (at 10**3 the coupled regret says little of what
+    follows).
 
-    return optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=10 * FIRST_REPORT)
+    Optuna's own ``MedianPruner`` compares a trial's *best* value so far with the others',
+    which for a cumulative objective (the coupled regret only grows) is its first report, so
+    it would prune nothing after the first decade; this one compares the value at the decade
+    itself."""
+    import optuna
+    from optuna.trial import TrialState
+
+    class CurvePruner(optuna.pruners.BasePruner):
+        def prune(self, study: Any, trial: Any) -> bool:
+            step = trial.last_step
+            if step is None or step < warmup:
+                return False
+            done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            others = [t.intermediate_values[step] for t in done if step in t.intermediate_values]
+            if len(done) < startup or not others:
+                return False
+            return bool(trial.intermediate_values[step] > float(np.median(others)))
+
+    return CurvePruner()

@@ -11,7 +11,7 @@ from typing import Any
 
 from ...experiments.store import versions
 from .. import budget as powerbudget
-from .. import frontier, traffic
+from .. import frontier, stepsize, traffic
 from .claims import CLAIM_HEADER, MIN_SEEDS, MIN_STEPS, NOT_ENOUGH, Claim, _ci, claims_rows
 
 CHANGING_TRAFFIC = (
@@ -35,6 +35,15 @@ UNDER_A_BUDGET = (
     "Excess = average / optimum − 1 at the end of the runs, against D*(E) and λ* of the exact "
     "LP. The whole study, every rule and every model-free learner, 10 seeds of 10⁷ steps: "
     "`qgreedyucb budget --full`."
+)
+STEP_SIZES = (
+    'The paper leaves open "the impact of the step size γ_t on convergence speed". '
+    "Q-greedyUCB and Q-learning with the paper's 1/(k+1) and with other step-size rules "
+    "(`--step`, `--phi`, `--omega`: harmonic φ/(k+θ), power φ/(k+θ)^ω, constant φ), by "
+    "coupled regret, mean [95% bootstrap interval over seeds]; slope over the last two "
+    "decades; 'optimal for good': seeds whose greedy policy is optimal from some checkpoint "
+    "to the end; final gap g* − g(greedy). Every rule at two settings, and B=50, 20 seeds "
+    "of 10⁷ slots: `qgreedyucb stepsize --full`."
 )
 WHERE_IT_STANDS = (
     "Every learner with its default settings on the paper's two systems, by coupled regret "
@@ -120,6 +129,7 @@ def report_blocks(
     frontier_rows: list[dict[str, Any]] | None = None,
     budget_rows: list[dict[str, Any]] | None = None,
     traffic_rows: list[dict[str, Any]] | None = None,
+    stepsize_rows: list[dict[str, Any]] | None = None,
 ) -> list[Block]:
     """The report as a document (see :func:`to_markdown` and :func:`to_html`): the claims,
     the notes, the exact and learned results, the studies' sections, the figures, the
@@ -142,6 +152,7 @@ def report_blocks(
         ("table", ["system", "learner", "metric", "seeds", "mean [95% CI]"], _stat_rows(summary)),
     ]
     blocks += _study_blocks(rep.figures, frontier_rows, budget_rows, traffic_rows)
+    blocks += _stepsize_blocks(rep.figures, stepsize_rows)
     blocks += _figure_blocks(rep.figures)
     blocks += [
         ("h2", "Experiments"),
@@ -244,6 +255,21 @@ def _study_blocks(
     return blocks
 
 
+def _stepsize_blocks(figures: dict[str, Path], rows: list[dict[str, Any]] | None) -> list[Block]:
+    """The step-size section: the question answered per system, the tables, the figures."""
+    if not rows:
+        return []
+    blocks: list[Block] = [
+        ("h2", "Step sizes: the paper's open question"),
+        ("p", STEP_SIZES),
+        ("ul", stepsize.answers(rows)),
+    ]
+    for title, head, cells in stepsize.system_tables(rows):
+        blocks += [("h3", title), ("table", head, cells)]
+    blocks += [("img", key, figures[key]) for key in figures if key.startswith("stepsize_")]
+    return blocks
+
+
 def _schedule_text(rows: list[dict[str, Any]]) -> str:
     """The traffic study's phases as the report says them: their rates and slots, as run
     (a short reproduction cuts the shipped 3·10⁶ slots a phase in proportion)."""
@@ -263,7 +289,7 @@ def _figure_blocks(figures: dict[str, Path]) -> list[Block]:
     blocks: list[Block] = [("h2", "Figures")]
     shown = {
         "fig2_tradeoff",
-        *(k for k in figures if k.startswith(("frontier_", "budget_", "phases_"))),
+        *(k for k in figures if k.startswith(("frontier_", "budget_", "phases_", "stepsize_"))),
     }
     for key in ["fig2_tradeoff", *sorted(k for k in figures if k not in shown)]:
         blocks += [("h3", key), ("img", key, figures[key])]

@@ -31,7 +31,7 @@ from ...learn.constrained import BudgetSettings
 from ...solve import evaluate, threshold_policies, tradeoff_curve
 from ...system import QueueSystem
 from .. import budget as powerbudget
-from .. import frontier, traffic
+from .. import frontier, stepsize, traffic
 from .claims import Evidence, build_claims, exact_answers
 from .document import Reproduction, report_blocks, to_html, to_markdown
 
@@ -57,7 +57,8 @@ TRAFFIC_STEPS = 9_000_000  # the shipped schedule's length; shorter reproduction
 @dataclass
 class ReproductionPlan:
     """What a reproduction runs: the paper's three experiments and the studies' that the
-    report reads (the frontier on the paper's systems, the budget, changing traffic)."""
+    report reads (the frontier on the paper's systems, the budget, changing traffic, the
+    step-size rules on the paper's systems)."""
 
     label: str  # the mode, or "custom" when steps or seeds override it
     steps: int
@@ -66,10 +67,11 @@ class ReproductionPlan:
     frontier: list[Any]
     budget: Any
     traffic: Any
+    stepsize: list[Any]
 
     def experiments(self) -> list[Any]:
         """Every experiment, in the order they run."""
-        return [*self.paper, *self.frontier, self.budget, self.traffic]
+        return [*self.paper, *self.frontier, self.budget, self.traffic, *self.stepsize]
 
 
 def plan_reproduction(
@@ -99,6 +101,12 @@ def plan_reproduction(
         ),
         traffic=traffic.experiment(
             n_seeds, min(1.0, n_steps / TRAFFIC_STEPS), name="changing_traffic"
+        ),
+        stepsize=stepsize.experiments(
+            n_steps,
+            n_seeds,
+            {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS},
+            variants=stepsize.REPORT_VARIANTS,
         ),
     )
 
@@ -152,6 +160,7 @@ def reproduce(
             read["frontier_rows"],
             read["budget_rows"],
             read["traffic_rows"],
+            read["stepsize_rows"],
         )
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
@@ -180,6 +189,9 @@ def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
     traffic_rows, traffic_figures = traffic.write_traffic(
         out, results, plan.traffic, out / "figures"
     )
+    stepsize_rows, stepsize_figures = stepsize.write_stepsize(
+        out, results, plan.stepsize, out / "figures"
+    )
     claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
     return {
         "runs": runs,
@@ -189,7 +201,8 @@ def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
         "claims": claims,
         "budget_rows": budget_rows,
         "traffic_rows": traffic_rows,
-        "study_figures": [*budget_figures, *traffic_figures],
+        "stepsize_rows": stepsize_rows,
+        "study_figures": [*budget_figures, *traffic_figures, *stepsize_figures],
     }
 
 

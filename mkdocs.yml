@@ -72,6 +72,7 @@ not_in_nav: |
   reproduction/budget.md
   reproduction/frontier.md
   reproduction/traffic.md
+  reproduction/stepsize.md
 
 exclude_docs: |
   reproduction/results/

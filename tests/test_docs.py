@@ -71,7 +71,7 @@ def test_the_readme_is_the_front_door() -> None:
     pages = {p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").rglob("*.md")}
     pages |= {"docs/tutorial.ipynb"}
     pages -= {"docs/changelog.md", "docs/reproduction/budget.md", "docs/reproduction/frontier.md"}
-    pages -= {"docs/reproduction/traffic.md"}
+    pages -= {"docs/reproduction/traffic.md", "docs/reproduction/stepsize.md"}
     unlinked = sorted(p for p in pages if p not in links)
     assert not unlinked, f"pages the README does not link to: {unlinked}"
 

@@ -321,3 +321,44 @@ def test_a_trial_worse_than_the_median_at_a_decade_is_pruned(tmp_path: Path) -> 
         assert trial.intermediate_values[step] > np.median(
             [t.intermediate_values[step] for t in before]
         )
+
+
+def test_tune_under_a_power_budget_and_under_a_schedule(tmp_path: Path) -> None:
+    """The constrained form (its rule's gains in the space) and traffic in phases: the same
+    objective, runs scored as learn scores them."""
+    budget = tune(
+        PAPER,
+        "qlearning",
+        fixed={"power_budget": 6.0},
+        trials=3,
+        steps=5_000,
+        seeds=1,
+        held_out=2,
+        workers=1,
+        out=tmp_path / "b",
+        progress=False,
+        space="kp=0.01:1:log,phi",
+    )
+    assert set(budget.best) <= {"kp", "phi"} and budget.trials == 3
+    store = ResultStore(tmp_path / "b" / "results")
+    ids, _ = store.scan()
+    specs = [store.spec(i) for i in ids]
+    assert all(s.settings["power_budget"] == 6.0 for s in specs)
+    assert {s.settings["multiplier_rule"] for s in specs} == {"pid"}
+    staged = tune(
+        PAPER,
+        "qgreedyucb",
+        phases=[(0.3, 3000), (0.5, 3000)],
+        trials=2,
+        steps=6_000,
+        seeds=1,
+        held_out=2,
+        workers=1,
+        out=tmp_path / "s",
+        progress=False,
+        space="sigma",
+    )
+    store = ResultStore(tmp_path / "s" / "results")
+    ids, _ = store.scan()
+    assert all(store.spec(i).schedule == [(0.3, 3000), (0.5, 3000)] for i in ids)
+    assert staged.held_out["default"]["mean"] > 0

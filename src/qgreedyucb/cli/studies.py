@@ -51,6 +51,7 @@ def reproduce(
                 "seconds": rep.seconds,
                 "claims": [c.__dict__ for c in rep.claims],
                 "figures": {k: str(v) for k, v in rep.figures.items()},
+                "timing": rep.timing,
             }
         )
         return

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import base64
 import html
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -154,6 +154,7 @@ def report_blocks(
     blocks += _study_blocks(rep.figures, frontier_rows, budget_rows, traffic_rows)
     blocks += _stepsize_blocks(rep.figures, stepsize_rows)
     blocks += _figure_blocks(rep.figures)
+    blocks += _timing_blocks(rep)
     blocks += [
         ("h2", "Experiments"),
         (
@@ -284,6 +285,37 @@ def _schedule_text(rows: list[dict[str, Any]]) -> str:
     return f"{alphas} for {each}"
 
 
+def _timing_blocks(rep: Reproduction) -> list[Block]:
+    """Where the wall time went, part by part, against the simulation's lower bound."""
+    if not rep.timing:
+        return []
+    rows = []
+    bound = sum(r.get("bound_seconds", 0.0) for r in rep.timing)
+    for r in rep.timing:
+        rows.append(
+            [
+                r["part"],
+                f"{r['seconds']:.1f}",
+                str(r.get("runs", "")),
+                f"{r['steps']:.3g}" if "steps" in r else "",
+                f"{r['bound_seconds']:.1f}" if "bound_seconds" in r else "",
+            ]
+        )
+    rows.append(["whole reproduction", f"{rep.seconds:.1f}", "", "", f"{bound:.1f}"])
+    share = 1.0 - bound / rep.seconds if rep.seconds > 0 else float("nan")
+    return [
+        ("h2", "Timing"),
+        (
+            "p",
+            "Wall time of each part; for a simulation part, the runs it computed (runs "
+            "already stored are not run again), their steps, and its lower bound: the "
+            "runs' loop time (each at the rate it measured) over the workers. "
+            f"Everything but that bound: {share:.0%} of the whole.",
+        ),
+        ("table", ["part", "seconds", "runs computed", "steps", "simulation bound (s)"], rows),
+    ]
+
+
 def _figure_blocks(figures: dict[str, Path]) -> list[Block]:
     """The figures no section showed: the paper's Fig. 2 first, then by name."""
     blocks: list[Block] = [("h2", "Figures")]
@@ -302,6 +334,7 @@ class Reproduction:
     claims: list[Claim]
     figures: dict[str, Path]
     seconds: float
+    timing: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def report_md(self) -> Path:

@@ -9,8 +9,11 @@ one from the results store; the only literals are the paper's own printed values
 
 from __future__ import annotations
 
+import contextlib
+import math
 import time
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -25,9 +28,10 @@ from ...experiments import (
     run_experiment,
 )
 from ...experiments.execute import progress_line, write_tables
-from ...experiments.store import claim_output
+from ...experiments.store import ResultStore, claim_output
 from ...io import output_folder, write_json_atomic, write_text_atomic
 from ...learn.constrained import BudgetSettings
+from ...parallel import check_workers
 from ...solve import evaluate, threshold_policies, tradeoff_curve
 from ...system import QueueSystem
 from .. import budget as powerbudget
@@ -132,23 +136,30 @@ def reproduce(
     start = time.perf_counter()
     out = output_folder(out)
     plan = plan_reproduction(mode, steps, seeds)
+    timing = Timing(check_workers(workers) if backend == "local" else None)
     with claim_output(out, kind="reproduction"):
         experiments = plan.experiments()
         n = len(experiments) + 1
         for i, exp in enumerate(experiments, 1):
-            run_experiment(
-                exp,
-                out / "results",
-                backend=backend,
-                workers=workers,
-                progress=progress,
-                section=f"[{i}/{n}]",
-            )
+            with timing.part(exp.name) as part:
+                done = run_experiment(
+                    exp,
+                    out / "results",
+                    backend=backend,
+                    workers=workers,
+                    progress=progress,
+                    section=f"[{i}/{n}]",
+                )
+                part.simulated(ResultStore(out / "results"), done.computed)
         if progress:
             progress_line(f"[{n}/{n}] the exact answers, tables, figures and the report")
-        read = _read(out, plan)
-        figures = _figures(out, plan, read)
-        rep = Reproduction(out, read["claims"], figures, time.perf_counter() - start)
+        with timing.part("exact answers, tables, the studies' tables and figures"):
+            read = _read(out, plan)
+        with timing.part("the results' figures"):
+            figures = _figures(out, plan, read)
+        rep = Reproduction(
+            out, read["claims"], figures, time.perf_counter() - start, timing=timing.rows
+        )
         blocks = report_blocks(
             rep,
             read["exact"],
@@ -165,7 +176,53 @@ def reproduce(
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
         write_json_atomic(out / "claims.json", [c.__dict__ for c in rep.claims])
+        write_json_atomic(out / "timing.json", {"seconds": rep.seconds, "parts": rep.timing})
     return rep
+
+
+class Timing:
+    """The reproduction's wall time by part, and for each simulation part its lower bound:
+    the loop time of the runs it computed (their steps at the rate each run measured, the
+    loop only), spread over the workers."""
+
+    def __init__(self, workers: int | None) -> None:
+        self.workers = workers
+        self.rows: list[dict[str, Any]] = []
+
+    @contextlib.contextmanager
+    def part(self, name: str) -> Iterator[_Part]:
+        """Time the block as the part ``name``."""
+        part = _Part(name)
+        start = time.perf_counter()
+        try:
+            yield part
+        finally:
+            row: dict[str, Any] = {"part": name, "seconds": time.perf_counter() - start}
+            if part.runs is not None:
+                row["runs"] = part.runs
+                row["steps"] = part.steps
+                row["loop_seconds"] = part.loop_seconds
+                if self.workers:
+                    row["bound_seconds"] = part.loop_seconds / self.workers
+            self.rows.append(row)
+
+
+@dataclass
+class _Part:
+    name: str
+    runs: int | None = None
+    steps: int = 0
+    loop_seconds: float = 0.0
+
+    def simulated(self, store: ResultStore, run_ids: list[str]) -> None:
+        """The runs this part computed (read back from the store)."""
+        self.runs = len(run_ids)
+        for run_id in run_ids:
+            summary = store.summary(run_id)
+            self.steps += int(summary["steps"])
+            rate = float(summary["steps_per_second"])
+            if rate > 0 and math.isfinite(rate):
+                self.loop_seconds += int(summary["steps"]) / rate
 
 
 def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:

@@ -465,7 +465,18 @@ PHI, THETA, STEP, OMEGA = StepSettings.index("phi", "theta", "step", "omega")
 @njit(inline="always")
 def learning_rate(params: np.ndarray, k: int, t: int) -> float:
     """The step size of a learner whose settings start with :class:`StepSettings`' (its
-    ``params`` hold them first), for an update with ``k`` visits in slot ``t``."""
+    ``params`` hold them first), for an update with ``k`` visits in slot ``t``. The default
+    rule is written out here, so that the loop's every update reads no more than it did
+    before the rules were settings; the others are one call away."""
+    if params[STEP] == 0.0:
+        gamma = params[PHI] / (k + params[THETA])
+    else:
+        gamma = _other_rate(params, float(k), float(t))
+    return gamma
+
+
+@njit(inline="never")
+def _other_rate(params: np.ndarray, k: float, t: float) -> float:
     return step_size(k, t, params[STEP], params[PHI], params[THETA], params[OMEGA])
 
 

@@ -158,7 +158,7 @@ STEP_RULES = ("harmonic", "power", "constant", "global")
 
 
 @njit(inline="always")
-def step_size(k: int, t: int, rule: float, phi: float, theta: float, omega: float) -> float:
+def step_size(k: float, t: float, rule: float, phi: float, theta: float, omega: float) -> float:
     """The step size of an update whose pair has ``k`` visits, in slot ``t``, by the rule
     of index ``rule`` in :data:`STEP_RULES`:
 

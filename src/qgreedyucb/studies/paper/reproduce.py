@@ -138,21 +138,7 @@ def reproduce(
     plan = plan_reproduction(mode, steps, seeds)
     timing = Timing(check_workers(workers) if backend == "local" else None)
     with claim_output(out, kind="reproduction"):
-        experiments = plan.experiments()
-        n = len(experiments) + 1
-        for i, exp in enumerate(experiments, 1):
-            with timing.part(exp.name) as part:
-                done = run_experiment(
-                    exp,
-                    out / "results",
-                    backend=backend,
-                    workers=workers,
-                    progress=progress,
-                    section=f"[{i}/{n}]",
-                )
-                part.simulated(ResultStore(out / "results"), done.computed)
-        if progress:
-            progress_line(f"[{n}/{n}] the exact answers, tables, figures and the report")
+        _simulate(plan, out, timing, backend=backend, workers=workers, progress=progress)
         with timing.part("exact answers, tables, the studies' tables and figures"):
             read = _read(out, plan)
         with timing.part("the results' figures"):
@@ -178,6 +164,33 @@ def reproduce(
         write_json_atomic(out / "claims.json", [c.__dict__ for c in rep.claims])
         write_json_atomic(out / "timing.json", {"seconds": rep.seconds, "parts": rep.timing})
     return rep
+
+
+def _simulate(
+    plan: ReproductionPlan,
+    out: Path,
+    timing: Timing,
+    *,
+    backend: str,
+    workers: int | None,
+    progress: bool,
+) -> None:
+    """Every experiment of the plan into ``out/results``, each a timed part."""
+    experiments = plan.experiments()
+    n = len(experiments) + 1
+    for i, exp in enumerate(experiments, 1):
+        with timing.part(exp.name) as part:
+            done = run_experiment(
+                exp,
+                out / "results",
+                backend=backend,
+                workers=workers,
+                progress=progress,
+                section=f"[{i}/{n}]",
+            )
+            part.simulated(ResultStore(out / "results"), done.computed)
+    if progress:
+        progress_line(f"[{n}/{n}] the exact answers, tables, figures and the report")
 
 
 class Timing:

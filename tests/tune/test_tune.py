@@ -362,3 +362,14 @@ def test_tune_under_a_power_budget_and_under_a_schedule(tmp_path: Path) -> None:
     ids, _ = store.scan()
     assert all(store.spec(i).schedule == [(0.3, 3000), (0.5, 3000)] for i in ids)
     assert staged.held_out["default"]["mean"] > 0
+
+
+def test_a_budget_one_phase_cannot_meet_is_refused_before_any_trial(tmp_path: Path) -> None:
+    out = tmp_path / "phases"
+    proc = cli(
+        "tune", "-B", "12", "-M", "5", "-C", "5", "--alpha-schedule", "0.3:5e3,0.5:5e3",
+        "--algo", "qlearning", "--power-budget", "6", "--out", str(out), check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "power_budget: infeasible" in proc.stderr and "got 6.0" in proc.stderr
+    assert not out.exists()

@@ -510,8 +510,12 @@ def _check_pairs(
             if config.budget is None:
                 continue
             checks: list[tuple[Any, Any]] = [(mdp, config.budget.power_budget)]
-            if schedule is not None and has_budgets(schedule):
-                checks = [(p.mdp, p.power_budget) for p in build_phases(q, schedule)]
+            if schedule is not None:  # every phase meets its budget, or the one budget
+                own = has_budgets(schedule)
+                checks = [
+                    (p.mdp, p.power_budget if own else config.budget.power_budget)
+                    for p in build_phases(q, schedule)
+                ]
             for phase_mdp, E in checks:
                 which = (phase_mdp.name, float(E))  # the name says the system
                 if which not in targets:

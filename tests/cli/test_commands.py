@@ -270,3 +270,17 @@ def test_users(capsys: pytest.CaptureFixture[str]) -> None:
         assert main(["users", "simulate", *argv]) == 2
         err = capsys.readouterr().err
         assert says in err and err.count("\n") <= 3, err
+
+
+def test_tune_without_its_extra_says_how_to_install_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "optuna" else real(name, *a)
+    )
+    assert main(["tune", *B6, "--out", str(tmp_path / "t")]) == 2
+    assert "pip install 'qgreedyucb[tune]'" in capsys.readouterr().err
+    assert not (tmp_path / "t").exists()

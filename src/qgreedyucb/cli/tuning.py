@@ -90,12 +90,16 @@ def tune(
     seeds no trial saw; the table (tune.md), tune.json and the figures (optimisation
     history, fANOVA importances) are in --out.
     """
-    try:
-        from ..tune import tune as run_tune
-    except ImportError as exc:  # optuna is an extra
+    import importlib.util
+
+    missing = [m for m in ("optuna", "sklearn") if importlib.util.find_spec(m) is None]
+    if missing:  # the extra, refused before anything is made
         raise QGreedyUCBError(
-            f"tune needs Optuna ({exc.name} is not installed): pip install 'qgreedyucb[tune]'"
-        ) from None
+            f"tune needs Optuna and scikit-learn ({', '.join(missing)} not installed): "
+            "pip install 'qgreedyucb[tune]'"
+        )
+    from ..tune import tune as run_tune
+
     result = run_tune(
         system,
         fixed=setting_values,

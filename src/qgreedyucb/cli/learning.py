@@ -14,6 +14,7 @@ from ..system import QueueSystem
 from .options import (
     WHOLE,
     Progress,
+    algorithm_option,
     check_range,
     json_option,
     parse_count,
@@ -37,14 +38,7 @@ POWER_BUDGET_HELP = (
 
 @click.command()
 @system_options(schedule=True)
-@click.option(
-    "--algo",
-    "algorithm",
-    type=click.Choice(list(ALGORITHMS)),
-    default="qgreedyucb",
-    show_default=True,
-    help="Learner.",
-)
+@algorithm_option("Learner.")
 @click.option(
     "--steps",
     default=None,

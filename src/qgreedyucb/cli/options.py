@@ -196,6 +196,20 @@ def study_options(
     return decorate
 
 
+def algorithm_option(help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--algo NAME``: one of the learners (default qgreedyucb), read into ``algorithm``."""
+    from ..learn import ALGORITHMS
+
+    return click.option(
+        "--algo",
+        "algorithm",
+        type=click.Choice(list(ALGORITHMS)),
+        default="qgreedyucb",
+        show_default=True,
+        help=help,
+    )
+
+
 def json_option(func: Callable[..., Any]) -> Callable[..., Any]:
     """The ``--json`` flag: print one JSON object on stdout."""
     return click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")(

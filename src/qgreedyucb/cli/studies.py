@@ -75,6 +75,13 @@ def run_study(name: str, **options: Any) -> None:
     show_study(result, chosen.to_markdown(result.rows), as_json)
 
 
+# the frontier's systems, which the frontier and step-size studies choose from
+SYSTEMS_OPTION = click.option(
+    "--system",
+    "systems",
+    multiple=True,
+    help="Only these systems (repeatable): B12, B10-drop, B50 [default: all].",
+)
 LEARNERS_HELP = (
     "Only these learners (repeatable): qgreedyucb, qlearning, arl, rlearning, differential, "
     "certainty [default: all]."
@@ -82,12 +89,7 @@ LEARNERS_HELP = (
 
 
 @click.command()
-@click.option(
-    "--system",
-    "systems",
-    multiple=True,
-    help="Only these systems (repeatable): B12, B10-drop, B50 [default: all].",
-)
+@SYSTEMS_OPTION
 @click.option(
     "--learner",
     "learners",
@@ -168,12 +170,7 @@ def traffic(**options: Any) -> None:
 
 
 @click.command()
-@click.option(
-    "--system",
-    "systems",
-    multiple=True,
-    help="Only these systems (repeatable): B12, B10-drop, B50 [default: all].",
-)
+@SYSTEMS_OPTION
 @click.option(
     "--learner",
     "learners",

@@ -11,20 +11,20 @@ from ..learn import ALGORITHMS
 from ..learn.constrained import BudgetSettings
 from ..system import QueueSystem
 from .learning import POWER_BUDGET_HELP
-from .options import WHOLE, json_option, parse_count, settings_options, system_options
+from .options import (
+    WHOLE,
+    algorithm_option,
+    json_option,
+    parse_count,
+    settings_options,
+    system_options,
+)
 from .render import emit_json
 
 
 @click.command()
 @system_options(schedule=True)
-@click.option(
-    "--algo",
-    "algorithm",
-    type=click.Choice(list(ALGORITHMS)),
-    default="qgreedyucb",
-    show_default=True,
-    help="Learner to tune.",
-)
+@algorithm_option("Learner to tune.")
 @click.option("--trials", default=100, show_default=True, type=WHOLE, help="Trials in the study.")
 @click.option("--steps", default="1e6", show_default=True, help="Slots per run (1e7 is fine).")
 @click.option("--seeds", default=5, show_default=True, type=WHOLE, help="Tuning seeds a trial.")

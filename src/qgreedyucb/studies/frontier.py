@@ -238,6 +238,15 @@ def write_frontier(
     return rows, written
 
 
+def chosen_systems(keys: list[str] | None) -> dict[str, dict[str, Any]]:
+    """The systems of :data:`SYSTEMS` a study's ``systems`` choice names (None: all), or an
+    error naming the allowed keys."""
+    for key in keys or []:
+        if key not in SYSTEMS:
+            raise QGreedyUCBError(f"systems: {key!r} unknown; allowed: {', '.join(SYSTEMS)}")
+    return {k: SYSTEMS[k] for k in (list(SYSTEMS) if keys is None else keys)}
+
+
 class FrontierStudy(Study):
     """Every learner on the paper's two systems and B=50, by coupled regret."""
 
@@ -252,13 +261,9 @@ class FrontierStudy(Study):
         :data:`LEARNERS` (default: all)."""
         systems, learners = self.chosen(choices).values()
         sizes = self.mode(mode)
-        chosen = list(SYSTEMS) if systems is None else systems
-        for key in chosen:
-            if key not in SYSTEMS:
-                raise QGreedyUCBError(f"systems: {key!r} unknown; allowed: {', '.join(SYSTEMS)}")
         n_steps = sizes["steps"] if steps is None else steps
         n_seeds = sizes["seeds"] if seeds is None else seeds
-        return experiments(n_steps, n_seeds, {k: SYSTEMS[k] for k in chosen}, learners)
+        return experiments(n_steps, n_seeds, chosen_systems(systems), learners)
 
     def write(
         self, out: Path, results: Path, experiments: list[Any], figure_dir: Path | None = None

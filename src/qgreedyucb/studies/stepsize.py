@@ -26,7 +26,7 @@ from ..io import atomic_path, write_json_atomic, write_text_atomic
 from ..learn.common import StepSettings
 from ..system import QueueSystem
 from .base import Study, interval_of, interval_text, size_of
-from .frontier import FIGURE_FLOOR, SYSTEMS, table
+from .frontier import FIGURE_FLOOR, SYSTEMS, chosen_systems, table
 
 LEARNERS = ("qgreedyucb", "qlearning")
 # Each variant: the settings that differ from the defaults (the first is the paper's 1/(k+1)).
@@ -284,14 +284,10 @@ class StepSizeStudy(Study):
         :data:`LEARNERS` (default: both)."""
         systems, learners = self.chosen(choices).values()
         sizes = self.mode(mode)
-        chosen = list(SYSTEMS) if systems is None else systems
-        for key in chosen:
-            if key not in SYSTEMS:
-                raise QGreedyUCBError(f"systems: {key!r} unknown; allowed: {', '.join(SYSTEMS)}")
         return experiments(
             sizes["steps"] if steps is None else steps,
             sizes["seeds"] if seeds is None else seeds,
-            {k: SYSTEMS[k] for k in chosen},
+            chosen_systems(systems),
             learners,
         )
 

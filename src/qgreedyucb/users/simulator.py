@@ -52,9 +52,13 @@ class Plant:
     batch: np.ndarray
 
 
-def plant_of(system: MultiUserSystem) -> Plant:
-    """The arrays the simulator reads (one copy per distinct user system)."""
+def plant_of(system: MultiUserSystem, by_user: bool = False) -> Plant:
+    """The arrays the simulator reads: one copy per distinct user system, or with
+    ``by_user`` one per user (for rules whose users differ though their systems do not: a
+    learner's)."""
     firsts, user_type = types_of(system)
+    if by_user:
+        firsts, user_type = list(range(system.n_users)), np.arange(system.n_users, dtype=np.int32)
     mdps = [system.mdps[i] for i in firsts]
     T = len(mdps)
     S = max(m.n_states for m in mdps)
@@ -253,13 +257,16 @@ def _run(
     switch_policy: int,
     joint: np.ndarray,
     strides: np.ndarray,
+    seen: np.ndarray,
 ) -> None:
     """Slots ``t_from .. t_to - 1`` (counted from ``burn`` on), the users' states and sums
-    carried in the arrays given (so that a run in pieces is the run in one)."""
+    carried in the arrays given (so that a run in pieces is the run in one); ``seen``, (N, O)
+    or empty, counts every user's outcomes (what a learner that estimates the laws reads)."""
     N = user_type.shape[0]
     O = nxt.shape[3]  # noqa: E741
     hist = np.zeros(2 * n_ranks + 1, dtype=np.int64)
     use_joint = joint.shape[0] > 0
+    counting = seen.shape[0] > 0
     for t in range(t_from, t_to):
         counted = t >= burn
         kstar = 2 * n_ranks + 1  # every packet with a key is sent
@@ -284,6 +291,8 @@ def _run(
                 if capacity >= 0:
                     c, left = _packets(c, top[ty, s], ranks[ty, s], n_ranks, positive, kstar, left)
             o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
+            if counting:
+                seen[n, o] += 1
             if counted:
                 d_sum[n] += delay[ty, s]
                 p_sum[n] += power[ty, s, c]
@@ -381,30 +390,39 @@ CHUNK_USER_SLOTS = 1 << 22  # a piece of a run between two progress reports (abo
 
 
 def simulate_once(
-    plant: Plant, rule: JointRule, slots: int, seed: int, burn_in: int = 0
+    plant: Plant,
+    rule: JointRule,
+    slots: int,
+    seed: int,
+    burn_in: int = 0,
+    carry: dict[str, Any] | None = None,
 ) -> tuple[np.ndarray, ...]:
     """One seed through the compiled kernel: per user, the sums over the slots of its
     delay, power and packets lost, the packets it was sent and the packets that arrived.
     The run goes in pieces of about :data:`CHUNK_USER_SLOTS` user-slots, each reported to
-    the progress of the pool it runs in (:func:`~qgreedyucb.parallel.tick`)."""
+    the progress of the pool it runs in (:func:`~qgreedyucb.parallel.tick`).
+
+    ``carry`` continues a run: it holds the users' states, sums and slot (``"t"``) and,
+    with ``"seen"`` (N, O), counts their outcomes; a run continued in pieces to slot T is the
+    run of T slots, each piece on its own rule (a learner's plans)."""
     from ..parallel import tick
 
     N = len(plant.user_type)
     joint = rule.joint if rule.joint is not None else np.zeros((0, 1), dtype=np.int32)
     strides = _strides(plant, rule) if rule.joint is not None else np.zeros(1, dtype=np.int64)
-    keys = _user_keys(int(seed), N)
-    state = plant.start[plant.user_type].astype(np.int32)
-    sums = [np.zeros(N), np.zeros(N), np.zeros(N)]
-    counts = [np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)]
-    total = int(burn_in) + int(slots)
+    carry = start_carry(plant, seed) if carry is None else carry
+    keys, state, sums, counts = carry["keys"], carry["state"], carry["sums"], carry["counts"]
+    seen = carry.get("seen", _NOT_COUNTED)
+    begin = int(carry["t"])
+    total = begin + int(burn_in) + int(slots)
     chunk = max(1, CHUNK_USER_SLOTS // max(N, 1))
-    for t in range(0, total, chunk):
+    for t in range(begin, total, chunk):
         end = min(t + chunk, total)
         _run(
             keys,
             t,
             end,
-            int(burn_in),
+            begin + int(burn_in),
             state,
             sums[0],
             sums[1],
@@ -428,10 +446,28 @@ def simulate_once(
             int(rule.positive),
             int(rule.capacity),
             int(rule.switch[0]),
-            int(burn_in) + _switch_slots(rule, slots),
+            begin + int(burn_in) + _switch_slots(rule, slots),
             int(rule.switch[2]),
             joint,
             strides,
+            seen,
         )
         tick(end - t)
+    carry["t"] = total
     return (*sums, *counts)
+
+
+_NOT_COUNTED = np.zeros((0, 1), dtype=np.int64)
+
+
+def start_carry(plant: Plant, seed: int) -> dict[str, Any]:
+    """A run's state at slot 0 for :func:`simulate_once`: every user's stream and start
+    state, zero sums."""
+    N = len(plant.user_type)
+    return {
+        "t": 0,
+        "keys": _user_keys(int(seed), N),
+        "state": plant.start[plant.user_type].astype(np.int32),
+        "sums": [np.zeros(N), np.zeros(N), np.zeros(N)],
+        "counts": [np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)],
+    }

@@ -1,0 +1,281 @@
+"""The compiled loops that learn many users at once: N users a slot, one shared price.
+
+Every user runs a single-queue learner on its own queue, in the learner's constrained form
+(:class:`~qgreedyucb.learn.constrained.ModelFreeForm`: a delay table and a resource table
+under one greedy policy on ``delay + price * resource``), built from the learner's own
+``kernels`` as the single queue's form is, so every model-free learner runs here unchanged.
+One price, updated once a slot from all the users by a rule of the single queue
+(:func:`~qgreedyucb.learn.constrained.multiplier_update`: ``pid``, ``queue``, ``dual``, or
+``fixed``), prices the resource for all of them:
+
+* under a power budget (or a price of power), the resource is power and the price is
+  lambda_t, learned from the power per user against ``E / N``;
+* under a capacity, the resource is packets and the price is nu_t, learned from the packets
+  the users ask for, per user, against ``C_tot / N`` (the delay table then carries the
+  system's price of power).
+
+Under a capacity a slot has three passes: every user asks (its greedy action at the prices),
+the slot's ``C_tot`` packets are cut (:func:`_cut`: the asked packets first, then the
+unasked ones worth sending, each packet worth the least of its user's first marginal values
+``V(s, j + 1) - V(s, j)`` of the table it acts on, largest first, ties to the lower user),
+then every user moves and learns from the packets it was sent. ``wiql`` (Whittle-index
+Q-learning, Biswas et al. 2021, for many packets a slot) asks for nothing but its exploration
+draws and is sent by its learned marginal values alone.
+
+The users' arrivals are the simulator's (:mod:`.simulator`: a stream per user, a function of
+``(seed, user, slot)``), so a learner and the exact policies it is scored against see the same
+arrivals. ``table_of[n]`` is user n's table: its own, or with pooling its type's (copies of
+one system share a table). The tables are flat, one row per (table, state), so the learner's
+own compiled code, written for one queue's (S, A) tables, reads them unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ..caches import process_cache
+from ..learn.common import PLAIN, ix
+from ..learn.constrained import (
+    COMBINED,
+    RECORDED,
+    REPLAYED,
+    S_LAMBDA,
+    S_SMOOTHED,
+    multiplier_update,
+)
+from ..learn.kernel import loop_jit
+from ..learn.rng import randint, uniform
+from .simulator import _outcome, _uniform
+
+NU_SMOOTHING = 1e-3  # wiql: weight of the newest cut in its reported price
+
+
+@njit(inline="always")
+def _kth_largest(buf, m, k):
+    """The k-th largest of ``buf[:m]`` (1 <= k <= m), reordering it (Hoare's selection)."""
+    lo = 0
+    hi = m - 1
+    target = k - 1
+    while lo < hi:
+        pivot = buf[ix((lo + hi) >> 1)]
+        i = lo
+        j = hi
+        while i <= j:
+            while buf[ix(i)] > pivot:
+                i += 1
+            while buf[ix(j)] < pivot:
+                j -= 1
+            if i <= j:
+                x = buf[ix(i)]
+                buf[ix(i)] = buf[ix(j)]
+                buf[ix(j)] = x
+                i += 1
+                j -= 1
+        if target <= j:
+            hi = j
+        elif target >= i:
+            lo = i
+        else:
+            break
+    return buf[ix(target)]
+
+
+@njit(inline="always")
+def _worth(V, s, j, prev):
+    """The worth of a user's packet ``j`` (0-based) in state ``s``: the least of its first
+    ``j + 1`` marginal values of ``V`` (``prev``: packet ``j - 1``'s)."""
+    w = V[ix(s), ix(j + 1)] - V[ix(s), ix(j)]
+    if j > 0 and prev < w:
+        w = prev
+    return w
+
+
+@njit(inline="always")
+def _where(j, w, first, asked, over):
+    """Where a user's packet ``j`` of worth ``w`` is: 0 before its candidates (asked, and
+    the capacity does not bind), 1 a candidate, 2 past them."""
+    where = 1
+    if j < first:
+        where = 0
+    elif (over and j >= asked) or (not over and w <= 0.0):
+        where = 2
+    return where
+
+
+@njit(inline="always")
+def _gather(state, user_type, table_of, S, top, acted, asked, buf, over):
+    """The worths of the packets the cut chooses among, into ``buf``; their number."""
+    m = 0
+    for n in range(state.shape[0]):
+        ty = user_type[n]
+        s = state[n]
+        row = table_of[n] * S + s
+        w = 0.0
+        first = 0 if over else asked[n]
+        for j in range(top[ty, s]):
+            w = _worth(acted, row, j, w)
+            where = _where(j, w, first, asked[n], over)
+            if where == 2:
+                break
+            if where == 1:
+                buf[m] = w
+                m += 1
+    return m
+
+
+@njit(inline="always")
+def _cut(state, user_type, table_of, S, top, acted, asked, buf, capacity):
+    """The packets every user is sent under the capacity, written over ``asked``: the asked
+    packets first (if they are more than the capacity, those worth most), then the unasked
+    ones of positive worth, largest first; ties to the lower user. Returns the worth of the
+    last packet sent when the capacity cuts some away (else 0)."""
+    N = state.shape[0]
+    total = 0
+    for n in range(N):
+        total += asked[n]
+    over = total >= capacity
+    m = _gather(state, user_type, table_of, S, top, acted, asked, buf, over)
+    room = capacity if over else capacity - total
+    thr = -np.inf  # every candidate is sent
+    ties = 0
+    if m > room:
+        thr = 0.0
+        if room > 0:
+            thr = _kth_largest(buf, m, room)
+        above = 0
+        for q in range(m):
+            if buf[q] > thr:
+                above += 1
+        ties = room - above  # candidates at the threshold sent, lower users first
+    for n in range(N):
+        ty = user_type[n]
+        s = state[n]
+        row = table_of[n] * S + s
+        w = 0.0
+        first = 0 if over else asked[n]
+        c = first
+        for j in range(top[ty, s]):
+            w = _worth(acted, row, j, w)
+            where = _where(j, w, first, asked[n], over)
+            if where == 2 or (where == 1 and (room <= 0 or w < thr or (w == thr and ties <= 0))):
+                break
+            if where == 1:
+                ties -= 1 if w == thr else 0
+                c += 1
+        asked[n] = c
+    return thr if m > room else 0.0
+
+
+@process_cache
+def priced_loop(algo: Any) -> Any:
+    """The loop of a model-free learner (``algo``, an :class:`~.learn.common.Algorithm` with
+    ``kernels``) on every user, in its constrained form, with one shared price."""
+    base_act, _ = algo.kernels(COMBINED)
+    _, delay_update = algo.kernels(RECORDED)
+    _, power_update = algo.kernels(REPLAYED)
+    rule = multiplier_update(0)
+
+    def advance(t_from, t_to, keys, state, user_type, table_of, S, nxt, cum, ctx, delay, power,
+                lost, cost, resource, top, Q, T, counts, scalars, Qp, Tp, counts_p, scalars_p,
+                acted, params, params_p, valid, n_valid, reads, count, st, mparams, rngs, sums,
+                capacity, asked, buf):  # fmt: skip
+        """Slots ``t_from .. t_to - 1``: every array is updated in place, so that a run in
+        pieces is the run in one. The tables are flat, (tables * S, A): user n in state s
+        is at row ``table_of[n] * S + s``, so the learner's own code reads them as it reads
+        one queue's."""
+        N = state.shape[0]
+        O = nxt.shape[3]  # noqa: E741
+        work = ((Qp, Tp), st)
+        for t in range(t_from, t_to):
+            step = t + 1
+            used = 0.0
+            if capacity >= 0:
+                for n in range(N):
+                    i = table_of[n]
+                    row = i * S + state[n]
+                    a = base_act(row, step, Q, T, counts, scalars[i], valid, n_valid, params[i],
+                                 work, rngs[n])  # fmt: skip
+                    asked[n] = a
+                    used += a
+                _cut(state, user_type, table_of, S, top, acted, asked, buf, capacity)
+            for n in range(N):
+                i = table_of[n]
+                ty = user_type[n]
+                s = state[n]
+                row = i * S + s
+                if capacity >= 0:
+                    c = asked[n]
+                else:
+                    c = base_act(row, step, Q, T, counts, scalars[i], valid, n_valid, params[i],
+                                 work, rngs[n])  # fmt: skip
+                o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
+                s2 = nxt[ty, s, c, o]
+                p = resource[ty, s, c]
+                count[0] = 0
+                delay_update(row, c, o, -cost[ty, s, c, o], i * S + s2, step, Q, T, counts,
+                             scalars[i], valid, n_valid, params[i], ((Qp, Tp), st, reads, count),
+                             rngs[n])  # fmt: skip
+                count[0] = 0
+                power_update(row, c, o, -p, i * S + s2, step, Qp, Tp, counts_p, scalars_p[i],
+                             valid, n_valid, params_p[i], ((Q, T), st, reads, count),
+                             rngs[n])  # fmt: skip
+                if capacity < 0:
+                    used += p
+                sums[0, n] += delay[ty, s]
+                sums[1, n] += power[ty, s, c]
+                sums[2, n] += lost[ty, s, c, o]
+                sums[3, n] += c
+                state[n] = s2
+            st[S_LAMBDA] = rule(used / N, step, st, mparams)
+
+    return loop_jit()(advance)
+
+
+@process_cache
+def wiql_loop(epsilon_index: int) -> Any:
+    """Whittle-index Q-learning on every user: RVI Q-learning of each user's own table on its
+    cost, the capacity given by the learned marginal values (:func:`_cut`, nothing asked but
+    an exploration draw: with chance ``params[epsilon_index]`` a uniform valid action)."""
+    from ..learn.qlearning import kernels
+
+    _, update = kernels(PLAIN)
+
+    def advance(t_from, t_to, keys, state, user_type, table_of, S, nxt, cum, ctx, delay, power,
+                lost, cost, top, Q, T, counts, scalars, params, valid, n_valid, work, st, rngs,
+                sums, capacity, asked, buf):  # fmt: skip
+        """Slots ``t_from .. t_to - 1`` (arrays updated in place; flat tables as in
+        :func:`priced_loop`); ``st[S_SMOOTHED]`` follows the worth of the packets the
+        capacity cuts away (the price it learns)."""
+        N = state.shape[0]
+        O = nxt.shape[3]  # noqa: E741
+        for t in range(t_from, t_to):
+            step = t + 1
+            for n in range(N):
+                i = table_of[n]
+                row = i * S + state[n]
+                a = 0
+                if uniform(rngs[n]) < params[i, epsilon_index]:
+                    a = valid[row, randint(rngs[n], n_valid[row])]
+                asked[n] = a
+            thr = _cut(state, user_type, table_of, S, top, Q, asked, buf, capacity)
+            if thr != 0.0:
+                st[S_SMOOTHED] += NU_SMOOTHING * (thr - st[S_SMOOTHED])
+            for n in range(N):
+                i = table_of[n]
+                ty = user_type[n]
+                s = state[n]
+                c = asked[n]
+                o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
+                s2 = nxt[ty, s, c, o]
+                update(i * S + s, c, o, -cost[ty, s, c, o], i * S + s2, step, Q, T, counts,
+                       scalars[i], valid, n_valid, params[i], work, rngs[n])  # fmt: skip
+                sums[0, n] += delay[ty, s]
+                sums[1, n] += power[ty, s, c]
+                sums[2, n] += lost[ty, s, c, o]
+                sums[3, n] += c
+                state[n] = s2
+
+    return loop_jit()(advance)

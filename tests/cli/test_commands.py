@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from qgreedyucb.cli import COMMANDS, main
@@ -284,3 +285,31 @@ def test_tune_without_its_extra_says_how_to_install_it(
     assert main(["tune", *B6, "--out", str(tmp_path / "t")]) == 2
     assert "pip install 'qgreedyucb[tune]'" in capsys.readouterr().err
     assert not (tmp_path / "t").exists()
+
+
+def test_users_learn(capsys: pytest.CaptureFixture[str]) -> None:
+    base = ["users", "learn", "--users", USERS, "--copies", "2", "--no-progress"]
+    text, data = both(capsys, *base, "--power-budget", "6", "--steps", "3000", "--seeds", "2")
+    assert text.startswith("qgreedyucb on 4 users (budget), 3,000 slots x 2 seeds")
+    for key in ("delay", "power", "drops", "cost_per_user", "final_cost_per_user"):
+        assert isinstance(data[key], float) and len(data["runs"]) == 2
+    for key in ("optimal_delay", "delay_excess", "power_excess"):
+        assert isinstance(data[key], float)
+    run = data["runs"][0]
+    assert data["power_excess"] == pytest.approx(np.mean([r["power_excess"] for r in data["runs"]]))
+    assert run["power_excess"] == pytest.approx(run["power"] / 6 - 1)
+    cap = [*base, "--capacity", "3", "--algo", "wiql", "--pool", "--steps", "2000", "--seeds", "1"]
+    _, data = both(capsys, *cap)
+    assert data["kind"] == "capacity" and data["pool"] and data["bound_per_user"] > 0
+    assert "power_excess" not in data and data["optimal_cost_per_user"] >= data["bound_per_user"]
+    for argv, says in [
+        (["--algo", "wiql"], "algo='wiql': Whittle-index Q-learning allocates a capacity"),
+        (["--multiplier-rule", "pid"], "multiplier_rule='pid': without a power budget"),
+        (["--capacity", "3", "--power-budget", "6"], "a capacity and a power budget together"),
+        (["--algo", "certainty", "--power-budget", "6", "--kp", "1"], "kp=1.0: algo='certainty'"),
+        (["--power-budget", "-1"], "power_budget=-1.0"),
+        (["--steps", "0"], "steps='0'"),
+    ]:
+        assert main([*base, "--steps", "100", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert says in err and err.count("\n") <= 3, err

@@ -339,3 +339,124 @@ def _simulated(system: Any, out: dict[str, Any], power_budget: float | None) -> 
         f"{out['user_slots_per_second'] / 1e6:.1f} M user-slots/s ({out['seconds']:.1f} s)"
     )
     return "\n".join(lines)
+
+
+def _learn_options(func: Any) -> Any:
+    from ..learn import ALGORITHMS
+    from ..learn.constrained import BudgetSettings
+    from .options import settings_options
+
+    func = settings_options([("", BudgetSettings)])(func)
+    return settings_options([(a.name, a.settings) for a in ALGORITHMS.values()], owners=True)(func)
+
+
+LEARN_ALGOS = ("qgreedyucb", "qlearning", "arl", "rlearning", "differential", "certainty", "wiql")
+
+
+@users.command()
+@users_options
+@click.option(
+    "--algo",
+    type=click.Choice(LEARN_ALGOS),
+    default="qgreedyucb",
+    show_default=True,
+    help="Every user's learner: a model-free one (one shared price), certainty (the exact "
+    "rule of the estimated laws at slots 1, 2, 4, ...), wiql (Whittle-index Q-learning, "
+    "with --capacity).",
+)
+@click.option("--pool", is_flag=True, help="Copies of one system share one table or estimate.")
+@click.option("--steps", default="1e5", show_default=True, help="Slots per run.")
+@click.option("--seeds", default=2, show_default=True, type=WHOLE, help="Number of seeds.")
+@click.option("--seed", "seed0", default=0, show_default=True, type=WHOLE, help="First seed.")
+@click.option("--workers", default=None, type=WHOLE, help="Processes [default: all cores].")
+@click.option(
+    "--score-slots",
+    default="2e4",
+    show_default=True,
+    help="Slots a learned capacity rule is simulated for where the product is too large.",
+)
+@_learn_options
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@json_option
+def learn(
+    users_text: str,
+    copies: int,
+    capacity: int | None,
+    lam: float,
+    algo: str,
+    pool: bool,
+    steps: str,
+    seeds: int,
+    seed0: int,
+    workers: int | None,
+    score_slots: str,
+    no_progress: bool,
+    as_json: bool,
+    setting_values: dict[str, Any],
+) -> None:
+    """Learn the users' schedule: every user's learner, one shared price.
+
+    Under --power-budget E one multiplier lambda_t, learned by --multiplier-rule from the power
+    per user against E/N, prices power for every user (scored against the exact
+    decomposition: D*(E), lambda*); under --capacity a price nu_t on packets (the asked
+    packets per user against C/N), the slot's packets cut by the learned marginal values
+    (scored against the index policy and the relaxation bound); with neither, every user
+    learns its own problem at --lam. All on the arrivals the exact policies are scored on.
+    """
+    from ..learn.runner import MAX_SEEDS
+    from ..users.learning import LearnSetup
+    from ..users.learning import learn as run
+    from ..users.simulator import MAX_SLOTS
+
+    slots = parse_count("steps", steps, MAX_SLOTS)
+    scored = parse_count("score-slots", score_slots, MAX_SLOTS)
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise QGreedyUCBError(f"seeds={seeds!r}: must be an integer from 1 to {MAX_SEEDS}")
+    values = dict(setting_values)
+    budget = values.pop("power_budget", None)
+    rule = values.pop("multiplier_rule", None)
+    system = system_of(users_text, copies, capacity, lam)
+    setup = LearnSetup(system, algo, budget, rule, values, pool)
+    bar = Progress(slots * seeds, f"{algo}, {system.n_users} users", enabled=not no_progress)
+    try:
+        result = run(setup, steps=slots, seeds=range(seed0, seed0 + seeds),
+                     score_slots=scored, workers=workers, progress=bar)  # fmt: skip
+    finally:
+        bar.close()
+    out = result.to_dict()
+    if as_json:
+        emit_json({"system": _brief(system), **out})
+        return
+    click.echo(_learned(out))
+
+
+def _learned(out: dict[str, Any]) -> str:
+    """The readable run of ``users learn``."""
+    price = "nu_t" if out["kind"] == "capacity" else "lambda_t"
+    lines = [
+        f"{out['algo']} on {out['n_users']} users ({out['kind']}), {out['steps']:,} slots x "
+        f"{len(out['seeds'])} seeds{', pooled' if out['pool'] else ''}:",
+        f"  cost per user {out['cost_per_user']:.5g} over the run; the learned policy "
+        f"{out['final_cost_per_user']:.5g} at the end",
+        f"  delay {out['delay']:.5g}, power {out['power']:.5g}, drops {out['drops']:.3g} a slot "
+        "(all users)",
+        f"  {price} {out['price']:.5g}; coupled regret per user "
+        f"{out['coupled_regret_per_user']:.4g}",
+    ]
+    if out.get("power_budget") is not None:
+        lines.append(
+            f"  D*(E) {out['optimal_delay']:.5g} (lambda* {out['optimal_multiplier']:.4g}): delay "
+            f"{out['delay_excess']:+.2%}, power {out['power_excess']:+.2%} off E"
+        )
+    if out.get("bound_per_user") is not None:
+        lines.append(
+            f"  index policy {out['reference_cost_per_user']:.5g} per user, relaxation bound "
+            f"{out['bound_per_user']:.5g}"
+        )
+    within = out["slots_to_within"]
+    lines.append(
+        f"  learned policy within {out['within']:.0%} of the reference "
+        + (f"from slot {within:,} (median over seeds)" if within is not None else "not by the end")
+    )
+    lines.append(f"  {out['user_slots_per_second'] / 1e6:.3g} M user-slots/s a process")
+    return "\n".join(lines)

@@ -150,7 +150,7 @@ class LearnSetup:
             budget_values["multiplier_start"] = self.system.lam
         else:
             total = self.power_budget if self.kind == "budget" else self.system.capacity
-            level, rule = float(total) / N, self.multiplier_rule or "pid"
+            level, rule = float(total or 0) / N, self.multiplier_rule or "pid"
         _, budget = split_settings({"power_budget": level, "multiplier_rule": rule,
                                     **budget_values})  # fmt: skip
         return settings, BudgetSettings(**budget)  # type: ignore[arg-type]
@@ -194,8 +194,6 @@ class TableLearner:
     ``wiql`` (:mod:`.learners`), advanced in pieces; its joint policy as a rule."""
 
     def __init__(self, setup: LearnSetup, seed: int) -> None:
-        from ..learn.constrained import S_INTEGRAL, S_LAMBDA, S_QUEUE, S_SMOOTHED, STATE_SIZE
-        from ..learn.kernel import valid_lists
         from ..learn.registry import get_algorithm
         from .simulator import _user_keys, plant_of
 
@@ -204,14 +202,31 @@ class TableLearner:
         self.settings, self.budget = setup.learner_settings()
         self.wiql = setup.algo == "wiql"
         self.algo = get_algorithm("qlearning" if self.wiql else setup.algo)
-        plant = plant_of(system)
-        self.plant = plant
-        n_types, S, A = plant.power.shape
+        self.plant = plant = plant_of(system)
         N = system.n_users
         self.table_of = (plant.user_type if setup.pool else np.arange(N)).astype(np.int64)
+        self._tables()
+        self._costs()
+        self._price_state()
+        self.keys = _user_keys(int(seed), N)
+        self.state = plant.start[plant.user_type].astype(np.int64)
+        self.rngs = np.stack(
+            [c.generate_state(4, np.uint64) for c in np.random.SeedSequence(int(seed)).spawn(N)]
+        )
+        self.sums = np.zeros((4, N))
+        self.asked = np.zeros(N, dtype=np.int64)
+        self.buf = np.zeros(N * max(self.plant.power.shape[2] - 1, 1))
+        self.reads, self.count = np.zeros(8, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        self.t = 0
+
+    def _tables(self) -> None:
+        """The tables, their parameters and valid actions, one row per (table, state)."""
+        from ..learn.kernel import valid_lists
+
+        plant, system = self.plant, self.system
+        n_types, S, A = plant.power.shape
         P = int(self.table_of.max()) + 1
-        firsts, _ = system.distinct()
-        mdps = [system.mdps[i] for i in firsts]
+        mdps = [system.mdps[i] for i in system.distinct()[0]]
         start = float(self.algo.start_tables(self.settings, 1, 1)[0][0, 0])
         # a row's four tables side by side, and its two counts (one pass of memory a user)
         self._values = np.full((P, S, 4, A), start)
@@ -221,16 +236,14 @@ class TableLearner:
         self.counts, self.counts_p = self._counts[:, :, 0], self._counts[:, :, 1]
         self.scalars, self.scalars_p = np.zeros((P, 4)), np.zeros((P, 4))
         self.acted = self.T if self.algo.acts_on == "table" else self.Q
-        # one row per (table, state): the tables' own parameters, their state settings
-        # (reference states) moved to the table's rows
+        # each table's own parameters, its state settings (reference states) moved to its rows
         kind_of = plant.user_type[np.unique(self.table_of, return_index=True)[1]]
         own = [self.algo.params(self.settings, m.n_states, m.n_actions) for m in mdps]
-        shifted = [i for i, f in enumerate(fields(self.algo.settings)) if f.metadata.get("state")]
-        self.params = np.stack([own[k].copy() for k in kind_of])
-        self.params[:, shifted] += (np.arange(P) * S)[:, None]
         pp = [self.algo.power_params(p) if self.algo.power_params else p.copy() for p in own]
-        self.params_p = np.stack([pp[k].copy() for k in kind_of])
-        self.params_p[:, shifted] += (np.arange(P) * S)[:, None]
+        shifted = [i for i, f in enumerate(fields(self.algo.settings)) if f.metadata.get("state")]
+        self.params, self.params_p = (np.stack([x[k].copy() for k in kind_of]) for x in (own, pp))
+        for x in (self.params, self.params_p):
+            x[:, shifted] += (np.arange(P) * S)[:, None]
         valid = np.zeros((n_types, S, A), dtype=np.int64)
         n_valid = np.ones((n_types, S), dtype=np.int64)
         for t, m in enumerate(mdps):
@@ -240,8 +253,13 @@ class TableLearner:
         self.valid = valid[kind_of].reshape(P * S, A)
         self.n_valid = n_valid[kind_of].reshape(P * S)
         self.S = S
-        capacity = system.capacity
-        lam_in_cost = system.lam if capacity is not None else 0.0
+
+    def _costs(self) -> None:
+        """Each type's cost of a transition (the delay table's) and its resource (the
+        priced table's): power, or under a capacity the packets sent."""
+        plant, capacity = self.plant, self.system.capacity
+        n_types, S, A = plant.power.shape
+        lam_in_cost = self.system.lam if capacity is not None else 0.0
         w, kappa = plant.weight[:, None, None, None], plant.penalty[:, None, None, None]
         self.cost = np.ascontiguousarray(
             w * (plant.delay[:, :, None, None] + kappa * plant.lost)
@@ -252,23 +270,19 @@ class TableLearner:
         else:
             self.resource = np.broadcast_to(np.arange(A, dtype=float), (n_types, S, A)).copy()
         self.capacity = -1 if capacity is None else int(capacity)
+
+    def _price_state(self) -> None:
+        """The shared price's rule state, as the single queue's starts it."""
+        from ..learn.constrained import S_INTEGRAL, S_LAMBDA, S_QUEUE, S_SMOOTHED, STATE_SIZE
+
         self.st = np.zeros(STATE_SIZE)
+        self.mparams = np.zeros(0)
         if self.budget is not None:
             lam0 = float(self.budget.multiplier_start)
             self.st[S_LAMBDA], self.st[S_QUEUE] = lam0, lam0 * self.budget.v
             self.st[S_INTEGRAL] = lam0 / self.budget.ki if self.budget.ki > 0 else 0.0
             self.st[S_SMOOTHED] = self.budget.power_budget
             self.mparams = self.budget.to_params()
-        self.keys = _user_keys(int(seed), N)
-        self.state = plant.start[plant.user_type].astype(np.int64)
-        self.rngs = np.stack(
-            [c.generate_state(4, np.uint64) for c in np.random.SeedSequence(int(seed)).spawn(N)]
-        )
-        self.sums = np.zeros((4, N))
-        self.asked = np.zeros(N, dtype=np.int64)
-        self.buf = np.zeros(N * max(A - 1, 1))
-        self.reads, self.count = np.zeros(8, dtype=np.int64), np.zeros(1, dtype=np.int64)
-        self.t = 0
 
     def loop(self) -> Any:
         from .learners import priced_loop, wiql_loop
@@ -405,6 +419,7 @@ def run_seed(task: tuple[LearnSetup, int, int, int]) -> dict[str, Any]:
     grid = checkpoints(steps)
     rec: dict[str, list[float]] = {k: [] for k in ("t", "cost", "ref", "price", "learned")}
     seconds = 0.0
+    learner.advance(0)  # compiles its loop (no slot played): kept out of the timing
     piece = max(1, (1 << 20) // system.n_users)
     for stop in grid:
         while learner.t < stop:

@@ -71,7 +71,7 @@ def exact_by_user(system: MultiUserSystem, rule: JointRule, lam: float) -> dict[
     who, share, other = rule.switch
     if who >= 0:
         out[:, who] = share * np.array(value(who, rule.requests[other])) + (1 - share) * out[:, who]
-    return _parts(system, *out, lam)
+    return _parts(system, out[0], out[1], out[2], lam)
 
 
 def exact_on_product(system: MultiUserSystem, rule: JointRule, lam: float) -> dict[str, Any]:

@@ -1,0 +1,147 @@
+"""Learning many users: the compiled loops against their own Python source, the cut against
+a sort, the certainty-equivalent learner against the exact decomposition, the scores against
+the exact answers, and the refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qgreedyucb.errors import QGreedyUCBError
+from qgreedyucb.users.certainty import estimate
+from qgreedyucb.users.exact import solve_decomposed
+from qgreedyucb.users.learners import _cut
+from qgreedyucb.users.learning import LearnSetup, TableLearner, learn, slots_within
+from qgreedyucb.users.rules import solve_index
+from qgreedyucb.users.run import rule_for
+from qgreedyucb.users.scoring import exact_by_user, exact_on_product, per_user
+from qgreedyucb.users.system import system_from_text
+
+TWO = "B=8,M=3,alpha=0.3,C=3,drop_penalty=5; B=6,M=2,alpha=0.4,C=2,drop_penalty=5"
+
+
+@pytest.mark.parametrize(
+    ("algo", "capacity", "budget", "pool"),
+    [
+        ("qgreedyucb", None, 8.0, False),
+        ("qlearning", None, 8.0, True),
+        ("rlearning", None, None, False),
+        ("qgreedyucb", 3, None, True),
+        ("differential", 3, None, False),
+        ("wiql", 3, None, False),
+    ],
+)
+def test_compiled_loop_is_its_python_source(algo, capacity, budget, pool) -> None:
+    system = system_from_text(TWO, copies=2, capacity=capacity)
+    setup = LearnSetup(system, algo, power_budget=budget, pool=pool)
+    fast, slow = TableLearner(setup, 3), TableLearner(setup, 3)
+    fast.advance(150)
+    fast.advance(400)  # in pieces: the run in one
+    slow.advance(400, python=True)
+    assert np.array_equal(fast.Q, slow.Q) and np.array_equal(fast.Qp, slow.Qp)
+    assert np.array_equal(fast.sums, slow.sums) and fast.price == slow.price
+    assert fast.Q.shape[0] == (2 if pool else 4)
+    if capacity is not None:
+        assert fast.sums[3].sum() <= capacity * 400  # never more than the capacity a slot
+
+
+def _sorted_cut(worth: list[np.ndarray], asked: np.ndarray, capacity: int) -> list[int]:
+    """The cut by one sort: asked packets first (by worth), then unasked ones of positive
+    worth (by worth); ties to the lower user."""
+    over = asked.sum() >= capacity
+    keys = []
+    for n, w in enumerate(worth):
+        for j, v in enumerate(w):
+            if j < asked[n]:
+                keys.append((0, -v, n, j))
+            elif not over and v > 0:
+                keys.append((1, -v, n, j))
+            else:
+                break
+    sent = [0] * len(worth)
+    for _, _, n, _ in sorted(keys)[:capacity]:
+        sent[n] += 1
+    return sent
+
+
+def test_the_cut_is_a_sort() -> None:
+    rng = np.random.default_rng(0)
+    N, S, A = 7, 4, 4
+    for trial in range(300):
+        acted = np.round(rng.normal(size=(N * S, A)), 1)  # ties, often
+        state = rng.integers(0, S, N)
+        top = np.tile(np.minimum(np.arange(S), A - 1), (1, 1))
+        asked = np.array([rng.integers(0, top[0, s] + 1) for s in state])
+        capacity = int(rng.integers(0, 12))
+        worth = []
+        for n, s in enumerate(state):
+            m = acted[n * S + s, 1:] - acted[n * S + s, :-1]
+            worth.append(np.minimum.accumulate(m)[: top[0, s]])
+        want = _sorted_cut(worth, asked, capacity)
+        got = asked.copy()
+        _cut.py_func(state, np.zeros(N, dtype=np.int64), np.arange(N), S, top, acted, got,
+                     np.zeros(N * A), capacity)  # fmt: skip
+        assert list(got) == want, trial
+
+
+def test_scores_are_the_exact_answers() -> None:
+    system = system_from_text(TWO, copies=3)
+    answer = solve_decomposed(system, 9.0)
+    rule, _ = rule_for(system, "decompose", 9.0)
+    parts = exact_by_user(system, per_user(rule), 0.0)
+    assert parts["delay_cost"] == pytest.approx(answer.cost, rel=1e-9)
+    assert parts["power"].sum() == pytest.approx(9.0, rel=1e-9)
+    small = system_from_text(TWO, capacity=3, lam=0.5)
+    rule, _ = rule_for(small, "index")
+    exact = solve_index(small)
+    assert exact_on_product(small, per_user(rule), 0.5)["cost_per_user"] * 2 == pytest.approx(
+        exact.cost, rel=1e-9
+    )
+
+
+def test_certainty_learns_the_decomposition() -> None:
+    system = system_from_text(TWO, copies=2)
+    E = 0.9 * solve_decomposed(system).power
+    r = learn(LearnSetup(system, "certainty", power_budget=E), steps=200_000, seeds=(1,))
+    out = r.to_dict()
+    assert abs(out["power_excess"]) < 0.01 and abs(out["delay_excess"]) < 0.02, out
+    assert out["price"] == pytest.approx(out["optimal_multiplier"], rel=0.05)
+    seen = np.array([[700, 300], [700, 300], [600, 400], [600, 400]])
+    est = estimate(system, seen, pool=True)
+    # users 0 and 2 are copies (the list is repeated): their counts together, prior 1
+    assert est.users[0].batch_pmfs[0][1] == pytest.approx(701 / 2002)
+    assert est.users[2] == est.users[0] and est.users[1] != est.users[0]
+
+
+def test_same_seed_same_numbers_on_any_number_of_workers() -> None:
+    system = system_from_text(TWO, copies=2, capacity=3)
+    setup = LearnSetup(system, "qlearning")
+    one = learn(setup, steps=3000, seeds=(0, 1), workers=1).to_dict()
+    two = learn(setup, steps=3000, seeds=(0, 1), workers=2).to_dict()
+    for a, b in zip(one["runs"], two["runs"], strict=True):
+        a.pop("user_slots_per_second"), b.pop("user_slots_per_second")
+        assert a == b
+
+
+def test_slots_within() -> None:
+    t = np.array([100, 200, 300, 400])
+    assert slots_within(t, np.array([2.0, 1.0, 1.5, 1.005]), 1.0) == 400
+    assert slots_within(t, np.array([1.0, 1.0, 1.0, 1.0]), 1.0) == 100
+    assert slots_within(t, np.array([1.0, 1.0, 1.0, 1.5]), 1.0) is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"algo": "nope"}, "algo='nope': unknown; allowed: qgreedyucb"),
+        ({"algo": "wiql"}, "allocates a capacity"),
+        ({"algo": "certainty", "multiplier_rule": "pid"}, "learns no multiplier"),
+        ({"power_budget": 5.0, "multiplier_rule": "fast"}, "multiplier_rule='fast': unknown"),
+        ({"power_budget": 5.0, "settings": {"sigma": -1.0}}, "sigma"),
+    ],
+)
+def test_refusals(kwargs, says) -> None:
+    system = system_from_text(TWO)
+    with pytest.raises(QGreedyUCBError, match=None) as err:
+        LearnSetup(system, **kwargs)
+    assert says in str(err.value)

@@ -41,6 +41,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "budget": ("studies", "budget", "Every constrained learner under a power budget against..."),
     "traffic": ("studies", "traffic", "Changing traffic: every learner, plain and adaptive, on..."),
     "stepsize": ("studies", "stepsize", "Step sizes: the paper's open question on convergence..."),
+    "manyusers": (
+        "studies",
+        "manyusers",
+        "Many users, learned: every user's learner with one shared...",
+    ),
     "tune": ("tuning", "tune", "Tune a learner's settings on Optuna (TPE, median..."),
 }
 

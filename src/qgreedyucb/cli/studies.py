@@ -1,4 +1,5 @@
-"""The studies: ``reproduce``, ``frontier``, ``budget``, ``traffic`` and ``stepsize``."""
+"""The studies: ``reproduce``, ``frontier``, ``budget``, ``traffic``, ``stepsize`` and
+``manyusers``."""
 
 from __future__ import annotations
 
@@ -195,3 +196,31 @@ def stepsize(**options: Any) -> None:
     it. Finished runs are kept: running again resumes.
     """
     run_study("stepsize", **options)
+
+
+@click.command()
+@click.option(
+    "--part",
+    "parts",
+    multiple=True,
+    type=click.Choice(["budget", "capacity", "scaling"]),
+    help="Only these parts (repeatable) [default: all three].",
+)
+@study_options(
+    quick="budget 10^5 slots, capacity and scaling 10^4, 2-3 seeds (a few minutes) [default].",
+    full="budget 10^7 slots x 10 seeds, capacity 10^6 x 10, scaling 10^6 x 3: the targets.",
+    out="manyusers",
+)
+def manyusers(**options: Any) -> None:
+    """Many users, learned: every user's learner with one shared price, against the exact answers.
+
+    budget: 10 users under a power budget of 95% of their unconstrained power, Q-greedyUCB and
+    Q-learning per user with one multiplier (pid) and certainty, against D*(E) of the exact
+    decomposition; capacity: 100 users and 90% of their mean arrivals, certainty (the exact
+    index of its estimate), wiql, Q-learning and Q-greedyUCB pooled over copies, against the
+    index policy and the relaxation bound; scaling: N = 10, 100, 1000, pooled and not. The
+    table (manyusers.md, .csv, .json) has 95% intervals over seeds and a verdict;
+    figures/manyusers_<part>_N<n>.png draws the learned policy's cost and the price against
+    slots. Finished runs are kept: running again resumes.
+    """
+    run_study("manyusers", **options)

@@ -17,6 +17,7 @@ STUDIES = {
     "budget": "budget",
     "traffic": "traffic",
     "stepsize": "stepsize",
+    "manyusers": "manyusers",
 }
 
 

@@ -103,7 +103,9 @@ class CertaintyLearner:
 
         while self.t < t_to:
             end = min(t_to, self.next_plan)
-            simulate_once(self.plant, self._rule, end - self.t, self.seed, carry=self.carry)
+            simulate_once(
+                self.plant, self._rule, end - self.t, self.seed, carry=self.carry, report=False
+            )
             if self.t == self.next_plan:
                 self._rule, self.price = self._plan()
                 self.next_plan *= 2

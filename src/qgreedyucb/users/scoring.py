@@ -106,7 +106,9 @@ def simulated(
     """A rule's averages from ``slots`` simulated slots after ``slots // 10`` uncounted ones
     on the per-user plant, from seed ``seed + SCORE_SEED``."""
     plant = plant_of(system, by_user=True)
-    d, p, lost, _, _ = simulate_once(plant, per_user(rule), slots, seed + SCORE_SEED, slots // 10)
+    d, p, lost, _, _ = simulate_once(
+        plant, per_user(rule), slots, seed + SCORE_SEED, slots // 10, report=False
+    )
     return _parts(system, d / slots, p / slots, lost / slots, lam)
 
 

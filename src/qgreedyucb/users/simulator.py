@@ -396,6 +396,7 @@ def simulate_once(
     seed: int,
     burn_in: int = 0,
     carry: dict[str, Any] | None = None,
+    report: bool = True,
 ) -> tuple[np.ndarray, ...]:
     """One seed through the compiled kernel: per user, the sums over the slots of its
     delay, power and packets lost, the packets it was sent and the packets that arrived.
@@ -404,7 +405,8 @@ def simulate_once(
 
     ``carry`` continues a run: it holds the users' states, sums and slot (``"t"``) and,
     with ``"seen"`` (N, O), counts their outcomes; a run continued in pieces to slot T is the
-    run of T slots, each piece on its own rule (a learner's plans)."""
+    run of T slots, each piece on its own rule (a learner's plans). ``report=False``: no
+    progress reported (the run is a part of another that reports its own)."""
     from ..parallel import tick
 
     N = len(plant.user_type)
@@ -452,7 +454,8 @@ def simulate_once(
             strides,
             seen,
         )
-        tick(end - t)
+        if report:
+            tick(end - t)
     carry["t"] = total
     return (*sums, *counts)
 

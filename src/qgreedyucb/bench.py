@@ -119,6 +119,65 @@ def parallel_rates(name: str, steps: int, workers: int = 2) -> dict[str, float]:
     return out
 
 
+USERS_N = 1000  # the many-user rows: this many copies of the paper's system
+USERS_SHARE = 0.95  # under a budget of this share of their unconstrained total power
+
+
+def users_rates(slots: int, python_slots: int, repeats: int = 3) -> list[dict[str, Any]]:
+    """User-slots per second of every user's learner (:mod:`.users.learners`) at N =
+    :data:`USERS_N` copies of the paper's system under one shared multiplier, pooled and
+    not, compiled and through the loop's own Python source (one core, median of
+    ``repeats``)."""
+    from .users.exact import solve_decomposed
+    from .users.learning import LearnSetup, TableLearner
+    from .users.system import MultiUserSystem
+
+    user = QueueSystem(**{**PAPER, "overflow": "drop"})  # type: ignore[arg-type]
+    system = MultiUserSystem((user,) * USERS_N)
+    budget = USERS_SHARE * solve_decomposed(system).power
+    out = []
+    for name in ("qgreedyucb", "qlearning"):
+        for pool in (False, True):
+            setup = LearnSetup(system, name, power_budget=budget, pool=pool)
+            rates = []
+            for rep in range(repeats):
+                learner = TableLearner(setup, rep)
+                learner.advance(1)  # compiles
+                start = time.perf_counter()
+                learner.advance(1 + slots)
+                rates.append(USERS_N * slots / (time.perf_counter() - start))
+            plain = _plain_users_rate(name, pool, budget, python_slots)
+            rate = statistics.median(rates)
+            out.append({"algorithm": name, "pool": pool, "n_users": USERS_N,
+                        "user_slots_per_second": rate, "python_user_slots_per_second": plain,
+                        "speedup": rate / plain, "slots": slots})  # fmt: skip
+    return out
+
+
+_PLAIN_USERS = r"""
+import json, os, sys, time
+os.environ["NUMBA_DISABLE_JIT"] = "1"
+from qgreedyucb import QueueSystem
+from qgreedyucb.users.learning import LearnSetup, TableLearner
+from qgreedyucb.users.system import MultiUserSystem
+system, n, name, pool, budget, slots = json.loads(sys.argv[1])
+users = MultiUserSystem((QueueSystem(**system, overflow="drop"),) * n)
+learner = TableLearner(LearnSetup(users, name, power_budget=budget, pool=pool), 0)
+t = time.perf_counter()
+learner.advance(slots)
+print(json.dumps(n * slots / (time.perf_counter() - t)))
+"""
+
+
+def _plain_users_rate(name: str, pool: bool, budget: float, slots: int) -> float:
+    """User-slots per second of the many-user loop with Numba disabled (a child process)."""
+    args = [PAPER, USERS_N, name, pool, budget, slots]
+    proc = subprocess.run([sys.executable, "-c", _PLAIN_USERS, json.dumps(args)],
+                          capture_output=True, text=True, check=True,
+                          env=dict(os.environ))  # fmt: skip
+    return float(json.loads(proc.stdout))
+
+
 def bench(
     steps: int = 10_000_000, python_steps: int = 20_000, repeats: int = 3, progress: Any = None
 ) -> dict[str, Any]:
@@ -148,9 +207,13 @@ def bench(
             progress(row.label)
     parallel = parallel_rates("qgreedyucb", steps)
     parallel["speedup"] = parallel["workers_2"] / parallel["workers_1"]
+    users = users_rates(max(1, steps // USERS_N), max(1, python_steps // USERS_N), repeats)
+    if progress is not None:
+        progress(f"{USERS_N} users")
     return {
         "system": PAPER,
         "repeats": repeats,
         "algorithms": out,
+        "users": users,
         "parallel": {"algorithm": "qgreedyucb", **parallel},
     }

@@ -194,6 +194,13 @@ def bench(steps: str, python_steps: str, repeats: int, as_json: bool) -> None:
             f"| {row['algorithm']} | {row['steps_per_second'] / 1e6:.1f} | "
             f"{row['python_steps_per_second'] / 1e3:.1f} | {row['speedup']:.0f}x |"
         )
+    for row in result["users"]:
+        pooled = ", pooled" if row["pool"] else ""
+        click.echo(
+            f"| {row['algorithm']}, {row['n_users']} users{pooled} (M user-slots/s) | "
+            f"{row['user_slots_per_second'] / 1e6:.1f} | "
+            f"{row['python_user_slots_per_second'] / 1e3:.1f} | {row['speedup']:.0f}x |"
+        )
     par = result["parallel"]
     click.echo(
         f"qgreedyucb, 2 seeds: {par['workers_1'] / 1e6:.1f} M steps/s on 1 worker, "

@@ -313,3 +313,15 @@ def test_users_learn(capsys: pytest.CaptureFixture[str]) -> None:
         assert main([*base, "--steps", "100", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert says in err and err.count("\n") <= 3, err
+
+
+def test_manyusers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["manyusers", "--out", str(tmp_path / "m"), "--part", "capacity", "--steps", "2e3"]
+    text, data = both(capsys, *argv, "--seeds", "2", "--no-progress")
+    assert text.startswith("# Many users, learned") and "Under the capacity (100 users)" in text
+    assert {r["algo"] for r in data["rows"]} == {"certainty", "wiql", "qlearning", "qgreedyucb"}
+    assert all(r["seeds"] == 2 and r["n_users"] == 100 for r in data["rows"])
+    stored = sorted((tmp_path / "m" / "results").glob("*.json"))
+    assert len(stored) == 8
+    assert (tmp_path / "m" / "figures" / "manyusers_capacity_N100.png").exists()
+    assert main(["manyusers", "--out", str(tmp_path / "m"), "--part", "nope"]) == 2

@@ -201,3 +201,23 @@ def test_report_has_the_changing_traffic_section(tiny: tuple[Path, dict]) -> Non
     claim = next(c for c in claims if c["claim"] == "Q-greedyUCB adapts to changing traffic")
     assert claim["verdict"] == "not enough data"
     assert "figures/phases_" in text
+
+
+def test_report_has_the_many_users_section(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    text = (out / "report.md").read_text()
+    assert "## Many users" in text and "Verdict: Under a power budget (10 users" in text
+    rows = json.loads((out / "manyusers" / "manyusers.json").read_text())["rows"]
+    assert {(r["part"], r["algo"]) for r in rows} == {
+        ("budget", "qgreedyucb"),
+        ("budget", "qlearning"),
+        ("budget", "certainty"),
+        ("capacity", "certainty"),
+        ("capacity", "qgreedyucb"),
+    }
+    q = next(r for r in rows if r["part"] == "budget" and r["algo"] == "qgreedyucb")
+    assert f"{q['delay_excess']['mean']:+.2%}" in text  # the table reads the store
+    assert "figures/manyusers_budget_N10.png" in text
+    timing = json.loads((out / "timing.json").read_text())["parts"]
+    many = next(p for p in timing if p["part"] == "many users")
+    assert many["runs"] == 5 and many["bound_seconds"] > 0

@@ -208,7 +208,7 @@ def stepsize(**options: Any) -> None:
 )
 @study_options(
     quick="budget 10^5 slots, capacity and scaling 10^4, 2-3 seeds (a few minutes) [default].",
-    full="budget 10^7 slots x 10 seeds, capacity 10^6 x 10, scaling 10^6 x 3: the targets.",
+    full="budget 10^7 slots x 10 seeds, capacity 10^6 x 10, scaling 10^6 x 2: the targets.",
     out="manyusers",
 )
 def manyusers(**options: Any) -> None:

@@ -13,8 +13,10 @@ arrivals as the exact policy it is scored against (:func:`~qgreedyucb.users.lear
   price nu_t); 10 seeds of 10**6 slots. Target: ``certainty`` within 1% of the exact index
   policy's cost in every seed.
 - ``scaling``: N = 10, 100, 1000 of those users under the same capacity share, ``certainty``
-  and Q-learning with and without pooling: the slots until the learned joint policy's cost is
-  within 1% of the index policy's for good, and the speed in user-slots per second.
+  and Q-learning with and without pooling (``certainty`` without pooling up to
+  :data:`UNPOOLED_CERTAINTY_USERS`); 2 seeds of 10**6 slots: the slots until the learned joint
+  policy's cost is within 1% of the index policy's for good, and the speed in user-slots per
+  second.
 
 Every seed's run is a file of ``OUT/results`` (written atomically when it ends; running again
 resumes); the table goes to ``manyusers.md``, ``.csv``, ``.json``; figures to
@@ -58,10 +60,13 @@ PARTS: dict[str, dict[str, Any]] = {
 }  # fmt: skip
 MODES = {
     "quick": {"budget": (10**5, 3), "capacity": (10**4, 3), "scaling": (10**4, 2)},
-    "full": {"budget": (10**7, 10), "capacity": (10**6, 10), "scaling": (10**6, 3)},
+    "full": {"budget": (10**7, 10), "capacity": (10**6, 10), "scaling": (10**6, 2)},
 }
 MODEL_FREE_TARGET, CERTAINTY_TARGET = (0.02, 0.005), (0.005, 0.001)
 SCORE_SLOTS = 20_000
+# certainty without pooling plans on N distinct estimates; at N = 1000 one plan (the index
+# policy of 1000 distinct systems) takes about 2 minutes here: it runs up to this N
+UNPOOLED_CERTAINTY_USERS = 100
 VERSION = 1  # bump when a stored run's numbers would change
 
 
@@ -102,7 +107,7 @@ def _task(point: Point) -> dict[str, Any]:
     from ..users.learning import LearnResult, references, run_seed
 
     setup = point.setup()
-    run = run_seed((setup, point.seed, point.steps, SCORE_SLOTS))
+    run = run_seed((setup, point.seed, point.steps, min(SCORE_SLOTS, point.steps)))
     refs = references(setup)
     numbers = LearnResult(setup, point.steps, [run], refs, run["seconds"]).per_seed(run)
     return {
@@ -113,8 +118,60 @@ def _task(point: Point) -> dict[str, Any]:
         "power_budget": setup.power_budget,
         "capacity": setup.system.capacity,
         "n_users": setup.system.n_users,
+        "seconds": run["seconds"],
         "path": {k: np.asarray(v).tolist() for k, v in run["path"].items()},
     }
+
+
+def run_points(
+    points: list[Point],
+    store: Path,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    progress: bool = True,
+    force: bool = False,
+) -> list[dict[str, Any]]:
+    """Run the points not stored in ``store`` yet (all with ``force``), each written
+    atomically as it ends; returns the records computed."""
+    from tqdm import tqdm
+
+    from ..experiments.backends import map_calls
+
+    store.mkdir(parents=True, exist_ok=True)
+    todo = [q for q in points if force or not (store / f"{q.id}.json").exists()]
+    bar = tqdm(total=sum(q.steps for q in todo), desc="manyusers", unit="slot", unit_scale=True,
+               file=sys.stderr, disable=not (progress and todo), dynamic_ncols=True)  # fmt: skip
+    done = []
+    try:
+        for i, record in map_calls(_task, todo, backend=backend, workers=workers,
+                                   progress=bar.update, sizes=[q.steps for q in todo]):  # fmt: skip
+            write_json_atomic(store / f"{todo[i].id}.json", record)
+            done.append(record)
+    finally:
+        bar.close()
+    return done
+
+
+# the reproduction's parts: the budget part and the capacity part's certainty and Q-greedyUCB
+REPORT = {
+    "quick": {"budget": (10**6, 3), "capacity": (10**5, 3)},
+    "full": {"budget": MODES["full"]["budget"], "capacity": MODES["full"]["capacity"]},
+}
+REPORT_LEARNERS = {"capacity": (("certainty", True), ("qgreedyucb", True))}
+
+
+def report_points(mode: str, steps: int | None = None, seeds: int | None = None) -> list[Point]:
+    """The points the reproduction runs in ``mode`` (a custom size caps each part's)."""
+    sizes = REPORT["full" if mode == "full" else "quick"]
+    out = []
+    for part, (n_steps, n_seeds) in sizes.items():
+        n_steps = min(n_steps, steps) if steps is not None else n_steps
+        n_seeds = min(n_seeds, seeds) if seeds is not None else n_seeds
+        for copies in PARTS[part]["copies"]:
+            for algo, pool in REPORT_LEARNERS.get(part, PARTS[part]["learners"]):
+                out += [Point(part, copies, algo, pool, n_steps, s) for s in range(n_seeds)]
+    return out
 
 
 class ManyUsersStudy(Study):
@@ -137,6 +194,9 @@ class ManyUsersStudy(Study):
             slots, n_seeds = steps or slots, seeds or n_seeds
             for copies in PARTS[p]["copies"]:
                 for algo, pool in PARTS[p]["learners"]:
+                    n = copies * len(PARTS[p]["users"].split(";"))
+                    if algo == "certainty" and not pool and n > UNPOOLED_CERTAINTY_USERS:
+                        continue
                     out += [Point(p, copies, algo, pool, slots, s) for s in range(n_seeds)]
         return out
 
@@ -153,9 +213,6 @@ class ManyUsersStudy(Study):
         force: bool = False,
         **choices: Any,
     ) -> StudyResult:
-        from tqdm import tqdm
-
-        from ..experiments.backends import map_calls
         from ..experiments.store import claim_output
 
         start = time.perf_counter()
@@ -164,20 +221,9 @@ class ManyUsersStudy(Study):
             Point(*p, 1, 0).setup()  # refuses a bad point before any work
         root = output_folder(self.name if out is None else out)
         with claim_output(root, force=force, kind=self.name):
-            store = root / "results"
-            store.mkdir(parents=True, exist_ok=True)
-            todo = [q for q in points if force or not (store / f"{q.id}.json").exists()]
-            bar = tqdm(total=sum(q.steps for q in todo), desc="manyusers", unit="slot",
-                       unit_scale=True, file=sys.stderr, disable=not (progress and todo),
-                       dynamic_ncols=True)  # fmt: skip
-            try:
-                for i, record in map_calls(_task, todo, backend=backend, workers=workers,
-                                           progress=bar.update,
-                                           sizes=[q.steps for q in todo]):  # fmt: skip
-                    write_json_atomic(store / f"{todo[i].id}.json", record)
-            finally:
-                bar.close()
-            rows, written = self.write(root, store, points)
+            run_points(points, root / "results", backend=backend, workers=workers,
+                       progress=progress, force=force)  # fmt: skip
+            rows, written = self.write(root, root / "results", points)
         return StudyResult(root, rows, written, time.perf_counter() - start, self.table,
                            self.verdict(rows))  # fmt: skip
 
@@ -297,6 +343,26 @@ def to_markdown(rows: list[dict[str, Any]], verdict_text: str | None = None) -> 
     if verdict_text:
         lines.append(verdict_text)
     return "\n".join(lines)
+
+
+def report_tables(rows: list[dict[str, Any]]) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The table as the reproduction report's tables: (title, header, cells) per part."""
+    lines = to_markdown(rows).splitlines()
+    out = []
+    i = 0
+    while i < len(lines):
+        if lines[i].startswith("| ") and i + 1 < len(lines) and lines[i + 1].startswith("|---"):
+            title = lines[i - 2] if i >= 2 else ""
+            head = [c.strip() for c in lines[i].strip("|").split("|")]
+            cells = []
+            i += 2
+            while i < len(lines) and lines[i].startswith("| "):
+                cells.append([c.strip() for c in lines[i].strip("|").split("|")])
+                i += 1
+            out.append((title, head, cells))
+        else:
+            i += 1
+    return out
 
 
 def verdict(rows: list[dict[str, Any]]) -> str | None:

@@ -11,7 +11,7 @@ from typing import Any
 
 from ...experiments.store import versions
 from .. import budget as powerbudget
-from .. import frontier, stepsize, traffic
+from .. import frontier, manyusers, stepsize, traffic
 from .claims import CLAIM_HEADER, MIN_SEEDS, MIN_STEPS, NOT_ENOUGH, Claim, _ci, claims_rows
 
 CHANGING_TRAFFIC = (
@@ -130,6 +130,7 @@ def report_blocks(
     budget_rows: list[dict[str, Any]] | None = None,
     traffic_rows: list[dict[str, Any]] | None = None,
     stepsize_rows: list[dict[str, Any]] | None = None,
+    manyusers_rows: list[dict[str, Any]] | None = None,
 ) -> list[Block]:
     """The report as a document (see :func:`to_markdown` and :func:`to_html`): the claims,
     the notes, the exact and learned results, the studies' sections, the figures, the
@@ -153,6 +154,7 @@ def report_blocks(
     ]
     blocks += _study_blocks(rep.figures, frontier_rows, budget_rows, traffic_rows)
     blocks += _stepsize_blocks(rep.figures, stepsize_rows)
+    blocks += _manyusers_blocks(rep.figures, manyusers_rows)
     blocks += _figure_blocks(rep.figures)
     blocks += _timing_blocks(rep)
     blocks += [
@@ -271,6 +273,31 @@ def _stepsize_blocks(figures: dict[str, Path], rows: list[dict[str, Any]] | None
     return blocks
 
 
+MANY_USERS = (
+    "The paper's introduction motivates one transmitter serving many users under one power "
+    "budget. Here every user runs its own learner on its own queue, and one multiplier, "
+    "learned from the total power, prices power for all of them; `certainty` estimates each "
+    "user's arrival law and follows the exact answer of its estimate. The measuring stick is "
+    "exact at any N: the decomposition of the budget (D*(E), λ*), and under a capacity the "
+    "index policy and the relaxation bound, each on the same arrivals. The whole study, with "
+    "N = 10 to 1000 and pooling: `qgreedyucb manyusers --full`."
+)
+
+
+def _manyusers_blocks(figures: dict[str, Path], rows: list[dict[str, Any]] | None) -> list[Block]:
+    """The many-users section: what was run, the verdict, the tables, the figures."""
+    if not rows:
+        return []
+    blocks: list[Block] = [("h2", "Many users"), ("p", MANY_USERS)]
+    said = manyusers.verdict(rows)
+    if said:
+        blocks.append(("p", f"Verdict: {said}"))
+    for title, head, cells in manyusers.report_tables(rows):
+        blocks += [("p", title), ("table", head, cells)]
+    blocks += [("img", key, figures[key]) for key in figures if key.startswith("manyusers_")]
+    return blocks
+
+
 def _schedule_text(rows: list[dict[str, Any]]) -> str:
     """The traffic study's phases as the report says them: their rates and slots, as run
     (a short reproduction cuts the shipped 3·10⁶ slots a phase in proportion)."""
@@ -321,7 +348,11 @@ def _figure_blocks(figures: dict[str, Path]) -> list[Block]:
     blocks: list[Block] = [("h2", "Figures")]
     shown = {
         "fig2_tradeoff",
-        *(k for k in figures if k.startswith(("frontier_", "budget_", "phases_", "stepsize_"))),
+        *(
+            k
+            for k in figures
+            if k.startswith(("frontier_", "budget_", "phases_", "stepsize_", "manyusers_"))
+        ),
     }
     for key in ["fig2_tradeoff", *sorted(k for k in figures if k not in shown)]:
         blocks += [("h3", key), ("img", key, figures[key])]

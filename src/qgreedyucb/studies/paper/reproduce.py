@@ -35,7 +35,7 @@ from ...parallel import check_workers
 from ...solve import evaluate, threshold_policies, tradeoff_curve
 from ...system import QueueSystem
 from .. import budget as powerbudget
-from .. import frontier, stepsize, traffic
+from .. import frontier, manyusers, stepsize, traffic
 from .claims import Evidence, build_claims, exact_answers
 from .document import Reproduction, report_blocks, to_html, to_markdown
 
@@ -72,6 +72,7 @@ class ReproductionPlan:
     budget: Any
     traffic: Any
     stepsize: list[Any]
+    manyusers: list[Any]  # the many-users study's points (their own store, OUT/manyusers)
 
     def experiments(self) -> list[Any]:
         """Every experiment, in the order they run."""
@@ -112,6 +113,7 @@ def plan_reproduction(
             {k: frontier.SYSTEMS[k] for k in FRONTIER_SYSTEMS},
             variants=stepsize.REPORT_VARIANTS,
         ),
+        manyusers=manyusers.report_points(mode, steps, seeds),
     )
 
 
@@ -158,6 +160,7 @@ def reproduce(
             read["budget_rows"],
             read["traffic_rows"],
             read["stepsize_rows"],
+            read["manyusers_rows"],
         )
         write_text_atomic(rep.report_md, to_markdown(blocks))
         write_text_atomic(rep.report_html, to_html(blocks, "qgreedyucb reproduction"))
@@ -189,6 +192,15 @@ def _simulate(
                 section=f"[{i}/{n}]",
             )
             part.simulated(ResultStore(out / "results"), done.computed)
+    if plan.manyusers:
+        with timing.part("many users") as part:
+            records = manyusers.run_points(
+                plan.manyusers, out / "manyusers", backend=backend, workers=workers,
+                progress=progress
+            )  # fmt: skip
+            part.runs = len(records)
+            part.steps = sum(r["n_users"] * r["point"]["steps"] for r in records)
+            part.loop_seconds = sum(r["seconds"] for r in records)
     if progress:
         progress_line(f"[{n}/{n}] the exact answers, tables, figures and the report")
 
@@ -262,6 +274,12 @@ def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
     stepsize_rows, stepsize_figures = stepsize.write_stepsize(
         out, results, plan.stepsize, out / "figures"
     )
+    manyusers_rows: list[dict[str, Any]] = []
+    manyusers_figures: list[Path] = []
+    if plan.manyusers:
+        manyusers_rows, manyusers_figures = manyusers.STUDY.write(
+            out / "manyusers", out / "manyusers", plan.manyusers, out / "figures"
+        )
     claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
     return {
         "runs": runs,
@@ -272,7 +290,13 @@ def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
         "budget_rows": budget_rows,
         "traffic_rows": traffic_rows,
         "stepsize_rows": stepsize_rows,
-        "study_figures": [*budget_figures, *traffic_figures, *stepsize_figures],
+        "manyusers_rows": manyusers_rows,
+        "study_figures": [
+            *budget_figures,
+            *traffic_figures,
+            *stepsize_figures,
+            *manyusers_figures,
+        ],
     }
 
 

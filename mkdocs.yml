@@ -46,6 +46,7 @@ nav:
       - Learning under a power budget: budget/budget.md
       - Changing traffic: traffic/traffic.md
       - Step sizes: stepsize/stepsize.md
+      - Many users, learned: manyusers/manyusers.md
       - Tuning:
           - Overview: tuning/index.md
           - Q-greedyUCB, B=12: tuning/qgreedyucb-B12/tune.md
@@ -73,10 +74,13 @@ not_in_nav: |
   reproduction/frontier.md
   reproduction/traffic.md
   reproduction/stepsize.md
+  reproduction/manyusers/manyusers.md
 
 exclude_docs: |
   reproduction/results/
   stepsize/results/
+  manyusers/results/
+  reproduction/manyusers/results/
   tuning/*/results/
   tuning/*/study.db
   */manifest.json

@@ -15,6 +15,7 @@ MADE_BY = {
     "budget/budget.md": "qgreedyucb budget --full --out docs/budget",
     "traffic/traffic.md": "qgreedyucb traffic --full --out docs/traffic",
     "stepsize/stepsize.md": "qgreedyucb stepsize --full --out docs/stepsize",
+    "manyusers/manyusers.md": "qgreedyucb manyusers --full --out docs/manyusers",
     **{
         f"tuning/{name}/tune.md": f"qgreedyucb tune {args} --trials 100 --steps 1e7 --seeds 5 "
         f"--out docs/tuning/{name}"

@@ -165,7 +165,8 @@ users = MultiUserSystem((QueueSystem(**system, overflow="drop"),) * n)
 learner = TableLearner(LearnSetup(users, name, power_budget=budget, pool=pool), 0)
 t = time.perf_counter()
 learner.advance(slots)
-print(json.dumps(n * slots / (time.perf_counter() - t)))
+out = n * slots / (time.perf_counter() - t)
+print(json.dumps(out))
 """
 
 

@@ -418,42 +418,15 @@ def simulate_once(
     begin = int(carry["t"])
     total = begin + int(burn_in) + int(slots)
     chunk = max(1, CHUNK_USER_SLOTS // max(N, 1))
+    tables = (plant.user_type, plant.next_state, plant.cum_law, plant.context, plant.delay,
+              plant.power, plant.lost, plant.top, plant.start, plant.batch, rule.requests,
+              rule.policy_of, rule.ranks, int(rule.n_ranks), int(rule.positive),
+              int(rule.capacity), int(rule.switch[0]),
+              begin + int(burn_in) + _switch_slots(rule, slots), int(rule.switch[2]), joint,
+              strides, seen)  # fmt: skip
     for t in range(begin, total, chunk):
         end = min(t + chunk, total)
-        _run(
-            keys,
-            t,
-            end,
-            begin + int(burn_in),
-            state,
-            sums[0],
-            sums[1],
-            sums[2],
-            counts[0],
-            counts[1],
-            plant.user_type,
-            plant.next_state,
-            plant.cum_law,
-            plant.context,
-            plant.delay,
-            plant.power,
-            plant.lost,
-            plant.top,
-            plant.start,
-            plant.batch,
-            rule.requests,
-            rule.policy_of,
-            rule.ranks,
-            int(rule.n_ranks),
-            int(rule.positive),
-            int(rule.capacity),
-            int(rule.switch[0]),
-            begin + int(burn_in) + _switch_slots(rule, slots),
-            int(rule.switch[2]),
-            joint,
-            strides,
-            seen,
-        )
+        _run(keys, t, end, begin + int(burn_in), state, *sums, *counts, *tables)  # type: ignore[call-arg]
         if report:
             tick(end - t)
     carry["t"] = total

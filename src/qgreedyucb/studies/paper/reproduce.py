@@ -72,7 +72,7 @@ class ReproductionPlan:
     budget: Any
     traffic: Any
     stepsize: list[Any]
-    manyusers: list[Any]  # the many-users study's points (their own store, OUT/manyusers)
+    manyusers: list[Any]  # the many-users study's points (their store: OUT/manyusers/results)
 
     def experiments(self) -> list[Any]:
         """Every experiment, in the order they run."""
@@ -195,7 +195,7 @@ def _simulate(
     if plan.manyusers:
         with timing.part("many users") as part:
             records = manyusers.run_points(
-                plan.manyusers, out / "manyusers", backend=backend, workers=workers,
+                plan.manyusers, out / "manyusers" / "results", backend=backend, workers=workers,
                 progress=progress
             )  # fmt: skip
             part.runs = len(records)
@@ -278,7 +278,7 @@ def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
     manyusers_figures: list[Path] = []
     if plan.manyusers:
         manyusers_rows, manyusers_figures = manyusers.STUDY.write(
-            out / "manyusers", out / "manyusers", plan.manyusers, out / "figures"
+            out / "manyusers", out / "manyusers" / "results", plan.manyusers, out / "figures"
         )
     claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
     return {

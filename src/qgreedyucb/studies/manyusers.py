@@ -83,6 +83,7 @@ class Point:
 
     @property
     def id(self) -> str:
+        """A digest of everything that makes the run's numbers (its file's name)."""
         text = json.dumps({**self.__dict__, "version": VERSION}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -90,6 +90,7 @@ class CertaintyLearner:
 
     @property
     def t(self) -> int:
+        """The slots played so far."""
         return int(self.carry["t"])
 
     @property
@@ -99,6 +100,7 @@ class CertaintyLearner:
         return np.stack([s[0], s[1], s[2], c[0].astype(float)])
 
     def advance(self, t_to: int) -> None:
+        """Play to slot ``t_to``, re-planning at slots 1, 2, 4, ... on the way."""
         from .simulator import simulate_once
 
         while self.t < t_to:

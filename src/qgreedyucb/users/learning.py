@@ -285,6 +285,7 @@ class TableLearner:
             self.mparams = self.budget.to_params()
 
     def loop(self) -> Any:
+        """The compiled loop of this learner (built once per learner and process)."""
         from .learners import priced_loop, wiql_loop
 
         if self.wiql:

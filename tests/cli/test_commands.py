@@ -318,7 +318,8 @@ def test_users_learn(capsys: pytest.CaptureFixture[str]) -> None:
 def test_manyusers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["manyusers", "--out", str(tmp_path / "m"), "--part", "capacity", "--steps", "2e3"]
     text, data = both(capsys, *argv, "--seeds", "2", "--no-progress")
-    assert text.startswith("# Many users, learned") and "Under the capacity (100 users)" in text
+    assert text.startswith("# Many users, learned")
+    assert "Under the capacity (100 users, 2e+03 slots)" in text
     assert {r["algo"] for r in data["rows"]} == {"certainty", "wiql", "qlearning", "qgreedyucb"}
     assert all(r["seeds"] == 2 and r["n_users"] == 100 for r in data["rows"])
     stored = sorted((tmp_path / "m" / "results").glob("*.json"))

@@ -206,7 +206,8 @@ def test_report_has_the_changing_traffic_section(tiny: tuple[Path, dict]) -> Non
 def test_report_has_the_many_users_section(tiny: tuple[Path, dict]) -> None:
     out, _ = tiny
     text = (out / "report.md").read_text()
-    assert "## Many users" in text and "Verdict: Under a power budget (10 users" in text
+    assert "## Many users" in text
+    assert "Verdict: Under a power budget (10 users, 1e+04 slots" in text
     rows = json.loads((out / "manyusers" / "manyusers.json").read_text())["rows"]
     assert {(r["part"], r["algo"]) for r in rows} == {
         ("budget", "qgreedyucb"),

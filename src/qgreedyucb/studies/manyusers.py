@@ -374,7 +374,8 @@ def verdict(rows: list[dict[str, Any]]) -> str | None:
     if q:
         r = q[0]
         out.append(
-            f"Under a power budget ({r['n_users']} users, one multiplier learned by pid), "
+            f"Under a power budget ({r['n_users']} users, {r['steps']:.0e} slots, one multiplier "
+            "learned by pid), "
             f"Q-greedyUCB per user is {percent(r['delay_excess'])} off D*(E) in delay and "
             f"{percent(r['power_excess'])} off E in power: it "
             + ("meets" if r["meets"] else "misses")
@@ -392,7 +393,8 @@ def verdict(rows: list[dict[str, Any]]) -> str | None:
     for r in (r for r in rows if r["part"] == "capacity"):
         gap = r["final_cost_per_user"]["mean"] / r["reference_cost_per_user"] - 1
         out.append(
-            f"Under the capacity ({r['n_users']} users), {r['algo']}'s learned policy ends "
+            f"Under the capacity ({r['n_users']} users, {r['steps']:.0e} slots), {r['algo']}'s "
+            "learned policy ends "
             f"{gap:+.2%} off the exact index policy ({r['seeds_within']}/{r['seeds']} seeds "
             "within 1%)."
         )

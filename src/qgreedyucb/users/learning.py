@@ -229,11 +229,9 @@ class TableLearner:
         mdps = [system.mdps[i] for i in system.distinct()[0]]
         start = float(self.algo.start_tables(self.settings, 1, 1)[0][0, 0])
         # a row's four tables side by side, and its two counts (one pass of memory a user)
-        self._values = np.full((P, S, 4, A), start)
-        self._counts = np.zeros((P, S, 2, A), dtype=np.int64)
-        self.Q, self.T, self.Qp = (self._values[:, :, k] for k in range(3))
-        self.Tp = self.Qp if self.algo.acts_on == "table" else self._values[:, :, 3]
-        self.counts, self.counts_p = self._counts[:, :, 0], self._counts[:, :, 1]
+        self.Q, self.T, self.Qp = (np.full((P, S, A), start) for k in range(3))
+        self.Tp = self.Qp if self.algo.acts_on == "table" else np.full((P, S, A), start)
+        self.counts, self.counts_p = (np.zeros((P, S, A), dtype=np.int64) for _ in range(2))
         self.scalars, self.scalars_p = np.zeros((P, 4)), np.zeros((P, 4))
         self.acted = self.T if self.algo.acts_on == "table" else self.Q
         # each table's own parameters, its state settings (reference states) moved to its rows
@@ -302,9 +300,7 @@ class TableLearner:
                 self.cost)  # fmt: skip
 
         def flat(x: np.ndarray) -> np.ndarray:  # (P, S, A) view -> (P * S, A) view
-            return np.lib.stride_tricks.as_strided(
-                x, (x.shape[0] * x.shape[1], x.shape[2]), (x.strides[1], x.strides[2])
-            )
+            return x.reshape(-1, x.shape[-1])
 
         Q, T, counts = flat(self.Q), flat(self.T), flat(self.counts)
         if self.wiql:

@@ -72,6 +72,7 @@ def test_the_readme_is_the_front_door() -> None:
     pages |= {"docs/tutorial.ipynb"}
     pages -= {"docs/changelog.md", "docs/reproduction/budget.md", "docs/reproduction/frontier.md"}
     pages -= {"docs/reproduction/traffic.md", "docs/reproduction/stepsize.md"}
+    pages -= {"docs/reproduction/manyusers/manyusers.md"}  # the reproduction's own table
     unlinked = sorted(p for p in pages if p not in links)
     assert not unlinked, f"pages the README does not link to: {unlinked}"
 

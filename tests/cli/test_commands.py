@@ -288,7 +288,7 @@ def test_tune_without_its_extra_says_how_to_install_it(
 
 
 def test_users_learn(capsys: pytest.CaptureFixture[str]) -> None:
-    base = ["users", "learn", "--users", USERS, "--copies", "2", "--no-progress"]
+    base = ["users", "learn", "--users", USERS, "--copies", "2", "--no-progress", "--workers", "1"]
     text, data = both(capsys, *base, "--power-budget", "6", "--steps", "3000", "--seeds", "2")
     assert text.startswith("qgreedyucb on 4 users (budget), 3,000 slots x 2 seeds")
     for key in ("delay", "power", "drops", "cost_per_user", "final_cost_per_user"):
@@ -298,7 +298,8 @@ def test_users_learn(capsys: pytest.CaptureFixture[str]) -> None:
     run = data["runs"][0]
     assert data["power_excess"] == pytest.approx(np.mean([r["power_excess"] for r in data["runs"]]))
     assert run["power_excess"] == pytest.approx(run["power"] / 6 - 1)
-    cap = [*base, "--capacity", "3", "--algo", "wiql", "--pool", "--steps", "2000", "--seeds", "1"]
+    cap = ["users", "learn", "--users", USERS, "--no-progress", "--workers", "1", "--capacity", "3"]
+    cap += ["--algo", "wiql", "--pool", "--steps", "2000", "--seeds", "1"]
     _, data = both(capsys, *cap)
     assert data["kind"] == "capacity" and data["pool"] and data["bound_per_user"] > 0
     assert "power_excess" not in data and data["optimal_cost_per_user"] >= data["bound_per_user"]
@@ -317,7 +318,7 @@ def test_users_learn(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_manyusers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["manyusers", "--out", str(tmp_path / "m"), "--part", "capacity", "--steps", "2e3"]
-    text, data = both(capsys, *argv, "--seeds", "2", "--no-progress")
+    text, data = both(capsys, *argv, "--seeds", "2", "--no-progress", "--workers", "1")
     assert text.startswith("# Many users, learned")
     assert "Under the capacity (100 users, 2e+03 slots)" in text
     assert {r["algo"] for r in data["rows"]} == {"certainty", "wiql", "qlearning", "qgreedyucb"}

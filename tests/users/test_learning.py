@@ -114,7 +114,7 @@ def test_certainty_learns_the_decomposition() -> None:
 
 
 def test_same_seed_same_numbers_on_any_number_of_workers() -> None:
-    system = system_from_text(TWO, copies=2, capacity=3)
+    system = system_from_text(TWO, capacity=3)
     setup = LearnSetup(system, "qlearning")
     one = learn(setup, steps=3000, seeds=(0, 1), workers=1).to_dict()
     two = learn(setup, steps=3000, seeds=(0, 1), workers=2).to_dict()

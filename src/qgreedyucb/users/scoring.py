@@ -21,7 +21,8 @@ from .rules import JointRule, allocate
 from .simulator import plant_of, simulate_once
 from .system import MultiUserSystem
 
-PRODUCT_STATES = 20_000  # the largest product chain a capacity rule is evaluated exactly on
+PRODUCT_STATES = 5_000  # the largest product chain a capacity rule is evaluated exactly on
+# (its joint actions are allocated state by state in Python: about a second at this size)
 SCORE_SEED = 1_000_003  # score seeds: the run's seed plus this (not the run's own arrivals)
 
 

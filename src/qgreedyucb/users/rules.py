@@ -112,14 +112,20 @@ def index_policy(system: MultiUserSystem, policy: str = DEFAULT_INDEX) -> tuple[
     rule = index_rule(system, policy)
     bound, _ = relaxation_bound(system)
     product, _ = system.product_mdp()
+    sol = evaluate(product, joint_actions(system, rule, product.n_states))
+    return -sol.gain, {"bound": bound, "price": rule.price, "solution": sol}
+
+
+def joint_actions(system: MultiUserSystem, rule: JointRule, n_states: int) -> np.ndarray:
+    """The product MDP's action in each of its ``n_states`` joint states under an allocated
+    rule (:func:`allocate`, state by state)."""
     tops = [np.asarray(m.valid).sum(axis=1) - 1 for m in system.mdps]
-    chosen = np.empty(product.n_states, dtype=np.int64)
-    for s in range(product.n_states):
+    chosen = np.empty(n_states, dtype=np.int64)
+    for s in range(n_states):
         states = system.user_states(s)
         top = tuple(int(t[x]) for t, x in zip(tops, states, strict=True))
         chosen[s] = system.joint_action(allocate(rule, states, top))
-    sol = evaluate(product, chosen)
-    return -sol.gain, {"bound": bound, "price": rule.price, "solution": sol}
+    return chosen
 
 
 def at_budget(system: MultiUserSystem, power_budget: float) -> tuple[MultiUserSystem, float]:

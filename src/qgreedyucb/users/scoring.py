@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .rules import JointRule, allocate
+from .rules import JointRule, joint_actions
 from .simulator import plant_of, simulate_once
 from .system import MultiUserSystem
 
@@ -81,14 +81,7 @@ def exact_on_product(system: MultiUserSystem, rule: JointRule, lam: float) -> di
     from .exact import _with_drops
 
     product, lost = system.product_mdp()
-    tops = [np.asarray(m.valid).sum(axis=1) - 1 for m in system.mdps]
-    chosen = np.empty(product.n_states, dtype=np.int64)
-    for s in range(product.n_states):
-        states = system.user_states(s)
-        top = tuple(int(t[x]) for t, x in zip(tops, states, strict=True))
-        chosen[s] = system.joint_action(allocate(rule, states, top))
-    pi = np.zeros(product.valid.shape)
-    pi[np.arange(product.n_states), chosen] = 1.0
+    pi = joint_actions(system, rule, product.n_states)
     priced = evaluate(product, pi, bias=False)  # weighted delay and drop cost
     lost_per_slot = float(evaluate(_with_drops(product, lost), pi, bias=False).drops)
     delay_cost = float(priced.delay + priced.drops)

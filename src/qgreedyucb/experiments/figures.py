@@ -239,13 +239,13 @@ def _alpha_sweeps(runs: Any, checkpoints: Any, out: Path) -> list[Path]:
             plots.sweep_policy_plot(policies), out / f"sweep_alpha_policy_{slug}"
         )
         for variant, ga in _groups(g):
-            curves = {}
+            curves: dict[float, tuple[Any, Any, Any, Any, float]] = {}
             for a in alphas:
                 sub = ga[ga["system.alpha"] == a]
                 if sub.empty:
                     continue
-                ((t, *band),) = bands(checkpoints, sub, "average_reward").values()
-                curves[float(a)] = (t, *band, float(sub["optimal_gain"].iloc[0]))
+                ((t, mean, low, high),) = bands(checkpoints, sub, "average_reward").values()
+                curves[float(a)] = (t, mean, low, high, float(sub["optimal_gain"].iloc[0]))
             if len(curves) < 2:
                 continue
             written += plots.save_figure(

@@ -110,18 +110,18 @@ def _gather(state, user_type, table_of, S, top, acted, asked, buf, over):
     """The worths of the packets the cut chooses among, into ``buf``; their number."""
     m = 0
     for n in range(state.shape[0]):
-        ty = user_type[n]
-        s = state[n]
-        row = table_of[n] * S + s
+        ty = user_type[ix(n)]
+        s = state[ix(n)]
+        row = table_of[ix(n)] * S + s
         w = 0.0
-        first = 0 if over else asked[n]
-        for j in range(top[ty, s]):
+        first = 0 if over else asked[ix(n)]
+        for j in range(top[ix(ty), ix(s)]):
             w = _worth(acted, row, j, w)
-            where = _where(j, w, first, asked[n], over)
+            where = _where(j, w, first, asked[ix(n)], over)
             if where == 2:
                 break
             if where == 1:
-                buf[m] = w
+                buf[ix(m)] = w
                 m += 1
     return m
 
@@ -135,7 +135,7 @@ def _cut(state, user_type, table_of, S, top, acted, asked, buf, capacity):
     N = state.shape[0]
     total = 0
     for n in range(N):
-        total += asked[n]
+        total += asked[ix(n)]
     over = total >= capacity
     m = _gather(state, user_type, table_of, S, top, acted, asked, buf, over)
     room = capacity if over else capacity - total
@@ -147,32 +147,33 @@ def _cut(state, user_type, table_of, S, top, acted, asked, buf, capacity):
             thr = _kth_largest(buf, m, room)
         above = 0
         for q in range(m):
-            if buf[q] > thr:
+            if buf[ix(q)] > thr:
                 above += 1
         ties = room - above  # candidates at the threshold sent, lower users first
     for n in range(N):
-        ty = user_type[n]
-        s = state[n]
-        row = table_of[n] * S + s
+        ty = user_type[ix(n)]
+        s = state[ix(n)]
+        row = table_of[ix(n)] * S + s
         w = 0.0
-        first = 0 if over else asked[n]
+        first = 0 if over else asked[ix(n)]
         c = first
-        for j in range(top[ty, s]):
+        for j in range(top[ix(ty), ix(s)]):
             w = _worth(acted, row, j, w)
-            where = _where(j, w, first, asked[n], over)
+            where = _where(j, w, first, asked[ix(n)], over)
             if where == 2 or (where == 1 and (room <= 0 or w < thr or (w == thr and ties <= 0))):
                 break
             if where == 1:
                 ties -= 1 if w == thr else 0
                 c += 1
-        asked[n] = c
+        asked[ix(n)] = c
     return thr if m > room else 0.0
 
 
 @process_cache
-def priced_loop(algo: Any) -> Any:
+def priced_loop(algo: Any, capped: bool) -> Any:
     """The loop of a model-free learner (``algo``, an :class:`~.learn.common.Algorithm` with
-    ``kernels``) on every user, in its constrained form, with one shared price."""
+    ``kernels``) on every user, in its constrained form, with one shared price; ``capped``:
+    under a capacity (three passes a slot), else a power budget or price (one pass)."""
     base_act, _ = algo.kernels(COMBINED)
     _, delay_update = algo.kernels(RECORDED)
     _, power_update = algo.kernels(REPLAYED)
@@ -192,43 +193,42 @@ def priced_loop(algo: Any) -> Any:
         for t in range(t_from, t_to):
             step = t + 1
             used = 0.0
-            if capacity >= 0:
+            if capped:
                 for n in range(N):
-                    i = table_of[n]
-                    row = i * S + state[n]
-                    a = base_act(row, step, Q, T, counts, scalars[i], valid, n_valid, params[i],
-                                 work, rngs[n])  # fmt: skip
-                    asked[n] = a
+                    i = table_of[ix(n)]
+                    a = base_act(i * S + state[ix(n)], step, Q, T, counts, scalars[ix(i)], valid,
+                                 n_valid, params[ix(i)], work, rngs[ix(n)])  # fmt: skip
+                    asked[ix(n)] = a
                     used += a
                 _cut(state, user_type, table_of, S, top, acted, asked, buf, capacity)
             for n in range(N):
-                i = table_of[n]
-                ty = user_type[n]
-                s = state[n]
+                i = table_of[ix(n)]
+                ty = user_type[ix(n)]
+                s = state[ix(n)]
                 row = i * S + s
-                if capacity >= 0:
-                    c = asked[n]
+                rng, par, sc = rngs[ix(n)], params[ix(i)], scalars[ix(i)]
+                if capped:
+                    c = asked[ix(n)]
                 else:
-                    c = base_act(row, step, Q, T, counts, scalars[i], valid, n_valid, params[i],
-                                 work, rngs[n])  # fmt: skip
-                o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
-                s2 = nxt[ty, s, c, o]
-                p = resource[ty, s, c]
+                    c = base_act(row, step, Q, T, counts, sc, valid, n_valid, par, work, rng)
+                o = _outcome(_uniform(keys[ix(n)], t), cum[ix(ty), ix(ctx[ix(ty), ix(s)])], O)
+                s2 = nxt[ix(ty), ix(s), ix(c), ix(o)]
+                p = resource[ix(ty), ix(s), ix(c)]
                 count[0] = 0
-                delay_update(row, c, o, -cost[ty, s, c, o], i * S + s2, step, Q, T, counts,
-                             scalars[i], valid, n_valid, params[i], ((Qp, Tp), st, reads, count),
-                             rngs[n])  # fmt: skip
+                delay_update(row, c, o, -cost[ix(ty), ix(s), ix(c), ix(o)], i * S + s2, step, Q,
+                             T, counts, sc, valid, n_valid, par, ((Qp, Tp), st, reads, count),
+                             rng)  # fmt: skip
                 count[0] = 0
-                power_update(row, c, o, -p, i * S + s2, step, Qp, Tp, counts_p, scalars_p[i],
-                             valid, n_valid, params_p[i], ((Q, T), st, reads, count),
-                             rngs[n])  # fmt: skip
-                if capacity < 0:
+                power_update(row, c, o, -p, i * S + s2, step, Qp, Tp, counts_p,
+                             scalars_p[ix(i)], valid, n_valid, params_p[ix(i)],
+                             ((Q, T), st, reads, count), rng)  # fmt: skip
+                if not capped:
                     used += p
-                sums[0, n] += delay[ty, s]
-                sums[1, n] += power[ty, s, c]
-                sums[2, n] += lost[ty, s, c, o]
-                sums[3, n] += c
-                state[n] = s2
+                sums[0, ix(n)] += delay[ix(ty), ix(s)]
+                sums[1, ix(n)] += power[ix(ty), ix(s), ix(c)]
+                sums[2, ix(n)] += lost[ix(ty), ix(s), ix(c), ix(o)]
+                sums[3, ix(n)] += c
+                state[ix(n)] = s2
             st[S_LAMBDA] = rule(used / N, step, st, mparams)
 
     return loop_jit()(advance)
@@ -254,28 +254,30 @@ def wiql_loop(epsilon_index: int) -> Any:
         for t in range(t_from, t_to):
             step = t + 1
             for n in range(N):
-                i = table_of[n]
-                row = i * S + state[n]
+                i = table_of[ix(n)]
+                row = i * S + state[ix(n)]
+                rng = rngs[ix(n)]
                 a = 0
-                if uniform(rngs[n]) < params[i, epsilon_index]:
-                    a = valid[row, randint(rngs[n], n_valid[row])]
-                asked[n] = a
+                if uniform(rng) < params[ix(i), epsilon_index]:
+                    a = valid[ix(row), ix(randint(rng, n_valid[ix(row)]))]
+                asked[ix(n)] = a
             thr = _cut(state, user_type, table_of, S, top, Q, asked, buf, capacity)
             if thr != 0.0:
                 st[S_SMOOTHED] += NU_SMOOTHING * (thr - st[S_SMOOTHED])
             for n in range(N):
-                i = table_of[n]
-                ty = user_type[n]
-                s = state[n]
-                c = asked[n]
-                o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
-                s2 = nxt[ty, s, c, o]
-                update(i * S + s, c, o, -cost[ty, s, c, o], i * S + s2, step, Q, T, counts,
-                       scalars[i], valid, n_valid, params[i], work, rngs[n])  # fmt: skip
-                sums[0, n] += delay[ty, s]
-                sums[1, n] += power[ty, s, c]
-                sums[2, n] += lost[ty, s, c, o]
-                sums[3, n] += c
-                state[n] = s2
+                i = table_of[ix(n)]
+                ty = user_type[ix(n)]
+                s = state[ix(n)]
+                c = asked[ix(n)]
+                o = _outcome(_uniform(keys[ix(n)], t), cum[ix(ty), ix(ctx[ix(ty), ix(s)])], O)
+                s2 = nxt[ix(ty), ix(s), ix(c), ix(o)]
+                update(i * S + s, c, o, -cost[ix(ty), ix(s), ix(c), ix(o)], i * S + s2, step, Q,
+                       T, counts, scalars[ix(i)], valid, n_valid, params[ix(i)], work,
+                       rngs[ix(n)])  # fmt: skip
+                sums[0, ix(n)] += delay[ix(ty), ix(s)]
+                sums[1, ix(n)] += power[ix(ty), ix(s), ix(c)]
+                sums[2, ix(n)] += lost[ix(ty), ix(s), ix(c), ix(o)]
+                sums[3, ix(n)] += c
+                state[ix(n)] = s2
 
     return loop_jit()(advance)

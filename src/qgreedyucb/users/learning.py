@@ -290,7 +290,7 @@ class TableLearner:
             from ..learn.qlearning import EPSILON
 
             return wiql_loop(EPSILON)
-        return priced_loop(self.algo)
+        return priced_loop(self.algo, self.capacity >= 0)
 
     def args(self, t_to: int) -> tuple[Any, ...]:
         """The loop's arguments from the current slot to ``t_to``."""

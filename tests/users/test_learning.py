@@ -4,6 +4,12 @@ the exact answers, and the refusals."""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -145,3 +151,32 @@ def test_refusals(kwargs, says) -> None:
     with pytest.raises(QGreedyUCBError, match=None) as err:
         LearnSetup(system, **kwargs)
     assert says in str(err.value)
+
+
+CACHED_USERS = """
+import json
+from qgreedyucb.users.learning import LearnSetup, TableLearner
+from qgreedyucb.users.system import system_from_text
+system = system_from_text("B=4,M=2,alpha=0.4,C=2", copies=3)
+learner = TableLearner(LearnSetup(system, "qlearning", power_budget=2.0), 1)
+learner.advance(3000)
+hits = sum(getattr(learner.loop(), "stats").cache_hits.values())
+print(json.dumps([learner.sums.tolist(), learner.price, hits]))
+"""
+
+
+def test_many_user_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: Path) -> None:
+    """A second process reads a many-user loop's machine code from the disk cache instead of
+    compiling it, and computes the numbers of a loop compiled in memory."""
+
+    def run(cache: str) -> list:
+        env = dict(os.environ, QGREEDYUCB_CACHE_DIR=cache)
+        proc = subprocess.run([sys.executable, "-c", CACHED_USERS], capture_output=True,
+                              text=True, env=env, timeout=600)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        return json.loads(proc.stdout.splitlines()[-1])
+
+    memory, first, second = run(""), run(str(tmp_path)), run(str(tmp_path))
+    assert memory[:2] == first[:2] == second[:2]
+    assert first[2] == 0 and second[2] >= 1
+    assert len(list(tmp_path.glob("loops/*/users_*.py"))) == 1

@@ -221,11 +221,14 @@ def _prune(folder: Path) -> None:
 
 
 def _digest_code() -> str:
-    """A digest of the code a loop inlines (every module of ``learn/``), Numba and Python."""
+    """A digest of the code a loop inlines (every module of ``learn/``, and the many-user
+    loops' ``users/learners.py`` and ``users/simulator.py``), Numba and Python."""
     import numba
 
     digest = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
-    for path in sorted(Path(__file__).parent.glob("*.py")):
+    here = Path(__file__).parent
+    users = here.parent / "users"
+    for path in [*sorted(here.glob("*.py")), users / "learners.py", users / "simulator.py"]:
         digest.update(path.name.encode() + path.read_bytes())
     return digest.hexdigest()[:16]
 
@@ -248,16 +251,25 @@ def _cached_loop(recipe: tuple[Any, ...], shared_law: bool, gaps: bool) -> Any:
     whose machine code Numba caches on disk, so a new process (a Ray worker, the next
     command) loads it instead of compiling; None where that cannot be done (the caller
     compiles in memory)."""
-    folder = cache_dir()
-    if folder is None:
-        return None
     text = CACHED_MODULE.format(
         recipe=recipe,
         shared_law=shared_law,
         source=LOOP_SOURCE,
         pick="successor_with_gaps" if gaps else "successor",
     )
-    name = "loop_" + hashlib.sha256(text.encode()).hexdigest()[:20]
+    return cached_module(text, "loop")
+
+
+def cached_module(text: str, stem: str) -> Any:
+    """The function ``advance`` of a generated module (``text``, whose last line compiles it
+    with ``loop_jit(cache=True)``) kept in :func:`cache_dir` under a name of ``stem`` and the
+    text's digest, so that every process of this machine reads its machine code from disk
+    after the first compiled it; None where that cannot be done (a read-only home, a text
+    that does not import, ...; one warning a process): the caller compiles in memory."""
+    folder = cache_dir()
+    if folder is None:
+        return None
+    name = f"{stem}_" + hashlib.sha256(text.encode()).hexdigest()[:20]
     path = folder / f"{name}.py"
     try:
         if not path.exists():

@@ -2,15 +2,16 @@
 
     python benchmarks/experiments.py [--seeds 8] [--steps 1e7] [--json]
 
-The experiment is ``paper/paper_b12.toml`` cut to ``--seeds`` seeds (5 learners x 8 seeds
-= 40 runs of 10^7 steps by default). "direct" calls the learner for every run, one after the
-other in this process (``qgreedyucb.learn.Run``), and divides the total by the workers: the
-wall time of a perfect split with no machinery at all. "local" and "ray" run the experiment
-into a fresh results folder (figures off), including solving each system and writing every
-run. "ray, new cluster" includes starting the local cluster; "ray, running cluster" is the
-next experiment of the same process, which joins the session the first one left up (as the
-experiments of ``reproduce --backend ray`` do, and as joining a cluster with ``--address``
-does). The session's shutdown is timed apart. Wall times, one repeat each.
+The experiment is the reproduction's ``paper_b12.toml`` cut to ``--seeds`` seeds (8 learners x 8
+seeds = 64 runs of 10^7 steps by default; ``--seeds 25``: the 200 runs of docs/guides/ray.md).
+"direct" calls the learner for every run, one after the other in this process
+(``qgreedyucb.learn.Run``), and divides the total by the workers: the wall time of a perfect
+split with no machinery at all. "local" and "ray" run the experiment into a fresh results
+folder (figures off), including solving each system and writing every run. "ray, new cluster"
+includes starting the local cluster; "ray, running cluster" is the next experiment of the same
+process, which joins the session the first one left up (as the experiments of ``reproduce
+--backend ray`` do, and as joining a cluster with ``--address`` does). The session's shutdown
+is timed apart. Wall times, one repeat each.
 """
 
 from __future__ import annotations
@@ -21,13 +22,12 @@ import shutil
 import tempfile
 import time
 import tomllib
+from importlib import resources
 from pathlib import Path
 
 from qgreedyucb.experiments import parse_experiment, run_experiment
 from qgreedyucb.learn import Run, make_settings
 from qgreedyucb.solve import policy_iteration
-
-ROOT = Path(__file__).parents[1]
 
 
 def main() -> None:
@@ -38,7 +38,8 @@ def main() -> None:
     parser.add_argument("--no-ray", action="store_true")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
-    data = tomllib.loads((ROOT / "experiments" / "paper_b12.toml").read_text())
+    paper = resources.files("qgreedyucb.studies.paper").joinpath("experiments", "paper_b12.toml")
+    data = tomllib.loads(paper.read_text())
     data["run"].update(steps=int(args.steps), seeds=args.seeds)
     exp = parse_experiment(data, "paper_b12.toml")
     mdp = exp.runs[0].queue().mdp()

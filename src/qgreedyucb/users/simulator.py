@@ -131,8 +131,7 @@ def _user_keys(seed: int, n_users: int) -> np.ndarray:
 @njit(inline="always")
 def _uniform(key: np.uint64, t: int) -> float:
     z = _mix(key + np.uint64(t + 1) * np.uint64(_GAMMA))
-    # 53 bits: exact through int64, a cheaper conversion than from uint64
-    return float(np.int64(z >> np.uint64(11))) * (1.0 / 9007199254740992.0)
+    return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
 @njit(inline="always")

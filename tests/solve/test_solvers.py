@@ -408,16 +408,19 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
     behaviour at max_iter)."""
     from types import SimpleNamespace
 
-    import scipy.sparse as sp
-
     from qgreedyucb.solve import tradeoff
 
     lean = object.__new__(tradeoff._Lean)
-    lean.mdp = SimpleNamespace(power=np.zeros((2, 2)), drop_penalty=0.0)
+    # pairs (0,0) -> state 0, (0,1) -> state 1, (1,0) -> state 0; (1,1) is not valid
+    lean.mdp = SimpleNamespace(
+        power=np.zeros((2, 2)),
+        drop_penalty=0.0,
+        next_state=np.array([[[0], [1]], [[0], [0]]]),
+        next_prob=np.array([[[1.0], [1.0]], [[1.0], [0.0]]]),
+    )
     lean.tol, lean.rows = 1e-10, np.arange(2)
     lean.cost_axis = np.array([[0.0, 0.0], [0.0, np.inf]])
-    # pairs (0,0) -> state 0, (0,1) -> state 1, (1,0) -> state 0
-    lean.successors = sp.csr_matrix(([1.0, 1.0, 1.0], ([0, 1, 2], [0, 1, 0])), shape=(4, 2))
+    lean.heavy = np.ones(2, dtype=bool)  # both states carry mass: no sweeps
     prefers = {
         0: np.array([[0.0, 1.0], [0, 0], [0, 0]]),  # h(1) > h(0): action 0
         1: np.array([[1.0, 0.0], [0, 0], [0, 0]]),
@@ -472,3 +475,104 @@ def test_the_walk_hands_a_policy_of_several_classes_to_the_search() -> None:
     flat = [x for v in walked for x in (v.power, v.cost)]
     assert flat == pytest.approx([x for v in searched for x in (v.power, v.cost)], rel=1e-9)
     assert walked[0].power == pytest.approx(0.365) and walked[-1].power == 0.0
+
+
+def test_the_sweeps_save_the_search_evaluations_and_change_no_corner(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Where only states of no visible stationary mass improve, the search's policy iteration
+    sweeps their biases (``kernels.settle``) before the next evaluation: fewer sparse LUs,
+    the same corners as without the sweeps."""
+    from qgreedyucb.solve import tradeoff
+
+    mdp = QueueSystem(150, 5, 25, 0.4, overflow="drop", drop_penalty=2.0).mdp()
+    calls = {"evaluate": 0, "settle": 0}
+    evaluate, settle = tradeoff._Lean.evaluate, tradeoff.settle
+
+    def counted(self: object, policy: np.ndarray) -> object:
+        calls["evaluate"] += 1
+        return evaluate(self, policy)  # type: ignore[arg-type]
+
+    def counted_settle(*args: object, **kwargs: object) -> np.ndarray:
+        calls["settle"] += 1
+        return settle(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(tradeoff._Lean, "evaluate", counted)
+    monkeypatch.setattr(tradeoff, "settle", counted_settle)
+    swept = tradeoff_curve(mdp, method="dichotomic")
+    with_sweeps = dict(calls)
+    calls.update(evaluate=0, settle=0)
+    monkeypatch.setattr(tradeoff, "SETTLES", 0)
+    plain = tradeoff_curve(mdp, method="dichotomic")
+    assert with_sweeps["settle"] > 10 and calls["settle"] == 0
+    assert with_sweeps["evaluate"] < 0.9 * calls["evaluate"]
+    assert len(swept) == len(plain) > 100
+    for a, b in zip(swept, plain, strict=True):
+        assert (a.power, a.cost) == pytest.approx((b.power, b.cost), rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "system",
+    [
+        QueueSystem(60, 5, 12, 0.4),
+        QueueSystem(12, 5, 12, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
+    ],
+    ids=lambda s: s.label(),
+)
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_the_poisson_factors_solve_as_evaluate_does(system: QueueSystem, shuffled: bool) -> None:
+    """``PoissonFactors`` builds a policy's Poisson matrix from the MDP's arrays and factors
+    it in index order or by COLAMD (whichever is sparser on the first policy). In either
+    order, and under any labels of the states, the gain, biases and
+    stationary law agree with :func:`evaluate`."""
+    from qgreedyucb.mdp import TabularMDP
+    from qgreedyucb.solve.poisson import PoissonFactors
+
+    mdp = system.mdp()
+    if shuffled:  # the same chain under other labels: the index order is no good there
+        perm = np.random.default_rng(3).permutation(mdp.n_states)
+        inv = np.argsort(perm)
+        mdp = TabularMDP(
+            valid=mdp.valid[perm],
+            next_state=inv[mdp.next_state[perm]],
+            next_prob=mdp.next_prob[perm],
+            delay=mdp.delay[perm],
+            power=mdp.power[perm],
+            drops=mdp.drops[perm],
+            lam=1.0,
+            start_state=int(inv[mdp.start_state]),
+        )
+    factors = PoissonFactors(mdp, mdp.start_state)
+    rows = np.arange(mdp.n_states)
+    low = mdp.valid.argmax(axis=1)
+    high = mdp.valid.shape[1] - 1 - mdp.valid[:, ::-1].argmax(axis=1)
+    power_only = mdp.with_weights(1.0, delay_weight=0.0)  # reward: minus the power
+    for banded in (None, True, False):
+        factors.banded = banded
+        for c in (1, 3, 12):
+            policy = np.clip(c, low, high)
+            lu = factors.factor(policy)
+            x = lu.solve(mdp.power[rows, policy][:, None])[:, 0]
+            sol = evaluate(power_only, policy, reference=mdp.start_state)
+            assert x[mdp.start_state] == pytest.approx(-sol.gain, rel=1e-10, abs=1e-12)
+            h = x.copy()
+            h[mdp.start_state] = 0.0
+            assert h == pytest.approx(-np.asarray(sol.bias), rel=1e-8, abs=1e-8)
+            assert lu.stationary() == pytest.approx(sol.distribution, abs=1e-10)
+
+
+def test_the_poisson_factors_refuse_a_policy_of_two_recurrent_classes() -> None:
+    """Every action allowed, the policy that sends in state 1 only keeps {0, 1} and the full
+    buffer as two classes: its Poisson matrix is singular, in either order."""
+    from qgreedyucb.solve.poisson import PoissonFactors, Singular
+
+    mdp = QueueSystem(
+        buffer=9, batch=1, max_tx=1, alpha=0.365, drop_penalty=5, overflow="drop"
+    ).mdp(actions="all")
+    policy = np.zeros(mdp.n_states, dtype=np.int64)
+    policy[1] = 1
+    for banded in (True, False):
+        factors = PoissonFactors(mdp, mdp.start_state)
+        factors.banded = banded
+        with pytest.raises(Singular):
+            factors.factor(policy)

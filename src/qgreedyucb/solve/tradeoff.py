@@ -37,8 +37,10 @@ from ..mdp import TabularMDP, checked_mdp
 from .check import check_p1
 from .evaluate import evaluate, poisson_matrix
 from .graph import closed_classes
+from .kernels import improvement, next_switch, settle
 from .lp import mixing_root
 from .pi import policy_iteration
+from .poisson import PoissonFactors, Singular
 from .result import Solution
 
 
@@ -206,64 +208,68 @@ class _Poisson:
     ) -> None:
         self.mdp, self.ref, self.refactor = mdp, reference, refactor
         self.costs = _costs(mdp)
+        self.factors = PoissonFactors(mdp, reference)
+        K = mdp.next_state.shape[2]
+        # the base LU's solutions for the switched rows (by columns: z[:, :k] is contiguous)
+        self.z = np.zeros((mdp.n_states, refactor), order="F")
+        self.d_cols = np.zeros((refactor, 2 * K), dtype=np.int64)  # row changes, padded
+        self.d_vals = np.zeros((refactor, 2 * K))
+        self.d_cost = np.zeros((refactor, 3))
         self._factor(np.asarray(policy, dtype=np.int64).copy())
 
     def _factor(self, policy: np.ndarray) -> None:
-        mdp = self.mdp
-        rows = np.arange(mdp.n_states)
-        self.lu = _poisson_lu(mdp.transition_matrix(policy), self.ref)
+        try:
+            self.lu = self.factors.factor(policy)
+        except Singular as exc:
+            raise _FastPathFailed(str(exc)) from None
         self.base = policy.copy()
         self.current = policy.copy()
-        self.x0 = self.lu.solve(np.ascontiguousarray(self.costs[rows, policy]))
-        self.index: dict[int, int] = {}  # switched state -> its column in z
-        self.z = np.zeros((mdp.n_states, 0))
-        self.d_cols: list[np.ndarray] = []
-        self.d_vals: list[np.ndarray] = []
-        self.d_cost: list[np.ndarray] = []
+        self.x0 = self.lu.solve(self.costs[np.arange(self.mdp.n_states), policy])
+        self.index = np.full(self.mdp.n_states, -1, dtype=np.int64)  # state -> column of z
+        self.k = 0
 
-    def _row(self, s: int, a: int) -> tuple[np.ndarray, np.ndarray]:
-        """The row's part that an action sets: ``-p`` at its successors (not the reference)."""
-        prob, succ = self.mdp.next_prob[s, a], self.mdp.next_state[s, a]
+    def _rows(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, K) the rows' parts that the actions set: ``-p`` at their successors (0 at
+        the reference and at impossible ones)."""
+        prob, succ = self.mdp.next_prob[states, actions], self.mdp.next_state[states, actions]
         keep = (prob > 0) & (succ != self.ref)
-        return succ[keep], -prob[keep]
+        return np.where(keep, succ, 0), np.where(keep, -prob, 0.0)
 
     def solve(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(3,) gains and (3, S) biases of ``policy``."""
         changed = np.flatnonzero(policy != self.current)
-        fresh = [int(s) for s in changed if int(s) not in self.index]
-        if len(self.index) + len(fresh) > self.refactor:
+        fresh = changed[self.index[changed] < 0]
+        if self.k + len(fresh) > self.refactor:
             self._factor(np.asarray(policy, dtype=np.int64).copy())
             return self._result(self.x0)
-        if fresh:
+        if fresh.size:
             unit = np.zeros((self.mdp.n_states, len(fresh)))
-            for j, s in enumerate(fresh):
-                unit[s, j] = 1.0
-                self.index[s] = self.z.shape[1] + j
-                self.d_cols.append(np.zeros(0, dtype=np.int64))
-                self.d_vals.append(np.zeros(0))
-                self.d_cost.append(np.zeros(3))
-            self.z = np.hstack([self.z, self.lu.solve(unit).reshape(-1, len(fresh))])
-        for s in (int(x) for x in changed):
-            i, a, a0 = self.index[s], int(policy[s]), int(self.base[s])
-            new_c, new_v = self._row(s, a)
-            old_c, old_v = self._row(s, a0)
-            self.d_cols[i] = np.concatenate([new_c, old_c])
-            self.d_vals[i] = np.concatenate([new_v, -old_v])
-            self.d_cost[i] = self.costs[s, a] - self.costs[s, a0]
+            unit[fresh, np.arange(len(fresh))] = 1.0
+            self.index[fresh] = self.k + np.arange(len(fresh))
+            self.z[:, self.k : self.k + len(fresh)] = self.lu.solve(unit)
+            self.k += len(fresh)
+        if changed.size:
+            i, new, old = self.index[changed], policy[changed], self.base[changed]
+            new_c, new_v = self._rows(changed, new)
+            old_c, old_v = self._rows(changed, old)
+            self.d_cols[i] = np.hstack([new_c, old_c])
+            self.d_vals[i] = np.hstack([new_v, -old_v])
+            self.d_cost[i] = self.costs[changed, new] - self.costs[changed, old]
         self.current = np.asarray(policy, dtype=np.int64).copy()
-        k = self.z.shape[1]
+        k = self.k
         if k == 0:
             return self._result(self.x0)
-        d_cost = np.array(self.d_cost)  # (k, 3)
-        y_at = lambda cols: self.x0[cols] + self.z[cols] @ d_cost  # noqa: E731
-        dz = np.array([v @ self.z[c] for c, v in zip(self.d_cols, self.d_vals, strict=True)])
-        dy = np.array([v @ y_at(c) for c, v in zip(self.d_cols, self.d_vals, strict=True)])
-        try:
-            w = np.linalg.solve(np.eye(k) + dz, dy)
-        except np.linalg.LinAlgError:
+        z, cols, vals, d_cost = self.z[:, :k], self.d_cols[:k], self.d_vals[:k], self.d_cost[:k]
+        dz = np.einsum("ij,ijl->il", vals, z[cols])
+        dy = np.einsum("ij,ijm->im", vals, self.x0[cols] + z[cols] @ d_cost)
+        capacitance = np.eye(k) + dz
+        # singular but for rounding: the current policy may have several recurrent classes,
+        # which the new LU tells (Singular)
+        if np.linalg.cond(capacitance) > 1e12:
             self._factor(self.current)
             return self._result(self.x0)
-        return self._result(self.x0 + self.z @ (d_cost - w))
+        w = np.linalg.solve(capacitance, dy)
+        return self._result(self.x0 + z @ (d_cost - w))
 
     def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _gains_biases(x, self.ref)
@@ -285,34 +291,19 @@ def _next_switch(
 ) -> tuple[np.ndarray, float] | None:
     """The walk's next step from ``policy`` at ``lam``: the least lambda above which some
     state's other action ties with its own (exact, from the policy's delay, drop and power
-    biases), and the policy with the tied states switched; None at the least-power end."""
-    rows = np.arange(mdp.n_states)
+    biases; :func:`.kernels.next_switch`), and the policy with the tied states switched;
+    None at the least-power end."""
     h_cost = bias[0] + mdp.drop_penalty * bias[1]
-    a_val = cost_pair + mdp.expected(h_cost)  # A[s, a]: cost-to-go without lambda
-    b_val = mdp.power + mdp.expected(bias[2])  # B[s, a]: power-to-go
-    alpha = a_val[rows, policy][:, None] - a_val
-    beta = b_val[rows, policy][:, None] - b_val
-    scale = 1.0 + np.abs(a_val[rows, policy]) + lam * np.abs(b_val[rows, policy])
-    cand = mdp.valid & (beta > tol * (1.0 + np.abs(b_val[rows, policy]))[:, None])
-    if not cand.any():
-        return None
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cross = np.where(cand, -alpha / beta, np.inf)
+    args = (mdp.power, mdp.valid, mdp.next_state, mdp.next_prob)
+    nxt, pick, behind = next_switch(policy, h_cost, bias[2], cost_pair, *args, lam, tol)
     # a crossing below the current lambda means the policy was not optimal there
-    if np.any(cross < lam - tol * (1.0 + lam) * 1e3):
+    if behind:
         raise _FastPathFailed("a crossing below the current lambda")
-    cross = np.maximum(cross, lam)
-    nxt = float(cross.min())
     if not math.isfinite(nxt):
         return None
     # the switches at nxt: every (s, a) whose crossing ties with it; in a state, the
     # action whose power-to-go falls fastest (the one optimal just above nxt)
-    tied = cand & (alpha + nxt * beta >= -tol * scale[:, None]) & (cross <= nxt + tol * (1.0 + nxt))
-    states = np.flatnonzero(tied.any(axis=1))
-    pick = np.where(tied, beta, -np.inf).argmax(axis=1)
-    policy = policy.copy()
-    policy[states] = pick[states]
-    return policy, nxt
+    return np.where(pick >= 0, pick, policy), nxt
 
 
 def _walk(
@@ -361,6 +352,8 @@ def _walk(
 
 
 MAX_ITER = 1000  # policy iteration's steps at one lambda of the search (policy_iteration's)
+LIGHT = 1e-12  # stationary mass, relative to the largest, below which a state is swept
+SETTLES = 8  # a solve's sweeps over the states its policy leaves (:func:`.settle.settle`)
 
 
 class _Lean:
@@ -376,26 +369,38 @@ class _Lean:
         self.mdp, self.tol = mdp, tol
         self.rows = np.arange(mdp.n_states)
         self.costs = _costs(mdp)
+        self.factors = PoissonFactors(mdp, mdp.start_state)
         # inf on invalid pairs, so an improvement step needs no mask
         self.cost_axis = np.where(
             mdp.valid, self.costs[:, :, 0] + mdp.drop_penalty * self.costs[:, :, 1], np.inf
         )
-        # E[h(next) | s, a] as one sparse (S*A, S) product: ~4x faster than mdp.expected
-        S, A, _K = mdp.next_state.shape
-        keep = mdp.valid[:, :, None] & (mdp.next_prob > 0)
-        pair = np.broadcast_to(np.arange(S * A).reshape(S, A, 1), keep.shape)
-        self.successors = sp.csr_matrix(
-            (mdp.next_prob[keep], (pair[keep], mdp.next_state[keep])), shape=(S * A, S)
-        )
 
     def evaluate(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
-        P = self.mdp.transition_matrix(policy)
+        mdp = self.mdp
+        S, K = mdp.n_states, mdp.next_state.shape[2]
+        P = sp.csr_matrix(
+            (
+                mdp.next_prob[self.rows, policy].ravel(),
+                mdp.next_state[self.rows, policy].ravel(),
+                np.arange(0, S * K + 1, K),
+            ),
+            shape=(S, S),
+        )
+        P.sum_duplicates()  # two outcomes into one state (a full buffer): csgraph needs one
+        P.eliminate_zeros()
         if len(closed_classes(P)) > 1:
             raise _FastPathFailed("several recurrent classes")
-        ref = self.mdp.start_state
-        x = _poisson_lu(P, ref).solve(np.ascontiguousarray(self.costs[self.rows, policy]))
-        return _gains_biases(x, ref)
+        try:
+            lu = self.factors.factor(policy)
+        except Singular as exc:
+            raise _FastPathFailed(str(exc)) from None
+        x = lu.solve(self.costs[self.rows, policy])
+        # the states whose stationary mass no figure can see (those the policy leaves, and
+        # a large queue's far states, 1e-100 and below) are left to the sweeps
+        mass = lu.stationary()
+        self.heavy = mass > LIGHT * mass.max()
+        return _gains_biases(x, mdp.start_state)
 
     def point(self, policy: np.ndarray, gains: np.ndarray) -> ThresholdPoint:
         """The point of ``policy`` (kept as an array while the search goes; see
@@ -414,19 +419,26 @@ class _Lean:
         slowly mixing chain can make iterations cycle among policies of the same value), or
         should it take :data:`MAX_ITER` iterations (a warning), the answer is the policy of
         least value seen, the latest among equal values (within 1e-12, relative)."""
-        mdp, rows = self.mdp, self.rows
+        mdp = self.mdp
+        succ = (mdp.next_state, mdp.next_prob)
         step = self.cost_axis + lam * mdp.power
         gains: np.ndarray | None = None
         best = (value, policy, gains, bias)
         seen = {policy.tobytes()}
+        settles = SETTLES
         for _ in range(MAX_ITER):
             h = bias[0] + mdp.drop_penalty * bias[1] + lam * bias[2]
-            q = step + (self.successors @ h).reshape(step.shape)
-            least = q.min(axis=1)
-            improve = q[rows, policy] > least + self.tol * (1.0 + np.abs(least))
+            improve, better = improvement(step, *succ, h, policy, self.tol)
             if not improve.any():
                 return policy, gains, bias
-            policy = np.where(improve, q.argmin(axis=1), policy)
+            if settles and gains is not None and not improve[self.heavy].any():
+                # only states the policy leaves (or visits too rarely for any figure to
+                # see) improve: their biases by sweeps (a proposal, evaluated and tested
+                # below as any other step)
+                settles -= 1
+                h = settle(step, *succ, value, h, self.heavy)
+                improve, better = improvement(step, *succ, h, policy, self.tol)
+            policy = np.where(improve, better, policy)
             key = policy.tobytes()
             if key in seen:
                 return best[1], best[2], best[3]
@@ -564,10 +576,13 @@ def tradeoff_curve(
         try:
             walked = _walk(mdp, first, tol, max_vertices)
             end = walked[-1]
-            if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)) or abs(
-                end.cost - last.cost
-            ) > 1e-7 * max(1.0, abs(last.cost)):
+            if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)):
                 raise _FastPathFailed("the walk ended away from the least-power end")
+            if abs(end.cost - last.cost) > 1e-7 * max(1.0, abs(last.cost)):
+                # the walk stops where no switch saves power beyond ``tol``; the corners
+                # left (at B = 6,000, C = 5: 2.5e-9 of power, 0.25 of delay, lambda 1e8)
+                # are closer in power than that, and the segment to the end stands for them
+                walked.append(last)
         except _FastPathFailed:
             walked = None
     if walked is not None:

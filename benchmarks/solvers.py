@@ -5,7 +5,7 @@
 Prints a table: solve time (median of repeats) of policy iteration, relative value iteration
 and the LP at B = 10, 100, 1000, 10000 with C = 5 and 50 (M = 5, alpha = 0.4, lam = 1), beside
 pymdptoolbox's RelativeValueIteration on the same system (sparse matrices, same tolerance), and
-the trade-off curve at B = 10, 100, 1000 (and 10000 at C = 5) by each method: "auto" (the
+the trade-off curve at B = 10, 100, 1000 (and 10000 by "auto" alone) by each method: "auto" (the
 default), the corner walk, the dichotomic search, and that search with every solve by
 ``policy_iteration`` on a re-weighted MDP (as it was before the search kept its corners'
 biases), and the general system: policy iteration (and the
@@ -128,7 +128,7 @@ def main() -> None:
             rows.append(row)
     curve = []
     for C in (5, 50) if args.only in (None, "tradeoff") else ():
-        for B in [10, 100, 1000] + ([10000] if C == 5 and not args.quick else []):
+        for B in [10, 100, 1000] + ([] if args.quick else [10000]):
             row = {"B": B, "C": C}
             for method in TRADEOFF:
                 if B == 10000 and method != "auto":

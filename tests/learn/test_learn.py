@@ -410,6 +410,45 @@ def test_compiled_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: P
     assert len(list(tmp_path.glob("loops/*/loop_*.py"))) == 2
 
 
+TOGETHER = """
+import json, sys, time
+from qgreedyucb import QueueSystem
+from qgreedyucb.learn import Run
+from qgreedyucb.learn.kernel import make_advance
+mdp = QueueSystem(6, 3, 3, 0.4).mdp()
+r = Run(mdp, "rlearning", steps=10, seed=1)
+loop = make_advance(r.act, r.update, True, False, recipe=r.recipe)
+while time.time() < float(sys.argv[1]):  # both start their first call together
+    time.sleep(0.005)
+r.advance()
+print(json.dumps([sum(loop.stats.cache_hits.values()), sum(loop.stats.cache_misses.values())]))
+"""
+
+
+def test_two_processes_on_an_empty_cache_compile_a_loop_once(tmp_path: Path) -> None:
+    """Two workers starting together on an empty loop cache: one compiles (under the loop's
+    lock), the other waits and reads what it wrote."""
+    import os
+    import time
+
+    env = dict(os.environ, QGREEDYUCB_CACHE_DIR=str(tmp_path))
+    start = str(time.time() + 8.0)  # after both have imported the toolkit
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", TOGETHER, start],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err for _, err in outs]
+    counts = [json.loads(out.splitlines()[-1]) for out, _ in outs]
+    assert sorted(counts) == [[0, 1], [1, 0]]  # one compiled, one read
+
+
 def test_an_unwritable_cache_falls_back_to_compiling_with_one_warning() -> None:
     import os
 

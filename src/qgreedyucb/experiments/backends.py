@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import QGreedyUCBError
+from ..learn.kernel import cache_dir
 from ..learn.runner import Run, Trace, warm_up
 from ..parallel import check_workers, map_unordered, tick
 from .spec import RunSpec
@@ -75,18 +76,35 @@ class LocalBackend:
         """Yield ``(run id, trace, wall seconds)`` as runs finish (any order)."""
 
         def warm() -> None:
-            for name, budget, adapt in sorted(
-                {
-                    (spec.algorithm, spec.learner()[1] is not None, spec.adapt() is not None)
-                    for spec, _ in tasks
-                }
-            ):
-                warm_up(name, budget, adapt)  # compiled before the fork, inherited
+            warm_loops([spec for spec, _ in tasks], self.workers)
 
         for _, result in map_unordered(
             _local_task, tasks, workers=self.workers, progress=progress, warm=warm
         ):
             yield result
+
+
+def warm_loops(specs: list[RunSpec], workers: int) -> int:
+    """Compile the distinct loops of ``specs`` in this process, so that the workers forked
+    after it inherit them; where there are several and more than one worker, they are first
+    compiled in parallel into the machine's loop cache (one a worker; a loop found there is
+    only read), then read here. Returns how many distinct loops there are."""
+    loops = sorted(
+        {
+            (spec.algorithm, spec.learner()[1] is not None, spec.adapt() is not None)
+            for spec in specs
+        }
+    )
+    if len(loops) > 1 and workers > 1 and cache_dir() is not None:
+        for _ in map_unordered(_warm_task, loops, workers=workers):
+            pass
+    for loop in loops:
+        warm_up(*loop)
+    return len(loops)
+
+
+def _warm_task(loop: tuple[str, bool, bool]) -> None:
+    warm_up(*loop)
 
 
 def _ray_task(spec_json: dict[str, Any], optimal: Optimal) -> tuple[str, Trace, float]:

@@ -10,12 +10,14 @@ arrivals); the agent half only sees ``(s, a, r, s')``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.util
 import os
 import sys
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -318,7 +320,11 @@ class _CheckedLoad:
         if self.checked:
             return self.loop(*args)
         try:
-            out = self.loop(*args)
+            # the first call compiles (or reads the machine code): one process of the
+            # machine at a time, so two workers starting together on an empty cache do not
+            # both compile; the second reads what the first wrote
+            with compile_lock(self.folder, self.name):
+                out = self.loop(*args)
         except Exception as exc:
             if not _from_the_disk_cache(exc):
                 raise
@@ -334,6 +340,28 @@ class _CheckedLoad:
             out = self.loop(*args)
         self.checked = True
         return out
+
+
+@contextlib.contextmanager
+def compile_lock(folder: Path, name: str) -> Iterator[None]:
+    """Hold the machine-wide lock of the cached loop ``name`` (an ``flock`` on a file beside
+    it; where there is none, as on Windows, no lock: each process may compile)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    try:
+        handle = open(folder / f".{name}.lock", "a")
+    except OSError:  # a read-only folder: no lock, as above
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _from_the_disk_cache(exc: BaseException) -> bool:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
@@ -263,16 +264,26 @@ class _Poisson:
         dz = np.einsum("ij,ijl->il", vals, z[cols])
         dy = np.einsum("ij,ijm->im", vals, self.x0[cols] + z[cols] @ d_cost)
         capacitance = np.eye(k) + dz
+        lu, piv = sla.lu_factor(capacitance, check_finite=False)
+        rcond, _info = sla.lapack.dgecon(lu, np.abs(capacitance).sum(axis=0).max())
         # singular but for rounding: the current policy may have several recurrent classes,
         # which the new LU tells (Singular)
-        if np.linalg.cond(capacitance) > 1e12:
+        if not rcond > 1e-12:
             self._factor(self.current)
             return self._result(self.x0)
-        w = np.linalg.solve(capacitance, dy)
+        w = sla.lu_solve((lu, piv), dy, check_finite=False)
         return self._result(self.x0 + z @ (d_cost - w))
 
     def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _gains_biases(x, self.ref)
+
+
+def _narrow(next_state: np.ndarray) -> np.ndarray:
+    """The successors as 32-bit indices where they fit: the compiled passes over the pairs
+    read a quarter less memory (at B = 10,000, C = 50 the pairs' arrays exceed the cache)."""
+    return (
+        next_state.astype(np.int32) if next_state.size and next_state.max() < 2**31 else next_state
+    )
 
 
 def _as_tuples(points: list[ThresholdPoint]) -> list[ThresholdPoint]:
@@ -288,13 +299,14 @@ def _next_switch(
     cost_pair: np.ndarray,
     lam: float,
     tol: float,
+    next_state: np.ndarray,
 ) -> tuple[np.ndarray, float] | None:
     """The walk's next step from ``policy`` at ``lam``: the least lambda above which some
     state's other action ties with its own (exact, from the policy's delay, drop and power
     biases; :func:`.kernels.next_switch`), and the policy with the tied states switched;
-    None at the least-power end."""
+    None at the least-power end. ``next_state``: the MDP's, as :func:`_narrow` keeps it."""
     h_cost = bias[0] + mdp.drop_penalty * bias[1]
-    args = (mdp.power, mdp.valid, mdp.next_state, mdp.next_prob)
+    args = (mdp.power, mdp.valid, next_state, mdp.next_prob)
     nxt, pick, behind = next_switch(policy, h_cost, bias[2], cost_pair, *args, lam, tol)
     # a crossing below the current lambda means the policy was not optimal there
     if behind:
@@ -322,6 +334,7 @@ def _walk(
     corners: list[ThresholdPoint] = []
     lam = 0.0
     system = _Poisson(mdp, policy, mdp.start_state)
+    next_state = _narrow(mdp.next_state)
     # a switch in a state the policy visits finitely often moves no point: steps outnumber
     # corners, about 3 to 1 on the paper's systems (C = 5), about 40 to 1 with C = 50 (each
     # such state steps down through its actions one by one)
@@ -339,7 +352,7 @@ def _walk(
             corners.append(point)
             if len(corners) > max_vertices:
                 break
-        switched = _next_switch(mdp, policy, bias, cost_pair, lam, tol)
+        switched = _next_switch(mdp, policy, bias, cost_pair, lam, tol, next_state)
         if switched is None:
             return _as_tuples(corners)
         if np.array_equal(switched[0], policy):
@@ -370,6 +383,7 @@ class _Lean:
         self.rows = np.arange(mdp.n_states)
         self.costs = _costs(mdp)
         self.factors = PoissonFactors(mdp, mdp.start_state)
+        self.next_state = _narrow(mdp.next_state)
         # inf on invalid pairs, so an improvement step needs no mask
         self.cost_axis = np.where(
             mdp.valid, self.costs[:, :, 0] + mdp.drop_penalty * self.costs[:, :, 1], np.inf
@@ -420,7 +434,7 @@ class _Lean:
         should it take :data:`MAX_ITER` iterations (a warning), the answer is the policy of
         least value seen, the latest among equal values (within 1e-12, relative)."""
         mdp = self.mdp
-        succ = (mdp.next_state, mdp.next_prob)
+        succ = (self.next_state, mdp.next_prob)
         step = self.cost_axis + lam * mdp.power
         gains: np.ndarray | None = None
         best = (value, policy, gains, bias)

@@ -27,6 +27,7 @@ from ...experiments import (
     plot_results,
     run_experiment,
 )
+from ...experiments.backends import warm_loops
 from ...experiments.execute import progress_line, write_tables
 from ...experiments.store import ResultStore, claim_output
 from ...io import output_folder, write_json_atomic, write_text_atomic
@@ -140,9 +141,11 @@ def reproduce(
     plan = plan_reproduction(mode, steps, seeds)
     timing = Timing(check_workers(workers) if backend == "local" else None)
     with claim_output(out, kind="reproduction"):
+        if backend == "local":
+            with timing.part("compiling the loops (in parallel; read from the loop cache)"):
+                warm_loops([r for e in plan.experiments() for r in e.runs], check_workers(workers))
         _simulate(plan, out, timing, backend=backend, workers=workers, progress=progress)
-        with timing.part("exact answers, tables, the studies' tables and figures"):
-            read = _read(out, plan)
+        read = _read(out, plan, timing)
         with timing.part("the results' figures"):
             figures = _figures(out, plan, read)
         rep = Reproduction(
@@ -250,13 +253,31 @@ class _Part:
                 self.loop_seconds += int(summary["steps"]) / rate
 
 
-def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
+def _read(out: Path, plan: ReproductionPlan, timing: Timing) -> dict[str, Any]:
     """The results read: the paper's runs and their tables, the exact answers, the evidence,
-    the budget and traffic studies' tables (and figures) and the claims."""
+    the budget and traffic studies' tables (and figures) and the claims; each a timed part."""
     results = out / "results"
-    runs, checkpoints = load_results(results, ids=[r.id for e in plan.paper for r in e.runs])
-    summary, paired = write_tables(out, runs, checkpoints)
-    exact = exact_answers()
+    with timing.part("the paper's tables (bootstrap intervals, paired differences)"):
+        runs, checkpoints = load_results(results, ids=[r.id for e in plan.paper for r in e.runs])
+        summary, paired = write_tables(out, runs, checkpoints)
+    with timing.part("exact answers"):
+        exact = exact_answers()
+    with timing.part("the studies' tables and figures, the evidence and the claims"):
+        read = _read_studies(out, plan, exact, runs, checkpoints, summary, paired)
+    return {"runs": runs, "checkpoints": checkpoints, "summary": summary, "exact": exact, **read}
+
+
+def _read_studies(
+    out: Path,
+    plan: ReproductionPlan,
+    exact: dict[str, Any],
+    runs: Any,
+    checkpoints: Any,
+    summary: Any,
+    paired: Any,
+) -> dict[str, Any]:
+    """The evidence, the studies' tables and figures, and the claims."""
+    results = out / "results"
     main_runs = runs[runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])]
     main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
     evidence = Evidence.of(
@@ -282,10 +303,6 @@ def _read(out: Path, plan: ReproductionPlan) -> dict[str, Any]:
         )
     claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
     return {
-        "runs": runs,
-        "checkpoints": checkpoints,
-        "summary": summary,
-        "exact": exact,
         "claims": claims,
         "budget_rows": budget_rows,
         "traffic_rows": traffic_rows,

@@ -11,7 +11,9 @@ folder (figures off), including solving each system and writing every run. "ray,
 includes starting the local cluster; "ray, running cluster" is the next experiment of the same
 process, which joins the session the first one left up (as the experiments of ``reproduce
 --backend ray`` do, and as joining a cluster with ``--address`` does). The session's shutdown
-is timed apart. Wall times, one repeat each.
+is timed apart. Wall times, one repeat each; beside them, each backend's runs' own loop time
+(their steps at the rate each measured, over the workers): what the runs themselves took,
+so that the rest is the machinery's (and a slower loop under a backend shows there).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from importlib import resources
 from pathlib import Path
 
 from qgreedyucb.experiments import parse_experiment, run_experiment
+from qgreedyucb.experiments.store import ResultStore
 from qgreedyucb.learn import Run, make_settings
 from qgreedyucb.solve import policy_iteration
 
@@ -57,6 +60,7 @@ def main() -> None:
             optimal=(sol.gain, sol.greedy),
         ).advance().trace()
     times = {"direct": (time.perf_counter() - start) / args.workers}
+    loop: dict[str, float] = {}  # each backend's runs' own loop time (their measured rates)
     ray_tmp = tempfile.mkdtemp(prefix="qr", dir="/tmp")  # short: Ray's socket paths
     cases = [("local", "local")] + (
         [] if args.no_ray else [("ray", "ray, new cluster"), ("ray", "ray, running cluster")]
@@ -65,7 +69,7 @@ def main() -> None:
         out = Path(tempfile.mkdtemp(prefix="qbench"))
         try:
             start = time.perf_counter()
-            run_experiment(
+            done = run_experiment(
                 exp,
                 out,
                 backend=backend,
@@ -74,6 +78,12 @@ def main() -> None:
                 temp_dir=ray_tmp if backend == "ray" else None,
             )
             times[label] = time.perf_counter() - start
+            store = ResultStore(out)
+            summaries = [store.summary(run_id) for run_id in done.computed]
+            loop[label] = (
+                sum(int(x["steps"]) / float(x["steps_per_second"]) for x in summaries)
+                / args.workers
+            )
         finally:
             shutil.rmtree(out, ignore_errors=True)
     shutdown = None
@@ -89,6 +99,7 @@ def main() -> None:
         "steps": int(args.steps),
         "workers": args.workers,
         "seconds": times,
+        "loop_seconds": loop,
         "ray_shutdown_seconds": shutdown,
         "overhead": {k: v / times["direct"] - 1 for k, v in times.items() if k != "direct"},
     }
@@ -96,11 +107,15 @@ def main() -> None:
         print(json.dumps(result))
         return
     print(f"{len(exp.runs)} runs of {int(args.steps):,} steps, {args.workers} workers")
-    print("| how | wall (s) | overhead vs direct |")
-    print("|---|---|---|")
+    print(
+        "| how | wall (s) | overhead vs direct | vs local | the runs' own loop time / workers (s) |"
+    )
+    print("|---|---|---|---|---|")
     for k, v in times.items():
         over = "—" if k == "direct" else f"{result['overhead'][k]:+.1%}"
-        print(f"| {k} | {v:.1f} | {over} |")
+        vs_local = "—" if k in ("direct", "local") else f"{v / times['local'] - 1:+.1%}"
+        own = f"{loop[k]:.1f}" if k in loop else "—"
+        print(f"| {k} | {v:.1f} | {over} | {vs_local} | {own} |")
     if shutdown is not None:
         print(f"then ray.shutdown(): {shutdown:.1f} s (at the end of the process)")
 

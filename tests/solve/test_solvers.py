@@ -418,7 +418,7 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
         next_state=np.array([[[0], [1]], [[0], [0]]]),
         next_prob=np.array([[[1.0], [1.0]], [[1.0], [0.0]]]),
     )
-    lean.tol, lean.rows = 1e-10, np.arange(2)
+    lean.tol, lean.rows, lean.next_state = 1e-10, np.arange(2), lean.mdp.next_state
     lean.cost_axis = np.array([[0.0, 0.0], [0.0, np.inf]])
     lean.heavy = np.ones(2, dtype=bool)  # both states carry mass: no sweeps
     prefers = {
@@ -576,3 +576,48 @@ def test_the_poisson_factors_refuse_a_policy_of_two_recurrent_classes() -> None:
         factors.banded = banded
         with pytest.raises(Singular):
             factors.factor(policy)
+
+
+def test_the_walk_hands_over_when_a_switch_makes_a_second_class() -> None:
+    """A certainty learner's estimate in the many-user study: every action allowed, one switch
+    (the full buffer sending nothing) makes a policy of two recurrent classes whose Woodbury
+    update is singular at a 1x1 capacitance (well conditioned however small: the pivot is
+    checked too). The walk hands the curve to the search, which draws it; without the check
+    the walk went round two policies for a million steps, then failed."""
+    from qgreedyucb.solve import tradeoff
+
+    mdp = QueueSystem(
+        6, max_tx=2, arrivals="0:0.16666666666666666,2:0.8333333333333334", overflow="drop"
+    ).mdp(actions="all")
+    first, _last = tradeoff._ends(mdp, 1e-9)
+    with pytest.raises(tradeoff._FastPathFailed, match="singular"):
+        tradeoff._walk(mdp, first, 1e-9, 100)
+    walked = tradeoff_curve(mdp, method="walk")
+    searched = tradeoff_curve(mdp, method="dichotomic")
+    assert [(v.power, v.cost) for v in walked] == [(v.power, v.cost) for v in searched]
+    flat = [x for v in walked for x in (v.power, v.cost)]
+    assert flat == pytest.approx([10 / 3, 1.0, 0.0, 3.6])
+
+
+def test_a_walk_that_comes_back_to_a_policy_hands_over_to_the_search(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Should rounding make the walk switch back and forth between two policies, it stops at
+    the first repeat (and the search draws the curve) instead of going round until
+    max_vertices."""
+    from qgreedyucb.solve import tradeoff
+
+    mdp = QueueSystem(8, 3, 3, 0.4).mdp()
+    first, _last = tradeoff._ends(mdp, 1e-9)
+    other = np.asarray(first.policy).copy()
+    other[3] = 0 if other[3] else 1  # another valid action in state 3
+    steps = iter(range(10**6))
+
+    def back_and_forth(_mdp: object, policy: np.ndarray, *args: object) -> tuple:
+        n = next(steps)
+        return (other if n % 2 == 0 else np.asarray(first.policy)), 0.5
+
+    monkeypatch.setattr(tradeoff, "_next_switch", back_and_forth)
+    with pytest.raises(tradeoff._FastPathFailed, match="came back"):
+        tradeoff._walk(mdp, first, 1e-9, 100)
+    assert next(steps) == 2

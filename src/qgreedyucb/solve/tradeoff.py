@@ -264,14 +264,15 @@ class _Poisson:
         dz = np.einsum("ij,ijl->il", vals, z[cols])
         dy = np.einsum("ij,ijm->im", vals, self.x0[cols] + z[cols] @ d_cost)
         capacitance = np.eye(k) + dz
-        lu, piv = sla.lu_factor(capacitance, check_finite=False)
-        rcond, _info = sla.lapack.dgecon(lu, np.abs(capacitance).sum(axis=0).max())
-        # singular but for rounding: the current policy may have several recurrent classes,
-        # which the new LU tells (Singular)
-        if not rcond > 1e-12:
+        lu, piv, info = sla.lapack.dgetrf(capacitance)
+        rcond = sla.lapack.dgecon(lu, np.abs(capacitance).sum(axis=0).max())[0] if info == 0 else 0
+        # singular, or but for rounding (a pivot far below the identity's 1 is singular too,
+        # however well conditioned the matrix: 1x1 is): the current policy may have several
+        # recurrent classes, which the new LU tells (Singular)
+        if not (rcond > 1e-12 and np.abs(np.diag(lu)).min() > 1e-10):
             self._factor(self.current)
             return self._result(self.x0)
-        w = sla.lu_solve((lu, piv), dy, check_finite=False)
+        w = sla.lapack.dgetrs(lu, piv, dy)[0]
         return self._result(self.x0 + z @ (d_cost - w))
 
     def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -338,6 +339,7 @@ def _walk(
     # a switch in a state the policy visits finitely often moves no point: steps outnumber
     # corners, about 3 to 1 on the paper's systems (C = 5), about 40 to 1 with C = 50 (each
     # such state steps down through its actions one by one)
+    seen = {hash(policy.tobytes())}
     for _ in range(10 * max_vertices + mdp.n_pairs):
         gains, bias = system.solve(policy)
         delay, drops, power = (float(g) for g in gains)
@@ -361,7 +363,13 @@ def _walk(
             # nothing once every action is allowed); the search handles it
             raise _FastPathFailed("the walk made no progress")
         policy, lam = switched
-    raise QGreedyUCBError(f"tradeoff_curve: more than max_vertices={max_vertices}")
+        # a policy met again: rounding in the biases of a nearly tied system made the walk
+        # go round (it never does in exact arithmetic, where each policy holds an interval)
+        key = hash(policy.tobytes())
+        if key in seen:
+            raise _FastPathFailed(f"the walk came back to a policy at lambda={lam:.6g}")
+        seen.add(key)
+    raise _FastPathFailed(f"the walk took more steps than max_vertices={max_vertices} allows")
 
 
 MAX_ITER = 1000  # policy iteration's steps at one lambda of the search (policy_iteration's)
@@ -590,13 +598,13 @@ def tradeoff_curve(
         try:
             walked = _walk(mdp, first, tol, max_vertices)
             end = walked[-1]
-            if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)):
+            if abs(end.power - last.power) > 1e-7 * max(1.0, abs(last.power)) or abs(
+                end.cost - last.cost
+            ) > 1e-7 * max(1.0, abs(last.cost)):
+                # (the walk stops where no switch saves power beyond ``tol``; corners closer
+                # than that in power can still differ in delay: at B = 6,000, C = 5 it
+                # stopped 2.5e-9 of power and 0.25 of delay short of the end)
                 raise _FastPathFailed("the walk ended away from the least-power end")
-            if abs(end.cost - last.cost) > 1e-7 * max(1.0, abs(last.cost)):
-                # the walk stops where no switch saves power beyond ``tol``; the corners
-                # left (at B = 6,000, C = 5: 2.5e-9 of power, 0.25 of delay, lambda 1e8)
-                # are closer in power than that, and the segment to the end stands for them
-                walked.append(last)
         except _FastPathFailed:
             walked = None
     if walked is not None:

@@ -382,7 +382,9 @@ class _Lean:
     search, lighter than :func:`policy_iteration` on a re-weighted MDP: no new MDP per lambda;
     one sparse LU a policy solves the Poisson system for the three costs at once, so a policy's
     bias at any lambda, and its delay, drops and power (the gains), come from one evaluation;
-    a corner's evaluation is kept for the solves that start from it. A policy with several
+    a corner's evaluation is kept for the solves that start from it. Where only states of no
+    visible stationary mass improve, their biases are swept first (:func:`.kernels.settle`),
+    and the policy the sweeps give is evaluated and tested as any other. A policy with several
     recurrent classes (or a singular system) ends it: the search falls back to
     :func:`policy_iteration` (:class:`_FastPathFailed`)."""
 

@@ -11,7 +11,11 @@ folder (figures off), including solving each system and writing every run. "ray,
 includes starting the local cluster; "ray, running cluster" is the next experiment of the same
 process, which joins the session the first one left up (as the experiments of ``reproduce
 --backend ray`` do, and as joining a cluster with ``--address`` does). The session's shutdown
-is timed apart. Wall times, one repeat each; beside them, each backend's runs' own loop time
+is timed apart. Each case runs its own block of seeds (the same learners, other seeds), so
+that no process starts with the exact evaluations of another case's runs (a forked worker
+inherits this process's; a running cluster's workers keep the first Ray case's: the policies
+a run meets are evaluated exactly once a process, about 0.25 s a run of qgreedyucb or
+qlearning). Wall times, one repeat each; beside them, each backend's runs' own loop time
 (their steps at the rate each measured, over the workers): what the runs themselves took,
 so that the rest is the machinery's (and a slower loop under a backend shows there).
 """
@@ -26,7 +30,9 @@ import time
 import tomllib
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
+from qgreedyucb import caches
 from qgreedyucb.experiments import parse_experiment, run_experiment
 from qgreedyucb.experiments.store import ResultStore
 from qgreedyucb.learn import Run, make_settings
@@ -43,8 +49,15 @@ def main() -> None:
     args = parser.parse_args()
     paper = resources.files("qgreedyucb.studies.paper").joinpath("experiments", "paper_b12.toml")
     data = tomllib.loads(paper.read_text())
-    data["run"].update(steps=int(args.steps), seeds=args.seeds)
-    exp = parse_experiment(data, "paper_b12.toml")
+
+    def experiment(block: int) -> Any:
+        """The experiment on its own block of seeds: the runs of one case are not the
+        runs of another, whose exact evaluations a process (a forked worker, a running
+        cluster's worker) would otherwise still hold."""
+        data["run"].update(steps=int(args.steps), seeds=args.seeds, seed=block * args.seeds)
+        return parse_experiment(data, "paper_b12.toml")
+
+    exp = experiment(0)
     mdp = exp.runs[0].queue().mdp()
     sol = policy_iteration(mdp)
     for spec in exp.runs:  # compile every learner before timing
@@ -65,12 +78,13 @@ def main() -> None:
     cases = [("local", "local")] + (
         [] if args.no_ray else [("ray", "ray, new cluster"), ("ray", "ray, running cluster")]
     )
-    for backend, label in cases:
+    for block, (backend, label) in enumerate(cases, 1):
         out = Path(tempfile.mkdtemp(prefix="qbench"))
+        caches.clear()  # nothing of the direct runs left in this process (forked workers)
         try:
             start = time.perf_counter()
             done = run_experiment(
-                exp,
+                experiment(block),
                 out,
                 backend=backend,
                 workers=args.workers,

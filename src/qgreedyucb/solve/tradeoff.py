@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -36,7 +35,7 @@ import scipy.sparse as sp
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP, checked_mdp
 from .check import check_p1
-from .evaluate import evaluate, poisson_matrix
+from .evaluate import evaluate
 from .graph import closed_classes
 from .kernels import improvement, next_switch, settle
 from .lp import mixing_root
@@ -171,17 +170,6 @@ def _costs(mdp: TabularMDP) -> np.ndarray:
         [np.broadcast_to(mdp.delay[:, None], mdp.valid.shape), mdp.expected_drops(), mdp.power],
         axis=2,
     )
-
-
-def _poisson_lu(P: sp.csr_matrix, reference: int) -> Any:
-    """Sparse LU of a policy's Poisson matrix (:func:`poisson_matrix`); singular (several
-    recurrent classes): :class:`_FastPathFailed`."""
-    import scipy.sparse.linalg as spla
-
-    try:
-        return spla.splu(poisson_matrix(P, reference))
-    except RuntimeError as exc:
-        raise _FastPathFailed(str(exc)) from None
 
 
 def _gains_biases(x: np.ndarray, reference: int) -> tuple[np.ndarray, np.ndarray]:

@@ -62,6 +62,44 @@ def test_evaluate_handles_several_recurrent_classes(paper_b6: QueueSystem) -> No
     assert sol.gain == pytest.approx(-(0.6 * 2.5 + 0.4 * (5 + 9)))
 
 
+@pytest.mark.parametrize(
+    ("system", "policy"),
+    [
+        # three recurrent classes, the start transient
+        (QueueSystem(6, 3, 3, 0.4), [0, 0, 0, 0, 3, 3, 3]),
+        # the empty queue's stationary mass about 1e-20: pinning it is singular in floating
+        # point, and the fallback pin is taken
+        (QueueSystem(13, 3, 3, 63 / 64, 0.0), [0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 3]),
+        (QueueSystem(12, 5, 5, 0.4), [0, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 5]),
+        (QueueSystem(10, 5, 4, 0.7, overflow="drop"), [0, 0, 1, 1, 2, 2, 2, 3, 3, 4, 4]),
+    ],
+)
+def test_small_chains_solved_densely_as_sparse_ones_are(
+    system: QueueSystem, policy: list[int], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Chains of at most DENSE_STATES states are solved as arrays: the same distribution,
+    classes and figures as the sparse solves of a large chain, to rounding."""
+    import sys
+
+    module = sys.modules["qgreedyucb.solve.evaluate"]
+    mdp = system.mdp()
+    assert mdp.n_states <= module.DENSE_STATES
+    dense = evaluate(mdp, policy)
+    monkeypatch.setattr(module, "DENSE_STATES", 0)
+    sparse = evaluate(mdp, policy)
+    np.testing.assert_allclose(dense.distribution, sparse.distribution, rtol=0, atol=1e-12)
+    for key in ("gain", "delay", "power", "drops"):
+        assert getattr(dense, key) == pytest.approx(getattr(sparse, key), rel=1e-11, abs=1e-12)
+    assert (dense.bias is None) == (sparse.bias is None)
+    P = mdp.transition_matrix(np.asarray(policy))
+    for a, b in zip(
+        module.chain_structure(P).classes,
+        module.chain_structure(P, P.toarray()).classes,
+        strict=True,
+    ):
+        assert a.tolist() == b.tolist()
+
+
 def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:
     mdp = paper_b12.mdp()
     policy = policy_iteration(mdp).greedy

@@ -4,11 +4,16 @@ A policy of the queue may have transient states and, for odd policies, several r
 classes (for example B=6, M=3, C=3 and c = 0,0,0,0,3,3,3 keeps {1,4}, {2,5} and {3,6} apart).
 The long-run distribution is therefore the Cesaro limit from the start state: the stationary
 distribution of each closed class, weighted by the probability of being absorbed in it.
+
+Chains of at most :data:`DENSE_STATES` states are solved as dense arrays (LAPACK), larger ones
+as sparse matrices (SuperLU): the same equations, the same checks; on a chain of 13 states the
+sparse indexing cost ten times the solves.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
@@ -38,7 +43,12 @@ class ChainStructure:
         return len(self.classes) == 1
 
 
-def _stationary(P: sp.csr_matrix) -> np.ndarray:
+DENSE_STATES = 200  # chains this small are solved as dense arrays (see the module text)
+
+Chain: TypeAlias = "sp.csr_matrix | np.ndarray"  # a transition matrix: sparse, or dense (small)
+
+
+def _stationary(P: Chain) -> np.ndarray:
     """Stationary distribution of an irreducible chain.
 
     With ``pi[j] = 1`` for one state ``j`` the balance equations of the other states are the
@@ -66,39 +76,60 @@ def _stationary(P: sp.csr_matrix) -> np.ndarray:
 STATIONARY_STEPS = 500  # steps of the chain that locate its mass (fallback of _stationary)
 
 
-def _pinned(P: sp.csr_matrix, j: int) -> np.ndarray:
+def _pinned(P: Chain, j: int) -> np.ndarray:
     """:func:`_stationary` with ``pi[j] = 1`` (NaN where the solve is singular)."""
-    import warnings
-
     n = P.shape[0]
     rest = np.flatnonzero(np.arange(n) != j)
-    A = (sp.identity(n - 1, format="csr") - P[rest][:, rest]).T.tocsc()
-    b = np.asarray(P[j, rest].todense()).ravel()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", spla.MatrixRankWarning)
-        x = np.atleast_1d(np.asarray(spla.spsolve(A, b), dtype=float))
+    if isinstance(P, np.ndarray):
+        x = _solve(np.eye(n - 1) - P[np.ix_(rest, rest)].T, P[j, rest])
+    else:
+        A = (sp.identity(n - 1, format="csr") - P[rest][:, rest]).T.tocsc()
+        x = _solve(A, np.asarray(P[j, rest].todense()).ravel())
     pi = np.empty(n)
     pi[j], pi[rest] = 1.0, x
+    if not np.all(np.isfinite(pi)):  # singular in floating point
+        return np.full(n, np.nan)
     pi = np.clip(pi, 0.0, None)
     return pi / pi.sum()
 
 
-def _balanced(P: sp.csr_matrix, pi: np.ndarray, tol: float = 1e-9) -> bool:
+def _solve(A: Chain, b: np.ndarray) -> np.ndarray:
+    """``A x = b``, dense or sparse; NaN where ``A`` is singular."""
+    import warnings
+
+    if isinstance(A, np.ndarray):
+        try:
+            return np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            return np.full(len(b), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", spla.MatrixRankWarning)
+        return np.atleast_1d(np.asarray(spla.spsolve(A, b), dtype=float))
+
+
+def _balanced(P: Chain, pi: np.ndarray, tol: float = 1e-9) -> bool:
     """Whether ``pi`` is a distribution with ``pi P = pi`` (L1, within ``tol``)."""
     return bool(np.all(np.isfinite(pi)) and np.abs(P.T @ pi - pi).sum() <= tol)
 
 
-def chain_structure(P: sp.csr_matrix) -> ChainStructure:
-    """Find the closed classes of a chain and their stationary distributions."""
-    classes = closed_classes(P)
-    stationary = [_stationary(P[cls][:, cls].tocsr()) for cls in classes]
+def chain_structure(P: sp.csr_matrix, dense: np.ndarray | None = None) -> ChainStructure:
+    """Find the closed classes of a chain and their stationary distributions (``dense``:
+    ``P`` as an array, for a small chain; made here when it is small and not given)."""
+    classes = closed_classes(P)  # on the sparse graph: its edges are its stored entries
+    if dense is None and P.shape[0] <= DENSE_STATES:
+        dense = P.toarray()
+    if dense is not None:
+        stationary = [_stationary(dense[np.ix_(cls, cls)]) for cls in classes]
+    else:
+        stationary = [_stationary(P[cls][:, cls].tocsr()) for cls in classes]
     return ChainStructure(classes, stationary)
 
 
 def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, ChainStructure]:
     """Cesaro-limit state distribution of the chain started in ``start``: (S,)."""
     n = P.shape[0]
-    structure = chain_structure(P)
+    M: Chain = P.toarray() if n <= DENSE_STATES else P
+    structure = chain_structure(P, M if isinstance(M, np.ndarray) else None)
     reach = np.zeros(n, dtype=bool)
     reach[breadth_first_order(P, start, directed=True, return_predecessors=False)] = True
     dist = np.zeros(n)
@@ -112,16 +143,22 @@ def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, Cha
         closed[cls] = True
     transient = np.flatnonzero(reach & ~closed)
     pos = {int(s): i for i, s in enumerate(transient)}
-    P_tt = P[transient][:, transient]
-    system = (sp.identity(len(transient), format="csc") - P_tt).tocsc()
     e = np.zeros(len(transient))
     e[pos[start]] = 1.0
     # Expected visits to transient states from `start`: x (I - P_tt) = e_start.
-    visits = np.atleast_1d(spla.spsolve(system.T.tocsc(), e))
+    if isinstance(M, np.ndarray):
+        visits = np.linalg.solve(np.eye(len(transient)) - M[np.ix_(transient, transient)].T, e)
+    else:
+        system = (sp.identity(len(transient), format="csc") - M[transient][:, transient]).tocsc()
+        visits = np.atleast_1d(spla.spsolve(system.T.tocsc(), e))
     for k, cls in enumerate(structure.classes):
         if not reach[cls[0]]:
             continue
-        into = np.asarray(P[transient][:, cls].sum(axis=1)).ravel()
+        into = (
+            M[np.ix_(transient, cls)].sum(axis=1)
+            if isinstance(M, np.ndarray)
+            else np.asarray(M[transient][:, cls].sum(axis=1)).ravel()
+        )
         weight = float(visits @ into)
         dist[cls] += weight * structure.stationary[k]
     return dist / dist.sum(), structure

@@ -16,10 +16,11 @@ from ..mdp import TabularMDP
 def closed_classes(P: sp.csr_matrix) -> list[np.ndarray]:
     """The closed communicating classes of a chain (strongly connected, nothing leaves)."""
     n_comp, labels = connected_components(P, directed=True, connection="strong")
-    coo = P.tocoo()
-    leaving = labels[coo.row] != labels[coo.col]
+    P = P.tocsr()  # (itself if CSR) its rows from indptr: tocoo costs more
+    row = np.repeat(np.arange(P.shape[0]), np.diff(P.indptr))
+    leaving = labels[row] != labels[P.indices]
     open_comp = np.zeros(n_comp, dtype=bool)
-    open_comp[labels[coo.row[leaving]]] = True
+    open_comp[labels[row[leaving]]] = True
     return [np.flatnonzero(labels == comp) for comp in np.flatnonzero(~open_comp)]
 
 

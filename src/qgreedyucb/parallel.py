@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
+from threadpoolctl import threadpool_limits
+
 from .errors import QGreedyUCBError
 
 T = TypeVar("T")
@@ -97,12 +99,7 @@ def init_worker(counter: Any, parent: int | None = None) -> None:
             counter.value += n
 
     _REPORT = report
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except ImportError:  # pragma: no cover - threadpoolctl ships with scipy's stack
-        pass
+    threadpool_limits(1)
 
 
 def map_unordered(

@@ -538,3 +538,19 @@ def test_equal_settings_written_differently_are_one_run() -> None:
     assert any(
         s.get("window") == 10_000 and isinstance(s["window"], int) for s in settings.values()
     )
+
+
+def _blas_threads(_: int) -> int:
+    from threadpoolctl import threadpool_info
+
+    return max(lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas")
+
+
+def test_pool_workers_use_one_blas_thread() -> None:
+    """Two workers on two cores: each BLAS one thread (threaded BLAS of two workers fight)."""
+    from threadpoolctl import threadpool_limits
+
+    from qgreedyucb.parallel import map_unordered
+
+    with threadpool_limits(2):
+        assert dict(map_unordered(_blas_threads, [0, 1], workers=2)) == {0: 1, 1: 1}

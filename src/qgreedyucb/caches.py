@@ -9,6 +9,8 @@ Caches (cleared by :func:`clear`; each only saves time, never changes a number):
   (``learn/kernel.loop_jit``, ``make_advance``, ``_cached_loop``);
 - ``learn.runner.POLICY_SCORES``: the exact (gain, cost, power) of recorded policies, by MDP
   digest and policy, at most 64 MB;
+- ``users.exact._CORNERS``: each user system's trade-off corners, exactly evaluated, by MDP
+  digest and weight (the latest 256);
 - ``learn.kernel``'s note that the disk cache of loops failed (a warning is given once a
   process).
 

@@ -28,12 +28,15 @@ the segment it returns the corner of most power within the budget, exactly evalu
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from ..caches import register
 from ..errors import QGreedyUCBError
+from ..learn.runner import mdp_key
 from ..mdp import TabularMDP
 from .system import MultiUserSystem
 
@@ -213,9 +216,33 @@ def _groups(system: MultiUserSystem) -> list[_Group]:
 
 
 def _group_of(index: int, mdp: TabularMDP, w: float, count: int) -> _Group:
-    """``count`` copies of one user system of weight ``w``, with its trade-off corners:
-    (power, delay, drops, cost, policy) exactly evaluated, and the lam interval on which each
-    is optimal (times the weight: the user's own price of power is lam / w)."""
+    """``count`` copies of one user system of weight ``w``, with its trade-off corners
+    (:func:`_corners`)."""
+    return _Group(index, mdp, w, count, _corners(mdp, w))
+
+
+_CORNERS: OrderedDict[tuple[bytes, float], list[dict[str, Any]]] = OrderedDict()
+_CORNERS_KEPT = 256  # the user systems whose corners a process remembers (the latest)
+register("users.exact._CORNERS", _CORNERS.clear)
+
+
+def _corners(mdp: TabularMDP, w: float) -> list[dict[str, Any]]:
+    """A user system's trade-off corners, (power, delay, drops, cost, policy) exactly
+    evaluated, and the lam interval on which each is optimal (times the weight: the user's
+    own price of power is lam / w). Remembered by the MDP's digest: a run's setup, its
+    reference and its scores ask for the same true systems' corners (the corners are read,
+    never changed)."""
+    key = (mdp_key(mdp), w)
+    found = _CORNERS.get(key)
+    if found is None:
+        found = _CORNERS[key] = _compute_corners(mdp, w)
+        while len(_CORNERS) > _CORNERS_KEPT:
+            _CORNERS.popitem(last=False)
+    _CORNERS.move_to_end(key)
+    return found
+
+
+def _compute_corners(mdp: TabularMDP, w: float) -> list[dict[str, Any]]:
     from ..solve import evaluate, tradeoff_curve
 
     corners = []
@@ -234,7 +261,7 @@ def _group_of(index: int, mdp: TabularMDP, w: float, count: int) -> _Group:
         )
     if w == 0:  # no cost but power: the least-power corner at every lam
         corners = [{**corners[-1], "lam_min": 0.0, "lam_max": math.inf}]
-    return _Group(index, mdp, w, count, corners)
+    return corners
 
 
 def _corner_at(group: _Group, lam: float, left: bool) -> int:

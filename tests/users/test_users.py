@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -119,6 +120,37 @@ def test_the_joint_optimum_is_the_product_mdps(text: str, capacity: int) -> None
     # the capacity binds: one more packet a slot is worth something, or at worst nothing
     looser = solve_joint(MultiUserSystem(users, weights, capacity=capacity + 1, lam=0.7))
     assert looser.cost <= joint.cost + 1e-12
+
+
+def test_each_user_systems_corners_are_computed_once_a_process(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A run's setup, reference and scores solve the same users: their curves are computed
+    once, and a user system that differs (here in its power costs) gets its own."""
+    import sys
+
+    from qgreedyucb import caches
+
+    solvers = sys.modules["qgreedyucb.solve"]  # (the package's name `solve` is a function)
+    caches.clear()
+    calls: list[int] = []
+    real = solvers.tradeoff_curve
+
+    def counted(mdp: TabularMDP) -> object:
+        calls.append(mdp.n_states)
+        return real(mdp)
+
+    monkeypatch.setattr(solvers, "tradeoff_curve", counted)
+    users, weights = users_of(TWO)
+    first = solve_decomposed(MultiUserSystem(users, weights, lam=0.7))
+    n = len(calls)
+    assert n == len(users)
+    again = solve_decomposed(MultiUserSystem(users, weights, lam=0.7))
+    assert len(calls) == n
+    assert (again.cost, again.power) == (first.cost, first.power)
+    dearer = tuple(replace(u, power=[2 * p for p in u.as_dict()["power"]]) for u in users)
+    solve_decomposed(MultiUserSystem(dearer, weights, lam=0.7))
+    assert len(calls) == 2 * n
 
 
 @pytest.mark.parametrize("text", [TWO, THREE, GENERAL])

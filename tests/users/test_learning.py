@@ -165,6 +165,26 @@ print(json.dumps([learner.sums.tolist(), learner.price, hits]))
 """
 
 
+WARM_USERS = """
+from qgreedyucb.studies.manyusers import Point, warm_loops
+points = [Point("budget", 2, "qlearning", False, 10, s) for s in range(3)]
+print(warm_loops(points, 2))
+"""
+
+
+def test_the_many_user_study_compiles_its_loops_into_the_cache_before_its_runs(
+    tmp_path: Path,
+) -> None:
+    """``manyusers.warm_loops`` (the reproduction's compile part) leaves each distinct
+    learner's loop in the machine's loop cache, where the runs' workers read it."""
+    env = dict(os.environ, QGREEDYUCB_CACHE_DIR=str(tmp_path))
+    proc = subprocess.run([sys.executable, "-c", WARM_USERS], capture_output=True, text=True,
+                          env=env, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["1"]
+    assert len(list(tmp_path.glob("loops/*/users_*.py"))) == 1
+
+
 def test_many_user_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: Path) -> None:
     """A second process reads a many-user loop's machine code from the disk cache instead of
     compiling it, and computes the numbers of a loop compiled in memory."""

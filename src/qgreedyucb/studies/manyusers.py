@@ -37,6 +37,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBError
 from ..io import output_folder, write_json_atomic, write_text_atomic
+from ..parallel import check_workers
 from .base import Study, StudyResult, interval_of, interval_text
 from .budget import percent
 
@@ -154,6 +155,28 @@ def run_points(
     return done
 
 
+def warm_loops(points: list[Point], workers: int) -> int:
+    """Compile the distinct loops of the points' learners into the machine's loop cache
+    before they run, in parallel (one a worker), so that the runs only read them; nothing
+    when the cache is off (each worker then compiles its own) or one worker would do it.
+    Returns how many distinct learners there are."""
+    from ..learn.kernel import cache_dir
+    from ..parallel import map_unordered
+
+    kinds = sorted({(q.part, q.algo, q.pool) for q in points})
+    if workers > 1 and cache_dir() is not None:
+        first = {(q.part, q.algo, q.pool): q for q in points}
+        for _ in map_unordered(_warm_task, [first[k] for k in kinds], workers=workers):
+            pass
+    return len(kinds)
+
+
+def _warm_task(point: Point) -> None:
+    from ..users.learning import make_learner
+
+    make_learner(point.setup(), point.seed).advance(0)  # compiles, plays no slot
+
+
 # the reproduction's parts: the budget part and the capacity part's certainty and Q-greedyUCB
 REPORT = {
     "quick": {"budget": (10**6, 3), "capacity": (10**5, 3)},
@@ -222,6 +245,9 @@ class ManyUsersStudy(Study):
             Point(*p, 1, 0).setup()  # refuses a bad point before any work
         root = output_folder(self.name if out is None else out)
         with claim_output(root, force=force, kind=self.name):
+            todo = [q for q in points if force or not (root / "results" / f"{q.id}.json").exists()]
+            if backend == "local":
+                warm_loops(todo, check_workers(workers))
             run_points(points, root / "results", backend=backend, workers=workers,
                        progress=progress, force=force)  # fmt: skip
             rows, written = self.write(root, root / "results", points)

@@ -144,6 +144,7 @@ def reproduce(
         if backend == "local":
             with timing.part("compiling the loops (in parallel; read from the loop cache)"):
                 warm_loops([r for e in plan.experiments() for r in e.runs], check_workers(workers))
+                manyusers.warm_loops(plan.manyusers, check_workers(workers))
         _simulate(plan, out, timing, backend=backend, workers=workers, progress=progress)
         read = _read(out, plan, timing)
         with timing.part("the results' figures"):

@@ -72,10 +72,11 @@ def test_evaluate_handles_several_recurrent_classes(paper_b6: QueueSystem) -> No
         (QueueSystem(13, 3, 3, 63 / 64, 0.0), [0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 3]),
         (QueueSystem(12, 5, 5, 0.4), [0, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 5]),
         (QueueSystem(10, 5, 4, 0.7, overflow="drop"), [0, 0, 1, 1, 2, 2, 2, 3, 3, 4, 4]),
+        (QueueSystem(199, 5, 5, 0.4), None),  # 200 states: the largest chain solved densely
     ],
 )
 def test_small_chains_solved_densely_as_sparse_ones_are(
-    system: QueueSystem, policy: list[int], monkeypatch: pytest.MonkeyPatch
+    system: QueueSystem, policy: list[int] | None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Chains of at most DENSE_STATES states are solved as arrays: the same distribution,
     classes and figures as the sparse solves of a large chain, to rounding."""
@@ -84,6 +85,8 @@ def test_small_chains_solved_densely_as_sparse_ones_are(
     module = sys.modules["qgreedyucb.solve.evaluate"]
     mdp = system.mdp()
     assert mdp.n_states <= module.DENSE_STATES
+    if policy is None:
+        policy = policy_iteration(mdp).greedy.tolist()
     dense = evaluate(mdp, policy)
     monkeypatch.setattr(module, "DENSE_STATES", 0)
     sparse = evaluate(mdp, policy)

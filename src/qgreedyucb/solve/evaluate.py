@@ -147,7 +147,7 @@ def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, Cha
     e[pos[start]] = 1.0
     # Expected visits to transient states from `start`: x (I - P_tt) = e_start.
     if isinstance(M, np.ndarray):
-        visits = np.linalg.solve(np.eye(len(transient)) - M[np.ix_(transient, transient)].T, e)
+        visits = _solve(np.eye(len(transient)) - M[np.ix_(transient, transient)].T, e)
     else:
         system = (sp.identity(len(transient), format="csc") - M[transient][:, transient]).tocsc()
         visits = np.atleast_1d(spla.spsolve(system.T.tocsc(), e))

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBError
 from ..io import output_folder, write_json_atomic, write_text_atomic
-from ..parallel import check_workers
+from ..parallel import check_workers, map_unordered
 from .base import Study, StudyResult, interval_of, interval_text
 from .budget import percent
 
@@ -161,7 +161,6 @@ def warm_loops(points: list[Point], workers: int) -> int:
     when the cache is off (each worker then compiles its own) or one worker would do it.
     Returns how many distinct learners there are."""
     from ..learn.kernel import cache_dir
-    from ..parallel import map_unordered
 
     kinds = sorted({(q.part, q.algo, q.pool) for q in points})
     if workers > 1 and cache_dir() is not None:

@@ -48,6 +48,11 @@ DENSE_STATES = 200  # chains this small are solved as dense arrays (see the modu
 Chain: TypeAlias = "sp.csr_matrix | np.ndarray"  # a transition matrix: sparse, or dense (small)
 
 
+def _block(P: Chain, rows: np.ndarray, cols: np.ndarray) -> Chain:
+    """``P[rows][:, cols]``: an array of a dense ``P``, CSR of a sparse one."""
+    return P[np.ix_(rows, cols)] if isinstance(P, np.ndarray) else P[rows][:, cols].tocsr()
+
+
 def _stationary(P: Chain) -> np.ndarray:
     """Stationary distribution of an irreducible chain.
 
@@ -118,11 +123,8 @@ def chain_structure(P: sp.csr_matrix, dense: np.ndarray | None = None) -> ChainS
     classes = closed_classes(P)  # on the sparse graph: its edges are its stored entries
     if dense is None and P.shape[0] <= DENSE_STATES:
         dense = P.toarray()
-    if dense is not None:
-        stationary = [_stationary(dense[np.ix_(cls, cls)]) for cls in classes]
-    else:
-        stationary = [_stationary(P[cls][:, cls].tocsr()) for cls in classes]
-    return ChainStructure(classes, stationary)
+    M: Chain = P if dense is None else dense
+    return ChainStructure(classes, [_stationary(_block(M, cls, cls)) for cls in classes])
 
 
 def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, ChainStructure]:
@@ -154,11 +156,7 @@ def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, Cha
     for k, cls in enumerate(structure.classes):
         if not reach[cls[0]]:
             continue
-        into = (
-            M[np.ix_(transient, cls)].sum(axis=1)
-            if isinstance(M, np.ndarray)
-            else np.asarray(M[transient][:, cls].sum(axis=1)).ravel()
-        )
+        into = np.asarray(_block(M, transient, cls).sum(axis=1)).ravel()
         weight = float(visits @ into)
         dist[cls] += weight * structure.stationary[k]
     return dist / dist.sum(), structure

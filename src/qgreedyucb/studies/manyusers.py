@@ -141,7 +141,7 @@ def run_points(
     from ..experiments.backends import map_calls
 
     store.mkdir(parents=True, exist_ok=True)
-    todo = [q for q in points if force or not (store / f"{q.id}.json").exists()]
+    todo = unstored(points, store, force)
     bar = tqdm(total=sum(q.steps for q in todo), desc="manyusers", unit="slot", unit_scale=True,
                file=sys.stderr, disable=not (progress and todo), dynamic_ncols=True)  # fmt: skip
     done = []
@@ -155,6 +155,11 @@ def run_points(
     return done
 
 
+def unstored(points: list[Point], store: Path, force: bool = False) -> list[Point]:
+    """The points ``store`` holds no record of yet (all of them with ``force``)."""
+    return [q for q in points if force or not (store / f"{q.id}.json").exists()]
+
+
 def warm_loops(points: list[Point], workers: int) -> int:
     """Compile the distinct loops of the points' learners into the machine's loop cache
     before they run, in parallel (one a worker), so that the runs only read them; nothing
@@ -162,12 +167,13 @@ def warm_loops(points: list[Point], workers: int) -> int:
     Returns how many distinct learners there are."""
     from ..learn.kernel import cache_dir
 
-    kinds = sorted({(q.part, q.algo, q.pool) for q in points})
+    first: dict[tuple[str, str, bool], Point] = {}
+    for q in points:
+        first.setdefault((q.part, q.algo, q.pool), q)
     if workers > 1 and cache_dir() is not None:
-        first = {(q.part, q.algo, q.pool): q for q in points}
-        for _ in map_unordered(_warm_task, [first[k] for k in kinds], workers=workers):
+        for _ in map_unordered(_warm_task, [first[k] for k in sorted(first)], workers=workers):
             pass
-    return len(kinds)
+    return len(first)
 
 
 def _warm_task(point: Point) -> None:
@@ -244,9 +250,8 @@ class ManyUsersStudy(Study):
             Point(*p, 1, 0).setup()  # refuses a bad point before any work
         root = output_folder(self.name if out is None else out)
         with claim_output(root, force=force, kind=self.name):
-            todo = [q for q in points if force or not (root / "results" / f"{q.id}.json").exists()]
             if backend == "local":
-                warm_loops(todo, check_workers(workers))
+                warm_loops(unstored(points, root / "results", force), check_workers(workers))
             run_points(points, root / "results", backend=backend, workers=workers,
                        progress=progress, force=force)  # fmt: skip
             rows, written = self.write(root, root / "results", points)

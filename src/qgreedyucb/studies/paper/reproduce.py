@@ -139,12 +139,13 @@ def reproduce(
     start = time.perf_counter()
     out = output_folder(out)
     plan = plan_reproduction(mode, steps, seeds)
-    timing = Timing(check_workers(workers) if backend == "local" else None)
+    local_workers = check_workers(workers) if backend == "local" else None
+    timing = Timing(local_workers)
     with claim_output(out, kind="reproduction"):
-        if backend == "local":
+        if local_workers is not None:
             with timing.part("compiling the loops (in parallel; read from the loop cache)"):
-                warm_loops([r for e in plan.experiments() for r in e.runs], check_workers(workers))
-                manyusers.warm_loops(plan.manyusers, check_workers(workers))
+                warm_loops([r for e in plan.experiments() for r in e.runs], local_workers)
+                manyusers.warm_loops(plan.manyusers, local_workers)
         _simulate(plan, out, timing, backend=backend, workers=workers, progress=progress)
         read = _read(out, plan, timing)
         with timing.part("the results' figures"):

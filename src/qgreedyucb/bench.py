@@ -88,9 +88,9 @@ def compiled_rate(row: Row, steps: int, repeats: int = 3) -> float:
     core (a constrained form under :data:`BUDGET`; its time includes any re-planning between
     chunks, as a user waits for it)."""
     mdp = QueueSystem(**PAPER).mdp()  # type: ignore[arg-type]
-    warm_up(row.name, row.budget)
     b = BudgetSettings(**BUDGET) if row.budget else None
     settings = make_settings(row.name, **row.settings)
+    warm_up(row.name, row.budget, False, settings.choice_items())
     rates = []
     for rep in range(repeats):
         run = Run(

@@ -554,3 +554,27 @@ def test_pool_workers_use_one_blas_thread() -> None:
 
     with threadpool_limits(2):
         assert dict(map_unordered(_blas_threads, [0, 1], workers=2)) == {0: 1, 1: 1}
+
+
+def test_the_warm_step_compiles_one_loop_for_each_choice_of_a_learner() -> None:
+    """A run's loop is compiled for its learner's choices (``Settings.code_choices``), so a
+    sweep's warm step compiles one loop for each choice it runs, and one only: a setting
+    that is not a choice (epsilon) shares the loop; a budget run has its own form."""
+    from qgreedyucb.experiments.backends import warm_loops
+
+    exp = parse_experiment(
+        {
+            "system": {"buffer": 4, "batch": 2, "max_tx": 2, "alpha": 0.4},
+            "algorithms": [
+                {"name": "qlearning"},
+                {"name": "qlearning", "epsilon": 0.2},
+                {"name": "qlearning", "ties": "lowest"},
+                {"name": "qlearning", "power_budget": 1.0},
+                {"name": "qlearning", "power_budget": 1.0, "ties": "lowest"},
+            ],
+            "run": {"steps": 100},
+        },
+        "t.toml",
+    )
+    assert len(exp.runs) == 5
+    assert warm_loops(exp.runs, 1) == 3

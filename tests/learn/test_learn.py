@@ -22,6 +22,7 @@ from qgreedyucb.learn import (
     run_seeds,
 )
 from qgreedyucb.learn.kernel import make_advance, policy_rows, valid_lists
+from qgreedyucb.learn.registry import get_algorithm
 from qgreedyucb.learn.rng import randint, seed_streams
 from shared import tiny_mdp
 
@@ -97,6 +98,35 @@ def test_compiled_equals_interpreted_step_for_step() -> None:
             np.testing.assert_array_equal(mine, np.array(theirs), err_msg=f"{name} work")
         for key in ("reward_sum", "s", "shadow_sum", "s_shadow"):
             assert r.state[key] == ref[key], (name, settings, key)
+
+
+def test_a_run_compiles_its_choices_in_and_matches_the_kernels_that_read_them() -> None:
+    """A model-free learner's run compiles its kernels for its choices (ties, target, step,
+    ...: ``Settings.code_choices``); the kernels every process shares, which the constrained,
+    adaptive and many-user forms use, read them from the parameters: the same numbers."""
+    mdp = QueueSystem(**SYSTEM).mdp()
+    cases = [
+        ("qgreedyucb", {"ties": "lowest", "target": "qhat", "step": "power", "epsilon": 0.1}),
+        ("qlearning", {"step": "constant", "phi": 0.1, "ties": "lowest"}),
+        ("arl", {"rho": "mean", "pin": "off"}),
+    ]
+    for name, values in cases:
+        settings = make_settings(name, **values)
+        fixed = settings.code_choices()
+        items = dict(settings.choice_items())
+        assert {"ties", "step"} <= items.keys() and len(fixed) == len(items)
+        assert all(items[k] == v for k, v in values.items() if k in items)
+        compiled_in = Run(mdp, name, settings, steps=3000, seed=5)
+        assert compiled_in.recipe == ("plain", name, fixed)
+        shared = Run(mdp, name, settings, steps=3000, seed=5)
+        algo = get_algorithm(name)
+        shared.act, shared.update, shared.recipe = algo.act, algo.update, ("plain", name)
+        compiled_in.advance()
+        shared.advance()
+        for key in ("Q", "table", "counts", "scalars", "reward_sum", "shadow_sum", "s"):
+            np.testing.assert_array_equal(
+                compiled_in.state[key], shared.state[key], err_msg=f"{name} {key}"
+            )
 
 
 def one_update(

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import QGreedyUCBError
 from ..learn.kernel import cache_dir
+from ..learn.registry import get_algorithm
 from ..learn.runner import Run, Trace, warm_up
 from ..parallel import check_workers, map_unordered, tick
 from .spec import RunSpec
@@ -89,12 +90,7 @@ def warm_loops(specs: list[RunSpec], workers: int) -> int:
     after it inherit them; where there are several and more than one worker, they are first
     compiled in parallel into the machine's loop cache (one a worker; a loop found there is
     only read), then read here. Returns how many distinct loops there are."""
-    loops = sorted(
-        {
-            (spec.algorithm, spec.learner()[1] is not None, spec.adapt() is not None)
-            for spec in specs
-        }
-    )
+    loops = sorted({_loop_of(spec) for spec in specs})
     if len(loops) > 1 and workers > 1 and cache_dir() is not None:
         for _ in map_unordered(_warm_task, loops, workers=workers):
             pass
@@ -103,7 +99,16 @@ def warm_loops(specs: list[RunSpec], workers: int) -> int:
     return len(loops)
 
 
-def _warm_task(loop: tuple[str, bool, bool]) -> None:
+def _loop_of(spec: RunSpec) -> tuple[str, bool, bool, tuple[tuple[str, str], ...]]:
+    """What a run's compiled loop depends on: the learner, its form (budget, adapt) and, in
+    a model-free learner's plain form, its choices (:meth:`.Settings.choice_items`)."""
+    settings, budget = spec.learner()
+    adapt = spec.adapt() is not None
+    own = budget is None and not adapt and get_algorithm(spec.algorithm).kernels is not None
+    return (spec.algorithm, budget is not None, adapt, settings.choice_items() if own else ())
+
+
+def _warm_task(loop: tuple[str, bool, bool, tuple[tuple[str, str], ...]]) -> None:
     warm_up(*loop)
 
 

@@ -22,12 +22,14 @@ from .common import (
     PLAIN,
     Algorithm,
     EpsilonGreedySettings,
+    Fixed,
     check_index,
     check_unit,
     epsilon_greedy_act,
     ix,
-    learning_rate,
+    param_reader,
     setting,
+    step_rate,
 )
 
 if TYPE_CHECKING:
@@ -91,9 +93,12 @@ EPSILON, BETA, REFERENCE, REF_ACTION, TIE, PIN, RHO_RULE = ARLSettings.index(
 
 
 @process_cache
-def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
-    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+def kernels(readers: tuple[Any, ...] = PLAIN, fixed: Fixed = ()) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN),
+    the choices in ``fixed`` compiled in (common.param_reader)."""
     best, is_greedy = readers[0], readers[2]
+    rho_rule, pin = param_reader(RHO_RULE, fixed), param_reader(PIN, fixed)
+    learning_rate = step_rate(fixed)
 
     @njit(inline="always")
     def update(
@@ -101,12 +106,12 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
     ):
         """One slot of average-payoff RL: the TD update and the reward rate by the chosen rule."""
         counts[ix(s), ix(a)] += 1
-        rule = params[RHO_RULE]
+        rule = rho_rule(params)
         # before the update
         greedy = rule == 0.0 or is_greedy(Q, s, a, valid, n_valid, work, 0)
         future = best(Q, s_next, valid, n_valid, work, 0)
         td = r - scalars[RATE] + future - Q[ix(s), ix(a)]
-        if params[PIN] == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
+        if pin(params) == 1.0 or not (s == int(params[REFERENCE]) and a == int(params[REF_ACTION])):
             Q[ix(s), ix(a)] += learning_rate(params, counts[ix(s), ix(a)], t) * td
         if rule == 2.0:
             if greedy:
@@ -115,7 +120,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         elif greedy:
             scalars[RATE] += params[BETA] * td
 
-    return epsilon_greedy_act(EPSILON, TIE, readers), update
+    return epsilon_greedy_act(EPSILON, TIE, readers, fixed), update
 
 
 act, update = kernels()

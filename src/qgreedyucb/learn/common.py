@@ -118,21 +118,53 @@ def plain_is_greedy(Q, x, a, valid, n_valid, work, which):
 PLAIN = (plain_best, plain_argmax, plain_is_greedy)
 
 
+Fixed = tuple[tuple[int, float], ...]  # (kernel index, value) compiled in: Settings.code_choices
+
+
+@process_cache
+def param_reader(index: int, fixed: Fixed = ()) -> Any:
+    """A compiled ``read(params)``: the value ``fixed`` gives the kernel index ``index``,
+    as a constant of the machine code, or else ``params[index]``.
+
+    A learner's kernels read their choices (:meth:`Settings.code_choices`) through it, so
+    the loop of a run is compiled for the run's choices: a branch on a setting that cannot
+    change costs the loop about 5% even when it is always taken the same way (measured:
+    ``benchmarks/c_loop.py``). With ``fixed=()`` (the kernels every process shares) every
+    setting is read from ``params``."""
+    values = dict(fixed)
+    if index in values:
+        value = values[index]
+
+        @njit(inline="always")
+        def read(params):
+            return value
+
+    else:
+
+        @njit(inline="always")
+        def read(params):
+            return params[index]
+
+    return read
+
+
 @process_cache
 def epsilon_greedy_act(
-    epsilon_index: int, ties_index: int, readers: tuple[Any, ...] = PLAIN
+    epsilon_index: int, ties_index: int, readers: tuple[Any, ...] = PLAIN, fixed: Fixed = ()
 ) -> Any:
     """The ``act`` of an epsilon-greedy learner whose settings hold epsilon and the tie rule
     (0 = random) at these kernel indices (learners with the same layout share one function,
-    and so one compiled loop per update); ``readers`` as in :data:`PLAIN`."""
+    and so one compiled loop per update); ``readers`` as in :data:`PLAIN`, ``fixed`` as in
+    :func:`param_reader`."""
     argmax = readers[1]
+    ties = param_reader(ties_index, fixed)
 
     @njit(inline="always")
     def act(s, t, Q, table, counts, scalars, valid, n_valid, params, work, rng):
         if uniform(rng) < params[epsilon_index]:
             a = valid[ix(s), ix(randint(rng, n_valid[ix(s)]))]
         else:
-            a = argmax(Q, s, valid, n_valid, params[ties_index] == 0.0, rng, work, 0)
+            a = argmax(Q, s, valid, n_valid, ties(params) == 0.0, rng, work, 0)
         return a
 
     return act
@@ -300,6 +332,23 @@ class Settings:
                 out.append(float(choices.index(v) if choices is not None else v))
         return np.array(out, dtype=np.float64)
 
+    def choice_items(self) -> tuple[tuple[str, str], ...]:
+        """``(name, value)`` of each setting with choices that the kernel reads: what a
+        learner's compiled loop depends on besides the learner (see :meth:`code_choices`)."""
+        return tuple(
+            (f.name, getattr(self, f.name))
+            for f in fields(self)
+            if f.metadata.get("choices") is not None and f.metadata.get("kernel", True)
+        )
+
+    def code_choices(self) -> tuple[tuple[int, float], ...]:
+        """``(kernel index, value)`` of each setting with choices (ties, target, step, ...):
+        a choice selects code, so a learner's loop is compiled for the run's choices
+        (:func:`param_reader`) rather than branching on them at every step."""
+        names = dict(self.choice_items())
+        params = self.to_params()
+        return tuple((i, float(params[i])) for i, f in enumerate(fields(self)) if f.name in names)
+
     def as_dict(self) -> dict[str, object]:
         """Every setting by name."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -341,9 +390,11 @@ class Algorithm:
             is not the argmax of ``Q`` (default: argmax of Q, lowest on ties; see
             :meth:`greedy`).
         start_value: the value ``Q`` and ``table`` start from (default 0).
-        kernels: for a model-free learner, ``kernels(readers) -> (act, update)`` builds its
-            kernels around the table readers (:data:`PLAIN` gives ``act`` and ``update``);
-            a learner with it has a constrained form (:mod:`.constrained`).
+        kernels: for a model-free learner, ``kernels(readers, fixed=()) -> (act, update)``
+            builds its kernels around the table readers (:data:`PLAIN` gives ``act`` and
+            ``update``), with the choices ``fixed`` compiled in (:func:`param_reader`; a run
+            passes its own, :meth:`Settings.code_choices`); a learner with it has a
+            constrained form (:mod:`.constrained`).
         acts_on: which table the learner is greedy on, ``"Q"`` or ``"table"``.
         power_params: the kernel parameters of the learner's power table in its
             constrained form, from its own (default: the same; Q-greedyUCB adds its bonus to
@@ -369,7 +420,7 @@ class Algorithm:
     make_workspace: Callable[..., tuple[np.ndarray, ...]] | None = None
     policy: Callable[[dict[str, Any], TabularMDP], np.ndarray] | None = None
     start_value: Callable[..., float] | None = None
-    kernels: Callable[[tuple[Any, ...]], tuple[Any, Any]] | None = None
+    kernels: Callable[..., tuple[Any, Any]] | None = None
     acts_on: str = "Q"
     power_params: Callable[[np.ndarray], np.ndarray] | None = None
     constrained: Callable[[], Any] | None = None
@@ -462,22 +513,33 @@ def check_step(settings: Any) -> None:
 PHI, THETA, STEP, OMEGA = StepSettings.index("phi", "theta", "step", "omega")
 
 
-@njit(inline="always")
-def learning_rate(params: np.ndarray, k: int, t: int) -> float:
-    """The step size of a learner whose settings start with :class:`StepSettings`' (its
-    ``params`` hold them first), for an update with ``k`` visits in slot ``t``. The default
-    rule is written out here, so that the loop's every update reads no more than it did
-    before the rules were settings; the others are one call away."""
-    if params[STEP] == 0.0:
-        gamma = params[PHI] / (k + params[THETA])
-    else:
-        gamma = _other_rate(params, float(k), float(t))
-    return gamma
+@process_cache
+def step_rate(fixed: Fixed = ()) -> Any:
+    """``rate(params, k, t)``: the step size of a learner whose settings start with
+    :class:`StepSettings`' (its ``params`` hold them first), for an update with ``k`` visits
+    in slot ``t``; the rule compiled in where ``fixed`` gives it (:func:`param_reader`). The
+    default rule is written out, so that an update reads no more than it did before the
+    rules were settings; the others are one call away."""
+    rule = param_reader(STEP, fixed)
+
+    @njit(inline="always")
+    def rate(params, k, t):
+        """The step size of an update with ``k`` visits in slot ``t`` (:func:`step_rate`)."""
+        if rule(params) == 0.0:
+            gamma = params[PHI] / (k + params[THETA])
+        else:
+            gamma = _other_rate(rule(params), params[PHI], params[THETA], params[OMEGA], k, t)
+        return gamma
+
+    return rate
+
+
+learning_rate = step_rate()  # every rule read from params
 
 
 @njit(inline="never")
-def _other_rate(params: np.ndarray, k: float, t: float) -> float:
-    return step_size(k, t, params[STEP], params[PHI], params[THETA], params[OMEGA])
+def _other_rate(rule: float, phi: float, theta: float, omega: float, k: int, t: int) -> float:
+    return step_size(float(k), float(t), rule, phi, theta, omega)
 
 
 @dataclass(frozen=True)

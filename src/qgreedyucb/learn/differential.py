@@ -15,11 +15,12 @@ from .common import (
     PLAIN,
     Algorithm,
     EpsilonGreedySettings,
+    Fixed,
     check_positive,
     epsilon_greedy_act,
     ix,
-    learning_rate,
     setting,
+    step_rate,
 )
 
 CITATION = (
@@ -46,9 +47,11 @@ EPSILON, ETA, TIE = DifferentialSettings.index("epsilon", "eta", "ties")
 
 
 @process_cache
-def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
-    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+def kernels(readers: tuple[Any, ...] = PLAIN, fixed: Fixed = ()) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN),
+    the choices in ``fixed`` compiled in (common.param_reader)."""
     best = readers[0]
+    learning_rate = step_rate(fixed)
 
     @njit(inline="always")
     def update(
@@ -62,7 +65,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         Q[ix(s), ix(a)] += gamma * td
         scalars[RBAR] += params[ETA] * gamma * td
 
-    return epsilon_greedy_act(EPSILON, TIE, readers), update
+    return epsilon_greedy_act(EPSILON, TIE, readers, fixed), update
 
 
 act, update = kernels()

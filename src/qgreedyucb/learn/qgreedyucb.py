@@ -24,14 +24,16 @@ from .common import (
     PLAIN,
     TIES,
     Algorithm,
+    Fixed,
     StepSettings,
     check_exploration,
     check_positive,
     check_unit,
     check_whole,
     ix,
-    learning_rate,
+    param_reader,
     setting,
+    step_rate,
 )
 from .rng import randint, uniform
 
@@ -86,9 +88,12 @@ class QGreedyUCBSettings(StepSettings):
 
 
 @process_cache
-def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
-    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+def kernels(readers: tuple[Any, ...] = PLAIN, fixed: Fixed = ()) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN),
+    the choices in ``fixed`` compiled in (common.param_reader)."""
     best, argmax = readers[0], readers[1]
+    ties, target = param_reader(TIE, fixed), param_reader(TARGET, fixed)
+    learning_rate = step_rate(fixed)
 
     @njit(inline="always")
     def act(s, t, Q, Qhat, counts, scalars, valid, n_valid, params, work, rng):
@@ -96,7 +101,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         if params[EPSILON] > 0.0 and uniform(rng) < params[EPSILON]:
             a = valid[s, randint(rng, n_valid[s])]
         else:
-            a = argmax(Qhat, s, valid, n_valid, params[TIE] == 0.0, rng, work, 1)
+            a = argmax(Qhat, s, valid, n_valid, ties(params) == 0.0, rng, work, 1)
         return a
 
     @njit(inline="always")
@@ -108,7 +113,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         counts[row, col] += 1
         k = counts[row, col]
         offset = best(Q, int(params[REFERENCE]), valid, n_valid, work, 0)
-        if params[TARGET] == 1.0:
+        if target(params) == 1.0:
             future = best(Qhat, s_next, valid, n_valid, work, 1)
         else:
             future = best(Q, s_next, valid, n_valid, work, 0)

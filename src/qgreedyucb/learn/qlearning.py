@@ -17,10 +17,11 @@ from .common import (
     PLAIN,
     Algorithm,
     EpsilonGreedySettings,
+    Fixed,
     epsilon_greedy_act,
     ix,
-    learning_rate,
     setting,
+    step_rate,
 )
 
 CITATION = (
@@ -40,9 +41,11 @@ EPSILON, REFERENCE, TIE = QLearningSettings.index("epsilon", "reference", "ties"
 
 
 @process_cache
-def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
-    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+def kernels(readers: tuple[Any, ...] = PLAIN, fixed: Fixed = ()) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN),
+    the choices in ``fixed`` compiled in (common.param_reader)."""
     best = readers[0]
+    learning_rate = step_rate(fixed)
 
     @njit(inline="always")
     def update(
@@ -56,7 +59,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
             r + future - offset - Q[ix(s), ix(a)]
         )
 
-    return epsilon_greedy_act(EPSILON, TIE, readers), update
+    return epsilon_greedy_act(EPSILON, TIE, readers, fixed), update
 
 
 act, update = kernels()

@@ -18,11 +18,12 @@ from .common import (
     PLAIN,
     Algorithm,
     EpsilonGreedySettings,
+    Fixed,
     check_unit,
     epsilon_greedy_act,
     ix,
-    learning_rate,
     setting,
+    step_rate,
 )
 
 CITATION = (
@@ -46,9 +47,11 @@ EPSILON, BETA, TIE = RLearningSettings.index("epsilon", "beta", "ties")
 
 
 @process_cache
-def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
-    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN)."""
+def kernels(readers: tuple[Any, ...] = PLAIN, fixed: Fixed = ()) -> tuple[Any, Any]:
+    """``act`` and ``update`` reading the tables through ``readers`` (see common.PLAIN),
+    the choices in ``fixed`` compiled in (common.param_reader)."""
     best, is_greedy = readers[0], readers[2]
+    learning_rate = step_rate(fixed)
 
     @njit(inline="always")
     def update(
@@ -65,7 +68,7 @@ def kernels(readers: tuple[Any, ...] = PLAIN) -> tuple[Any, Any]:
         if greedy:
             scalars[RHO] += params[BETA] * (r - scalars[RHO] + future - best_here)
 
-    return epsilon_greedy_act(EPSILON, TIE, readers), update
+    return epsilon_greedy_act(EPSILON, TIE, readers, fixed), update
 
 
 act, update = kernels()

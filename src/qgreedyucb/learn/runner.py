@@ -19,7 +19,7 @@ from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .adapt import STATE_SIZE as ADAPT_STATE_SIZE
 from .adapt import AdaptSettings, adaptive_kernels, check_without_budget
-from .common import Settings
+from .common import PLAIN, Settings
 from .constrained import (
     BUDGET_KEYS,
     P_POWER_BUDGET,
@@ -415,6 +415,16 @@ def _adaptive(plan: dict[str, Any], adapt: AdaptSettings) -> dict[str, Any]:
     }
 
 
+def _plain(algo: Algorithm, settings: Settings) -> tuple[Any, Any, tuple[Any, ...]]:
+    """A learner's own ``act``, ``update`` and recipe: for a model-free learner, its kernels
+    compiled for the run's choices (:meth:`.Settings.code_choices`: the loop does not branch
+    on a setting that cannot change; 5% of Q-greedyUCB's loop, benchmarks/c_loop.py)."""
+    if algo.kernels is None:
+        return algo.act, algo.update, ("plain", algo.name)
+    fixed = settings.code_choices()
+    return (*algo.kernels(PLAIN, fixed), ("plain", algo.name, fixed))
+
+
 def _check_phases(mdp: TabularMDP, phases: list[Phase], budget: BudgetSettings | None) -> None:
     """Refuse phases that would make a given value have no effect: an ``mdp`` other than the
     first phase's system, phases with budgets but no ``budget`` (their budgets would be
@@ -471,11 +481,9 @@ def plan_run(
         "phases": phases,
         "mdp": mdp,
         "grid": checkpoint_grid(steps, checkpoints_per_decade),
-        "act": algo.act,
-        "update": algo.update,
-        "recipe": ("plain", algo.name),
         "gaps": gaps,
     }
+    plan["act"], plan["update"], plan["recipe"] = _plain(algo, settings)
     if budget is not None:
         plan.update(_constrained(plan, budget, target))
     staged, optimal = _staged(plan, checkpoints_per_decade, optimal, phase_optima)
@@ -576,6 +584,12 @@ class Run:
         self.optimal_gain, self.optimal_policy = plan.optimal_gain, plan.optimal_policy
         self.params = plan.params.copy()
         self._gaps = plan.gaps
+        # A model-free learner's own loop takes its parameters as a tuple, a value the steps
+        # cannot write, so they are read once rather than at every step: 0.81 -> 0.85 of the
+        # C loop for Q-greedyUCB (benchmarks/c_loop.py). The other loops keep the array: as
+        # a tuple they ran up to 7% slower (benchmarks/compare.py: fixed, certainty, psrl and
+        # the constrained forms).
+        self._params_by_value = self.recipe[0] == "plain" and self.algo.kernels is not None
         mdp = self.mdp
         S, A = mdp.valid.shape
         self.valid, self.n_valid = valid_lists(mdp.valid)
@@ -641,7 +655,7 @@ class Run:
             st["table"],
             st["counts"],
             st["scalars"],
-            self.params,
+            tuple(self.params.tolist()) if self._params_by_value else self.params,
             st["work"],
             st["agent_rng"],
             st["env_rng"],
@@ -1062,11 +1076,14 @@ def _ours(algo: Algorithm) -> bool:
 
 def recipe_kernels(recipe: tuple[Any, ...]) -> tuple[Any, Any]:
     """A learner's ``act`` and ``update`` from a recipe that any process can follow:
-    ``("plain", name)``, ``("budget", name)`` (its constrained form) or ``("adapt", name,
+    ``("plain", name)`` (``("plain", name, fixed)`` for a model-free learner: its kernels
+    for the choices ``fixed``), ``("budget", name)`` (its constrained form) or ``("adapt", name,
     offset, relax_table, seen_index, table_start)`` (its adaptive form). The disk-cached
     loops (:func:`.kernel._cached_loop`) are built around these."""
     kind, algo = recipe[0], get_algorithm(recipe[1])
     if kind == "plain":
+        if len(recipe) > 2 and algo.kernels is not None:  # compiled for these choices
+            return algo.kernels(PLAIN, recipe[2])
         return algo.act, algo.update
     if kind == "budget":
         form = form_of(algo)
@@ -1076,15 +1093,23 @@ def recipe_kernels(recipe: tuple[Any, ...]) -> tuple[Any, Any]:
     raise QGreedyUCBError(f"recipe={recipe!r}: unknown kind; allowed: plain, budget, adapt")
 
 
-def warm_up(algorithm: str, budget: bool = False, adapt: bool = False) -> None:
+def warm_up(
+    algorithm: str,
+    budget: bool = False,
+    adapt: bool = False,
+    choices: tuple[tuple[str, str], ...] = (),
+) -> None:
     """Compile the loop for ``algorithm`` (before forking workers, so they inherit it;
-    ``budget``: its constrained form; ``adapt``: its adaptive form)."""
+    ``budget``: its constrained form; ``adapt``: its adaptive form; ``choices``: the
+    learner's choices its loop is compiled for, :meth:`.Settings.choice_items`, default
+    its defaults)."""
     from ..system import QueueSystem
 
     mdp = QueueSystem(3, 1, 1, 0.5).mdp()
     Run(
         mdp,
         algorithm,
+        get_algorithm(algorithm).settings(**dict(choices)),
         steps=2,
         optimal=(0.0, np.zeros(4, dtype=np.int64)),
         budget=BudgetSettings(power_budget=1.0) if budget else None,
@@ -1142,7 +1167,9 @@ def run_seeds(
             tasks,
             workers=workers,
             progress=progress,
-            warm=lambda: warm_up(algorithm, budget is not None, adapt is not None),
+            warm=lambda: warm_up(
+                algorithm, budget is not None, adapt is not None, settings.choice_items()
+            ),
         )
     )
     return [results[i] for i in range(len(tasks))]

@@ -284,6 +284,7 @@ def _run_trials(
         dynamic_ncols=True,
     )
     budget = "power_budget" in setup.fixed
+    choices = spec.learner()[0].choice_items()  # a trial of other choices compiles its own
     try:
         return sum(
             ended
@@ -292,7 +293,7 @@ def _run_trials(
                 tasks,
                 workers=n,
                 progress=bar.update,
-                warm=lambda: warm_up(setup.algorithm, budget),
+                warm=lambda: warm_up(setup.algorithm, budget, False, choices),
             )
         )
     finally:

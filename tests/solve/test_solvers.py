@@ -460,6 +460,7 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
         next_prob=np.array([[[1.0], [1.0]], [[1.0], [0.0]]]),
     )
     lean.tol, lean.rows, lean.next_state = 1e-10, np.arange(2), lean.mdp.next_state
+    lean.groups = None  # the pairs' own successor arrays
     lean.cost_axis = np.array([[0.0, 0.0], [0.0, np.inf]])
     lean.heavy = np.ones(2, dtype=bool)  # both states carry mass: no sweeps
     prefers = {
@@ -662,3 +663,105 @@ def test_a_walk_that_comes_back_to_a_policy_hands_over_to_the_search(
     with pytest.raises(tradeoff._FastPathFailed, match="came back"):
         tradeoff._walk(mdp, first, 1e-9, 100)
     assert next(steps) == 2
+
+
+GENERAL = [
+    QueueSystem(40, 5, 12, 0.4),
+    QueueSystem(30, 3, 6, 0.6, overflow="drop"),
+    QueueSystem(12, 5, 12, 0.4, channel_gains="1,0.5", channel_matrix="0.9,0.1;0.3,0.7"),
+]
+
+
+@pytest.mark.parametrize("system", GENERAL, ids=lambda s: s.label())
+def test_the_grouped_improvement_step_gives_the_pairs_numbers(system: QueueSystem) -> None:
+    """The search's improvement pass reads a group a pair (pairs whose successor rows agree
+    bit for bit share one, and its expected next bias is summed once): the same test and the
+    same best actions as the pass over each pair's successors, for random biases."""
+    from qgreedyucb.solve.kernels import SuccessorGroups, improvement
+
+    mdp = system.mdp()
+    groups = SuccessorGroups(mdp.next_state, mdp.next_prob, mdp.valid)
+    assert len(groups.next_state) < int(mdp.valid.sum())  # pairs do share successor rows
+    step = np.where(mdp.valid, mdp.delay[:, None] + 2.5 * mdp.power, np.inf)
+    rng = np.random.default_rng(5)
+    low = mdp.valid.argmax(axis=1)
+    for _ in range(20):
+        h = rng.normal(size=mdp.n_states) * 10.0
+        mixed = mdp.greedy(rng.random(mdp.valid.shape))
+        policy = np.where(rng.random(mdp.n_states) < 0.5, low, mixed)
+        mine = improvement(step, mdp.next_state, mdp.next_prob, h, policy, 1e-10, groups)
+        theirs = improvement(step, mdp.next_state, mdp.next_prob, h, policy, 1e-10)
+        assert np.array_equal(mine[0], theirs[0]) and np.array_equal(mine[1], theirs[1])
+        # each pair's expected next bias, summed slot by slot as the pass over pairs sums it
+        per_pair = np.zeros(mdp.valid.shape)
+        for k in range(mdp.next_state.shape[2]):
+            per_pair = per_pair + mdp.next_prob[:, :, k] * h[mdp.next_state[:, :, k]]
+        assert np.array_equal(groups.expected[groups.group][mdp.valid], per_pair[mdp.valid])
+    with pytest.raises(ValueError, match="finite"):
+        improvement(step, mdp.next_state, mdp.next_prob, np.full(mdp.n_states, np.nan), low, 1e-10)
+
+
+@pytest.mark.parametrize("system", GENERAL, ids=lambda s: s.label())
+def test_all_reach_is_shown_only_for_chains_of_one_closed_class(system: QueueSystem) -> None:
+    """``all_reach`` (every state reaches the start under the policy, so the chain has one
+    closed class) is never True for a policy of several closed classes, and is True for
+    the policies that send as much as they may."""
+    from qgreedyucb.solve.graph import closed_classes
+    from qgreedyucb.solve.kernels import all_reach
+
+    mdp = system.mdp()
+    rng = np.random.default_rng(11)
+    high = mdp.valid.shape[1] - 1 - mdp.valid[:, ::-1].argmax(axis=1)
+    assert all_reach(mdp.next_state, mdp.next_prob, high, mdp.start_state)
+    for _ in range(200):
+        policy = mdp.greedy(rng.random(mdp.valid.shape))
+        classes = closed_classes(mdp.transition_matrix(policy))
+        if all_reach(mdp.next_state, mdp.next_prob, policy, mdp.start_state):
+            assert len(classes) == 1 and mdp.start_state in classes[0]
+
+
+def test_all_reach_is_not_shown_for_a_chain_of_several_closed_classes() -> None:
+    """Sending exactly a batch (5) from 5 packets up keeps the queue length modulo 5: five
+    closed classes, and not every state reaches the empty queue."""
+    from qgreedyucb.solve.graph import closed_classes
+    from qgreedyucb.solve.kernels import all_reach
+
+    mdp = QueueSystem(40, 5, 12, 0.4).mdp()
+    policy = np.where(np.arange(mdp.n_states) >= 5, 5, 0)
+    assert len(closed_classes(mdp.transition_matrix(policy))) == 5
+    assert not all_reach(mdp.next_state, mdp.next_prob, policy, mdp.start_state)
+
+
+def test_the_updated_poisson_system_gives_the_stationary_law_a_new_lu_gives() -> None:
+    """The search keeps one LU and corrects it by the Woodbury identity as states switch
+    actions; the stationary law it gives (transposed system) is a fresh LU's, switch after
+    switch, through refactorisations."""
+    from qgreedyucb.solve.poisson import PoissonFactors
+    from qgreedyucb.solve.tradeoff import _Poisson
+
+    mdp = QueueSystem(60, 5, 12, 0.4).mdp()
+    low = mdp.valid.argmax(axis=1)
+    high = mdp.valid.shape[1] - 1 - mdp.valid[:, ::-1].argmax(axis=1)
+    policy = np.clip(2, low, high)  # as many served as arrive: every state recurrent
+    system = _Poisson(mdp, policy, mdp.start_state, refactor=6)
+    fresh = PoissonFactors(mdp, mdp.start_state)
+    rng = np.random.default_rng(2)
+    updated = 0
+    for _ in range(25):
+        states = rng.choice(np.arange(1, mdp.n_states), size=2, replace=False)
+        policy[states] = rng.integers(np.maximum(1, low[states]), high[states] + 1)  # serving
+        gains, bias = system.solve(policy)
+        updated += system.k > 0
+        lu = fresh.factor(policy)
+        x = lu.solve(_costs_of(mdp, policy))
+        assert gains == pytest.approx(x[mdp.start_state], rel=1e-9)
+        x[mdp.start_state] = 0.0
+        assert bias == pytest.approx(x.T, rel=1e-8, abs=1e-8)
+        assert system.stationary() == pytest.approx(lu.stationary(), abs=1e-12)
+    assert updated > 10  # most of the answers came from the update, not a new LU
+
+
+def _costs_of(mdp, policy: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+    from qgreedyucb.solve.tradeoff import _costs
+
+    return _costs(mdp)[np.arange(mdp.n_states), policy]

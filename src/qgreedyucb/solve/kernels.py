@@ -18,6 +18,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 
@@ -34,34 +36,37 @@ def _sweep_once(
     """One pass of ``h[s] = min_a (step[s, a] - gain + E h(next))`` over ``states`` in
     order, each state's own successor solved for (a self-loop of probability p divides by
     1 - p); the largest change, relative."""
+    # unsigned indices and no test of a slot's probability, as in _improve (h is finite)
     worst = 0.0
     n_actions, n_next = step.shape[1], next_state.shape[2]
     for s in states:
+        row = np.uintp(s)
         best = np.inf
         for a in range(n_actions):
-            c = step[s, a]
+            col = np.uintp(a)
+            c = step[row, col]
             if c == np.inf:
                 continue
             stay = 0.0
             rest = c - gain
             for k in range(n_next):
-                p = next_prob[s, a, k]
-                if p > 0.0:
-                    t = next_state[s, a, k]
-                    if t == s:
-                        stay += p
-                    else:
-                        rest += p * h[t]
+                slot = np.uintp(k)
+                p = next_prob[row, col, slot]
+                t = next_state[row, col, slot]
+                if t == s:
+                    stay += p
+                else:
+                    rest += p * h[np.uintp(t)]
             if stay >= 1.0 - 1e-12:
                 continue  # loops on s alone: its cost is the gain's business, not a bias
             v = rest / (1.0 - stay)
             if v < best:
                 best = v
         if best < np.inf:
-            change = abs(best - h[s]) / (1.0 + abs(best))
+            change = abs(best - h[row]) / (1.0 + abs(best))
             if change > worst:
                 worst = change
-            h[s] = best
+            h[row] = best
     return worst
 
 
@@ -81,6 +86,8 @@ def settle(
     moves by more than ``tol`` (relative) or ``sweeps`` passes. Returns the new (S,) biases
     (``h`` is not changed)."""
     out = np.array(h, dtype=np.float64)
+    if not np.isfinite(out).all():
+        raise ValueError("settle: the biases h must be finite")
     free = np.flatnonzero(~fixed).astype(np.int64)
     if free.size == 0:
         return out
@@ -215,6 +222,42 @@ def next_switch(
 
 
 @njit(cache=True)
+def all_reach(
+    next_state: np.ndarray,
+    next_prob: np.ndarray,
+    policy: np.ndarray,
+    target: int,
+    passes: int = 8,
+) -> bool:
+    """Whether every state reaches ``target`` under ``policy`` (then its chain has one
+    closed class, the one holding ``target``), found by at most ``passes`` sweeps up and down
+    the states; False where that is not shown in so many (the caller finds the classes).
+    A queue that serves as it may reaches the empty state in one sweep up."""
+    S, K = next_state.shape[0], next_state.shape[2]
+    reach = np.zeros(S, dtype=np.bool_)
+    reach[target] = True
+    left = S - 1
+    for i in range(passes):
+        moved = False
+        for j in range(S):
+            s = j if i % 2 == 0 else S - 1 - j
+            if reach[s]:
+                continue
+            a = policy[s]
+            for k in range(K):
+                if next_prob[s, a, k] > 0.0 and reach[next_state[s, a, k]]:
+                    reach[s] = True
+                    left -= 1
+                    moved = True
+                    break
+        if left == 0:
+            return True
+        if not moved:
+            return False
+    return False
+
+
+@njit(cache=True)
 def _improve(
     step: np.ndarray,
     next_state: np.ndarray,
@@ -225,28 +268,106 @@ def _improve(
     improve: np.ndarray,
     best: np.ndarray,
 ) -> None:
+    # Unsigned indices (no wraparound test) and no test of a slot's probability: h is
+    # finite, so a padded slot's 0 * h adds nothing. 25% of a pass at B = 10^4, C = 50.
     S, A = step.shape
+    K = next_state.shape[2]
     for s in range(S):
+        row = np.uintp(s)
         least = np.inf
         arg = -1
         own = np.inf
+        mine = policy[row]
         for a in range(A):
-            c = step[s, a]
+            col = np.uintp(a)
+            c = step[row, col]
             if c == np.inf:
                 continue
             e = 0.0
-            for k in range(next_state.shape[2]):
-                p = next_prob[s, a, k]
-                if p > 0.0:
-                    e += p * h[next_state[s, a, k]]
+            for k in range(K):
+                slot = np.uintp(k)
+                e += next_prob[row, col, slot] * h[np.uintp(next_state[row, col, slot])]
             v = c + e
             if v < least:
                 least = v
                 arg = a
-            if a == policy[s]:
+            if a == mine:
                 own = v
         improve[s] = own > least + tol * (1.0 + abs(least))
         best[s] = arg
+
+
+@njit(cache=True)
+def _improve_grouped(
+    step: np.ndarray,
+    group: np.ndarray,
+    group_next: np.ndarray,
+    group_prob: np.ndarray,
+    h: np.ndarray,
+    policy: np.ndarray,
+    tol: float,
+    improve: np.ndarray,
+    best: np.ndarray,
+    expected: np.ndarray,
+) -> None:
+    """:func:`_improve` with each pair's expected next bias read from its group's (pairs with
+    the same successor row share one, summed in the same order: the same numbers)."""
+    G, K = group_next.shape
+    for g in range(G):
+        e = 0.0
+        for k in range(K):
+            e += group_prob[g, k] * h[np.uintp(group_next[g, k])]
+        expected[g] = e
+    S, A = step.shape
+    for s in range(S):
+        row = np.uintp(s)
+        least = np.inf
+        arg = -1
+        own = np.inf
+        mine = policy[row]
+        for a in range(A):
+            col = np.uintp(a)
+            c = step[row, col]
+            if c == np.inf:
+                continue
+            v = c + expected[np.uintp(group[row, col])]
+            if v < least:
+                least = v
+                arg = a
+            if a == mine:
+                own = v
+        improve[s] = own > least + tol * (1.0 + abs(least))
+        best[s] = arg
+
+
+class SuccessorGroups:
+    """The valid pairs grouped by their successor row (states and probabilities, bit for bit):
+    in a queue the pairs with the same post-decision level ``q - a`` share one, so an
+    improvement pass reads a group index a pair instead of its K successors and
+    probabilities (a third of the memory at B = 10^4, C = 50), and sums each group's expected
+    next bias once. ``group`` is (S, A) int32 (0 on invalid pairs), ``next_state`` and
+    ``next_prob`` (G, K)."""
+
+    def __init__(self, next_state: np.ndarray, next_prob: np.ndarray, valid: np.ndarray) -> None:
+        S, A, K = next_state.shape
+        pairs = np.flatnonzero(valid.ravel())
+        ns = next_state.reshape(-1, K)[pairs].astype(np.int64)
+        prob = np.ascontiguousarray(next_prob.reshape(-1, K)[pairs])
+        keys = np.concatenate([ns, prob.view(np.int64)], axis=1)
+        _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        self.group = np.zeros(S * A, dtype=np.int32)
+        self.group[pairs] = inverse.ravel()
+        self.group = self.group.reshape(S, A)
+        self.next_state = np.ascontiguousarray(ns[first])
+        self.next_prob = np.ascontiguousarray(prob[first])
+        self.expected = np.empty(len(first))
+
+    @classmethod
+    def of(cls, next_state: np.ndarray, next_prob: np.ndarray, valid: np.ndarray) -> Any:
+        """The groups, or None where they would not save a pass much (fewer than four pairs
+        a group on average)."""
+        groups = cls(next_state, next_prob, valid)
+        return groups if 4 * len(groups.next_state) <= int(valid.sum()) else None
 
 
 def improvement(
@@ -256,10 +377,31 @@ def improvement(
     h: np.ndarray,
     policy: np.ndarray,
     tol: float,
+    groups: SuccessorGroups | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Policy iteration's improvement test in one pass over the pairs: where some action
     beats ``policy``'s by more than ``tol`` (relative) in ``step[s, a] + E h(next)``
-    (``step`` inf on invalid pairs), and each state's best action (the lowest on ties)."""
+    (``step`` inf on invalid pairs), and each state's best action (the lowest on ties).
+    ``h`` must be finite (a ValueError otherwise). ``groups``: the pairs' successor groups
+    (:class:`SuccessorGroups`), read in place of the successor arrays (the same numbers)."""
+    if not np.isfinite(h).all():
+        raise ValueError("improvement: the biases h must be finite")
+    if groups is not None:
+        improve = np.empty(step.shape[0], dtype=np.bool_)
+        best = np.empty(step.shape[0], dtype=np.int64)
+        _improve_grouped(
+            step,
+            groups.group,
+            groups.next_state,
+            groups.next_prob,
+            h,
+            policy,
+            tol,
+            improve,
+            best,
+            groups.expected,
+        )
+        return improve, best
     improve = np.empty(step.shape[0], dtype=np.bool_)
     best = np.empty(step.shape[0], dtype=np.int64)
     _improve(step, next_state, next_prob, h, policy, tol, improve, best)

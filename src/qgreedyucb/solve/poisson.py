@@ -107,6 +107,15 @@ class Factor:
         x[self.order] = self.lu.solve(np.ascontiguousarray(costs[self.order], dtype=np.float64))
         return x
 
+    def solve_transposed(self, rhs: np.ndarray) -> np.ndarray:
+        """(S, k) solutions of the transposed system for (S, k) right-hand sides, in the
+        states' own order."""
+        x = np.empty_like(rhs, dtype=np.float64)
+        x[self.order] = self.lu.solve(
+            np.ascontiguousarray(rhs[self.order], dtype=np.float64), trans="T"
+        )
+        return x
+
     def stationary(self) -> np.ndarray:
         """(S,) the stationary law: the transposed system's solution for the reference's
         unit vector (its column is the normalization)."""

@@ -37,7 +37,7 @@ from ..mdp import TabularMDP, checked_mdp
 from .check import check_p1
 from .evaluate import evaluate
 from .graph import closed_classes
-from .kernels import improvement, next_switch, settle
+from .kernels import SuccessorGroups, all_reach, improvement, next_switch, settle
 from .lp import mixing_root
 from .pi import policy_iteration
 from .poisson import PoissonFactors, Singular
@@ -190,7 +190,8 @@ class _Poisson:
     One sparse LU of a base policy's matrix; a switch changes one row, so the current matrix
     is the base plus a low-rank term, solved by the Woodbury identity with one triangular
     solve per switched state. After ``refactor`` switched states the current policy becomes
-    the base (a new LU)."""
+    the base (a new LU). :meth:`stationary` gives the current policy's stationary law the
+    same way, from the transposed system (one transposed solve a changed row)."""
 
     def __init__(
         self, mdp: TabularMDP, policy: np.ndarray, reference: int, refactor: int = 40
@@ -204,6 +205,9 @@ class _Poisson:
         self.d_cols = np.zeros((refactor, 2 * K), dtype=np.int64)  # row changes, padded
         self.d_vals = np.zeros((refactor, 2 * K))
         self.d_cost = np.zeros((refactor, 3))
+        # the base LU's transposed solutions for the row changes, and each column's state
+        self.w = np.zeros((mdp.n_states, refactor), order="F")
+        self.col_state = np.zeros(refactor, dtype=np.int64)
         self._factor(np.asarray(policy, dtype=np.int64).copy())
 
     def _factor(self, policy: np.ndarray) -> None:
@@ -216,6 +220,9 @@ class _Poisson:
         self.x0 = self.lu.solve(self.costs[np.arange(self.mdp.n_states), policy])
         self.index = np.full(self.mdp.n_states, -1, dtype=np.int64)  # state -> column of z
         self.k = 0
+        self.pi0: np.ndarray | None = None  # the base's stationary law, when first asked
+        self.stale = np.zeros(self.refactor, dtype=bool)  # w's columns whose row moved
+        self.capacitance: tuple[np.ndarray, np.ndarray] | None = None  # its LU, when k > 0
 
     def _rows(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, K) the rows' parts that the actions set: ``-p`` at their successors (0 at
@@ -235,10 +242,12 @@ class _Poisson:
             unit = np.zeros((self.mdp.n_states, len(fresh)))
             unit[fresh, np.arange(len(fresh))] = 1.0
             self.index[fresh] = self.k + np.arange(len(fresh))
+            self.col_state[self.k : self.k + len(fresh)] = fresh
             self.z[:, self.k : self.k + len(fresh)] = self.lu.solve(unit)
             self.k += len(fresh)
         if changed.size:
             i, new, old = self.index[changed], policy[changed], self.base[changed]
+            self.stale[i] = True
             new_c, new_v = self._rows(changed, new)
             old_c, old_v = self._rows(changed, old)
             self.d_cols[i] = np.hstack([new_c, old_c])
@@ -260,8 +269,30 @@ class _Poisson:
         if not (rcond > 1e-12 and np.abs(np.diag(lu)).min() > 1e-10):
             self._factor(self.current)
             return self._result(self.x0)
+        self.capacitance = (lu, piv)
         w = sla.lapack.dgetrs(lu, piv, dy)[0]
         return self._result(self.x0 + z @ (d_cost - w))
+
+    def stationary(self) -> np.ndarray:
+        """(S,) the stationary law of the policy last solved: the base's, corrected by the
+        Woodbury identity on the transposed system (whose capacitance is the transpose of
+        :meth:`solve`'s)."""
+        if self.pi0 is None:
+            self.pi0 = self.lu.stationary()
+        k = self.k
+        if k == 0 or self.capacitance is None:
+            return self.pi0
+        stale = np.flatnonzero(self.stale[:k])
+        if stale.size:  # w_i = A0^-T d_i, d_i the i-th row change
+            rows = np.zeros((self.mdp.n_states, stale.size))
+            np.add.at(
+                rows, (self.d_cols[stale], np.arange(stale.size)[:, None]), self.d_vals[stale]
+            )
+            self.w[:, stale] = self.lu.solve_transposed(rows)
+            self.stale[stale] = False
+        lu, piv = self.capacitance
+        y = sla.lapack.dgetrs(lu, piv, self.pi0[self.col_state[:k]], trans=1)[0]
+        return self.pi0 - self.w[:, :k] @ y
 
     def _result(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _gains_biases(x, self.ref)
@@ -379,40 +410,40 @@ class _Lean:
     def __init__(self, mdp: TabularMDP, tol: float = 1e-10) -> None:
         self.mdp, self.tol = mdp, tol
         self.rows = np.arange(mdp.n_states)
-        self.costs = _costs(mdp)
-        self.factors = PoissonFactors(mdp, mdp.start_state)
+        self.poisson: _Poisson | None = None  # one LU, updated by Woodbury (the walk's)
         self.next_state = _narrow(mdp.next_state)
+        self.groups = SuccessorGroups.of(mdp.next_state, mdp.next_prob, mdp.valid)
         # inf on invalid pairs, so an improvement step needs no mask
+        costs = _costs(mdp)
         self.cost_axis = np.where(
-            mdp.valid, self.costs[:, :, 0] + mdp.drop_penalty * self.costs[:, :, 1], np.inf
+            mdp.valid, costs[:, :, 0] + mdp.drop_penalty * costs[:, :, 1], np.inf
         )
 
     def evaluate(self, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(3,) gains (delay, drops, power) and (3, S) biases (``h[start] = 0``)."""
         mdp = self.mdp
-        S, K = mdp.n_states, mdp.next_state.shape[2]
-        P = sp.csr_matrix(
-            (
-                mdp.next_prob[self.rows, policy].ravel(),
-                mdp.next_state[self.rows, policy].ravel(),
-                np.arange(0, S * K + 1, K),
-            ),
-            shape=(S, S),
-        )
-        P.sum_duplicates()  # two outcomes into one state (a full buffer): csgraph needs one
-        P.eliminate_zeros()
-        if len(closed_classes(P)) > 1:
-            raise _FastPathFailed("several recurrent classes")
-        try:
-            lu = self.factors.factor(policy)
-        except Singular as exc:
-            raise _FastPathFailed(str(exc)) from None
-        x = lu.solve(self.costs[self.rows, policy])
+        if not all_reach(self.next_state, mdp.next_prob, policy, mdp.start_state):
+            S, K = mdp.n_states, mdp.next_state.shape[2]
+            P = sp.csr_matrix(
+                (
+                    mdp.next_prob[self.rows, policy].ravel(),
+                    mdp.next_state[self.rows, policy].ravel(),
+                    np.arange(0, S * K + 1, K),
+                ),
+                shape=(S, S),
+            )
+            P.sum_duplicates()  # two outcomes into one state (a full buffer): csgraph needs one
+            P.eliminate_zeros()
+            if len(closed_classes(P)) > 1:
+                raise _FastPathFailed("several recurrent classes")
+        if self.poisson is None:
+            self.poisson = _Poisson(mdp, policy, mdp.start_state)
+        gains, bias = self.poisson.solve(policy)
         # the states whose stationary mass no figure can see (those the policy leaves, and
         # a large queue's far states, 1e-100 and below) are left to the sweeps
-        mass = lu.stationary()
+        mass = self.poisson.stationary()
         self.heavy = mass > LIGHT * mass.max()
-        return _gains_biases(x, mdp.start_state)
+        return gains, bias
 
     def point(self, policy: np.ndarray, gains: np.ndarray) -> ThresholdPoint:
         """The point of ``policy`` (kept as an array while the search goes; see
@@ -440,7 +471,7 @@ class _Lean:
         settles = SETTLES
         for _ in range(MAX_ITER):
             h = bias[0] + mdp.drop_penalty * bias[1] + lam * bias[2]
-            improve, better = improvement(step, *succ, h, policy, self.tol)
+            improve, better = improvement(step, *succ, h, policy, self.tol, self.groups)
             if not improve.any():
                 return policy, gains, bias
             if settles and gains is not None and not improve[self.heavy].any():
@@ -449,7 +480,7 @@ class _Lean:
                 # below as any other step)
                 settles -= 1
                 h = settle(step, *succ, value, h, self.heavy)
-                improve, better = improvement(step, *succ, h, policy, self.tol)
+                improve, better = improvement(step, *succ, h, policy, self.tol, self.groups)
             policy = np.where(improve, better, policy)
             key = policy.tobytes()
             if key in seen:

@@ -399,9 +399,10 @@ SETTLES = 8  # a solve's sweeps over the states its policy leaves (:func:`.settl
 class _Lean:
     """Policy iteration on the family ``delay + drop cost + lam * power`` for the dichotomic
     search, lighter than :func:`policy_iteration` on a re-weighted MDP: no new MDP per lambda;
-    one sparse LU a policy solves the Poisson system for the three costs at once, so a policy's
-    bias at any lambda, and its delay, drops and power (the gains), come from one evaluation;
-    a corner's evaluation is kept for the solves that start from it. Where only states of no
+    one Poisson system for the three costs at once, so a policy's bias at any lambda, and its
+    delay, drops and power (the gains), come from one evaluation (one sparse LU kept and
+    updated by the Woodbury identity as the policy's rows change, :class:`_Poisson`); a
+    corner's evaluation is kept for the solves that start from it. Where only states of no
     visible stationary mass improve, their biases are swept first (:func:`.kernels.settle`),
     and the policy the sweeps give is evaluated and tested as any other. A policy with several
     recurrent classes (or a singular system) ends it: the search falls back to

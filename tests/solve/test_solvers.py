@@ -450,6 +450,7 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
     from types import SimpleNamespace
 
     from qgreedyucb.solve import tradeoff
+    from qgreedyucb.solve.kernels import SuccessorGroups
 
     lean = object.__new__(tradeoff._Lean)
     # pairs (0,0) -> state 0, (0,1) -> state 1, (1,0) -> state 0; (1,1) is not valid
@@ -460,8 +461,8 @@ def test_the_search_solver_stops_a_cycle_at_the_policy_of_least_value(
         next_prob=np.array([[[1.0], [1.0]], [[1.0], [0.0]]]),
     )
     lean.tol, lean.rows, lean.next_state = 1e-10, np.arange(2), lean.mdp.next_state
-    lean.groups = None  # the pairs' own successor arrays
     lean.cost_axis = np.array([[0.0, 0.0], [0.0, np.inf]])
+    lean.groups = SuccessorGroups(lean.mdp.next_state, lean.mdp.next_prob, lean.cost_axis < np.inf)
     lean.heavy = np.ones(2, dtype=bool)  # both states carry mass: no sweeps
     prefers = {
         0: np.array([[0.0, 1.0], [0, 0], [0, 0]]),  # h(1) > h(0): action 0
@@ -675,8 +676,9 @@ GENERAL = [
 @pytest.mark.parametrize("system", GENERAL, ids=lambda s: s.label())
 def test_the_grouped_improvement_step_gives_the_pairs_numbers(system: QueueSystem) -> None:
     """The search's improvement pass reads a group a pair (pairs whose successor rows agree
-    bit for bit share one, and its expected next bias is summed once): the same test and the
-    same best actions as the pass over each pair's successors, for random biases."""
+    bit for bit share one, and its expected next bias is summed once): each pair's value,
+    the test and the best actions are those of the pairs' own successors, bit for bit, for
+    random biases."""
     from qgreedyucb.solve.kernels import SuccessorGroups, improvement
 
     mdp = system.mdp()
@@ -685,20 +687,24 @@ def test_the_grouped_improvement_step_gives_the_pairs_numbers(system: QueueSyste
     step = np.where(mdp.valid, mdp.delay[:, None] + 2.5 * mdp.power, np.inf)
     rng = np.random.default_rng(5)
     low = mdp.valid.argmax(axis=1)
+    rows = np.arange(mdp.n_states)
     for _ in range(20):
         h = rng.normal(size=mdp.n_states) * 10.0
         mixed = mdp.greedy(rng.random(mdp.valid.shape))
         policy = np.where(rng.random(mdp.n_states) < 0.5, low, mixed)
-        mine = improvement(step, mdp.next_state, mdp.next_prob, h, policy, 1e-10, groups)
-        theirs = improvement(step, mdp.next_state, mdp.next_prob, h, policy, 1e-10)
-        assert np.array_equal(mine[0], theirs[0]) and np.array_equal(mine[1], theirs[1])
-        # each pair's expected next bias, summed slot by slot as the pass over pairs sums it
+        improve, best = improvement(step, groups, h, policy, 1e-10)
+        # each pair's expected next bias, summed slot by slot
         per_pair = np.zeros(mdp.valid.shape)
         for k in range(mdp.next_state.shape[2]):
             per_pair = per_pair + mdp.next_prob[:, :, k] * h[mdp.next_state[:, :, k]]
         assert np.array_equal(groups.expected[groups.group][mdp.valid], per_pair[mdp.valid])
+        value = step + per_pair
+        least = value.min(axis=1)
+        assert np.array_equal(best, value.argmin(axis=1))
+        own = value[rows, policy]
+        assert np.array_equal(improve, own > least + 1e-10 * (1.0 + np.abs(least)))
     with pytest.raises(ValueError, match="finite"):
-        improvement(step, mdp.next_state, mdp.next_prob, np.full(mdp.n_states, np.nan), low, 1e-10)
+        improvement(step, groups, np.full(mdp.n_states, np.nan), low, 1e-10)
 
 
 @pytest.mark.parametrize("system", GENERAL, ids=lambda s: s.label())

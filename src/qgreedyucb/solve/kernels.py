@@ -18,8 +18,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numba import njit
 
@@ -260,46 +258,6 @@ def all_reach(
 @njit(cache=True)
 def _improve(
     step: np.ndarray,
-    next_state: np.ndarray,
-    next_prob: np.ndarray,
-    h: np.ndarray,
-    policy: np.ndarray,
-    tol: float,
-    improve: np.ndarray,
-    best: np.ndarray,
-) -> None:
-    # Unsigned indices (no wraparound test) and no test of a slot's probability: h is
-    # finite, so a padded slot's 0 * h adds nothing. 25% of a pass at B = 10^4, C = 50.
-    S, A = step.shape
-    K = next_state.shape[2]
-    for s in range(S):
-        row = np.uintp(s)
-        least = np.inf
-        arg = -1
-        own = np.inf
-        mine = policy[row]
-        for a in range(A):
-            col = np.uintp(a)
-            c = step[row, col]
-            if c == np.inf:
-                continue
-            e = 0.0
-            for k in range(K):
-                slot = np.uintp(k)
-                e += next_prob[row, col, slot] * h[np.uintp(next_state[row, col, slot])]
-            v = c + e
-            if v < least:
-                least = v
-                arg = a
-            if a == mine:
-                own = v
-        improve[s] = own > least + tol * (1.0 + abs(least))
-        best[s] = arg
-
-
-@njit(cache=True)
-def _improve_grouped(
-    step: np.ndarray,
     group: np.ndarray,
     group_next: np.ndarray,
     group_prob: np.ndarray,
@@ -310,8 +268,9 @@ def _improve_grouped(
     best: np.ndarray,
     expected: np.ndarray,
 ) -> None:
-    """:func:`_improve` with each pair's expected next bias read from its group's (pairs with
-    the same successor row share one, summed in the same order: the same numbers)."""
+    """The improvement pass: each group's expected next bias summed once (slot by slot;
+    unsigned indices and no test of a slot's probability: ``h`` is finite, so a padded
+    slot's 0 * h adds nothing), then each pair's value its step cost plus its group's."""
     G, K = group_next.shape
     for g in range(G):
         e = 0.0
@@ -362,47 +321,33 @@ class SuccessorGroups:
         self.next_prob = np.ascontiguousarray(prob[first])
         self.expected = np.empty(len(first))
 
-    @classmethod
-    def of(cls, next_state: np.ndarray, next_prob: np.ndarray, valid: np.ndarray) -> Any:
-        """The groups, or None where they would not save a pass much (fewer than four pairs
-        a group on average)."""
-        groups = cls(next_state, next_prob, valid)
-        return groups if 4 * len(groups.next_state) <= int(valid.sum()) else None
-
 
 def improvement(
     step: np.ndarray,
-    next_state: np.ndarray,
-    next_prob: np.ndarray,
+    groups: SuccessorGroups,
     h: np.ndarray,
     policy: np.ndarray,
     tol: float,
-    groups: SuccessorGroups | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Policy iteration's improvement test in one pass over the pairs: where some action
     beats ``policy``'s by more than ``tol`` (relative) in ``step[s, a] + E h(next)``
-    (``step`` inf on invalid pairs), and each state's best action (the lowest on ties).
-    ``h`` must be finite (a ValueError otherwise). ``groups``: the pairs' successor groups
-    (:class:`SuccessorGroups`), read in place of the successor arrays (the same numbers)."""
+    (``step`` inf on invalid pairs), and each state's best action (the lowest on ties). The
+    successors are read by ``groups`` (:class:`SuccessorGroups`). ``h`` must be finite (a
+    ValueError otherwise)."""
     if not np.isfinite(h).all():
         raise ValueError("improvement: the biases h must be finite")
-    if groups is not None:
-        improve = np.empty(step.shape[0], dtype=np.bool_)
-        best = np.empty(step.shape[0], dtype=np.int64)
-        _improve_grouped(
-            step,
-            groups.group,
-            groups.next_state,
-            groups.next_prob,
-            h,
-            policy,
-            tol,
-            improve,
-            best,
-            groups.expected,
-        )
-        return improve, best
     improve = np.empty(step.shape[0], dtype=np.bool_)
     best = np.empty(step.shape[0], dtype=np.int64)
-    _improve(step, next_state, next_prob, h, policy, tol, improve, best)
+    _improve(
+        step,
+        groups.group,
+        groups.next_state,
+        groups.next_prob,
+        h,
+        policy,
+        tol,
+        improve,
+        best,
+        groups.expected,
+    )
     return improve, best

@@ -413,7 +413,7 @@ class _Lean:
         self.rows = np.arange(mdp.n_states)
         self.poisson: _Poisson | None = None  # one LU, updated by Woodbury (the walk's)
         self.next_state = _narrow(mdp.next_state)
-        self.groups = SuccessorGroups.of(mdp.next_state, mdp.next_prob, mdp.valid)
+        self.groups = SuccessorGroups(mdp.next_state, mdp.next_prob, mdp.valid)
         # inf on invalid pairs, so an improvement step needs no mask
         costs = _costs(mdp)
         self.cost_axis = np.where(
@@ -472,7 +472,7 @@ class _Lean:
         settles = SETTLES
         for _ in range(MAX_ITER):
             h = bias[0] + mdp.drop_penalty * bias[1] + lam * bias[2]
-            improve, better = improvement(step, *succ, h, policy, self.tol, self.groups)
+            improve, better = improvement(step, self.groups, h, policy, self.tol)
             if not improve.any():
                 return policy, gains, bias
             if settles and gains is not None and not improve[self.heavy].any():
@@ -481,7 +481,7 @@ class _Lean:
                 # below as any other step)
                 settles -= 1
                 h = settle(step, *succ, value, h, self.heavy)
-                improve, better = improvement(step, *succ, h, policy, self.tol, self.groups)
+                improve, better = improvement(step, self.groups, h, policy, self.tol)
             policy = np.where(improve, better, policy)
             key = policy.tobytes()
             if key in seen:

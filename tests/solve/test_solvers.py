@@ -101,6 +101,17 @@ def test_small_chains_solved_densely_as_sparse_ones_are(
         strict=True,
     ):
         assert a.tolist() == b.tolist()
+    if sparse.bias is None:  # several recurrent classes: no Poisson system to compare
+        return
+    # the Poisson system of policy iteration, sparse here (DENSE_STATES = 0), dense below
+    rows = np.arange(mdp.n_states)
+    reward = mdp.reward[rows, np.asarray(policy)]
+    g_sparse, h_sparse = module.poisson_bias(P, reward, 0)
+    monkeypatch.setattr(module, "DENSE_STATES", 200)
+    for chain in (P, P.toarray()):
+        g_dense, h_dense = module.poisson_bias(chain, reward, 0)
+        assert g_dense == pytest.approx(g_sparse, rel=1e-11)
+        np.testing.assert_allclose(h_dense, h_sparse, rtol=1e-9, atol=1e-9)
 
 
 def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:

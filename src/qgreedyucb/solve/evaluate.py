@@ -177,10 +177,17 @@ def poisson_matrix(P: sp.csr_matrix, reference: int) -> sp.csc_matrix:
     return sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
 
 
-def poisson_bias(P: sp.csr_matrix, r: np.ndarray, reference: int) -> tuple[float, np.ndarray]:
+def poisson_bias(P: Chain, r: np.ndarray, reference: int) -> tuple[float, np.ndarray]:
     """Gain and bias of a unichain policy: ``g + h = r + P h`` with ``h[reference] = 0``
-    (:func:`poisson_matrix`)."""
-    x = spla.spsolve(poisson_matrix(P, reference), r)
+    (:func:`poisson_matrix`; a chain of at most :data:`DENSE_STATES` states as a dense
+    array, NaN where the system is singular, as the sparse solve gives)."""
+    n = P.shape[0]
+    if n <= DENSE_STATES:
+        A = np.eye(n) - (P if isinstance(P, np.ndarray) else P.toarray())
+        A[:, reference] = 1.0  # the column of h[reference] is the gain's
+        x = _solve(A, np.asarray(r, dtype=float))
+    else:
+        x = spla.spsolve(poisson_matrix(P, reference), r)
     x = np.atleast_1d(np.asarray(x, dtype=float))
     gain = float(x[reference])
     bias = x.copy()

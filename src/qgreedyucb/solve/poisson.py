@@ -120,7 +120,5 @@ class Factor:
         """(S,) the stationary law: the transposed system's solution for the reference's
         unit vector (its column is the normalization)."""
         unit = np.zeros(len(self.order))
-        unit[-1] = 1.0
-        out = np.empty(len(self.order))
-        out[self.order] = self.lu.solve(unit, trans="T")
-        return out
+        unit[self.order[-1]] = 1.0  # the reference comes last in the factored order
+        return self.solve_transposed(unit)

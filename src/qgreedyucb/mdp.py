@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NoReturn
+from typing import Any, Literal, NoReturn, overload
 
 import numpy as np
 import scipy.sparse as sp
@@ -506,27 +506,37 @@ class TabularMDP:
             )
         return arr
 
-    def transition_matrix(self, policy: np.ndarray) -> sp.csr_matrix:
-        """Sparse (S, S) transition matrix of a stationary policy."""
+    @overload
+    def transition_matrix(
+        self, policy: np.ndarray, dense: Literal[False] = False
+    ) -> sp.csr_matrix: ...
+
+    @overload
+    def transition_matrix(self, policy: np.ndarray, dense: bool) -> sp.csr_matrix | np.ndarray: ...
+
+    def transition_matrix(self, policy: np.ndarray, dense: bool = False) -> Any:
+        """The (S, S) transition matrix of a stationary policy: sparse, or with ``dense`` an
+        array (for small chains)."""
         S = self.n_states
         arr = np.asarray(policy)
         if arr.shape == (S,):  # deterministic: only the chosen pairs' rows are read
             rows = np.arange(S)
             actions = self._actions(arr)
             prob = self.next_prob[rows, actions]
+            to = self.next_state[rows, actions]
+            if dense:
+                at = (rows[:, None] * S + to).ravel()
+                return np.bincount(at, prob.ravel(), minlength=S * S).reshape(S, S)
             keep = prob > 0
             return sp.csr_matrix(
-                (
-                    prob[keep],
-                    (
-                        np.broadcast_to(rows[:, None], prob.shape)[keep],
-                        self.next_state[rows, actions][keep],
-                    ),
-                ),
+                (prob[keep], (np.broadcast_to(rows[:, None], prob.shape)[keep], to[keep])),
                 shape=(S, S),
             )
         pi = self.policy_matrix(arr)
         weight = pi[:, :, None] * self.next_prob
+        if dense:
+            at = (np.arange(S)[:, None, None] * S + self.next_state).ravel()
+            return np.bincount(at, weight.ravel(), minlength=S * S).reshape(S, S)
         keep = weight > 0
         rows = np.broadcast_to(np.arange(S)[:, None, None], weight.shape)[keep]
         return sp.csr_matrix((weight[keep], (rows, self.next_state[keep])), shape=(S, S))

@@ -114,6 +114,58 @@ def test_small_chains_solved_densely_as_sparse_ones_are(
         np.testing.assert_allclose(h_dense, h_sparse, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize(
+    "system",
+    [
+        QueueSystem(6, 3, 3, 0.4, 1.0),
+        QueueSystem(10, 5, 4, 0.4, 1.0, overflow="drop", drop_penalty=5.0),
+        QueueSystem(60, 4, 6, 0.5, 1.0),
+        QueueSystem(120, 4, 6, 0.5, 1.0),
+    ],
+    ids=["B6", "B10-drop", "B60", "B120"],
+)
+def test_small_chains_find_their_classes_without_a_graph(
+    system: QueueSystem, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A small chain's long-run distribution by its dense closure (at most CLOSURE_STATES
+    states) or by the one-class search (at most DENSE_STATES) is the sparse graph's, on
+    random policies (many with several closed classes or a transient start), bit for bit
+    in the classes found and to rounding in the distribution."""
+    import sys
+
+    module = sys.modules["qgreedyucb.solve.evaluate"]
+    mdp = system.mdp()
+    rng = np.random.default_rng(3)
+    several = transient = 0
+    for _ in range(60):
+        policy = np.where(mdp.valid, rng.random(mdp.valid.shape), -np.inf).argmax(axis=1)
+        kind = rng.random()
+        if kind < 0.3:  # idle in some states: several classes or a transient start
+            idle = rng.random(mdp.n_states) < 0.5
+            policy[idle & mdp.valid[:, 0]] = 0
+        elif kind < 0.5:  # send the most in some states: the long queues are transient
+            most = mdp.valid.shape[1] - 1 - mdp.valid[:, ::-1].argmax(axis=1)
+            policy = np.where(rng.random(mdp.n_states) < 0.8, most, policy)
+        P = mdp.transition_matrix(policy)
+        dense, structure = module.long_run_distribution(P.toarray(), mdp.start_state)
+        from_csr, _ = module.long_run_distribution(P, mdp.start_state)
+        sparse, graph = module._long_run(P, P.toarray(), mdp.start_state)
+        assert sorted(c.tolist() for c in structure.classes) == sorted(
+            c.tolist() for c in graph.classes
+        )
+        for a, b in ((dense, sparse), (from_csr, sparse)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        start_class = [c for c in graph.classes if mdp.start_state in c]
+        several += len(graph.classes) > 1 or not start_class
+        transient += sum(map(len, graph.classes)) < mdp.n_states
+    assert several > 0 and transient > 0  # absorption and transient states are among them
+    monkeypatch.setattr(module, "CLOSURE_STATES", 0)  # the one-class search, else the graph
+    P = mdp.transition_matrix(policy)
+    np.testing.assert_allclose(
+        module.long_run_distribution(P, mdp.start_state)[0], sparse, rtol=0, atol=1e-12
+    )
+
+
 def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:
     mdp = paper_b12.mdp()
     policy = policy_iteration(mdp).greedy

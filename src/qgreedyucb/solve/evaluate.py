@@ -127,19 +127,96 @@ def chain_structure(P: sp.csr_matrix, dense: np.ndarray | None = None) -> ChainS
     return ChainStructure(classes, [_stationary(_block(M, cls, cls)) for cls in classes])
 
 
-def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, ChainStructure]:
-    """Cesaro-limit state distribution of the chain started in ``start``: (S,)."""
+def _reached(A: np.ndarray, start: int) -> np.ndarray:
+    """The states a chain with edges ``A`` (boolean, (S, S)) reaches from ``start``."""
+    seen = np.zeros(A.shape[0], dtype=bool)
+    seen[start] = True
+    front = seen.copy()
+    while front.any():
+        front = A[front].any(axis=0) & ~seen
+        seen |= front
+    return seen
+
+
+def _one_class(M: np.ndarray, start: int) -> np.ndarray | None:
+    """The states of the chain's only closed class, where every state reaches ``start``
+    (then ``start`` is in it, and it is what ``start`` reaches); None where some state does
+    not, and the chain may have several."""
+    A = M > 0
+    if not _reached(A.T, start).all():
+        return None
+    return np.flatnonzero(_reached(A, start))
+
+
+CLOSURE_STATES = 64  # chains this small find their classes by a dense transitive closure
+
+
+def _closure(M: np.ndarray) -> np.ndarray:
+    """Which state reaches which (reflexive): the boolean (S, S) closure of ``M > 0``."""
+    R = ((M > 0) | np.eye(M.shape[0], dtype=bool)).astype(np.float32)
+    while True:
+        step = (R @ R) > 0  # paths of up to twice the length
+        if np.array_equal(step, R > 0):
+            return step
+        R = step.astype(np.float32)
+
+
+def _dense_classes(R: np.ndarray) -> list[np.ndarray]:
+    """The closed classes of a chain from its closure ``R``: a state is recurrent when
+    every state it reaches reaches it back, and its class is what it reaches."""
+    left = ~(R & ~R.T).any(axis=1)
+    classes = []
+    while left.any():
+        members = R[int(np.argmax(left))]
+        classes.append(np.flatnonzero(members))
+        left &= ~members
+    return classes
+
+
+def long_run_distribution(P: Chain, start: int) -> tuple[np.ndarray, ChainStructure]:
+    """Cesaro-limit state distribution of the chain started in ``start``: (S,).
+
+    ``P`` sparse, or a dense array of at most :data:`DENSE_STATES` states. A small chain
+    whose states all reach ``start`` has one closed class, found without a graph; one of at
+    most :data:`CLOSURE_STATES` finds its classes by its closure."""
     n = P.shape[0]
-    M: Chain = P.toarray() if n <= DENSE_STATES else P
+    if n > DENSE_STATES:
+        return _long_run(P, P, start)
+    M = P if isinstance(P, np.ndarray) else P.toarray()
+    if n <= CLOSURE_STATES:
+        R = _closure(M)
+        classes, reach = _dense_classes(R), R[start]
+    else:
+        cls = _one_class(M, start)
+        if cls is None:
+            return _long_run(sp.csr_matrix(M) if isinstance(P, np.ndarray) else P, M, start)
+        classes, reach = [cls], None
+    structure = ChainStructure(classes, [_stationary(_block(M, c, c)) for c in classes])
+    return _absorbed(M, start, structure, reach), structure
+
+
+def _long_run(P: sp.csr_matrix, M: Chain, start: int) -> tuple[np.ndarray, ChainStructure]:
+    """:func:`long_run_distribution` by the sparse graph of ``P`` (``M``: ``P`` as an
+    array, for a small chain)."""
     structure = chain_structure(P, M if isinstance(M, np.ndarray) else None)
-    reach = np.zeros(n, dtype=bool)
+    reach = np.zeros(P.shape[0], dtype=bool)
     reach[breadth_first_order(P, start, directed=True, return_predecessors=False)] = True
+    return _absorbed(M, start, structure, reach), structure
+
+
+def _absorbed(
+    M: Chain, start: int, structure: ChainStructure, reach: np.ndarray | None
+) -> np.ndarray:
+    """The long-run distribution from ``start``: its class's stationary law, or each
+    reachable class's weighted by the chance of being absorbed in it (``reach``: the states
+    ``start`` reaches; None only where ``start`` is recurrent)."""
+    n = M.shape[0]
     dist = np.zeros(n)
-    in_class = {int(s): k for k, cls in enumerate(structure.classes) for s in cls}
-    if start in in_class:
-        k = in_class[start]
-        dist[structure.classes[k]] = structure.stationary[k]
-        return dist, structure
+    for cls, stationary in zip(structure.classes, structure.stationary, strict=True):
+        if np.any(cls == start):
+            dist[cls] = stationary
+            return dist
+    assert reach is not None, "a transient start needs the states it reaches"
     closed = np.zeros(n, dtype=bool)
     for cls in structure.classes:
         closed[cls] = True
@@ -159,7 +236,7 @@ def long_run_distribution(P: sp.csr_matrix, start: int) -> tuple[np.ndarray, Cha
         into = np.asarray(_block(M, transient, cls).sum(axis=1)).ravel()
         weight = float(visits @ into)
         dist[cls] += weight * structure.stationary[k]
-    return dist / dist.sum(), structure
+    return dist / dist.sum()
 
 
 def poisson_matrix(P: sp.csr_matrix, reference: int) -> sp.csc_matrix:
@@ -226,15 +303,18 @@ def evaluate(
     mdp = checked_mdp(mdp)
     reference = mdp.check_state("reference", reference)
     pi = mdp.policy_matrix(policy)
-    # a deterministic policy's matrix is built from its own pairs (the same matrix, faster)
-    P = mdp.transition_matrix(policy if np.ndim(policy) == 1 else pi)
+    # a deterministic policy's matrix is built from its own pairs (the same matrix, faster);
+    # a small one as a dense array
+    P = mdp.transition_matrix(
+        policy if np.ndim(policy) == 1 else pi, dense=mdp.n_states <= DENSE_STATES
+    )
     return evaluated(mdp, pi, P, None, reference=reference, method=method, bias=bias, **fields)
 
 
 def evaluated(
     mdp: TabularMDP,
     pi: np.ndarray,
-    P: sp.csr_matrix,
+    P: Chain,
     known_bias: np.ndarray | None,
     *,
     reference: int,

@@ -426,6 +426,54 @@ def test_plot_functions_draw_on_the_given_ax(draw: Any, drawn: list, tmp_path: P
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "no temporaries"
 
 
+@pytest.mark.parametrize("draw", PLOTS)
+def test_a_figure_is_drawn_once_with_fixed_margins_and_lies_on_its_canvas(
+    draw: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The toolkit's figures take the fixed margins (no constrained layout, one draw a
+    file) and fit them; their log axes are labelled without mathtext."""
+    from matplotlib.figure import Figure
+
+    checks: list[bool] = []
+    real = plots.on_canvas
+    monkeypatch.setattr(plots, "on_canvas", lambda fig: checks.append(real(fig)) or checks[-1])
+    draws: list[str] = []
+    real_draw = Figure.draw
+    monkeypatch.setattr(
+        Figure, "draw", lambda fig, r: draws.append(type(r).__name__) or real_draw(fig, r)
+    )
+    ax = draw(None)
+    ax.set_title("B=12, M=5, C=5, α=0.4, λ=1")
+    plots.save_figure(ax, tmp_path / "fig")
+    assert checks == [True] and len(draws) == 2  # checked once; one draw for each file
+    labels = [t.get_text() for t in (*ax.get_xticklabels(), *ax.get_yticklabels())]
+    assert labels and not [t for t in labels if t.startswith("$")]
+    assert real(ax.get_figure(root=True))
+
+
+def test_a_figure_that_does_not_fit_the_margins_is_laid_out_by_its_engine(
+    tmp_path: Path,
+) -> None:
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+    ax = plots.curves_plot({"a": _band()}, ylabel="a long label\non three\nlines" * 3)
+    ax.set_yticks([-1.1, -1.0], ["a very long tick label indeed", "another"])
+    fig = ax.get_figure(root=True)
+    plots.save(ax, tmp_path / "wide.png")
+    assert plots.on_canvas(fig)  # constrained layout made room
+    assert isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine)  # and is kept
+    ax.set_position((0.01, 0.01, 0.98, 0.98))
+    assert not plots.on_canvas(fig)  # the check sees what the fixed margins would cut
+
+
+def test_log_labels_are_written_as_plain_text() -> None:
+    assert plots.plain_label(r"$\mathdefault{10^{-3}}$") == "10⁻³"
+    assert plots.plain_label(r"$\mathdefault{2\times10^{4}}$") == "2×10⁴"
+    assert plots.plain_label(r"$\mathdefault{-10^{2}}$") == "−10²"
+    assert plots.plain_label(r"$\mathdefault{0}$") == "0"
+    assert plots.plain_label("") == "" and plots.plain_label("$x^2$") == "$x^2$"
+
+
 def test_the_tradeoff_plot_draws_the_corners_and_the_threshold_policies() -> None:
 
     mdp = QueueSystem(6, 3, 3, 0.4).mdp()

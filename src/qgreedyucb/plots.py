@@ -23,11 +23,21 @@ if TYPE_CHECKING:
 Band = tuple[Any, Any, Any, Any]
 
 
-def new_axes(size: tuple[float, float] = (6.0, 4.2)) -> Axes:
-    """Axes on a new figure that belongs to no pyplot state (closed by garbage collection)."""
+def new_figure(size: tuple[float, float] = (6.0, 4.2)) -> Any:
+    """A new figure with constrained layout that belongs to no pyplot state (closed by
+    garbage collection), on an Agg canvas: its layout, its checks and its draws share one
+    renderer and so the measured sizes of its texts."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    return Figure(figsize=size, layout="constrained").add_subplot()
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def new_axes(size: tuple[float, float] = (6.0, 4.2)) -> Axes:
+    """Axes on a :func:`new_figure`."""
+    return new_figure(size).add_subplot()
 
 
 def _axes(ax: Axes | None) -> Axes:
@@ -41,23 +51,125 @@ def _figure(ax: Axes) -> Any:
     return fig
 
 
+# The toolkit's figures are one axes each, laid out by fixed margins (inches: left, bottom,
+# right, top; the top's first value without a title, the second with one): constrained
+# layout's two measuring passes cost more than drawing the figure. What is drawn is then
+# checked to lie on the canvas; where it does not, the figure is laid out by its own engine.
+MARGINS = (0.88, 0.56, 0.16, (0.12, 0.36))
+SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def plain_label(label: str) -> str:
+    """A log axis's mathtext tick label as plain text: ``$\\mathdefault{10^{-3}}$`` is
+    ``10⁻³``, ``$\\mathdefault{2\\times10^{4}}$`` is ``2×10⁴``; anything else as it is."""
+    head, tail = "$\\mathdefault{", "}$"
+    if not (label.startswith(head) and label.endswith(tail)):
+        return label
+    import re
+
+    text = label[len(head) : -len(tail)].replace("\\times", "×")
+    text = re.sub(r"\^\{(-?\d+)\}", lambda m: m.group(1).translate(SUPERSCRIPT), text)
+    return text.replace("-", "−")
+
+
+def _plain_log_labels(fig: Any) -> None:
+    """Log and symlog axes labelled in plain text, not mathtext (parsing mathtext was a
+    fifth of a figure's time): matplotlib's own log formatter, its output rewritten."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class Plain(LogFormatterSciNotation):
+        def __call__(self, x: float, pos: int | None = None) -> str:
+            return plain_label(super().__call__(x, pos))
+
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            for get, set_ in (
+                (axis.get_major_formatter, axis.set_major_formatter),
+                (axis.get_minor_formatter, axis.set_minor_formatter),
+            ):
+                f = get()
+                if type(f) is LogFormatterSciNotation:
+                    base, linthresh = getattr(f, "_base"), getattr(f, "_linthresh")  # noqa: B009
+                    set_(Plain(base, f.labelOnlyBase, f.minor_thresholds, linthresh))
+
+
+def _fixed_margins(fig: Any) -> Any:
+    """Lay a constrained figure of one subplot out by :data:`MARGINS`, with no layout
+    engine (a figure with one is drawn twice a save); its engine, to go back to, or None
+    where the figure is left to its own engine."""
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+    engine = fig.get_layout_engine()
+    if not isinstance(engine, ConstrainedLayoutEngine) or len(fig.axes) != 1:
+        return None
+    (ax,) = fig.axes
+    if ax.get_subplotspec() is None or not _unset_layout(fig):
+        return None
+    width, height = fig.get_size_inches()
+    left, bottom, right, (top, titled) = MARGINS
+    top = titled if ax.get_title() else top
+    ax.set_position(
+        (left / width, bottom / height, 1 - (left + right) / width, 1 - (bottom + top) / height)
+    )
+    ax.set_in_layout(True)  # set_position took it out of the engine's layout: put it back
+    return engine
+
+
+def _unset_layout(fig: Any) -> bool:
+    """Remove the layout engine of ``fig`` (False where matplotlib's settings put one
+    back: ``figure.autolayout`` or ``figure.constrained_layout.use``)."""
+    engine = fig.get_layout_engine()
+    fig.set_layout_engine(None)
+    if fig.get_layout_engine() is None:
+        return True
+    fig.set_layout_engine(engine)
+    return False
+
+
+def on_canvas(fig: Any) -> bool:
+    """Whether everything drawn on ``fig`` lies on its canvas (to a point)."""
+    box = fig.get_tightbbox()
+    w, h = fig.get_size_inches()
+    slack = 1 / 72
+    return bool(
+        box.x0 >= -slack and box.y0 >= -slack and box.x1 <= w + slack and box.y1 <= h + slack
+    )
+
+
 def save(ax: Axes, path: str | os.PathLike[str], dpi: int = 130) -> Path:
-    """Write the figure of ``ax`` atomically; the format follows the file's extension."""
+    """Write the figure of ``ax`` atomically; the format follows the file's extension.
+
+    A constrained figure of one subplot is drawn with fixed margins (:data:`MARGINS`) and
+    checked to lie on the canvas (:func:`on_canvas`), laid out by constrained layout where
+    it does not; log axes get plain-text labels (:func:`plain_label`). The figure is drawn
+    at ``dpi`` (and keeps it), so that its checks measure with the renderer that drew it."""
     path = Path(path)
+    fig = _figure(ax)
+    fmt = path.suffix.lstrip(".").lower() or None
+    fig.set_dpi(dpi)
+    _plain_log_labels(fig)
+    engine = _fixed_margins(fig)
     with atomic_path(path) as tmp:
-        _figure(ax).savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".").lower() or None)
+        fig.savefig(tmp, dpi=dpi, format=fmt)
+        if engine is not None and not on_canvas(fig):
+            fig.set_layout_engine(engine)
+            engine = None
+            fig.savefig(tmp, dpi=dpi, format=fmt)
+    if engine is not None:
+        fig.set_layout_engine(engine)
     return path
 
 
 def save_figure(ax: Axes, stem: str | os.PathLike[str]) -> list[Path]:
-    """Save the figure of ``ax`` as ``stem.png`` and ``stem.svg`` (atomically)."""
+    """Save the figure of ``ax`` as ``stem.png`` and ``stem.svg`` (atomically); the SVG
+    keeps the PNG's layout, drawn once with no layout engine."""
     stem = Path(stem)
     # labels hold dots: build the names by hand, not with with_suffix
     paths = [save(ax, stem.parent / (stem.name + ".png"))]
-    # the PNG's draw laid the figure out; the SVG reuses that layout (a third of its time)
     fig = _figure(ax)
     engine = fig.get_layout_engine()
-    fig.set_layout_engine("none")
+    if not _unset_layout(fig):
+        fig.set_layout_engine("none")
     try:
         paths.append(save(ax, stem.parent / (stem.name + ".svg")))
     finally:

@@ -104,13 +104,22 @@ def plot_results(
     Returns:
         The files written (PNG and SVG of each figure).
     """
-    store = ResultStore(root)
     if runs is None or checkpoints is None:
         runs, checkpoints = load_results(root)
-    out = Path(out) if out is not None else Path(root) / "figures"
+    work = figure_tasks(root, out, runs, checkpoints)
+    done = dict(map_unordered(draw_task, work, workers=workers))
+    return [path for i in range(len(work)) for path in done[i]]
+
+
+def figure_tasks(
+    root: str | Path, out: str | Path | None, runs: Any, checkpoints: Any
+) -> list[tuple[Any, ...]]:
+    """The tasks of :func:`plot_results` (each for :func:`draw_task`, in any process): one
+    per queue system (its labels in the order they come), and one for the alpha sweeps."""
     if runs.empty:
         return []
-    # one task per queue system, labels in the order they come; the alpha sweeps are one more
+    store = ResultStore(root)
+    out = Path(out) if out is not None else Path(root) / "figures"
     tasks: dict[str, list[tuple[str, Any]]] = {}
     for label, g in runs.groupby("system", sort=False):
         spec = store.spec(g["id"].iloc[0])
@@ -121,12 +130,11 @@ def plot_results(
         g = runs[runs["system"].isin([label for label, _ in labels])]
         work.append(("system", labels, g, checkpoints[checkpoints["id"].isin(g["id"])], out))
     work.append(("sweeps", runs, checkpoints, out))
-    done = dict(map_unordered(_draw, work, workers=workers))
-    return [path for i in range(len(work)) for path in done[i]]
+    return work
 
 
-def _draw(task: tuple[Any, ...]) -> list[Path]:
-    """One task of :func:`plot_results`."""
+def draw_task(task: tuple[Any, ...]) -> list[Path]:
+    """Draw one task of :func:`figure_tasks`; the files written."""
     if task[0] == "sweeps":
         return _alpha_sweeps(*task[1:])
     _, labels, runs, checkpoints, out = task

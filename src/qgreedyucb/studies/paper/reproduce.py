@@ -14,25 +14,23 @@ import math
 import time
 import tomllib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ... import plots
 from ...errors import QGreedyUCBError
-from ...experiments import (
-    load_results,
-    parse_experiment,
-    plot_results,
-    run_experiment,
-)
+from ...experiments import load_results, parse_experiment, run_experiment
 from ...experiments.backends import warm_loops
 from ...experiments.execute import progress_line, write_tables
+from ...experiments.figures import draw_task, figure_tasks
 from ...experiments.store import ResultStore, claim_output
 from ...io import output_folder, write_json_atomic, write_text_atomic
 from ...learn.constrained import BudgetSettings
-from ...parallel import check_workers
+from ...parallel import check_workers, map_unordered
 from ...solve import evaluate, threshold_policies, tradeoff_curve
 from ...system import QueueSystem
 from .. import budget as powerbudget
@@ -147,11 +145,9 @@ def reproduce(
                 warm_loops([r for e in plan.experiments() for r in e.runs], local_workers)
                 manyusers.warm_loops(plan.manyusers, local_workers)
         _simulate(plan, out, timing, backend=backend, workers=workers, progress=progress)
-        read = _read(out, plan, timing)
-        with timing.part("the results' figures"):
-            figures = _figures(out, plan, read)
+        read = _read(out, plan, timing, local_workers or check_workers(None))
         rep = Reproduction(
-            out, read["claims"], figures, time.perf_counter() - start, timing=timing.rows
+            out, read["claims"], read["figures"], time.perf_counter() - start, timing=timing.rows
         )
         blocks = report_blocks(
             rep,
@@ -228,6 +224,8 @@ class Timing:
             yield part
         finally:
             row: dict[str, Any] = {"part": name, "seconds": time.perf_counter() - start}
+            if part.tasks:
+                row["tasks"] = part.tasks
             if part.runs is not None:
                 row["runs"] = part.runs
                 row["steps"] = part.steps
@@ -243,6 +241,7 @@ class _Part:
     runs: int | None = None
     steps: int = 0
     loop_seconds: float = 0.0
+    tasks: dict[str, float] = field(default_factory=dict)  # a parallel part's own tasks
 
     def simulated(self, store: ResultStore, run_ids: list[str]) -> None:
         """The runs this part computed (read back from the store)."""
@@ -255,92 +254,132 @@ class _Part:
                 self.loop_seconds += int(summary["steps"]) / rate
 
 
-def _read(out: Path, plan: ReproductionPlan, timing: Timing) -> dict[str, Any]:
-    """The results read: the paper's runs and their tables, the exact answers, the evidence,
-    the budget and traffic studies' tables (and figures) and the claims; each a timed part."""
+def _read(out: Path, plan: ReproductionPlan, timing: Timing, workers: int) -> dict[str, Any]:
+    """The results read, each a timed part: the paper's runs loaded and the exact answers;
+    then every table and figure, drawn in parallel (:func:`_post_tasks`, on ``workers``
+    processes, the longest first; each task's own seconds under ``tasks`` in its part's
+    row); then the evidence and the claims."""
     results = out / "results"
-    with timing.part("the paper's tables (bootstrap intervals, paired differences)"):
+    with timing.part("the paper's runs loaded, the exact answers"):
         runs, checkpoints = load_results(results, ids=[r.id for e in plan.paper for r in e.runs])
-        summary, paired = write_tables(out, runs, checkpoints)
-    with timing.part("exact answers"):
         exact = exact_answers()
-    with timing.part("the studies' tables and figures, the evidence and the claims"):
-        read = _read_studies(out, plan, exact, runs, checkpoints, summary, paired)
-    return {"runs": runs, "checkpoints": checkpoints, "summary": summary, "exact": exact, **read}
-
-
-def _read_studies(
-    out: Path,
-    plan: ReproductionPlan,
-    exact: dict[str, Any],
-    runs: Any,
-    checkpoints: Any,
-    summary: Any,
-    paired: Any,
-) -> dict[str, Any]:
-    """The evidence, the studies' tables and figures, and the claims."""
-    results = out / "results"
-    main_runs = runs[runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])]
-    main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
-    evidence = Evidence.of(
-        main_runs,
-        main_cp,
-        summary[summary["group"].isin(main_runs["group"])],
-        paired[paired["system"].isin(main_runs["system"])],
-    )
-    budget_rows, budget_figures = powerbudget.write_budget(
-        out, results, plan.budget, out / "figures"
-    )
-    traffic_rows, traffic_figures = traffic.write_traffic(
-        out, results, plan.traffic, out / "figures"
-    )
-    stepsize_rows, stepsize_figures = stepsize.write_stepsize(
-        out, results, plan.stepsize, out / "figures"
-    )
-    manyusers_rows: list[dict[str, Any]] = []
-    manyusers_figures: list[Path] = []
-    if plan.manyusers:
-        manyusers_rows, manyusers_figures = manyusers.STUDY.write(
-            out / "manyusers", out / "manyusers" / "results", plan.manyusers, out / "figures"
+    tasks = _post_tasks(out, plan, exact, runs, checkpoints)
+    done: dict[str, Any] = {}
+    with timing.part("the tables and figures (in parallel)") as part:
+        for _, (name, value, seconds) in map_unordered(_post_task, tasks, workers=workers):
+            done[name] = value
+            part.tasks[name] = seconds
+    with timing.part("the evidence and the claims"):
+        summary, paired = done["tables"]
+        main_runs = runs[runs["system"].isin([exact["b12"]["system"], exact["b10_drop"]["system"]])]
+        main_cp = checkpoints[checkpoints["id"].isin(main_runs["id"])]
+        evidence = Evidence.of(
+            main_runs,
+            main_cp,
+            summary[summary["group"].isin(main_runs["group"])],
+            paired[paired["system"].isin(main_runs["system"])],
         )
-    claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
+        budget_rows, budget_figures = done["budget"]
+        traffic_rows, traffic_figures = done["traffic"]
+        claims = build_claims(exact, main_runs, main_cp, evidence, budget_rows, traffic_rows)
+    drawn = [path for t in tasks if t[0] == "results" for path in done[_task_name(t)]]
+    frontier_rows, frontier_figures = done["frontier"]
+    stepsize_rows, stepsize_figures = done["stepsize"]
+    manyusers_rows, manyusers_figures = done.get("manyusers", ([], []))
+    figures = {"fig2_tradeoff": done["fig2"]}
+    for path in [
+        *drawn,
+        *frontier_figures,
+        *budget_figures,
+        *traffic_figures,
+        *stepsize_figures,
+        *manyusers_figures,
+    ]:
+        if path.suffix == ".png":
+            figures[path.stem] = path
     return {
         "claims": claims,
+        "summary": summary,
+        "exact": exact,
+        "figures": figures,
+        "frontier_rows": frontier_rows,
         "budget_rows": budget_rows,
         "traffic_rows": traffic_rows,
         "stepsize_rows": stepsize_rows,
         "manyusers_rows": manyusers_rows,
-        "study_figures": [
-            *budget_figures,
-            *traffic_figures,
-            *stepsize_figures,
-            *manyusers_figures,
-        ],
     }
 
 
-def _figures(out: Path, plan: ReproductionPlan, read: dict[str, Any]) -> dict[str, Path]:
-    """Every figure of the report, by name (PNG): the paper's Fig. 2, the results' figures,
-    the frontier's (whose table rows go into ``read``) and the studies'."""
-    figdir = out / "figures"
-    figures: dict[str, Path] = {}
+def _post_tasks(
+    out: Path, plan: ReproductionPlan, exact: dict[str, Any], runs: Any, checkpoints: Any
+) -> list[tuple[Any, ...]]:
+    """Every table and figure of the report as an independent task for :func:`_post_task`,
+    the longest first: the paper's tables (bootstrap intervals, paired differences), each
+    study's tables and figures, the paper's Fig. 2 and the results' figures
+    (:func:`~qgreedyucb.experiments.figures.figure_tasks`)."""
+    results, figdir = out / "results", out / "figures"
+    tasks: list[tuple[Any, ...]] = [
+        ("results", task) for task in figure_tasks(results, figdir, runs, checkpoints)
+    ]
+    tasks += [
+        ("stepsize", out, results, plan.stepsize, figdir),
+        ("budget", out, results, plan.budget, figdir),
+        ("frontier", out, results, plan.frontier, plan.steps, plan.seeds, figdir),
+        ("tables", out, runs, checkpoints),
+        ("traffic", out, results, plan.traffic, figdir),
+        ("fig2", figdir, exact["b6"]["policy"]),
+    ]
+    if plan.manyusers:
+        tasks.append(("manyusers", out, plan.manyusers, figdir))
+    return tasks
+
+
+def _task_name(task: tuple[Any, ...]) -> str:
+    """A task's name: its kind, and a results figure task's system too."""
+    if task[0] != "results":
+        return str(task[0])
+    inner = task[1]
+    return "results: " + ("sweeps" if inner[0] == "sweeps" else inner[1][0][0])
+
+
+def _post_task(task: tuple[Any, ...]) -> tuple[str, Any, float]:
+    """One task of :func:`_post_tasks`: its name, what it returns, and its seconds."""
+    start = time.perf_counter()
+    kind, args = task[0], task[1:]
+    value: Any
+    if kind == "results":
+        value = draw_task(args[0])
+    elif kind == "tables":
+        value = write_tables(*args)
+    elif kind == "budget":
+        value = powerbudget.write_budget(*args)
+    elif kind == "traffic":
+        value = traffic.write_traffic(*args)
+    elif kind == "stepsize":
+        value = stepsize.write_stepsize(*args)
+    elif kind == "frontier":
+        value = frontier.write_frontier(*args)
+    elif kind == "manyusers":
+        out, points, figdir = args
+        value = manyusers.STUDY.write(
+            out / "manyusers", out / "manyusers" / "results", points, figdir
+        )
+    elif kind == "fig2":
+        value = _fig2(*args)
+    else:
+        raise ValueError(f"task={kind!r}: not a reproduction task")
+    return _task_name(task), value, time.perf_counter() - start
+
+
+def _fig2(figdir: Path, policy: list[int]) -> Path:
+    """The paper's Fig. 2: the delay-power plane of B = 6 with the lambda = 1 optimum."""
     b6_system = QueueSystem(6, 3, 3, 0.4, 1.0)
     b6 = b6_system.mdp()
-    opt6 = evaluate(b6, read["exact"]["b6"]["policy"])
+    opt6 = evaluate(b6, np.asarray(policy))
     ax = plots.tradeoff_plot(
         tradeoff_curve(b6),
         threshold_policies(b6),
         title=b6_system.title(),
         marked=[("λ = 1 optimum", opt6.power, opt6.cost)],
     )
-    figures["fig2_tradeoff"] = plots.save_figure(ax, figdir / "fig2_tradeoff")[0]
-    results = out / "results"
-    drawn = plot_results(results, figdir, runs=read["runs"], checkpoints=read["checkpoints"])
-    rows, frontier_figures = frontier.write_frontier(
-        out, results, plan.frontier, plan.steps, plan.seeds, figdir
-    )
-    read["frontier_rows"] = rows
-    for path in [*drawn, *frontier_figures, *read["study_figures"]]:
-        if path.suffix == ".png":
-            figures[path.stem] = path
-    return figures
+    return plots.save_figure(ax, figdir / "fig2_tradeoff")[0]

@@ -9,6 +9,10 @@ Caches (cleared by :func:`clear`; each only saves time, never changes a number):
   (``learn/kernel.loop_jit``, ``make_advance``, ``_cached_loop``);
 - ``learn.runner.POLICY_SCORES``: the exact (gain, cost, power) of recorded policies, by MDP
   digest and policy, at most 64 MB;
+- ``learn.constrained._TARGETS``: the exact answer of P1 (the LP) by MDP digest and power
+  budget (the latest 64), which the runs of one system and budget share;
+- ``users.scoring._SCORES``: a joint rule's simulated score by system, rule digest, slots
+  and seed (the latest 256);
 - ``users.exact._CORNERS``: each user system's trade-off corners, exactly evaluated, by MDP
   digest and weight (the latest 256);
 - ``learn.kernel``'s note that the disk cache of loops failed (a warning is given once a

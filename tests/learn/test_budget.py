@@ -362,3 +362,24 @@ def test_multiplier_gains_are_bounded_as_costs_are(values: dict, says: str) -> N
         BudgetSettings(power_budget=6.0, **values)
     for rule, gains in (("queue", {"v": 1e12}), ("dual", {"eta0": 1e12}), ("pid", {"kp": 1e12})):
         BudgetSettings(power_budget=6.0, multiplier_rule=rule, multiplier_start=1e12, **gains)
+
+
+def test_the_budget_target_is_solved_once_a_process_for_a_system_and_budget(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import qgreedyucb.learn.constrained as constrained
+    from qgreedyucb import caches
+
+    caches.clear()
+    solved: list[float] = []
+    real = constrained._solved_target
+    monkeypatch.setattr(constrained, "_solved_target", lambda m, e: solved.append(e) or real(m, e))
+    mdp = B12.mdp()
+    first = budget_target(mdp, 6.0)
+    assert budget_target(B12.mdp(), 6.0) is first  # an equal MDP, built again: the same answer
+    assert budget_target(mdp, 5.5) is not first and solved == [6.0, 5.5]
+    with pytest.raises(QGreedyUCBError):
+        budget_target(mdp, 0.01)  # infeasible: refused every time, never remembered
+    caches.clear()
+    again = budget_target(mdp, 6.0)
+    assert again is not first and again.multiplier == first.multiplier

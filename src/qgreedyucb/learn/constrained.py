@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
-from ..caches import process_cache
+from ..caches import process_cache, register
 from ..errors import QGreedyUCBError
 from .common import Algorithm, Settings, check_positive, check_unit, ix, setting
 from .rng import randint, uniform
@@ -245,11 +245,30 @@ def check_lam_unused(lam: float) -> None:
 def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
     """Solve P1 for ``mdp`` and ``power_budget`` (the LP); refuses an infeasible budget with
     the error ``solve --power-budget`` gives (it names the least power), and a system whose
-    ``lam`` is not the default (:func:`check_lam_unused`)."""
+    ``lam`` is not the default (:func:`check_lam_unused`). The answer is remembered for the
+    process (the runs of one system and budget share it; the latest :data:`TARGETS_KEPT`)."""
+    from .runner import mdp_key
+
+    check_lam_unused(mdp.lam)
+    key = (mdp_key(mdp), float(power_budget))
+    found = _TARGETS.get(key)
+    if found is None:
+        found = _TARGETS[key] = _solved_target(mdp, power_budget)
+        while len(_TARGETS) > TARGETS_KEPT:
+            _TARGETS.pop(next(iter(_TARGETS)))
+    return found
+
+
+TARGETS_KEPT = 64
+_TARGETS: dict[tuple[bytes, float], Target] = {}  # a process-wide cache (caches.clear)
+register("learn.constrained._TARGETS", _TARGETS.clear)
+
+
+def _solved_target(mdp: TabularMDP, power_budget: float) -> Target:
+    """:func:`budget_target`, solved."""
     from ..solve import evaluate, linear_program
     from ..solve.lp import least_power
 
-    check_lam_unused(mdp.lam)
     sol = linear_program(mdp, power_budget=power_budget)
     lam = float(sol.multiplier or 0.0)
     fastest = evaluate(mdp.with_weights(0.0), linear_program(mdp.with_weights(0.0)).policy)

@@ -105,6 +105,36 @@ def test_scores_are_the_exact_answers() -> None:
     )
 
 
+def test_a_simulated_score_is_simulated_once_a_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same rule on the same system, slots and seed is simulated once; the numbers
+    are the simulation's; another seed, system or rule is simulated anew."""
+    from qgreedyucb import caches
+    from qgreedyucb.users import scoring
+
+    caches.clear()
+    calls: list[int] = []
+    real = scoring.simulate_once
+    monkeypatch.setattr(
+        scoring, "simulate_once", lambda *a, **k: calls.append(a[3]) or real(*a, **k)
+    )
+    system = system_from_text(TWO, copies=2, capacity=3, lam=0.5)
+    rule, _ = rule_for(system, "index")
+    first = scoring.simulated(system, rule, 0.5, 2_000, 1)
+    again = scoring.simulated(
+        system_from_text(TWO, copies=2, capacity=3, lam=0.5), rule, 0.5, 2_000, 1
+    )
+    assert len(calls) == 1 and again["cost_per_user"] == first["cost_per_user"]
+    np.testing.assert_array_equal(again["cost"], first["cost"])
+    scoring.simulated(system, rule, 0.5, 2_000, 2)
+    other, _ = rule_for(system, "index:longest")
+    scoring.simulated(system, other, 0.5, 2_000, 1)
+    scoring.simulated(system_from_text(TWO, copies=2, capacity=4, lam=0.5), rule, 0.5, 2_000, 1)
+    assert len(calls) == 4
+    caches.clear()
+    fresh = scoring.simulated(system, rule, 0.5, 2_000, 1)
+    assert len(calls) == 5 and fresh["cost_per_user"] == first["cost_per_user"]
+
+
 def test_certainty_learns_the_decomposition() -> None:
     system = system_from_text(TWO, copies=2)
     E = 0.9 * solve_decomposed(system).power

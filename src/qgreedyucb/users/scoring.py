@@ -12,11 +12,13 @@ every policy it is compared with.
 
 from __future__ import annotations
 
-from dataclasses import replace
+import hashlib
+from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
 
+from ..caches import register
 from .rules import JointRule, joint_actions
 from .simulator import plant_of, simulate_once
 from .system import MultiUserSystem
@@ -98,12 +100,39 @@ def simulated(
     system: MultiUserSystem, rule: JointRule, lam: float, slots: int, seed: int
 ) -> dict[str, Any]:
     """A rule's averages from ``slots`` simulated slots after ``slots // 10`` uncounted ones
-    on the per-user plant, from seed ``seed + SCORE_SEED``."""
-    plant = plant_of(system, by_user=True)
-    d, p, lost, _, _ = simulate_once(
-        plant, per_user(rule), slots, seed + SCORE_SEED, slots // 10, report=False
-    )
-    return _parts(system, d / slots, p / slots, lost / slots, lam)
+    on the per-user plant, from seed ``seed + SCORE_SEED``. The same rule on the same
+    system, slots and seed is simulated once a process (a learner's joint policy often
+    stays put between checkpoints, and the reference rule of a seed is every learner's):
+    the latest :data:`SCORES_KEPT` are remembered."""
+    key = (system, rule_digest(rule), float(lam), int(slots), int(seed))
+    found = _SCORES.get(key)
+    if found is None:
+        plant = plant_of(system, by_user=True)
+        d, p, lost, _, _ = simulate_once(
+            plant, per_user(rule), slots, seed + SCORE_SEED, slots // 10, report=False
+        )
+        found = _SCORES[key] = (d / slots, p / slots, lost / slots)
+        while len(_SCORES) > SCORES_KEPT:
+            _SCORES.pop(next(iter(_SCORES)))
+    return _parts(system, *found, lam)
+
+
+SCORES_KEPT = 256
+_SCORES: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+register("users.scoring._SCORES", _SCORES.clear)
+
+
+def rule_digest(rule: JointRule) -> bytes:
+    """A digest of every field of ``rule``: equal digests, equal rules."""
+    digest = hashlib.blake2b(digest_size=16)
+    for f in fields(rule):
+        value = getattr(rule, f.name)
+        if isinstance(value, np.ndarray):
+            digest.update(f"{f.name}{value.dtype.str}{value.shape}".encode())
+            digest.update(np.ascontiguousarray(value).data)
+        else:
+            digest.update(f"{f.name}={value!r};".encode())
+    return digest.digest()
 
 
 def fits_product(system: MultiUserSystem) -> bool:

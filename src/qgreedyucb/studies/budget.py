@@ -346,12 +346,10 @@ def _multiplier_figure(
     colour: dict[str, str],
 ) -> list[Path]:
     """lambda_t against t (mean over seeds), one panel a budget, lambda* marked."""
-    from matplotlib.figure import Figure
-
     from .. import plots
 
     budgets = sorted({r["power_budget"] for r in rows})
-    fig = Figure(figsize=(4.0 * len(budgets), 3.8), layout="constrained")
+    fig = plots.new_figure((4.0 * len(budgets), 3.8))
     axes = fig.subplots(1, len(budgets), squeeze=False)[0]
     for ax_e, E in zip(axes, budgets, strict=True):
         lam_star = next(r["optimal_multiplier"] for r in rows if r["power_budget"] == E)

@@ -434,16 +434,14 @@ def verdict(rows: list[dict[str, Any]]) -> str | None:
 def draw(records: list[dict[str, Any]], folder: Path) -> list[Path]:
     """Per part and N: the learned joint policy's cost per user against slots (mean over
     seeds) for every learner, the reference dashed; and the price lambda_t or nu_t."""
-    from matplotlib.figure import Figure
-
-    from ..plots import save
+    from ..plots import new_figure, save
 
     groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
     for r in records:
         groups.setdefault((r["point"]["part"], r["n_users"]), []).append(r)
     written = []
     for (part, n), runs in sorted(groups.items()):
-        fig = Figure(figsize=(11.0, 4.0), layout="constrained")
+        fig = new_figure((11.0, 4.0))
         cost_ax, price_ax = fig.subplots(1, 2)
         learners = sorted({(r["point"]["algo"], r["point"]["pool"]) for r in runs})
         for algo, pool in learners:

@@ -13,15 +13,13 @@ import numpy as np
 def cost_against_users(rows: list[dict[str, Any]], path: Path) -> list[Path]:
     """The cost per user (mean over seeds, with its interval) against N for every policy,
     with the relaxation bound dashed; a panel per capacity share and price."""
-    from matplotlib.figure import Figure
-
-    from ..plots import save
+    from ..plots import new_figure, save
 
     rows = [r for r in rows if r["capacity"] is not None and r["power_budget_per_user"] is None]
     panels = sorted({(r["capacity_per_user"], r["lam"]) for r in rows})
     if not panels:
         return []
-    fig = Figure(figsize=(5.2 * len(panels), 4.0), layout="constrained")
+    fig = new_figure((5.2 * len(panels), 4.0))
     axes = np.atleast_1d(fig.subplots(1, len(panels), squeeze=False)[0])
     for ax, (share, lam) in zip(axes, panels, strict=True):
         here = [r for r in rows if (r["capacity_per_user"], r["lam"]) == (share, lam)]

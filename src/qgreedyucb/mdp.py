@@ -9,6 +9,7 @@ linear in the number of pairs; a dense ``(S, S, A)`` array is never built.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -549,6 +550,15 @@ class TabularMDP:
 def greedy_actions(policy: np.ndarray) -> np.ndarray:
     """Most likely action per state of an (S, A) policy (lowest index on ties): (S,)."""
     return np.asarray(policy).argmax(axis=1)
+
+
+def mdp_key(mdp: TabularMDP) -> bytes:
+    """A digest of everything an evaluation of ``mdp`` reads: equal digests, equal MDPs."""
+    digest = hashlib.blake2b(digest_size=16)
+    for array in (mdp.valid, mdp.next_state, mdp.next_prob, mdp.delay, mdp.power, mdp.drops):
+        digest.update(np.ascontiguousarray(array).data)
+    digest.update(repr((mdp.lam, mdp.drop_penalty, mdp.start_state)).encode())
+    return digest.digest()
 
 
 def checked_mdp(value: object, name: str = "mdp") -> TabularMDP:

@@ -247,7 +247,7 @@ def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
     the error ``solve --power-budget`` gives (it names the least power), and a system whose
     ``lam`` is not the default (:func:`check_lam_unused`). The answer is remembered for the
     process (the runs of one system and budget share it; the latest :data:`TARGETS_KEPT`)."""
-    from .runner import mdp_key
+    from ..mdp import mdp_key
 
     check_lam_unused(mdp.lam)
     key = (mdp_key(mdp), float(power_budget))

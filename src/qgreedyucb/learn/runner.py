@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from collections import OrderedDict
@@ -14,7 +13,7 @@ import numpy as np
 
 from ..caches import register
 from ..errors import QGreedyUCBError
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, mdp_key
 from ..parallel import check_workers, map_unordered, tick
 from ..solve import evaluate, policy_iteration
 from .adapt import STATE_SIZE as ADAPT_STATE_SIZE
@@ -965,15 +964,6 @@ class Run:
             Q=self.state["Q"].copy(),
             **extra,
         )
-
-
-def mdp_key(mdp: TabularMDP) -> bytes:
-    """A digest of everything an evaluation of ``mdp`` reads: equal digests, equal MDPs."""
-    digest = hashlib.blake2b(digest_size=16)
-    for array in (mdp.valid, mdp.next_state, mdp.next_prob, mdp.delay, mdp.power, mdp.drops):
-        digest.update(np.ascontiguousarray(array).data)
-    digest.update(repr((mdp.lam, mdp.drop_penalty, mdp.start_state)).encode())
-    return digest.digest()
 
 
 class PolicyScores:

@@ -36,8 +36,7 @@ import numpy as np
 
 from ..caches import register
 from ..errors import QGreedyUCBError
-from ..learn.runner import mdp_key
-from ..mdp import TabularMDP
+from ..mdp import TabularMDP, mdp_key
 from .system import MultiUserSystem
 
 

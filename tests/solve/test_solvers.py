@@ -22,7 +22,7 @@ from qgreedyucb import (
     tradeoff_curve,
 )
 from qgreedyucb.errors import QGreedyUCBError, QGreedyUCBWarning
-from qgreedyucb.solve import count_threshold_policies
+from qgreedyucb.solve import count_threshold_policies, long_run_distribution
 
 
 @pytest.mark.parametrize(
@@ -164,6 +164,55 @@ def test_small_chains_find_their_classes_without_a_graph(
     np.testing.assert_allclose(
         module.long_run_distribution(P, mdp.start_state)[0], sparse, rtol=0, atol=1e-12
     )
+
+
+@pytest.mark.parametrize(
+    "system",
+    [
+        QueueSystem(6, 3, 3, 0.4, 1.0),
+        QueueSystem(10, 5, 4, 0.4, 1.0, overflow="drop", drop_penalty=5.0),
+        QueueSystem(60, 4, 6, 0.5, 2.0),
+    ],
+    ids=["B6", "B10-drop", "B60"],
+)
+def test_the_compiled_long_run_averages_are_the_evaluations(system: QueueSystem) -> None:
+    """The averages of one compiled call (what a run scores its policies by) are
+    evaluate's, deterministic and randomised policies alike, a transient start and several
+    closed classes among them; where the call declines, evaluate decides."""
+    from qgreedyucb.learn.runner import PolicyScores, mdp_key
+    from qgreedyucb.solve.evaluate import long_run_averages
+
+    mdp = system.mdp()
+    cost = mdp.delay[:, None] + mdp.drop_penalty * mdp.expected_drops()
+    tables = np.stack([mdp.reward, cost, mdp.power])
+    scores, key = PolicyScores(), mdp_key(mdp)
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for i in range(80):
+        policy = np.where(mdp.valid, rng.random(mdp.valid.shape), -np.inf).argmax(axis=1)
+        idle = (rng.random(mdp.n_states) < 0.5) & mdp.valid[:, 0]
+        if i % 3 == 0:
+            policy[idle] = 0  # several classes, or a transient start
+        pi = mdp.policy_matrix(policy)
+        if i % 4 == 1:  # randomised
+            other = np.where(mdp.valid, rng.random(mdp.valid.shape), -np.inf).argmax(axis=1)
+            pi = 0.3 * pi + 0.7 * mdp.policy_matrix(other)
+        exact = evaluate(mdp, pi, bias=False)
+        averages = long_run_averages(mdp, pi, tables)
+        assert averages is not None
+        np.testing.assert_allclose(
+            averages, [exact.gain, exact.cost, exact.power], rtol=1e-12, atol=1e-12
+        )
+        assert scores.score(mdp, key, pi) == pytest.approx(
+            (exact.gain, exact.cost, exact.power), rel=1e-12, abs=1e-12
+        )
+        structure = long_run_distribution(mdp.transition_matrix(pi), mdp.start_state)[1]
+        start_recurrent = any(mdp.start_state in c for c in structure.classes)
+        kinds.add((len(structure.classes) > 1, start_recurrent))
+    assert (False, True) in kinds and any(not recurrent for _, recurrent in kinds)
+    bigger = QueueSystem(70, 4, 6, 0.5, 1.0).mdp()  # beyond the dense closure: declined
+    most = bigger.valid.shape[1] - 1 - bigger.valid[:, ::-1].argmax(axis=1)
+    assert long_run_averages(bigger, bigger.policy_matrix(most), tables) is None
 
 
 def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:

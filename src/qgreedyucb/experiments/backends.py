@@ -90,6 +90,9 @@ def warm_loops(specs: list[RunSpec], workers: int) -> int:
     after it inherit them; where there are several and more than one worker, they are first
     compiled in parallel into the machine's loop cache (one a worker; a loop found there is
     only read), then read here. Returns how many distinct loops there are."""
+    from ..solve.evaluate import warm_averages
+
+    warm_averages()  # every run scores the policies it records by this kernel
     loops = sorted({_loop_of(spec) for spec in specs})
     if len(loops) > 1 and workers > 1 and cache_dir() is not None:
         for _ in map_unordered(_warm_task, loops, workers=workers):

@@ -978,10 +978,12 @@ class PolicyScores:
         self.max_bytes = max_bytes
         self.entries: OrderedDict[tuple[bytes, bytes], tuple[float, float, float]] = OrderedDict()
         self.bytes = 0
+        self.tables: dict[bytes, np.ndarray] = {}  # each MDP's reward, cost and power tables
 
     def clear(self) -> None:
         """Forget every score."""
         self.entries.clear()
+        self.tables.clear()
         self.bytes = 0
 
     def score(self, mdp: TabularMDP, key: bytes, policy: np.ndarray) -> tuple[float, float, float]:
@@ -993,13 +995,32 @@ class PolicyScores:
         if found is not None:
             self.entries.move_to_end(entry)
             return found
-        sol = evaluate(mdp, policy, bias=False)
-        found = self.entries[entry] = (sol.gain, sol.cost, sol.power)
+        found = self.entries[entry] = self._evaluated(mdp, key, arr)
         self.bytes += len(entry[1]) + 100
         while self.bytes > self.max_bytes and self.entries:
             old, _ = self.entries.popitem(last=False)
             self.bytes -= len(old[1]) + 100
         return found
+
+    def _evaluated(
+        self, mdp: TabularMDP, key: bytes, policy: np.ndarray
+    ) -> tuple[float, float, float]:
+        """``(gain, cost, power)`` of ``policy``: in one compiled call where the chain is
+        small and one class with the start in it (:func:`.evaluate.long_run_averages`), else
+        by :func:`.evaluate.evaluate`."""
+        from ..solve.evaluate import long_run_averages
+
+        tables = self.tables.get(key)
+        if tables is None:
+            cost = mdp.delay[:, None] + mdp.drop_penalty * mdp.expected_drops()
+            tables = self.tables[key] = np.stack([mdp.reward, cost, mdp.power])
+            if len(self.tables) > 64:
+                self.tables.pop(next(iter(self.tables)))
+        averages = long_run_averages(mdp, mdp.policy_matrix(policy), tables)
+        if averages is not None:
+            return float(averages[0]), float(averages[1]), float(averages[2])
+        sol = evaluate(mdp, policy, bias=False)
+        return sol.gain, sol.cost, sol.power
 
 
 # A process-wide cache (qgreedyucb.caches lists it; caches.clear() empties it).

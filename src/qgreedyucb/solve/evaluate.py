@@ -272,6 +272,36 @@ def poisson_bias(P: Chain, r: np.ndarray, reference: int) -> tuple[float, np.nda
     return gain, bias
 
 
+def long_run_averages(mdp: TabularMDP, pi: np.ndarray, values: np.ndarray) -> np.ndarray | None:
+    """The long-run averages of the (S, A) policy ``pi`` for each (S, A) table of
+    ``values`` ((V, S, A)), in one compiled call (:func:`.kernels.chain_scores`), where
+    ``mdp`` has at most :data:`CLOSURE_STATES` states and the stationary laws balance; None
+    otherwise (then :func:`evaluate` it). What :func:`evaluate` gives, to rounding."""
+    if mdp.n_states > CLOSURE_STATES:
+        return None
+    from .kernels import chain_scores
+
+    try:
+        ok, out = chain_scores(pi, mdp.next_state, mdp.next_prob, values, mdp.start_state)
+    except np.linalg.LinAlgError:  # a singular pinned system: the full evaluation decides
+        return None
+    return out if ok else None
+
+
+def warm_averages() -> None:
+    """Compile (or read from Numba's cache) the kernel of :func:`long_run_averages`, in
+    this process, so that the workers forked after it inherit it."""
+    mdp = TabularMDP(
+        valid=np.ones((2, 1), dtype=bool),
+        next_state=np.array([[[1]], [[0]]]),
+        next_prob=np.ones((2, 1, 1)),
+        delay=np.zeros(2),
+        power=np.zeros((2, 1)),
+        drops=np.zeros((2, 1, 1)),
+    )
+    long_run_averages(mdp, np.ones((2, 1)), np.zeros((1, 2, 1)))
+
+
 def evaluate(
     mdp: TabularMDP,
     policy: np.ndarray,

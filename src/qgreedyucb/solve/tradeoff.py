@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from ..errors import QGreedyUCBError, QGreedyUCBWarning
 from ..mdp import TabularMDP, checked_mdp
 from .check import check_p1
-from .evaluate import evaluate
+from .evaluate import evaluate, long_run_averages
 from .graph import closed_classes
 from .kernels import SuccessorGroups, all_reach, improvement, next_switch, settle
 from .lp import mixing_root
@@ -867,10 +867,26 @@ def threshold_policies(mdp: TabularMDP, *, limit: int = 200_000) -> list[Thresho
     options = [mdp.valid_actions(s) for s in range(S)]
     points: list[ThresholdPoint] = []
     policy = np.zeros(S, dtype=np.int64)
+    # delay, drops and power of each pair, averaged in one compiled call a policy
+    tables = np.stack(
+        [np.broadcast_to(mdp.delay[:, None], mdp.valid.shape), mdp.expected_drops(), mdp.power]
+    )
+    pi = np.zeros(mdp.valid.shape)
+    rows = np.arange(S)
+
+    def point() -> ThresholdPoint:
+        pi[:] = 0.0
+        pi[rows, policy] = 1.0
+        averages = long_run_averages(mdp, pi, tables)
+        if averages is None:
+            return ThresholdPoint.of(evaluate(mdp, policy, bias=False))
+        delay, drops, power = (float(x) for x in averages)
+        cost = delay + mdp.drop_penalty * drops
+        return ThresholdPoint(power, delay, drops, cost, tuple(int(a) for a in policy))
 
     def extend(s: int, floor: int) -> None:
         if s == S:
-            points.append(ThresholdPoint.of(evaluate(mdp, policy, bias=False)))
+            points.append(point())
             return
         for a in options[s]:
             if a >= floor:

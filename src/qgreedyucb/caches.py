@@ -11,6 +11,8 @@ Caches (cleared by :func:`clear`; each only saves time, never changes a number):
   digest and policy, at most 64 MB;
 - ``learn.constrained._TARGETS``: the exact answer of P1 (the LP) by MDP digest and power
   budget (the latest 64), which the runs of one system and budget share;
+- ``users.learning._EXACT``: a many-user system's reference rule and exact answers by
+  system and budget (the latest 16), which its seeds and learners share;
 - ``users.scoring._SCORES``: a joint rule's simulated score by system, rule digest, slots
   and seed (the latest 256);
 - ``users.exact._CORNERS``: each user system's trade-off corners, exactly evaluated, by MDP
@@ -48,6 +50,23 @@ def process_cache(func: F) -> F:
 def register(name: str, clearer: Callable[[], None]) -> None:
     """List another process-wide cache under ``name``, with the function that empties it."""
     _CLEARERS[name] = clearer
+
+
+class Latest(dict[Any, Any]):
+    """A process-wide cache of the latest ``size`` answers by key (the oldest go first),
+    listed among the caches :func:`clear` empties under ``name``."""
+
+    def __init__(self, name: str, size: int) -> None:
+        super().__init__()
+        self.size = size
+        register(name, self.clear)
+
+    def keep(self, key: Any, value: Any) -> Any:
+        """Remember ``value`` under ``key``; returns it."""
+        self[key] = value
+        while len(self) > self.size:
+            self.pop(next(iter(self)))
+        return value
 
 
 def caches() -> list[str]:

@@ -230,3 +230,26 @@ def test_many_user_loops_are_cached_on_disk_and_give_the_same_numbers(tmp_path: 
     assert memory[:2] == first[:2] == second[:2]
     assert first[2] == 0 and second[2] >= 1
     assert len(list(tmp_path.glob("loops/*/users_*.py"))) == 1
+
+
+def test_a_systems_exact_answers_are_solved_once_a_process() -> None:
+    """The reference rule and the exact answers of one system and budget are shared by its
+    seeds and learners: solved once, handed out as they were (the answers a copy each)."""
+    from qgreedyucb import caches
+    from qgreedyucb.users.learning import reference, references
+
+    caches.clear()
+    system = system_from_text(TWO, copies=2, capacity=3, lam=0.5)
+    first = LearnSetup(system, "qlearning", pool=True)
+    again = LearnSetup(system_from_text(TWO, copies=2, capacity=3, lam=0.5), "certainty")
+    assert reference(again) is reference(first)
+    answers = references(first)
+    answers["bound_per_user"] = -1.0  # the caller's copy
+    assert references(again)["bound_per_user"] > 0
+    other = LearnSetup(system_from_text(TWO, copies=2, capacity=4, lam=0.5), "qlearning")
+    assert reference(other) is not reference(first)
+    kept = reference(first)
+    caches.clear()
+    fresh = reference(first)
+    assert fresh is not kept and fresh[1:] == kept[1:]  # solved again, the same answer
+    np.testing.assert_array_equal(fresh[0].requests, kept[0].requests)

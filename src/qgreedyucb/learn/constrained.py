@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numba import njit
 
-from ..caches import process_cache, register
+from ..caches import Latest, process_cache
 from ..errors import QGreedyUCBError
 from .common import Algorithm, Settings, check_positive, check_unit, ix, setting
 from .rng import randint, uniform
@@ -252,16 +252,11 @@ def budget_target(mdp: TabularMDP, power_budget: float) -> Target:
     check_lam_unused(mdp.lam)
     key = (mdp_key(mdp), float(power_budget))
     found = _TARGETS.get(key)
-    if found is None:
-        found = _TARGETS[key] = _solved_target(mdp, power_budget)
-        while len(_TARGETS) > TARGETS_KEPT:
-            _TARGETS.pop(next(iter(_TARGETS)))
-    return found
+    return found if found is not None else _TARGETS.keep(key, _solved_target(mdp, power_budget))
 
 
 TARGETS_KEPT = 64
-_TARGETS: dict[tuple[bytes, float], Target] = {}  # a process-wide cache (caches.clear)
-register("learn.constrained._TARGETS", _TARGETS.clear)
+_TARGETS = Latest("learn.constrained._TARGETS", TARGETS_KEPT)
 
 
 def _solved_target(mdp: TabularMDP, power_budget: float) -> Target:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ..caches import Latest
 from ..errors import QGreedyUCBError
 from .rules import JointRule
 from .system import MultiUserSystem
@@ -376,10 +377,19 @@ def reference(setup: LearnSetup) -> tuple[JointRule, float, float]:
     budget) and the price its regret counts power at (lambda* under a budget)."""
     from .run import rule_for
 
+    key = ("reference", setup.system, setup.power_budget)
+    found = _EXACT.get(key)
+    if found is not None:
+        return found
     policy = "decompose" if setup.system.capacity is None else "index"
     rule, lam = rule_for(setup.system, policy, setup.power_budget)
     regret_lam = lam if setup.power_budget is None else float(rule.multiplier or 0.0)
-    return rule, lam, regret_lam
+    return _EXACT.keep(key, (rule, lam, regret_lam))
+
+
+# The exact answers of a system and budget (reference, references), which every seed and
+# learner of it shares: the latest 16, a process-wide cache (caches.clear).
+_EXACT = Latest("users.learning._EXACT", 16)
 
 
 def make_learner(setup: LearnSetup, seed: int) -> Any:
@@ -537,6 +547,10 @@ def references(setup: LearnSetup) -> dict[str, Any]:
     from .scoring import fits_product
 
     system, E = setup.system, setup.power_budget
+    key = ("references", system, E)
+    found = _EXACT.get(key)
+    if found is not None:
+        return dict(found)
     N = system.n_users
     out: dict[str, Any] = {}
     if system.capacity is None:
@@ -544,12 +558,12 @@ def references(setup: LearnSetup) -> dict[str, Any]:
         out["optimal_cost_per_user"] = opt.cost / N
         if E is not None:
             out.update(optimal_delay=opt.cost, optimal_multiplier=opt.multiplier)
-        return out
+        return dict(_EXACT.keep(key, out))
     bound = solve_bound(system, E).cost if E is not None else relaxation_bound(system)[0]
     out["bound_per_user"] = float(bound) / N
     if fits_product(system) and E is None:
         out["optimal_cost_per_user"] = solve_joint(system).cost / N
-    return out
+    return dict(_EXACT.keep(key, out))
 
 
 def learn(

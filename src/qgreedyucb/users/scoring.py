@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..caches import register
+from ..caches import Latest
 from .rules import JointRule, joint_actions
 from .simulator import plant_of, simulate_once
 from .system import MultiUserSystem
@@ -111,15 +111,13 @@ def simulated(
         d, p, lost, _, _ = simulate_once(
             plant, per_user(rule), slots, seed + SCORE_SEED, slots // 10, report=False
         )
-        found = _SCORES[key] = (d / slots, p / slots, lost / slots)
-        while len(_SCORES) > SCORES_KEPT:
-            _SCORES.pop(next(iter(_SCORES)))
-    return _parts(system, *found, lam)
+        found = _SCORES.keep(key, (d / slots, p / slots, lost / slots))
+    delay, power, lost = found
+    return _parts(system, delay, power, lost, lam)
 
 
 SCORES_KEPT = 256
-_SCORES: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-register("users.scoring._SCORES", _SCORES.clear)
+_SCORES = Latest("users.scoring._SCORES", SCORES_KEPT)
 
 
 def rule_digest(rule: JointRule) -> bytes:

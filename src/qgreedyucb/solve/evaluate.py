@@ -274,12 +274,12 @@ def poisson_bias(P: Chain, r: np.ndarray, reference: int) -> tuple[float, np.nda
 
 def long_run_averages(mdp: TabularMDP, pi: np.ndarray, values: np.ndarray) -> np.ndarray | None:
     """The long-run averages of the (S, A) policy ``pi`` for each (S, A) table of
-    ``values`` ((V, S, A)), in one compiled call (:func:`.kernels.chain_scores`), where
+    ``values`` ((V, S, A)), in one compiled call (:func:`.averages.chain_scores`), where
     ``mdp`` has at most :data:`CLOSURE_STATES` states and the stationary laws balance; None
     otherwise (then :func:`evaluate` it). What :func:`evaluate` gives, to rounding."""
     if mdp.n_states > CLOSURE_STATES:
         return None
-    from .kernels import chain_scores
+    from .averages import chain_scores
 
     try:
         ok, out = chain_scores(pi, mdp.next_state, mdp.next_prob, values, mdp.start_state)

@@ -215,6 +215,35 @@ def test_the_compiled_long_run_averages_are_the_evaluations(system: QueueSystem)
     assert long_run_averages(bigger, bigger.policy_matrix(most), tables) is None
 
 
+@pytest.mark.parametrize(
+    ("system", "initial"),
+    [
+        (QueueSystem(6, 3, 3, 0.4, 1.0), [0, 0, 0, 0, 3, 3, 3]),  # three closed classes
+        (QueueSystem(10, 5, 4, 0.4, 1.0, overflow="drop", drop_penalty=5.0), None),
+        (QueueSystem(50, 4, 6, 0.5, 0.3), None),
+    ],
+    ids=["B6-three-classes", "B10-drop", "B50"],
+)
+def test_policy_iteration_on_dense_small_chains_is_the_sparse_one(
+    system: QueueSystem, initial: list[int] | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Policy iteration holds a chain of at most CLOSURE_STATES states as an array (its
+    classes by closure, a several-class policy routed as on the sparse graph): the same
+    policy, gain, bias and iterations, bit for bit."""
+    import sys
+
+    module = sys.modules["qgreedyucb.solve.pi"]
+    mdp = system.mdp()
+    start = None if initial is None else np.asarray(initial)
+    dense = policy_iteration(mdp, initial=start)
+    monkeypatch.setattr(module, "CLOSURE_STATES", 0)
+    sparse = policy_iteration(mdp, initial=start)
+    assert dense.greedy.tolist() == sparse.greedy.tolist()
+    assert dense.iterations == sparse.iterations
+    assert (dense.gain, dense.delay, dense.power) == (sparse.gain, sparse.delay, sparse.power)
+    np.testing.assert_array_equal(dense.bias, sparse.bias)
+
+
 def test_evaluate_matches_simulation(paper_b12: QueueSystem) -> None:
     mdp = paper_b12.mdp()
     policy = policy_iteration(mdp).greedy

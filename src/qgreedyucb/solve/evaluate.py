@@ -151,7 +151,7 @@ def _one_class(M: np.ndarray, start: int) -> np.ndarray | None:
 CLOSURE_STATES = 64  # chains this small find their classes by a dense transitive closure
 
 
-def _closure(M: np.ndarray) -> np.ndarray:
+def closure(M: np.ndarray) -> np.ndarray:
     """Which state reaches which (reflexive): the boolean (S, S) closure of ``M > 0``."""
     R = ((M > 0) | np.eye(M.shape[0], dtype=bool)).astype(np.float32)
     while True:
@@ -161,7 +161,7 @@ def _closure(M: np.ndarray) -> np.ndarray:
         R = step.astype(np.float32)
 
 
-def _dense_classes(R: np.ndarray) -> list[np.ndarray]:
+def dense_classes(R: np.ndarray) -> list[np.ndarray]:
     """The closed classes of a chain from its closure ``R``: a state is recurrent when
     every state it reaches reaches it back, and its class is what it reaches."""
     left = ~(R & ~R.T).any(axis=1)
@@ -184,8 +184,8 @@ def long_run_distribution(P: Chain, start: int) -> tuple[np.ndarray, ChainStruct
         return _long_run(P, P, start)
     M = P if isinstance(P, np.ndarray) else P.toarray()
     if n <= CLOSURE_STATES:
-        R = _closure(M)
-        classes, reach = _dense_classes(R), R[start]
+        R = closure(M)
+        classes, reach = dense_classes(R), R[start]
     else:
         cls = _one_class(M, start)
         if cls is None:

@@ -7,10 +7,19 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..errors import QGreedyUCBWarning
 from ..mdp import TabularMDP, checked_mdp
-from .evaluate import chain_structure, evaluate, evaluated, poisson_bias
+from .evaluate import (
+    CLOSURE_STATES,
+    chain_structure,
+    closure,
+    dense_classes,
+    evaluate,
+    evaluated,
+    poisson_bias,
+)
 from .graph import NotCommunicating, closed_classes, route_to
 from .lp import LinearProgramFailed, occupation_program
 from .result import Solution
@@ -85,11 +94,12 @@ def policy_iteration(
     policy = initial_policy(mdp) if initial is None else np.asarray(initial, dtype=np.int64)
     mdp.policy_matrix(policy)  # validates
     rows = np.arange(mdp.n_states)
+    dense = mdp.n_states <= CLOSURE_STATES  # a small chain as an array, its classes by closure
     converged = False
     iterations = 0
     for iterations in range(1, max_iter + 1):
-        P = mdp.transition_matrix(policy)
-        if len(closed_classes(P)) > 1:
+        P = mdp.transition_matrix(policy, dense=dense)
+        if _classes(P) > 1:
             try:
                 policy, P = _one_class(mdp, policy, P)
             except NotCommunicating:
@@ -141,18 +151,26 @@ def _result(
     )
 
 
+def _classes(P: Any) -> int:
+    """How many closed classes the chain ``P`` has (dense: by its closure)."""
+    if isinstance(P, np.ndarray):
+        return len(dense_classes(closure(P)))
+    return len(closed_classes(P))
+
+
 def _one_class(mdp: TabularMDP, policy: np.ndarray, P: Any) -> tuple[np.ndarray, Any]:
     """A policy with several recurrent classes: the best class kept, every other state
-    routed to it (its gain is at least as good), and its transition matrix. Raises
-    :class:`NotCommunicating` where no routing exists."""
-    structure = chain_structure(P)
+    routed to it (its gain is at least as good), and its transition matrix (as ``P`` is,
+    dense or sparse). Raises :class:`NotCommunicating` where no routing exists."""
+    dense = isinstance(P, np.ndarray)
+    structure = chain_structure(sp.csr_matrix(P) if dense else P, P if dense else None)
     gains = [
         float(pi_k @ mdp.reward[cls, policy[cls]])
         for cls, pi_k in zip(structure.classes, structure.stationary, strict=True)
     ]
     best = structure.classes[int(np.argmax(gains))]
     policy = route_to(mdp, policy, best)
-    return policy, mdp.transition_matrix(policy)
+    return policy, mdp.transition_matrix(policy, dense=dense)
 
 
 def _improvement(

@@ -600,3 +600,21 @@ def test_warnings_in_library_code_are_warnings_not_prints() -> None:
 
         policy_iteration(QueueSystem(12, 5, 5, 0.4).mdp(), max_iter=1)
     assert [w.category for w in caught] == [QGreedyUCBWarning]
+
+
+def test_a_latest_cache_keeps_the_answers_used_last_and_is_listed_by_name() -> None:
+    from qgreedyucb import caches
+
+    kept = caches.Latest("tests.kept", 2)
+    kept.keep("a", 1)
+    kept.keep("b", 2)
+    assert kept.get("a") == 1  # now the most recently used
+    kept.keep("c", 3)
+    assert sorted(kept) == ["a", "c"] and kept.get("b", "gone") == "gone"
+    assert "tests.kept" in caches.caches()
+    caches.clear()
+    assert not kept
+    unnamed = caches.Latest(None, 1)
+    unnamed.keep("x", 0)
+    caches.clear()
+    assert unnamed == {"x": 0}  # its owner empties it, not caches.clear()

@@ -53,13 +53,22 @@ def register(name: str, clearer: Callable[[], None]) -> None:
 
 
 class Latest(dict[Any, Any]):
-    """A process-wide cache of the latest ``size`` answers by key (the oldest go first),
-    listed among the caches :func:`clear` empties under ``name``."""
+    """A cache of the ``size`` answers used last, by key (the least recently used go
+    first); with a ``name``, a process-wide one, listed among the caches :func:`clear`
+    empties."""
 
-    def __init__(self, name: str, size: int) -> None:
+    def __init__(self, name: str | None, size: int) -> None:
         super().__init__()
         self.size = size
-        register(name, self.clear)
+        if name is not None:
+            register(name, self.clear)
+
+    def get(self, key: Any, default: Any = None) -> Any:
+        """The answer under ``key`` (now the most recently used), or ``default``."""
+        if key not in self:
+            return default
+        value = self[key] = self.pop(key)
+        return value
 
     def keep(self, key: Any, value: Any) -> Any:
         """Remember ``value`` under ``key``; returns it."""

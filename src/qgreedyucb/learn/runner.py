@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..caches import register
+from ..caches import Latest, register
 from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP, mdp_key
 from ..parallel import check_workers, map_unordered, tick
@@ -978,7 +978,7 @@ class PolicyScores:
         self.max_bytes = max_bytes
         self.entries: OrderedDict[tuple[bytes, bytes], tuple[float, float, float]] = OrderedDict()
         self.bytes = 0
-        self.tables: dict[bytes, np.ndarray] = {}  # each MDP's reward, cost and power tables
+        self.tables = Latest(None, 64)  # each MDP's reward, cost and power tables
 
     def clear(self) -> None:
         """Forget every score."""
@@ -1006,16 +1006,13 @@ class PolicyScores:
         self, mdp: TabularMDP, key: bytes, policy: np.ndarray
     ) -> tuple[float, float, float]:
         """``(gain, cost, power)`` of ``policy``: in one compiled call where the chain is
-        small and one class with the start in it (:func:`.evaluate.long_run_averages`), else
-        by :func:`.evaluate.evaluate`."""
+        small (:func:`.evaluate.long_run_averages`), else by :func:`.evaluate.evaluate`."""
         from ..solve.evaluate import long_run_averages
 
         tables = self.tables.get(key)
         if tables is None:
             cost = mdp.delay[:, None] + mdp.drop_penalty * mdp.expected_drops()
-            tables = self.tables[key] = np.stack([mdp.reward, cost, mdp.power])
-            if len(self.tables) > 64:
-                self.tables.pop(next(iter(self.tables)))
+            tables = self.tables.keep(key, np.stack([mdp.reward, cost, mdp.power]))
         averages = long_run_averages(mdp, mdp.policy_matrix(policy), tables)
         if averages is not None:
             return float(averages[0]), float(averages[1]), float(averages[2])

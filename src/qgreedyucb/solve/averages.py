@@ -49,14 +49,12 @@ def _long_run_law(P: np.ndarray, start: int) -> tuple[bool, np.ndarray]:
     weighted by the chance of being absorbed in it."""
     S = P.shape[0]
     dist = np.zeros(S)
-    ahead = _reached(P, start)
-    back = np.zeros((S, S), dtype=np.bool_)  # back[j]: the states that reach j
+    ahead = reached(P, start)
     PT = P.T.copy()
-    recurrent = np.zeros(S, dtype=np.bool_)
+    recurrent = np.zeros(S, dtype=np.bool_)  # every state it reaches reaches it back
     for j in range(S):
         if ahead[j]:
-            back[j] = _reached(PT, j)
-            recurrent[j] = back[j][_reached(P, j)].all()
+            recurrent[j] = reached(PT, j)[reached(P, j)].all()
     if recurrent[start]:
         cls = np.flatnonzero(ahead)
         ok, law = _pinned_law(P, cls)
@@ -75,7 +73,7 @@ def _long_run_law(P: np.ndarray, start: int) -> tuple[bool, np.ndarray]:
     left = recurrent.copy()
     for first in range(S):
         if left[first]:
-            cls = np.flatnonzero(_reached(P, first))
+            cls = np.flatnonzero(reached(P, first))
             left[cls] = False
             ok, law = _pinned_law(P, cls)
             if not ok:
@@ -104,8 +102,9 @@ def _chain(pi: np.ndarray, next_state: np.ndarray, next_prob: np.ndarray) -> np.
 
 
 @njit(cache=True)
-def _reached(P: np.ndarray, start: int) -> np.ndarray:
-    """The states the chain ``P`` reaches from ``start`` (a sweep until nothing is added)."""
+def reached(P: np.ndarray, start: int) -> np.ndarray:
+    """The states the dense chain ``P`` (C-contiguous) reaches from ``start`` (sweeps until
+    nothing is added)."""
     S = P.shape[0]
     seen = np.zeros(S, dtype=np.bool_)
     seen[start] = True

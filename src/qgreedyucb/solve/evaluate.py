@@ -127,25 +127,15 @@ def chain_structure(P: sp.csr_matrix, dense: np.ndarray | None = None) -> ChainS
     return ChainStructure(classes, [_stationary(_block(M, cls, cls)) for cls in classes])
 
 
-def _reached(A: np.ndarray, start: int) -> np.ndarray:
-    """The states a chain with edges ``A`` (boolean, (S, S)) reaches from ``start``."""
-    seen = np.zeros(A.shape[0], dtype=bool)
-    seen[start] = True
-    front = seen.copy()
-    while front.any():
-        front = A[front].any(axis=0) & ~seen
-        seen |= front
-    return seen
-
-
 def _one_class(M: np.ndarray, start: int) -> np.ndarray | None:
     """The states of the chain's only closed class, where every state reaches ``start``
     (then ``start`` is in it, and it is what ``start`` reaches); None where some state does
     not, and the chain may have several."""
-    A = M > 0
-    if not _reached(A.T, start).all():
+    from .averages import reached
+
+    if not reached(np.ascontiguousarray(M.T), start).all():
         return None
-    return np.flatnonzero(_reached(A, start))
+    return np.flatnonzero(reached(np.ascontiguousarray(M), start))
 
 
 CLOSURE_STATES = 64  # chains this small find their classes by a dense transitive closure

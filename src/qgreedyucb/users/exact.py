@@ -28,13 +28,12 @@ the segment it returns the corner of most power within the budget, exactly evalu
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..caches import register
+from ..caches import Latest
 from ..errors import QGreedyUCBError
 from ..mdp import TabularMDP, mdp_key
 from .system import MultiUserSystem
@@ -220,9 +219,8 @@ def _group_of(index: int, mdp: TabularMDP, w: float, count: int) -> _Group:
     return _Group(index, mdp, w, count, _corners(mdp, w))
 
 
-_CORNERS: OrderedDict[tuple[bytes, float], list[dict[str, Any]]] = OrderedDict()
 _CORNERS_KEPT = 256  # the user systems whose corners a process remembers (the latest)
-register("users.exact._CORNERS", _CORNERS.clear)
+_CORNERS = Latest("users.exact._CORNERS", _CORNERS_KEPT)
 
 
 def _corners(mdp: TabularMDP, w: float) -> list[dict[str, Any]]:
@@ -233,12 +231,7 @@ def _corners(mdp: TabularMDP, w: float) -> list[dict[str, Any]]:
     never changed)."""
     key = (mdp_key(mdp), w)
     found = _CORNERS.get(key)
-    if found is None:
-        found = _CORNERS[key] = _compute_corners(mdp, w)
-        while len(_CORNERS) > _CORNERS_KEPT:
-            _CORNERS.popitem(last=False)
-    _CORNERS.move_to_end(key)
-    return found
+    return found if found is not None else _CORNERS.keep(key, _compute_corners(mdp, w))
 
 
 def _compute_corners(mdp: TabularMDP, w: float) -> list[dict[str, Any]]:

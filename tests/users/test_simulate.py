@@ -125,6 +125,37 @@ def test_the_same_numbers_on_ray(tmp_path: object) -> None:
     np.testing.assert_array_equal(local.cost, ray.cost)
 
 
+def test_the_kernel_is_the_numpy_loop_for_a_learners_rule_under_a_capacity() -> None:
+    """Every user on its own rows (a learner's rule: :func:`per_user`), a tight capacity
+    that cuts inside one key most slots, and one user time-sharing a second table: the
+    compiled cut by rows of keys is the NumPy loop's stable sort, bit for bit."""
+    from dataclasses import replace
+
+    from qgreedyucb.users.scoring import per_user
+
+    s = system(PAIR, capacity=3, copies=6, lam=0.5)
+    rule = per_user(index_rule(s, "marginal"))
+    other = rule.requests[:1] + 1  # a second table: one packet more asked in every state
+    rule = replace(rule, requests=np.vstack([rule.requests, other]).astype(rule.requests.dtype),
+                   switch=(4, 0.3, len(rule.requests)))  # fmt: skip
+    plant = plant_of(s, by_user=True)
+    got = simulate_once(plant, rule, 4000, 3, 500, report=False)
+    for mine, want in zip(got, simulate_numpy(plant, rule, 4000, 3, 500), strict=True):
+        np.testing.assert_array_equal(mine, want)
+    assert got[3].sum() == 3 * 4000  # the packets sent: the capacity binds in every slot
+
+
+def test_ranks_that_fall_along_a_queue_are_refused() -> None:
+    from dataclasses import replace
+
+    s = system(PAIR, capacity=3)
+    rule = index_rule(s, "marginal")
+    ranks = rule.ranks.copy()
+    ranks[0, 4, :2] = ranks[0, 4, 1::-1] + np.array([1, 0])  # the 2nd packet before the 1st
+    with pytest.raises(QGreedyUCBError, match=r"rule\.ranks: a user's packets must not gain"):
+        simulate_once(plant_of(s), replace(rule, ranks=ranks), 10, 0)
+
+
 def test_bad_runs_are_refused_by_name() -> None:
     s = system(PAIR)
     for kwargs, says in [

@@ -161,67 +161,101 @@ def _outcome(u: float, cum: Any, n_outcomes: int) -> int:
     return o
 
 
+@njit(cache=True)
+def _key_rows(
+    user_type: np.ndarray,
+    top: np.ndarray,
+    requests: np.ndarray,
+    tables: np.ndarray,
+    ranks: np.ndarray,
+    n_ranks: int,
+    positive: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Row ``r``: the sort keys of user ``r``'s packets in every state on table
+    ``tables[r]`` (those with a key, in packet order, then ``2 n_ranks + 1``: none) and
+    their number. A slot's cut reads them instead of the rule's tables."""
+    R = tables.shape[0]
+    S = min(requests.shape[1], top.shape[1])
+    K = max(1, ranks.shape[2])
+    rows = np.full((R, S, K), 2 * n_ranks + 1, dtype=np.int32)
+    n_keys = np.zeros((R, S), dtype=np.int32)
+    for r in range(R):
+        ty = user_type[r]
+        for s in range(S):
+            asked = requests[tables[r], s]
+            c = 0
+            for j in range(min(top[ty, s], K)):
+                k = _key(asked, j, ranks[ty, s, j], n_ranks, positive)
+                if k < 0:
+                    break
+                rows[r, s, c] = k
+                c += 1
+            n_keys[r, s] = c
+    return rows, n_keys
+
+
 @njit(inline="always")
-def _packets(
-    asked: int, top: int, ranks: Any, n_ranks: int, positive: int, kstar: int, left: int
-) -> tuple[int, int]:
-    """A user's packets under the cut (keys below ``kstar`` all, at ``kstar`` while ``left``
-    lasts), and what is left at the cut."""
-    c = 0
-    for j in range(top):
-        k = _key(asked, j, ranks[j], n_ranks, positive)
-        if k < 0 or k > kstar:
-            break
-        if k == kstar:
-            if left == 0:
-                break
-            left -= 1
-        c += 1
-    return c, left
+def _row(n: int, t: int, switch_user: int, switch_slots: int, n_users: int) -> int:
+    """User n's row of keys in slot t (the time-sharing user's other table's row, the last,
+    in its first slots)."""
+    if n == switch_user and t < switch_slots:
+        return n_users
+    return n
 
 
 @njit
 def _cut(
     t: int,
     state: Any,
-    user_type: Any,
-    top: Any,
-    requests: Any,
-    policy_of: Any,
-    ranks: Any,
-    n_ranks: int,
-    positive: int,
+    rows: Any,
+    n_keys: Any,
     capacity: int,
     switch_user: int,
     switch_slots: int,
-    switch_policy: int,
     hist: Any,
 ) -> tuple[int, int]:
     """The slot's cut: the key of the capacity's last packet and how many packets of that
-    key are sent (one counting pass over every user's keys; ``hist`` is left zeroed)."""
-    lo_key = 2 * n_ranks + 1
+    key are sent (one counting pass over every user's row of keys, all of its length: what is
+    not a key falls in the last bin, never read; ``hist`` is left zeroed)."""
+    N = state.shape[0]
+    top_key = hist.shape[0] - 1
+    lo_key = top_key
     hi_key = -1
-    for n in range(state.shape[0]):
-        ty = user_type[n]
+    K = rows.shape[2]
+    for n in range(N):
+        r = _row(n, t, switch_user, switch_slots, N)
         s = state[n]
-        asked = requests[_table(n, t, policy_of, switch_user, switch_slots, switch_policy), s]
-        for j in range(top[ty, s]):
-            k = _key(asked, j, ranks[ty, s, j], n_ranks, positive)
-            if k < 0:
-                break
-            hist[k] += 1
-            lo_key = min(lo_key, k)
-            hi_key = max(hi_key, k)
-    kstar = 2 * n_ranks + 1
+        for j in range(K):
+            hist[rows[r, s, j]] += 1
+        if n_keys[r, s] > 0:
+            lo_key = min(lo_key, rows[r, s, 0])
+            hi_key = max(hi_key, rows[r, s, n_keys[r, s] - 1])
+    kstar = top_key
     left = 0
     total = 0
     for k in range(lo_key, hi_key + 1):
-        if total + hist[k] >= capacity and kstar > 2 * n_ranks:
+        if total + hist[k] >= capacity:
             kstar = k
             left = capacity - total
+            break
         total += hist[k]
-        hist[k] = 0
+    hist[lo_key : hi_key + 1] = 0
+    hist[top_key] = 0
     return kstar, left
+
+
+@njit(inline="always")
+def _packets(row: Any, kstar: int, left: int) -> tuple[int, int]:
+    """A user's packets under the cut (keys below ``kstar`` all, at ``kstar`` while ``left``
+    lasts), and what is left at the cut. A row's keys do not decrease (:func:`key_rows`), so
+    counting them is taking them in order, without a branch."""
+    below = 0
+    at = 0
+    for j in range(row.shape[0]):
+        below += row[j] < kstar
+        at += row[j] == kstar
+    take = min(at, left)
+    return below + take, left - take
 
 
 @njit(cache=True)
@@ -248,9 +282,9 @@ def _run(
     batch: np.ndarray,
     requests: np.ndarray,
     policy_of: np.ndarray,
-    ranks: np.ndarray,
+    rows: np.ndarray,
+    n_keys: np.ndarray,
     n_ranks: int,
-    positive: int,
     capacity: int,
     switch_user: int,
     switch_slots: int,
@@ -261,10 +295,11 @@ def _run(
 ) -> None:
     """Slots ``t_from .. t_to - 1`` (counted from ``burn`` on), the users' states and sums
     carried in the arrays given (so that a run in pieces is the run in one); ``seen``, (N, O)
-    or empty, counts every user's outcomes (what a learner that estimates the laws reads)."""
+    or empty, counts every user's outcomes (what a learner that estimates the laws reads);
+    under a capacity, the users' packets are cut by their rows of keys (:func:`_key_rows`)."""
     N = user_type.shape[0]
     O = nxt.shape[3]  # noqa: E741
-    hist = np.zeros(2 * n_ranks + 1, dtype=np.int64)
+    hist = np.zeros(2 * n_ranks + 2, dtype=np.int64)
     use_joint = joint.shape[0] > 0
     counting = seen.shape[0] > 0
     for t in range(t_from, t_to):
@@ -276,20 +311,17 @@ def _run(
             for n in range(N):
                 joint_s += state[n] * strides[n]
         elif capacity >= 0:
-            kstar, left = _cut(
-                t, state, user_type, top, requests, policy_of, ranks, n_ranks, positive,
-                capacity, switch_user, switch_slots, switch_policy, hist,
-            )  # fmt: skip
+            kstar, left = _cut(t, state, rows, n_keys, capacity, switch_user, switch_slots, hist)
         for n in range(N):
             ty = user_type[n]
             s = state[n]
             if use_joint:
                 c = joint[joint_s, n]
+            elif capacity >= 0:
+                r = _row(n, t, switch_user, switch_slots, N)
+                c, left = _packets(rows[r, s], kstar, left)
             else:
-                p = _table(n, t, policy_of, switch_user, switch_slots, switch_policy)
-                c = requests[p, s]
-                if capacity >= 0:
-                    c, left = _packets(c, top[ty, s], ranks[ty, s], n_ranks, positive, kstar, left)
+                c = requests[_table(n, t, policy_of, switch_user, switch_slots, switch_policy), s]
             o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
             if counting:
                 seen[n, o] += 1
@@ -420,7 +452,7 @@ def simulate_once(
     chunk = max(1, CHUNK_USER_SLOTS // max(N, 1))
     tables = (plant.user_type, plant.next_state, plant.cum_law, plant.context, plant.delay,
               plant.power, plant.lost, plant.top, plant.start, plant.batch, rule.requests,
-              rule.policy_of, rule.ranks, int(rule.n_ranks), int(rule.positive),
+              rule.policy_of, *key_rows(plant, rule), int(rule.n_ranks),
               int(rule.capacity), int(rule.switch[0]),
               begin + int(burn_in) + _switch_slots(rule, slots), int(rule.switch[2]), joint,
               strides, seen)  # fmt: skip
@@ -434,6 +466,25 @@ def simulate_once(
 
 
 _NOT_COUNTED = np.zeros((0, 1), dtype=np.int64)
+_NO_ROWS = (np.zeros((1, 1, 1), dtype=np.int32), np.zeros((1, 1), dtype=np.int32))
+
+
+def key_rows(plant: Plant, rule: JointRule) -> tuple[np.ndarray, np.ndarray]:
+    """Under a capacity, every user's keys in every state on its table (:func:`_key_rows`),
+    and a last row for the time-sharing user's other table; else placeholders."""
+    if rule.capacity < 0 or rule.joint is not None:
+        return _NO_ROWS
+    who, _, other = rule.switch
+    row_type = np.append(plant.user_type, plant.user_type[max(who, 0)]).astype(np.int32)
+    tables = np.append(rule.policy_of, other if who >= 0 else 0).astype(np.int32)
+    rows = _key_rows(row_type, plant.top, rule.requests, tables, rule.ranks,
+                     int(rule.n_ranks), int(rule.positive))  # fmt: skip
+    if np.any(np.diff(rows[0], axis=2) < 0):
+        raise QGreedyUCBError(
+            "rule.ranks: a user's packets must not gain in rank along its queue (a later "
+            "packet is sent only after the earlier ones); build the ranks with rank_tables"
+        )
+    return rows
 
 
 def start_carry(plant: Plant, seed: int) -> dict[str, Any]:

@@ -126,8 +126,8 @@ def test_the_same_numbers_on_ray(tmp_path: object) -> None:
 
 
 def test_the_kernel_is_the_numpy_loop_for_a_learners_rule_under_a_capacity() -> None:
-    """Every user on its own rows (a learner's rule: :func:`per_user`), a tight capacity
-    that cuts inside one key most slots, and one user time-sharing a second table: the
+    """Every user ranked by its own row (a learner's rule: :func:`per_user`) on the plant of
+    the distinct systems, a tight capacity and one user time-sharing a second table: the
     compiled cut by rows of keys is the NumPy loop's stable sort, bit for bit."""
     from dataclasses import replace
 
@@ -138,11 +138,18 @@ def test_the_kernel_is_the_numpy_loop_for_a_learners_rule_under_a_capacity() -> 
     other = rule.requests[:1] + 1  # a second table: one packet more asked in every state
     rule = replace(rule, requests=np.vstack([rule.requests, other]).astype(rule.requests.dtype),
                    switch=(4, 0.3, len(rule.requests)))  # fmt: skip
-    plant = plant_of(s, by_user=True)
+    plant = plant_of(s)  # a row per distinct system; the rule's ranks a row per user
     got = simulate_once(plant, rule, 4000, 3, 500, report=False)
     for mine, want in zip(got, simulate_numpy(plant, rule, 4000, 3, 500), strict=True):
         np.testing.assert_array_equal(mine, want)
     assert got[3].sum() == 3 * 4000  # the packets sent: the capacity binds in every slot
+    by_type = index_rule(s, "marginal")  # the same rule, its ranks a row per system
+    for mine, want in zip(
+        simulate_once(plant, per_user(by_type), 2000, 3, report=False),
+        simulate_once(plant, by_type, 2000, 3, report=False),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(mine, want)
 
 
 def test_ranks_that_fall_along_a_queue_are_refused() -> None:

@@ -76,7 +76,7 @@ class CertaintyLearner:
         system = setup.system
         check_estimable(system)
         self.setup, self.system = setup, system
-        self.plant = plant_of(system, by_user=True)
+        self.plant = plant_of(system)
         self.carry = start_carry(self.plant, seed)
         self.carry["seen"] = np.zeros((system.n_users, self.plant.next_state.shape[3]),
                                       dtype=np.int64)  # fmt: skip

@@ -29,7 +29,7 @@ SCORE_SEED = 1_000_003  # score seeds: the run's seed plus this (not the run's o
 
 
 def per_user(rule: JointRule) -> JointRule:
-    """The rule with one rank row per user (its type's), for the per-user plant."""
+    """The rule with one rank row per user (its type's): a learner's rules have one."""
     n = len(rule.user_type)
     return replace(rule, ranks=rule.ranks[rule.user_type], user_type=np.arange(n, dtype=np.int32))
 
@@ -107,9 +107,8 @@ def simulated(
     key = (system, rule_digest(rule), float(lam), int(slots), int(seed))
     found = _SCORES.get(key)
     if found is None:
-        plant = plant_of(system, by_user=True)
         d, p, lost, _, _ = simulate_once(
-            plant, per_user(rule), slots, seed + SCORE_SEED, slots // 10, report=False
+            _plant(system), rule, slots, seed + SCORE_SEED, slots // 10, report=False
         )
         found = _SCORES.keep(key, (d / slots, p / slots, lost / slots))
     delay, power, lost = found
@@ -118,6 +117,14 @@ def simulated(
 
 SCORES_KEPT = 256
 _SCORES = Latest("users.scoring._SCORES", SCORES_KEPT)
+_PLANTS = Latest("users.scoring._PLANTS", 4)
+
+
+def _plant(system: MultiUserSystem) -> Any:
+    """The simulator's arrays of ``system``'s distinct users (every rule runs on them: its
+    ranks are read by its own rows), built once for the latest few systems."""
+    found = _PLANTS.get(system)
+    return _PLANTS.keep(system, plant_of(system)) if found is None else found
 
 
 def rule_digest(rule: JointRule) -> bytes:

@@ -52,13 +52,10 @@ class Plant:
     batch: np.ndarray
 
 
-def plant_of(system: MultiUserSystem, by_user: bool = False) -> Plant:
-    """The arrays the simulator reads: one copy per distinct user system, or with
-    ``by_user`` one per user (for rules whose users differ though their systems do not: a
-    learner's)."""
+def plant_of(system: MultiUserSystem) -> Plant:
+    """The arrays the simulator reads: one copy per distinct user system (a rule with a row
+    per user runs on them too: its ranks are read by its own rows, :func:`key_rows`)."""
     firsts, user_type = types_of(system)
-    if by_user:
-        firsts, user_type = list(range(system.n_users)), np.arange(system.n_users, dtype=np.int32)
     mdps = [system.mdps[i] for i in firsts]
     T = len(mdps)
     S = max(m.n_states for m in mdps)
@@ -171,9 +168,10 @@ def _key_rows(
     n_ranks: int,
     positive: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Row ``r``: the sort keys of user ``r``'s packets in every state on table
-    ``tables[r]`` (those with a key, in packet order, then ``2 n_ranks + 1``: none) and
-    their number. A slot's cut reads them instead of the rule's tables."""
+    """Row ``r``: the sort keys of the packets of a user of type ``user_type[r]`` in every
+    state on table ``tables[r]`` ranked by ``ranks[r]`` (those with a key, in packet order,
+    then ``2 n_ranks + 1``: none) and their number. A slot's cut reads them instead of the
+    rule's tables."""
     R = tables.shape[0]
     S = min(requests.shape[1], top.shape[1])
     K = max(1, ranks.shape[2])
@@ -185,7 +183,7 @@ def _key_rows(
             asked = requests[tables[r], s]
             c = 0
             for j in range(min(top[ty, s], K)):
-                k = _key(asked, j, ranks[ty, s, j], n_ranks, positive)
+                k = _key(asked, j, ranks[r, s, j], n_ranks, positive)
                 if k < 0:
                     break
                 rows[r, s, c] = k
@@ -378,7 +376,7 @@ def simulate_numpy(
             if rule.capacity < 0:
                 c = asked
             else:
-                rank = rule.ranks[ty, state][:, : len(j)].astype(np.int64)
+                rank = rule.ranks[rule.user_type, state][:, : len(j)].astype(np.int64)
                 key = np.where(
                     j[None, :] < asked[:, None],
                     rank,
@@ -471,14 +469,18 @@ _NO_ROWS = (np.zeros((1, 1, 1), dtype=np.int32), np.zeros((1, 1), dtype=np.int32
 
 def key_rows(plant: Plant, rule: JointRule) -> tuple[np.ndarray, np.ndarray]:
     """Under a capacity, every user's keys in every state on its table (:func:`_key_rows`),
-    and a last row for the time-sharing user's other table; else placeholders."""
+    and a last row for the time-sharing user's other table; else placeholders. A user's
+    packets are ranked by its row of the rule (``rule.user_type``), its states are its row of
+    the plant (``plant.user_type``): a rule with a row per user (a learner's) runs on the
+    plant of the users' distinct systems."""
     if rule.capacity < 0 or rule.joint is not None:
         return _NO_ROWS
     who, _, other = rule.switch
-    row_type = np.append(plant.user_type, plant.user_type[max(who, 0)]).astype(np.int32)
+    users = np.append(np.arange(len(plant.user_type)), max(who, 0))
     tables = np.append(rule.policy_of, other if who >= 0 else 0).astype(np.int32)
-    rows = _key_rows(row_type, plant.top, rule.requests, tables, rule.ranks,
-                     int(rule.n_ranks), int(rule.positive))  # fmt: skip
+    rows = _key_rows(plant.user_type[users].astype(np.int32), plant.top, rule.requests, tables,
+                     rule.ranks[rule.user_type[users]], int(rule.n_ranks),
+                     int(rule.positive))  # fmt: skip
     if np.any(np.diff(rows[0], axis=2) < 0):
         raise QGreedyUCBError(
             "rule.ranks: a user's packets must not gain in rank along its queue (a later "

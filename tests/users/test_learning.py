@@ -253,3 +253,29 @@ def test_a_systems_exact_answers_are_solved_once_a_process() -> None:
     fresh = reference(first)
     assert fresh is not kept and fresh[1:] == kept[1:]  # solved again, the same answer
     np.testing.assert_array_equal(fresh[0].requests, kept[0].requests)
+
+
+def test_the_many_user_study_starts_its_longest_runs_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The reproduction's many-user runs, in any order, are handed to the workers longest
+    first: certainty (it plans as it learns) under a capacity (each checkpoint's score is
+    simulated), then the capacity's model-free runs and the budget's certainty, then the
+    budget's model-free runs."""
+    from qgreedyucb.experiments import backends
+    from qgreedyucb.studies import manyusers
+
+    points = manyusers.report_points("quick")[::-1]
+    handed: list = []
+
+    def fake(fn, tasks, **kwargs):  # records the order, runs nothing
+        handed.extend(tasks)
+        return iter(())
+
+    monkeypatch.setattr(backends, "map_calls", fake)
+    manyusers.run_points(points, tmp_path, progress=False)
+    kinds = [(q.part, q.algo) for q in handed]
+    assert kinds[:3] == [("capacity", "certainty")] * 3
+    assert set(kinds[3:9]) == {("capacity", "qgreedyucb"), ("budget", "certainty")}
+    assert {k[1] for k in kinds[9:]} == {"qgreedyucb", "qlearning"}
+    assert sorted(q.id for q in handed) == sorted(q.id for q in points)

@@ -65,6 +65,7 @@ MODES = {
 }
 MODEL_FREE_TARGET, CERTAINTY_TARGET = (0.02, 0.005), (0.005, 0.001)
 SCORE_SLOTS = 20_000
+PLANNING_WORK = 4.0  # a certainty run's time over a model-free one's of as many user-slots
 # certainty without pooling plans on N distinct estimates; at N = 1000 one plan (the index
 # policy of 1000 distinct systems) takes about 2 minutes here: it runs up to this N
 UNPOOLED_CERTAINTY_USERS = 100
@@ -87,6 +88,19 @@ class Point:
         """A digest of everything that makes the run's numbers (its file's name)."""
         text = json.dumps({**self.__dict__, "version": VERSION}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def work(self) -> float:
+        """A rough measure of the run's work in user-slots, to start the longest first: its
+        slots, :data:`PLANNING_WORK` times over for ``certainty`` (it plans as it learns),
+        and under a capacity the simulated score of each checkpoint."""
+        from ..users.learning import checkpoints
+
+        n = self.copies * len(PARTS[self.part]["users"].split(";"))
+        work = n * self.steps * (PLANNING_WORK if self.algo == "certainty" else 1.0)
+        if PARTS[self.part]["coupling"] == "capacity":
+            work += n * (len(checkpoints(self.steps)) + 2) * 1.1 * min(SCORE_SLOTS, self.steps)
+        return work
 
     def setup(self) -> Any:
         """The run's :class:`~qgreedyucb.users.learning.LearnSetup`."""
@@ -141,7 +155,7 @@ def run_points(
     from ..experiments.backends import map_calls
 
     store.mkdir(parents=True, exist_ok=True)
-    todo = unstored(points, store, force)
+    todo = sorted(unstored(points, store, force), key=lambda q: -q.work)  # longest first
     bar = tqdm(total=sum(q.steps for q in todo), desc="manyusers", unit="slot", unit_scale=True,
                file=sys.stderr, disable=not (progress and todo), dynamic_ncols=True)  # fmt: skip
     done = []

@@ -151,10 +151,12 @@ def _table(n: int, t: int, policy_of: Any, switch_user: int, switch_slots: int, 
 
 @njit(inline="always")
 def _outcome(u: float, cum: Any, n_outcomes: int) -> int:
-    """The outcome of uniform ``u`` under the cumulative law ``cum``."""
+    """The outcome of uniform ``u`` under the cumulative law ``cum``: the number of its
+    first ``n_outcomes - 1`` entries at or below ``u`` (it does not decrease), counted
+    without a branch."""
     o = 0
-    while o < n_outcomes - 1 and u >= cum[o]:
-        o += 1
+    for k in range(n_outcomes - 1):
+        o += u >= cum[k]
     return o
 
 

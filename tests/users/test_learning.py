@@ -106,8 +106,9 @@ def test_scores_are_the_exact_answers() -> None:
 
 
 def test_a_simulated_score_is_simulated_once_a_process(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The same rule on the same system, slots and seed is simulated once; the numbers
-    are the simulation's; another seed, system or rule is simulated anew."""
+    """The same rule on the same system, slots and seed is simulated once, at any price of
+    power; the numbers are the simulation's; another seed, system or rule is simulated
+    anew."""
     from qgreedyucb import caches
     from qgreedyucb.users import scoring
 
@@ -125,6 +126,12 @@ def test_a_simulated_score_is_simulated_once_a_process(monkeypatch: pytest.Monke
     )
     assert len(calls) == 1 and again["cost_per_user"] == first["cost_per_user"]
     np.testing.assert_array_equal(again["cost"], first["cost"])
+    priced = scoring.simulated(system, rule, 2.0, 2_000, 1)  # another price: the same run
+    assert len(calls) == 1
+    np.testing.assert_array_equal(priced["power"], first["power"])
+    assert priced["cost_per_user"] == pytest.approx(
+        first["cost_per_user"] + 1.5 * first["power"].sum() / system.n_users
+    )
     scoring.simulated(system, rule, 0.5, 2_000, 2)
     other, _ = rule_for(system, "index:longest")
     scoring.simulated(system, other, 0.5, 2_000, 1)

@@ -100,11 +100,12 @@ def simulated(
     system: MultiUserSystem, rule: JointRule, lam: float, slots: int, seed: int
 ) -> dict[str, Any]:
     """A rule's averages from ``slots`` simulated slots after ``slots // 10`` uncounted ones
-    on the per-user plant, from seed ``seed + SCORE_SEED``. The same rule on the same
-    system, slots and seed is simulated once a process (a learner's joint policy often
-    stays put between checkpoints, and the reference rule of a seed is every learner's):
-    the latest :data:`SCORES_KEPT` are remembered."""
-    key = (system, rule_digest(rule), float(lam), int(slots), int(seed))
+    from seed ``seed + SCORE_SEED``. The same rule on the same system, slots and seed is
+    simulated once a process, whatever ``lam`` prices its power at (a learner's joint policy
+    often stays put between checkpoints, a run's last checkpoint is its final rule, and the
+    reference rule of a seed is every learner's): the latest :data:`SCORES_KEPT` are
+    remembered."""
+    key = (system, rule_digest(rule), int(slots), int(seed))
     found = _SCORES.get(key)
     if found is None:
         d, p, lost, _, _ = simulate_once(

@@ -383,3 +383,27 @@ def test_the_budget_target_is_solved_once_a_process_for_a_system_and_budget(
     caches.clear()
     again = budget_target(mdp, 6.0)
     assert again is not first and again.multiplier == first.multiplier
+
+
+def test_the_least_power_is_solved_once_a_process_for_an_mdp(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A planner checks its budget against the least power and then solves P1, which checks
+    it again: one LP for both; another MDP is solved anew, and caches.clear() forgets."""
+    import importlib
+
+    from qgreedyucb import caches
+
+    lp = importlib.import_module("qgreedyucb.solve.lp")
+    caches.clear()
+    solved: list[int] = []
+    real = lp._solve
+    monkeypatch.setattr(lp, "_solve", lambda *a, **k: solved.append(1) or real(*a, **k))
+    first = lp.least_power(B12.mdp())
+    assert lp.least_power(B12.mdp()) == first and len(solved) == 1
+    lp.occupation_program(B12.mdp(), power_budget=6.0)
+    assert len(solved) == 2  # P1 alone: its check of the least power is remembered
+    other = QueueSystem(12, 5, 5, 0.3).mdp()
+    assert lp.least_power(other) != first and len(solved) == 3
+    caches.clear()
+    assert lp.least_power(B12.mdp()) == first and len(solved) == 4

@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import scipy.sparse as sp
 
+from ..caches import Latest
 from ..errors import QGreedyUCBError
-from ..mdp import TabularMDP, checked_mdp
+from ..mdp import TabularMDP, checked_mdp, mdp_key
 from .evaluate import evaluate
 from .graph import reachable_states, route_to
 
@@ -168,13 +169,23 @@ def _delay_cost(mdp: TabularMDP) -> np.ndarray:
 
 
 def least_power(mdp: TabularMDP) -> float:
-    """The least achievable average power of any policy (an LP)."""
+    """The least achievable average power of any policy (an LP), solved once a process for
+    an MDP (the latest :data:`FLOORS_KEPT`: a learner that plans checks its budget against
+    it, then solves P1, which checks it again)."""
     mdp = checked_mdp(mdp)
+    key = mdp_key(mdp)
+    found = _FLOORS.get(key)
+    if found is not None:
+        return float(found)
     pairs, A_eq, b_eq = _balance(mdp)
     res = _solve(mdp.power[pairs[:, 0], pairs[:, 1]], A_eq, b_eq)
     if res.status != 0:
         raise RuntimeError(f"least_power: HiGHS failed on every method: {res.message}")
-    return float(res.fun)
+    return float(_FLOORS.keep(key, float(res.fun)))
+
+
+FLOORS_KEPT = 64
+_FLOORS = Latest("solve.lp._FLOORS", FLOORS_KEPT)
 
 
 class LinearProgramFailed(Exception):

@@ -195,12 +195,12 @@ def _key_rows(
 
 
 @njit(inline="always")
-def _row(n: int, t: int, switch_user: int, switch_slots: int, n_users: int) -> int:
-    """User n's row of keys in slot t (the time-sharing user's other table's row, the last,
-    in its first slots)."""
+def _row(n: int, t: int, row_of: Any, switch_user: int, switch_slots: int) -> int:
+    """User n's row of keys in slot t (``row_of[n]``; the time-sharing user's other table's
+    row, ``row_of[N]``, in its first slots)."""
     if n == switch_user and t < switch_slots:
-        return n_users
-    return n
+        return row_of[row_of.shape[0] - 1]
+    return row_of[n]
 
 
 @njit
@@ -209,6 +209,7 @@ def _cut(
     state: Any,
     rows: Any,
     n_keys: Any,
+    row_of: Any,
     capacity: int,
     switch_user: int,
     switch_slots: int,
@@ -223,7 +224,7 @@ def _cut(
     hi_key = -1
     K = rows.shape[2]
     for n in range(N):
-        r = _row(n, t, switch_user, switch_slots, N)
+        r = _row(n, t, row_of, switch_user, switch_slots)
         s = state[n]
         for j in range(K):
             hist[rows[r, s, j]] += 1
@@ -284,6 +285,7 @@ def _run(
     policy_of: np.ndarray,
     rows: np.ndarray,
     n_keys: np.ndarray,
+    row_of: np.ndarray,
     n_ranks: int,
     capacity: int,
     switch_user: int,
@@ -311,15 +313,17 @@ def _run(
             for n in range(N):
                 joint_s += state[n] * strides[n]
         elif capacity >= 0:
-            kstar, left = _cut(t, state, rows, n_keys, capacity, switch_user, switch_slots, hist)
+            kstar, left = _cut(
+                t, state, rows, n_keys, row_of, capacity, switch_user, switch_slots, hist
+            )
         for n in range(N):
             ty = user_type[n]
             s = state[n]
             if use_joint:
                 c = joint[joint_s, n]
             elif capacity >= 0:
-                r = _row(n, t, switch_user, switch_slots, N)
-                c, left = _packets(rows[r, s], kstar, left)
+                c, left = _packets(rows[_row(n, t, row_of, switch_user, switch_slots), s],
+                                   kstar, left)  # fmt: skip
             else:
                 c = requests[_table(n, t, policy_of, switch_user, switch_slots, switch_policy), s]
             o = _outcome(_uniform(keys[n], t), cum[ty, ctx[ty, s]], O)
@@ -466,29 +470,35 @@ def simulate_once(
 
 
 _NOT_COUNTED = np.zeros((0, 1), dtype=np.int64)
-_NO_ROWS = (np.zeros((1, 1, 1), dtype=np.int32), np.zeros((1, 1), dtype=np.int32))
+_NO_ROWS = (np.zeros((1, 1, 1), dtype=np.int32), np.zeros((1, 1), dtype=np.int32),
+            np.zeros(1, dtype=np.int32))  # fmt: skip
 
 
-def key_rows(plant: Plant, rule: JointRule) -> tuple[np.ndarray, np.ndarray]:
-    """Under a capacity, every user's keys in every state on its table (:func:`_key_rows`),
-    and a last row for the time-sharing user's other table; else placeholders. A user's
-    packets are ranked by its row of the rule (``rule.user_type``), its states are its row of
-    the plant (``plant.user_type``): a rule with a row per user (a learner's) runs on the
-    plant of the users' distinct systems."""
+def key_rows(plant: Plant, rule: JointRule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Under a capacity, the keys in every state of each distinct kind of user (its row of
+    the plant, ``plant.user_type``; its row of the rule's ranks, ``rule.user_type``; its
+    table) (:func:`_key_rows`), and the row of each user, then of the time-sharing user's
+    other table; else placeholders. A rule with a row per user (a learner's) runs on
+    the plant of the users' distinct systems, and an index rule's rows are as few as its
+    kinds of user at any N."""
     if rule.capacity < 0 or rule.joint is not None:
         return _NO_ROWS
     who, _, other = rule.switch
-    users = np.append(np.arange(len(plant.user_type)), max(who, 0))
-    tables = np.append(rule.policy_of, other if who >= 0 else 0).astype(np.int32)
-    rows = _key_rows(plant.user_type[users].astype(np.int32), plant.top, rule.requests, tables,
-                     rule.ranks[rule.user_type[users]], int(rule.n_ranks),
-                     int(rule.positive))  # fmt: skip
+    kinds = np.stack([plant.user_type, rule.user_type, rule.policy_of], axis=1)
+    n = max(who, 0)  # the last row: the time-sharing user's other table (any user's if none)
+    kinds = np.vstack([kinds, [[plant.user_type[n], rule.user_type[n],
+                                other if who >= 0 else rule.policy_of[n]]]])  # fmt: skip
+    distinct, row_of = np.unique(kinds, axis=0, return_inverse=True)
+    row_of = row_of.reshape(-1).astype(np.int32)
+    rows = _key_rows(distinct[:, 0].astype(np.int32), plant.top, rule.requests,
+                     distinct[:, 2].astype(np.int32), rule.ranks[distinct[:, 1]],
+                     int(rule.n_ranks), int(rule.positive))  # fmt: skip
     if np.any(np.diff(rows[0], axis=2) < 0):
         raise QGreedyUCBError(
             "rule.ranks: a user's packets must not gain in rank along its queue (a later "
             "packet is sent only after the earlier ones); build the ranks with rank_tables"
         )
-    return rows
+    return (*rows, row_of)
 
 
 def start_carry(plant: Plant, seed: int) -> dict[str, Any]:

@@ -45,22 +45,32 @@ def run(mode: str, cache: str | None) -> dict:
 
 def table(timing: dict, label: str) -> str:
     """The timing as a markdown table, with the non-simulation share."""
+    from qgreedyucb.studies.paper.document import TIMING_COLUMNS, timing_bounds
+
     lines = [
         f"{label}: {timing['seconds']:.1f} s",
         "",
-        "| part | seconds | runs computed | steps | simulation bound (s) |",
-        "|---|---|---|---|---|",
+        "| " + " | ".join(TIMING_COLUMNS) + " |",
+        "|---" * len(TIMING_COLUMNS) + "|",
     ]
     for p in timing["parts"]:
         steps = f"{p['steps']:.3g}" if "steps" in p else ""
         bound = f"{p['bound_seconds']:.1f}" if "bound_seconds" in p else ""
+        every = f"{p['simulated_bound_seconds']:.1f}" if "simulated_bound_seconds" in p else ""
         lines.append(
-            f"| {p['part']} | {p['seconds']:.1f} | {p.get('runs', '')} | {steps} | {bound} |"
+            f"| {p['part']} | {p['seconds']:.1f} | {p.get('runs', '')} | {steps} | {bound} "
+            f"| {every} |"
         )
-    bound = sum(p.get("bound_seconds", 0.0) for p in timing["parts"])
-    share = 1.0 - bound / timing["seconds"]
-    lines.append(f"| **whole** | **{timing['seconds']:.1f}** | | | **{bound:.1f}** |")
-    lines += ["", f"not simulation: {share:.0%} of the whole (aim: under {AIM:.0%})"]
+    bound, simulated = timing_bounds(timing["parts"])
+    lines.append(
+        f"| **whole** | **{timing['seconds']:.1f}** | | | **{bound:.1f}** | **{simulated:.1f}** |"
+    )
+    share, rest = (1.0 - b / timing["seconds"] for b in (bound, simulated))
+    lines += [
+        "",
+        f"not the learners' loops: {share:.0%} of the whole (aim: under {AIM:.0%}); not "
+        f"simulation at all (the many-user runs' reference rule and scores counted): {rest:.0%}",
+    ]
     return "\n".join(lines)
 
 

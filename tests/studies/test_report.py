@@ -222,3 +222,10 @@ def test_report_has_the_many_users_section(tiny: tuple[Path, dict]) -> None:
     timing = json.loads((out / "timing.json").read_text())["parts"]
     many = next(p for p in timing if p["part"] == "many users")
     assert many["runs"] == 5 and many["bound_seconds"] > 0
+    # the reference rule and the capacity's scores are simulated beside the learners' loops
+    assert many["simulated_seconds"] > 0
+    loop, other = many["loop_seconds"], many["simulated_seconds"]
+    assert many["simulated_bound_seconds"] == pytest.approx(
+        many["bound_seconds"] * (loop + other) / loop
+    )
+    assert "with all simulation (s)" in text and "everything but simulation: " in text

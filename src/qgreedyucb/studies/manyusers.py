@@ -135,6 +135,7 @@ def _task(point: Point) -> dict[str, Any]:
         "capacity": setup.system.capacity,
         "n_users": setup.system.n_users,
         "seconds": run["seconds"],
+        "simulated_seconds": run["simulated_seconds"],
         "path": {k: np.asarray(v).tolist() for k, v in run["path"].items()},
     }
 

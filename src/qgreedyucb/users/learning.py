@@ -411,10 +411,10 @@ def _cost(system: MultiUserSystem, sums: np.ndarray, lam: float) -> float:
 
 def run_seed(task: tuple[LearnSetup, int, int, int]) -> dict[str, Any]:
     """One seed of a run: ``(setup, seed, steps, score_slots)``, recorded on
-    :func:`checkpoints` (a pool task: tick per piece)."""
-    import time
-
-    from .scoring import per_user, score
+    :func:`checkpoints` (a pool task: tick per piece). ``seconds``: the learner's loop;
+    ``simulated_seconds``: the reference rule simulated on the same arrivals and the
+    learned rules' simulated scores (the run's other simulation)."""
+    from .scoring import per_user
     from .simulator import plant_of, simulate_once, start_carry
 
     setup, seed, steps, score_slots = task
@@ -423,37 +423,58 @@ def run_seed(task: tuple[LearnSetup, int, int, int]) -> dict[str, Any]:
     plant = plant_of(system)
     carry = start_carry(plant, seed)
     learner = make_learner(setup, seed)
-    grid = checkpoints(steps)
     rec: dict[str, list[float]] = {k: [] for k in ("t", "cost", "ref", "price", "learned")}
-    seconds = 0.0
+    clock = {"learner": 0.0, "simulated": 0.0}
     learner.advance(0)  # compiles its loop (no slot played): kept out of the timing
     piece = max(1, (1 << 20) // system.n_users)
-    for stop in grid:
+    for stop in checkpoints(steps):
         while learner.t < stop:
             end = min(int(stop), learner.t + piece)
-            start = time.perf_counter()
-            learner.advance(end)
-            seconds += time.perf_counter() - start
-            simulate_once(plant, ref_rule, end - carry["t"], seed, carry=carry)
+            _timed(clock, "learner", learner.advance, end)
+            _timed(clock, "simulated", simulate_once, plant, ref_rule, end - carry["t"], seed,
+                   carry=carry)  # fmt: skip
         ref_sums = np.stack([carry["sums"][0], carry["sums"][1], carry["sums"][2]])
         rec["t"].append(int(stop))
         rec["cost"].append(_cost(system, learner.sums, regret_lam))
         rec["ref"].append(_cost(system, ref_sums, regret_lam))
         rec["price"].append(learner.price)
-        rec["learned"].append(score(system, learner.rule(), regret_lam, score_slots,
-                                    seed)["cost_per_user"])  # fmt: skip
-    final = score(system, learner.rule(), lam, score_slots, seed)
-    best = score(system, per_user(ref_rule), regret_lam, score_slots, seed)["cost_per_user"]
+        rec["learned"].append(_score(clock, system, learner.rule(), regret_lam, score_slots,
+                                     seed)["cost_per_user"])  # fmt: skip
+    final = _score(clock, system, learner.rule(), lam, score_slots, seed)
+    best = _score(clock, system, per_user(ref_rule), regret_lam, score_slots, seed)
     return {
         "seed": seed,
         "sums": learner.sums[:3].copy(),
         "sent": learner.sums[3].copy() if learner.sums.shape[0] > 3 else None,
         "path": {k: np.asarray(v) for k, v in rec.items()},
         "final": final,
-        "reference": best,
-        "seconds": seconds,
+        "reference": best["cost_per_user"],
+        "seconds": clock["learner"],
+        "simulated_seconds": clock["simulated"],
         "price": learner.price,
     }
+
+
+def _timed(clock: dict[str, float], kind: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)``, its seconds added to ``clock[kind]``."""
+    import time
+
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    clock[kind] += time.perf_counter() - start
+    return out
+
+
+def _score(clock: dict[str, float], *args: Any) -> dict[str, Any]:
+    """:func:`~.scoring.score` of ``args``, its seconds added to the clock's ``simulated``
+    where it was simulated (an exact score is not simulation)."""
+    from .scoring import score
+
+    clocked = {"simulated": 0.0}
+    out = _timed(clocked, "simulated", score, *args)
+    if out["method"] == "simulated":
+        clock["simulated"] += clocked["simulated"]
+    return dict(out)
 
 
 # --- over seeds ---------------------------------------------------------------------------------

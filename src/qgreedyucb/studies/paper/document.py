@@ -317,7 +317,7 @@ def _timing_blocks(rep: Reproduction) -> list[Block]:
     if not rep.timing:
         return []
     rows = []
-    bound = sum(r.get("bound_seconds", 0.0) for r in rep.timing)
+    bound, simulated = timing_bounds(rep.timing)
     for r in rep.timing:
         rows.append(
             [
@@ -326,21 +326,39 @@ def _timing_blocks(rep: Reproduction) -> list[Block]:
                 str(r.get("runs", "")),
                 f"{r['steps']:.3g}" if "steps" in r else "",
                 f"{r['bound_seconds']:.1f}" if "bound_seconds" in r else "",
+                f"{r['simulated_bound_seconds']:.1f}" if "simulated_bound_seconds" in r else "",
             ]
         )
-    rows.append(["whole reproduction", f"{rep.seconds:.1f}", "", "", f"{bound:.1f}"])
-    share = 1.0 - bound / rep.seconds if rep.seconds > 0 else float("nan")
+    rows.append(["whole reproduction", f"{rep.seconds:.1f}", "", "", f"{bound:.1f}",
+                 f"{simulated:.1f}"])  # fmt: skip
+    share, rest = (1.0 - b / rep.seconds if rep.seconds > 0 else float("nan")
+                   for b in (bound, simulated))  # fmt: skip
     return [
         ("h2", "Timing"),
         (
             "p",
             "Wall time of each part; for a simulation part, the runs it computed (runs "
             "already stored are not run again), their steps, and its lower bound: the "
-            "runs' loop time (each at the rate it measured) over the workers. "
-            f"Everything but that bound: {share:.0%} of the whole.",
+            "runs' loop time (each at the rate it measured) over the workers; beside it, "
+            "with the rest of the runs' simulation (a many-user run simulates its reference "
+            "rule on the same arrivals and scores its learned rules by simulation; a single "
+            "queue's loop steps its optimal policy itself). "
+            f"Everything but the learners' loops: {share:.0%} of the whole; everything but "
+            f"simulation: {rest:.0%}.",
         ),
-        ("table", ["part", "seconds", "runs computed", "steps", "simulation bound (s)"], rows),
+        ("table", TIMING_COLUMNS, rows),
     ]
+
+
+TIMING_COLUMNS = ["part", "seconds", "runs computed", "steps", "simulation bound (s)",
+                  "with all simulation (s)"]  # fmt: skip
+
+
+def timing_bounds(parts: list[dict[str, Any]]) -> tuple[float, float]:
+    """The whole's two bounds: the learners' loops over the workers, and all simulation."""
+    bound = sum(p.get("bound_seconds", 0.0) for p in parts)
+    simulated = sum(p.get("simulated_bound_seconds", p.get("bound_seconds", 0.0)) for p in parts)
+    return bound, simulated
 
 
 def _figure_blocks(figures: dict[str, Path]) -> list[Block]:

@@ -202,6 +202,7 @@ def _simulate(
             part.runs = len(records)
             part.steps = sum(r["n_users"] * r["point"]["steps"] for r in records)
             part.loop_seconds = sum(r["seconds"] for r in records)
+            part.other_seconds = sum(r["simulated_seconds"] for r in records)
     if progress:
         progress_line(f"[{n}/{n}] the exact answers, tables, figures and the report")
 
@@ -209,7 +210,10 @@ def _simulate(
 class Timing:
     """The reproduction's wall time by part, and for each simulation part its lower bound:
     the loop time of the runs it computed (their steps at the rate each run measured, the
-    loop only), spread over the workers."""
+    loop only), spread over the workers (``bound_seconds``); and with the rest of its
+    simulation (``simulated_bound_seconds``: a many-user run also simulates its reference
+    rule on the same arrivals and scores its learned rules by simulation, where a single
+    queue's loop steps the optimal policy beside the learner)."""
 
     def __init__(self, workers: int | None) -> None:
         self.workers = workers
@@ -230,8 +234,12 @@ class Timing:
                 row["runs"] = part.runs
                 row["steps"] = part.steps
                 row["loop_seconds"] = part.loop_seconds
+                row["simulated_seconds"] = part.other_seconds
                 if self.workers:
                     row["bound_seconds"] = part.loop_seconds / self.workers
+                    row["simulated_bound_seconds"] = (
+                        part.loop_seconds + part.other_seconds
+                    ) / self.workers
             self.rows.append(row)
 
 
@@ -241,6 +249,7 @@ class _Part:
     runs: int | None = None
     steps: int = 0
     loop_seconds: float = 0.0
+    other_seconds: float = 0.0  # the runs' simulation beyond their learners' loops
     tasks: dict[str, float] = field(default_factory=dict)  # a parallel part's own tasks
 
     def simulated(self, store: ResultStore, run_ids: list[str]) -> None:

@@ -45,7 +45,7 @@ def run(mode: str, cache: str | None) -> dict:
 
 def table(timing: dict, label: str) -> str:
     """The timing as a markdown table, with the non-simulation share."""
-    from qgreedyucb.studies.paper.document import TIMING_COLUMNS, timing_bounds
+    from qgreedyucb.studies.paper.document import TIMING_COLUMNS, timing_bounds, timing_row
 
     lines = [
         f"{label}: {timing['seconds']:.1f} s",
@@ -53,14 +53,7 @@ def table(timing: dict, label: str) -> str:
         "| " + " | ".join(TIMING_COLUMNS) + " |",
         "|---" * len(TIMING_COLUMNS) + "|",
     ]
-    for p in timing["parts"]:
-        steps = f"{p['steps']:.3g}" if "steps" in p else ""
-        bound = f"{p['bound_seconds']:.1f}" if "bound_seconds" in p else ""
-        every = f"{p['simulated_bound_seconds']:.1f}" if "simulated_bound_seconds" in p else ""
-        lines.append(
-            f"| {p['part']} | {p['seconds']:.1f} | {p.get('runs', '')} | {steps} | {bound} "
-            f"| {every} |"
-        )
+    lines += ["| " + " | ".join(timing_row(p)) + " |" for p in timing["parts"]]
     bound, simulated = timing_bounds(timing["parts"])
     lines.append(
         f"| **whole** | **{timing['seconds']:.1f}** | | | **{bound:.1f}** | **{simulated:.1f}** |"

@@ -14,7 +14,10 @@ Caches (cleared by :func:`clear`; each only saves time, never changes a number):
 - ``users.learning._EXACT``: a many-user system's reference rule and exact answers by
   system and budget (the latest 16), which its seeds and learners share;
 - ``users.scoring._SCORES``: a joint rule's simulated score by system, rule digest, slots
-  and seed (the latest 256);
+  and seed (the latest 256), and ``users.scoring._PLANTS``: the simulator's arrays of the
+  latest 4 systems scored;
+- ``solve.lp._FLOORS``: an MDP's least achievable power (an LP) by MDP digest (the latest
+  64), which a plan's budget check and P1's own share;
 - ``users.exact._CORNERS``: each user system's trade-off corners, exactly evaluated, by MDP
   digest and weight (the latest 256);
 - ``learn.kernel``'s note that the disk cache of loops failed (a warning is given once a

@@ -96,7 +96,7 @@ class Point:
         and under a capacity the simulated score of each checkpoint."""
         from ..users.learning import checkpoints
 
-        n = self.copies * len(PARTS[self.part]["users"].split(";"))
+        n = n_users(self.part, self.copies)
         work = n * self.steps * (PLANNING_WORK if self.algo == "certainty" else 1.0)
         if PARTS[self.part]["coupling"] == "capacity":
             work += n * (len(checkpoints(self.steps)) + 2) * 1.1 * min(SCORE_SLOTS, self.steps)
@@ -116,6 +116,11 @@ class Point:
         capacity = int(CAPACITY_SHARE * sum(u.mean_arrivals for u in system.users))
         system = system_from_text(part["users"], self.copies, capacity=capacity)
         return LearnSetup(system, self.algo, pool=self.pool)
+
+
+def n_users(part: str, copies: int) -> int:
+    """The users of ``part`` at ``copies`` copies of each of its systems."""
+    return copies * len(PARTS[part]["users"].split(";"))
 
 
 def _task(point: Point) -> dict[str, Any]:
@@ -238,7 +243,7 @@ class ManyUsersStudy(Study):
             slots, n_seeds = steps or slots, seeds or n_seeds
             for copies in PARTS[p]["copies"]:
                 for algo, pool in PARTS[p]["learners"]:
-                    n = copies * len(PARTS[p]["users"].split(";"))
+                    n = n_users(p, copies)
                     if algo == "certainty" and not pool and n > UNPOOLED_CERTAINTY_USERS:
                         continue
                     out += [Point(p, copies, algo, pool, slots, s) for s in range(n_seeds)]

@@ -468,13 +468,15 @@ def _timed(clock: dict[str, float], kind: str, fn: Any, *args: Any, **kwargs: An
 def _score(clock: dict[str, float], *args: Any) -> dict[str, Any]:
     """:func:`~.scoring.score` of ``args``, its seconds added to the clock's ``simulated``
     where it was simulated (an exact score is not simulation)."""
+    import time
+
     from .scoring import score
 
-    clocked = {"simulated": 0.0}
-    out = _timed(clocked, "simulated", score, *args)
+    start = time.perf_counter()
+    out = score(*args)
     if out["method"] == "simulated":
-        clock["simulated"] += clocked["simulated"]
-    return dict(out)
+        clock["simulated"] += time.perf_counter() - start
+    return out
 
 
 # --- over seeds ---------------------------------------------------------------------------------

@@ -319,16 +319,7 @@ def _timing_blocks(rep: Reproduction) -> list[Block]:
     rows = []
     bound, simulated = timing_bounds(rep.timing)
     for r in rep.timing:
-        rows.append(
-            [
-                r["part"],
-                f"{r['seconds']:.1f}",
-                str(r.get("runs", "")),
-                f"{r['steps']:.3g}" if "steps" in r else "",
-                f"{r['bound_seconds']:.1f}" if "bound_seconds" in r else "",
-                f"{r['simulated_bound_seconds']:.1f}" if "simulated_bound_seconds" in r else "",
-            ]
-        )
+        rows.append(timing_row(r))
     rows.append(["whole reproduction", f"{rep.seconds:.1f}", "", "", f"{bound:.1f}",
                  f"{simulated:.1f}"])  # fmt: skip
     share, rest = (1.0 - b / rep.seconds if rep.seconds > 0 else float("nan")
@@ -352,6 +343,22 @@ def _timing_blocks(rep: Reproduction) -> list[Block]:
 
 TIMING_COLUMNS = ["part", "seconds", "runs computed", "steps", "simulation bound (s)",
                   "with all simulation (s)"]  # fmt: skip
+
+
+def timing_row(part: dict[str, Any]) -> list[str]:
+    """One part of ``timing.json`` as a row under :data:`TIMING_COLUMNS`."""
+
+    def seconds(key: str) -> str:
+        return f"{part[key]:.1f}" if key in part else ""
+
+    return [
+        part["part"],
+        seconds("seconds"),
+        str(part.get("runs", "")),
+        f"{part['steps']:.3g}" if "steps" in part else "",
+        seconds("bound_seconds"),
+        seconds("simulated_bound_seconds"),
+    ]
 
 
 def timing_bounds(parts: list[dict[str, Any]]) -> tuple[float, float]:

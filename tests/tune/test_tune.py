@@ -373,3 +373,34 @@ def test_a_budget_one_phase_cannot_meet_is_refused_before_any_trial(tmp_path: Pa
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
     assert "power_budget: infeasible" in proc.stderr and "got 6.0" in proc.stderr
     assert not out.exists()
+
+
+def test_a_trial_killed_before_its_first_line_is_recovered(tmp_path: Path) -> None:
+    """A tune killed while Optuna samples a new trial leaves it running with no owner: it
+    is failed and queued again when every worker the study has known is of this host and
+    gone, and left alone while one of them lives (or where no worker was ever recorded)."""
+    import socket
+
+    from qgreedyucb.tune.trials import _enrol, recover
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    host = socket.gethostname()
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+
+    def study_with(workers: list[int]) -> object:
+        study = optuna.create_study(study_name=f"s{len(workers)}{workers}", storage=url)
+        for pid in workers:
+            study.set_user_attr(f"worker:{host}:{pid}", True)
+        study.ask()  # running, with no host or pid yet
+        return study
+
+    orphan = study_with([dead.pid])
+    assert recover(orphan) == 1
+    states = [t.state.name for t in orphan.get_trials(deepcopy=False)]
+    assert states == ["FAIL", "WAITING"]  # failed, and its settings queued again
+    living = study_with([dead.pid, os.getpid()])
+    assert recover(living) == 0
+    assert recover(study_with([])) == 0  # a study from before workers were recorded
+    _enrol(living)
+    assert f"worker:{host}:{os.getpid()}" in living.user_attrs

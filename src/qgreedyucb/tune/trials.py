@@ -278,16 +278,23 @@ def close_storage(storage: Any) -> None:
 
 def recover(study: Any) -> int:
     """Fail the running trials of this host whose process is gone (a killed ``tune``) and
-    queue their settings again; returns how many. Trials of other hosts are left to the
-    storage's heartbeat."""
+    queue their settings again; returns how many. A trial is its process's from its first
+    line (``host`` and ``pid``); one killed before that line (Optuna samples a trial after
+    it is running) is an orphan when every worker the study has known is of this host and
+    gone (:func:`_enrol`). Trials of other hosts are left to the storage's heartbeat."""
     from optuna.storages import RetryHeartbeatStaleTrialCallback
     from optuna.trial import TrialState
 
     host = socket.gethostname()
+    workers = [key.split(":", 2)[1:] for key in study.user_attrs if key.startswith("worker:")]
+    all_gone = bool(workers) and all(h == host and not _alive(int(pid)) for h, pid in workers)
     n = 0
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         attrs = trial.user_attrs
-        if attrs.get("host") != host or _alive(int(attrs.get("pid", 0))):
+        if "host" not in attrs:
+            if not all_gone:
+                continue
+        elif attrs["host"] != host or _alive(int(attrs.get("pid", 0))):
             continue
         study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
         failed = study._storage.get_trial(trial._trial_id)
@@ -296,6 +303,12 @@ def recover(study: Any) -> int:
             RetryHeartbeatStaleTrialCallback(max_retry=3)(study, failed)
         n += 1
     return n
+
+
+def _enrol(study: Any) -> None:
+    """Record this worker (host and pid) in the study before it runs a trial (see
+    :func:`recover`)."""
+    study.set_user_attr(f"worker:{socket.gethostname()}:{os.getpid()}", True)
 
 
 def _alive(pid: int) -> bool:
@@ -370,6 +383,7 @@ def work(args: tuple[Any, ...]) -> int:
         sampler=optuna.samplers.TPESampler(seed=seed),
         pruner=make_pruner(),
     )
+    _enrol(study)
     store = ResultStore(Path(out) / "results")
     last: list[Any] = []
     errors: list[QGreedyUCBError] = []
